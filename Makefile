@@ -1,0 +1,28 @@
+# Each target installs what it needs into .venv first, so a fresh clone needs only `make`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: install bench test lint clean
+
+$(BIN)/fdigym: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	# CPU build of torch first (on this machine's disk); a bare `torch` pulls a CUDA build.
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e ".[test]"
+	touch $(BIN)/fdigym
+
+install: $(BIN)/fdigym
+
+bench: install
+	$(BIN)/fdigym simulate
+
+test: install
+	$(BIN)/python -m pytest -q
+
+lint: install
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

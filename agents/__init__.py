@@ -1,0 +1,1 @@
+"""Learned isolators: datasets, torch classifiers and stable-baselines3 agents."""

@@ -1,0 +1,1 @@
+"""Fixed isolators: the GPS isolators of the paper and Kalman-filter baselines."""

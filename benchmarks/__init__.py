@@ -1,0 +1,1 @@
+"""The top floor: suites, the harness, reports, speed benchmarks and the fdigym command line."""

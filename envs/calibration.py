@@ -1,0 +1,118 @@
+"""Measure the surrogate's calibration targets (C1, C3-C6 of the design notes) from the static
+steady-state GPV of the paper's GE-21 design: the figures the README and the closing notes
+quote, next to the paper's."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fdigym.envs import ge21
+from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
+from fdigym.parity import line_angles
+
+#: Paper figures (degrees; columns WF36 STP48 A8 N2 N25 PS3) used by the report.
+TABLE_6_2 = {
+    "WF36": ([0.4, 75.4, 52.3, 81.7, 55.0, 28.7], 1.3e-2),
+    "STP48": ([74.5, 0.8, 77.1, 88.3, 27.6, 58.8], 1.4e-2),
+    "A8": ([89.2, 73.4, 42.9, 15.1, 59.6, 63.0], 6.3e-3),
+}
+TABLE_6_3 = {
+    "WF36": ([0.8, 75.7, 52.1, 81.5, 55.4, 29.1], 2.7e-2),
+    "STP48": ([75.7, 1.9, 77.0, 89.2, 29.2, 60.4], 2.7e-2),
+    "A8": ([71.0, 61.8, 62.8, 33.8, 42.2, 43.7], 1.4e-2),
+}
+TABLE_6_4 = {-0.01: 8.0, -0.02: 13.0, -0.05: 43.0, -0.10: 63.0}
+TABLE_6_5_DIAGONAL = {"WF36": 3.4, "STP48": 4.7, "A8": 7.2}
+
+
+def static_gpv(operating_point: float, component: str, magnitude: float) -> np.ndarray:
+    """Steady-state GPV (3,) of a constant actuator bias on the surrogate, open loop."""
+    p = ge21.SurrogateParameters.at(operating_point)
+    u = np.zeros((1, 3))
+    u[0, ge21.ACTUATORS.index(component)] = magnitude
+    y = ge21.outputs(p, ge21.steady_state(p, u), u)
+    return steady_state_gpv(y, np.zeros((1, 3)))[0]
+
+
+def jacobian_error(step: float = 1e-5) -> float:
+    """Largest |central-difference Jacobian at the OP9 trim - Table 3.2| (target C1)."""
+    p = ge21.SurrogateParameters.at(ge21.OP_MAX)
+    x0 = ge21.steady_state(p, np.zeros((1, 3)))
+    table = np.block([[ge21.A_OP9, ge21.B_OP9], [ge21.C_OP9, ge21.E_OP9]])
+    got = np.empty_like(table)
+    for k in range(5):
+        dx, du = np.zeros((1, 2)), np.zeros((1, 3))
+        (dx if k < 2 else du)[0, k % 2 if k < 2 else k - 2] = step
+        plus = np.r_[ge21.state_derivative(p, x0 + dx, du)[0], ge21.outputs(p, x0 + dx, du)[0]]
+        minus = np.r_[ge21.state_derivative(p, x0 - dx, -du)[0], ge21.outputs(p, x0 - dx, -du)[0]]
+        got[:, k] = (plus - minus) / (2 * step)
+    return float(np.abs(got - table).max())
+
+
+def calibration_report() -> list[dict]:
+    """One row per calibration figure: target id, case, paper value, fdigym value, tolerance."""
+    rows = [
+        {
+            "target": "C1",
+            "case": "max |Jacobian - Table 3.2| at OP9",
+            "paper": 0.0,
+            "fdigym": jacobian_error(),
+            "tolerance": 1e-6,
+        }
+    ]
+    for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
+        for component in ("WF36", "STP48"):
+            angles = np.degrees(
+                line_angles(static_gpv(9.0, component, magnitude), REFERENCE_DIRECTIONS)
+            )
+            worst = int(np.argmax(np.abs(angles - table[component][0])))
+            rows.append(
+                {
+                    "target": "C3",
+                    "case": f"Table {name} {component}: worst column {ge21.COMPONENTS[worst]}",
+                    "paper": table[component][0][worst],
+                    "fdigym": float(angles[worst]),
+                    "tolerance": 2.0,
+                }
+            )
+    for magnitude, paper in TABLE_6_4.items():
+        angle = np.degrees(line_angles(static_gpv(9.0, "A8", magnitude), REFERENCE_DIRECTIONS))[2]
+        rows.append(
+            {
+                "target": "C4",
+                "case": f"A8 bias {magnitude:+.0%} at OP9, angle to B_n^3",
+                "paper": paper,
+                "fdigym": float(angle),
+                "tolerance": 8.0,
+            }
+        )
+    for component, paper in TABLE_6_5_DIAGONAL.items():
+        angle = np.degrees(line_angles(static_gpv(8.5, component, -0.05), REFERENCE_DIRECTIONS))
+        rows.append(
+            {
+                "target": "C5",
+                "case": f"{component} -5 % at OP8.5, diagonal angle",
+                "paper": paper,
+                "fdigym": float(angle[ge21.COMPONENTS.index(component)]),
+                "tolerance": 3.0,
+            }
+        )
+    for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
+        for component in ("WF36", "STP48", "A8"):
+            size = float(np.linalg.norm(static_gpv(9.0, component, magnitude)))
+            rows.append(
+                {
+                    "target": "C6",
+                    "case": f"Table {name} {component} |p| (factor)",
+                    "paper": table[component][1],
+                    "fdigym": size,
+                    "tolerance": 2.0,
+                }
+            )
+    for row in rows:
+        if row["target"] == "C6":
+            ratio = row["fdigym"] / row["paper"]
+            row["met"] = bool(1 / row["tolerance"] < ratio < row["tolerance"])
+        else:
+            row["met"] = bool(abs(row["fdigym"] - row["paper"]) <= row["tolerance"])
+    return rows

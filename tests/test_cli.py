@@ -1,0 +1,50 @@
+"""The fdigym command line and the package's import hygiene."""
+
+import subprocess
+import sys
+
+import pytest
+
+from fdigym import __version__
+from fdigym.benchmarks.cli import main
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"fdigym {__version__}"
+
+
+def test_help_lists_the_subcommands(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "simulate" in out and "calibration" in out
+
+
+def test_simulate_isolates_the_default_fault(capsys):
+    assert main(["simulate", "--duration", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "fault-free episode" in out and "nearest reference direction: WF36" in out
+    assert "|p| = 0.000e+00" in out
+
+
+def test_simulate_takes_a_fault_and_refuses_a_bad_one(capsys):
+    fault = '[{"component": "PS3", "shape": "bias", "magnitude": -0.05, "onset": 1.0}]'
+    assert main(["simulate", "--duration", "3", "--fault", fault]) == 0
+    assert "nearest reference direction: PS3" in capsys.readouterr().out
+    bad = '[{"component": "EGT", "shape": "bias", "magnitude": -0.05, "onset": 1.0}]'
+    assert main(["simulate", "--fault", bad]) == 2
+    assert "'EGT' is not one of" in capsys.readouterr().err
+
+
+def test_calibration_command_reports_every_target_met(capsys):
+    assert main(["calibration"]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" yes") == len(out.splitlines()) - 1 and "C4" in out
+
+
+def test_console_script_and_lazy_import():
+    code = "import sys, fdigym; print(sorted(m for m in sys.modules if m.startswith('fdigym.')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() in ("['fdigym._version']", "[]")
