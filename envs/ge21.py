@@ -347,6 +347,8 @@ class GE21Engine:
         self._sensor_std = np.asarray(self.noise.sensor)
         self._servo_std = np.asarray(self.noise.servo)
         self._process_std = np.asarray(self.noise.process) * np.sqrt(self.dt / self.substeps)
+        #: Fault signals at the last reading, ``[a (3), s (3)]``: faulty minus true values.
+        self.fault_effect = np.zeros((n, 6))
 
     def reset(
         self,
@@ -415,10 +417,13 @@ class GE21Engine:
     def readings(self, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor and servo-sensor readings at the current time for commands ``u_d``."""
         u_d = np.clip(np.asarray(u_d, dtype=float), *SIGNAL_RANGE)
-        y = outputs(self.params, self.x, self.actuator_outputs(u_d))
+        u = self.actuator_outputs(u_d)
+        y = outputs(self.params, self.x, u)
         if self._sensor_std.any():
             y = y + self._sensor_std * self.rng.standard_normal(y.shape)
-        y = np.clip(self.sensor_faults.apply(self.t, y), *SIGNAL_RANGE)
+        faulty = np.clip(self.sensor_faults.apply(self.t, y), *SIGNAL_RANGE)
+        self.fault_effect = np.hstack([u - u_d, faulty - np.clip(y, *SIGNAL_RANGE)])
+        y = faulty
         reading = u_d
         if self._servo_std.any():
             reading = u_d + self._servo_std * self.rng.standard_normal(u_d.shape)

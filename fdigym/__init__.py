@@ -1,8 +1,40 @@
 """fdigym: a Gymnasium benchmark for fault detection and isolation in GE-21 engine control.
 
-Importing ``fdigym`` imports no subpackage.
+Importing ``fdigym`` registers the environments by entry-point strings and imports no
+subpackage::
+
+    import gymnasium as gym
+    import fdigym  # noqa: F401
+
+    env = gym.make("fdigym/GE21-v0")
 """
+
+import gymnasium
 
 from fdigym._version import __version__
 
-__all__ = ["__version__"]
+#: kwargs of ``fdigym/GE21Paper-v0``: the conditions of the paper's Sec. 6.3.
+PAPER_KWARGS = {
+    "loop": "open",
+    "noise": None,
+    "operating_point": 9.0,
+    "episode_seconds": 10.0,
+    "fault_distribution": {
+        "probability": 1.0,
+        "shapes": ["ramp"],
+        "magnitude": [-0.05, -0.10],
+        "ramp_time": 1.0,
+        "onset": 1.0,
+    },
+}
+
+for _id, _kwargs in (("fdigym/GE21-v0", {}), ("fdigym/GE21Paper-v0", PAPER_KWARGS)):
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="fdigym.envs.ge21_env:GE21Env",
+            vector_entry_point="fdigym.envs.ge21_env:GE21VectorEnv",
+            kwargs=_kwargs,
+        )
+
+__all__ = ["PAPER_KWARGS", "__version__"]

@@ -223,6 +223,10 @@ class DiscreteFilterBank:
         else:
             self.z[rows] = np.asarray(v0, dtype=float) @ self._rest
 
+    def output(self, v: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Outputs of ``rows`` for inputs ``v`` at the current state, without advancing."""
+        return self.z[rows] @ self.Cd_T + v @ self.Dd_T
+
     def step(self, v: np.ndarray) -> np.ndarray:
         """Outputs for this sample's inputs ``v``, then advance the state one sample."""
         out = self.z @ self.Cd_T + v @ self.Dd_T
