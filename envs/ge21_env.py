@@ -631,3 +631,29 @@ class GE21VectorEnv(VectorEnv):
             "fault_active": t >= core.onset, "_fault_active": ones,
             "faults": faults, "_faults": ones,
         }  # fmt: skip
+
+
+def simulate_observations(
+    n_episodes: int,
+    *,
+    seed: int,
+    steps: int | None = None,
+    options: Sequence[Mapping] | None = None,
+    **env_kwargs: Any,
+) -> np.ndarray:
+    """Observations ``(n_episodes, steps + 1, obs_dim)`` of episodes watched without declaring.
+
+    Runs :class:`GE21VectorEnv` (one row per episode) with ``env_kwargs``; ``options[i]``
+    forces episode ``i``. ``steps`` defaults to the whole episode.
+    """
+    venv = GE21VectorEnv(num_envs=n_episodes, **env_kwargs)
+    steps = venv.config.max_steps if steps is None else int(steps)
+    if not 0 <= steps <= venv.config.max_steps:
+        raise ValueError(f"steps={steps!r} must be in 0..{venv.config.max_steps}")
+    obs, _ = venv.reset(seed=seed, options=None if options is None else {"per_env": options})
+    out = np.empty((n_episodes, steps + 1, obs.shape[1]), dtype=np.float32)
+    out[:, 0] = obs
+    watch = np.zeros(n_episodes, dtype=np.int64)
+    for k in range(steps):
+        out[:, k + 1] = venv.step(watch)[0]
+    return out

@@ -1,0 +1,69 @@
+"""The isolator protocol shared by fixed and learned isolators, and the calibration of
+decision thresholds from fault-free statistics for a stated false-alarm target."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+#: The action that declares nothing (keep watching); ``k >= 1`` declares component ``k - 1``.
+KEEP_WATCHING = 0
+
+
+@runtime_checkable
+class Isolator(Protocol):
+    """Every isolator, fixed or learned: batch first, so one call serves thousands of engines.
+
+    ``reset(n_envs, seed)`` starts a batch; ``act(obs, done)`` maps observations
+    ``(n_envs, obs_dim)`` of ``obs_mode`` to actions ``(n_envs,)``. ``done[i]`` marks rows whose
+    episode ended on the previous step (their ``obs`` is the first of a new episode), so
+    stateful isolators restart those rows.
+    """
+
+    name: str
+    obs_mode: str
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None: ...
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray: ...
+
+
+def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:
+    """Per episode, the highest level the statistic exceeds for ``persistence`` samples in a row.
+
+    Parameters
+    ----------
+    statistic : ndarray (episodes, steps) or (episodes, steps, k)
+    persistence : int
+        Consecutive samples an alarm needs.
+
+    Returns
+    -------
+    ndarray (episodes,) or (episodes, k): an alarm rule "statistic > h for ``persistence``
+    samples" fires in an episode exactly when ``h`` is below this level.
+    """
+    statistic = np.asarray(statistic, dtype=float)
+    if persistence < 1 or persistence > statistic.shape[1]:
+        raise ValueError(f"persistence={persistence!r} must be in 1..{statistic.shape[1]}")
+    windows = sliding_window_view(statistic, persistence, axis=1)
+    return windows.min(axis=-1).max(axis=1)
+
+
+def threshold_for_false_alarm_rate(
+    statistic: np.ndarray, false_alarm_rate: float, persistence: int = 1, floor: float = 0.0
+) -> np.ndarray | float:
+    """The smallest threshold whose alarm fires in at most ``false_alarm_rate`` of fault-free
+    episodes (per statistic column), never below ``floor``.
+
+    The threshold is the empirical ``1 - false_alarm_rate`` quantile (the next order statistic
+    up) of :func:`persistent_level` over the fault-free episodes: on those episodes the rule
+    "statistic > threshold for ``persistence`` samples" alarms in at most that fraction.
+    """
+    if not 0.0 < false_alarm_rate < 1.0:
+        raise ValueError(f"false_alarm_rate={false_alarm_rate!r} must be in (0, 1)")
+    levels = persistent_level(statistic, persistence)
+    threshold = np.maximum(np.quantile(levels, 1.0 - false_alarm_rate, axis=0, method="higher"),
+                           floor)  # fmt: skip
+    return float(threshold) if np.ndim(threshold) == 0 else threshold

@@ -1,0 +1,119 @@
+"""The three GPS isolators in the paper's conditions and on the noisy GE21-v0 defaults, and the
+calibration of thresholds for a false-alarm target."""
+
+import numpy as np
+import pytest
+
+from fdigym import PAPER_KWARGS
+from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
+from fdigym.benchmarks.harness import run_episodes
+from fdigym.isolation import Isolator, persistent_level, threshold_for_false_alarm_rate
+
+PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
+WELL_ISOLATED = ["WF36", "STP48", "N2", "N25", "PS3"]
+
+
+def paper_ramp(component, magnitude):
+    return {"operating_point": 9.0, "faults": [{"component": component, "shape": "ramp",
+            "magnitude": magnitude, "onset": 1.0, "ramp_time": 1.0}]}  # fmt: skip
+
+
+def paper_sine(component):
+    return {"operating_point": 9.0, "faults": [{"component": component, "shape": "sine",
+            "magnitude": 0.10, "onset": 1.0, "period": 2.0}]}  # fmt: skip
+
+
+def outcomes(isolator, options, env_kwargs=PAPER_ENV, seed=0):
+    return list(run_episodes(isolator, options, seed=seed, env_kwargs=env_kwargs).outcome)
+
+
+@pytest.mark.parametrize("cls", [GPSDirection, GPSSubspace, GPSVoting])
+def test_paper_ramp_biases_of_five_components_are_isolated(cls):
+    options = [paper_ramp(c, m) for c in WELL_ISOLATED for m in (-0.05, -0.10)]
+    assert outcomes(cls(env_kwargs=PAPER_ENV), options) == ["correct"] * len(options)
+
+
+def test_direction_method_does_not_isolate_a8_near_take_off():
+    """Tables 6.2/6.3: the A8 GPV turns 40-60 deg away from its reference direction."""
+    result = outcomes(
+        GPSDirection(env_kwargs=PAPER_ENV), [paper_ramp("A8", -0.05), paper_ramp("A8", -0.10)]
+    )
+    assert "correct" not in result
+
+
+def test_c7_sine_faults_direction_versus_subspace():
+    direction = outcomes(
+        GPSDirection(env_kwargs=PAPER_ENV),
+        [paper_sine(c) for c in ("WF36", "STP48", "PS3", "N2", "N25")],
+    )
+    assert direction[:3] == ["correct"] * 3
+    assert "correct" not in direction[3:]
+    subspace = outcomes(GPSSubspace(env_kwargs=PAPER_ENV), [paper_sine("N2"), paper_sine("N25")])
+    assert subspace == ["correct", "correct"]
+
+
+def test_fault_free_paper_episode_is_never_declared():
+    options = [{"operating_point": 9.0, "faults": []}] * 3
+    for cls in (GPSDirection, GPSSubspace, GPSVoting):
+        assert outcomes(cls(env_kwargs=PAPER_ENV), options) == ["correct_rejection"] * 3
+
+
+def test_no_declarations_on_fault_free_ge21_v0_at_the_false_alarm_target():
+    options = [{"faults": []}] * 300
+    for cls in (GPSDirection, GPSSubspace, GPSVoting):
+        isolator = cls(false_alarm_rate=0.01)
+        rate = np.mean(
+            np.array(outcomes(isolator, options, env_kwargs={}, seed=123)) != ("correct_rejection")
+        )
+        # 300 fresh episodes at a 1 % target: 3 expected, more than 9 has p < 0.002.
+        assert rate <= 0.03, (cls.name, rate)
+
+
+def test_noisy_five_percent_biases_are_isolated_by_direction():
+    rng = np.random.default_rng(4)
+    options = [{"operating_point": float(rng.uniform(6, 9)), "faults": [
+        {"component": c, "shape": "bias", "magnitude": -0.05, "onset": 2.0}]}
+        for c in WELL_ISOLATED for _ in range(10)]  # fmt: skip
+    result = np.array(outcomes(GPSDirection(), options, env_kwargs={}, seed=9))
+    assert np.mean(result == "correct") >= 0.95
+
+
+def test_isolators_follow_the_protocol_and_restart_rows():
+    isolator = GPSDirection(threshold=1e-4, env_kwargs=PAPER_ENV)
+    assert isinstance(isolator, Isolator) and isolator.obs_mode == "raw"
+    isolator.reset(2)
+    quiet, faulty = np.zeros(6), np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0])  # PS3 bias
+    actions = [isolator.act(np.stack([quiet, faulty]), np.zeros(2, bool)) for _ in range(60)]
+    assert actions[-1].tolist() == [0, 6]
+    # Row 1 restarts on a quiet engine: its filter and logic forget the fault.
+    after = [isolator.act(np.stack([quiet, quiet]), np.array([False, k == 0])) for k in range(20)]
+    assert all(a.tolist() == [0, 0] for a in after)
+
+
+def test_given_threshold_skips_calibration():
+    isolator = GPSVoting(threshold=np.full(6, 0.5))
+    isolator.reset(1)
+    np.testing.assert_array_equal(isolator.threshold, 0.5)
+
+
+def test_bad_isolator_arguments_are_refused():
+    with pytest.raises(ValueError, match="persistence"):
+        GPSDirection(persistence=0)
+    with pytest.raises(ValueError, match="isolation_margin"):
+        GPSSubspace(isolation_margin=0.5)
+    with pytest.raises(ValueError, match="line_tolerance"):
+        GPSSubspace(line_tolerance=95)
+
+
+def test_threshold_for_a_false_alarm_rate():
+    rng = np.random.default_rng(0)
+    stat = np.abs(rng.normal(size=(2000, 200)))
+    h = threshold_for_false_alarm_rate(stat, 0.05, persistence=3)
+    fresh = np.abs(rng.normal(size=(2000, 200)))
+    rate = np.mean(persistent_level(fresh, 3) > h)
+    assert 0.03 < rate < 0.07
+    assert threshold_for_false_alarm_rate(np.zeros((10, 5)), 0.1, floor=1e-4) == 1e-4
+    levels = persistent_level(np.array([[0, 5, 5, 1, 9]]), 2)
+    assert levels.tolist() == [5]
+    with pytest.raises(ValueError, match="false_alarm_rate"):
+        threshold_for_false_alarm_rate(stat, 0.0)
