@@ -80,6 +80,28 @@ def _calibration(args: argparse.Namespace) -> int:
     return 0 if all(r["met"] for r in rows) else 1
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from fdigym.benchmarks.harness import run_suite
+    from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, isolator_factory
+    from fdigym.benchmarks.report import leaderboard_text, write_report
+    from fdigym.benchmarks.suites import load_suite
+
+    suite = load_suite(args.suite)
+    specs = args.isolator or list(BUILTIN_ISOLATORS)
+    for spec in specs:
+        isolator_factory(spec)  # unknown names fail before any work
+    print(
+        f"fdigym bench: suite {suite.name} ({len(suite.episodes)} episodes), "
+        f"{len(specs)} isolator(s), report in {args.out}"
+    )
+    results = run_suite(suite, specs, args.out, force=args.force, progress_bar=not args.no_progress)
+    written = write_report(results, args.out, suite.episodes)
+    print()
+    print(leaderboard_text(results))
+    print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fdigym`` command."""
     parser = argparse.ArgumentParser(
@@ -109,6 +131,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="measure the surrogate's calibration targets C1, C3-C6 against the paper's tables",
     )
     cal.set_defaults(run=_calibration)
+    bench = sub.add_parser(
+        "bench",
+        help="score isolators on a suite and write the leaderboard report (the main job)",
+    )
+    bench.add_argument(
+        "--suite",
+        default="standard/test",
+        help="paper, standard/train, standard/test, shift, or a suite JSON path",
+    )
+    bench.add_argument(
+        "--isolator",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="built-in name, fdigym.isolators entry point or module:Class "
+        "(repeatable; default: every built-in)",
+    )
+    bench.add_argument("--out", default="runs/bench", help="report folder (default runs/bench)")
+    bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bench.set_defaults(run=_bench)
     return parser
 
 

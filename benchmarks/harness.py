@@ -1,17 +1,39 @@
-"""The harness: drives a batch-first isolator through the native vector env, one row per
-episode, and records every episode's outcome, declaration time and the isolator's compute."""
+"""The harness: drives batch-first isolators through the native vector env, one row per
+episode, records every episode's outcome, declaration time and the isolator's compute, and
+writes versioned, resumable results.
+
+Results are one JSON file (``results.json``, schema :data:`RESULTS_SCHEMA`) written atomically
+after every isolator, so an interrupted run keeps what finished and the next run resumes:
+isolators already ``ok`` for the same suite (by digest) and fdigym version are skipped unless
+``force``. An isolator that raises is recorded as ``failed`` with its error; the others go on.
+"""
 
 from __future__ import annotations
 
+import json
+import os
+import platform
+import subprocess
+import tempfile
 import time
-from collections.abc import Mapping, Sequence
+import traceback
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fdigym import __version__
+from fdigym.benchmarks.registry import make_isolator
+from fdigym.benchmarks.suites import Suite
 from fdigym.envs.ge21_env import GE21VectorEnv
 from fdigym.isolation import Isolator
+from fdigym.metrics import compute_metrics
+
+RESULTS_SCHEMA = "fdigym.results/1"
+#: Episodes per vector env (memory stays bounded for any suite size).
+CHUNK = 4096
 
 
 @dataclass
@@ -20,8 +42,8 @@ class EpisodeRecords:
 
     outcome: np.ndarray  # object: correct, wrong, false_alarm, missed, correct_rejection
     declared: np.ndarray  # object: component name or None
-    delay: np.ndarray  # float seconds (NaN where no declaration after onset)
-    true_components: list[list[str]]
+    delay: np.ndarray  # seconds (NaN where no declaration after onset)
+    t_end: np.ndarray  # seconds at the end of the episode
     us_per_engine_step: float
     engine_steps: int
 
@@ -32,11 +54,13 @@ def run_episodes(
     *,
     seed: int,
     env_kwargs: Mapping[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> EpisodeRecords:
-    """Run ``isolator`` on the forced episodes ``options`` (one vector-env row each).
+    """Run ``isolator`` on the episodes ``options`` (one vector-env row each).
 
+    The isolator's :meth:`reset` (where it may calibrate) is not timed; its ``act`` calls are.
     Rows keep stepping after their episode ends (the batch moves as one array) but only the
-    first episode of each row is recorded; the run stops when every row has ended.
+    first episode of each row counts; the run stops when every row has ended.
     """
     n = len(options)
     venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), "obs_mode": isolator.obs_mode})
@@ -45,15 +69,19 @@ def run_episodes(
     outcome = np.full(n, None, dtype=object)
     declared = np.full(n, None, dtype=object)
     delay = np.full(n, np.nan)
+    t_end = np.full(n, np.nan)
     done = np.zeros(n, dtype=bool)
     finished = np.zeros(n, dtype=bool)
     compute, steps = 0.0, 0
     while not finished.all():
         start = time.perf_counter()
-        actions = np.asarray(isolator.act(obs, done), dtype=np.int64)
+        actions = np.asarray(isolator.act(obs, done))
         compute += time.perf_counter() - start
+        if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(f"act() returned {actions.dtype} {actions.shape}, expected {n} "
+                             "integer actions")  # fmt: skip
         steps += 1
-        actions[finished] = 0
+        actions = np.where(finished, 0, actions)
         obs, _, terminated, truncated, info = venv.step(actions)
         done = terminated | truncated
         new = done & ~finished
@@ -61,7 +89,179 @@ def run_episodes(
             outcome[new] = info["outcome"][new]
             declared[new] = info["declared"][new]
             delay[new] = info["delay"][new]
+            t_end[new] = info["t"][new]
             finished |= new
-    true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
-    return EpisodeRecords(outcome, declared, delay, true_components,
+        if progress is not None:
+            progress(n)
+    return EpisodeRecords(outcome, declared, delay, t_end,
                           1e6 * compute / max(steps * n, 1), steps * n)  # fmt: skip
+
+
+def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.ndarray:
+    onset = np.array([min((f["onset"] for f in (o.get("faults") or [])), default=np.inf)
+                      for o in options])  # fmt: skip
+    return np.minimum(onset, t_end)
+
+
+def evaluate(spec: str, suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
+    """Run one isolator on a whole suite; the result entry of ``results.json``."""
+    start = time.perf_counter()
+    isolator = make_isolator(spec, suite.env_kwargs)
+    options = [e.get("options", {}) for e in suite.episodes]
+    parts = []
+    for k in range(0, len(options), CHUNK):
+        chunk = options[k : k + CHUNK]
+        parts.append(run_episodes(isolator, chunk, seed=int(suite.episodes[k]["seed"]),
+                                  env_kwargs=suite.env_kwargs, progress=progress))  # fmt: skip
+    outcome = np.concatenate([p.outcome for p in parts])
+    declared = np.concatenate([p.declared for p in parts])
+    delay = np.concatenate([p.delay for p in parts])
+    t_end = np.concatenate([p.t_end for p in parts])
+    steps = sum(p.engine_steps for p in parts)
+    us = sum(p.us_per_engine_step * p.engine_steps for p in parts) / max(steps, 1)
+    true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
+    metrics = compute_metrics(outcome, declared, true_components, delay,
+                              _fault_free_seconds(options, t_end), us)  # fmt: skip
+    return {
+        "status": "ok",
+        "name": getattr(isolator, "name", spec),
+        "obs_mode": isolator.obs_mode,
+        "metrics": metrics,
+        "episodes": [
+            {
+                "outcome": o,
+                "declared": d,
+                "delay": None if np.isnan(x) else float(x),
+                "t_end": float(t),
+            }
+            for o, d, x, t in zip(outcome, declared, delay, t_end, strict=True)
+        ],  # fmt: skip
+        "timings": {"wall_s": time.perf_counter() - start, "engine_steps": steps},
+    }
+
+
+def machine_description() -> dict:
+    """CPU, cores and library versions of this machine (for results and perf reports)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "numpy": np.__version__, "platform": platform.platform()}  # fmt: skip
+
+
+def git_commit() -> str | None:
+    """The commit of the fdigym checkout, if it is one."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON to ``path`` through a temporary file and an atomic replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_jsonable(data), f, indent=1, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_results(path: Path) -> dict | None:
+    """Previous results at ``path``, or None if absent; a corrupt or foreign file raises."""
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not a results file ({err}); remove it or use --force") from None
+    if not isinstance(data, dict) or data.get("schema") != RESULTS_SCHEMA:
+        raise ValueError(f"{path}: schema is not {RESULTS_SCHEMA!r}; remove it or use --force")
+    return data
+
+
+def run_suite(
+    suite: Suite,
+    specs: Sequence[str],
+    out_dir: str | Path,
+    *,
+    force: bool = False,
+    progress_bar: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``."""
+    path = Path(out_dir) / "results.json"
+    previous = None if force else load_results(path)
+    same = (previous is not None and previous["suite"]["digest"] == suite.digest
+            and previous.get("fdigym_version") == __version__)  # fmt: skip
+    results = {
+        "schema": RESULTS_SCHEMA,
+        "fdigym_version": __version__,
+        "commit": git_commit(),
+        "machine": machine_description(),
+        "suite": {
+            "name": suite.name,
+            "digest": suite.digest,
+            "episodes": len(suite.episodes),
+            "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
+        },  # fmt: skip
+        "isolators": dict(previous["isolators"]) if same else {},
+    }
+    steps_per_episode = _max_steps(suite)
+    for spec in specs:
+        done = results["isolators"].get(spec, {})
+        if done.get("status") == "ok":
+            log(f"{spec}: done earlier, skipped (use --force to rerun)")
+            continue
+        bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
+        try:
+            entry = evaluate(spec, suite, progress=bar.update if bar else None)
+        except Exception as err:  # an isolator's failure is a result, not a crash
+            entry = {"status": "failed", "error": f"{type(err).__name__}: {err}",
+                     "traceback": traceback.format_exc(limit=8)}  # fmt: skip
+        finally:
+            if bar:
+                bar.close()
+        results["isolators"][spec] = entry
+        results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        write_json_atomic(path, results)
+        log(f"{spec}: {entry['status']}" + (f" ({entry['error']})" if "error" in entry else ""))
+    return json.loads(path.read_text()) if path.exists() else results
+
+
+def _max_steps(suite: Suite) -> int:
+    from fdigym.envs.ge21_env import EnvConfig
+
+    return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps
+
+
+def _progress(enabled: bool, total: int, label: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=label, unit="engine-step", unit_scale=True, leave=False)

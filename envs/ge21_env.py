@@ -290,6 +290,7 @@ class _Episodes:
         self.onset = np.full(n, np.inf)  # earliest fault onset; inf: fault-free
         self.fault_mask = np.zeros((n, len(COMPONENTS)), dtype=bool)  # faulty components
         self.faults: list[list[dict]] = [[] for _ in range(n)]
+        self.faults_by_row = np.empty(n, dtype=object)  # the same lists, for vector infos
         self.gpv_obs = np.zeros((n, len(GPV_NAMES)))
 
     def reset_rows(self, rows: np.ndarray, options: Sequence[Mapping | None],
@@ -319,6 +320,7 @@ class _Episodes:
         self.engine.reset(rows, operating_point=ops, deterioration=dets, faults=fault_lists)
         for k, i in enumerate(rows):
             self.faults[i] = [f.to_dict() for f in fault_lists[k]]
+            self.faults_by_row[i] = self.faults[i]
             self.onset[i] = min((f.onset for f in fault_lists[k]), default=np.inf)
             self.fault_mask[i] = [any(f.component == c for f in fault_lists[k])
                                   for c in COMPONENTS]  # fmt: skip
@@ -621,8 +623,7 @@ class GE21VectorEnv(VectorEnv):
     def _infos(self) -> dict:
         core = self._core
         t = core.steps * self.config.dt
-        faults = np.empty(self.num_envs, dtype=object)
-        faults[:] = [list(f) for f in core.faults]
+        faults = core.faults_by_row.copy()
         ones = np.ones(self.num_envs, dtype=bool)
         return {
             "t": t, "_t": ones,

@@ -1,0 +1,69 @@
+"""Finding isolators by name: the built-ins, the ``fdigym.isolators`` entry-point group of
+installed packages, or a ``module:Class`` string."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from importlib.metadata import entry_points
+from typing import Any
+
+from fdigym.isolation import Isolator
+
+#: Built-in isolators: name -> "module:Class".
+BUILTIN_ISOLATORS: dict[str, str] = {
+    "gps-direction": "fdigym.baselines.gps:GPSDirection",
+    "gps-subspace": "fdigym.baselines.gps:GPSSubspace",
+    "gps-voting": "fdigym.baselines.gps:GPSVoting",
+}
+ENTRY_POINT_GROUP = "fdigym.isolators"
+
+
+def _load(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    if not module or not attr:
+        raise ValueError(f"isolator {target!r} must be a built-in name, an entry point or "
+                         f"'module:Class'; built-ins: {sorted(BUILTIN_ISOLATORS)}")  # fmt: skip
+    try:
+        obj = importlib.import_module(module)
+    except ImportError as err:
+        raise ValueError(f"isolator {target!r}: cannot import {module!r} ({err})") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"isolator {target!r}: {module!r} has no {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def isolator_factory(spec: str) -> Any:
+    """The class (or factory) named by ``spec``."""
+    if spec in BUILTIN_ISOLATORS:
+        return _load(BUILTIN_ISOLATORS[spec])
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == spec:
+            return ep.load()
+    if ":" in spec:
+        return _load(spec)
+    plugins = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    raise ValueError(f"unknown isolator {spec!r}; built-ins: {sorted(BUILTIN_ISOLATORS)}"
+                     + (f", plugins: {plugins}" if plugins else "")
+                     + "; or give 'module:Class'")  # fmt: skip
+
+
+def make_isolator(spec: str, env_kwargs: dict | None = None) -> Isolator:
+    """Build the isolator ``spec`` for a suite's env configuration.
+
+    Factories that take an ``env_kwargs`` keyword get the suite's env kwargs (for
+    calibration); others are called without arguments. The result must follow
+    :class:`fdigym.isolation.Isolator`.
+    """
+    factory = isolator_factory(spec)
+    try:
+        accepts = "env_kwargs" in inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        accepts = False
+    isolator = factory(env_kwargs=dict(env_kwargs or {})) if accepts else factory()
+    missing = [a for a in ("name", "obs_mode", "reset", "act") if not hasattr(isolator, a)]
+    if missing:
+        raise ValueError(f"isolator {spec!r} lacks {missing} of the Isolator protocol")
+    return isolator

@@ -1,0 +1,274 @@
+"""Leaderboard reports from ``results.json``: the terminal table, ``leaderboard.md``, a
+self-contained ``leaderboard.html`` (images embedded, no external requests) and the plots.
+
+Ranking rule: balanced accuracy (higher first), then median delay of correct isolations
+(shorter first; none counts as infinitely long), then name.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
+from fdigym.envs.ge21_env import EnvConfig
+from fdigym.metrics import CLASSES
+
+RANKING_RULE = (
+    "Ranked by balanced accuracy over the 7 classes (none and the six components), higher "
+    "first; ties broken by the median delay of correct isolations, shorter first."
+)
+COLUMNS = (
+    ("rank", "rank"), ("isolator", "isolator"), ("balanced_accuracy", "bal. acc."),
+    ("kappa", "kappa"), ("isolation_accuracy", "isolation acc."), ("a8_recall", "A8 recall"),
+    ("false_alarm_rate", "false alarms / fault-free ep."), ("false_alarms_per_hour", "FA / h"),
+    ("missed_detection_rate", "missed"), ("median_delay_s", "median delay s"),
+    ("p95_delay_s", "p95 delay s"), ("us_per_engine_step", "us / engine-step"),
+)  # fmt: skip
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def leaderboard_rows(results: dict) -> list[dict]:
+    """One row per isolator, ranked; failed isolators last with their error."""
+    ok, failed = [], []
+    for spec, entry in results["isolators"].items():
+        if entry.get("status") != "ok":
+            failed.append({"isolator": spec, "status": "failed", "error": entry.get("error")})
+            continue
+        m = entry["metrics"]
+        row = {k: m.get(k) for k, _ in COLUMNS if k in m}
+        row.update(isolator=spec, status="ok", a8_recall=m["recall"].get("A8"))
+        ok.append(row)
+    ok.sort(key=lambda r: (-(r["balanced_accuracy"] or 0.0),
+                           r["median_delay_s"] if r["median_delay_s"] is not None else np.inf,
+                           r["isolator"]))  # fmt: skip
+    for k, row in enumerate(ok, start=1):
+        row["rank"] = k
+    return ok + failed
+
+
+def leaderboard_text(results: dict) -> str:
+    """The leaderboard as a plain-text table for the terminal."""
+    rows = leaderboard_rows(results)
+    keys = ["rank", "isolator", "balanced_accuracy", "kappa", "a8_recall", "false_alarm_rate",
+            "missed_detection_rate", "median_delay_s", "us_per_engine_step"]  # fmt: skip
+    heads = ["#", "isolator", "bal.acc", "kappa", "A8 rec", "FA rate", "missed", "delay s", "us/st"]
+    table = [heads] + [[_fmt(r.get(k)) if r["status"] == "ok" else
+                        (r["isolator"] if k == "isolator" else ("FAILED" if k == "rank" else ""))
+                        for k in keys] for r in rows]  # fmt: skip
+    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    suite = results["suite"]
+    lines.insert(0, f"suite {suite['name']} ({suite['episodes']} episodes); {RANKING_RULE}")
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(f"FAILED {r['isolator']}: {r['error']}")
+    return "\n".join(lines)
+
+
+def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
+    fig = Figure(figsize=(width, height), dpi=90)
+    return fig, FigureCanvasAgg(fig)
+
+
+def _png(fig: Figure) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def lorden_bound(env_kwargs: dict, magnitudes: dict[str, float], hours: np.ndarray) -> dict:
+    """Quickest-detection lower bound on the delay, per component, against false alarms/hour.
+
+    Page's CUSUM with threshold ``h`` has mean time to false alarm at least ``e^h`` samples and
+    delay about ``h / KL`` samples (Lorden: no test does better to first order), with
+    ``KL = 0.5 d' S^-1 d`` for the steady-state shift ``d`` of the sensed outputs caused by a
+    bias of the given magnitude (actuators through the OP9 DC gain) in the white sensor noise
+    ``S``. Process noise would only lengthen the delays, so this stays a lower bound. Returns
+    ``{component: delays_s}`` for false-alarm rates ``3600 / hours`` per hour; empty when the
+    suite is noise free (the bound is zero).
+    """
+    config = EnvConfig.from_kwargs(**env_kwargs)
+    sigma = np.asarray(config.noise.sensor)
+    if not np.all(sigma > 0):
+        return {}
+    gain = dc_gain_op9()
+    mean_time_samples = hours * 3600.0 / config.dt
+    h = np.log(mean_time_samples)
+    out = {}
+    for k, component in enumerate(COMPONENTS):
+        b = magnitudes.get(component)
+        if not b:
+            continue
+        d = gain[:, k] * b if k < 3 else np.eye(3)[k - 3] * b
+        kl = 0.5 * float(np.sum((d / sigma) ** 2))
+        out[component] = config.dt * h / kl
+    return out
+
+
+def _median_magnitudes(suite_episodes: list[dict] | None) -> dict[str, float]:
+    sizes: dict[str, list[float]] = {}
+    for episode in suite_episodes or []:
+        for f in episode.get("options", {}).get("faults") or []:
+            if "magnitude" in f:
+                sizes.setdefault(f["component"], []).append(abs(f["magnitude"]))
+    return {c: float(np.median(v)) for c, v in sizes.items()}
+
+
+def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[str, bytes]:
+    """PNG plots: confusion matrices, recall per class, delays, false alarms against delay."""
+    ok = {s: e for s, e in results["isolators"].items() if e.get("status") == "ok"}
+    plots: dict[str, bytes] = {}
+    if not ok:
+        return plots
+    names = list(ok)
+    cols = min(3, len(names))
+    rows = int(np.ceil(len(names) / cols))
+    fig, _ = _figure(4.2 * cols, 3.8 * rows)
+    for k, spec in enumerate(names):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        confusion = np.asarray(ok[spec]["metrics"]["confusion"], dtype=float)
+        share = confusion / np.maximum(confusion.sum(axis=1, keepdims=True), 1)
+        ax.imshow(share, vmin=0, vmax=1, cmap="Blues")
+        for i in range(7):
+            for j in range(7):
+                if confusion[i, j]:
+                    ax.text(j, i, int(confusion[i, j]), ha="center", va="center", fontsize=6,
+                            color="white" if share[i, j] > 0.5 else "black")  # fmt: skip
+        ax.set_xticks(range(7), CLASSES, rotation=60, fontsize=7)
+        ax.set_yticks(range(7), CLASSES, fontsize=7)
+        ax.set_title(spec, fontsize=9)
+        ax.set_xlabel("declared", fontsize=8)
+        ax.set_ylabel("true", fontsize=8)
+    fig.tight_layout()
+    plots["confusion.png"] = _png(fig)
+
+    fig, _ = _figure(9, 3.6)
+    ax = fig.add_subplot(1, 1, 1)
+    width = 0.8 / len(names)
+    for k, spec in enumerate(names):
+        recall = ok[spec]["metrics"]["recall"]
+        values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
+        ax.bar(np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width, label=spec)
+    ax.set_xticks(range(7), CLASSES)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("recall")
+    ax.legend(fontsize=7, ncol=min(len(names), 4), loc="lower right")
+    fig.tight_layout()
+    plots["recall.png"] = _png(fig)
+
+    fig, _ = _figure(9, 3.6)
+    ax = fig.add_subplot(1, 1, 1)
+    delays = [[e["delay"] for e in ok[s]["episodes"] if e["outcome"] == "correct"
+               and e["delay"] is not None] or [np.nan] for s in names]  # fmt: skip
+    ax.boxplot(delays, showfliers=False)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
+    ax.set_ylabel("delay of correct isolations [s]")
+    fig.tight_layout()
+    plots["delays.png"] = _png(fig)
+
+    fig, _ = _figure(7, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    hours = np.logspace(-3, 3, 60)
+    bound = lorden_bound(results["suite"]["env"]["kwargs"], _median_magnitudes(suite_episodes),
+                         hours)  # fmt: skip
+    for component, delay in bound.items():
+        ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", label=f"bound {component}")
+    for spec in names:
+        m = ok[spec]["metrics"]
+        rate = m["false_alarms_per_hour"]
+        if m["median_delay_s"] is not None and rate is not None:
+            ax.scatter([m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec, zorder=3)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("median detection delay [s]")
+    ax.set_ylabel("false alarms per hour (0 drawn at 1e-3)")
+    title = (
+        "Lorden bound at the suite's median fault size"
+        if bound
+        else ("noise-free suite: the quickest-detection bound is zero")
+    )
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    plots["false_alarms_vs_delay.png"] = _png(fig)
+    return plots
+
+
+def _markdown_table(rows: list[dict]) -> str:
+    heads = [h for _, h in COLUMNS]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for r in rows:
+        if r["status"] == "ok":
+            lines.append("| " + " | ".join(_fmt(r.get(k)) for k, _ in COLUMNS) + " |")
+        else:
+            lines.append(f"| failed | {r['isolator']} | {r['error']} |" + " |" * (len(heads) - 3))
+    return "\n".join(lines)
+
+
+def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] | None = None
+                 ) -> list[Path]:  # fmt: skip
+    """Write ``leaderboard.md``, ``leaderboard.html`` and the plots into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = leaderboard_rows(results)
+    plots = make_plots(results, suite_episodes)
+    written = []
+    for name, data in plots.items():
+        (out / name).write_bytes(data)
+        written.append(out / name)
+    suite = results["suite"]
+    intro = (
+        f"Suite **{suite['name']}**: {suite['episodes']} episodes, env "
+        f"`{suite['env']['id']}` with kwargs `{suite['env']['kwargs']}`. fdigym "
+        f"{results['fdigym_version']}, commit {results.get('commit') or 'unknown'}, "
+        f"machine {results['machine']['cpu']} ({results['machine']['cores']} cores)."
+    )
+    md = ["# fdigym leaderboard", "", intro, "", RANKING_RULE, "", _markdown_table(rows), ""]
+    md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
+    md += [f"![{n}]({n})" for n in plots]
+    (out / "leaderboard.md").write_text("\n".join(md) + "\n")
+    written.append(out / "leaderboard.md")
+    cells = "".join(f"<th>{html.escape(h)}</th>" for _, h in COLUMNS)
+    body = []
+    for r in rows:
+        if r["status"] == "ok":
+            body.append("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(k)))}</td>"
+                                         for k, _ in COLUMNS) + "</tr>")  # fmt: skip
+        else:
+            body.append(
+                f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
+                f"<td colspan='{len(COLUMNS) - 2}'>{html.escape(str(r['error']))}</td></tr>"
+            )
+    images = "".join(
+        f"<figure><img alt='{html.escape(n)}' src='data:image/png;base64,"
+        f"{base64.b64encode(d).decode()}'/><figcaption>{html.escape(n)}</figcaption></figure>"
+        for n, d in plots.items()
+    )  # fmt: skip
+    page = (
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym leaderboard"
+        "</title><style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}img{max-width:100%}"
+        "</style></head><body><h1>fdigym leaderboard</h1>"
+        f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>"
+        f"<p><b>{html.escape(RANKING_RULE)}</b></p><table><tr>{cells}</tr>{''.join(body)}"
+        f"</table>{images}</body></html>"
+    )
+    (out / "leaderboard.html").write_text(page)
+    written.append(out / "leaderboard.html")
+    return written

@@ -1,0 +1,162 @@
+"""The benchmark's metrics: one definition, used by agents, harness and reports alike.
+
+Per episode the outcome is ``correct`` (the true component declared after onset), ``wrong``
+(another component after onset), ``false_alarm`` (a declaration before onset or in a
+fault-free episode), ``missed`` (a fault episode never declared) or ``correct_rejection``
+(fault-free, never declared). From the outcomes:
+
+* isolation accuracy = correct / fault episodes; recall per component (and ``none``: correct
+  rejections / fault-free episodes);
+* the 7x7 confusion matrix, rows true (``none`` then the components), columns declared;
+  an episode's true class is its declared component when that is one of its faults, else
+  its first fault; a declaration before onset counts in the declared column;
+* balanced accuracy (the mean recall over the classes present: the leaderboard's primary
+  score) and Cohen's kappa of the confusion matrix;
+* false-alarm rate per fault-free episode and per hour of fault-free operation (the time
+  before onset, or before a declaration, summed over every episode);
+* missed-detection rate; detection delay (declaration - onset) of correct isolations:
+  median and 95th percentile;
+* every rate with a 95 % Wilson interval, delays with percentile-bootstrap intervals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+CLASSES: tuple[str, ...] = ("none", "WF36", "STP48", "A8", "N2", "N25", "PS3")
+OUTCOMES: tuple[str, ...] = ("correct", "wrong", "false_alarm", "missed", "correct_rejection")
+_Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: float, trials: float, z: float = _Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion; ``(nan, nan)`` with no trials."""
+    if trials <= 0:
+        return (float("nan"), float("nan"))
+    p = successes / trials
+    denominator = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    return (float(max(centre - half, 0.0)), float(min(centre + half, 1.0)))
+
+
+def bootstrap_interval(
+    values: np.ndarray, statistic, n_resamples: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of ``statistic(values)``; nan for no values."""
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    samples = values[rng.integers(0, values.size, size=(n_resamples, values.size))]
+    stats = statistic(samples, axis=1)
+    return (float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5)))
+
+
+def cohen_kappa(confusion: np.ndarray) -> float:
+    """Cohen's kappa of a confusion matrix (rows true, columns predicted)."""
+    confusion = np.asarray(confusion, dtype=float)
+    total = confusion.sum()
+    if total == 0:
+        return float("nan")
+    observed = np.trace(confusion) / total
+    expected = (confusion.sum(axis=0) * confusion.sum(axis=1)).sum() / total**2
+    return float((observed - expected) / (1 - expected)) if expected < 1 else 1.0
+
+
+def _rate(successes: int, trials: int) -> dict:
+    low, high = wilson_interval(successes, trials)
+    return {"value": successes / trials if trials else float("nan"), "ci95": [low, high],
+            "count": int(successes), "of": int(trials)}  # fmt: skip
+
+
+def compute_metrics(
+    outcome: Sequence[str],
+    declared: Sequence[str | None],
+    true_components: Sequence[Sequence[str]],
+    delay: Sequence[float],
+    fault_free_seconds: Sequence[float],
+    us_per_engine_step: float = float("nan"),
+) -> dict:
+    """All metrics of one isolator on one list of episodes.
+
+    Parameters
+    ----------
+    outcome, declared : per episode
+        Outcome name and declared component (None when nothing was declared).
+    true_components : per episode
+        The faulty components (empty for a fault-free episode).
+    delay : per episode
+        Declaration minus onset in seconds (NaN where not applicable).
+    fault_free_seconds : per episode
+        Time the episode ran without an active fault and without a declaration.
+    us_per_engine_step : float
+        The isolator's compute per engine-step, microseconds.
+
+    Returns
+    -------
+    dict with ``balanced_accuracy, kappa, isolation_accuracy, false_alarm_rate,
+    false_alarms_per_hour, missed_detection_rate, median_delay_s, p95_delay_s,
+    us_per_engine_step, recall, confusion`` and ``intervals`` (95 % intervals and counts).
+    """
+    outcome = np.asarray(outcome, dtype=object)
+    n = len(outcome)
+    bad = sorted({str(o) for o in outcome} - set(OUTCOMES))
+    if bad:
+        raise ValueError(f"unknown outcome(s) {bad}; allowed: {list(OUTCOMES)}")
+    if not (len(declared) == len(true_components) == len(delay) == len(fault_free_seconds) == n):
+        raise ValueError("outcome, declared, true_components, delay and fault_free_seconds "
+                         "must have one entry per episode")  # fmt: skip
+    faulty = np.array([len(c) > 0 for c in true_components], dtype=bool)
+    index = {c: k for k, c in enumerate(CLASSES)}
+    true_class = np.array(
+        [index[d] if d in comps else (index[comps[0]] if comps else 0)
+         for d, comps in zip(declared, true_components, strict=True)]
+    )  # fmt: skip
+    predicted = np.array([index[d] if d is not None else 0 for d in declared])
+    confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
+    np.add.at(confusion, (true_class, predicted), 1)
+
+    counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
+    n_fault, n_free = int(faulty.sum()), int((~faulty).sum())
+    recall, recall_ci = {}, {}
+    for k, name in enumerate(CLASSES):
+        rows = (true_class == k) & (faulty if k else ~faulty)
+        hits = int(np.sum(rows & (outcome == ("correct" if k else "correct_rejection"))))
+        rate = _rate(hits, int(rows.sum()))
+        recall[name], recall_ci[name] = rate["value"], rate
+    present = [v for v in recall.values() if np.isfinite(v)]
+    correct_delays = np.asarray(delay, dtype=float)[outcome == "correct"]
+    correct_delays = correct_delays[np.isfinite(correct_delays)]
+    hours = float(np.sum(fault_free_seconds)) / 3600.0
+    false_alarms_total = counts["false_alarm"]
+    free_alarms = int(np.sum((outcome == "false_alarm") & ~faulty))
+    intervals = {
+        "isolation_accuracy": _rate(counts["correct"], n_fault),
+        "false_alarm_rate": _rate(free_alarms, n_free),
+        "missed_detection_rate": _rate(counts["missed"], n_fault),
+        "recall": recall_ci,
+        "median_delay_s": bootstrap_interval(correct_delays, np.median),
+        "p95_delay_s": bootstrap_interval(correct_delays, lambda a, axis: np.percentile(a, 95,
+                                                                                   axis=axis)),
+        "false_alarms_per_hour": {"count": false_alarms_total, "hours": hours},
+    }  # fmt: skip
+    return {
+        "episodes": n,
+        "fault_episodes": n_fault,
+        "fault_free_episodes": n_free,
+        "outcomes": counts,
+        "balanced_accuracy": float(np.mean(present)) if present else float("nan"),
+        "kappa": cohen_kappa(confusion),
+        "isolation_accuracy": intervals["isolation_accuracy"]["value"],
+        "false_alarm_rate": intervals["false_alarm_rate"]["value"],
+        "false_alarms_per_hour": false_alarms_total / hours if hours > 0 else float("nan"),
+        "missed_detection_rate": intervals["missed_detection_rate"]["value"],
+        "median_delay_s": float(np.median(correct_delays)) if correct_delays.size else None,
+        "p95_delay_s": float(np.percentile(correct_delays, 95)) if correct_delays.size else None,
+        "us_per_engine_step": float(us_per_engine_step),
+        "recall": recall,
+        "confusion": confusion.tolist(),
+        "intervals": intervals,
+    }
