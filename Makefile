@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install bench test lint clean
+.PHONY: install bench reproduce test lint clean
 
 $(BIN)/fdigym: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,7 +16,10 @@ $(BIN)/fdigym: pyproject.toml
 install: $(BIN)/fdigym
 
 bench: install
-	$(BIN)/fdigym simulate
+	$(BIN)/fdigym bench
+
+reproduce: install
+	$(BIN)/fdigym reproduce all --out runs/reproduce
 
 test: install
 	$(BIN)/python -m pytest -q

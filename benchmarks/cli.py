@@ -102,6 +102,14 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from fdigym.benchmarks.reproduce import write_reproduction
+
+    written = write_reproduction(args.out, args.what)
+    print(f"fdigym reproduce {args.what}: wrote {', '.join(str(p) for p in written)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fdigym`` command."""
     parser = argparse.ArgumentParser(
@@ -152,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
+    rep = sub.add_parser(
+        "reproduce", help="Tables 6.1-6.5 and Figs. 6.1-6.6 of the paper, computed by fdigym"
+    )
+    rep.add_argument("what", choices=["all", "tables", "figures"])
+    rep.add_argument("--out", default="runs/reproduce", help="output folder")
+    rep.set_defaults(run=_reproduce)
     return parser
 
 

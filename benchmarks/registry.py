@@ -53,15 +53,18 @@ def isolator_factory(spec: str) -> Any:
 def make_isolator(spec: str, env_kwargs: dict | None = None) -> Isolator:
     """Build the isolator ``spec`` for a suite's env configuration.
 
-    Factories that take an ``env_kwargs`` keyword get the suite's env kwargs (for
-    calibration); others are called without arguments. The result must follow
+    Factories that take an ``env_kwargs`` keyword (or ``**kwargs``) get the suite's env
+    kwargs (for calibration); others are called without arguments. The result must follow
     :class:`fdigym.isolation.Isolator`.
     """
     factory = isolator_factory(spec)
     try:
-        accepts = "env_kwargs" in inspect.signature(factory).parameters
+        parameters = inspect.signature(factory).parameters
     except (TypeError, ValueError):
-        accepts = False
+        parameters = {}
+    accepts = "env_kwargs" in parameters or any(
+        p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()
+    )
     isolator = factory(env_kwargs=dict(env_kwargs or {})) if accepts else factory()
     missing = [a for a in ("name", "obs_mode", "reset", "act") if not hasattr(isolator, a)]
     if missing:

@@ -121,13 +121,15 @@ def lorden_bound(env_kwargs: dict, magnitudes: dict[str, float], hours: np.ndarr
     return out
 
 
-def _median_magnitudes(suite_episodes: list[dict] | None) -> dict[str, float]:
+def _small_magnitudes(suite_episodes: list[dict] | None) -> dict[str, float]:
+    """Per component, the 10th percentile of the suite's fault sizes: the noise-limited end,
+    where the delay against the quickest-detection bound is the question."""
     sizes: dict[str, list[float]] = {}
     for episode in suite_episodes or []:
         for f in episode.get("options", {}).get("faults") or []:
             if "magnitude" in f:
                 sizes.setdefault(f["component"], []).append(abs(f["magnitude"]))
-    return {c: float(np.median(v)) for c, v in sizes.items()}
+    return {c: float(np.percentile(v, 10)) for c, v in sizes.items()}
 
 
 def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[str, bytes]:
@@ -185,7 +187,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     fig, _ = _figure(7, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     hours = np.logspace(-3, 3, 60)
-    bound = lorden_bound(results["suite"]["env"]["kwargs"], _median_magnitudes(suite_episodes),
+    bound = lorden_bound(results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes),
                          hours)  # fmt: skip
     for component, delay in bound.items():
         ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", label=f"bound {component}")

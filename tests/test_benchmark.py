@@ -1,0 +1,238 @@
+"""Metrics, suites, the harness (resume, failures) and the reports."""
+
+import json
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+from fdigym.benchmarks.cli import main
+from fdigym.benchmarks.harness import load_results, run_suite, write_json_atomic
+from fdigym.benchmarks.registry import make_isolator
+from fdigym.benchmarks.report import leaderboard_rows, leaderboard_text, write_report
+from fdigym.benchmarks.suites import (
+    SEED_RANGES,
+    Suite,
+    builtin_suite,
+    check_seed_allowed,
+    load_suite,
+    save_suite,
+    suite_from_dict,
+)
+from fdigym.metrics import cohen_kappa, compute_metrics, wilson_interval
+
+
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(8, 10)
+    assert low == pytest.approx(0.4902, abs=1e-4) and high == pytest.approx(0.9433, abs=1e-4)
+    assert wilson_interval(0, 50)[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.isnan(wilson_interval(0, 0)[0])
+
+
+def test_metrics_on_a_hand_made_outcome_list():
+    outcome = ["correct", "correct", "wrong", "missed", "false_alarm", "correct_rejection",
+               "correct_rejection", "false_alarm"]  # fmt: skip
+    declared = ["WF36", "A8", "N2", None, "PS3", None, None, "N25"]
+    true = [["WF36"], ["A8"], ["A8"], ["N25"], [], [], [], ["PS3"]]
+    delay = [0.5, 1.5, 1.0, np.nan, np.nan, np.nan, np.nan, np.nan]
+    free_seconds = [1.0, 1.0, 1.0, 1.0, 4.0, 10.0, 10.0, 0.5]
+    m = compute_metrics(outcome, declared, true, delay, free_seconds, us_per_engine_step=2.0)
+    assert m["fault_episodes"] == 5 and m["fault_free_episodes"] == 3
+    assert m["isolation_accuracy"] == pytest.approx(2 / 5)
+    assert m["missed_detection_rate"] == pytest.approx(1 / 5)
+    assert m["false_alarm_rate"] == pytest.approx(1 / 3)
+    assert m["false_alarms_per_hour"] == pytest.approx(2 / (28.5 / 3600))
+    assert m["recall"] == pytest.approx(
+        {
+            "none": 2 / 3,
+            "WF36": 1.0,
+            "STP48": np.nan,
+            "A8": 0.5,
+            "N2": np.nan,
+            "N25": 0.0,
+            "PS3": 0.0,
+        },
+        nan_ok=True,
+    )
+    assert m["balanced_accuracy"] == pytest.approx(np.mean([2 / 3, 1.0, 0.5, 0.0, 0.0]))
+    assert m["median_delay_s"] == pytest.approx(1.0)
+    assert m["p95_delay_s"] == pytest.approx(1.45)
+    confusion = np.array(m["confusion"])
+    assert confusion.sum() == 8 and confusion[0, 0] == 2 and confusion[0, 6] == 1
+    assert confusion[3, 4] == 1 and confusion[6, 5] == 1  # A8 declared N2; PS3 declared N25
+    assert m["kappa"] == pytest.approx(cohen_kappa(confusion))
+    assert m["intervals"]["isolation_accuracy"]["ci95"] == pytest.approx(
+        list(wilson_interval(2, 5))
+    )
+    with pytest.raises(ValueError, match="unknown outcome"):
+        compute_metrics(["great"], [None], [[]], [np.nan], [1.0])
+
+
+def test_kappa_of_perfect_and_chance_agreement():
+    assert cohen_kappa(np.diag([5, 5])) == pytest.approx(1.0)
+    assert cohen_kappa(np.full((2, 2), 5)) == pytest.approx(0.0)
+
+
+def test_builtin_suites_are_reproducible_and_disjoint():
+    a, b = builtin_suite("standard/test", size=50), builtin_suite("standard/test", size=50)
+    assert a.episodes == b.episodes and a.digest == b.digest
+    train = builtin_suite("standard/train", size=50)
+    assert {e["seed"] for e in train.episodes}.isdisjoint({e["seed"] for e in a.episodes})
+    comps = [e["options"]["faults"][0]["component"] if e["options"]["faults"] else "none"
+             for e in builtin_suite("standard/test").episodes]  # fmt: skip
+    assert all(abs(comps.count(c) - 2400 / 7) < 2 for c in set(comps))
+    paper = builtin_suite("paper")
+    assert paper.env_kwargs["loop"] == "open" and len(paper.episodes) == 38
+    shift = builtin_suite("shift", size=30)
+    assert all(1 <= e["options"]["operating_point"] < 3 for e in shift.episodes)
+
+
+def test_suite_round_trips_through_json(tmp_path):
+    suite = builtin_suite("shift", size=10)
+    save_suite(suite, tmp_path / "s.json")
+    again = load_suite(tmp_path / "s.json")
+    assert again.to_dict() == suite.to_dict() and again.digest == suite.digest
+
+
+@pytest.mark.parametrize(
+    "mutate,needle",
+    [
+        (lambda d: d["episodes"][3].pop("seed"), "episode 3: field 'seed'"),
+        (
+            lambda d: d["episodes"][2]["options"]["faults"][0].update(component="EGT"),
+            "episode 2: field 'options.faults'.*'EGT'",
+        ),
+        (
+            lambda d: d["episodes"][1]["options"].update(operating_point=12),
+            "episode 1: field 'options.operating_point'=12",
+        ),
+        (
+            lambda d: d["episodes"][0].update(colour=1),
+            r"episode 0: unknown field\(s\) \['colour'\]",
+        ),
+        (lambda d: d["env"].update(id="CartPole-v1"), "field 'env.id'"),
+        (lambda d: d["env"]["kwargs"].update(loop="sideways"), "env.kwargs.*loop='sideways'"),
+        (lambda d: d.pop("episodes"), "missing field 'episodes'"),
+    ],
+)
+def test_a_malformed_suite_is_rejected_naming_episode_and_field(mutate, needle, tmp_path):
+    d = json.loads(json.dumps(builtin_suite("standard/test", size=5).to_dict()))
+    mutate(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=needle):
+        load_suite(path)
+
+
+def test_unparsable_suite_file_and_unknown_suite():
+    with pytest.raises(ValueError, match="neither a built-in"):
+        load_suite("no-such-suite")
+    with pytest.raises(ValueError, match="must be a JSON object"):
+        suite_from_dict([1, 2])
+
+
+def test_held_out_seeds_are_refused():
+    check_seed_allowed(SEED_RANGES["standard/train"][0])
+    for name in ("standard/test", "shift"):
+        with pytest.raises(ValueError, match=name):
+            check_seed_allowed(SEED_RANGES[name][0] + 5)
+
+
+def tiny_suite():
+    return Suite("tiny", {"episode_seconds": 3.0},
+                 [{"seed": 1, "options": {"operating_point": 9.0, "faults": [
+                     {"component": "PS3", "shape": "bias", "magnitude": -0.1, "onset": 1.0}]}},
+                  {"seed": 2, "options": {"operating_point": 9.0, "faults": []}}])  # fmt: skip
+
+
+def test_harness_records_failures_and_resumes(tmp_path):
+    specs = ["_plugin_isolators:AlwaysWatch", "_plugin_isolators:Raises",
+             "_plugin_isolators:WrongShape"]  # fmt: skip
+    logs = []
+    results = run_suite(tiny_suite(), specs, tmp_path, progress_bar=False, log=logs.append)
+    entries = results["isolators"]
+    assert entries[specs[0]]["status"] == "ok"
+    assert entries[specs[0]]["metrics"]["outcomes"]["missed"] == 1
+    assert entries[specs[1]]["status"] == "failed"
+    assert "isolator exploded" in entries[specs[1]]["error"]
+    assert entries[specs[2]]["status"] == "failed" and "expected 2" in entries[specs[2]]["error"]
+    rows = leaderboard_rows(load_results(tmp_path / "results.json"))
+    assert rows[0]["isolator"] == specs[0] and rows[-1]["status"] == "failed"
+    logs.clear()
+    run_suite(tiny_suite(), specs[:1], tmp_path, progress_bar=False, log=logs.append)
+    assert "skipped" in logs[0]
+    logs.clear()
+    run_suite(tiny_suite(), specs[:1], tmp_path, force=True, progress_bar=False, log=logs.append)
+    assert logs == [f"{specs[0]}: ok"]
+
+
+def test_results_file_is_validated(tmp_path):
+    (tmp_path / "results.json").write_text("{truncated")
+    with pytest.raises(ValueError, match="not a results file"):
+        load_results(tmp_path / "results.json")
+    write_json_atomic(tmp_path / "results.json", {"schema": "someone-else"})
+    with pytest.raises(ValueError, match="schema"):
+        load_results(tmp_path / "results.json")
+    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]  # no temporary left
+
+
+class _Resources(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.urls = []
+
+    def handle_starttag(self, tag, attrs):
+        self.urls += [v for k, v in attrs if k in ("src", "href") and v]
+
+
+def test_bench_command_writes_a_self_contained_report(tmp_path, capsys):
+    suite_path = tmp_path / "tiny.json"
+    save_suite(tiny_suite(), suite_path)
+    out = tmp_path / "report"
+    assert main(["bench", "--suite", str(suite_path), "--isolator", "gps-direction",
+                 "--isolator", "_plugin_isolators:AlwaysWatch", "--out", str(out),
+                 "--no-progress"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "gps-direction" in printed and "Ranked by balanced accuracy" in printed
+    names = {p.name for p in out.iterdir()}
+    assert {
+        "leaderboard.md",
+        "leaderboard.html",
+        "results.json",
+        "confusion.png",
+        "recall.png",
+        "delays.png",
+        "false_alarms_vs_delay.png",
+    } <= names
+    parser = _Resources()
+    parser.feed((out / "leaderboard.html").read_text())
+    assert parser.urls and all(u.startswith("data:image/png;base64,") for u in parser.urls)
+    results = json.loads((out / "results.json").read_text())
+    direction = results["isolators"]["gps-direction"]["metrics"]
+    for key in ("balanced_accuracy", "kappa", "isolation_accuracy", "false_alarm_rate",
+                "missed_detection_rate", "median_delay_s", "p95_delay_s", "us_per_engine_step",
+                "recall", "confusion"):  # fmt: skip
+        assert key in direction
+    assert direction["outcomes"]["correct"] == 1 and direction["outcomes"]["correct_rejection"] == 1
+
+
+def test_bench_refuses_an_unknown_isolator(capsys):
+    assert main(["bench", "--isolator", "gps-telepathy", "--no-progress"]) == 2
+    assert "unknown isolator 'gps-telepathy'" in capsys.readouterr().err
+
+
+def test_registry_passes_env_kwargs_to_factories_that_take_them():
+    isolator = make_isolator("gps-direction", {"dt": 0.01})
+    assert isolator.dt == 0.01
+    assert make_isolator("_plugin_isolators:AlwaysWatch").name == "always-watch"
+    with pytest.raises(ValueError, match="cannot import"):
+        make_isolator("no_such_module:Thing")
+
+
+def test_leaderboard_text_and_report_on_failed_only(tmp_path):
+    results = {"suite": {"name": "x", "episodes": 1, "env": {"id": "fdigym/GE21-v0",
+               "kwargs": {}}}, "fdigym_version": "0", "machine": {"cpu": "c", "cores": 2},
+               "isolators": {"bad": {"status": "failed", "error": "boom"}}}  # fmt: skip
+    assert "FAILED bad: boom" in leaderboard_text(results)
+    written = write_report(results, tmp_path)
+    assert "boom" in (tmp_path / "leaderboard.html").read_text() and written
