@@ -5,179 +5,24 @@ Sec. 6.2), ``gps-subspace`` (N2/N25 by projection on their planes, Sec. 6.1 and 
 Each consumes the env's ``raw`` observation ``[y; u_d]`` and runs its own residual filter (the
 OP9 design of :mod:`fdigym.envs.gps_design`), smooths it with a first-order low-pass, detects
 when its statistic stays above a threshold for ``persistence`` samples, and isolates by its
-own logic. Thresholds come from :func:`fdigym.isolation.threshold_for_false_alarm_rate` on
-fault-free episodes of the env configuration the isolator is used with (``env_kwargs``), for
-the stated ``false_alarm_rate`` per fault-free episode, unless ``threshold`` is given.
+own logic; thresholds are calibrated as in :mod:`fdigym.baselines.common`.
 """
 
 from __future__ import annotations
 
-import json
-from typing import Any, ClassVar
+from typing import Any
 
 import control
 import numpy as np
 
+from fdigym.baselines.common import ResidualIsolator, SteadyDirection
 from fdigym.envs import gps_design
-from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.isolation import KEEP_WATCHING, threshold_for_false_alarm_rate
+from fdigym.isolation import KEEP_WATCHING
 from fdigym.parity import line_angles, plane_angles
-from fdigym.residuals import DiscreteFilterBank
 from fdigym.voting import decode
 
-#: Seed of the fault-free calibration episodes (outside every suite's seed range).
-CALIBRATION_SEED = 2_000_000_007
-#: Smallest threshold: the paper's fault-free GPV is of order 1e-5 (Tables 6.2/6.3).
-THRESHOLD_FLOOR = 1e-4
 
-_THRESHOLD_CACHE: dict[str, Any] = {}
-
-
-class ParityIsolator:
-    """Shared machinery of the GPS isolators (not used directly).
-
-    Parameters
-    ----------
-    threshold : float or array or None
-        Detection threshold(s) on the statistic; ``None`` calibrates on fault-free episodes
-        of ``env_kwargs`` at the first :meth:`reset`.
-    false_alarm_rate : float
-        Target fraction of fault-free episodes with a declaration (calibration).
-    smoothing_time : float
-        Time constant (s) of the low-pass on the residual.
-    persistence : int
-        Consecutive samples above threshold that make a detection.
-    settle_time : float
-        Window (s) of the isolation logic's steadiness test.
-    env_kwargs : dict or None
-        The env configuration the isolator watches (``fdigym/GE21-v0`` kwargs): its ``dt``
-        sets the filter's sample time, and calibration runs on it.
-    calibration_episodes : int
-        Fault-free episodes used for calibration.
-    """
-
-    name: ClassVar[str] = ""
-    obs_mode: ClassVar[str] = "raw"
-
-    def __init__(
-        self,
-        *,
-        threshold: float | np.ndarray | None = None,
-        false_alarm_rate: float = 0.01,
-        smoothing_time: float = 0.1,
-        persistence: int = 5,
-        settle_time: float = 0.2,
-        env_kwargs: dict | None = None,
-        calibration_episodes: int = 300,
-    ):
-        self.env_kwargs = dict(env_kwargs or {})
-        self.dt = EnvConfig.from_kwargs(**self.env_kwargs).dt
-        if smoothing_time < 0 or settle_time < self.dt:
-            raise ValueError(
-                f"smoothing_time={smoothing_time!r} must be >= 0 and settle_time="
-                f"{settle_time!r} >= dt={self.dt}"
-            )
-        if int(persistence) < 1:
-            raise ValueError(f"persistence={persistence!r} must be >= 1")
-        self.false_alarm_rate = float(false_alarm_rate)
-        self.alpha = float(np.exp(-self.dt / smoothing_time)) if smoothing_time > 0 else 0.0
-        self.persistence = int(persistence)
-        self.window = max(int(round(settle_time / self.dt)), 1)
-        self.calibration_episodes = int(calibration_episodes)
-        self.threshold = None if threshold is None else np.asarray(threshold, dtype=float)
-        self._system = self.residual_system()
-
-    # -- to be provided by each isolator -------------------------------------------------
-    def residual_system(self) -> control.StateSpace:
-        """The continuous-time residual generator (inputs ``[y; u_d]``)."""
-        raise NotImplementedError
-
-    def statistic(self, residual: np.ndarray) -> np.ndarray:
-        """Detection statistic of the smoothed residual, ``(n,)`` or ``(n, k)``."""
-        raise NotImplementedError
-
-    def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
-        """Actions from the smoothed residual, every sample (0 where not ``detected``)."""
-        raise NotImplementedError
-
-    def restart_logic(self, rows: np.ndarray) -> None:
-        """Clear the isolation logic's memory of ``rows``."""
-
-    # -- shared --------------------------------------------------------------------------
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        """Start ``n_envs`` rows (calibrating the threshold first if it is not set)."""
-        if self.threshold is None:
-            self.threshold = self.calibrate()
-        self._start(int(n_envs))
-
-    def _start(self, n: int) -> None:
-        self.n = n
-        self._bank = DiscreteFilterBank(self._system, self.dt, n)
-        self._smooth = np.zeros((n, self._system.noutputs))
-        self._above = np.zeros((n,) + np.shape(self.threshold), dtype=np.int64)
-        self._age = np.zeros(n, dtype=np.int64)
-        self._fresh = np.ones(n, dtype=bool)
-        self._allocate_logic(n)
-
-    def _allocate_logic(self, n: int) -> None:
-        """Allocate the isolation logic's per-row memory."""
-
-    def _filter(self, obs: np.ndarray, restart: np.ndarray) -> np.ndarray:
-        v = np.asarray(obs, dtype=float)
-        if restart.any():
-            rows = np.flatnonzero(restart)
-            self._bank.reset(v[rows], rows)
-            self._smooth[rows] = self._bank.output(v[rows], rows)
-            self._above[rows] = 0
-            self._age[rows] = 0
-            self.restart_logic(rows)
-        residual = self._bank.step(v)
-        self._smooth = self.alpha * self._smooth + (1.0 - self.alpha) * residual
-        self._age += 1
-        return self._smooth
-
-    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Actions ``(n,)`` for raw observations ``(n, 6)``; ``done`` rows restart."""
-        restart = np.asarray(done, dtype=bool) | self._fresh
-        self._fresh[:] = False
-        smooth = self._filter(obs, restart)
-        stat = self.statistic(smooth)
-        self._above = np.where(stat > self.threshold, self._above + 1, 0)
-        detected = self._above >= self.persistence
-        if detected.ndim > 1:
-            detected = detected.any(axis=1)
-        return self.decide(smooth, detected)
-
-    def calibrate(self) -> np.ndarray | float:
-        """Threshold for the false-alarm target on fault-free episodes of ``env_kwargs``."""
-        kwargs = {**self.env_kwargs, "obs_mode": "raw",
-                  "fault_distribution": {"probability": 0.0}}  # fmt: skip
-        key = json.dumps([type(self).__name__, self.alpha, self.persistence,
-                          self.false_alarm_rate, self.calibration_episodes, kwargs],
-                         sort_keys=True, default=str)  # fmt: skip
-        if key not in _THRESHOLD_CACHE:
-            obs = simulate_observations(self.calibration_episodes, seed=CALIBRATION_SEED,
-                                        **kwargs)  # fmt: skip
-            n, steps = obs.shape[:2]
-            self._start(n)
-            stats = []
-            restart = np.ones(n, dtype=bool)
-            for k in range(steps):
-                stats.append(self.statistic(self._filter(obs[:, k], restart)))
-                restart = np.zeros(n, dtype=bool)
-            _THRESHOLD_CACHE[key] = threshold_for_false_alarm_rate(
-                np.stack(stats, axis=1),
-                self.false_alarm_rate / self._alarm_tests,
-                self.persistence,
-                floor=THRESHOLD_FLOOR,
-            )
-        return np.asarray(_THRESHOLD_CACHE[key])
-
-    #: Number of statistics whose alarms add up (a union bound splits the target).
-    _alarm_tests = 1
-
-
-class GPSDirection(ParityIsolator):
+class GPSDirection(ResidualIsolator):
     """``gps-direction``: the steady-state GPV direction method of Sec. 6.2.
 
     Detection: the smoothed GPV magnitude ``|p|`` above the threshold. Isolation: once the GPV
@@ -201,19 +46,13 @@ class GPSDirection(ParityIsolator):
         return np.linalg.norm(residual, axis=1)
 
     def _allocate_logic(self, n: int) -> None:
-        self._history = np.zeros((n, self.window, 3))
+        self._logic = SteadyDirection(n, self.window, self.settle_tolerance)
 
     def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
-        self._history[np.arange(self.n), self._age % self.window] = residual
-        spread = np.abs(self._history - residual[:, None, :]).max(axis=(1, 2))
-        steady = (spread <= self.settle_tolerance * np.linalg.norm(residual, axis=1)) & (
-            self._age >= self.window
-        )
-        nearest = np.argmin(line_angles(residual, gps_design.REFERENCE_DIRECTIONS), axis=1)
-        return np.where(detected & steady, nearest + 1, KEEP_WATCHING)
+        return self._logic.decide(residual, detected, self._age)
 
 
-class GPSSubspace(ParityIsolator):
+class GPSSubspace(ResidualIsolator):
     """``gps-subspace``: the steady-state directions plus the GPV projection of Sec. 6.1 b and
     6.3.2 for N2 and N25.
 
@@ -277,7 +116,8 @@ class GPSSubspace(ParityIsolator):
 
     def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
         candidate = self.candidates(residual)
-        strong = detected & (self.statistic(residual) >= self.isolation_margin * self.threshold)
+        size = np.linalg.norm(residual, axis=1)
+        strong = detected & (size >= self.isolation_margin * self.threshold)
         strong &= candidate >= 0
         same = strong & (candidate == self._candidate)
         self._run = np.where(same, self._run + 1, np.where(strong, 1, 0))
@@ -285,7 +125,7 @@ class GPSSubspace(ParityIsolator):
         return np.where(strong & (self._run >= self.window), candidate + 1, KEEP_WATCHING)
 
 
-class GPSVoting(ParityIsolator):
+class GPSVoting(ResidualIsolator):
     """``gps-voting``: the voting scheme of Sec. 5.4.1 on six parity relations.
 
     Relations ``pbar_1..3`` (5.8, each involves one sensor and every actuator) and

@@ -15,6 +15,9 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "gps-direction": "fdigym.baselines.gps:GPSDirection",
     "gps-subspace": "fdigym.baselines.gps:GPSSubspace",
     "gps-voting": "fdigym.baselines.gps:GPSVoting",
+    "fica": "fdigym.baselines.kalman:FICA",
+    "kalman-bank": "fdigym.baselines.kalman:KalmanBank",
+    "cusum-gpv": "fdigym.baselines.kalman:CusumGPV",
 }
 ENTRY_POINT_GROUP = "fdigym.isolators"
 

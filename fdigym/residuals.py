@@ -190,15 +190,16 @@ def smallest_detectable_fault(gap: np.ndarray, z: float = 5.0) -> np.ndarray:
 class DiscreteFilterBank:
     """One LTI residual generator, discretized, running on a batch of engines.
 
-    The generator is discretized with a zero-order hold (``control.sample_system``, method
-    ``"zoh"``): exact for inputs held between samples, as the plant's ``u_d`` is. Each
+    A continuous-time generator is discretized with a zero-order hold (``StateSpace.sample``,
+    method ``"zoh"``): exact for inputs held between samples, as the plant's ``u_d`` is. A
+    discrete-time generator must have the sample time ``dt`` and runs as it is. Each
     :meth:`step` maps the batch's inputs ``v (n, n_in)`` to outputs ``(n, n_out)`` with one
     matrix product per matrix, no Python loop over engines.
 
     Parameters
     ----------
     system : control.StateSpace
-        Continuous-time generator (inputs ``[y; u_d]``).
+        Continuous-time generator, or discrete-time with sample time ``dt``.
     dt : float
         Sample time in seconds.
     n_engines : int
@@ -206,7 +207,12 @@ class DiscreteFilterBank:
     """
 
     def __init__(self, system: control.StateSpace, dt: float, n_engines: int):
-        sysd = system.sample(dt, method="zoh")
+        if system.dt in (0, None):
+            sysd = system.sample(dt, method="zoh")
+        elif system.dt is True or not np.isclose(system.dt, dt):
+            raise ValueError(f"discrete generator has dt={system.dt!r}, expected {dt!r}")
+        else:
+            sysd = system
         self.Ad_T = np.ascontiguousarray(np.asarray(sysd.A).T)
         self.Bd_T = np.ascontiguousarray(np.asarray(sysd.B).T)
         self.Cd_T = np.ascontiguousarray(np.asarray(sysd.C).T)

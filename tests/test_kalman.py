@@ -1,0 +1,109 @@
+"""Kalman-filter baselines (fica, kalman-bank) and cusum-gpv."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+from filterpy.kalman import KalmanFilter
+
+from fdigym.baselines.kalman import (
+    FICA,
+    CusumGPV,
+    KalmanBank,
+    hypothesis_filters,
+    noise_covariances,
+    nominal_filter,
+    steady_state_kalman,
+)
+from fdigym.benchmarks.harness import run_episodes
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.residuals import DiscreteFilterBank
+
+SENSORS, ACTUATORS = ["N2", "N25", "PS3"], ["WF36", "STP48"]
+# Open loop with the default noise: in closed loop a -10 % N2 bias makes the regulator drive
+# the true N2 to +10 %, where the surrogate's nonlinearity turns the GPV towards PS3.
+OPEN = {"loop": "open"}
+
+
+def biases(components, seeds=4, magnitude=-0.10):
+    fault = {"shape": "bias", "magnitude": magnitude, "onset": 2.0}
+    return [{"operating_point": 9.0, "faults": [{"component": c, **fault}]}
+            for c in components for _ in range(seeds)]  # fmt: skip
+
+
+def test_steady_state_gain_solves_the_riccati_equation():
+    f = nominal_filter({})
+    P = scipy.linalg.solve_discrete_are(f.F.T, f.H.T, f.Q, f.R)
+    np.testing.assert_allclose(f.P, P, rtol=1e-6)
+    np.testing.assert_allclose(f.K, P @ f.H.T @ np.linalg.inv(f.H @ P @ f.H.T + f.R), rtol=1e-6)
+
+
+@pytest.mark.parametrize("which", [0, 1, 4])  # nominal, WF36-bias augmented, N25 dropped
+def test_vectorized_and_filterpy_paths_agree(which):
+    filters = [nominal_filter({}), *hypothesis_filters({})]
+    f = filters[which]
+    obs = simulate_observations(
+        3, seed=3, steps=200, options=biases(["N25"], seeds=3, magnitude=0.02)
+    )
+    bank = DiscreteFilterBank(f.system, 0.02, 3)
+    bank.reset(obs[:, 0].astype(float))
+    vectorized = np.stack([bank.step(obs[:, k].astype(float)) for k in range(obs.shape[1])], 1)
+    rest = np.asarray(bank._rest)  # the vectorized filter starts at rest for the first sample
+    for i in range(3):
+        kf = KalmanFilter(dim_x=f.F.shape[0], dim_z=f.H.shape[0], dim_u=3)
+        kf.F, kf.B, kf.H, kf.Q, kf.R, kf.P = f.F, f.G, f.H, f.Q, f.R, f.P.copy()
+        kf.x = obs[i, 0].astype(float) @ rest
+        innovations = []
+        for k in range(obs.shape[1]):
+            y, u = obs[i, k, :3].astype(float), obs[i, k, 3:].astype(float)
+            z = f.select @ y - f.D @ u
+            innovations.append(z - f.H @ kf.x)
+            kf.update(z)
+            kf.predict(u=u)
+        np.testing.assert_allclose(np.array(innovations), vectorized[i], atol=1e-10)
+
+
+def test_kalman_bank_isolates_sensor_and_actuator_biases():
+    result = run_episodes(KalmanBank(env_kwargs=OPEN), biases(SENSORS + ACTUATORS), seed=5,
+                          env_kwargs=OPEN)  # fmt: skip
+    assert list(result.outcome) == ["correct"] * 20
+
+
+def test_cusum_gpv_isolates_sensor_biases():
+    result = run_episodes(CusumGPV(env_kwargs=OPEN), biases(SENSORS), seed=6, env_kwargs=OPEN)
+    assert list(result.outcome) == ["correct"] * 12
+
+
+def test_fica_detects_every_bias_and_isolates_the_sensors():
+    result = run_episodes(FICA(env_kwargs=OPEN), biases(SENSORS + ACTUATORS, seeds=3), seed=7,
+                          env_kwargs=OPEN)  # fmt: skip
+    assert list(result.outcome[:9]) == ["correct"] * 9
+    # FICA has no actuator hypothesis: it declares a sensor after the onset, never nothing.
+    assert set(result.outcome[9:]) == {"wrong"}
+    assert set(result.declared[9:]) <= set(SENSORS)
+    assert np.all(result.delay[9:] >= 0)
+
+
+def test_fica_misses_a_small_sensor_bias_the_state_absorbs():
+    """A Kalman filter's state absorbs a constant sensor bias: FICA sees only the onset
+    transient, so a bias of two noise sigmas mostly passes unseen."""
+    small = biases(["PS3"], seeds=20, magnitude=-0.004)
+    result = run_episodes(FICA(), small, seed=8)
+    assert np.mean(result.outcome == "missed") > 0.5
+
+
+@pytest.mark.parametrize("cls", [FICA, KalmanBank, CusumGPV])
+def test_no_declarations_on_fault_free_defaults_at_the_target(cls):
+    result = run_episodes(cls(false_alarm_rate=0.01), [{"faults": []}] * 300, seed=321)
+    # 300 fresh episodes at a 1 % target: more than 9 alarms has p < 0.002.
+    assert np.mean(result.outcome != "correct_rejection") <= 0.03
+
+
+def test_noise_covariances_follow_the_env_configuration():
+    Q1, R1, dt = noise_covariances({})
+    Q2, R2, _ = noise_covariances({"noise": {"sensor": 0.004, "servo": 0.001, "process": 0.002}})
+    assert dt == 0.02
+    np.testing.assert_allclose(np.diag(R2) - np.diag(R1), 0.004**2 - 0.002**2, rtol=1e-9)
+    np.testing.assert_allclose(Q1, Q2)
+    K, P, S = steady_state_kalman(np.array([[0.9]]), np.array([[1.0]]), np.array([[0.01]]),
+                                  np.array([[0.04]]))  # fmt: skip
+    assert 0 < K[0, 0] < 1 and S[0, 0] > 0.04
