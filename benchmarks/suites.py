@@ -9,9 +9,10 @@ A suite is the JSON shape ``{"name": ..., "env": {"id": "fdigym/GE21-v0", "kwarg
 * ``standard/train`` and ``standard/test``: the GE21-v0 defaults (closed loop, noise), ops in
   [3, 9], shapes bias, ramp, sine and drift, stratified over the six components and
   fault-free episodes (one in seven). Magnitudes are log-uniform from half of each
-  component's smallest detectable fault (:func:`noise_limited_magnitudes`: a 5-sigma shift
-  of the GPV per sample for the default noise) up to 10 %, so both the noise-limited and the
-  nonlinearity-limited regime are covered. Train and test seeds are disjoint ranges.
+  component's smallest detectable fault (a 5-sigma shift of the GPV per sample for the
+  default noise, :func:`fdigym.envs.episodes.noise_limited_magnitudes`) up to 10 %, so both
+  the noise-limited and the nonlinearity-limited regime are covered. Train and test seeds
+  are disjoint ranges.
 * ``shift``: what ``standard/train`` never shows: open loop, twice the noise, ops in [1, 3),
   deteriorated engines (0.3-1), stuck and dead components, 10-20 % biases and fast sines.
 """
@@ -22,27 +23,19 @@ import hashlib
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fdigym import PAPER_KWARGS
-from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
-from fdigym.envs.ge21_env import DEFAULT_NOISE, EnvConfig
+from fdigym.envs.episodes import SHIFT_ENV_KWARGS, shift_options, standard_options
+from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.ge21_env import EnvConfig
 from fdigym.faults import parse_faults
+from fdigym.splits import SEED_RANGES
 
 ENV_ID = "fdigym/GE21-v0"
-#: Seed ranges of the seeded suites ``[start, stop)``; datasets may only use ``standard/train``.
-SEED_RANGES: dict[str, tuple[int, int]] = {
-    "standard/train": (1_000_000, 2_000_000),
-    "standard/test": (2_000_000, 3_000_000),
-    "shift": (3_000_000, 4_000_000),
-}
 SUITE_SIZES = {"standard/train": 2400, "standard/test": 2400, "shift": 1200}
 BUILTIN_SUITES = ("paper", "standard/train", "standard/test", "shift")
-_STANDARD_SHAPES = ("bias", "ramp", "sine", "drift")
 
 
 @dataclass(frozen=True)
@@ -64,78 +57,6 @@ class Suite:
         """SHA-256 of the canonical JSON: results of another suite never resume this one."""
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
-
-
-@lru_cache(maxsize=1)
-def noise_limited_magnitudes() -> dict[str, float]:
-    """Half the smallest bias per component that moves the GE-21 GPV 5 sigma in one sample
-    under the default noise (from the fault-to-noise gap of the residual analysis)."""
-    from fdigym.envs import gps_design
-    from fdigym.residuals import (
-        fault_to_noise_gap,
-        fault_transfer,
-        residual_covariance,
-        smallest_detectable_fault,
-    )
-
-    std = np.r_[[DEFAULT_NOISE["sensor"]] * 3, [DEFAULT_NOISE["servo"]] * 3]
-    gpv = gps_design.gpv_filter()
-    covariance = residual_covariance(
-        gpv, 0.02, std, linear_model_op9(), np.full(2, DEFAULT_NOISE["process"])
-    )
-    gap = fault_to_noise_gap(fault_transfer(gpv, linear_model_op9()), covariance)
-    return {c: 0.5 * float(m) for c, m in zip(COMPONENTS, smallest_detectable_fault(gap, 5.0),
-                                               strict=True)}  # fmt: skip
-
-
-def _standard_options(rng: np.random.Generator, k: int) -> dict:
-    op = round(float(rng.uniform(3.0, 9.0)), 4)
-    if k % 7 == 6:
-        return {"operating_point": op, "faults": []}
-    component = COMPONENTS[k % 7]
-    shape = _STANDARD_SHAPES[int(rng.integers(len(_STANDARD_SHAPES)))]
-    low = noise_limited_magnitudes()[component]
-    size = float(np.exp(rng.uniform(np.log(low), np.log(0.10))))
-    magnitude = round(float(rng.choice([-1.0, 1.0])) * size, 6)
-    fault: dict[str, Any] = {"component": component, "shape": shape,
-                             "onset": round(float(rng.uniform(2.0, 10.0)), 2)}  # fmt: skip
-    if shape in ("bias", "ramp", "sine"):
-        fault["magnitude"] = magnitude
-    if shape == "ramp":
-        fault["ramp_time"] = round(float(rng.uniform(0.5, 5.0)), 2)
-    elif shape == "sine":
-        fault["period"] = round(float(rng.uniform(1.0, 5.0)), 2)
-    elif shape == "drift":
-        fault["rate"] = round(magnitude / float(rng.uniform(5.0, 15.0)), 8)
-    return {"operating_point": op, "faults": [fault]}
-
-
-def _shift_options(rng: np.random.Generator, k: int) -> dict:
-    options: dict[str, Any] = {
-        "operating_point": round(float(rng.uniform(1.0, 2.999)), 4),
-        "deterioration": round(float(rng.uniform(0.3, 1.0)), 3),
-    }
-    if k % 7 == 6:
-        return {**options, "faults": []}
-    component = COMPONENTS[k % 7]
-    onset = round(float(rng.uniform(2.0, 10.0)), 2)
-    kind = int(rng.integers(4))
-    if kind == 0:
-        fault = {"component": component, "shape": "stuck", "onset": onset}
-    elif kind == 1:
-        fault = {"component": component, "shape": "dead", "onset": onset}
-    elif kind == 2:
-        fault = {
-            "component": component,
-            "shape": "bias",
-            "onset": onset,
-            "magnitude": round(float(rng.choice([-1, 1]) * rng.uniform(0.10, 0.20)), 6),
-        }
-    else:
-        fault = {"component": component, "shape": "sine", "onset": onset,
-                 "magnitude": round(float(rng.uniform(0.05, 0.15)), 6),
-                 "period": round(float(rng.uniform(0.3, 0.9)), 2)}  # fmt: skip
-    return {**options, "faults": [fault]}
 
 
 def _paper_suite() -> Suite:
@@ -164,13 +85,9 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
     start = SEED_RANGES[name][0]
-    make = _shift_options if name == "shift" else _standard_options
-    episodes = [{"seed": start + k, "options": make(np.random.default_rng(start + k), k)}
-                for k in range(n)]  # fmt: skip
-    env_kwargs: dict[str, Any] = {}
-    if name == "shift":
-        env_kwargs = {"loop": "open", "noise": {k: 2 * v for k, v in DEFAULT_NOISE.items()}}
-    return Suite(name, env_kwargs, episodes)
+    make = shift_options if name == "shift" else standard_options
+    episodes = [{"seed": start + k, "options": make(start + k, k)} for k in range(n)]
+    return Suite(name, dict(SHIFT_ENV_KWARGS) if name == "shift" else {}, episodes)
 
 
 def suite_from_dict(d: object, source: str = "suite") -> Suite:
@@ -243,13 +160,3 @@ def load_suite(name_or_path: str | Path) -> Suite:
 def save_suite(suite: Suite, path: str | Path) -> None:
     """Write a suite as JSON."""
     Path(path).write_text(json.dumps(suite.to_dict(), indent=1))
-
-
-def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
-    """Refuse seeds of ``standard/test`` and ``shift`` (held out from training)."""
-    for name in ("standard/test", "shift"):
-        low, high = SEED_RANGES[name]
-        if low <= seed < high:
-            raise ValueError(f"seed {seed} belongs to the held-out suite {name!r} "
-                             f"[{low}, {high}); {purpose} may use only standard/train seeds "
-                             f"{list(SEED_RANGES['standard/train'])}")  # fmt: skip

@@ -541,10 +541,13 @@ def _ending(core: _Episodes, i: int, action: int, outcome: int) -> dict:
 class GE21VectorEnv(VectorEnv):
     """``num_envs`` GE-21 engines stepped as one NumPy batch (the ``vector_entry_point``).
 
-    Same kwargs, spaces, rewards and episodes as :class:`GE21Env`; Gymnasium 1.x next-step
-    autoreset: the step after an episode ends ignores that row's action, starts a new episode
-    and returns its first observation with reward 0. ``reset(options=...)`` takes one options
-    dict for every row, or ``{"per_env": [options_0, ..., options_{n-1}]}``.
+    Same kwargs, spaces, rewards and episodes as :class:`GE21Env`. Autoreset follows
+    Gymnasium 1.x, by ``autoreset_mode``: ``"next_step"`` (default) ignores a row's action on
+    the step after its episode ended, starts a new episode there and returns its first
+    observation with reward 0; ``"same_step"`` starts the new episode in the step that ended
+    the old one, returns the new first observation and puts the last one in
+    ``infos["final_obs"]`` (as stable-baselines3 expects). ``reset(options=...)`` takes one
+    options dict for every row, or ``{"per_env": [options_0, ..., options_{n-1}]}``.
 
     ``infos`` hold, per row, ``t``, ``operating_point``, ``deterioration``, ``fault_active``
     and ``faults`` (object array); ``outcome``, ``declared`` and ``delay`` are set (with their
@@ -553,7 +556,12 @@ class GE21VectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, autoreset_mode: str = "next_step", **kwargs: Any):
+        modes = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+        if autoreset_mode not in modes:
+            raise ValueError(f"autoreset_mode={autoreset_mode!r} is not one of {list(modes)}")
+        self.metadata = {**self.metadata, "autoreset_mode": modes[autoreset_mode]}
+        self._same_step = autoreset_mode == "same_step"
         if (
             isinstance(num_envs, bool)
             or not isinstance(num_envs, (int, np.integer))
@@ -617,8 +625,17 @@ class GE21VectorEnv(VectorEnv):
                 mask[i] = True
             infos.update(outcome=names, _outcome=mask, declared=declared, _declared=mask.copy(),
                          delay=delay, _delay=mask.copy())  # fmt: skip
-        self._autoreset = terminated | truncated
-        return core.observation(), reward, terminated, truncated, infos
+        obs = core.observation()
+        if self._same_step:
+            if len(ended):
+                final = np.empty(self.num_envs, dtype=object)
+                final[ended] = list(obs[ended])
+                core.reset_rows(ended, [None] * len(ended), self.np_random)
+                obs = core.observation()
+                infos.update(final_obs=final, _final_obs=mask.copy())
+        else:
+            self._autoreset = terminated | truncated
+        return obs, reward, terminated, truncated, infos
 
     def _infos(self) -> dict:
         core = self._core

@@ -11,15 +11,14 @@ from fdigym.benchmarks.harness import load_results, run_suite, write_json_atomic
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.report import leaderboard_rows, leaderboard_text, write_report
 from fdigym.benchmarks.suites import (
-    SEED_RANGES,
     Suite,
     builtin_suite,
-    check_seed_allowed,
     load_suite,
     save_suite,
     suite_from_dict,
 )
 from fdigym.metrics import cohen_kappa, compute_metrics, wilson_interval
+from fdigym.splits import SEED_RANGES, check_seed_allowed
 
 
 def test_wilson_interval_known_values():
@@ -136,6 +135,8 @@ def test_held_out_seeds_are_refused():
     for name in ("standard/test", "shift"):
         with pytest.raises(ValueError, match=name):
             check_seed_allowed(SEED_RANGES[name][0] + 5)
+    with pytest.raises(ValueError, match="outside standard/train"):
+        check_seed_allowed(7)
 
 
 def tiny_suite():

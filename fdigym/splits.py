@@ -1,0 +1,25 @@
+"""Seed splits of the benchmark's suites: disjoint ranges, so that training never sees the
+episodes a learned isolator is scored on."""
+
+from __future__ import annotations
+
+#: Seed ranges ``[start, stop)`` of the seeded suites; datasets may only use ``standard/train``.
+SEED_RANGES: dict[str, tuple[int, int]] = {
+    "standard/train": (1_000_000, 2_000_000),
+    "standard/test": (2_000_000, 3_000_000),
+    "shift": (3_000_000, 4_000_000),
+}
+
+
+def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
+    """Refuse every seed outside ``standard/train``, naming the held-out suite it belongs to."""
+    for name in ("standard/test", "shift"):
+        low, high = SEED_RANGES[name]
+        if low <= seed < high:
+            raise ValueError(f"seed {seed} belongs to the held-out suite {name!r} "
+                             f"[{low}, {high}); {purpose} may use only standard/train seeds "
+                             f"{list(SEED_RANGES['standard/train'])}")  # fmt: skip
+    low, high = SEED_RANGES["standard/train"]
+    if not low <= seed < high:
+        raise ValueError(f"seed {seed} is outside standard/train [{low}, {high}); {purpose} "
+                         "may use only standard/train seeds")  # fmt: skip
