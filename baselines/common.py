@@ -15,8 +15,9 @@ from typing import Any, ClassVar
 import control
 import numpy as np
 
+from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.isolation import threshold_for_false_alarm_rate
+from fdigym.isolation import KEEP_WATCHING, threshold_for_false_alarm_rate
 from fdigym.residuals import DiscreteFilterBank
 
 #: Seed of the fault-free calibration episodes (outside every suite's seed range).
@@ -190,12 +191,39 @@ class SteadyDirection:
 
     def decide(self, gpv: np.ndarray, detected: np.ndarray, age: np.ndarray) -> np.ndarray:
         """Actions for the GPV ``(n, 3)`` of rows that have seen ``age`` samples."""
-        from fdigym.envs import gps_design
-        from fdigym.isolation import KEEP_WATCHING
-        from fdigym.parity import line_angles
-
         self.history[np.arange(len(gpv)), age % self.window] = gpv
         spread = np.abs(self.history - gpv[:, None, :]).max(axis=(1, 2))
         steady = (spread <= self.tolerance * np.linalg.norm(gpv, axis=1)) & (age >= self.window)
-        nearest = np.argmin(line_angles(gpv, gps_design.REFERENCE_DIRECTIONS), axis=1)
+        nearest = np.argmin(gps_design.REFERENCE_LINES.angles(gpv), axis=1)
         return np.where(detected & steady, nearest + 1, KEEP_WATCHING)
+
+
+class StableCandidate:
+    """Declares a candidate once it has been the same for ``window`` consecutive samples."""
+
+    def __init__(self, n: int, window: int):
+        self.window = window
+        self.candidate = np.full(n, -1, dtype=np.int64)
+        self.run = np.zeros(n, dtype=np.int64)
+
+    def restart(self, rows: np.ndarray) -> None:
+        """Forget the candidates of ``rows``."""
+        self.candidate[rows] = -1
+        self.run[rows] = 0
+
+    def update(self, candidate: np.ndarray, eligible: np.ndarray) -> np.ndarray:
+        """Record this sample's ``candidate`` where ``eligible``; True where it is stable."""
+        same = eligible & (candidate == self.candidate)
+        self.run = np.where(same, self.run + 1, np.where(eligible, 1, 0))
+        self.candidate = np.where(eligible, candidate, -1)
+        return eligible & (self.run >= self.window)
+
+
+class GPVMagnitudeIsolator(ResidualIsolator):
+    """Base of the isolators that run the GE-21 GPV filter and detect on its magnitude."""
+
+    def residual_system(self) -> control.StateSpace:
+        return gps_design.gpv_filter()
+
+    def statistic(self, residual: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(residual, axis=1)

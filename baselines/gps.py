@@ -15,14 +15,18 @@ from typing import Any
 import control
 import numpy as np
 
-from fdigym.baselines.common import ResidualIsolator, SteadyDirection
+from fdigym.baselines.common import (
+    GPVMagnitudeIsolator,
+    ResidualIsolator,
+    StableCandidate,
+    SteadyDirection,
+)
 from fdigym.envs import gps_design
 from fdigym.isolation import KEEP_WATCHING
-from fdigym.parity import line_angles, plane_angles
 from fdigym.voting import decode
 
 
-class GPSDirection(ResidualIsolator):
+class GPSDirection(GPVMagnitudeIsolator):
     """``gps-direction``: the steady-state GPV direction method of Sec. 6.2.
 
     Detection: the smoothed GPV magnitude ``|p|`` above the threshold. Isolation: once the GPV
@@ -39,12 +43,6 @@ class GPSDirection(ResidualIsolator):
         self.settle_tolerance = float(settle_tolerance)
         super().__init__(**kwargs)
 
-    def residual_system(self) -> control.StateSpace:
-        return gps_design.gpv_filter()
-
-    def statistic(self, residual: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(residual, axis=1)
-
     def _allocate_logic(self, n: int) -> None:
         self._logic = SteadyDirection(n, self.window, self.settle_tolerance)
 
@@ -52,7 +50,7 @@ class GPSDirection(ResidualIsolator):
         return self._logic.decide(residual, detected, self._age)
 
 
-class GPSSubspace(ResidualIsolator):
+class GPSSubspace(GPVMagnitudeIsolator):
     """``gps-subspace``: the steady-state directions plus the GPV projection of Sec. 6.1 b and
     6.3.2 for N2 and N25.
 
@@ -90,24 +88,16 @@ class GPSSubspace(ResidualIsolator):
         self.isolation_margin = float(isolation_margin)
         super().__init__(**kwargs)
 
-    def residual_system(self) -> control.StateSpace:
-        return gps_design.gpv_filter()
-
-    def statistic(self, residual: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(residual, axis=1)
-
     def _allocate_logic(self, n: int) -> None:
-        self._candidate = np.full(n, -1, dtype=np.int64)
-        self._run = np.zeros(n, dtype=np.int64)
+        self._stable = StableCandidate(n, self.window)
 
     def restart_logic(self, rows: np.ndarray) -> None:
-        self._candidate[rows] = -1
-        self._run[rows] = 0
+        self._stable.restart(rows)
 
     def candidates(self, residual: np.ndarray) -> np.ndarray:
         """Candidate component index per row (-1: none) by lines first, then planes."""
-        lines = line_angles(residual, gps_design.REFERENCE_DIRECTIONS)
-        planes = plane_angles(residual, gps_design.SENSOR_PLANES)
+        lines = gps_design.REFERENCE_LINES.angles(residual)
+        planes = gps_design.SENSOR_PLANE_SET.angles(residual)
         nearest_line, nearest_plane = np.argmin(lines, axis=1), np.argmin(planes, axis=1)
         rows = np.arange(len(residual))
         on_line = lines[rows, nearest_line] <= self.line_tolerance
@@ -117,12 +107,8 @@ class GPSSubspace(ResidualIsolator):
     def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
         candidate = self.candidates(residual)
         size = np.linalg.norm(residual, axis=1)
-        strong = detected & (size >= self.isolation_margin * self.threshold)
-        strong &= candidate >= 0
-        same = strong & (candidate == self._candidate)
-        self._run = np.where(same, self._run + 1, np.where(strong, 1, 0))
-        self._candidate = np.where(strong, candidate, -1)
-        return np.where(strong & (self._run >= self.window), candidate + 1, KEEP_WATCHING)
+        strong = detected & (size >= self.isolation_margin * self.threshold) & (candidate >= 0)
+        return np.where(self._stable.update(candidate, strong), candidate + 1, KEEP_WATCHING)
 
 
 class GPSVoting(ResidualIsolator):

@@ -23,7 +23,12 @@ import numpy as np
 import scipy.linalg
 from filterpy.kalman import KalmanFilter
 
-from fdigym.baselines.common import ResidualIsolator, SteadyDirection
+from fdigym.baselines.common import (
+    GPVMagnitudeIsolator,
+    ResidualIsolator,
+    StableCandidate,
+    SteadyDirection,
+)
 from fdigym.envs import gps_design
 from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
@@ -229,26 +234,21 @@ class KalmanBank(ResidualIsolator):
         return residual
 
     def _allocate_logic(self, n: int) -> None:
-        self._candidate = np.full(n, -1, dtype=np.int64)
-        self._run = np.zeros(n, dtype=np.int64)
+        self._stable = StableCandidate(n, self.window)
 
     def restart_logic(self, rows: np.ndarray) -> None:
-        self._candidate[rows] = -1
-        self._run[rows] = 0
+        self._stable.restart(rows)
 
     def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
         ratio = residual[:, 1:] / self.threshold[1:]
         best = np.argmin(ratio, axis=1)
         long_detected = self._above[:, 0] >= self.persistence + self.fallback_steps
         consistent = (ratio[np.arange(len(best)), best] < 1.0) | long_detected
-        detected = detected & consistent
-        same = detected & (best == self._candidate)
-        self._run = np.where(same, self._run + 1, np.where(detected, 1, 0))
-        self._candidate = np.where(detected, best, -1)
-        return np.where(detected & (self._run >= self.window), best + 1, KEEP_WATCHING)
+        stable = self._stable.update(best, detected & consistent)
+        return np.where(stable, best + 1, KEEP_WATCHING)
 
 
-class CusumGPV(ResidualIsolator):
+class CusumGPV(GPVMagnitudeIsolator):
     """``cusum-gpv``: Page's CUSUM on the whitened GPV, the quickest-detection baseline.
 
     The GPV is whitened with its stationary covariance under the env's noise
@@ -283,9 +283,6 @@ class CusumGPV(ResidualIsolator):
         directions = self._whiten.T @ gps_design.REFERENCE_DIRECTIONS
         self._directions = directions / np.linalg.norm(directions, axis=0)
         super().__init__(**kwargs)
-
-    def residual_system(self) -> control.StateSpace:
-        return gps_design.gpv_filter()
 
     def _allocate_logic(self, n: int) -> None:
         self._g = np.zeros((n, 12))

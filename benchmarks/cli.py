@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -110,6 +111,75 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    import shlex
+
+    command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    if args.what == "classifier":
+        from fdigym.agents.train import train_classifier
+
+        cards = [
+            train_classifier(
+                args.kind,
+                args.out or f"runs/models/{args.kind}.pt",
+                episodes=args.episodes,
+                epochs=args.epochs,
+                time_limit_s=args.time_limit,
+                seed=args.seed,
+                progress=not args.no_progress,
+                command=command,
+            )
+        ]
+    elif args.what == "rl":
+        from fdigym.agents.rl import train_rl
+
+        cards = [
+            train_rl(
+                args.algo,
+                args.out or f"runs/models/{args.algo}.pt",
+                timesteps=args.timesteps,
+                seed=args.seed,
+                progress=not args.no_progress,
+                command=command,
+            )
+        ]
+    else:
+        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE
+        from fdigym.agents.rl import train_rl
+        from fdigym.agents.train import train_classifier
+
+        out = Path(args.out) if args.out else HERE
+        cards = [
+            train_classifier(
+                k, out / f"{k}.pt", seed=args.seed, command=command, progress=not args.no_progress
+            )
+            for k in CLASSIFIERS
+        ]
+        cards += [
+            train_rl(
+                a, out / f"{a}.pt", seed=args.seed, command=command, progress=not args.no_progress
+            )
+            for a in AGENTS
+        ]
+    for card in cards:
+        v = card["validation"]
+        print(
+            f"{card['kind']}: {card['training_seconds']} s; validation balanced accuracy "
+            f"{v['balanced_accuracy']:.3f}, A8 recall {v['recall']['A8']}, false-alarm rate "
+            f"{v['false_alarm_rate']:.3f}, median delay {v['median_delay_s']}"
+        )
+    return 0
+
+
+def _perf(args: argparse.Namespace) -> int:
+    from fdigym.benchmarks.perf import perf_markdown, run_perf
+
+    results = run_perf(args.out, quick=args.quick)
+    print(perf_markdown(results))
+    print(f"written: {args.out}/perf.json, {args.out}/perf.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fdigym`` command."""
     parser = argparse.ArgumentParser(
@@ -159,6 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="runs/bench", help="report folder (default runs/bench)")
     bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bench.add_argument(
+        "--time-limit",
+        type=float,
+        default=1800.0,
+        help="seconds per isolator before it is recorded as failed",
+    )
     bench.set_defaults(run=_bench)
     rep = sub.add_parser(
         "reproduce", help="Tables 6.1-6.5 and Figs. 6.1-6.6 of the paper, computed by fdigym"
@@ -166,6 +242,35 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("what", choices=["all", "tables", "figures"])
     rep.add_argument("--out", default="runs/reproduce", help="output folder")
     rep.set_defaults(run=_reproduce)
+    train = sub.add_parser("train", help="train learned isolators (classifiers, RL agents)")
+    train.add_argument(
+        "what",
+        choices=["classifier", "rl", "pretrained"],
+        help="one classifier, one RL agent, or every shipped model",
+    )
+    train.add_argument("--kind", default="mlp-gpv", choices=["mlp-gpv", "cnn-raw", "tcn-both"])
+    train.add_argument("--algo", default="ppo", choices=["ppo", "dqn"])
+    train.add_argument("--episodes", type=int, default=700, help="standard/train episodes")
+    train.add_argument("--epochs", type=int, default=30)
+    train.add_argument(
+        "--time-limit",
+        type=float,
+        default=300.0,
+        help="seconds of optimisation at most (classifiers)",
+    )
+    train.add_argument("--timesteps", type=int, default=300_000, help="RL environment steps")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument(
+        "--out",
+        default=None,
+        help="checkpoint path (a folder for pretrained; default: the package's)",
+    )
+    train.add_argument("--no-progress", action="store_true")
+    train.set_defaults(run=_train)
+    perf = sub.add_parser("perf", help="speed benchmarks P1-P4 and isolator costs, as ratios")
+    perf.add_argument("--out", default="runs/perf", help="output folder")
+    perf.add_argument("--quick", action="store_true", help="short timings (a smoke run)")
+    perf.set_defaults(run=_perf)
     return parser
 
 

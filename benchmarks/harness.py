@@ -13,12 +13,14 @@ from __future__ import annotations
 import json
 import os
 import platform
+import signal
 import subprocess
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -27,74 +29,12 @@ import numpy as np
 from fdigym import __version__
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.suites import Suite
-from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import Isolator
+from fdigym.envs.rollout import run_episodes
 from fdigym.metrics import compute_metrics
 
 RESULTS_SCHEMA = "fdigym.results/1"
 #: Episodes per vector env (memory stays bounded for any suite size).
 CHUNK = 4096
-
-
-@dataclass
-class EpisodeRecords:
-    """Per-episode results of one isolator on a list of episodes (arrays of equal length)."""
-
-    outcome: np.ndarray  # object: correct, wrong, false_alarm, missed, correct_rejection
-    declared: np.ndarray  # object: component name or None
-    delay: np.ndarray  # seconds (NaN where no declaration after onset)
-    t_end: np.ndarray  # seconds at the end of the episode
-    us_per_engine_step: float
-    engine_steps: int
-
-
-def run_episodes(
-    isolator: Isolator,
-    options: Sequence[Mapping[str, Any]],
-    *,
-    seed: int,
-    env_kwargs: Mapping[str, Any] | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> EpisodeRecords:
-    """Run ``isolator`` on the episodes ``options`` (one vector-env row each).
-
-    The isolator's :meth:`reset` (where it may calibrate) is not timed; its ``act`` calls are.
-    Rows keep stepping after their episode ends (the batch moves as one array) but only the
-    first episode of each row counts; the run stops when every row has ended.
-    """
-    n = len(options)
-    venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), "obs_mode": isolator.obs_mode})
-    obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
-    isolator.reset(n, seed=seed)
-    outcome = np.full(n, None, dtype=object)
-    declared = np.full(n, None, dtype=object)
-    delay = np.full(n, np.nan)
-    t_end = np.full(n, np.nan)
-    done = np.zeros(n, dtype=bool)
-    finished = np.zeros(n, dtype=bool)
-    compute, steps = 0.0, 0
-    while not finished.all():
-        start = time.perf_counter()
-        actions = np.asarray(isolator.act(obs, done))
-        compute += time.perf_counter() - start
-        if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"act() returned {actions.dtype} {actions.shape}, expected {n} "
-                             "integer actions")  # fmt: skip
-        steps += 1
-        actions = np.where(finished, 0, actions)
-        obs, _, terminated, truncated, info = venv.step(actions)
-        done = terminated | truncated
-        new = done & ~finished
-        if new.any():
-            outcome[new] = info["outcome"][new]
-            declared[new] = info["declared"][new]
-            delay[new] = info["delay"][new]
-            t_end[new] = info["t"][new]
-            finished |= new
-        if progress is not None:
-            progress(n)
-    return EpisodeRecords(outcome, declared, delay, t_end,
-                          1e6 * compute / max(steps * n, 1), steps * n)  # fmt: skip
 
 
 def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.ndarray:
@@ -204,6 +144,32 @@ def load_results(path: Path) -> dict | None:
     return data
 
 
+class IsolatorTimeout(Exception):
+    """An isolator ran past its time limit."""
+
+
+@contextmanager
+def time_limit(seconds: float | None):
+    """Raise :class:`IsolatorTimeout` in the block after ``seconds`` (SIGALRM, main thread of
+    a POSIX process; elsewhere the block runs without a limit)."""
+    usable = (seconds is not None and hasattr(signal, "setitimer")
+              and threading.current_thread() is threading.main_thread())  # fmt: skip
+    if not usable:
+        yield
+        return
+
+    def expire(signum, frame):
+        raise IsolatorTimeout(f"ran past its time limit of {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def run_suite(
     suite: Suite,
     specs: Sequence[str],
@@ -211,9 +177,14 @@ def run_suite(
     *,
     force: bool = False,
     progress_bar: bool = True,
+    time_limit_s: float | None = 1800.0,
     log: Callable[[str], None] = print,
 ) -> dict:
-    """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``."""
+    """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
+
+    Each isolator gets at most ``time_limit_s`` seconds (construction, calibration and the
+    run); one that raises, returns bad actions or runs out of time is recorded as failed.
+    """
     path = Path(out_dir) / "results.json"
     previous = None if force else load_results(path)
     same = (previous is not None and previous["suite"]["digest"] == suite.digest
@@ -239,7 +210,8 @@ def run_suite(
             continue
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
-            entry = evaluate(spec, suite, progress=bar.update if bar else None)
+            with time_limit(time_limit_s):
+                entry = evaluate(spec, suite, progress=bar.update if bar else None)
         except Exception as err:  # an isolator's failure is a result, not a crash
             entry = {"status": "failed", "error": f"{type(err).__name__}: {err}",
                      "traceback": traceback.format_exc(limit=8)}  # fmt: skip

@@ -18,6 +18,11 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "fica": "fdigym.baselines.kalman:FICA",
     "kalman-bank": "fdigym.baselines.kalman:KalmanBank",
     "cusum-gpv": "fdigym.baselines.kalman:CusumGPV",
+    "mlp-gpv": "fdigym.agents.pretrained:mlp_gpv",
+    "cnn-raw": "fdigym.agents.pretrained:cnn_raw",
+    "tcn-both": "fdigym.agents.pretrained:tcn_both",
+    "ppo": "fdigym.agents.pretrained:ppo",
+    "dqn": "fdigym.agents.pretrained:dqn",
 }
 ENTRY_POINT_GROUP = "fdigym.isolators"
 

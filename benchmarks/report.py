@@ -166,11 +166,14 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     for k, spec in enumerate(names):
         recall = ok[spec]["metrics"]["recall"]
         values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
-        ax.bar(np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width, label=spec)
+        ax.bar(
+            np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width, label=spec.lstrip("_")
+        )
     ax.set_xticks(range(7), CLASSES)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("recall")
-    ax.legend(fontsize=7, ncol=min(len(names), 4), loc="lower right")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=min(len(names), 4), loc="lower right")
     fig.tight_layout()
     plots["recall.png"] = _png(fig)
 
@@ -195,7 +198,9 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
         m = ok[spec]["metrics"]
         rate = m["false_alarms_per_hour"]
         if m["median_delay_s"] is not None and rate is not None:
-            ax.scatter([m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec, zorder=3)
+            ax.scatter(
+                [m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec.lstrip("_"), zorder=3
+            )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("median detection delay [s]")
@@ -206,7 +211,8 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
         else ("noise-free suite: the quickest-detection bound is zero")
     )
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=6, ncol=2)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
     plots["false_alarms_vs_delay.png"] = _png(fig)
     return plots

@@ -63,7 +63,8 @@ measures targets C1 and C3-C6 on the constants as shipped; the tests assert them
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import control
 import numpy as np
@@ -181,6 +182,23 @@ class SurrogateParameters:
     x_shift: np.ndarray  # (n, 2)
     ps3_shift: np.ndarray  # (n,)
 
+    @cached_property
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every coefficient as a contiguous ``(n,)`` array (``"A01"`` is ``A[:, 0, 1]``):
+        the layout the integrator works in, one elementwise product per coefficient."""
+        cols: dict[str, np.ndarray] = {}
+        for name in ("A", "B", "G2", "G3"):
+            M = getattr(self, name)
+            for i in range(M.shape[1]):
+                for j in range(M.shape[2]):
+                    cols[f"{name}{i}{j}"] = np.ascontiguousarray(M[:, i, j])
+        for name in ("E3", "H2", "H3", "kappa", "x_shift"):
+            M = getattr(self, name)
+            for j in range(M.shape[1]):
+                cols[f"{name}{j}"] = np.ascontiguousarray(M[:, j])
+        cols["ps3_shift"] = np.ascontiguousarray(self.ps3_shift)
+        return cols
+
     @classmethod
     def at(cls, operating_point: object, deterioration: object = 0.0) -> SurrogateParameters:
         """Parameters at operating point(s) ``op`` and deterioration level(s)."""
@@ -219,35 +237,64 @@ class SurrogateParameters:
 
 def state_derivative(p: SurrogateParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``dx/dt`` of the surrogate for states ``x (n, 2)`` and actuator outputs ``u (n, 3)``."""
-    return _free_derivative(p, x) + _input_drive(p, u)
+    c = p.columns
+    d0, d1 = _drive(c, u[:, 0], u[:, 1], u[:, 2])
+    f0, f1 = _derivative(c, x[:, 0], x[:, 1], d0, d1)
+    return np.column_stack([f0, f1])
 
 
 def outputs(p: SurrogateParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """True sensed outputs ``y_d (n, 3)`` (before sensor noise, faults and saturation)."""
-    v = NONLINEAR_INPUT_LIMIT * np.tanh(u / NONLINEAR_INPUT_LIMIT)
-    v2 = v * v
-    ps3 = (
-        x @ C_OP9[2]
-        + np.einsum("nk,nk->n", p.E3, u)
-        + np.einsum("nk,nk->n", p.H2, v2)
-        + np.einsum("nk,nk->n", p.H3, v2 * v)
-        + p.ps3_shift
-    )
-    return np.column_stack([x, ps3])
+    out = np.empty((len(x), 3))
+    out[:, :2] = x
+    out[:, 2] = _ps3(p.columns, x[:, 0], x[:, 1], u[:, 0], u[:, 1], u[:, 2])
+    return out
 
 
-def _input_drive(p: SurrogateParameters, u: np.ndarray) -> np.ndarray:
-    v = NONLINEAR_INPUT_LIMIT * np.tanh(u / NONLINEAR_INPUT_LIMIT)
+def _powers(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = NONLINEAR_INPUT_LIMIT * np.tanh(u * (1.0 / NONLINEAR_INPUT_LIMIT))
     v2 = v * v
-    return (
-        np.einsum("nik,nk->ni", p.B, u)
-        + np.einsum("nik,nk->ni", p.G2, v2)
-        + np.einsum("nik,nk->ni", p.G3, v2 * v)
-    )
+    return v2, v2 * v
+
+
+def _drive(c: dict, u0: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The input terms ``B u + G2 v^2 + G3 v^3`` of the two torque balances."""
+    out = []
+    powers = [_powers(u) for u in (u0, u1, u2)]
+    for i in (0, 1):
+        d = c[f"B{i}0"] * u0 + c[f"B{i}1"] * u1 + c[f"B{i}2"] * u2
+        for k, (v2, v3) in enumerate(powers):
+            d += c[f"G2{i}{k}"] * v2 + c[f"G3{i}{k}"] * v3
+        out.append(d)
+    return tuple(out)
+
+
+def _derivative(c: dict, x0: np.ndarray, x1: np.ndarray, d0: np.ndarray, d1: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """``dx/dt = A (x - x_shift) - kappa x^2 + drive``, state by state."""
+    e0, e1 = x0 - c["x_shift0"], x1 - c["x_shift1"]
+    f0 = c["A00"] * e0 + c["A01"] * e1 - c["kappa0"] * x0 * x0 + d0
+    f1 = c["A10"] * e0 + c["A11"] * e1 - c["kappa1"] * x1 * x1 + d1
+    return f0, f1
+
+
+def _ps3(c: dict, x0, x1, u0, u1, u2) -> np.ndarray:
+    c31, c32 = C_OP9[2]
+    y = c31 * x0 + c32 * x1 + c["ps3_shift"]
+    for k, u in enumerate((u0, u1, u2)):
+        v2, v3 = _powers(u)
+        y = y + c[f"E3{k}"] * u + c[f"H2{k}"] * v2 + c[f"H3{k}"] * v3
+    return y
 
 
 def _free_derivative(p: SurrogateParameters, x: np.ndarray) -> np.ndarray:
-    return np.einsum("nij,nj->ni", p.A, x - p.x_shift) - p.kappa * x * x
+    zero = np.zeros(len(x))
+    f0, f1 = _derivative(p.columns, x[:, 0], x[:, 1], zero, zero)
+    return np.column_stack([f0, f1])
+
+
+def _input_drive(p: SurrogateParameters, u: np.ndarray) -> np.ndarray:
+    return np.column_stack(_drive(p.columns, u[:, 0], u[:, 1], u[:, 2]))
 
 
 def steady_state(p: SurrogateParameters, u: np.ndarray, iterations: int = 30) -> np.ndarray:
@@ -303,7 +350,8 @@ class GE21Engine:
     dt : float
         Sample time in seconds (readings are taken every ``dt``; inputs are held over it).
     substeps : int or None
-        Runge-Kutta (RK4) substeps per sample; by default enough for steps of at most 10 ms.
+        Runge-Kutta (RK4) substeps per sample; by default enough for steps of at most 20 ms
+        (RK4 at 20 ms is accurate to about 1e-8 on rotor time constants of 0.4 s).
     noise : NoiseConfig or None
         Noise standard deviations; ``None`` is noise free.
     rng : numpy.random.Generator or None
@@ -331,7 +379,9 @@ class GE21Engine:
             raise ValueError(f"dt={dt!r} must be in (0, 0.5] seconds")
         self.n_engines = int(n_engines)
         self.dt = float(dt)
-        self.substeps = int(substeps) if substeps is not None else max(1, int(np.ceil(dt / 0.01)))
+        self.substeps = (
+            int(substeps) if substeps is not None else max(1, int(np.ceil(dt / 0.02 - 1e-9)))
+        )
         if self.substeps < 1:
             raise ValueError(f"substeps={substeps!r} must be >= 1")
         self.noise = noise if noise is not None else NoiseConfig()
@@ -372,6 +422,7 @@ class GE21Engine:
         else:
             for name in SurrogateParameters.__dataclass_fields__:
                 getattr(self.params, name)[idx] = getattr(fresh, name)
+            self.params = replace(self.params)  # a fresh object: its column cache is rebuilt
         self.operating_point[idx] = op
         self.deterioration[idx] = d
         self.x[idx] = steady_state(fresh, np.zeros((len(idx), 3)))
@@ -398,19 +449,25 @@ class GE21Engine:
         """
         u_d = np.clip(np.asarray(u_d, dtype=float), *SIGNAL_RANGE)
         u = self.actuator_outputs(u_d)
-        drive = _input_drive(self.params, u)
+        c = self.params.columns
+        d0, d1 = _drive(c, u[:, 0], u[:, 1], u[:, 2])
         h = self.dt / self.substeps
-        x = self.x
+        x0, x1 = self.x[:, 0].copy(), self.x[:, 1].copy()
+        low, high = SIGNAL_RANGE
         for _ in range(self.substeps):
-            k1 = _free_derivative(self.params, x) + drive
-            k2 = _free_derivative(self.params, x + 0.5 * h * k1) + drive
-            k3 = _free_derivative(self.params, x + 0.5 * h * k2) + drive
-            k4 = _free_derivative(self.params, x + h * k3) + drive
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            a0, a1 = _derivative(c, x0, x1, d0, d1)
+            b0, b1 = _derivative(c, x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, d0, d1)
+            c0, c1 = _derivative(c, x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, d0, d1)
+            e0, e1 = _derivative(c, x0 + h * c0, x1 + h * c1, d0, d1)
+            x0 = x0 + (h / 6.0) * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+            x1 = x1 + (h / 6.0) * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
             if self._process_std.any():
-                x = x + self._process_std * self.rng.standard_normal(x.shape)
-            x = np.clip(x, *SIGNAL_RANGE)
-        self.x = x
+                w = self.rng.standard_normal((2, len(x0)))
+                x0 = x0 + self._process_std[0] * w[0]
+                x1 = x1 + self._process_std[1] * w[1]
+            np.clip(x0, low, high, out=x0)
+            np.clip(x1, low, high, out=x1)
+        self.x = np.column_stack([x0, x1])
         self.t = self.t + self.dt
         return self.readings(u_d)
 

@@ -31,7 +31,6 @@ from fdigym.envs.ge21 import (
 )
 from fdigym.envs.regulator import Regulator
 from fdigym.faults import SHAPES, parse_faults
-from fdigym.parity import line_angles, plane_angles
 from fdigym.residuals import DiscreteFilterBank
 
 OBS_MODES = ("raw", "gpv", "both")
@@ -171,9 +170,9 @@ class EnvConfig:
     fault_distribution: FaultDistribution = field(default_factory=FaultDistribution)
     reward_correct: float = 1.0
     reward_wrong: float = -0.5
-    reward_false_alarm: float = -1.0
+    reward_false_alarm: float = -2.0
     reward_missed: float = -1.0
-    step_penalty: float = 0.001
+    step_penalty: float = 0.0005
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
@@ -337,9 +336,12 @@ class _Episodes:
 
     @staticmethod
     def _gpv_features(p: np.ndarray) -> np.ndarray:
-        norm = np.linalg.norm(p, axis=1, keepdims=True)
-        return np.hstack([p, norm, line_angles(p, gps_design.REFERENCE_DIRECTIONS),
-                          plane_angles(p, gps_design.SENSOR_PLANES)])  # fmt: skip
+        out = np.empty((len(p), len(GPV_NAMES)))
+        out[:, :3] = p
+        out[:, 3] = np.sqrt(np.sum(p * p, axis=1))
+        out[:, 4:10] = gps_design.REFERENCE_LINES.angles(p)
+        out[:, 10:12] = gps_design.SENSOR_PLANE_SET.angles(p)
+        return out
 
     def advance(self) -> None:
         """One sample for every engine of the batch."""
@@ -427,9 +429,11 @@ class GE21Env(gym.Env):
 
     A declaration of a faulty component after onset earns ``reward_correct`` (1.0); of
     another component after onset ``reward_wrong`` (-0.5); any declaration before onset or in
-    a fault-free episode ``reward_false_alarm`` (-1.0). Each step of an active, undeclared
-    fault costs ``step_penalty`` (0.001), and a fault undeclared at the end of the episode
-    costs ``reward_missed`` (-1.0). A fault-free episode watched to the end earns 0.
+    a fault-free episode ``reward_false_alarm`` (-2.0). Each step of an active, undeclared
+    fault costs ``step_penalty`` (0.0005), and a fault undeclared at the end of the episode
+    costs ``reward_missed`` (-1.0). A fault-free episode watched to the end earns 0. A false
+    alarm costs more than a miss (an unneeded engine shutdown), so that watching beats
+    declaring at once for an agent that knows nothing yet.
 
     ## Starting State
 
@@ -605,8 +609,18 @@ class GE21VectorEnv(VectorEnv):
         actions = actions.astype(np.int64)
         restart = self._autoreset
         actions = np.where(restart, 0, actions)
+        # A declaration ends the episode before the plant moves (as in GE21Env): judge it now,
+        # keep its observation, and let the row's clock stand still while the batch advances.
+        declaring = actions > 0
+        if declaring.any():
+            d_reward, _, _, d_outcome = core.judge(actions)
+            d_obs = core.observation()[declaring]
         core.advance()
-        reward, terminated, truncated, outcome = core.judge(actions)
+        reward, terminated, truncated, outcome = core.judge(np.where(declaring, 0, actions))
+        if declaring.any():
+            core.steps[declaring] -= 1
+            reward[declaring], outcome[declaring] = d_reward[declaring], d_outcome[declaring]
+            terminated[declaring], truncated[declaring] = True, False
         if restart.any():
             rows = np.flatnonzero(restart)
             core.reset_rows(rows, [None] * len(rows), self.np_random)
@@ -626,6 +640,8 @@ class GE21VectorEnv(VectorEnv):
             infos.update(outcome=names, _outcome=mask, declared=declared, _declared=mask.copy(),
                          delay=delay, _delay=mask.copy())  # fmt: skip
         obs = core.observation()
+        if declaring.any():
+            obs[declaring] = d_obs
         if self._same_step:
             if len(ended):
                 final = np.empty(self.num_envs, dtype=object)

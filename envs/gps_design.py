@@ -20,6 +20,7 @@ import scipy.linalg
 
 from fdigym.envs.ge21 import A_OP9, B_OP9, C_OP9, E_OP9, linear_model_op9
 from fdigym.factorization import CoprimeFactors, doubly_coprime_factors
+from fdigym.parity import ReferenceLines, ReferencePlanes
 from fdigym.residuals import (
     decoupled_actuator_relations,
     parity_vector_filter,
@@ -45,6 +46,9 @@ B_S = SIGMA * E_D + B_D
 REFERENCE_DIRECTIONS = np.hstack([B_N, B_S])
 #: The planes of the N2 and N25 sensor GPVs, span(E_d^i, B_d^i) (ERRATA E4): (2, 3, 2).
 SENSOR_PLANES = np.stack([np.column_stack([E_D[:, i], B_D[:, i]]) for i in (0, 1)])
+#: The reference lines and sensor planes, prepared once for the per-sample angle computations.
+REFERENCE_LINES = ReferenceLines(REFERENCE_DIRECTIONS)
+SENSOR_PLANE_SET = ReferencePlanes(SENSOR_PLANES)
 
 
 def steady_state_gpv(y: np.ndarray, u_d: np.ndarray) -> np.ndarray:

@@ -244,38 +244,32 @@ class FaultSchedule:
         true value of the first call at or after its onset.
         """
         tau = np.asarray(t, dtype=float)[:, None] - self.onset
-        on = (self.shape >= 0) & (tau >= 0.0)
-        if not on.any():
+        rows, slots = np.nonzero((self.shape >= 0) & (tau >= 0.0))
+        if not len(rows):
             return true_values
-        tau = np.where(on, tau, 0.0)
-        shape = self.shape
-        signal = np.select(
-            [
-                shape == _SHAPE_CODE["bias"],
-                shape == _SHAPE_CODE["ramp"],
-                shape == _SHAPE_CODE["sine"],
-                shape == _SHAPE_CODE["drift"],
-            ],
-            [
-                self.magnitude,
-                self.magnitude * np.minimum(tau / self.ramp_time, 1.0),
-                self.magnitude * np.sin(2.0 * np.pi * tau / self.period),
-                self.rate * tau,
-            ],
-            default=0.0,
-        )
-        replacing = on & ((shape == _SHAPE_CODE["stuck"]) | (shape == _SHAPE_CODE["dead"]))
-        additive = on & ~replacing
+        # Only the active faults are evaluated: in a large batch most slots are idle.
+        tau = tau[rows, slots]
+        shape = self.shape[rows, slots]
+        magnitude = self.magnitude[rows, slots]
+        signal = np.where(shape == _SHAPE_CODE["bias"], magnitude, 0.0)
+        for code, values in (
+            (_SHAPE_CODE["ramp"], lambda m: magnitude[m] * np.minimum(
+                tau[m] / self.ramp_time[rows[m], slots[m]], 1.0)),
+            (_SHAPE_CODE["sine"], lambda m: magnitude[m] * np.sin(
+                2.0 * np.pi * tau[m] / self.period[rows[m], slots[m]])),
+            (_SHAPE_CODE["drift"], lambda m: self.rate[rows[m], slots[m]] * tau[m]),
+        ):  # fmt: skip
+            m = shape == code
+            if m.any():
+                signal[m] = values(m)
+        channel = self.channel[rows, slots]
+        replacing = (shape == _SHAPE_CODE["stuck"]) | (shape == _SHAPE_CODE["dead"])
         out = np.array(true_values, dtype=float, copy=True)
-        rows = np.arange(self.n_engines)
-        for k in range(self.slots):
-            add = additive[:, k]
-            np.add.at(out, (rows[add], self.channel[add, k]), signal[add, k])
-        for k in range(self.slots):
-            hold = replacing[:, k]
-            if hold.any():
-                r, c = rows[hold], self.channel[hold, k]
-                unset = np.isnan(self.held[r, k])
-                self.held[r[unset], k] = true_values[r[unset], c[unset]]
-                out[r, c] = self.held[r, k]
+        add = ~replacing
+        np.add.at(out, (rows[add], channel[add]), signal[add])
+        if replacing.any():
+            r, k, c = rows[replacing], slots[replacing], channel[replacing]
+            unset = np.isnan(self.held[r, k])
+            self.held[r[unset], k[unset]] = true_values[r[unset], c[unset]]
+            out[r, c] = self.held[r, k]
         return out

@@ -10,6 +10,39 @@ from __future__ import annotations
 import numpy as np
 
 
+class ReferenceLines:
+    """Reference lines (columns of ``directions (n, k)``), normalized once, for many angles."""
+
+    def __init__(self, directions: np.ndarray):
+        directions = np.asarray(directions, dtype=float)
+        self.unit = directions / np.linalg.norm(directions, axis=0)
+
+    def angles(self, p: np.ndarray) -> np.ndarray:
+        """Angles in radians ``(..., k)`` between parity vectors ``p (..., n)`` and the lines
+        (a zero vector gives pi/2)."""
+        norm = np.sqrt(np.sum(p * p, axis=-1, keepdims=True))
+        cosine = np.abs(p @ self.unit) / np.where(norm > 0.0, norm, np.inf)
+        return np.arccos(np.minimum(cosine, 1.0))
+
+
+class ReferencePlanes:
+    """Planes through the origin (two spanning columns each, ``planes (k, n, 2)``), with their
+    orthonormal bases computed once."""
+
+    def __init__(self, planes: np.ndarray):
+        bases = np.linalg.qr(np.asarray(planes, dtype=float))[0]  # (k, n, 2)
+        self.basis = np.concatenate(list(bases), axis=1)  # (n, 2k): plane i -> cols 2i, 2i+1
+
+    def angles(self, p: np.ndarray) -> np.ndarray:
+        """Angles in radians ``(..., k)``: ``arccos(|P p| / |p|)`` with ``P`` the orthogonal
+        projector on each plane."""
+        coords = p @ self.basis
+        squares = coords * coords
+        inside = np.sqrt(squares[..., 0::2] + squares[..., 1::2])
+        norm = np.sqrt(np.sum(p * p, axis=-1, keepdims=True))
+        return np.arccos(np.minimum(inside / np.where(norm > 0.0, norm, np.inf), 1.0))
+
+
 def line_angles(p: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Angles in radians between parity vectors and reference lines.
 
@@ -24,10 +57,7 @@ def line_angles(p: np.ndarray, directions: np.ndarray) -> np.ndarray:
     -------
     ndarray (..., k)
     """
-    unit = directions / np.linalg.norm(directions, axis=0)
-    norm = np.linalg.norm(p, axis=-1, keepdims=True)
-    cosine = np.abs(p @ unit) / np.where(norm > 0.0, norm, np.inf)
-    return np.arccos(np.clip(cosine, 0.0, 1.0))
+    return ReferenceLines(directions).angles(p)
 
 
 def plane_angles(p: np.ndarray, planes: np.ndarray) -> np.ndarray:
@@ -43,8 +73,4 @@ def plane_angles(p: np.ndarray, planes: np.ndarray) -> np.ndarray:
     -------
     ndarray (..., k): ``arccos(|P p| / |p|)`` with ``P`` the orthogonal projector on each plane.
     """
-    bases = np.linalg.qr(planes)[0]  # (k, n, 2) orthonormal columns
-    coords = np.einsum("kni,...n->...ki", bases, p)
-    norm = np.linalg.norm(p, axis=-1, keepdims=True)
-    cosine = np.linalg.norm(coords, axis=-1) / np.where(norm > 0.0, norm, np.inf)
-    return np.arccos(np.clip(cosine, 0.0, 1.0))
+    return ReferencePlanes(planes).angles(p)

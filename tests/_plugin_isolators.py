@@ -39,3 +39,39 @@ class WrongShape(AlwaysWatch):
 
     def act(self, obs, done):
         return np.zeros(self.n + 1, dtype=np.int64)
+
+
+class NaNActions(AlwaysWatch):
+    """Returns floating-point NaN actions."""
+
+    name = "nan-actions"
+
+    def act(self, obs, done):
+        return np.full(self.n, np.nan)
+
+
+class OutOfRange(AlwaysWatch):
+    """Returns action 9."""
+
+    name = "out-of-range"
+
+    def act(self, obs, done):
+        return np.full(self.n, 9, dtype=np.int64)
+
+
+class Hangs(AlwaysWatch):
+    """Never returns from its fifth step."""
+
+    name = "hangs"
+
+    def reset(self, n_envs, seed=None):
+        super().reset(n_envs, seed)
+        self.calls = 0
+
+    def act(self, obs, done):
+        import time
+
+        self.calls += 1
+        while self.calls >= 5:
+            time.sleep(0.05)
+        return super().act(obs, done)

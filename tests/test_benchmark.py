@@ -237,3 +237,17 @@ def test_leaderboard_text_and_report_on_failed_only(tmp_path):
     assert "FAILED bad: boom" in leaderboard_text(results)
     written = write_report(results, tmp_path)
     assert "boom" in (tmp_path / "leaderboard.html").read_text() and written
+
+
+def test_harness_survives_bad_actions_and_hangs(tmp_path):
+    specs = ["_plugin_isolators:NaNActions", "_plugin_isolators:OutOfRange",
+             "_plugin_isolators:Hangs", "_plugin_isolators:AlwaysWatch"]  # fmt: skip
+    results = run_suite(tiny_suite(), specs, tmp_path, progress_bar=False, time_limit_s=2.0,
+                        log=lambda _: None)  # fmt: skip
+    entries = results["isolators"]
+    assert "integer actions" in entries[specs[0]]["error"]
+    assert "outside 0..6" in entries[specs[1]]["error"]
+    assert "time limit" in entries[specs[2]]["error"]
+    assert entries[specs[3]]["status"] == "ok"
+    write_report(results, tmp_path)
+    assert "time limit" in (tmp_path / "leaderboard.md").read_text()

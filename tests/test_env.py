@@ -98,7 +98,7 @@ def test_rewards_and_outcomes():
     env.reset(seed=0, options=forced)
     rewards = [env.step(0)[1] for _ in range(150)]
     assert rewards[:49] == [0.0] * 49
-    assert rewards[60] == pytest.approx(-0.001) and rewards[-1] == pytest.approx(-1.001)
+    assert rewards[60] == pytest.approx(-0.0005) and rewards[-1] == pytest.approx(-1.0005)
     _, info = rollout(env, 0, {"faults": []})
     assert info["outcome"] == "correct_rejection"
     custom = gym.make("fdigym/GE21-v0", **NO_NOISE, reward_correct=5.0)

@@ -6,7 +6,7 @@ import pytest
 
 from fdigym import PAPER_KWARGS
 from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
-from fdigym.benchmarks.harness import run_episodes
+from fdigym.envs.rollout import run_episodes
 from fdigym.isolation import Isolator, persistent_level, threshold_for_false_alarm_rate
 
 PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}

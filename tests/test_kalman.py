@@ -14,8 +14,8 @@ from fdigym.baselines.kalman import (
     nominal_filter,
     steady_state_kalman,
 )
-from fdigym.benchmarks.harness import run_episodes
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.rollout import run_episodes
 from fdigym.residuals import DiscreteFilterBank
 
 SENSORS, ACTUATORS = ["N2", "N25", "PS3"], ["WF36", "STP48"]

@@ -1,0 +1,221 @@
+"""Torch classifiers of observation windows and their batch-first isolator wrapper.
+
+Three families, each mapping a window ``(batch, window, features)`` to 7 class logits (none
+and the six components):
+
+* :class:`GPVMLP` (``mlp-gpv``): a multilayer perceptron on the flattened window of ``gpv``
+  features: the paper's parity vector and angles, learned isolation logic on top;
+* :class:`RawCNN` (``cnn-raw``): a 1-D convolutional network over time on ``raw`` signals;
+* :class:`BothTCN` (``tcn-both``): a temporal convolutional network (dilated causal
+  convolutions with residual connections, Bai, Kolter and Koltun 2018) on ``both``. Chosen
+  among the strong multichannel time-series families because it sees a long history with few
+  parameters (receptive field 31 samples with dilations 1, 2, 4, 8 and kernel 3), is causal
+  (a declaration uses only the past, as an online isolator must), trains in parallel over
+  time unlike a recurrent network, and has matched or beaten LSTMs on sequence
+  classification benchmarks; a random-convolution model would need a feature bank far larger
+  than the 2 MB shipped-weights budget.
+
+Inputs are standardized with the training set's per-feature mean and deviation, stored in the
+model. :class:`LearnedIsolator` turns posteriors into declarations with a stopping rule: a
+component is declared when its log-odds against ``none`` (``logit_c - logit_none``, which
+does not saturate as a float32 posterior does) stays above ``threshold`` for
+``persistence`` samples, the threshold calibrated on fault-free validation episodes for a
+false-alarm target.
+Checkpoints load with ``torch.load(..., weights_only=True)`` only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+N_CLASSES = 7
+CHECKPOINT_FORMAT = "fdigym.classifier/1"
+
+
+class _Standardize(nn.Module):
+    def __init__(self, features: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(features))
+        self.register_buffer("std", torch.ones(features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+
+class GPVMLP(nn.Module):
+    """MLP on the flattened window of ``gpv`` features."""
+
+    obs_mode = "gpv"
+
+    def __init__(self, window: int, features: int, hidden: int = 128):
+        super().__init__()
+        self.standardize = _Standardize(features)
+        self.net = nn.Sequential(
+            nn.Flatten(), nn.Linear(window * features, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, N_CLASSES),
+        )  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(self.standardize(x))
+
+
+class RawCNN(nn.Module):
+    """1-D CNN over time on ``raw`` windows: two convolutions, global average pooling."""
+
+    obs_mode = "raw"
+
+    def __init__(self, window: int, features: int, channels: int = 32):
+        super().__init__()
+        self.standardize = _Standardize(features)
+        self.net = nn.Sequential(
+            nn.Conv1d(features, channels, 5, padding=2), nn.ReLU(),
+            nn.Conv1d(channels, channels, 5, padding=2), nn.ReLU(),
+            nn.AdaptiveAvgPool1d(1), nn.Flatten(), nn.Linear(channels, N_CLASSES),
+        )  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(self.standardize(x).transpose(1, 2))
+
+
+class _CausalBlock(nn.Module):
+    def __init__(self, channels: int, dilation: int):
+        super().__init__()
+        self.pad = 2 * dilation
+        self.conv1 = nn.Conv1d(channels, channels, 3, dilation=dilation)
+        self.conv2 = nn.Conv1d(channels, channels, 3, dilation=dilation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = torch.relu(self.conv1(nn.functional.pad(x, (self.pad, 0))))
+        h = torch.relu(self.conv2(nn.functional.pad(h, (self.pad, 0))))
+        return x + h
+
+
+class BothTCN(nn.Module):
+    """Temporal convolutional network on ``both`` windows; classifies from the last sample."""
+
+    obs_mode = "both"
+
+    def __init__(self, window: int, features: int, channels: int = 32):
+        super().__init__()
+        self.standardize = _Standardize(features)
+        self.inp = nn.Conv1d(features, channels, 1)
+        self.blocks = nn.Sequential(*[_CausalBlock(channels, d) for d in (1, 2, 4, 8)])
+        self.out = nn.Linear(channels, N_CLASSES)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.blocks(self.inp(self.standardize(x).transpose(1, 2)))
+        return self.out(h[:, :, -1])
+
+
+ARCHITECTURES: dict[str, type[nn.Module]] = {"mlp-gpv": GPVMLP, "cnn-raw": RawCNN,
+                                             "tcn-both": BothTCN}  # fmt: skip
+
+
+def build_model(kind: str, window: int, features: int) -> nn.Module:
+    """A fresh classifier of ``kind`` (``mlp-gpv``, ``cnn-raw``, ``tcn-both``)."""
+    if kind not in ARCHITECTURES:
+        raise ValueError(f"classifier kind {kind!r} is not one of {list(ARCHITECTURES)}")
+    return ARCHITECTURES[kind](window, features)
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, kind: str, window: int,
+                    threshold: float, persistence: int, info: dict[str, Any]) -> None:  # fmt: skip
+    """Save weights and everything needed to rebuild the isolator (tensors and plain data)."""
+    torch.save({"format": CHECKPOINT_FORMAT, "kind": kind, "window": int(window),
+                "features": int(model.standardize.mean.numel()), "threshold": float(threshold),
+                "persistence": int(persistence), "state_dict": model.state_dict(),
+                "info": info}, Path(path))  # fmt: skip
+
+
+def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
+    """Load a checkpoint saved by :func:`save_checkpoint` (``weights_only=True``).
+
+    Raises
+    ------
+    ValueError
+        For a missing, truncated, corrupt or foreign file, naming it and the reason.
+    """
+    path = Path(path)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except Exception as err:  # torch raises many types for corrupt or unsafe files
+        raise ValueError(f"{path}: not a loadable fdigym checkpoint ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0][:200]})") from None  # fmt: skip
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"{path}: not an fdigym classifier checkpoint (format "
+            f"{data.get('format') if isinstance(data, dict) else type(data)!r})"
+        )
+    try:
+        model = build_model(data["kind"], data["window"], data["features"])
+        model.load_state_dict(data["state_dict"])
+    except (KeyError, RuntimeError, ValueError) as err:
+        raise ValueError(f"{path}: checkpoint does not match its architecture ({err})") from None
+    model.eval()
+    return model, data
+
+
+class LearnedIsolator:
+    """A trained classifier as a batch-first isolator.
+
+    Keeps a rolling window of each row's observations (a new episode's window starts filled
+    with its first observation), computes the class logits every sample, and declares the
+    most likely component when its log-odds against ``none`` has exceeded ``threshold`` for
+    ``persistence`` consecutive samples (the same component throughout).
+    """
+
+    def __init__(self, model: nn.Module, *, name: str, window: int, threshold: float,
+                 persistence: int):  # fmt: skip
+        self.model = model.eval()
+        self.name = name
+        self.obs_mode = model.obs_mode
+        self.window = int(window)
+        self.threshold = float(threshold)
+        self.persistence = int(persistence)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, name: str | None = None) -> LearnedIsolator:
+        """The isolator stored in a checkpoint file."""
+        model, data = load_checkpoint(path)
+        return cls(model, name=name or data["kind"], window=data["window"],
+                   threshold=data["threshold"], persistence=data["persistence"])  # fmt: skip
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        """Start ``n_envs`` rows."""
+        self.n = int(n_envs)
+        features = int(self.model.standardize.mean.numel())
+        self._buffer = np.zeros((self.n, self.window, features), dtype=np.float32)
+        self._run = np.zeros(self.n, dtype=np.int64)
+        self._last = np.zeros(self.n, dtype=np.int64)
+        self._fresh = np.ones(self.n, dtype=bool)
+
+    def log_odds(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Log-odds ``(n, 6)`` of each component against ``none`` after adding this sample
+        to each row's window."""
+        restart = np.asarray(done, dtype=bool) | self._fresh
+        self._fresh[:] = False
+        self._buffer[:, :-1] = self._buffer[:, 1:]
+        self._buffer[:, -1] = obs
+        if restart.any():
+            self._buffer[restart] = np.asarray(obs, dtype=np.float32)[restart, None, :]
+            self._run[restart] = 0
+        with torch.inference_mode():
+            logits = self.model(torch.from_numpy(self._buffer)).numpy()
+        return logits[:, 1:] - logits[:, :1]
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Actions ``(n,)``: 0, or the component whose log-odds persisted above threshold."""
+        odds = self.log_odds(obs, done)
+        best = 1 + np.argmax(odds, axis=1)
+        confident = odds[np.arange(self.n), best - 1] > self.threshold
+        self._run = np.where(confident & (best == self._last), self._run + 1,
+                             np.where(confident, 1, 0))  # fmt: skip
+        self._last = best
+        return np.where(self._run >= self.persistence, best, 0)

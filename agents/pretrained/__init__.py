@@ -1,0 +1,61 @@
+"""The small pretrained learned isolators shipped with fdigym, produced by its own training
+command (``fdigym train pretrained``); each ``<name>.pt`` has a model card ``<name>.md`` with
+the exact command, seed, training time and validation metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fdigym.agents.classifiers import LearnedIsolator
+from fdigym.agents.rl import RLIsolator
+
+HERE = Path(__file__).parent
+CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both")
+AGENTS = ("ppo", "dqn")
+SHIPPED = CLASSIFIERS + AGENTS
+#: Environment steps of the shipped RL agents (each trains within P4's 10 minutes).
+PRETRAINED_TIMESTEPS = {"ppo": 1_000_000, "dqn": 500_000}
+
+
+def checkpoint(name: str) -> Path:
+    """Path of a shipped checkpoint; ``ValueError`` when it is not there."""
+    if name not in SHIPPED:
+        raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
+    path = HERE / f"{name}.pt"
+    if not path.is_file():
+        raise ValueError(f"shipped model {path} is missing; regenerate with "
+                         "`fdigym train pretrained`")  # fmt: skip
+    return path
+
+
+def load(name: str) -> LearnedIsolator | RLIsolator:
+    """The shipped isolator ``name`` (``mlp-gpv``, ``cnn-raw``, ``tcn-both``, ``ppo``, ``dqn``)."""
+    path = checkpoint(name)
+    if name in CLASSIFIERS:
+        return LearnedIsolator.from_checkpoint(path, name=name)
+    return RLIsolator.from_checkpoint(path, name=name)
+
+
+def mlp_gpv() -> LearnedIsolator:
+    """Shipped ``mlp-gpv``."""
+    return load("mlp-gpv")
+
+
+def cnn_raw() -> LearnedIsolator:
+    """Shipped ``cnn-raw``."""
+    return load("cnn-raw")
+
+
+def tcn_both() -> LearnedIsolator:
+    """Shipped ``tcn-both``."""
+    return load("tcn-both")
+
+
+def ppo() -> RLIsolator:
+    """Shipped ``ppo``."""
+    return load("ppo")
+
+
+def dqn() -> RLIsolator:
+    """Shipped ``dqn``."""
+    return load("dqn")

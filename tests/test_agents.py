@@ -1,0 +1,202 @@
+"""Learned isolators: datasets, torch classifiers, checkpoints, the SB3 adapter and the
+shipped models."""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
+
+from fdigym.agents.classifiers import (
+    ARCHITECTURES,
+    LearnedIsolator,
+    build_model,
+    load_checkpoint,
+    save_checkpoint,
+)
+from fdigym.agents.datasets import (
+    generate_dataset,
+    labels_over_time,
+    load_dataset,
+    save_dataset,
+    training_episodes,
+)
+from fdigym.agents.pretrained import SHIPPED
+from fdigym.agents.rl import RLIsolator, SB3VecEnv
+from fdigym.benchmarks.registry import make_isolator
+from fdigym.envs.ge21_env import GE21Env
+from fdigym.envs.rollout import run_episodes
+from fdigym.splits import SEED_RANGES
+
+TRAIN0 = SEED_RANGES["standard/train"][0]
+A8_AT_2S = {"operating_point": 9.0, "faults": [{"component": "A8", "shape": "bias",
+            "magnitude": -0.05, "onset": 2.0}]}  # fmt: skip
+
+
+def small_dataset(obs_mode="raw", n=3, window=10, stride=5):
+    return generate_dataset([TRAIN0 + k for k in range(n)], [A8_AT_2S] * n, obs_mode=obs_mode,
+                            window=window, stride=stride, progress=False)  # fmt: skip
+
+
+def test_dataset_labels_match_the_forced_faults():
+    data = small_dataset()
+    ends = np.arange(9, 1001, 5)
+    assert data.X.shape == (3 * len(ends), 10, 6) and data.X.dtype == np.float32
+    t_end = np.tile(ends * 0.02, 3)
+    np.testing.assert_array_equal(data.y, np.where(t_end >= 2.0 - 1e-9, 3, 0))
+    np.testing.assert_array_equal(np.bincount(data.episode), [len(ends)] * 3)
+    labels = labels_over_time([[{"component": "N2", "onset": 0.04},
+                                {"component": "PS3", "onset": 0.02}]], 3, 0.02)  # fmt: skip
+    assert labels.tolist() == [[0, 6, 6, 6]]
+
+
+@pytest.mark.parametrize("suite", ["standard/test", "shift"])
+def test_generation_from_held_out_seeds_is_refused(suite):
+    with pytest.raises(ValueError, match=suite):
+        generate_dataset([SEED_RANGES[suite][0]], [A8_AT_2S], obs_mode="raw", progress=False)
+
+
+def test_training_episodes_come_from_the_train_range():
+    seeds, options = training_episodes(5, first=10)
+    assert seeds == [TRAIN0 + k for k in range(10, 15)] and len(options) == 5
+
+
+def test_dataset_round_trip_and_bad_files(tmp_path):
+    data = small_dataset(n=1)
+    save_dataset(data, tmp_path / "d.npz")
+    again = load_dataset(tmp_path / "d.npz")
+    np.testing.assert_array_equal(again.X, data.X)
+    assert again.meta == data.meta and again.meta["obs_mode"] == "raw"
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not an fdigym dataset"):
+        load_dataset(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("kind", list(ARCHITECTURES))
+def test_each_classifier_trains_and_its_loss_falls(kind):
+    torch.manual_seed(0)
+    data = small_dataset(ARCHITECTURES[kind].obs_mode, n=2, window=25)
+    keep = np.r_[0:64, len(data.y) - 64 : len(data.y)]  # fault-free and faulty windows
+    X, y = torch.from_numpy(data.X[keep]), torch.from_numpy(data.y[keep])
+    model = build_model(kind, 25, X.shape[-1])
+    model.standardize.mean.copy_(X.reshape(-1, X.shape[-1]).mean(0))
+    model.standardize.std.copy_(X.reshape(-1, X.shape[-1]).std(0).clamp_min(1e-6))
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(25):
+        loss = torch.nn.functional.cross_entropy(model(X), y)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+
+
+@pytest.mark.parametrize("kind", list(ARCHITECTURES))
+def test_checkpoint_round_trip_gives_identical_outputs(kind, tmp_path):
+    features = {"raw": 6, "gpv": 12, "both": 18}[ARCHITECTURES[kind].obs_mode]
+    model = build_model(kind, 25, features).eval()
+    save_checkpoint(tmp_path / "m.pt", model, kind, 25, 0.7, 4, {"note": "test"})
+    again, data = load_checkpoint(tmp_path / "m.pt")
+    x = torch.randn(8, 25, features)
+    with torch.no_grad():
+        torch.testing.assert_close(model(x), again(x), rtol=0, atol=0)
+    assert data["threshold"] == 0.7 and data["persistence"] == 4
+
+
+class Payload:
+    """Pickling this class would run code on load; weights_only refuses it."""
+
+
+def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path):
+    (tmp_path / "junk.pt").write_bytes(b"\x00garbage")
+    with pytest.raises(ValueError, match="not a loadable fdigym checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"format": "someone/else", "weights": torch.zeros(2)}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not an fdigym classifier checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    torch.save({"format": "fdigym.classifier/1", "obj": Payload()}, tmp_path / "unsafe.pt")
+    with pytest.raises(ValueError, match="not a loadable"):
+        load_checkpoint(tmp_path / "unsafe.pt")
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="not an fdigym RL checkpoint"):
+        RLIsolator.from_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_learned_isolator_declares_after_persistence_and_restarts():
+    model = build_model("cnn-raw", 5, 6)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.zero_()
+        model.net[-1].bias[4] = 10.0  # always "N2"
+    isolator = LearnedIsolator(model, name="t", window=5, threshold=5.0, persistence=3)
+    isolator.reset(2)
+    actions = [isolator.act(np.zeros((2, 6)), np.zeros(2, bool)).tolist() for _ in range(3)]
+    assert actions == [[0, 0], [0, 0], [4, 4]]
+    assert isolator.act(np.zeros((2, 6)), np.array([False, True])).tolist() == [4, 0]
+
+
+DETERMINISTIC = {"noise": None, "operating_point": 9.0, "episode_seconds": 0.5,
+                 "fault_distribution": {"probability": 1.0, "components": ["PS3"],
+                                        "shapes": ["bias"], "magnitude": [-0.05],
+                                        "onset": 0.2}}  # fmt: skip
+
+
+def test_sb3_adapter_matches_dummy_vec_env():
+    ours = SB3VecEnv(3, **DETERMINISTIC)
+    theirs = DummyVecEnv([lambda: GE21Env(**DETERMINISTIC) for _ in range(3)])
+    for venv in (ours, theirs):
+        venv.seed(5)
+    np.testing.assert_allclose(ours.reset(), theirs.reset(), atol=1e-7)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        actions = np.where(rng.random(3) < 0.05, rng.integers(1, 7, 3), 0)
+        a, b = ours.step(actions), theirs.step(actions)
+        np.testing.assert_allclose(a[0], b[0], atol=1e-7)
+        np.testing.assert_allclose(a[1], b[1], atol=1e-7)
+        np.testing.assert_array_equal(a[2], b[2])
+        for info_a, info_b in zip(a[3], b[3], strict=True):
+            assert ("terminal_observation" in info_a) == ("terminal_observation" in info_b)
+            if "terminal_observation" in info_b:
+                np.testing.assert_allclose(
+                    info_a["terminal_observation"], info_b["terminal_observation"], atol=1e-7
+                )
+                assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"]
+
+
+def test_rl_isolator_sees_what_vecframestack_and_vecnormalize_give():
+    env = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False)
+    obs = env.reset()
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros(4, dtype=int))
+    env.training = False
+    rms = env.obs_rms
+
+    class Echo:
+        def predict(self, x, deterministic):
+            self.x = x
+            return np.zeros(len(x), dtype=np.int64), None
+
+    policy = Echo()
+    isolator = RLIsolator(policy, algo="ppo", n_stack=3, mean=rms.mean, var=rms.var,
+                          clip=env.clip_obs, epsilon=env.epsilon)  # fmt: skip
+    raw = SB3VecEnv(4)
+    raw.seed(1)
+    venv = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False,
+                        training=False)  # fmt: skip
+    venv.obs_rms = rms
+    venv.venv.venv.seed(1)
+    expected = venv.reset()
+    isolator.reset(4)
+    isolator.act(raw.reset(), np.zeros(4, bool))
+    np.testing.assert_allclose(policy.x, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
+    isolator = make_isolator(name)
+    records = run_episodes(isolator, [A8_AT_2S, {"faults": []}] * 2, seed=3,
+                           env_kwargs={"episode_seconds": 4.0})  # fmt: skip
+    assert set(records.outcome) <= {"correct", "wrong", "false_alarm", "missed",
+                                    "correct_rejection"}  # fmt: skip
+    assert len(records.outcome) == 4
