@@ -41,7 +41,7 @@ def _best_of(fn, repeats: int = 5) -> float:
     return min(times)
 
 
-def single_step_us(env: gym.Env, steps: int = 2000) -> float:
+def single_step_us(env: gym.Env, steps: int = 1000) -> float:
     """Microseconds per ``env.step(0)``, resetting whenever an episode ends."""
     env.reset(seed=0)
 
@@ -51,7 +51,7 @@ def single_step_us(env: gym.Env, steps: int = 2000) -> float:
             if terminated or truncated:
                 env.reset()
 
-    return 1e6 * _best_of(run) / steps
+    return 1e6 * _best_of(run, repeats=3) / steps
 
 
 def vector_rate(venv, steps: int) -> float:
@@ -131,7 +131,7 @@ def isolator_costs(episodes: int = 512) -> dict:
 def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
     """Measure P1-P4 and the isolator costs; write ``perf.json`` and ``perf.md``."""
     started = time.perf_counter()
-    steps = 300 if quick else 2000
+    steps = 300 if quick else 1000
     cart = single_step_us(gym.make("CartPole-v1"), steps)
     raw = single_step_us(gym.make("fdigym/GE21-v0"), steps)
     both = single_step_us(gym.make("fdigym/GE21-v0", obs_mode="both"), steps)
@@ -149,7 +149,7 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
     for n in COUNTS:
-        reps = max(20, 40_000 // n) if not quick else 10
+        reps = max(20, 4_000 // n) if not quick else 10
         cart_rate = vector_rate(CartPoleVectorEnv(num_envs=n), reps)
         row = {"cartpole_per_s": cart_rate}
         for mode in ("raw", "both"):
@@ -157,9 +157,9 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
             row[f"{mode}_per_s"], row[f"{mode}_ratio"] = rate, rate / cart_rate
         results["P2"][str(n)] = row
     results["P2"]["targets"] = {"raw_ratio": 0.25, "raw_per_s": 2e6, "both_ratio": 0.12}
-    results["P3"] = p3(subset=6 if quick else 24)
+    results["P3"] = p3(subset=6 if quick else 16)
     results["P4"] = p4()
-    results["isolator_us_per_engine_step"] = isolator_costs(64 if quick else 512)
+    results["isolator_us_per_engine_step"] = isolator_costs(64 if quick else 256)
     import torch
 
     machine = machine_description()

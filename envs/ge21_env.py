@@ -282,6 +282,8 @@ class _Episodes:
         )
         space = observation_space(config.obs_mode)
         self._obs_low, self._obs_high = space.low, space.high
+        gpv_space = observation_space("gpv")
+        self._gpv_low, self._gpv_high = gpv_space.low, gpv_space.high
         self.u_d = np.zeros((n, 3))
         self.y = np.zeros((n, 3))
         self.u_reading = np.zeros((n, 3))
@@ -339,8 +341,8 @@ class _Episodes:
         out = np.empty((len(p), len(GPV_NAMES)))
         out[:, :3] = p
         out[:, 3] = np.sqrt(np.sum(p * p, axis=1))
-        out[:, 4:10] = gps_design.REFERENCE_LINES.angles(p)
-        out[:, 10:12] = gps_design.SENSOR_PLANE_SET.angles(p)
+        out[:, 4:10] = gps_design.REFERENCE_LINES.angles(p, np.float32)
+        out[:, 10:12] = gps_design.SENSOR_PLANE_SET.angles(p, np.float32)
         return out
 
     def advance(self) -> None:
@@ -353,14 +355,16 @@ class _Episodes:
             self.gpv_obs = self._gpv_features(self.gpv.step(np.hstack([self.y, self.u_reading])))
 
     def observation(self) -> np.ndarray:
+        """The batch's observations, float32, inside the space (readings are saturated at
+        the raw bounds already; GPV features are clipped to theirs)."""
         mode = self.config.obs_mode
-        if mode == "raw":
-            obs = np.hstack([self.y, self.u_reading])
-        elif mode == "gpv":
-            obs = self.gpv_obs
-        else:
-            obs = np.hstack([self.y, self.u_reading, self.gpv_obs])
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+        obs = np.empty((self.n, len(self._obs_low)), dtype=np.float32)
+        if mode != "gpv":
+            obs[:, :3] = self.y
+            obs[:, 3:6] = self.u_reading
+        if mode != "raw":
+            np.clip(self.gpv_obs, self._gpv_low, self._gpv_high, out=obs[:, -len(GPV_NAMES) :])
+        return obs
 
     def judge(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rewards, terminated, truncated and outcome codes (-1: still running) after a step

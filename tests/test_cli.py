@@ -48,3 +48,17 @@ def test_console_script_and_lazy_import():
     code = "import sys, fdigym; print(sorted(m for m in sys.modules if m.startswith('fdigym.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() in ("['fdigym._version']", "[]")
+
+
+def test_perf_quick_run_reports_every_target(tmp_path, monkeypatch):
+    from fdigym.benchmarks import perf
+
+    monkeypatch.setattr(perf, "p3", lambda subset: {"episodes": 1, "vector_s": 1.0,
+                        "single_s_extrapolated": 30.0, "single_subset_episodes": subset,
+                        "ratio": 30.0, "target": 20.0})  # fmt: skip
+    monkeypatch.setattr(perf, "isolator_costs", lambda episodes: {"gps-direction": 1.0})
+    assert main(["perf", "--quick", "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "perf.md").read_text()
+    for target in ("P1 raw", "P1 both", "P2 raw", "P2 both", "P3", "P4 mlp-gpv"):
+        assert target in table
+    assert (tmp_path / "perf.json").exists()
