@@ -311,13 +311,17 @@ def _input_drive(p: SurrogateParameters, u: np.ndarray) -> np.ndarray:
 
 
 def steady_state(p: SurrogateParameters, u: np.ndarray, iterations: int = 30) -> np.ndarray:
-    """Equilibrium states ``(n, 2)`` for constant actuator outputs ``u (n, 3)`` (Newton)."""
+    """Equilibrium states ``(n, 2)`` for constant actuator outputs ``u (n, 3)`` (Newton, at
+    most ``iterations`` steps)."""
     drive = _input_drive(p, u)
     x = np.linalg.solve(-p.A, (drive - np.einsum("nij,nj->ni", p.A, p.x_shift))[..., None])[..., 0]
     for _ in range(iterations):
         residual = _free_derivative(p, x) + drive
         jac = p.A - 2.0 * p.kappa[:, :, None] * np.eye(2) * x[:, :, None]
-        x = x - np.linalg.solve(jac, residual[..., None])[..., 0]
+        delta = np.linalg.solve(jac, residual[..., None])[..., 0]
+        x = x - delta
+        if np.abs(delta).max(initial=0.0) < 1e-15:  # Newton has converged to rounding
+            break
     return x
 
 

@@ -30,6 +30,7 @@ from fdigym.envs.ge21 import (
     validate_operating_point,
 )
 from fdigym.envs.regulator import Regulator
+from fdigym.envs.single import SingleEngine
 from fdigym.faults import SHAPES, parse_faults
 from fdigym.residuals import DiscreteFilterBank
 
@@ -341,8 +342,8 @@ class _Episodes:
         out = np.empty((len(p), len(GPV_NAMES)))
         out[:, :3] = p
         out[:, 3] = np.sqrt(np.sum(p * p, axis=1))
-        out[:, 4:10] = gps_design.REFERENCE_LINES.angles(p, np.float32)
-        out[:, 10:12] = gps_design.SENSOR_PLANE_SET.angles(p, np.float32)
+        out[:, 4:10] = gps_design.REFERENCE_LINES.angles(p)
+        out[:, 10:12] = gps_design.SENSOR_PLANE_SET.angles(p)
         return out
 
     def advance(self) -> None:
@@ -495,6 +496,11 @@ class GE21Env(gym.Env):
             self.config, 1, self.np_random, with_gpv=self.render_mode is not None
         )
         self._core.reset_rows(np.array([0]), [options], self.np_random)
+        # Without rendering, steps run on the scalar fast path, taken over from the core.
+        self._single = SingleEngine(self._core) if self.render_mode is None else None
+        engine = self._core.engine
+        self._static_info = (float(engine.operating_point[0]), float(engine.deterioration[0]),
+                             float(self._core.onset[0]), self._core.faults[0])  # fmt: skip
         self._history = []
         self._record()
         return self._core.observation()[0], self._core.info(0)
@@ -503,23 +509,33 @@ class GE21Env(gym.Env):
         core = self._core
         if core is None:
             raise RuntimeError("call reset() before step()")
-        if not self.action_space.contains(action):
-            raise ValueError(f"action={action!r} is not in {self.action_space}")
-        a = np.array([int(action)])
-        if a[0] == 0:
-            core.advance()
-        reward, terminated, truncated, outcome = core.judge(a)
-        info = core.info(0)
-        if outcome[0] >= 0:
-            info.update(_ending(core, 0, a[0], outcome[0]))
+        a = _action_index(action, self.action_space.n)
+        single = self._single
+        if single is None:
+            if a == 0:
+                core.advance()
+            rewards, terminated, truncated, outcomes = core.judge(np.array([a]))
+            reward, done, cut, outcome = (float(rewards[0]), bool(terminated[0]),
+                                          bool(truncated[0]), int(outcomes[0]))  # fmt: skip
+            steps, obs = int(core.steps[0]), core.observation()[0]
+        else:
+            if a == 0:
+                single.advance()
+            reward, done, cut, outcome = single.judge(a)
+            steps, obs = single.steps, single.observation()
+        t = steps * self.config.dt
+        operating_point, deterioration, onset, faults = self._static_info
+        info = {
+            "t": t,
+            "operating_point": operating_point,
+            "deterioration": deterioration,
+            "faults": [dict(f) for f in faults],
+            "fault_active": t >= onset,
+        }
+        if outcome >= 0:
+            info.update(_ending(t, onset, a, outcome))
         self._record()
-        return (
-            core.observation()[0],
-            float(reward[0]),
-            bool(terminated[0]),
-            bool(truncated[0]),
-            info,
-        )
+        return obs, float(reward), done, cut, info
 
     def _record(self) -> None:
         if self.render_mode is not None:
@@ -536,9 +552,21 @@ class GE21Env(gym.Env):
         return render_history(np.array(self._history), self._core.faults[0])
 
 
-def _ending(core: _Episodes, i: int, action: int, outcome: int) -> dict:
-    t = float(core.steps[i] * core.config.dt)
-    delay = t - core.onset[i] if outcome in (0, 1) else None
+def _action_index(action: object, n: int) -> int:
+    """``action`` as an int in ``0..n-1`` (cheaper than ``Discrete.contains``), else
+    ``ValueError`` naming it."""
+    try:
+        a = int(action)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        a = -1
+    if a != action or not 0 <= a < n or isinstance(action, bool):
+        raise ValueError(f"action={action!r} is not in Discrete({n})")
+    return a
+
+
+def _ending(t: float, onset: float, action: int, outcome: int) -> dict:
+    """The end-of-episode info: outcome name, declared component and delay."""
+    delay = t - onset if outcome in (0, 1) else None
     return {
         "outcome": OUTCOMES[outcome],
         "declared": COMPONENTS[action - 1] if action > 0 else None,
@@ -637,7 +665,12 @@ class GE21VectorEnv(VectorEnv):
             delay = np.full(self.num_envs, np.nan)
             mask = np.zeros(self.num_envs, dtype=bool)
             for i in ended:
-                end = _ending(core, i, int(actions[i]), int(outcome[i]))
+                end = _ending(
+                    float(core.steps[i] * self.config.dt),
+                    float(core.onset[i]),
+                    int(actions[i]),
+                    int(outcome[i]),
+                )
                 names[i], declared[i] = end["outcome"], end["declared"]
                 delay[i] = np.nan if end["delay"] is None else end["delay"]
                 mask[i] = True

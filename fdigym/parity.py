@@ -17,13 +17,12 @@ class ReferenceLines:
         directions = np.asarray(directions, dtype=float)
         self.unit = directions / np.linalg.norm(directions, axis=0)
 
-    def angles(self, p: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    def angles(self, p: np.ndarray) -> np.ndarray:
         """Angles in radians ``(..., k)`` between parity vectors ``p (..., n)`` and the lines
-        (a zero vector gives pi/2); ``dtype=np.float32`` takes the arccos in single
-        precision (several times faster; for float32 observations)."""
+        (a zero vector gives pi/2)."""
         norm = np.sqrt(np.sum(p * p, axis=-1, keepdims=True))
         cosine = np.abs(p @ self.unit) / np.where(norm > 0.0, norm, np.inf)
-        return np.arccos(np.minimum(cosine, 1.0).astype(dtype, copy=False))
+        return np.arccos(np.minimum(cosine, 1.0))
 
 
 class ReferencePlanes:
@@ -34,15 +33,14 @@ class ReferencePlanes:
         bases = np.linalg.qr(np.asarray(planes, dtype=float))[0]  # (k, n, 2)
         self.basis = np.concatenate(list(bases), axis=1)  # (n, 2k): plane i -> cols 2i, 2i+1
 
-    def angles(self, p: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    def angles(self, p: np.ndarray) -> np.ndarray:
         """Angles in radians ``(..., k)``: ``arccos(|P p| / |p|)`` with ``P`` the orthogonal
-        projector on each plane (``dtype`` as for :meth:`ReferenceLines.angles`)."""
+        projector on each plane."""
         coords = p @ self.basis
         squares = coords * coords
         inside = np.sqrt(squares[..., 0::2] + squares[..., 1::2])
         norm = np.sqrt(np.sum(p * p, axis=-1, keepdims=True))
-        cosine = np.minimum(inside / np.where(norm > 0.0, norm, np.inf), 1.0)
-        return np.arccos(cosine.astype(dtype, copy=False))
+        return np.arccos(np.minimum(inside / np.where(norm > 0.0, norm, np.inf), 1.0))
 
 
 def line_angles(p: np.ndarray, directions: np.ndarray) -> np.ndarray:
