@@ -286,3 +286,28 @@ def test_ppo_trains_a_few_thousand_steps():
     model.learn(total_timesteps=2048)
     action, _ = model.predict(np.zeros(6, dtype=np.float32), deterministic=True)
     assert 0 <= int(action) < 7
+
+
+@pytest.mark.parametrize("obs_mode", ["raw", "both"])
+@pytest.mark.parametrize("loop", ["closed", "open"])
+def test_single_engine_fast_path_equals_the_batched_core(obs_mode, loop):
+    """Without rendering GE21Env steps in plain floats; with rendering it steps the batched
+    core. Same seed, noise on, every fault shape: the same episode."""
+    faults = [
+        [{"component": "WF36", "shape": "stuck", "onset": 0.5},
+         {"component": "PS3", "shape": "drift", "rate": 0.02, "onset": 1.0}],
+        [{"component": "A8", "shape": "ramp", "magnitude": -0.08, "onset": 0.3, "ramp_time": 1.0},
+         {"component": "N2", "shape": "dead", "onset": 2.0}],
+        [{"component": "STP48", "shape": "sine", "magnitude": 0.05, "onset": 0.2, "period": 0.7},
+         {"component": "N25", "shape": "stuck", "value": 0.03, "onset": 1.5}],
+        [],
+    ]  # fmt: skip
+    kwargs = {"obs_mode": obs_mode, "loop": loop, "deterioration": 0.4, "episode_seconds": 3.0}
+    for seed, fault_list in enumerate(faults):
+        options = {"operating_point": 4.0 + seed, "faults": fault_list}
+        actions = lambda k, obs: 2 if k == 120 else 0  # noqa: E731
+        fast, fast_info = rollout(GE21Env(**kwargs), seed, options, actions)
+        batched, batched_info = rollout(GE21Env(render_mode="rgb_array", **kwargs), seed,
+                                        options, actions)  # fmt: skip
+        np.testing.assert_allclose(fast, batched, rtol=1e-6, atol=1e-7)
+        assert fast_info == batched_info
