@@ -80,7 +80,6 @@ class SingleEngine:
     """One engine's episode stepped in Python floats, taken over from a reset batched core."""
 
     def __init__(self, core):
-        self.core = core
         engine, cfg = core.engine, core.config
         self.config = cfg
         self.dt, self.substeps = engine.dt, engine.substeps
