@@ -5,6 +5,7 @@ import control
 import numpy as np
 import pytest
 
+from fdigym.benchmarks.reproduce import TABLE_6_1
 from fdigym.envs import gps_design as g
 from fdigym.envs.calibration import TABLE_6_2, TABLE_6_3
 from fdigym.envs.ge21 import COMPONENTS, GE21Engine, linear_model_op9
@@ -24,16 +25,6 @@ from fdigym.residuals import (
 )
 from fdigym.voting import decode, nameable_faults
 
-TABLE_6_1 = np.array(
-    [
-        [0, 75, 53, 82, 55, 28],
-        [75, 0, 78, 88, 28, 59],
-        [53, 78, 0, 30, 80, 75],
-        [82, 88, 30, 0, 75, 75],
-        [55, 28, 80, 75, 0, 32],
-        [28, 59, 75, 75, 32, 0],
-    ]
-)
 # Sensor rows of Tables 6.2/6.3 (identical in both tables to 0.1 deg).
 SENSOR_ROWS = {
     "N2": [82.0, 87.6, 30.5, 0.1, 74.7, 74.5],
