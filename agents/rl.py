@@ -91,9 +91,11 @@ def _build(algo: str, env: VecEnv, seed: int, tensorboard_log: str | None = None
     if algo == "ppo":
         return cls(n_steps=128, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=0.99,
                    ent_coef=0.01, **common)  # fmt: skip
+    # One vector step brings num_envs transitions: train 8 batches per vector step.
     return cls(learning_rate=5e-4, buffer_size=200_000, learning_starts=5_000, batch_size=256,
-               train_freq=4, target_update_interval=2_000, exploration_fraction=0.3,
-               exploration_final_eps=0.02, gamma=0.99, **common)  # fmt: skip
+               train_freq=1, gradient_steps=8, target_update_interval=2_000,
+               exploration_fraction=0.3, exploration_final_eps=0.02, gamma=0.99,
+               **common)  # fmt: skip
 
 
 def train_rl(
