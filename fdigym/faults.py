@@ -266,7 +266,10 @@ class FaultSchedule:
         replacing = (shape == _SHAPE_CODE["stuck"]) | (shape == _SHAPE_CODE["dead"])
         out = np.array(true_values, dtype=float, copy=True)
         add = ~replacing
-        np.add.at(out, (rows[add], channel[add]), signal[add])
+        if self.slots == 1:  # one fault per engine: (row, channel) pairs are unique
+            out[rows[add], channel[add]] += signal[add]
+        else:
+            np.add.at(out, (rows[add], channel[add]), signal[add])
         if replacing.any():
             r, k, c = rows[replacing], slots[replacing], channel[replacing]
             unset = np.isnan(self.held[r, k])
