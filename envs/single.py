@@ -20,8 +20,8 @@ from operator import mul
 import numpy as np
 
 from fdigym.envs import gps_design
-from fdigym.envs.ge21 import C_OP9, NONLINEAR_INPUT_LIMIT, SIGNAL_RANGE
-from fdigym.faults import DEAD_VALUE
+from fdigym.envs.ge21 import C_OP9, COMPONENTS, NONLINEAR_INPUT_LIMIT, SIGNAL_RANGE
+from fdigym.faults import DEAD_VALUE, parse_faults
 
 _LOW, _HIGH = SIGNAL_RANGE
 _L = NONLINEAR_INPUT_LIMIT
@@ -92,7 +92,7 @@ class SingleEngine:
         self.steps = int(core.steps[0])
         self.onset = float(core.onset[0])
         self.fault_mask = [bool(v) for v in core.fault_mask[0]]
-        faults = _fault_objects(engine)
+        faults = parse_faults(core.faults[0], COMPONENTS)  # in the schedules' slot order
         self.actuator_faults = _ScalarFaults(faults, engine.actuator_faults.channels)
         self.sensor_faults = _ScalarFaults(faults, engine.sensor_faults.channels)
         self.sensor_std = [float(v) for v in engine._sensor_std]
@@ -254,24 +254,3 @@ class SingleEngine:
             return (reward + (cfg.reward_missed if ever_active else 0.0), False, True,
                     3 if ever_active else 4)  # fmt: skip
         return reward, False, False, -1
-
-
-def _fault_objects(engine) -> list:
-    """The Fault objects of engine 0 from its schedules (in slot order)."""
-    from fdigym.faults import SHAPES, Fault
-
-    faults = []
-    for schedule in (engine.actuator_faults, engine.sensor_faults):
-        for k in range(schedule.slots):
-            code = int(schedule.shape[0, k])
-            if code < 0:
-                continue
-            shape = SHAPES[code]
-            value = float(schedule.value[0, k])
-            faults.append(Fault(
-                component=schedule.channels[int(schedule.channel[0, k])], shape=shape,
-                onset=float(schedule.onset[0, k]), magnitude=float(schedule.magnitude[0, k]),
-                ramp_time=float(schedule.ramp_time[0, k]), period=float(schedule.period[0, k]),
-                value=None if math.isnan(value) else value, rate=float(schedule.rate[0, k]),
-            ))  # fmt: skip
-    return faults
