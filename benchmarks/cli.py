@@ -43,7 +43,7 @@ def _simulate(args: argparse.Namespace) -> int:
     noise = NoiseConfig(sensor=args.noise, servo=args.noise)
     steps = int(round(args.duration / args.dt))
     for label, fault_list in cases:
-        engine = GE21Engine(1, dt=args.dt, noise=noise, rng=np.random.default_rng(args.seed))
+        engine = GE21Engine(1, dt=args.dt, noise=noise, seed=args.seed)
         engine.reset(operating_point=args.operating_point, faults=[fault_list])
         u_d = np.zeros((1, 3))
         y, u_reading = engine.readings(u_d)

@@ -64,12 +64,13 @@ measures targets C1 and C3-C6 on the constants as shipped; the tests assert them
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import control
 import numpy as np
 
+from fdigym.envs import kernel
 from fdigym.faults import Fault, FaultSchedule
 
 STATES: tuple[str, ...] = ("N2", "N25")
@@ -87,14 +88,14 @@ E_OP9 = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.267, -0.025, -0.146]])
 #: Lowest and highest operating point of the envelope (9 = take-off).
 OP_MIN, OP_MAX = 1.0, 9.0
 #: Physical range of every actuator output, state and reading, per unit deviation.
-SIGNAL_RANGE = (-1.0, 1.0)
+SIGNAL_RANGE = (kernel.LOW, kernel.HIGH)
 
 #: Time-scale factor at OP1 relative to OP9 (rotor dynamics about 3x slower at low power).
 TIME_SCALE_OP1 = 0.35
 #: Speed-squared load coefficients of the two rotors at OP9 (state nonlinearity).
 KAPPA_OP9 = np.array([0.5, 0.5])
 #: Saturation level of the nonlinear input terms, per unit.
-NONLINEAR_INPUT_LIMIT = 0.3
+NONLINEAR_INPUT_LIMIT = kernel.NONLINEAR_INPUT_LIMIT
 #: Width, in operating points, of the fade of the A8 nonlinearity below take-off (C4 with C5).
 A8_NONLINEARITY_WIDTH = 0.25
 #: Linear DC gain (y per u) halfway between OP8 and OP9, fitted to Table 6.5 (target C5).
@@ -184,21 +185,19 @@ class SurrogateParameters:
     ps3_shift: np.ndarray  # (n,)
 
     @cached_property
-    def columns(self) -> dict[str, np.ndarray]:
-        """Every coefficient as a contiguous ``(n,)`` array (``"A01"`` is ``A[:, 0, 1]``):
-        the layout the integrator works in, one elementwise product per coefficient."""
-        cols: dict[str, np.ndarray] = {}
-        for name in ("A", "B", "G2", "G3"):
-            M = getattr(self, name)
-            for i in range(M.shape[1]):
-                for j in range(M.shape[2]):
-                    cols[f"{name}{i}{j}"] = np.ascontiguousarray(M[:, i, j])
-        for name in ("E3", "H2", "H3", "kappa", "x_shift"):
-            M = getattr(self, name)
-            for j in range(M.shape[1]):
-                cols[f"{name}{j}"] = np.ascontiguousarray(M[:, j])
-        cols["ps3_shift"] = np.ascontiguousarray(self.ps3_shift)
-        return cols
+    def coefficients(self) -> np.ndarray:
+        """Every coefficient of every engine as one ``(n, N_COEF)`` array, in the layout the
+        compiled kernel reads (:mod:`fdigym.envs.kernel`: ``A``, ``B``, ``G2``, ``G3`` row
+        major, then ``E3``, ``H2``, ``H3``, ``kappa``, ``x_shift``, ``ps3_shift`` and the PS3
+        row of ``C``)."""
+        n = len(self.A)
+        out = np.concatenate(
+            [self.A.reshape(n, -1), self.B.reshape(n, -1), self.G2.reshape(n, -1),
+             self.G3.reshape(n, -1), self.E3, self.H2, self.H3, self.kappa, self.x_shift,
+             self.ps3_shift[:, None], np.broadcast_to(C_OP9[2], (n, 2))], axis=1,
+        )  # fmt: skip
+        assert out.shape[1] == kernel.N_COEF
+        return np.ascontiguousarray(out)
 
     @classmethod
     def at(cls, operating_point: object, deterioration: object = 0.0) -> SurrogateParameters:
@@ -238,91 +237,41 @@ class SurrogateParameters:
 
 def state_derivative(p: SurrogateParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``dx/dt`` of the surrogate for states ``x (n, 2)`` and actuator outputs ``u (n, 3)``."""
-    c = p.columns
-    d0, d1 = _drive(c, u[:, 0], u[:, 1], u[:, 2])
-    f0, f1 = _derivative(c, x[:, 0], x[:, 1], d0, d1)
-    return np.column_stack([f0, f1])
+    x, u = _rows(x, 2), _rows(u, 3)
+    out = np.empty((len(x), 2))
+    kernel.state_derivative_rows(p.coefficients, x, u, out)
+    return out
 
 
 def outputs(p: SurrogateParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """True sensed outputs ``y_d (n, 3)`` (before sensor noise, faults and saturation)."""
+    x, u = _rows(x, 2), _rows(u, 3)
     out = np.empty((len(x), 3))
-    out[:, :2] = x
-    out[:, 2] = _ps3(p.columns, x[:, 0], x[:, 1], u[:, 0], u[:, 1], u[:, 2])
+    kernel.outputs_rows(p.coefficients, x, u, out)
     return out
 
 
 def saturate(u: np.ndarray) -> np.ndarray:
-    """``L tanh(u / L)`` with tanh by its (7, 6) Pade approximant, 2.5x faster than
-    ``np.tanh`` and equal to it within 2e-16 for ``|u| <= 0.15`` and 1e-4 everywhere (the
-    argument is clipped at 4.97, beyond the physical range ``|u| <= 1``)."""
-    z = np.clip(u * (1.0 / NONLINEAR_INPUT_LIMIT), -4.97, 4.97)
-    z2 = z * z
-    numerator = z * (135135.0 + z2 * (17325.0 + z2 * (378.0 + z2)))
-    return (
-        NONLINEAR_INPUT_LIMIT * numerator / (135135.0 + z2 * (62370.0 + z2 * (3150.0 + z2 * 28.0)))
-    )
-
-
-def _powers(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    v = saturate(u)
-    v2 = v * v
-    return v2, v2 * v
-
-
-def _drive(c: dict, u0: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The input terms ``B u + G2 v^2 + G3 v^3`` of the two torque balances."""
-    out = []
-    powers = [_powers(u) for u in (u0, u1, u2)]
-    for i in (0, 1):
-        d = c[f"B{i}0"] * u0 + c[f"B{i}1"] * u1 + c[f"B{i}2"] * u2
-        for k, (v2, v3) in enumerate(powers):
-            d += c[f"G2{i}{k}"] * v2 + c[f"G3{i}{k}"] * v3
-        out.append(d)
-    return tuple(out)
-
-
-def _derivative(c: dict, x0: np.ndarray, x1: np.ndarray, d0: np.ndarray, d1: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """``dx/dt = A (x - x_shift) - kappa x^2 + drive``, state by state."""
-    e0, e1 = x0 - c["x_shift0"], x1 - c["x_shift1"]
-    f0 = c["A00"] * e0 + c["A01"] * e1 - c["kappa0"] * x0 * x0 + d0
-    f1 = c["A10"] * e0 + c["A11"] * e1 - c["kappa1"] * x1 * x1 + d1
-    return f0, f1
-
-
-def _ps3(c: dict, x0, x1, u0, u1, u2) -> np.ndarray:
-    c31, c32 = C_OP9[2]
-    y = c31 * x0 + c32 * x1 + c["ps3_shift"]
-    for k, u in enumerate((u0, u1, u2)):
-        v2, v3 = _powers(u)
-        y = y + c[f"E3{k}"] * u + c[f"H2{k}"] * v2 + c[f"H3{k}"] * v3
-    return y
-
-
-def _free_derivative(p: SurrogateParameters, x: np.ndarray) -> np.ndarray:
-    zero = np.zeros(len(x))
-    f0, f1 = _derivative(p.columns, x[:, 0], x[:, 1], zero, zero)
-    return np.column_stack([f0, f1])
-
-
-def _input_drive(p: SurrogateParameters, u: np.ndarray) -> np.ndarray:
-    return np.column_stack(_drive(p.columns, u[:, 0], u[:, 1], u[:, 2]))
+    """``L tanh(u / L)`` with tanh by its (7, 6) Pade approximant: equal to ``L tanh(u / L)``
+    within 2e-16 for ``|u| <= 0.15`` and 1e-4 everywhere (the argument is clipped at 4.97,
+    beyond the physical range ``|u| <= 1``)."""
+    return np.vectorize(kernel.saturate, otypes=[float])(u)
 
 
 def steady_state(p: SurrogateParameters, u: np.ndarray, iterations: int = 30) -> np.ndarray:
     """Equilibrium states ``(n, 2)`` for constant actuator outputs ``u (n, 3)`` (Newton, at
     most ``iterations`` steps)."""
-    drive = _input_drive(p, u)
-    x = np.linalg.solve(-p.A, (drive - np.einsum("nij,nj->ni", p.A, p.x_shift))[..., None])[..., 0]
-    for _ in range(iterations):
-        residual = _free_derivative(p, x) + drive
-        jac = p.A - 2.0 * p.kappa[:, :, None] * np.eye(2) * x[:, :, None]
-        delta = np.linalg.solve(jac, residual[..., None])[..., 0]
-        x = x - delta
-        if np.abs(delta).max(initial=0.0) < 1e-15:  # Newton has converged to rounding
-            break
-    return x
+    u = _rows(u, 3)
+    out = np.empty((len(u), 2))
+    kernel.steady_state_rows(p.coefficients, u, int(iterations), out)
+    return out
+
+
+def _rows(a: np.ndarray, width: int) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"expected an array of shape (n, {width}), got {a.shape}")
+    return a
 
 
 @dataclass(frozen=True)
@@ -351,14 +300,39 @@ class NoiseConfig:
                 raise ValueError(f"noise {name}={getattr(self, name)!r} must be >= 0 and finite")
             object.__setattr__(self, name, tuple(float(v) for v in value))
 
+    def kernel_config(self, dt: float, substeps: int) -> np.ndarray:
+        """The float configuration vector of the kernel (:mod:`fdigym.envs.kernel`, ``C_*``)
+        with the sample time and these noises (process noise per RK4 substep); the reward
+        entries are zero."""
+        cfg = np.zeros(kernel.N_CONFIG)
+        cfg[kernel.C_DT] = dt
+        cfg[kernel.C_SENSOR_STD : kernel.C_SENSOR_STD + 3] = self.sensor
+        cfg[kernel.C_SERVO_STD : kernel.C_SERVO_STD + 3] = self.servo
+        cfg[kernel.C_PROCESS_STD : kernel.C_PROCESS_STD + 2] = np.asarray(self.process) * np.sqrt(
+            dt / substeps
+        )
+        return cfg
+
     @property
     def is_zero(self) -> bool:
         """True when every noise is off (the paper's conditions)."""
         return not any(any(getattr(self, name)) for name in ("sensor", "servo", "process"))
 
 
+def noise_key(seed: int) -> np.uint64:
+    """The noise stream of an episode with ``seed`` (a non-negative integer): its counter-based
+    deviates (:func:`fdigym.envs.kernel.normal`) are a pure function of this key."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative integer")
+    return np.random.SeedSequence([int(seed), _NOISE_STREAM]).generate_state(1, np.uint64)[0]
+
+
+_NOISE_STREAM = 0x6E6F697365  # "noise": keeps noise keys apart from other uses of a seed
+
+
 class GE21Engine:
-    """A batch of GE-21 surrogate engines with faults, noise and saturation.
+    """A batch of GE-21 surrogate engines with faults, noise and saturation, open loop: the
+    plant alone, stepped by the compiled kernel that the environments use.
 
     Parameters
     ----------
@@ -371,8 +345,9 @@ class GE21Engine:
         (RK4 at 20 ms is accurate to about 1e-8 on rotor time constants of 0.4 s).
     noise : NoiseConfig or None
         Noise standard deviations; ``None`` is noise free.
-    rng : numpy.random.Generator or None
-        The batch's random generator (noise). Seed it for reproducible noise.
+    seed : int or sequence of int
+        Noise seed of every engine (engine ``i`` gets ``seed + i``), or one per engine. An
+        engine's noise is a pure function of its seed and its sample count.
 
     Notes
     -----
@@ -388,33 +363,40 @@ class GE21Engine:
         dt: float = 0.02,
         substeps: int | None = None,
         noise: NoiseConfig | None = None,
-        rng: np.random.Generator | None = None,
+        seed: int | Sequence[int] = 0,
     ):
-        if int(n_engines) < 1:
+        if isinstance(n_engines, bool) or int(n_engines) < 1:
             raise ValueError(f"n_engines={n_engines!r} must be >= 1")
         if not np.isfinite(dt) or dt <= 0.0 or dt > 0.5:
             raise ValueError(f"dt={dt!r} must be in (0, 0.5] seconds")
-        self.n_engines = int(n_engines)
+        n = self.n_engines = int(n_engines)
         self.dt = float(dt)
-        self.substeps = (
-            int(substeps) if substeps is not None else max(1, int(np.ceil(dt / 0.02 - 1e-9)))
-        )
+        self.substeps = int(substeps) if substeps is not None else default_substeps(dt)
         if self.substeps < 1:
             raise ValueError(f"substeps={substeps!r} must be >= 1")
         self.noise = noise if noise is not None else NoiseConfig()
-        self.rng = rng if rng is not None else np.random.default_rng()
-        n = self.n_engines
+        seeds = [int(seed) + i for i in range(n)] if np.ndim(seed) == 0 else list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"seed has {len(seeds)} entries for {n} engines")
+        self.keys = np.array([noise_key(s) for s in seeds], dtype=np.uint64)
+        self.config = self.noise.kernel_config(self.dt, self.substeps)
         self.params = SurrogateParameters.at(np.full(n, OP_MAX))
         self.operating_point = np.full(n, OP_MAX)
         self.deterioration = np.zeros(n)
-        self.x = np.zeros((n, 2))
-        self.t = np.zeros(n)
-        self.actuator_faults = FaultSchedule(n, ACTUATORS)
-        self.sensor_faults = FaultSchedule(n, SENSORS)
-        self._sensor_std = np.asarray(self.noise.sensor)
-        self._servo_std = np.asarray(self.noise.servo)
-        self._process_std = np.asarray(self.noise.process) * np.sqrt(self.dt / self.substeps)
-        self._effect_parts = (np.zeros((n, 3)),) * 4
+        self.state = np.zeros((n, kernel.N_STATE))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.faults = FaultSchedule(n, COMPONENTS)
+        self._coef = self.params.coefficients
+
+    @property
+    def x(self) -> np.ndarray:
+        """States ``(n, 2)`` (N2, N25)."""
+        return self.state[:, kernel.S_X : kernel.S_X + 2].copy()
+
+    @property
+    def t(self) -> np.ndarray:
+        """Each engine's time in seconds."""
+        return self.steps * self.dt
 
     def reset(
         self,
@@ -433,31 +415,17 @@ class GE21Engine:
         op = np.broadcast_to(validate_operating_point(operating_point), idx.shape)
         d = np.broadcast_to(validate_deterioration(deterioration), idx.shape)
         fresh = SurrogateParameters.at(op, d)
-        if len(idx) == self.n_engines and np.array_equal(idx, np.arange(self.n_engines)):
-            self.params = fresh
-        else:
-            for name in SurrogateParameters.__dataclass_fields__:
-                getattr(self.params, name)[idx] = getattr(fresh, name)
-            self.params = replace(self.params)  # a fresh object: its column cache is rebuilt
-        self.operating_point[idx] = op
-        self.deterioration[idx] = d
-        self.x[idx] = steady_state(fresh, np.zeros((len(idx), 3)))
-        self.t[idx] = 0.0
-        faults = faults if faults is not None else [[] for _ in idx]
-        self.actuator_faults.set(idx, faults)
-        self.sensor_faults.set(idx, faults)
+        self.operating_point[idx], self.deterioration[idx] = op, d
+        self._coef[idx] = fresh.coefficients
+        self.state[idx] = 0.0
+        self.state[idx, kernel.S_X : kernel.S_X + 2] = steady_state(fresh, np.zeros((len(idx), 3)))
+        self.steps[idx] = 0
+        self.faults.set(idx, faults if faults is not None else [[] for _ in idx])
 
     @property
     def fault_effect(self) -> np.ndarray:
-        """Fault signals at the last reading, ``(n, 6)`` ``[a, s]``: faulty minus true values
-        (computed on demand: only rendering needs them)."""
-        u, u_d, faulty, y = self._effect_parts
-        return np.hstack([u - u_d, faulty - np.clip(y, *SIGNAL_RANGE)])
-
-    def actuator_outputs(self, u_d: np.ndarray) -> np.ndarray:
-        """Actual actuator outputs ``u = u_d + a(t)`` at the current time, saturated."""
-        u = self.actuator_faults.apply(self.t, u_d)
-        return np.clip(u, *SIGNAL_RANGE)
+        """Fault signals at the last reading, ``(n, 6)`` ``[a, s]``: faulty minus true values."""
+        return self.state[:, kernel.S_EFFECT : kernel.S_EFFECT + 6].copy()
 
     def step(self, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance every engine by ``dt`` with commanded actuator outputs ``u_d (n, 3)``.
@@ -470,41 +438,23 @@ class GE21Engine:
         u_d_reading : ndarray (n, 3)
             Actuator servo-sensor readings: ``u_d`` plus servo noise, saturated.
         """
-        u_d = np.clip(np.asarray(u_d, dtype=float), *SIGNAL_RANGE)
-        u = self.actuator_outputs(u_d)
-        c = self.params.columns
-        d0, d1 = _drive(c, u[:, 0], u[:, 1], u[:, 2])
-        h = self.dt / self.substeps
-        x0, x1 = self.x[:, 0].copy(), self.x[:, 1].copy()
-        low, high = SIGNAL_RANGE
-        for _ in range(self.substeps):
-            a0, a1 = _derivative(c, x0, x1, d0, d1)
-            b0, b1 = _derivative(c, x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, d0, d1)
-            c0, c1 = _derivative(c, x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, d0, d1)
-            e0, e1 = _derivative(c, x0 + h * c0, x1 + h * c1, d0, d1)
-            x0 = x0 + (h / 6.0) * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
-            x1 = x1 + (h / 6.0) * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
-            if self._process_std.any():
-                w = self.rng.standard_normal((2, len(x0)), dtype=np.float32)
-                x0 = x0 + self._process_std[0] * w[0]
-                x1 = x1 + self._process_std[1] * w[1]
-            np.clip(x0, low, high, out=x0)
-            np.clip(x1, low, high, out=x1)
-        self.x = np.column_stack([x0, x1])
-        self.t = self.t + self.dt
-        return self.readings(u_d)
+        kernel.engine_step(_rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3), self.steps,
+                           self.keys, self.state, self._coef, self.faults.codes,
+                           self.faults.values, self.config, self.substeps)  # fmt: skip
+        return self._readings()
 
     def readings(self, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor and servo-sensor readings at the current time for commands ``u_d``."""
-        u_d = np.clip(np.asarray(u_d, dtype=float), *SIGNAL_RANGE)
-        u = self.actuator_outputs(u_d)
-        y = outputs(self.params, self.x, u)
-        if self._sensor_std.any():
-            y = y + self._sensor_std * self.rng.standard_normal(y.shape, dtype=np.float32)
-        faulty = np.clip(self.sensor_faults.apply(self.t, y), *SIGNAL_RANGE)
-        self._effect_parts = (u, u_d, faulty, y)
-        y = faulty
-        reading = u_d
-        if self._servo_std.any():
-            reading = u_d + self._servo_std * self.rng.standard_normal(u_d.shape, dtype=np.float32)
-        return y, np.clip(reading, *SIGNAL_RANGE)
+        kernel.engine_read(_rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3), self.steps,
+                           self.keys, self.state, self._coef, self.faults.codes,
+                           self.faults.values, self.config, self.substeps)  # fmt: skip
+        return self._readings()
+
+    def _readings(self) -> tuple[np.ndarray, np.ndarray]:
+        return (self.state[:, kernel.S_Y : kernel.S_Y + 3].copy(),
+                self.state[:, kernel.S_UR : kernel.S_UR + 3].copy())  # fmt: skip
+
+
+def default_substeps(dt: float) -> int:
+    """RK4 substeps per sample of ``dt`` seconds: substeps of at most 20 ms."""
+    return max(1, int(np.ceil(dt / 0.02 - 1e-9)))

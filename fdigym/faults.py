@@ -11,8 +11,9 @@ actuator output, ``u = u_d + a(t)`` (4.1); sensor faults on the reading, ``y = y
 onset; ``dead`` reads absolute zero, -1.0 in deviation units).
 
 This module is plant-agnostic: the plant says which component names exist and in which order
-its channels lie. :class:`FaultSchedule` compiles the faults of many engines into flat arrays so
-that one call applies every fault of every engine at once.
+its channels lie. :class:`FaultSchedule` compiles the faults of many engines into the flat arrays
+that the compiled engine kernel reads; :func:`apply_faults3` is the one evaluation of the
+shapes, used by that kernel and by :meth:`Fault.apply`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 #: Parameters each shape requires (beyond ``component``, ``shape`` and ``onset``).
 SHAPE_PARAMETERS: dict[str, tuple[str, ...]] = {
@@ -142,7 +144,7 @@ class Fault:
         if self.shape == "stuck" and self.value is None:
             on = np.flatnonzero(t.ravel() >= self.onset)
             if on.size:
-                schedule.held[:] = true_value[on[np.argmin(t.ravel()[on])]]
+                schedule.values[:, :, F_HELD] = true_value[on[np.argmin(t.ravel()[on])]]
         return schedule.apply(t.ravel(), true_value.reshape(-1, 1)).reshape(t.shape)
 
 
@@ -153,49 +155,114 @@ def parse_faults(faults: object, components: Sequence[str]) -> list[Fault]:
     return [f if isinstance(f, Fault) else Fault.from_dict(f, components) for f in faults]
 
 
+#: Integer fields of a fault slot (:attr:`FaultSchedule.codes`).
+F_SHAPE, F_CHANNEL = 0, 1
+#: Float fields of a fault slot (:attr:`FaultSchedule.values`).
+F_ONSET, F_MAGNITUDE, F_RAMP, F_PERIOD, F_RATE, F_VALUE, F_HELD = range(7)
+N_FAULT_FLOAT = 7
+BIAS, RAMP, SINE, STUCK, DEAD, DRIFT = (_SHAPE_CODE[s] for s in SHAPES)
+
+
+@njit(cache=True)
+def apply_faults3(codes, values, i, t, first, v0, v1, v2):
+    """Faulty values of channels ``first .. first + 2`` of engine ``i`` at time ``t`` given
+    their true values: additive faults sum, and a replacing fault (stuck, dead) overrides the
+    channel (additive faults included). A stuck fault without ``value`` holds the true value
+    of its first evaluation at or after onset (stored in the slot's ``F_HELD``)."""
+    a0, a1, a2 = v0, v1, v2
+    for k in range(codes.shape[1]):
+        shape = codes[i, k, F_SHAPE]
+        ch = codes[i, k, F_CHANNEL] - first
+        if shape < 0 or shape == STUCK or shape == DEAD or ch < 0 or ch > 2:
+            continue
+        tau = t - values[i, k, F_ONSET]
+        if tau < 0.0:
+            continue
+        if shape == BIAS:
+            s = values[i, k, F_MAGNITUDE]
+        elif shape == RAMP:
+            s = values[i, k, F_MAGNITUDE] * min(tau / values[i, k, F_RAMP], 1.0)
+        elif shape == SINE:
+            s = values[i, k, F_MAGNITUDE] * math.sin(2.0 * math.pi * tau / values[i, k, F_PERIOD])
+        else:
+            s = values[i, k, F_RATE] * tau
+        if ch == 0:
+            a0 += s
+        elif ch == 1:
+            a1 += s
+        else:
+            a2 += s
+    for k in range(codes.shape[1]):
+        shape = codes[i, k, F_SHAPE]
+        ch = codes[i, k, F_CHANNEL] - first
+        if (shape != STUCK and shape != DEAD) or ch < 0 or ch > 2:
+            continue
+        if t < values[i, k, F_ONSET]:
+            continue
+        if math.isnan(values[i, k, F_HELD]):
+            values[i, k, F_HELD] = v0 if ch == 0 else v1 if ch == 1 else v2
+        held = values[i, k, F_HELD]
+        if ch == 0:
+            a0 = held
+        elif ch == 1:
+            a1 = held
+        else:
+            a2 = held
+    return a0, a1, a2
+
+
+@njit(cache=True)
+def _apply_rows(codes, values, t, true_values, out):
+    n, m = true_values.shape
+    for i in range(n):
+        for first in range(0, m, 3):
+            v = [true_values[i, j] if j < m else 0.0 for j in range(first, first + 3)]
+            a = apply_faults3(codes, values, i, t[i], first, v[0], v[1], v[2])
+            for j in range(first, min(first + 3, m)):
+                out[i, j] = a[j - first]
+
+
 class FaultSchedule:
-    """The faults of a batch of engines, in fixed slots, for vectorized application.
+    """The faults of a batch of engines, in fixed slots, in the compiled kernel's layout.
 
     Each engine has ``slots`` fault slots (grown when an engine gets more faults), so that
-    resetting some engines rewrites their rows only, and one :meth:`apply` call evaluates
-    every fault of every engine without a Python loop over engines.
+    resetting some engines rewrites their rows only. A slot is one row of :attr:`codes`
+    (``int64 (n, slots, 2)``: shape code, or -1 for an empty slot, and channel index) and of
+    :attr:`values` (``float64 (n, slots, 7)``: onset, magnitude, ramp time, period, rate,
+    stuck value and held value). :func:`apply_faults3` evaluates them inside the engine
+    kernel; :meth:`apply` does so for arrays of true values.
 
     Parameters
     ----------
     n_engines : int
         Number of engines in the batch.
     channels : sequence of str
-        The component names of the columns that :meth:`apply` receives. Faults on other
-        components are ignored, so a plant can keep one schedule for its actuators and one
-        for its sensors.
+        The component names of the channels, in order. Faults on other components are
+        ignored.
     """
 
     def __init__(self, n_engines: int, channels: Sequence[str], slots: int = 1):
         self.n_engines = int(n_engines)
         self.channels = tuple(channels)
         self._index = {name: k for k, name in enumerate(self.channels)}
+        self.codes = np.full((self.n_engines, 0, 2), -1, dtype=np.int64)
+        self.values = np.zeros((self.n_engines, 0, N_FAULT_FLOAT))
         self._allocate(max(int(slots), 1))
 
+    @property
+    def slots(self) -> int:
+        """Fault slots per engine."""
+        return self.codes.shape[1]
+
     def _allocate(self, slots: int) -> None:
-        n = self.n_engines
-        old = self.__dict__.get("shape")
-        fields = {
-            "shape": (np.intp, -1),
-            "channel": (np.intp, 0),
-            "onset": (float, np.inf),
-            "magnitude": (float, 0.0),
-            "ramp_time": (float, 1.0),
-            "period": (float, 1.0),
-            "rate": (float, 0.0),
-            "value": (float, np.nan),
-            "held": (float, np.nan),
-        }
-        for name, (dtype, fill) in fields.items():
-            array = np.full((n, slots), fill, dtype=dtype)
-            if old is not None:
-                array[:, : old.shape[1]] = getattr(self, name)
-            setattr(self, name, array)
-        self.slots = slots
+        codes = np.full((self.n_engines, slots, 2), -1, dtype=np.int64)
+        values = np.zeros((self.n_engines, slots, N_FAULT_FLOAT))
+        values[:, :, F_ONSET] = np.inf
+        values[:, :, [F_RAMP, F_PERIOD]] = 1.0
+        values[:, :, [F_VALUE, F_HELD]] = np.nan
+        old = self.codes.shape[1]
+        codes[:, :old], values[:, :old] = self.codes, self.values
+        self.codes, self.values = codes, values
 
     def set(self, engines: Sequence[int] | np.ndarray, faults: Sequence[Sequence[Fault]]) -> None:
         """Give engine ``engines[k]`` the faults ``faults[k]`` (replacing its old ones)."""
@@ -206,73 +273,37 @@ class FaultSchedule:
         widest = max((len(fs) for fs in mine), default=0)
         if widest > self.slots:
             self._allocate(widest)
-        self.shape[engines] = -1
-        self.onset[engines] = np.inf
+        self.codes[engines] = -1
+        self.values[engines, :, F_ONSET] = np.inf
         for i, fs in zip(engines, mine, strict=True):
             for k, f in enumerate(fs):
-                self.shape[i, k] = _SHAPE_CODE[f.shape]
-                self.channel[i, k] = self._index[f.component]
-                self.onset[i, k] = f.onset
-                self.magnitude[i, k] = f.magnitude or 0.0
-                self.ramp_time[i, k] = f.ramp_time or 1.0
-                self.period[i, k] = f.period or 1.0
-                self.rate[i, k] = f.rate or 0.0
-                self.value[i, k] = np.nan if f.value is None else f.value
+                self.codes[i, k] = (_SHAPE_CODE[f.shape], self._index[f.component])
+                self.values[i, k, :F_HELD] = (
+                    f.onset, f.magnitude or 0.0, f.ramp_time or 1.0, f.period or 1.0,
+                    f.rate or 0.0, np.nan if f.value is None else f.value,
+                )  # fmt: skip
         self.restart(engines)
 
     def restart(self, engines: Sequence[int] | np.ndarray | None = None) -> None:
         """Forget held stuck values of ``engines`` (all by default), as at episode start."""
         rows = slice(None) if engines is None else np.asarray(engines, dtype=np.intp)
-        held = self.value[rows].copy()
-        held[self.shape[rows] == _SHAPE_CODE["dead"]] = DEAD_VALUE
-        self.held[rows] = held
+        held = self.values[rows, :, F_VALUE].copy()
+        held[self.codes[rows, :, F_SHAPE] == DEAD] = DEAD_VALUE
+        self.values[rows, :, F_HELD] = held
 
     def active(self, t: np.ndarray) -> np.ndarray:
         """Boolean ``(n_engines, n_channels)``: which channels have a fault active at ``t``."""
         out = np.zeros((self.n_engines, len(self.channels)), dtype=bool)
-        on = (self.shape >= 0) & (np.asarray(t, dtype=float)[:, None] >= self.onset)
-        rows = np.arange(self.n_engines)
-        for k in range(self.slots):
-            out[rows[on[:, k]], self.channel[on[:, k], k]] = True
+        on = (self.codes[:, :, F_SHAPE] >= 0) & (
+            np.asarray(t, dtype=float)[:, None] >= self.values[:, :, F_ONSET]
+        )
+        rows, slots = np.nonzero(on)
+        out[rows, self.codes[rows, slots, F_CHANNEL]] = True
         return out
 
     def apply(self, t: np.ndarray, true_values: np.ndarray) -> np.ndarray:
-        """Faulty values ``(n_engines, n_channels)`` at per-engine times ``t`` (seconds).
-
-        Additive faults on one channel sum; a replacing fault (stuck, dead) overrides the
-        channel's value, additive faults included. A stuck fault without ``value`` holds the
-        true value of the first call at or after its onset.
-        """
-        tau = np.asarray(t, dtype=float)[:, None] - self.onset
-        rows, slots = np.nonzero((self.shape >= 0) & (tau >= 0.0))
-        if not len(rows):
-            return true_values
-        # Only the active faults are evaluated: in a large batch most slots are idle.
-        tau = tau[rows, slots]
-        shape = self.shape[rows, slots]
-        magnitude = self.magnitude[rows, slots]
-        signal = np.where(shape == _SHAPE_CODE["bias"], magnitude, 0.0)
-        for code, values in (
-            (_SHAPE_CODE["ramp"], lambda m: magnitude[m] * np.minimum(
-                tau[m] / self.ramp_time[rows[m], slots[m]], 1.0)),
-            (_SHAPE_CODE["sine"], lambda m: magnitude[m] * np.sin(
-                2.0 * np.pi * tau[m] / self.period[rows[m], slots[m]])),
-            (_SHAPE_CODE["drift"], lambda m: self.rate[rows[m], slots[m]] * tau[m]),
-        ):  # fmt: skip
-            m = shape == code
-            if m.any():
-                signal[m] = values(m)
-        channel = self.channel[rows, slots]
-        replacing = (shape == _SHAPE_CODE["stuck"]) | (shape == _SHAPE_CODE["dead"])
-        out = np.array(true_values, dtype=float, copy=True)
-        add = ~replacing
-        if self.slots == 1:  # one fault per engine: (row, channel) pairs are unique
-            out[rows[add], channel[add]] += signal[add]
-        else:
-            np.add.at(out, (rows[add], channel[add]), signal[add])
-        if replacing.any():
-            r, k, c = rows[replacing], slots[replacing], channel[replacing]
-            unset = np.isnan(self.held[r, k])
-            self.held[r[unset], k[unset]] = true_values[r[unset], c[unset]]
-            out[r, c] = self.held[r, k]
+        """Faulty values ``(n_engines, n_channels)`` at per-engine times ``t`` (seconds)."""
+        true_values = np.ascontiguousarray(true_values, dtype=float)
+        out = np.empty_like(true_values)
+        _apply_rows(self.codes, self.values, np.asarray(t, dtype=float), true_values, out)
         return out

@@ -22,11 +22,29 @@ fault-free episode), ``missed`` (a fault episode never declared) or ``correct_re
 from __future__ import annotations
 
 from collections.abc import Sequence
+from enum import IntEnum
 
 import numpy as np
 
 CLASSES: tuple[str, ...] = ("none", "WF36", "STP48", "A8", "N2", "N25", "PS3")
-OUTCOMES: tuple[str, ...] = ("correct", "wrong", "false_alarm", "missed", "correct_rejection")
+
+
+class Outcome(IntEnum):
+    """An episode's outcome (its name, lower case, is what results files store)."""
+
+    CORRECT = 0
+    WRONG = 1
+    FALSE_ALARM = 2
+    MISSED = 3
+    CORRECT_REJECTION = 4
+
+    @property
+    def label(self) -> str:
+        """The outcome's name as results files and infos spell it (``"false_alarm"``)."""
+        return self.name.lower()
+
+
+OUTCOMES: tuple[str, ...] = tuple(o.label for o in Outcome)
 _Z95 = 1.959963984540054
 
 

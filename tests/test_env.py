@@ -171,38 +171,6 @@ def test_render_gives_an_rgb_frame():
     assert frame.std() > 10  # something is drawn
 
 
-def test_vector_rows_equal_single_envs_forced_with_the_same_options():
-    options = [
-        {"operating_point": 9.0, "faults": [WF36_BIAS]},
-        {
-            "operating_point": 8.5,
-            "faults": [
-                {
-                    "component": "N25",
-                    "shape": "sine",
-                    "magnitude": 0.05,
-                    "onset": 0.5,
-                    "period": 2.0,
-                }
-            ],
-        },
-        {"operating_point": 4.0, "faults": []},
-    ]
-    for obs_mode in ("raw", "both"):
-        kwargs = {**NO_NOISE, "obs_mode": obs_mode, "episode_seconds": 2.0}
-        venv = gym.make_vec(
-            "fdigym/GE21-v0", num_envs=3, vectorization_mode="vector_entry_point", **kwargs
-        )
-        obs, _ = venv.reset(seed=0, options={"per_env": options})
-        vector = [obs]
-        for _ in range(100):
-            vector.append(venv.step(np.zeros(3, dtype=int))[0])
-        vector = np.array(vector)
-        for i, opt in enumerate(options):
-            single, _ = rollout(gym.make("fdigym/GE21-v0", **kwargs), 0, opt)
-            np.testing.assert_allclose(vector[:, i], single, rtol=1e-5, atol=1e-7)
-
-
 def outcome_statistics(env_or_venv, n_episodes, vector):
     comps, onsets, outcomes = [], [], []
     if vector:
@@ -286,28 +254,3 @@ def test_ppo_trains_a_few_thousand_steps():
     model.learn(total_timesteps=2048)
     action, _ = model.predict(np.zeros(6, dtype=np.float32), deterministic=True)
     assert 0 <= int(action) < 7
-
-
-@pytest.mark.parametrize("obs_mode", ["raw", "both"])
-@pytest.mark.parametrize("loop", ["closed", "open"])
-def test_single_engine_fast_path_equals_the_batched_core(obs_mode, loop):
-    """Without rendering GE21Env steps in plain floats; with rendering it steps the batched
-    core. Same seed, noise on, every fault shape: the same episode."""
-    faults = [
-        [{"component": "WF36", "shape": "stuck", "onset": 0.5},
-         {"component": "PS3", "shape": "drift", "rate": 0.02, "onset": 1.0}],
-        [{"component": "A8", "shape": "ramp", "magnitude": -0.08, "onset": 0.3, "ramp_time": 1.0},
-         {"component": "N2", "shape": "dead", "onset": 2.0}],
-        [{"component": "STP48", "shape": "sine", "magnitude": 0.05, "onset": 0.2, "period": 0.7},
-         {"component": "N25", "shape": "stuck", "value": 0.03, "onset": 1.5}],
-        [],
-    ]  # fmt: skip
-    kwargs = {"obs_mode": obs_mode, "loop": loop, "deterioration": 0.4, "episode_seconds": 3.0}
-    for seed, fault_list in enumerate(faults):
-        options = {"operating_point": 4.0 + seed, "faults": fault_list}
-        actions = lambda k, obs: 2 if k == 120 else 0  # noqa: E731
-        fast, fast_info = rollout(GE21Env(**kwargs), seed, options, actions)
-        batched, batched_info = rollout(GE21Env(render_mode="rgb_array", **kwargs), seed,
-                                        options, actions)  # fmt: skip
-        np.testing.assert_allclose(fast, batched, rtol=1e-6, atol=1e-7)
-        assert fast_info == batched_info

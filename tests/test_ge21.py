@@ -207,7 +207,7 @@ def test_same_seed_same_noise_and_noise_has_the_configured_size():
     noise = NoiseConfig(sensor=[0.001, 0.002, 0.003], servo=0.002, process=0.0)
     runs = []
     for _ in range(2):
-        engine = GE21Engine(2000, noise=noise, rng=np.random.default_rng(7))
+        engine = GE21Engine(2000, noise=noise, seed=7)
         engine.reset()
         runs.append(engine.step(np.zeros((2000, 3))))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
@@ -217,7 +217,7 @@ def test_same_seed_same_noise_and_noise_has_the_configured_size():
 
 
 def test_process_disturbance_moves_the_rotors():
-    engine = GE21Engine(500, noise=NoiseConfig(process=0.01), rng=np.random.default_rng(1))
+    engine = GE21Engine(500, noise=NoiseConfig(process=0.01), seed=1)
     engine.reset()
     y = run(engine, 100)
     assert 1e-4 < y[-1, :, :2].std() < 1e-2
@@ -270,7 +270,7 @@ def test_extreme_faults_stay_finite_and_in_range(loop_input):
     specs.append([{"component": c, "shape": "dead", "onset": 0.0} for c in ge21.COMPONENTS])
     ops = np.resize(np.linspace(1, 9, 9), len(specs))
     engine = GE21Engine(
-        len(specs), noise=NoiseConfig(0.01, 0.01, 0.01), rng=np.random.default_rng(0)
+        len(specs), noise=NoiseConfig(0.01, 0.01, 0.01), seed=0
     )
     engine.reset(
         operating_point=ops,

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import fdigym  # noqa: F401
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs import kernel
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
 from fdigym.faults import SHAPES
 
@@ -143,7 +144,7 @@ def test_extreme_faults_at_every_operating_point_stay_finite_and_in_range(loop):
         obs, reward, *_ = venv.step(np.zeros(len(options), dtype=int))
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(reward))
         assert np.all(obs >= space.low) and np.all(obs <= space.high)
-    assert np.all(np.abs(venv._core.engine.x) <= 1.0)
+    assert np.all(np.abs(venv._batch.state[:, kernel.S_X : kernel.S_X + 2]) <= 1.0)
 
 
 def run_vector(steps, n=1024):

@@ -1,0 +1,275 @@
+"""The GE-21 env's configuration: validated kwargs (:class:`EnvConfig`), the fault
+distribution episodes draw from (:class:`FaultDistribution`) and the observation spaces."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from fdigym.envs import gps_design, kernel
+from fdigym.envs.ge21 import (
+    COMPONENTS,
+    OP_MAX,
+    OP_MIN,
+    SIGNAL_RANGE,
+    NoiseConfig,
+    default_substeps,
+)
+from fdigym.faults import SHAPES
+
+OBS_MODES = ("raw", "gpv", "both")
+LOOPS = ("open", "closed")
+#: Names of the ``raw`` observation entries.
+RAW_NAMES = ("y_N2", "y_N25", "y_PS3", "u_WF36", "u_STP48", "u_A8")
+#: Names of the ``gpv`` observation entries (angles in radians).
+GPV_NAMES = (
+    "p1", "p2", "p3", "p_norm",
+    "th_WF36", "th_STP48", "th_A8", "th_N2", "th_N25", "th_PS3",
+    "ph_N2", "ph_N25",
+)  # fmt: skip
+#: Realistic noise of ``GE21-v0`` (per unit): sensors, servo sensors, rotor disturbance.
+DEFAULT_NOISE = {"sensor": 0.002, "servo": 0.001, "process": 0.002}
+RESET_OPTION_KEYS = ("operating_point", "deterioration", "faults")
+
+
+def _range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
+    """A scalar or a (low, high) pair inside [low, high], as a pair."""
+    pair = (value, value) if np.isscalar(value) else tuple(value)  # type: ignore[arg-type]
+    try:
+        lo, hi = (float(v) for v in pair)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a number or a (low, high) pair") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo <= hi <= high):
+        raise ValueError(f"{name}={value!r} must satisfy {low} <= low <= high <= {high}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class FaultDistribution:
+    """How episodes draw their fault (one per faulty episode).
+
+    Parameters
+    ----------
+    probability : float
+        Chance that an episode has a fault (the rest are fault-free).
+    components, shapes : sequences of str
+        Allowed faulty components (``WF36 STP48 A8 N2 N25 PS3``) and shapes.
+    magnitude : (low, high) or list of floats
+        A pair: the size ``|m|`` is log-uniform in ``[low, high]`` with a random sign. A list:
+        one of its signed values. Used by ``bias``, ``ramp`` and ``sine``, and by ``drift``
+        as the size reached after ``drift_time``.
+    onset, ramp_time, period, drift_time : (low, high) in seconds
+        Uniform ranges (a scalar fixes the value).
+    """
+
+    probability: float = 0.8
+    components: tuple[str, ...] = COMPONENTS
+    shapes: tuple[str, ...] = SHAPES
+    magnitude: tuple[float, ...] | list[float] = (0.005, 0.10)
+    onset: tuple[float, float] = (1.0, 10.0)
+    ramp_time: tuple[float, float] = (0.5, 5.0)
+    period: tuple[float, float] = (1.0, 5.0)
+    drift_time: tuple[float, float] = (5.0, 20.0)
+
+    @classmethod
+    def from_kwargs(cls, spec: Mapping | FaultDistribution | None) -> FaultDistribution:
+        """Build from a dict of the fields above; unknown keys and bad values raise."""
+        if spec is None:
+            return cls()
+        if isinstance(spec, FaultDistribution):
+            return spec
+        if not isinstance(spec, Mapping):
+            raise ValueError(f"fault_distribution={spec!r} must be a dict")
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(spec) - set(allowed))
+        if unknown:
+            raise ValueError(f"fault_distribution key(s) {unknown} unknown; allowed: {allowed}")
+        return cls(**spec)
+
+    def __post_init__(self) -> None:
+        p = self.probability
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+            raise ValueError(f"fault_distribution probability={p!r} must be in [0, 1]")
+        for name, allowed in (("components", COMPONENTS), ("shapes", SHAPES)):
+            values = (
+                (getattr(self, name),)
+                if isinstance(getattr(self, name), str)
+                else tuple(getattr(self, name))
+            )
+            bad = [v for v in values if v not in allowed]
+            if bad or not values:
+                raise ValueError(f"fault_distribution {name}={values!r}: use some of {allowed}")
+            object.__setattr__(self, name, values)
+        magnitude = self.magnitude
+        if isinstance(magnitude, list):
+            if not magnitude or not all(np.isfinite(float(m)) for m in magnitude):
+                raise ValueError(f"fault_distribution magnitude={magnitude!r}: finite values")
+            object.__setattr__(self, "magnitude", [float(m) for m in magnitude])
+        else:
+            object.__setattr__(self, "magnitude", _range("magnitude", magnitude, 1e-6, 10.0))
+        for name in ("onset", "ramp_time", "period", "drift_time"):
+            low = 0.0 if name == "onset" else 1e-3
+            object.__setattr__(self, name, _range(name, getattr(self, name), low, 1e6))
+
+    def sample(self, rng: np.random.Generator) -> list[dict]:
+        """One episode's fault list (``[]`` is fault-free)."""
+        if rng.random() >= self.probability:
+            return []
+        component = self.components[rng.integers(len(self.components))]
+        shape = self.shapes[rng.integers(len(self.shapes))]
+        if isinstance(self.magnitude, list):
+            magnitude = self.magnitude[rng.integers(len(self.magnitude))]
+        else:
+            lo, hi = np.log(self.magnitude[0]), np.log(self.magnitude[1])
+            magnitude = float(np.exp(rng.uniform(lo, hi)) * rng.choice([-1.0, 1.0]))
+        fault: dict[str, Any] = {
+            "component": component,
+            "shape": shape,
+            "onset": float(rng.uniform(*self.onset)),
+        }
+        if shape in ("bias", "ramp", "sine"):
+            fault["magnitude"] = magnitude
+        if shape == "ramp":
+            fault["ramp_time"] = float(rng.uniform(*self.ramp_time))
+        elif shape == "sine":
+            fault["period"] = float(rng.uniform(*self.period))
+        elif shape == "drift":
+            fault["rate"] = magnitude / float(rng.uniform(*self.drift_time))
+        return [fault]
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The validated kwargs of the GE-21 env (see :class:`GE21Env` for their meaning)."""
+
+    obs_mode: str = "raw"
+    loop: str = "closed"
+    dt: float = 0.02
+    episode_seconds: float = 20.0
+    operating_point: tuple[float, float] = (OP_MIN, OP_MAX)
+    deterioration: tuple[float, float] = (0.0, 0.0)
+    noise: NoiseConfig = field(default_factory=lambda: NoiseConfig(**DEFAULT_NOISE))
+    fault_distribution: FaultDistribution = field(default_factory=FaultDistribution)
+    reward_correct: float = 1.0
+    reward_wrong: float = -0.5
+    reward_false_alarm: float = -2.0
+    reward_missed: float = -1.0
+    step_penalty: float = 0.0005
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
+        """Validate env kwargs; a bad value raises ``ValueError`` naming it and what is allowed."""
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown GE21 env kwarg(s) {unknown}; allowed: {allowed}")
+        if "obs_mode" in kwargs and kwargs["obs_mode"] not in OBS_MODES:
+            raise ValueError(f"obs_mode={kwargs['obs_mode']!r} is not one of {list(OBS_MODES)}")
+        if "loop" in kwargs and kwargs["loop"] not in LOOPS:
+            raise ValueError(f"loop={kwargs['loop']!r} is not one of {list(LOOPS)}")
+        for name in ("dt", "episode_seconds"):
+            if name in kwargs:
+                value = kwargs[name]
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+                if not ok or not np.isfinite(value) or value <= 0:
+                    raise ValueError(f"{name}={value!r} must be a positive number of seconds")
+                kwargs[name] = float(value)
+        if "dt" in kwargs and kwargs["dt"] > 0.05:
+            raise ValueError(f"dt={kwargs['dt']!r} must be <= 0.05 s (the regulator's limit)")
+        if "operating_point" in kwargs:
+            kwargs["operating_point"] = _range(
+                "operating_point", kwargs["operating_point"], OP_MIN, OP_MAX
+            )
+        if "deterioration" in kwargs:
+            kwargs["deterioration"] = _range("deterioration", kwargs["deterioration"], 0.0, 1.0)
+        if "noise" in kwargs:
+            noise = kwargs["noise"]
+            if noise is None:
+                kwargs["noise"] = NoiseConfig()
+            elif isinstance(noise, Mapping):
+                unknown_noise = sorted(set(noise) - {"sensor", "servo", "process"})
+                if unknown_noise:
+                    raise ValueError(
+                        f"noise key(s) {unknown_noise} unknown; allowed: sensor, servo, process"
+                    )
+                kwargs["noise"] = NoiseConfig(**noise)
+            elif not isinstance(noise, NoiseConfig):
+                raise ValueError(f"noise={noise!r} must be a dict, a NoiseConfig or None")
+        if "fault_distribution" in kwargs:
+            kwargs["fault_distribution"] = FaultDistribution.from_kwargs(
+                kwargs["fault_distribution"]
+            )
+        for name in ("reward_correct", "reward_wrong", "reward_false_alarm", "reward_missed",
+                     "step_penalty"):  # fmt: skip
+            if name in kwargs:
+                value = kwargs[name]
+                if (
+                    isinstance(value, bool)
+                    or not isinstance(value, (int, float))
+                    or not (np.isfinite(value))
+                ):
+                    raise ValueError(f"{name}={value!r} must be a finite number")
+                kwargs[name] = float(value)
+        config = cls(**kwargs)
+        if config.episode_seconds < config.dt:
+            raise ValueError(
+                f"episode_seconds={config.episode_seconds!r} is shorter than dt={config.dt!r}"
+            )
+        return config
+
+    @property
+    def max_steps(self) -> int:
+        """Steps per episode."""
+        return int(round(self.episode_seconds / self.dt))
+
+    @property
+    def substeps(self) -> int:
+        """RK4 substeps per sample."""
+        return default_substeps(self.dt)
+
+    def kernel_config(self, with_gpv: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's float and integer configuration vectors (:mod:`fdigym.envs.kernel`,
+        entries ``C_*`` and ``I_*``) for these kwargs."""
+        cfg = self.noise.kernel_config(self.dt, self.substeps)
+        cfg[kernel.C_STEP_PENALTY] = self.step_penalty
+        cfg[kernel.C_CORRECT] = self.reward_correct
+        cfg[kernel.C_WRONG] = self.reward_wrong
+        cfg[kernel.C_FALSE_ALARM] = self.reward_false_alarm
+        cfg[kernel.C_MISSED] = self.reward_missed
+        icfg = np.zeros(kernel.N_ICONFIG, dtype=np.int64)
+        icfg[kernel.I_SUBSTEPS] = self.substeps
+        icfg[kernel.I_MAX_STEPS] = self.max_steps
+        icfg[kernel.I_CLOSED] = self.loop == "closed"
+        icfg[kernel.I_WITH_GPV] = with_gpv or self.obs_mode != "raw"
+        icfg[kernel.I_OBS_MODE] = OBS_MODES.index(self.obs_mode)
+        return cfg, icfg
+
+
+def _gpv_bounds() -> np.ndarray:
+    """Finite bounds of ``|p_i|`` for readings in the signal range: the L1 gain of the GPV
+    filter (the feedthrough plus ``1/sigma`` times the filter's input matrix), with margin."""
+    feedthrough = np.abs(gps_design.E_D).sum(axis=1)
+    filtered = np.abs(gps_design.B_D).sum(axis=1) + np.abs(gps_design.B_N).sum(axis=1)
+    return (
+        1.05
+        * max(abs(SIGNAL_RANGE[0]), abs(SIGNAL_RANGE[1]))
+        * (feedthrough + filtered / gps_design.SIGMA)
+    )
+
+
+def observation_space(obs_mode: str) -> spaces.Box:
+    """The single-engine observation space of an obs mode (float32, finite bounds)."""
+    raw_low, raw_high = np.full(6, SIGNAL_RANGE[0]), np.full(6, SIGNAL_RANGE[1])
+    p = _gpv_bounds()
+    gpv_low = np.r_[-p, 0.0, np.zeros(8)]
+    gpv_high = np.r_[p, np.linalg.norm(p), np.full(8, np.pi / 2)]
+    low, high = {
+        "raw": (raw_low, raw_high),
+        "gpv": (gpv_low, gpv_high),
+        "both": (np.r_[raw_low, gpv_low], np.r_[raw_high, gpv_high]),
+    }[obs_mode]
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)

@@ -1,0 +1,211 @@
+"""The engine batch behind both environments: the arrays the compiled kernel steps, and the
+episode bookkeeping around it (per-episode seeds, reset options, fault ground truth).
+
+An episode is a pure function of its seed and its reset options: the seed draws the operating
+point, deterioration and fault that the options leave open (always in that order, so forcing
+one leaves the others as they were) and keys the episode's counter-based noise. A row's
+``k``-th episode after the one seeded ``s`` (autoreset, or ``reset()`` without a seed) has the
+seed :func:`episode_seed` ``(s, k)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import lru_cache
+
+import numpy as np
+
+from fdigym.envs import gps_design, kernel
+from fdigym.envs.config import GPV_NAMES, RESET_OPTION_KEYS, EnvConfig, observation_space
+from fdigym.envs.ge21 import (
+    COMPONENTS,
+    SurrogateParameters,
+    noise_key,
+    steady_state,
+    validate_deterioration,
+    validate_operating_point,
+)
+from fdigym.envs.regulator import regulator_gains
+from fdigym.faults import FaultSchedule, parse_faults
+
+_AUTORESET_STREAM = 0x6175746F  # "auto": keeps derived seeds apart from other uses of a seed
+#: Largest episode seed drawn or derived (seeds given by users may be any non-negative int).
+SEED_BOUND = 2**63 - 1
+
+
+def episode_seed(first_seed: int, k: int) -> int:
+    """The seed of a row's ``k``-th episode after the one seeded ``first_seed`` (``k = 0``:
+    ``first_seed`` itself; later ones a 63-bit hash of ``(first_seed, k)``)."""
+    if k == 0:
+        return int(first_seed)
+    words = np.random.SeedSequence([int(first_seed), int(k), _AUTORESET_STREAM])
+    return int(words.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def validate_seed(seed: object) -> int:
+    """A seed as a non-negative int, or ``ValueError`` naming it."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative integer")
+    return int(seed)
+
+
+def validate_actions(actions: object, n: int, n_actions: int) -> np.ndarray:
+    """Actions as an int64 array ``(n,)`` in ``0 .. n_actions - 1``; booleans, non-integral or
+    out-of-range values raise ``ValueError`` naming them."""
+    a = np.asarray(actions)
+    if a.shape != (n,) and not (n == 1 and a.shape == ()):
+        raise ValueError(f"actions must have shape ({n},), got {a.shape}")
+    a = a.reshape(n)
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"actions={actions!r} must be integers in 0..{n_actions - 1}")
+    if a.dtype.kind == "f":
+        bad = ~np.isfinite(a) | (a != np.round(a))
+        if bad.any():
+            raise ValueError(
+                f"actions {a[bad][:3].tolist()} are not integers in 0..{n_actions - 1}"
+            )
+    out = a.astype(np.int64)
+    bad = (out < 0) | (out >= n_actions)
+    if bad.any():
+        raise ValueError(f"actions {out[bad][:3].tolist()} are outside 0..{n_actions - 1}")
+    return out
+
+
+@lru_cache(maxsize=8)
+def _gpv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The GPV filter (6.1) discretized with a zero-order hold: ``[Cd Dd]``, ``[Ad Bd]`` and
+    the map from constant inputs to the state at rest ``[0 (I - Ad)^-1 Bd]`` (each ``(3, 9)``)."""
+    sysd = gps_design.gpv_filter().sample(dt, method="zoh")
+    A, B, C, D = (np.asarray(m) for m in (sysd.A, sysd.B, sysd.C, sysd.D))
+    rest = np.hstack([np.zeros_like(A), np.linalg.solve(np.eye(len(A)) - A, B)])
+    return (np.ascontiguousarray(np.hstack([C, D])), np.ascontiguousarray(np.hstack([A, B])),
+            np.ascontiguousarray(rest))  # fmt: skip
+
+
+class EngineBatch:
+    """``n`` engines' episodes: state, coefficients, faults and noise keys of every row, stepped
+    by :func:`fdigym.envs.kernel.env_step`.
+
+    Parameters
+    ----------
+    config : EnvConfig
+        The env's validated kwargs.
+    n : int
+        Rows.
+    with_gpv : bool
+        Run the GPV filter even in ``raw`` mode (rendering draws it).
+    """
+
+    def __init__(self, config: EnvConfig, n: int, with_gpv: bool = False):
+        self.config, self.n = config, int(n)
+        self.cfg, self.icfg = config.kernel_config(with_gpv)
+        Kx, Ki = regulator_gains()
+        self.gains = np.ascontiguousarray(np.hstack([Kx, Ki]))
+        self.gpv_out, self.gpv_state, self.gpv_rest = _gpv_matrices(config.dt)
+        self.lines = np.ascontiguousarray(gps_design.REFERENCE_LINES.unit.T)
+        self.planes = np.ascontiguousarray(gps_design.SENSOR_PLANE_SET.basis.T)
+        gpv_space = observation_space("gpv")
+        self.feat_low = gpv_space.low.astype(float)
+        self.feat_high = gpv_space.high.astype(float)
+        n = self.n
+        self.state = np.zeros((n, kernel.N_STATE))
+        self.coef = np.zeros((n, kernel.N_COEF))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.keys = np.zeros(n, dtype=np.uint64)
+        self.faults = FaultSchedule(n, COMPONENTS)
+        self.obs = np.zeros((n, observation_space(config.obs_mode).shape[0]), dtype=np.float32)
+        self.reward = np.zeros(n)
+        self.outcome = np.full(n, kernel.RUNNING, dtype=np.int64)
+        self.operating_point = np.zeros(n)
+        self.deterioration = np.zeros(n)
+        self.fault_lists = np.empty(n, dtype=object)  # the ground truth: fault dicts per row
+        self.seeds: list[int] = [0] * n  # the seed of each row's current episode
+        self.first_seeds: list[int] = [0] * n  # the seed of each row's first episode
+        self.episode_count = np.zeros(n, dtype=np.int64)
+
+    @property
+    def onset(self) -> np.ndarray:
+        """Earliest fault onset of each row's episode (inf: fault-free)."""
+        return self.state[:, kernel.S_ONSET]
+
+    def start(self, rows: np.ndarray, seeds: Sequence[int],
+              options: Sequence[Mapping | None]) -> None:  # fmt: skip
+        """Start first episodes with ``seeds`` in ``rows`` (later ones follow by :meth:`restart`)."""
+        for i, s in zip(rows, seeds, strict=True):
+            self.first_seeds[i] = int(s)
+        self.episode_count[rows] = 0
+        self._reset_rows(rows, seeds, options)
+
+    def restart(self, rows: np.ndarray, options: Sequence[Mapping | None] | None = None) -> None:
+        """Start each row's next episode, seeded by :func:`episode_seed`, forced by
+        ``options[k]`` where given (else drawn from the kwargs)."""
+        self.episode_count[rows] += 1
+        seeds = [episode_seed(self.first_seeds[i], int(self.episode_count[i])) for i in rows]
+        self._reset_rows(rows, seeds, [None] * len(rows) if options is None else options)
+
+    def _reset_rows(self, rows: np.ndarray, seeds: Sequence[int],
+                    options: Sequence[Mapping | None]) -> None:  # fmt: skip
+        rows = np.asarray(rows, dtype=np.intp)
+        cfg = self.config
+        ops, dets, fault_lists = [], [], []
+        for seed, opt in zip(seeds, options, strict=True):
+            opt = {} if opt is None else opt
+            if not isinstance(opt, Mapping):
+                raise ValueError(f"options={opt!r} must be a dict")
+            unknown = sorted(set(opt) - set(RESET_OPTION_KEYS))
+            if unknown:
+                raise ValueError(
+                    f"reset option(s) {unknown} unknown; allowed: {list(RESET_OPTION_KEYS)}"
+                )
+            rng = np.random.default_rng(seed)
+            op = float(rng.uniform(*cfg.operating_point))
+            det = float(rng.uniform(*cfg.deterioration))
+            faults = cfg.fault_distribution.sample(rng)
+            if opt.get("operating_point") is not None:
+                op = float(validate_operating_point(opt["operating_point"]))
+            if opt.get("deterioration") is not None:
+                det = float(validate_deterioration(opt["deterioration"]))
+            if opt.get("faults") is not None:
+                faults = opt["faults"]
+            ops.append(op)
+            dets.append(det)
+            fault_lists.append(parse_faults(faults, COMPONENTS))
+        params = SurrogateParameters.at(np.array(ops), np.array(dets))
+        self.coef[rows] = params.coefficients
+        self.state[rows] = 0.0
+        self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(params, np.zeros((len(rows), 3)))
+        self.state[rows, kernel.S_ONSET] = [min((f.onset for f in fl), default=np.inf)
+                                            for fl in fault_lists]  # fmt: skip
+        self.steps[rows] = 0
+        self.keys[rows] = [noise_key(s) for s in seeds]
+        self.faults.set(rows, fault_lists)
+        self.operating_point[rows], self.deterioration[rows] = ops, dets
+        for k, i in enumerate(rows):
+            self.seeds[i] = int(seeds[k])
+            self.fault_lists[i] = [f.to_dict() for f in fault_lists[k]]
+        self.outcome[rows] = kernel.RUNNING
+        self.reward[rows] = 0.0
+        kernel.env_reset_rows(rows, self.steps, self.keys, self.state, self.coef,
+                              self.faults.codes, self.faults.values, self.cfg, self.icfg,
+                              self.gpv_out, self.gpv_rest, self.lines, self.planes,
+                              self.feat_low, self.feat_high, self.obs)  # fmt: skip
+
+    def step(self, actions: np.ndarray, skip: np.ndarray) -> None:
+        """One step of every row not in ``skip``: writes :attr:`obs`, :attr:`reward` and
+        :attr:`outcome` (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on)."""
+        kernel.env_step(actions, skip, self.steps, self.keys, self.state, self.coef,
+                        self.faults.codes, self.faults.values, self.cfg, self.icfg, self.gains,
+                        self.gpv_out, self.gpv_state, self.lines, self.planes, self.feat_low,
+                        self.feat_high, self.obs, self.reward, self.outcome)  # fmt: skip
+
+    def t(self) -> np.ndarray:
+        """Each row's time in seconds."""
+        return self.steps * self.config.dt
+
+    def fault_effect(self, i: int) -> np.ndarray:
+        """Row ``i``'s fault signals at the last reading ``[a, s]`` (faulty minus true)."""
+        return self.state[i, kernel.S_EFFECT : kernel.S_EFFECT + 6].copy()
+
+    def gpv_features(self, i: int) -> np.ndarray:
+        """Row ``i``'s GPV features (``GPV_NAMES``), unclipped."""
+        return self.state[i, kernel.S_FEAT : kernel.S_FEAT + len(GPV_NAMES)].copy()

@@ -1,0 +1,453 @@
+"""The compiled engine kernel: the GE-21 surrogate's equations, faults, noise, regulator and GPV
+features, written once with numba and run over rows of a batch (one engine or thousands).
+
+Everything that moves an engine lives here; :mod:`fdigym.envs.ge21` holds the constants and the
+parameter schedules, :mod:`fdigym.envs.core` the batch's arrays and the episode bookkeeping.
+
+Noise is counter based: the normal deviate of channel ``c`` in sample block ``k`` of an episode
+with noise key ``key`` is a pure function of ``(key, k, c)`` (SplitMix64 of the counter, then
+the 256-layer ziggurat of Marsaglia and Tsang with 52-bit mantissas, as NumPy's own). An
+episode's noise therefore does not depend on the batch it runs in, on the other rows or on
+what they declare, and no noise is stored ahead. Block ``k`` holds the noise of the readings
+taken at sample ``k`` (block 0: the readings at reset) and of the integration that leads to
+them; within a block, channels ``0-2`` are sensor noise (N2, N25, PS3), ``3-5`` servo-sensor
+noise (WF36, STP48, A8) and ``6 + 2 j + i`` the process disturbance of rotor ``i`` in RK4
+substep ``j``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from fdigym.faults import F_CHANNEL, F_SHAPE, apply_faults3
+from fdigym.metrics import Outcome
+
+# -- layouts ---------------------------------------------------------------------------------
+#: Columns of the per-row coefficient array (the matrices of :class:`SurrogateParameters`).
+COEF_A, COEF_B, COEF_G2, COEF_G3 = 0, 4, 10, 16  # (2, 2), (2, 3), (2, 3), (2, 3), row major
+COEF_E3, COEF_H2, COEF_H3 = 22, 25, 28  # (3,) each
+COEF_KAPPA, COEF_XSHIFT, COEF_PS3SHIFT, COEF_C3 = 31, 33, 35, 36  # C3: the PS3 row of C
+N_COEF = 38
+#: Columns of the per-row float state.
+S_X, S_XI, S_Z, S_UD, S_Y, S_UR, S_FEAT, S_EFFECT, S_ONSET = 0, 2, 5, 8, 11, 14, 17, 29, 35
+N_STATE = 36
+N_FEATURES = 12
+#: Noise channels of a sample block.
+CH_SENSOR, CH_SERVO, CH_PROCESS = 0, 3, 6
+#: Entries of the float configuration vector of :func:`env_step`.
+C_DT, C_STEP_PENALTY, C_CORRECT, C_WRONG, C_FALSE_ALARM, C_MISSED = range(6)
+C_SENSOR_STD, C_SERVO_STD, C_PROCESS_STD = 6, 9, 12
+N_CONFIG = 14
+#: Entries of the integer configuration vector.
+I_SUBSTEPS, I_MAX_STEPS, I_CLOSED, I_WITH_GPV, I_OBS_MODE = range(5)
+N_ICONFIG = 5
+#: Observation modes, as codes.
+OBS_RAW, OBS_GPV, OBS_BOTH = 0, 1, 2
+#: Outcome codes (:class:`fdigym.metrics.Outcome`), and "still running".
+CORRECT, WRONG, FALSE_ALARM, MISSED, CORRECT_REJECTION = (int(o) for o in Outcome)
+RUNNING = -1
+
+#: Physical range of every actuator output, state and reading, per unit deviation.
+LOW, HIGH = -1.0, 1.0
+#: Saturation level ``L`` of the nonlinear input terms, per unit.
+NONLINEAR_INPUT_LIMIT = 0.3
+
+# -- counter-based normal deviates -------------------------------------------------------------
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_REDRAW = np.uint64(0xD1B54A32D192ED03)
+_S8, _S11, _S27, _S30, _S31 = (np.uint64(s) for s in (8, 11, 27, 30, 31))
+_ONE, _BYTE = np.uint64(1), np.uint64(0xFF)
+_MANTISSA = np.uint64(0x000FFFFFFFFFFFFF)
+_TO_UNIT = 2.0**-53
+
+
+def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Marsaglia and Tsang's 256-layer ziggurat for the standard normal, scaled to 52 bits."""
+    r, v, scale = 3.6541528853610088, 0.00492867323399, 2.0**52
+    ki = np.zeros(256, dtype=np.uint64)
+    wi, fi = np.zeros(256), np.zeros(256)
+    f = math.exp(-0.5 * r * r)
+    q = v / f
+    ki[0] = np.uint64((r / q) * scale)
+    wi[0], wi[255] = q / scale, r / scale
+    fi[0], fi[255] = 1.0, f
+    dn = tn = r
+    for i in range(254, 0, -1):
+        dn = math.sqrt(-2.0 * math.log(v / dn + math.exp(-0.5 * dn * dn)))
+        ki[i + 1] = np.uint64((dn / tn) * scale)
+        tn = dn
+        fi[i] = math.exp(-0.5 * dn * dn)
+        wi[i] = dn / scale
+    return ki, wi, fi
+
+
+_KI, _WI, _FI = _ziggurat_tables()
+_R = 3.6541528853610088
+_INV_R = 1.0 / _R
+
+
+@njit(cache=True, inline="always")
+def _mix(z):
+    """The SplitMix64 finalizer (a bijection of 64-bit words)."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@njit(cache=True)
+def _unit(bits):
+    return float(bits >> _S11) * _TO_UNIT
+
+
+@njit(cache=True)
+def normal(key, counter):
+    """The standard normal deviate number ``counter`` of the stream ``key`` (both uint64)."""
+    bits = _mix(key + (counter + _ONE) * _GOLDEN)
+    while True:
+        idx = int(bits & _BYTE)
+        r = bits >> _S8
+        rabs = (r >> _ONE) & _MANTISSA
+        x = float(rabs) * _WI[idx]
+        negative = (r & _ONE) == _ONE
+        if rabs < _KI[idx]:
+            return -x if negative else x
+        bits = _mix(bits ^ _REDRAW)
+        if idx == 0:  # the tail beyond r
+            while True:
+                xx = -_INV_R * math.log1p(-_unit(bits))
+                bits = _mix(bits ^ _REDRAW)
+                yy = -math.log1p(-_unit(bits))
+                bits = _mix(bits ^ _REDRAW)
+                if yy + yy > xx * xx:
+                    return -(_R + xx) if negative else _R + xx
+        if (_FI[idx - 1] - _FI[idx]) * _unit(bits) + _FI[idx] < math.exp(-0.5 * x * x):
+            return -x if negative else x
+        bits = _mix(bits ^ _REDRAW)
+
+
+@njit(cache=True)
+def normals(key, start, count):
+    """``count`` consecutive deviates of stream ``key`` from counter ``start`` (for tests)."""
+    out = np.empty(count)
+    for k in range(count):
+        out[k] = normal(key, np.uint64(start + k))
+    return out
+
+
+# -- the surrogate's equations (see fdigym.envs.ge21 for their derivation) ----------------------
+@njit(cache=True, inline="always")
+def _clip(v):
+    return LOW if v < LOW else HIGH if v > HIGH else v
+
+
+@njit(cache=True)
+def saturate(u):
+    """``L tanh(u / L)`` with tanh by its (7, 6) Pade approximant (argument clipped at 4.97)."""
+    z = u * (1.0 / NONLINEAR_INPUT_LIMIT)
+    z = -4.97 if z < -4.97 else 4.97 if z > 4.97 else z
+    z2 = z * z
+    numerator = z * (135135.0 + z2 * (17325.0 + z2 * (378.0 + z2)))
+    return NONLINEAR_INPUT_LIMIT * numerator / (135135.0 + z2 * (62370.0 + z2 * (3150.0 + z2 * 28.0)))
+
+
+@njit(cache=True)
+def _drive(c, u0, u1, u2, v0, v1, v2):
+    """``B u + G2 v^2 + G3 v^3`` of both torque balances (``v``: saturated inputs)."""
+    s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
+    t0, t1, t2 = s0 * v0, s1 * v1, s2 * v2
+    d0 = (c[COEF_B] * u0 + c[COEF_B + 1] * u1 + c[COEF_B + 2] * u2
+          + c[COEF_G2] * s0 + c[COEF_G2 + 1] * s1 + c[COEF_G2 + 2] * s2
+          + c[COEF_G3] * t0 + c[COEF_G3 + 1] * t1 + c[COEF_G3 + 2] * t2)  # fmt: skip
+    d1 = (c[COEF_B + 3] * u0 + c[COEF_B + 4] * u1 + c[COEF_B + 5] * u2
+          + c[COEF_G2 + 3] * s0 + c[COEF_G2 + 4] * s1 + c[COEF_G2 + 5] * s2
+          + c[COEF_G3 + 3] * t0 + c[COEF_G3 + 4] * t1 + c[COEF_G3 + 5] * t2)  # fmt: skip
+    return d0, d1
+
+
+@njit(cache=True, inline="always")
+def _derivative(c, x0, x1, d0, d1):
+    """``dx/dt = A (x - x_shift) - kappa x^2 + drive``."""
+    e0, e1 = x0 - c[COEF_XSHIFT], x1 - c[COEF_XSHIFT + 1]
+    f0 = c[COEF_A] * e0 + c[COEF_A + 1] * e1 - c[COEF_KAPPA] * x0 * x0 + d0
+    f1 = c[COEF_A + 2] * e0 + c[COEF_A + 3] * e1 - c[COEF_KAPPA + 1] * x1 * x1 + d1
+    return f0, f1
+
+
+@njit(cache=True)
+def _ps3(c, x0, x1, u0, u1, u2, v0, v1, v2):
+    y = c[COEF_C3] * x0 + c[COEF_C3 + 1] * x1 + c[COEF_PS3SHIFT]
+    s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
+    y += c[COEF_E3] * u0 + c[COEF_H2] * s0 + c[COEF_H3] * (s0 * v0)
+    y += c[COEF_E3 + 1] * u1 + c[COEF_H2 + 1] * s1 + c[COEF_H3 + 1] * (s1 * v1)
+    y += c[COEF_E3 + 2] * u2 + c[COEF_H2 + 2] * s2 + c[COEF_H3 + 2] * (s2 * v2)
+    return y
+
+
+@njit(cache=True)
+def state_derivative_rows(coef, x, u, out):
+    """``out[i] = dx/dt`` of row ``i`` at states ``x (n, 2)`` and actuator outputs ``u (n, 3)``."""
+    for i in range(x.shape[0]):
+        c = coef[i]
+        d0, d1 = _drive(c, u[i, 0], u[i, 1], u[i, 2],
+                        saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+        out[i, 0], out[i, 1] = _derivative(c, x[i, 0], x[i, 1], d0, d1)
+
+
+@njit(cache=True)
+def outputs_rows(coef, x, u, out):
+    """``out[i] = y`` (N2, N25, PS3) of row ``i``, before noise, faults and saturation."""
+    for i in range(x.shape[0]):
+        c = coef[i]
+        out[i, 0], out[i, 1] = x[i, 0], x[i, 1]
+        out[i, 2] = _ps3(c, x[i, 0], x[i, 1], u[i, 0], u[i, 1], u[i, 2],
+                         saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+
+
+@njit(cache=True)
+def steady_state_rows(coef, u, iterations, out):
+    """Equilibrium states ``out (n, 2)`` at constant actuator outputs ``u (n, 3)`` (Newton from
+    the linear solution, stopped when a step no longer changes the state)."""
+    for i in range(u.shape[0]):
+        c = coef[i]
+        d0, d1 = _drive(c, u[i, 0], u[i, 1], u[i, 2],
+                        saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+        a00, a01, a10, a11 = c[COEF_A], c[COEF_A + 1], c[COEF_A + 2], c[COEF_A + 3]
+        # Linear start: A (x - x_shift) + d = 0.
+        r0 = a00 * c[COEF_XSHIFT] + a01 * c[COEF_XSHIFT + 1] - d0
+        r1 = a10 * c[COEF_XSHIFT] + a11 * c[COEF_XSHIFT + 1] - d1
+        det = a00 * a11 - a01 * a10
+        x0, x1 = (a11 * r0 - a01 * r1) / det, (a00 * r1 - a10 * r0) / det
+        for _ in range(iterations):
+            f0, f1 = _derivative(c, x0, x1, d0, d1)
+            j00, j11 = a00 - 2.0 * c[COEF_KAPPA] * x0, a11 - 2.0 * c[COEF_KAPPA + 1] * x1
+            det = j00 * j11 - a01 * a10
+            s0, s1 = (j11 * f0 - a01 * f1) / det, (j00 * f1 - a10 * f0) / det
+            x0, x1 = x0 - s0, x1 - s1
+            if abs(s0) < 1e-15 and abs(s1) < 1e-15:
+                break
+        out[i, 0], out[i, 1] = x0, x1
+
+
+# -- one row: readings, integration, regulator, GPV --------------------------------------------
+@njit(cache=True)
+def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
+    """Readings of row ``i`` at sample ``steps[i]`` for the commands in its state: sensor
+    readings (true outputs, noise, sensor faults, saturation) and servo-sensor readings."""
+    c = coef[i]
+    k = steps[i]
+    t = k * cfg[C_DT]
+    stride = np.uint64(CH_PROCESS + 2 * substeps)
+    block = np.uint64(k) * stride
+    ud0, ud1, ud2 = fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2]
+    u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, ud0, ud1, ud2)
+    u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
+    x0, x1 = fs[i, S_X], fs[i, S_X + 1]
+    y0, y1 = x0, x1
+    y2 = _ps3(c, x0, x1, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
+    key_i = key[i]
+    if cfg[C_SENSOR_STD] != 0.0:
+        y0 += cfg[C_SENSOR_STD] * normal(key_i, block + np.uint64(CH_SENSOR))
+    if cfg[C_SENSOR_STD + 1] != 0.0:
+        y1 += cfg[C_SENSOR_STD + 1] * normal(key_i, block + np.uint64(CH_SENSOR + 1))
+    if cfg[C_SENSOR_STD + 2] != 0.0:
+        y2 += cfg[C_SENSOR_STD + 2] * normal(key_i, block + np.uint64(CH_SENSOR + 2))
+    f0, f1, f2 = apply_faults3(fint, ffl, i, t, 3, y0, y1, y2)
+    f0, f1, f2 = _clip(f0), _clip(f1), _clip(f2)
+    fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2] = f0, f1, f2
+    fs[i, S_EFFECT], fs[i, S_EFFECT + 1], fs[i, S_EFFECT + 2] = u0 - ud0, u1 - ud1, u2 - ud2
+    fs[i, S_EFFECT + 3] = f0 - _clip(y0)
+    fs[i, S_EFFECT + 4] = f1 - _clip(y1)
+    fs[i, S_EFFECT + 5] = f2 - _clip(y2)
+    r0, r1, r2 = ud0, ud1, ud2
+    if cfg[C_SERVO_STD] != 0.0:
+        r0 += cfg[C_SERVO_STD] * normal(key_i, block + np.uint64(CH_SERVO))
+    if cfg[C_SERVO_STD + 1] != 0.0:
+        r1 += cfg[C_SERVO_STD + 1] * normal(key_i, block + np.uint64(CH_SERVO + 1))
+    if cfg[C_SERVO_STD + 2] != 0.0:
+        r2 += cfg[C_SERVO_STD + 2] * normal(key_i, block + np.uint64(CH_SERVO + 2))
+    fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2] = _clip(r0), _clip(r1), _clip(r2)
+
+
+@njit(cache=True)
+def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
+    """RK4 from sample ``steps[i]`` to the next, the commanded outputs held (zero-order hold)
+    with the actuator faults evaluated at the start; process noise after each substep."""
+    c = coef[i]
+    k = steps[i]
+    t = k * cfg[C_DT]
+    h = cfg[C_DT] / substeps
+    u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2])
+    u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
+    d0, d1 = _drive(c, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
+    x0, x1 = fs[i, S_X], fs[i, S_X + 1]
+    noisy = cfg[C_PROCESS_STD] != 0.0 or cfg[C_PROCESS_STD + 1] != 0.0
+    block = np.uint64(k + 1) * np.uint64(CH_PROCESS + 2 * substeps)
+    for j in range(substeps):
+        a0, a1 = _derivative(c, x0, x1, d0, d1)
+        b0, b1 = _derivative(c, x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, d0, d1)
+        c0, c1 = _derivative(c, x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, d0, d1)
+        e0, e1 = _derivative(c, x0 + h * c0, x1 + h * c1, d0, d1)
+        x0 = x0 + (h / 6.0) * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+        x1 = x1 + (h / 6.0) * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+        if noisy:
+            ch = block + np.uint64(CH_PROCESS + 2 * j)
+            x0 += cfg[C_PROCESS_STD] * normal(key[i], ch)
+            x1 += cfg[C_PROCESS_STD + 1] * normal(key[i], ch + _ONE)
+        x0, x1 = _clip(x0), _clip(x1)
+    fs[i, S_X], fs[i, S_X + 1] = x0, x1
+
+
+@njit(cache=True)
+def _regulate(i, fs, gains, dt):
+    """The LQ servo: ``u_d = -K_x y_12 - K_i xi`` (saturated), then ``xi -= dt y``."""
+    y0, y1, y2 = fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2]
+    for r in range(3):
+        u = -(gains[r, 0] * y0 + gains[r, 1] * y1) - (
+            gains[r, 2] * fs[i, S_XI] + gains[r, 3] * fs[i, S_XI + 1] + gains[r, 4] * fs[i, S_XI + 2]
+        )
+        fs[i, S_UD + r] = _clip(u)
+    fs[i, S_XI] -= dt * y0
+    fs[i, S_XI + 1] -= dt * y1
+    fs[i, S_XI + 2] -= dt * y2
+
+
+@njit(cache=True)
+def _gpv_features(i, fs, p0, p1, p2, lines, planes):
+    """GPV, its norm and its angles to the reference lines and sensor planes (radians)."""
+    norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    scale = 1.0 / norm if norm > 0.0 else 0.0  # a zero GPV is at pi/2 of everything
+    fs[i, S_FEAT], fs[i, S_FEAT + 1], fs[i, S_FEAT + 2], fs[i, S_FEAT + 3] = p0, p1, p2, norm
+    for r in range(lines.shape[0]):
+        cosine = abs(lines[r, 0] * p0 + lines[r, 1] * p1 + lines[r, 2] * p2) * scale
+        fs[i, S_FEAT + 4 + r] = math.acos(min(cosine, 1.0))
+    for r in range(planes.shape[0] // 2):
+        a = planes[2 * r, 0] * p0 + planes[2 * r, 1] * p1 + planes[2 * r, 2] * p2
+        b = planes[2 * r + 1, 0] * p0 + planes[2 * r + 1, 1] * p1 + planes[2 * r + 1, 2] * p2
+        fs[i, S_FEAT + 10 + r] = math.acos(min(math.sqrt(a * a + b * b) * scale, 1.0))
+
+
+@njit(cache=True, inline="always")
+def _affine(m, r, z0, z1, z2, w):
+    """Row ``r`` of ``m @ [z; w]`` for a filter state ``z`` (3) and inputs ``w`` (6)."""
+    acc = m[r, 0] * z0 + m[r, 1] * z1 + m[r, 2] * z2
+    for j in range(6):
+        acc += m[r, 3 + j] * w[j]
+    return acc
+
+
+@njit(cache=True)
+def _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, at_rest):
+    """One sample of the discretized GPV filter on ``[y; u_d reading]``: output, then state
+    (or, at reset, the state at rest for constant inputs: ``gpv_state`` is then that map)."""
+    w = (fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2], fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2])
+    if at_rest:
+        for r in range(3):
+            fs[i, S_Z + r] = _affine(gpv_state, r, 0.0, 0.0, 0.0, w)
+    z0, z1, z2 = fs[i, S_Z], fs[i, S_Z + 1], fs[i, S_Z + 2]
+    p0 = _affine(gpv_out, 0, z0, z1, z2, w)
+    p1 = _affine(gpv_out, 1, z0, z1, z2, w)
+    p2 = _affine(gpv_out, 2, z0, z1, z2, w)
+    if not at_rest:
+        fs[i, S_Z] = _affine(gpv_state, 0, z0, z1, z2, w)
+        fs[i, S_Z + 1] = _affine(gpv_state, 1, z0, z1, z2, w)
+        fs[i, S_Z + 2] = _affine(gpv_state, 2, z0, z1, z2, w)
+    _gpv_features(i, fs, p0, p1, p2, lines, planes)
+
+
+@njit(cache=True)
+def _observe(i, fs, mode, feat_low, feat_high, obs):
+    """Row ``i``'s observation (float32): readings, GPV features clipped to their bounds."""
+    col = 0
+    if mode != OBS_GPV:
+        for j in range(3):
+            obs[i, j] = fs[i, S_Y + j]
+            obs[i, 3 + j] = fs[i, S_UR + j]
+        col = 6
+    if mode != OBS_RAW:
+        for j in range(N_FEATURES):
+            v = fs[i, S_FEAT + j]
+            obs[i, col + j] = feat_low[j] if v < feat_low[j] else feat_high[j] if v > feat_high[j] else v
+
+
+@njit(cache=True)
+def _judge(i, action, steps, fs, fint, cfg, max_steps):
+    """Outcome code and reward of row ``i`` after a step with ``action``."""
+    t = steps[i] * cfg[C_DT]
+    onset = fs[i, S_ONSET]
+    active = t >= onset
+    if action > 0:
+        if not active:
+            return FALSE_ALARM, cfg[C_FALSE_ALARM]
+        for k in range(fint.shape[1]):
+            if fint[i, k, F_SHAPE] >= 0 and fint[i, k, F_CHANNEL] == action - 1:
+                return CORRECT, cfg[C_CORRECT]
+        return WRONG, cfg[C_WRONG]
+    reward = -cfg[C_STEP_PENALTY] if active else 0.0
+    if steps[i] >= max_steps:
+        if active:
+            return MISSED, reward + cfg[C_MISSED]
+        return CORRECT_REJECTION, reward
+    return RUNNING, reward
+
+
+# -- batch entry points ------------------------------------------------------------------------
+@njit(cache=True)
+def env_reset_rows(rows, steps, key, fs, coef, fint, ffl, cfg, icfg, gpv_out, gpv_rest, lines,
+                   planes, feat_low, feat_high, obs):  # fmt: skip
+    """First readings, GPV filter at rest and first observation of freshly set ``rows`` (their
+    state, coefficients and faults written already, ``steps`` zero)."""
+    for i in rows:
+        _read(i, steps, key, fs, coef, fint, ffl, cfg, icfg[I_SUBSTEPS])
+        if icfg[I_WITH_GPV]:
+            _gpv_step(i, fs, gpv_out, gpv_rest, lines, planes, True)
+        _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
+
+
+@njit(cache=True)
+def env_step(actions, skip, steps, key, fs, coef, fint, ffl, cfg, icfg, gains, gpv_out,
+             gpv_state, lines, planes, feat_low, feat_high, obs, reward, outcome):  # fmt: skip
+    """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
+    before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
+    integration, readings, GPV filter) and judges it. Writes ``obs``, ``reward`` and
+    ``outcome`` (``RUNNING`` while the episode goes on)."""
+    substeps, max_steps = icfg[I_SUBSTEPS], icfg[I_MAX_STEPS]
+    for i in range(actions.shape[0]):
+        if skip[i]:
+            continue
+        a = actions[i]
+        if a == 0:
+            if icfg[I_CLOSED]:
+                _regulate(i, fs, gains, cfg[C_DT])
+            _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+            steps[i] += 1
+            _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+            if icfg[I_WITH_GPV]:
+                _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, False)
+            _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
+        outcome[i], reward[i] = _judge(i, a, steps, fs, fint, cfg, max_steps)
+
+
+@njit(cache=True)
+def engine_step(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
+    """Advance every row one sample at commanded actuator outputs ``u_d (n, 3)`` (open loop,
+    no judging): the plant alone, for :class:`fdigym.envs.ge21.GE21Engine`."""
+    for i in range(u_d.shape[0]):
+        for j in range(3):
+            fs[i, S_UD + j] = _clip(u_d[i, j])
+        _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+        steps[i] += 1
+        _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+
+
+@njit(cache=True)
+def engine_read(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
+    """Readings of every row at its current sample for commands ``u_d (n, 3)``."""
+    for i in range(u_d.shape[0]):
+        for j in range(3):
+            fs[i, S_UD + j] = _clip(u_d[i, j])
+        _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
