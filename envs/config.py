@@ -27,10 +27,19 @@ LOOPS = ("open", "closed")
 RAW_NAMES = ("y_N2", "y_N25", "y_PS3", "u_WF36", "u_STP48", "u_A8")
 #: Names of the ``gpv`` observation entries (angles in radians).
 GPV_NAMES = (
-    "p1", "p2", "p3", "p_norm",
-    "th_WF36", "th_STP48", "th_A8", "th_N2", "th_N25", "th_PS3",
-    "ph_N2", "ph_N25",
-)  # fmt: skip
+    "p1",
+    "p2",
+    "p3",
+    "p_norm",
+    "th_WF36",
+    "th_STP48",
+    "th_A8",
+    "th_N2",
+    "th_N25",
+    "th_PS3",
+    "ph_N2",
+    "ph_N25",
+)
 #: Realistic noise of ``GE21-v0`` (per unit): sensors, servo sensors, rotor disturbance.
 DEFAULT_NOISE = {"sensor": 0.002, "servo": 0.001, "process": 0.002}
 RESET_OPTION_KEYS = ("operating_point", "deterioration", "faults")
@@ -203,8 +212,13 @@ class EnvConfig:
             kwargs["fault_distribution"] = FaultDistribution.from_kwargs(
                 kwargs["fault_distribution"]
             )
-        for name in ("reward_correct", "reward_wrong", "reward_false_alarm", "reward_missed",
-                     "step_penalty"):  # fmt: skip
+        for name in (
+            "reward_correct",
+            "reward_wrong",
+            "reward_false_alarm",
+            "reward_missed",
+            "step_penalty",
+        ):
             if name in kwargs:
                 value = kwargs[name]
                 if (

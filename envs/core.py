@@ -78,8 +78,11 @@ def _gpv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sysd = gps_design.gpv_filter().sample(dt, method="zoh")
     A, B, C, D = (np.asarray(m) for m in (sysd.A, sysd.B, sysd.C, sysd.D))
     rest = np.hstack([np.zeros_like(A), np.linalg.solve(np.eye(len(A)) - A, B)])
-    return (np.ascontiguousarray(np.hstack([C, D])), np.ascontiguousarray(np.hstack([A, B])),
-            np.ascontiguousarray(rest))  # fmt: skip
+    return (
+        np.ascontiguousarray(np.hstack([C, D])),
+        np.ascontiguousarray(np.hstack([A, B])),
+        np.ascontiguousarray(rest),
+    )
 
 
 class EngineBatch:
@@ -128,9 +131,10 @@ class EngineBatch:
         """Earliest fault onset of each row's episode (inf: fault-free)."""
         return self.state[:, kernel.S_ONSET]
 
-    def start(self, rows: np.ndarray, seeds: Sequence[int],
-              options: Sequence[Mapping | None]) -> None:  # fmt: skip
-        """Start first episodes with ``seeds`` in ``rows`` (later ones follow by :meth:`restart`)."""
+    def start(
+        self, rows: np.ndarray, seeds: Sequence[int], options: Sequence[Mapping | None]
+    ) -> None:
+        """Start first episodes with ``seeds`` in ``rows`` (the next ones: :meth:`restart`)."""
         for i, s in zip(rows, seeds, strict=True):
             self.first_seeds[i] = int(s)
         self.episode_count[rows] = 0
@@ -143,8 +147,9 @@ class EngineBatch:
         seeds = [episode_seed(self.first_seeds[i], int(self.episode_count[i])) for i in rows]
         self._reset_rows(rows, seeds, [None] * len(rows) if options is None else options)
 
-    def _reset_rows(self, rows: np.ndarray, seeds: Sequence[int],
-                    options: Sequence[Mapping | None]) -> None:  # fmt: skip
+    def _reset_rows(
+        self, rows: np.ndarray, seeds: Sequence[int], options: Sequence[Mapping | None]
+    ) -> None:
         rows = np.asarray(rows, dtype=np.intp)
         cfg = self.config
         ops, dets, fault_lists = [], [], []
@@ -173,9 +178,12 @@ class EngineBatch:
         params = SurrogateParameters.at(np.array(ops), np.array(dets))
         self.coef[rows] = params.coefficients
         self.state[rows] = 0.0
-        self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(params, np.zeros((len(rows), 3)))
-        self.state[rows, kernel.S_ONSET] = [min((f.onset for f in fl), default=np.inf)
-                                            for fl in fault_lists]  # fmt: skip
+        self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(
+            params, np.zeros((len(rows), 3))
+        )
+        self.state[rows, kernel.S_ONSET] = [
+            min((f.onset for f in fl), default=np.inf) for fl in fault_lists
+        ]
         self.steps[rows] = 0
         self.keys[rows] = [noise_key(s) for s in seeds]
         self.faults.set(rows, fault_lists)
@@ -185,18 +193,50 @@ class EngineBatch:
             self.fault_lists[i] = [f.to_dict() for f in fault_lists[k]]
         self.outcome[rows] = kernel.RUNNING
         self.reward[rows] = 0.0
-        kernel.env_reset_rows(rows, self.steps, self.keys, self.state, self.coef,
-                              self.faults.codes, self.faults.values, self.cfg, self.icfg,
-                              self.gpv_out, self.gpv_rest, self.lines, self.planes,
-                              self.feat_low, self.feat_high, self.obs)  # fmt: skip
+        kernel.env_reset_rows(
+            rows,
+            self.steps,
+            self.keys,
+            self.state,
+            self.coef,
+            self.faults.codes,
+            self.faults.values,
+            self.cfg,
+            self.icfg,
+            self.gpv_out,
+            self.gpv_rest,
+            self.lines,
+            self.planes,
+            self.feat_low,
+            self.feat_high,
+            self.obs,
+        )
 
     def step(self, actions: np.ndarray, skip: np.ndarray) -> None:
         """One step of every row not in ``skip``: writes :attr:`obs`, :attr:`reward` and
         :attr:`outcome` (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on)."""
-        kernel.env_step(actions, skip, self.steps, self.keys, self.state, self.coef,
-                        self.faults.codes, self.faults.values, self.cfg, self.icfg, self.gains,
-                        self.gpv_out, self.gpv_state, self.lines, self.planes, self.feat_low,
-                        self.feat_high, self.obs, self.reward, self.outcome)  # fmt: skip
+        kernel.env_step(
+            actions,
+            skip,
+            self.steps,
+            self.keys,
+            self.state,
+            self.coef,
+            self.faults.codes,
+            self.faults.values,
+            self.cfg,
+            self.icfg,
+            self.gains,
+            self.gpv_out,
+            self.gpv_state,
+            self.lines,
+            self.planes,
+            self.feat_low,
+            self.feat_high,
+            self.obs,
+            self.reward,
+            self.outcome,
+        )
 
     def t(self) -> np.ndarray:
         """Each row's time in seconds."""

@@ -192,10 +192,21 @@ class SurrogateParameters:
         row of ``C``)."""
         n = len(self.A)
         out = np.concatenate(
-            [self.A.reshape(n, -1), self.B.reshape(n, -1), self.G2.reshape(n, -1),
-             self.G3.reshape(n, -1), self.E3, self.H2, self.H3, self.kappa, self.x_shift,
-             self.ps3_shift[:, None], np.broadcast_to(C_OP9[2], (n, 2))], axis=1,
-        )  # fmt: skip
+            [
+                self.A.reshape(n, -1),
+                self.B.reshape(n, -1),
+                self.G2.reshape(n, -1),
+                self.G3.reshape(n, -1),
+                self.E3,
+                self.H2,
+                self.H3,
+                self.kappa,
+                self.x_shift,
+                self.ps3_shift[:, None],
+                np.broadcast_to(C_OP9[2], (n, 2)),
+            ],
+            axis=1,
+        )
         assert out.shape[1] == kernel.N_COEF
         return np.ascontiguousarray(out)
 
@@ -438,21 +449,39 @@ class GE21Engine:
         u_d_reading : ndarray (n, 3)
             Actuator servo-sensor readings: ``u_d`` plus servo noise, saturated.
         """
-        kernel.engine_step(_rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3), self.steps,
-                           self.keys, self.state, self._coef, self.faults.codes,
-                           self.faults.values, self.config, self.substeps)  # fmt: skip
+        kernel.engine_step(
+            _rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3),
+            self.steps,
+            self.keys,
+            self.state,
+            self._coef,
+            self.faults.codes,
+            self.faults.values,
+            self.config,
+            self.substeps,
+        )
         return self._readings()
 
     def readings(self, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor and servo-sensor readings at the current time for commands ``u_d``."""
-        kernel.engine_read(_rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3), self.steps,
-                           self.keys, self.state, self._coef, self.faults.codes,
-                           self.faults.values, self.config, self.substeps)  # fmt: skip
+        kernel.engine_read(
+            _rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3),
+            self.steps,
+            self.keys,
+            self.state,
+            self._coef,
+            self.faults.codes,
+            self.faults.values,
+            self.config,
+            self.substeps,
+        )
         return self._readings()
 
     def _readings(self) -> tuple[np.ndarray, np.ndarray]:
-        return (self.state[:, kernel.S_Y : kernel.S_Y + 3].copy(),
-                self.state[:, kernel.S_UR : kernel.S_UR + 3].copy())  # fmt: skip
+        return (
+            self.state[:, kernel.S_Y : kernel.S_Y + 3].copy(),
+            self.state[:, kernel.S_UR : kernel.S_UR + 3].copy(),
+        )
 
 
 def default_substeps(dt: float) -> int:

@@ -33,9 +33,17 @@ from fdigym.envs.ge21 import COMPONENTS
 from fdigym.metrics import Outcome
 
 __all__ = [
-    "DEFAULT_NOISE", "GPV_NAMES", "OBS_MODES", "RAW_NAMES", "EnvConfig", "FaultDistribution",
-    "GE21Env", "GE21VectorEnv", "observation_space", "simulate_observations",
-]  # fmt: skip
+    "DEFAULT_NOISE",
+    "GPV_NAMES",
+    "OBS_MODES",
+    "RAW_NAMES",
+    "EnvConfig",
+    "FaultDistribution",
+    "GE21Env",
+    "GE21VectorEnv",
+    "observation_space",
+    "simulate_observations",
+]
 
 
 class GE21Env(gym.Env):
@@ -147,16 +155,22 @@ class GE21Env(gym.Env):
         super().reset(seed=seed)
         batch = self._batch
         if seed is not None or self._first_seed is None:
-            first = validate_seed(seed) if seed is not None else int(
-                self.np_random.integers(SEED_BOUND)
+            first = (
+                validate_seed(seed)
+                if seed is not None
+                else int(self.np_random.integers(SEED_BOUND))
             )
             batch.start(self._rows, [first], [options])
             self._first_seed = first
         else:
             batch.restart(self._rows, [options])
         self._started, self._ended = True, False
-        self._static = (float(batch.operating_point[0]), float(batch.deterioration[0]),
-                        float(batch.onset[0]), batch.fault_lists[0])  # fmt: skip
+        self._static = (
+            float(batch.operating_point[0]),
+            float(batch.deterioration[0]),
+            float(batch.onset[0]),
+            batch.fault_lists[0],
+        )
         self._history = []
         self._record()
         return batch.obs[0].copy(), self._info(0.0)
@@ -177,8 +191,13 @@ class GE21Env(gym.Env):
             self._ended = True
             info.update(_ending(t, self._static[2], a, outcome))
         self._record()
-        return (batch.obs[0].copy(), float(batch.reward[0]), outcome in _TERMINAL,
-                outcome in _TRUNCATED, info)  # fmt: skip
+        return (
+            batch.obs[0].copy(),
+            float(batch.reward[0]),
+            outcome in _TERMINAL,
+            outcome in _TRUNCATED,
+            info,
+        )
 
     def _info(self, t: float) -> dict:
         operating_point, deterioration, onset, faults = self._static
@@ -330,8 +349,14 @@ class GE21VectorEnv(VectorEnv):
                 end = _ending(float(t[i]), float(onset[i]), int(actions[i]), int(outcome[i]))
                 names[i], declared[i] = end["outcome"], end["declared"]
                 delay[i] = np.nan if end["delay"] is None else end["delay"]
-            infos.update(outcome=names, _outcome=mask, declared=declared, _declared=mask.copy(),
-                         delay=delay, _delay=mask.copy())  # fmt: skip
+            infos.update(
+                outcome=names,
+                _outcome=mask,
+                declared=declared,
+                _declared=mask.copy(),
+                delay=delay,
+                _delay=mask.copy(),
+            )
         obs = batch.obs.copy()
         if self._same_step:
             if len(ended):
@@ -349,12 +374,17 @@ class GE21VectorEnv(VectorEnv):
         t = batch.t()
         ones = self._ones
         return {
-            "t": t, "_t": ones,
-            "operating_point": batch.operating_point.copy(), "_operating_point": ones,
-            "deterioration": batch.deterioration.copy(), "_deterioration": ones,
-            "fault_active": t >= batch.onset, "_fault_active": ones,
-            "faults": batch.fault_lists.copy(), "_faults": ones,
-        }  # fmt: skip
+            "t": t,
+            "_t": ones,
+            "operating_point": batch.operating_point.copy(),
+            "_operating_point": ones,
+            "deterioration": batch.deterioration.copy(),
+            "_deterioration": ones,
+            "fault_active": t >= batch.onset,
+            "_fault_active": ones,
+            "faults": batch.fault_lists.copy(),
+            "_faults": ones,
+        }
 
 
 def simulate_observations(

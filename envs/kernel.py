@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from fdigym._jit import compiled
 from fdigym.faults import F_CHANNEL, F_SHAPE, apply_faults3
 from fdigym.metrics import Outcome
 
@@ -91,7 +91,7 @@ _R = 3.6541528853610088
 _INV_R = 1.0 / _R
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _mix(z):
     """The SplitMix64 finalizer (a bijection of 64-bit words)."""
     z = (z ^ (z >> _S30)) * _M1
@@ -99,12 +99,12 @@ def _mix(z):
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@compiled
 def _unit(bits):
     return float(bits >> _S11) * _TO_UNIT
 
 
-@njit(cache=True)
+@compiled
 def normal(key, counter):
     """The standard normal deviate number ``counter`` of the stream ``key`` (both uint64)."""
     bits = _mix(key + (counter + _ONE) * _GOLDEN)
@@ -130,7 +130,7 @@ def normal(key, counter):
         bits = _mix(bits ^ _REDRAW)
 
 
-@njit(cache=True)
+@compiled
 def normals(key, start, count):
     """``count`` consecutive deviates of stream ``key`` from counter ``start`` (for tests)."""
     out = np.empty(count)
@@ -140,36 +140,54 @@ def normals(key, start, count):
 
 
 # -- the surrogate's equations (see fdigym.envs.ge21 for their derivation) ----------------------
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _clip(v):
     return LOW if v < LOW else HIGH if v > HIGH else v
 
 
-@njit(cache=True)
+@compiled
 def saturate(u):
     """``L tanh(u / L)`` with tanh by its (7, 6) Pade approximant (argument clipped at 4.97)."""
     z = u * (1.0 / NONLINEAR_INPUT_LIMIT)
     z = -4.97 if z < -4.97 else 4.97 if z > 4.97 else z
     z2 = z * z
     numerator = z * (135135.0 + z2 * (17325.0 + z2 * (378.0 + z2)))
-    return NONLINEAR_INPUT_LIMIT * numerator / (135135.0 + z2 * (62370.0 + z2 * (3150.0 + z2 * 28.0)))
+    return (
+        NONLINEAR_INPUT_LIMIT * numerator / (135135.0 + z2 * (62370.0 + z2 * (3150.0 + z2 * 28.0)))
+    )
 
 
-@njit(cache=True)
+@compiled
 def _drive(c, u0, u1, u2, v0, v1, v2):
     """``B u + G2 v^2 + G3 v^3`` of both torque balances (``v``: saturated inputs)."""
     s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
     t0, t1, t2 = s0 * v0, s1 * v1, s2 * v2
-    d0 = (c[COEF_B] * u0 + c[COEF_B + 1] * u1 + c[COEF_B + 2] * u2
-          + c[COEF_G2] * s0 + c[COEF_G2 + 1] * s1 + c[COEF_G2 + 2] * s2
-          + c[COEF_G3] * t0 + c[COEF_G3 + 1] * t1 + c[COEF_G3 + 2] * t2)  # fmt: skip
-    d1 = (c[COEF_B + 3] * u0 + c[COEF_B + 4] * u1 + c[COEF_B + 5] * u2
-          + c[COEF_G2 + 3] * s0 + c[COEF_G2 + 4] * s1 + c[COEF_G2 + 5] * s2
-          + c[COEF_G3 + 3] * t0 + c[COEF_G3 + 4] * t1 + c[COEF_G3 + 5] * t2)  # fmt: skip
+    d0 = (
+        c[COEF_B] * u0
+        + c[COEF_B + 1] * u1
+        + c[COEF_B + 2] * u2
+        + c[COEF_G2] * s0
+        + c[COEF_G2 + 1] * s1
+        + c[COEF_G2 + 2] * s2
+        + c[COEF_G3] * t0
+        + c[COEF_G3 + 1] * t1
+        + c[COEF_G3 + 2] * t2
+    )
+    d1 = (
+        c[COEF_B + 3] * u0
+        + c[COEF_B + 4] * u1
+        + c[COEF_B + 5] * u2
+        + c[COEF_G2 + 3] * s0
+        + c[COEF_G2 + 4] * s1
+        + c[COEF_G2 + 5] * s2
+        + c[COEF_G3 + 3] * t0
+        + c[COEF_G3 + 4] * t1
+        + c[COEF_G3 + 5] * t2
+    )
     return d0, d1
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _derivative(c, x0, x1, d0, d1):
     """``dx/dt = A (x - x_shift) - kappa x^2 + drive``."""
     e0, e1 = x0 - c[COEF_XSHIFT], x1 - c[COEF_XSHIFT + 1]
@@ -178,7 +196,7 @@ def _derivative(c, x0, x1, d0, d1):
     return f0, f1
 
 
-@njit(cache=True)
+@compiled
 def _ps3(c, x0, x1, u0, u1, u2, v0, v1, v2):
     y = c[COEF_C3] * x0 + c[COEF_C3 + 1] * x1 + c[COEF_PS3SHIFT]
     s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
@@ -188,34 +206,45 @@ def _ps3(c, x0, x1, u0, u1, u2, v0, v1, v2):
     return y
 
 
-@njit(cache=True)
+@compiled
 def state_derivative_rows(coef, x, u, out):
     """``out[i] = dx/dt`` of row ``i`` at states ``x (n, 2)`` and actuator outputs ``u (n, 3)``."""
     for i in range(x.shape[0]):
         c = coef[i]
-        d0, d1 = _drive(c, u[i, 0], u[i, 1], u[i, 2],
-                        saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+        d0, d1 = _drive(
+            c, u[i, 0], u[i, 1], u[i, 2], saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2])
+        )
         out[i, 0], out[i, 1] = _derivative(c, x[i, 0], x[i, 1], d0, d1)
 
 
-@njit(cache=True)
+@compiled
 def outputs_rows(coef, x, u, out):
     """``out[i] = y`` (N2, N25, PS3) of row ``i``, before noise, faults and saturation."""
     for i in range(x.shape[0]):
         c = coef[i]
         out[i, 0], out[i, 1] = x[i, 0], x[i, 1]
-        out[i, 2] = _ps3(c, x[i, 0], x[i, 1], u[i, 0], u[i, 1], u[i, 2],
-                         saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+        out[i, 2] = _ps3(
+            c,
+            x[i, 0],
+            x[i, 1],
+            u[i, 0],
+            u[i, 1],
+            u[i, 2],
+            saturate(u[i, 0]),
+            saturate(u[i, 1]),
+            saturate(u[i, 2]),
+        )
 
 
-@njit(cache=True)
+@compiled
 def steady_state_rows(coef, u, iterations, out):
     """Equilibrium states ``out (n, 2)`` at constant actuator outputs ``u (n, 3)`` (Newton from
     the linear solution, stopped when a step no longer changes the state)."""
     for i in range(u.shape[0]):
         c = coef[i]
-        d0, d1 = _drive(c, u[i, 0], u[i, 1], u[i, 2],
-                        saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2]))  # fmt: skip
+        d0, d1 = _drive(
+            c, u[i, 0], u[i, 1], u[i, 2], saturate(u[i, 0]), saturate(u[i, 1]), saturate(u[i, 2])
+        )
         a00, a01, a10, a11 = c[COEF_A], c[COEF_A + 1], c[COEF_A + 2], c[COEF_A + 3]
         # Linear start: A (x - x_shift) + d = 0.
         r0 = a00 * c[COEF_XSHIFT] + a01 * c[COEF_XSHIFT + 1] - d0
@@ -234,7 +263,7 @@ def steady_state_rows(coef, u, iterations, out):
 
 
 # -- one row: readings, integration, regulator, GPV --------------------------------------------
-@njit(cache=True)
+@compiled
 def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """Readings of row ``i`` at sample ``steps[i]`` for the commands in its state: sensor
     readings (true outputs, noise, sensor faults, saturation) and servo-sensor readings."""
@@ -273,7 +302,7 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2] = _clip(r0), _clip(r1), _clip(r2)
 
 
-@njit(cache=True)
+@compiled
 def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """RK4 from sample ``steps[i]`` to the next, the commanded outputs held (zero-order hold)
     with the actuator faults evaluated at the start; process noise after each substep."""
@@ -302,13 +331,15 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_X], fs[i, S_X + 1] = x0, x1
 
 
-@njit(cache=True)
+@compiled
 def _regulate(i, fs, gains, dt):
     """The LQ servo: ``u_d = -K_x y_12 - K_i xi`` (saturated), then ``xi -= dt y``."""
     y0, y1, y2 = fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2]
     for r in range(3):
         u = -(gains[r, 0] * y0 + gains[r, 1] * y1) - (
-            gains[r, 2] * fs[i, S_XI] + gains[r, 3] * fs[i, S_XI + 1] + gains[r, 4] * fs[i, S_XI + 2]
+            gains[r, 2] * fs[i, S_XI]
+            + gains[r, 3] * fs[i, S_XI + 1]
+            + gains[r, 4] * fs[i, S_XI + 2]
         )
         fs[i, S_UD + r] = _clip(u)
     fs[i, S_XI] -= dt * y0
@@ -316,7 +347,7 @@ def _regulate(i, fs, gains, dt):
     fs[i, S_XI + 2] -= dt * y2
 
 
-@njit(cache=True)
+@compiled
 def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     """GPV, its norm and its angles to the reference lines and sensor planes (radians)."""
     norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
@@ -331,7 +362,7 @@ def _gpv_features(i, fs, p0, p1, p2, lines, planes):
         fs[i, S_FEAT + 10 + r] = math.acos(min(math.sqrt(a * a + b * b) * scale, 1.0))
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _affine(m, r, z0, z1, z2, w):
     """Row ``r`` of ``m @ [z; w]`` for a filter state ``z`` (3) and inputs ``w`` (6)."""
     acc = m[r, 0] * z0 + m[r, 1] * z1 + m[r, 2] * z2
@@ -340,7 +371,7 @@ def _affine(m, r, z0, z1, z2, w):
     return acc
 
 
-@njit(cache=True)
+@compiled
 def _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, at_rest):
     """One sample of the discretized GPV filter on ``[y; u_d reading]``: output, then state
     (or, at reset, the state at rest for constant inputs: ``gpv_state`` is then that map)."""
@@ -359,7 +390,7 @@ def _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, at_rest):
     _gpv_features(i, fs, p0, p1, p2, lines, planes)
 
 
-@njit(cache=True)
+@compiled
 def _observe(i, fs, mode, feat_low, feat_high, obs):
     """Row ``i``'s observation (float32): readings, GPV features clipped to their bounds."""
     col = 0
@@ -371,10 +402,12 @@ def _observe(i, fs, mode, feat_low, feat_high, obs):
     if mode != OBS_RAW:
         for j in range(N_FEATURES):
             v = fs[i, S_FEAT + j]
-            obs[i, col + j] = feat_low[j] if v < feat_low[j] else feat_high[j] if v > feat_high[j] else v
+            obs[i, col + j] = (
+                feat_low[j] if v < feat_low[j] else feat_high[j] if v > feat_high[j] else v
+            )
 
 
-@njit(cache=True)
+@compiled
 def _judge(i, action, steps, fs, fint, cfg, max_steps):
     """Outcome code and reward of row ``i`` after a step with ``action``."""
     t = steps[i] * cfg[C_DT]
@@ -396,9 +429,25 @@ def _judge(i, action, steps, fs, fint, cfg, max_steps):
 
 
 # -- batch entry points ------------------------------------------------------------------------
-@njit(cache=True)
-def env_reset_rows(rows, steps, key, fs, coef, fint, ffl, cfg, icfg, gpv_out, gpv_rest, lines,
-                   planes, feat_low, feat_high, obs):  # fmt: skip
+@compiled
+def env_reset_rows(
+    rows,
+    steps,
+    key,
+    fs,
+    coef,
+    fint,
+    ffl,
+    cfg,
+    icfg,
+    gpv_out,
+    gpv_rest,
+    lines,
+    planes,
+    feat_low,
+    feat_high,
+    obs,
+):
     """First readings, GPV filter at rest and first observation of freshly set ``rows`` (their
     state, coefficients and faults written already, ``steps`` zero)."""
     for i in rows:
@@ -408,9 +457,29 @@ def env_reset_rows(rows, steps, key, fs, coef, fint, ffl, cfg, icfg, gpv_out, gp
         _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
 
 
-@njit(cache=True)
-def env_step(actions, skip, steps, key, fs, coef, fint, ffl, cfg, icfg, gains, gpv_out,
-             gpv_state, lines, planes, feat_low, feat_high, obs, reward, outcome):  # fmt: skip
+@compiled
+def env_step(
+    actions,
+    skip,
+    steps,
+    key,
+    fs,
+    coef,
+    fint,
+    ffl,
+    cfg,
+    icfg,
+    gains,
+    gpv_out,
+    gpv_state,
+    lines,
+    planes,
+    feat_low,
+    feat_high,
+    obs,
+    reward,
+    outcome,
+):
     """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
     before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
     integration, readings, GPV filter) and judges it. Writes ``obs``, ``reward`` and
@@ -432,7 +501,7 @@ def env_step(actions, skip, steps, key, fs, coef, fint, ffl, cfg, icfg, gains, g
         outcome[i], reward[i] = _judge(i, a, steps, fs, fint, cfg, max_steps)
 
 
-@njit(cache=True)
+@compiled
 def engine_step(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """Advance every row one sample at commanded actuator outputs ``u_d (n, 3)`` (open loop,
     no judging): the plant alone, for :class:`fdigym.envs.ge21.GE21Engine`."""
@@ -444,7 +513,7 @@ def engine_step(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
         _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
 
 
-@njit(cache=True)
+@compiled
 def engine_read(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """Readings of every row at its current sample for commands ``u_d (n, 3)``."""
     for i in range(u_d.shape[0]):

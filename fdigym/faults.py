@@ -23,7 +23,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from fdigym._jit import compiled
 
 #: Parameters each shape requires (beyond ``component``, ``shape`` and ``onset``).
 SHAPE_PARAMETERS: dict[str, tuple[str, ...]] = {
@@ -163,7 +164,7 @@ N_FAULT_FLOAT = 7
 BIAS, RAMP, SINE, STUCK, DEAD, DRIFT = (_SHAPE_CODE[s] for s in SHAPES)
 
 
-@njit(cache=True)
+@compiled
 def apply_faults3(codes, values, i, t, first, v0, v1, v2):
     """Faulty values of channels ``first .. first + 2`` of engine ``i`` at time ``t`` given
     their true values: additive faults sum, and a replacing fault (stuck, dead) overrides the
@@ -211,7 +212,7 @@ def apply_faults3(codes, values, i, t, first, v0, v1, v2):
     return a0, a1, a2
 
 
-@njit(cache=True)
+@compiled
 def _apply_rows(codes, values, t, true_values, out):
     n, m = true_values.shape
     for i in range(n):
@@ -279,9 +280,13 @@ class FaultSchedule:
             for k, f in enumerate(fs):
                 self.codes[i, k] = (_SHAPE_CODE[f.shape], self._index[f.component])
                 self.values[i, k, :F_HELD] = (
-                    f.onset, f.magnitude or 0.0, f.ramp_time or 1.0, f.period or 1.0,
-                    f.rate or 0.0, np.nan if f.value is None else f.value,
-                )  # fmt: skip
+                    f.onset,
+                    f.magnitude or 0.0,
+                    f.ramp_time or 1.0,
+                    f.period or 1.0,
+                    f.rate or 0.0,
+                    np.nan if f.value is None else f.value,
+                )
         self.restart(engines)
 
     def restart(self, engines: Sequence[int] | np.ndarray | None = None) -> None:

@@ -1,6 +1,9 @@
 """The compiled engine kernel: counter-based noise, and one engine the same alone and in any
 row of any batch (bit for bit, noise on, whatever the other rows do)."""
 
+import os
+import subprocess
+import sys
 import time
 import tracemalloc
 
@@ -18,16 +21,22 @@ from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
 #: Every fault shape, actuators and sensors, single and double faults.
 FAULT_SETS = [
     [{"component": "WF36", "shape": "stuck", "onset": 0.0}],
-    [{"component": "WF36", "shape": "stuck", "onset": 0.5},
-     {"component": "PS3", "shape": "drift", "rate": 0.02, "onset": 1.0}],
-    [{"component": "A8", "shape": "ramp", "magnitude": -0.08, "onset": 0.3, "ramp_time": 1.0},
-     {"component": "N2", "shape": "dead", "onset": 2.0}],
-    [{"component": "STP48", "shape": "sine", "magnitude": 0.05, "onset": 0.2, "period": 0.7},
-     {"component": "N25", "shape": "stuck", "value": 0.03, "onset": 1.5}],
+    [
+        {"component": "WF36", "shape": "stuck", "onset": 0.5},
+        {"component": "PS3", "shape": "drift", "rate": 0.02, "onset": 1.0},
+    ],
+    [
+        {"component": "A8", "shape": "ramp", "magnitude": -0.08, "onset": 0.3, "ramp_time": 1.0},
+        {"component": "N2", "shape": "dead", "onset": 2.0},
+    ],
+    [
+        {"component": "STP48", "shape": "sine", "magnitude": 0.05, "onset": 0.2, "period": 0.7},
+        {"component": "N25", "shape": "stuck", "value": 0.03, "onset": 1.5},
+    ],
     [{"component": "A8", "shape": "dead", "onset": 0.4}],
     [{"component": "N25", "shape": "bias", "magnitude": 0.02, "onset": 0.6}],
     [],
-]  # fmt: skip
+]
 
 
 def test_normal_deviates_are_standard_normal():
@@ -66,8 +75,9 @@ def single_episode(kwargs, seed, options, declare_at=None):
 def vector_episodes(kwargs, seeds, options, declare_at, rng):
     """Every row's first episode; rows not under test declare at random times."""
     n = len(seeds)
-    venv = gym.make_vec("fdigym/GE21-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                        **kwargs)  # fmt: skip
+    venv = gym.make_vec(
+        "fdigym/GE21-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+    )
     obs, _ = venv.reset(seed=seeds, options={"per_env": options})
     traces = [[o] for o in obs]
     outcome = [None] * n
@@ -94,9 +104,14 @@ def test_single_env_equals_a_vector_row_bit_for_bit(loop, obs_mode, n_rows):
     rng = np.random.default_rng(0)
     for start in range(0, len(FAULT_SETS), n_rows):
         seeds = [1000 + start + i for i in range(n_rows)]
-        options = [{"operating_point": 2.0 + (start + i) % 7, "deterioration": 1.0 - 0.1 * i,
-                    "faults": FAULT_SETS[(start + i) % len(FAULT_SETS)]}
-                   for i in range(n_rows)]  # fmt: skip
+        options = [
+            {
+                "operating_point": 2.0 + (start + i) % 7,
+                "deterioration": 1.0 - 0.1 * i,
+                "faults": FAULT_SETS[(start + i) % len(FAULT_SETS)],
+            }
+            for i in range(n_rows)
+        ]
         tested = {0: 100} if n_rows == 1 else {0: 100, 3: None, n_rows - 1: None}
         traces, outcomes = vector_episodes(kwargs, seeds, options, tested, rng)
         for i, at in tested.items():
@@ -108,8 +123,9 @@ def test_single_env_equals_a_vector_row_bit_for_bit(loop, obs_mode, n_rows):
 def test_rows_of_4096_equal_single_envs():
     kwargs = {"obs_mode": "both", "episode_seconds": 1.0}
     seeds = list(range(50_000, 50_000 + 4096))
-    traces, outcomes = vector_episodes(kwargs, seeds, [None] * 4096, {0: None, 2047: 20, 4095: None},
-                                       np.random.default_rng(1))  # fmt: skip
+    traces, outcomes = vector_episodes(
+        kwargs, seeds, [None] * 4096, {0: None, 2047: 20, 4095: None}, np.random.default_rng(1)
+    )
     for i, at in {0: None, 2047: 20, 4095: None}.items():
         single, outcome = single_episode(kwargs, seeds[i], None, at)
         assert outcome == outcomes[i]
@@ -147,8 +163,16 @@ def test_stepping_an_ended_episode_raises():
         env.step(0)
 
 
-@pytest.mark.parametrize("bad", [np.array([3.5, 0.0]), np.array([True, False]), np.array([7, 0]),
-                                 np.array([-1, 0]), np.array(["1", "0"])])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.array([3.5, 0.0]),
+        np.array([True, False]),
+        np.array([7, 0]),
+        np.array([-1, 0]),
+        np.array(["1", "0"]),
+    ],
+)
 def test_vector_env_refuses_what_the_single_env_refuses(bad):
     venv = GE21VectorEnv(num_envs=2)
     venv.reset(seed=0)
@@ -187,3 +211,22 @@ def test_a_day_long_episode_resets_fast_and_small():
     assert peak < 50e6
     for _ in range(10):
         env.step(0)
+
+
+def test_the_kernel_runs_where_no_cache_can_be_written(tmp_path):
+    """A read-only install and home: numba finds no cache location, the kernel compiles in
+    memory and the env still steps."""
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    code = (
+        "from numba.core import caching\n"
+        "caching.CacheImpl._locator_classes = [caching.UserProvidedCacheLocator]\n"
+        "import gymnasium as gym, fdigym\n"
+        "env = gym.make('fdigym/GE21-v0', obs_mode='both')\n"
+        "env.reset(seed=0)\n"
+        "print(env.step(0)[0].shape)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(blocked / "cache")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(18,)"

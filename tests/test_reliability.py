@@ -11,8 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fdigym  # noqa: F401
-from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs import kernel
+from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
 from fdigym.faults import SHAPES
 
