@@ -18,6 +18,7 @@ import numpy as np
 from fdigym.envs import gps_design, kernel
 from fdigym.envs.config import GPV_NAMES, RESET_OPTION_KEYS, EnvConfig, observation_space
 from fdigym.envs.ge21 import (
+    ACTUATORS,
     COMPONENTS,
     SurrogateParameters,
     noise_key,
@@ -181,9 +182,18 @@ class EngineBatch:
         self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(
             params, np.zeros((len(rows), 3))
         )
-        self.state[rows, kernel.S_ONSET] = [
-            min((f.onset for f in fl), default=np.inf) for fl in fault_lists
-        ]
+        n_actuators = len(ACTUATORS)
+        for k, i in enumerate(rows):
+            faults = fault_lists[k]
+            onsets = [(f.onset, COMPONENTS.index(f.component)) for f in faults]
+            self.state[i, kernel.S_ONSET] = min((t for t, _ in onsets), default=np.inf)
+            self.state[i, kernel.S_ONSET_U] = min(
+                (t for t, c in onsets if c < n_actuators), default=np.inf
+            )
+            self.state[i, kernel.S_ONSET_Y] = min(
+                (t for t, c in onsets if c >= n_actuators), default=np.inf
+            )
+            self.state[i, kernel.S_FAULTY] = sum({1 << c for _, c in onsets})
         self.steps[rows] = 0
         self.keys[rows] = [noise_key(s) for s in seeds]
         self.faults.set(rows, fault_lists)

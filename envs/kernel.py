@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from fdigym._jit import compiled
-from fdigym.faults import F_CHANNEL, F_SHAPE, apply_faults3
+from fdigym.faults import apply_faults3
 from fdigym.metrics import Outcome
 
 # -- layouts ---------------------------------------------------------------------------------
@@ -32,8 +32,12 @@ COEF_E3, COEF_H2, COEF_H3 = 22, 25, 28  # (3,) each
 COEF_KAPPA, COEF_XSHIFT, COEF_PS3SHIFT, COEF_C3 = 31, 33, 35, 36  # C3: the PS3 row of C
 N_COEF = 38
 #: Columns of the per-row float state.
-S_X, S_XI, S_Z, S_UD, S_Y, S_UR, S_FEAT, S_EFFECT, S_ONSET = 0, 2, 5, 8, 11, 14, 17, 29, 35
-N_STATE = 36
+S_X, S_XI, S_Z, S_UD, S_Y, S_UR, S_FEAT, S_EFFECT = 0, 2, 5, 8, 11, 14, 17, 29
+#: Earliest onset of any fault, of an actuator fault and of a sensor fault (inf: none), and the
+#: faulty components as a bit mask (bit ``k``: component ``k``), so that rows without an active
+#: fault skip the fault evaluation.
+S_ONSET, S_ONSET_U, S_ONSET_Y, S_FAULTY = 35, 36, 37, 38
+N_STATE = 39
 N_FEATURES = 12
 #: Noise channels of a sample block.
 CH_SENSOR, CH_SERVO, CH_PROCESS = 0, 3, 6
@@ -99,12 +103,12 @@ def _mix(z):
     return z ^ (z >> _S31)
 
 
-@compiled
+@compiled(inline="always")
 def _unit(bits):
     return float(bits >> _S11) * _TO_UNIT
 
 
-@compiled
+@compiled(inline="always")
 def normal(key, counter):
     """The standard normal deviate number ``counter`` of the stream ``key`` (both uint64)."""
     bits = _mix(key + (counter + _ONE) * _GOLDEN)
@@ -130,7 +134,7 @@ def normal(key, counter):
         bits = _mix(bits ^ _REDRAW)
 
 
-@compiled
+@compiled(allocates=True)
 def normals(key, start, count):
     """``count`` consecutive deviates of stream ``key`` from counter ``start`` (for tests)."""
     out = np.empty(count)
@@ -145,7 +149,7 @@ def _clip(v):
     return LOW if v < LOW else HIGH if v > HIGH else v
 
 
-@compiled
+@compiled(inline="always")
 def saturate(u):
     """``L tanh(u / L)`` with tanh by its (7, 6) Pade approximant (argument clipped at 4.97)."""
     z = u * (1.0 / NONLINEAR_INPUT_LIMIT)
@@ -157,7 +161,7 @@ def saturate(u):
     )
 
 
-@compiled
+@compiled(inline="always")
 def _drive(c, u0, u1, u2, v0, v1, v2):
     """``B u + G2 v^2 + G3 v^3`` of both torque balances (``v``: saturated inputs)."""
     s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
@@ -196,7 +200,7 @@ def _derivative(c, x0, x1, d0, d1):
     return f0, f1
 
 
-@compiled
+@compiled(inline="always")
 def _ps3(c, x0, x1, u0, u1, u2, v0, v1, v2):
     y = c[COEF_C3] * x0 + c[COEF_C3 + 1] * x1 + c[COEF_PS3SHIFT]
     s0, s1, s2 = v0 * v0, v1 * v1, v2 * v2
@@ -263,7 +267,7 @@ def steady_state_rows(coef, u, iterations, out):
 
 
 # -- one row: readings, integration, regulator, GPV --------------------------------------------
-@compiled
+@compiled(inline="always")
 def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """Readings of row ``i`` at sample ``steps[i]`` for the commands in its state: sensor
     readings (true outputs, noise, sensor faults, saturation) and servo-sensor readings."""
@@ -273,8 +277,10 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     stride = np.uint64(CH_PROCESS + 2 * substeps)
     block = np.uint64(k) * stride
     ud0, ud1, ud2 = fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2]
-    u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, ud0, ud1, ud2)
-    u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
+    u0, u1, u2 = ud0, ud1, ud2
+    if t >= fs[i, S_ONSET_U]:
+        u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, ud0, ud1, ud2)
+        u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     y0, y1 = x0, x1
     y2 = _ps3(c, x0, x1, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
@@ -285,7 +291,9 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
         y1 += cfg[C_SENSOR_STD + 1] * normal(key_i, block + np.uint64(CH_SENSOR + 1))
     if cfg[C_SENSOR_STD + 2] != 0.0:
         y2 += cfg[C_SENSOR_STD + 2] * normal(key_i, block + np.uint64(CH_SENSOR + 2))
-    f0, f1, f2 = apply_faults3(fint, ffl, i, t, 3, y0, y1, y2)
+    f0, f1, f2 = y0, y1, y2
+    if t >= fs[i, S_ONSET_Y]:
+        f0, f1, f2 = apply_faults3(fint, ffl, i, t, 3, y0, y1, y2)
     f0, f1, f2 = _clip(f0), _clip(f1), _clip(f2)
     fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2] = f0, f1, f2
     fs[i, S_EFFECT], fs[i, S_EFFECT + 1], fs[i, S_EFFECT + 2] = u0 - ud0, u1 - ud1, u2 - ud2
@@ -302,7 +310,7 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2] = _clip(r0), _clip(r1), _clip(r2)
 
 
-@compiled
+@compiled(inline="always")
 def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     """RK4 from sample ``steps[i]`` to the next, the commanded outputs held (zero-order hold)
     with the actuator faults evaluated at the start; process noise after each substep."""
@@ -310,8 +318,10 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     k = steps[i]
     t = k * cfg[C_DT]
     h = cfg[C_DT] / substeps
-    u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2])
-    u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
+    u0, u1, u2 = fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2]
+    if t >= fs[i, S_ONSET_U]:
+        u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, u0, u1, u2)
+        u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
     d0, d1 = _drive(c, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     noisy = cfg[C_PROCESS_STD] != 0.0 or cfg[C_PROCESS_STD + 1] != 0.0
@@ -331,7 +341,7 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_X], fs[i, S_X + 1] = x0, x1
 
 
-@compiled
+@compiled(inline="always")
 def _regulate(i, fs, gains, dt):
     """The LQ servo: ``u_d = -K_x y_12 - K_i xi`` (saturated), then ``xi -= dt y``."""
     y0, y1, y2 = fs[i, S_Y], fs[i, S_Y + 1], fs[i, S_Y + 2]
@@ -347,7 +357,7 @@ def _regulate(i, fs, gains, dt):
     fs[i, S_XI + 2] -= dt * y2
 
 
-@compiled
+@compiled(inline="always")
 def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     """GPV, its norm and its angles to the reference lines and sensor planes (radians)."""
     norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
@@ -371,7 +381,7 @@ def _affine(m, r, z0, z1, z2, w):
     return acc
 
 
-@compiled
+@compiled(inline="always")
 def _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, at_rest):
     """One sample of the discretized GPV filter on ``[y; u_d reading]``: output, then state
     (or, at reset, the state at rest for constant inputs: ``gpv_state`` is then that map)."""
@@ -390,7 +400,7 @@ def _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, at_rest):
     _gpv_features(i, fs, p0, p1, p2, lines, planes)
 
 
-@compiled
+@compiled(inline="always")
 def _observe(i, fs, mode, feat_low, feat_high, obs):
     """Row ``i``'s observation (float32): readings, GPV features clipped to their bounds."""
     col = 0
@@ -407,8 +417,8 @@ def _observe(i, fs, mode, feat_low, feat_high, obs):
             )
 
 
-@compiled
-def _judge(i, action, steps, fs, fint, cfg, max_steps):
+@compiled(inline="always")
+def _judge(i, action, steps, fs, cfg, max_steps):
     """Outcome code and reward of row ``i`` after a step with ``action``."""
     t = steps[i] * cfg[C_DT]
     onset = fs[i, S_ONSET]
@@ -416,9 +426,8 @@ def _judge(i, action, steps, fs, fint, cfg, max_steps):
     if action > 0:
         if not active:
             return FALSE_ALARM, cfg[C_FALSE_ALARM]
-        for k in range(fint.shape[1]):
-            if fint[i, k, F_SHAPE] >= 0 and fint[i, k, F_CHANNEL] == action - 1:
-                return CORRECT, cfg[C_CORRECT]
+        if (int(fs[i, S_FAULTY]) >> (action - 1)) & 1:
+            return CORRECT, cfg[C_CORRECT]
         return WRONG, cfg[C_WRONG]
     reward = -cfg[C_STEP_PENALTY] if active else 0.0
     if steps[i] >= max_steps:
@@ -498,7 +507,7 @@ def env_step(
             if icfg[I_WITH_GPV]:
                 _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, False)
             _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
-        outcome[i], reward[i] = _judge(i, a, steps, fs, fint, cfg, max_steps)
+        outcome[i], reward[i] = _judge(i, a, steps, fs, cfg, max_steps)
 
 
 @compiled

@@ -9,9 +9,20 @@ from typing import Any
 from numba import njit
 
 
-def compiled(fn: Callable | None = None, **options: Any) -> Any:
-    """``numba.njit(cache=True, **options)``, falling back to ``cache=False`` when numba finds
-    no writable cache location (a read-only install and home): slower imports, same code."""
+def compiled(fn: Callable | None = None, *, allocates: bool = False, **options: Any) -> Any:
+    """``numba.njit(cache=True, error_model="numpy", **options)`` for the engine's per-row code.
+
+    Functions that allocate no arrays (``allocates=False``, the kernel's hot path) are compiled
+    without numba's reference-counting runtime (``_nrt=False``): with it, every helper that
+    takes an array inside the loop over rows paid an atomic incref/decref pair per row that
+    numba's pruning could not remove across branches (measured: 260 against 109 ns per
+    engine-step at 4096 rows). ``error_model="numpy"`` drops the division-by-zero checks (a
+    division by zero gives inf, as in NumPy). Falls back to ``cache=False`` when numba finds
+    no writable cache location (a read-only install and home): slower imports, same code.
+    """
+    options = {"error_model": "numpy", **options}
+    if not allocates:
+        options["_nrt"] = False
 
     def decorate(f: Callable) -> Any:
         try:

@@ -164,20 +164,33 @@ N_FAULT_FLOAT = 7
 BIAS, RAMP, SINE, STUCK, DEAD, DRIFT = (_SHAPE_CODE[s] for s in SHAPES)
 
 
-@compiled
+@compiled(inline="always")
 def apply_faults3(codes, values, i, t, first, v0, v1, v2):
     """Faulty values of channels ``first .. first + 2`` of engine ``i`` at time ``t`` given
     their true values: additive faults sum, and a replacing fault (stuck, dead) overrides the
     channel (additive faults included). A stuck fault without ``value`` holds the true value
     of its first evaluation at or after onset (stored in the slot's ``F_HELD``)."""
-    a0, a1, a2 = v0, v1, v2
+    add0 = add1 = add2 = 0.0
+    held0 = held1 = held2 = math.nan  # NaN: the channel is not replaced
     for k in range(codes.shape[1]):
         shape = codes[i, k, F_SHAPE]
         ch = codes[i, k, F_CHANNEL] - first
-        if shape < 0 or shape == STUCK or shape == DEAD or ch < 0 or ch > 2:
+        if shape < 0 or ch < 0 or ch > 2:
             continue
         tau = t - values[i, k, F_ONSET]
         if tau < 0.0:
+            continue
+        if shape == STUCK or shape == DEAD:
+            held = values[i, k, F_HELD]
+            if math.isnan(held):
+                held = v0 if ch == 0 else v1 if ch == 1 else v2
+                values[i, k, F_HELD] = held
+            if ch == 0:
+                held0 = held
+            elif ch == 1:
+                held1 = held
+            else:
+                held2 = held
             continue
         if shape == BIAS:
             s = values[i, k, F_MAGNITUDE]
@@ -188,31 +201,19 @@ def apply_faults3(codes, values, i, t, first, v0, v1, v2):
         else:
             s = values[i, k, F_RATE] * tau
         if ch == 0:
-            a0 += s
+            add0 += s
         elif ch == 1:
-            a1 += s
+            add1 += s
         else:
-            a2 += s
-    for k in range(codes.shape[1]):
-        shape = codes[i, k, F_SHAPE]
-        ch = codes[i, k, F_CHANNEL] - first
-        if (shape != STUCK and shape != DEAD) or ch < 0 or ch > 2:
-            continue
-        if t < values[i, k, F_ONSET]:
-            continue
-        if math.isnan(values[i, k, F_HELD]):
-            values[i, k, F_HELD] = v0 if ch == 0 else v1 if ch == 1 else v2
-        held = values[i, k, F_HELD]
-        if ch == 0:
-            a0 = held
-        elif ch == 1:
-            a1 = held
-        else:
-            a2 = held
-    return a0, a1, a2
+            add2 += s
+    return (
+        v0 + add0 if math.isnan(held0) else held0,
+        v1 + add1 if math.isnan(held1) else held1,
+        v2 + add2 if math.isnan(held2) else held2,
+    )
 
 
-@compiled
+@compiled(allocates=True)
 def _apply_rows(codes, values, t, true_values, out):
     n, m = true_values.shape
     for i in range(n):
