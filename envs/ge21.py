@@ -322,6 +322,7 @@ class NoiseConfig:
         cfg[kernel.C_PROCESS_STD : kernel.C_PROCESS_STD + 2] = np.asarray(self.process) * np.sqrt(
             dt / substeps
         )
+        cfg[kernel.C_NOISY_READINGS] = any(self.sensor) or any(self.servo)
         return cfg
 
     @property

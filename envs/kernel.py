@@ -4,15 +4,13 @@ features, written once with numba and run over rows of a batch (one engine or th
 Everything that moves an engine lives here; :mod:`fdigym.envs.ge21` holds the constants and the
 parameter schedules, :mod:`fdigym.envs.core` the batch's arrays and the episode bookkeeping.
 
-Noise is counter based: the normal deviate of channel ``c`` in sample block ``k`` of an episode
-with noise key ``key`` is a pure function of ``(key, k, c)`` (SplitMix64 of the counter, then
-the 256-layer ziggurat of Marsaglia and Tsang with 52-bit mantissas, as NumPy's own). An
-episode's noise therefore does not depend on the batch it runs in, on the other rows or on
-what they declare, and no noise is stored ahead. Block ``k`` holds the noise of the readings
-taken at sample ``k`` (block 0: the readings at reset) and of the integration that leads to
-them; within a block, channels ``0-2`` are sensor noise (N2, N25, PS3), ``3-5`` servo-sensor
-noise (WF36, STP48, A8) and ``6 + 2 j + i`` the process disturbance of rotor ``i`` in RK4
-substep ``j``.
+Noise is counter based: the normal deviates of pair ``c`` in sample block ``k`` of an episode
+with noise key ``key`` are a pure function of ``(key, k, c)`` (SplitMix64 of the counter, each
+32-bit half of the hash through the 128-layer ziggurat of Marsaglia and Tsang). An episode's
+noise therefore does not depend on the batch it runs in, on the other rows or on what they
+declare, and no noise is stored ahead. Block ``k`` holds the noise of the readings taken at
+sample ``k`` (block 0: the readings at reset) and of the integration that leads to them; the
+pairs of a block are listed at :data:`PAIR_SENSOR`.
 """
 
 from __future__ import annotations
@@ -39,12 +37,13 @@ S_X, S_XI, S_Z, S_UD, S_Y, S_UR, S_FEAT, S_EFFECT = 0, 2, 5, 8, 11, 14, 17, 29
 S_ONSET, S_ONSET_U, S_ONSET_Y, S_FAULTY = 35, 36, 37, 38
 N_STATE = 39
 N_FEATURES = 12
-#: Noise channels of a sample block.
-CH_SENSOR, CH_SERVO, CH_PROCESS = 0, 3, 6
+#: Pairs of deviates in a sample block: sensors N2, N25; sensor PS3, servo WF36; servos STP48,
+#: A8; then one pair (rotor N2, rotor N25) of process noise per RK4 substep.
+PAIR_SENSOR, PAIR_MIXED, PAIR_SERVO, PAIR_PROCESS = 0, 1, 2, 3
 #: Entries of the float configuration vector of :func:`env_step`.
 C_DT, C_STEP_PENALTY, C_CORRECT, C_WRONG, C_FALSE_ALARM, C_MISSED = range(6)
-C_SENSOR_STD, C_SERVO_STD, C_PROCESS_STD = 6, 9, 12
-N_CONFIG = 14
+C_SENSOR_STD, C_SERVO_STD, C_PROCESS_STD, C_NOISY_READINGS = 6, 9, 12, 14
+N_CONFIG = 15
 #: Entries of the integer configuration vector.
 I_SUBSTEPS, I_MAX_STEPS, I_CLOSED, I_WITH_GPV, I_OBS_MODE = range(5)
 N_ICONFIG = 5
@@ -63,25 +62,28 @@ NONLINEAR_INPUT_LIMIT = 0.3
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
-_REDRAW = np.uint64(0xD1B54A32D192ED03)
-_S8, _S11, _S27, _S30, _S31 = (np.uint64(s) for s in (8, 11, 27, 30, 31))
-_ONE, _BYTE = np.uint64(1), np.uint64(0xFF)
-_MANTISSA = np.uint64(0x000FFFFFFFFFFFFF)
+_REDRAW_LOW, _REDRAW_HIGH = np.uint64(0xD1B54A32D192ED03), np.uint64(0x8CB92BA72F3D8DD7)
+_S7, _S8, _S11, _S27, _S30, _S31, _S32 = (np.uint64(s) for s in (7, 8, 11, 27, 30, 31, 32))
+_ONE = np.uint64(1)
+_LAYER, _WORD = np.uint64(0x7F), np.uint64(0xFFFFFFFF)
 _TO_UNIT = 2.0**-53
+#: Base of the ziggurat's 128 layers (Marsaglia and Tsang, 2000).
+_R = 3.442619855899
+_INV_R = 1.0 / _R
 
 
 def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Marsaglia and Tsang's 256-layer ziggurat for the standard normal, scaled to 52 bits."""
-    r, v, scale = 3.6541528853610088, 0.00492867323399, 2.0**52
-    ki = np.zeros(256, dtype=np.uint64)
-    wi, fi = np.zeros(256), np.zeros(256)
+    """Marsaglia and Tsang's 128-layer ziggurat for the standard normal, for 24-bit uniforms."""
+    r, v, scale = _R, 9.91256303526217e-3, 2.0**24
+    ki = np.zeros(128, dtype=np.uint64)
+    wi, fi = np.zeros(128), np.zeros(128)
     f = math.exp(-0.5 * r * r)
     q = v / f
     ki[0] = np.uint64((r / q) * scale)
-    wi[0], wi[255] = q / scale, r / scale
-    fi[0], fi[255] = 1.0, f
+    wi[0], wi[127] = q / scale, r / scale
+    fi[0], fi[127] = 1.0, f
     dn = tn = r
-    for i in range(254, 0, -1):
+    for i in range(126, 0, -1):
         dn = math.sqrt(-2.0 * math.log(v / dn + math.exp(-0.5 * dn * dn)))
         ki[i + 1] = np.uint64((dn / tn) * scale)
         tn = dn
@@ -91,8 +93,6 @@ def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 _KI, _WI, _FI = _ziggurat_tables()
-_R = 3.6541528853610088
-_INV_R = 1.0 / _R
 
 
 @compiled(inline="always")
@@ -108,38 +108,58 @@ def _unit(bits):
     return float(bits >> _S11) * _TO_UNIT
 
 
-@compiled(inline="always")
-def normal(key, counter):
-    """The standard normal deviate number ``counter`` of the stream ``key`` (both uint64)."""
-    bits = _mix(key + (counter + _ONE) * _GOLDEN)
+@compiled
+def _ziggurat_slow(word, chain):
+    """The ~2 % of 32-bit words the ziggurat's fast test rejects: the wedge and tail tests,
+    with further words and uniforms from the 64-bit ``chain``."""
     while True:
-        idx = int(bits & _BYTE)
-        r = bits >> _S8
-        rabs = (r >> _ONE) & _MANTISSA
+        idx = int(word & _LAYER)
+        negative = ((word >> _S7) & _ONE) == _ONE
+        rabs = word >> _S8
         x = float(rabs) * _WI[idx]
-        negative = (r & _ONE) == _ONE
         if rabs < _KI[idx]:
             return -x if negative else x
-        bits = _mix(bits ^ _REDRAW)
+        chain = _mix(chain + _GOLDEN)
         if idx == 0:  # the tail beyond r
             while True:
-                xx = -_INV_R * math.log1p(-_unit(bits))
-                bits = _mix(bits ^ _REDRAW)
-                yy = -math.log1p(-_unit(bits))
-                bits = _mix(bits ^ _REDRAW)
+                xx = -_INV_R * math.log1p(-_unit(chain))
+                chain = _mix(chain + _GOLDEN)
+                yy = -math.log1p(-_unit(chain))
+                chain = _mix(chain + _GOLDEN)
                 if yy + yy > xx * xx:
                     return -(_R + xx) if negative else _R + xx
-        if (_FI[idx - 1] - _FI[idx]) * _unit(bits) + _FI[idx] < math.exp(-0.5 * x * x):
+        if (_FI[idx - 1] - _FI[idx]) * _unit(chain) + _FI[idx] < math.exp(-0.5 * x * x):
             return -x if negative else x
-        bits = _mix(bits ^ _REDRAW)
+        chain = _mix(chain + _GOLDEN)
+        word = chain & _WORD
+
+
+@compiled(inline="always")
+def _half(word, chain):
+    idx = int(word & _LAYER)
+    rabs = word >> _S8
+    if rabs < _KI[idx]:
+        x = float(rabs) * _WI[idx]
+        return -x if ((word >> _S7) & _ONE) == _ONE else x
+    return _ziggurat_slow(word, chain)
+
+
+@compiled(inline="always")
+def normal_pair(key, counter):
+    """Two standard normal deviates, the pair number ``counter`` of the stream ``key`` (both
+    uint64): SplitMix64 of the counter, each 32-bit half through the ziggurat (24-bit
+    uniforms, ample for noise observed in float32)."""
+    bits = _mix(key + (counter + _ONE) * _GOLDEN)
+    return (_half(bits & _WORD, bits ^ _REDRAW_LOW),
+            _half(bits >> _S32, bits ^ _REDRAW_HIGH))
 
 
 @compiled(allocates=True)
 def normals(key, start, count):
-    """``count`` consecutive deviates of stream ``key`` from counter ``start`` (for tests)."""
-    out = np.empty(count)
+    """``2 count`` consecutive deviates of stream ``key`` from pair ``start`` (for tests)."""
+    out = np.empty(2 * count)
     for k in range(count):
-        out[k] = normal(key, np.uint64(start + k))
+        out[2 * k], out[2 * k + 1] = normal_pair(key, np.uint64(start + k))
     return out
 
 
@@ -274,8 +294,8 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     c = coef[i]
     k = steps[i]
     t = k * cfg[C_DT]
-    stride = np.uint64(CH_PROCESS + 2 * substeps)
-    block = np.uint64(k) * stride
+    block = np.uint64(k) * np.uint64(PAIR_PROCESS + substeps)
+    noisy = cfg[C_NOISY_READINGS] != 0.0
     ud0, ud1, ud2 = fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2]
     u0, u1, u2 = ud0, ud1, ud2
     if t >= fs[i, S_ONSET_U]:
@@ -284,13 +304,17 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     y0, y1 = x0, x1
     y2 = _ps3(c, x0, x1, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
-    key_i = key[i]
-    if cfg[C_SENSOR_STD] != 0.0:
-        y0 += cfg[C_SENSOR_STD] * normal(key_i, block + np.uint64(CH_SENSOR))
-    if cfg[C_SENSOR_STD + 1] != 0.0:
-        y1 += cfg[C_SENSOR_STD + 1] * normal(key_i, block + np.uint64(CH_SENSOR + 1))
-    if cfg[C_SENSOR_STD + 2] != 0.0:
-        y2 += cfg[C_SENSOR_STD + 2] * normal(key_i, block + np.uint64(CH_SENSOR + 2))
+    r0, r1, r2 = ud0, ud1, ud2
+    if noisy:
+        n0, n1 = normal_pair(key[i], block + np.uint64(PAIR_SENSOR))
+        n2, n3 = normal_pair(key[i], block + np.uint64(PAIR_MIXED))
+        n4, n5 = normal_pair(key[i], block + np.uint64(PAIR_SERVO))
+        y0 += cfg[C_SENSOR_STD] * n0
+        y1 += cfg[C_SENSOR_STD + 1] * n1
+        y2 += cfg[C_SENSOR_STD + 2] * n2
+        r0 += cfg[C_SERVO_STD] * n3
+        r1 += cfg[C_SERVO_STD + 1] * n4
+        r2 += cfg[C_SERVO_STD + 2] * n5
     f0, f1, f2 = y0, y1, y2
     if t >= fs[i, S_ONSET_Y]:
         f0, f1, f2 = apply_faults3(fint, ffl, i, t, 3, y0, y1, y2)
@@ -300,13 +324,6 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_EFFECT + 3] = f0 - _clip(y0)
     fs[i, S_EFFECT + 4] = f1 - _clip(y1)
     fs[i, S_EFFECT + 5] = f2 - _clip(y2)
-    r0, r1, r2 = ud0, ud1, ud2
-    if cfg[C_SERVO_STD] != 0.0:
-        r0 += cfg[C_SERVO_STD] * normal(key_i, block + np.uint64(CH_SERVO))
-    if cfg[C_SERVO_STD + 1] != 0.0:
-        r1 += cfg[C_SERVO_STD + 1] * normal(key_i, block + np.uint64(CH_SERVO + 1))
-    if cfg[C_SERVO_STD + 2] != 0.0:
-        r2 += cfg[C_SERVO_STD + 2] * normal(key_i, block + np.uint64(CH_SERVO + 2))
     fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2] = _clip(r0), _clip(r1), _clip(r2)
 
 
@@ -325,7 +342,7 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     d0, d1 = _drive(c, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     noisy = cfg[C_PROCESS_STD] != 0.0 or cfg[C_PROCESS_STD + 1] != 0.0
-    block = np.uint64(k + 1) * np.uint64(CH_PROCESS + 2 * substeps)
+    block = np.uint64(k + 1) * np.uint64(PAIR_PROCESS + substeps)
     for j in range(substeps):
         a0, a1 = _derivative(c, x0, x1, d0, d1)
         b0, b1 = _derivative(c, x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, d0, d1)
@@ -334,9 +351,9 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
         x0 = x0 + (h / 6.0) * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
         x1 = x1 + (h / 6.0) * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
         if noisy:
-            ch = block + np.uint64(CH_PROCESS + 2 * j)
-            x0 += cfg[C_PROCESS_STD] * normal(key[i], ch)
-            x1 += cfg[C_PROCESS_STD + 1] * normal(key[i], ch + _ONE)
+            w0, w1 = normal_pair(key[i], block + np.uint64(PAIR_PROCESS + j))
+            x0 += cfg[C_PROCESS_STD] * w0
+            x1 += cfg[C_PROCESS_STD + 1] * w1
         x0, x1 = _clip(x0), _clip(x1)
     fs[i, S_X], fs[i, S_X + 1] = x0, x1
 

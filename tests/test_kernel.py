@@ -40,23 +40,23 @@ FAULT_SETS = [
 
 
 def test_normal_deviates_are_standard_normal():
-    x = kernel.normals(noise_key(123), 0, 2_000_000)
+    x = kernel.normals(noise_key(123), 0, 1_000_000)
     assert stats.kstest(x, "norm").pvalue > 1e-3
     assert abs(x.mean()) < 5 * 1 / np.sqrt(len(x))
     assert abs(x.std() - 1) < 5 * np.sqrt(0.5 / len(x))
-    # The tail beyond the ziggurat's base (r = 3.654) takes its own branch: its mass is right.
-    tail = np.mean(np.abs(x) > 3.6541528853610088)
-    expected = 2 * stats.norm.sf(3.6541528853610088)
+    # The tail beyond the ziggurat's base (r = 3.44) takes its own branch: its mass is right.
+    tail = np.mean(np.abs(x) > kernel._R)
+    expected = 2 * stats.norm.sf(kernel._R)
     assert abs(tail - expected) < 5 * np.sqrt(expected / len(x))
 
 
 def test_noise_is_a_pure_function_of_key_and_counter():
     key = noise_key(7)
-    whole = kernel.normals(key, 0, 1000)
-    np.testing.assert_array_equal(kernel.normals(key, 400, 10), whole[400:410])
-    assert not np.array_equal(kernel.normals(noise_key(8), 0, 1000), whole)
+    whole = kernel.normals(key, 0, 500)
+    np.testing.assert_array_equal(kernel.normals(key, 200, 5), whole[400:410])
+    assert not np.array_equal(kernel.normals(noise_key(8), 0, 500), whole)
     # Neighbouring streams are uncorrelated.
-    assert abs(np.corrcoef(whole, kernel.normals(noise_key(8), 0, 1000))[0, 1]) < 0.15
+    assert abs(np.corrcoef(whole, kernel.normals(noise_key(8), 0, 500))[0, 1]) < 0.15
 
 
 def single_episode(kwargs, seed, options, declare_at=None):
