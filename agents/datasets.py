@@ -93,7 +93,9 @@ def generate_dataset(
                disable=not progress, leave=False)  # fmt: skip
     for start in range(0, len(options), chunk):
         part = options[start : start + chunk]
-        obs = simulate_observations(len(part), seed=int(seeds[start]), options=part, **kwargs)
+        obs = simulate_observations(
+            len(part), seed=[int(x) for x in seeds[start : start + chunk]], options=part, **kwargs
+        )
         labels = labels_over_time([o.get("faults") or [] for o in part], config.max_steps,
                                   config.dt)  # fmt: skip
         index = ends[:, None] - np.arange(window - 1, -1, -1)[None, :]  # (n_ends, window)

@@ -45,7 +45,9 @@ def calibrate_threshold(isolator: LearnedIsolator, fault_free_obs: np.ndarray,
                                                 isolator.persistence, floor=0.0))  # fmt: skip
 
 
-def validation_metrics(isolator: LearnedIsolator, options: list[dict], seed: int) -> dict:
+def validation_metrics(
+    isolator: LearnedIsolator, options: list[dict], seed: int | list[int]
+) -> dict:
     """Metrics of an isolator on validation episodes (training seeds, never test seeds)."""
     records = run_episodes(isolator, options, seed=seed)
     onset = np.array([min((f["onset"] for f in o.get("faults") or []), default=np.inf)
@@ -149,7 +151,7 @@ def train_classifier(
     isolator = LearnedIsolator(model, name=kind, window=window, threshold=0.0,
                                persistence=persistence)  # fmt: skip
     isolator.threshold = calibrate_threshold(isolator, fault_free, false_alarm_rate)
-    metrics = validation_metrics(isolator, val_options, seed=int(val_seeds[0]))
+    metrics = validation_metrics(isolator, val_options, seed=[int(x) for x in val_seeds])
     writer.add_scalar("validation/balanced_accuracy", metrics["balanced_accuracy"], 0)
     writer.close()
     card = {

@@ -81,6 +81,16 @@ def _calibration(args: argparse.Namespace) -> int:
     return 0 if all(r["met"] for r in rows) else 1
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be a positive integer")
+    return value
+
+
 def _bench(args: argparse.Namespace) -> int:
     from fdigym.benchmarks.harness import run_suite
     from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, isolator_factory
@@ -95,7 +105,15 @@ def _bench(args: argparse.Namespace) -> int:
         f"fdigym bench: suite {suite.name} ({len(suite.episodes)} episodes), "
         f"{len(specs)} isolator(s), report in {args.out}"
     )
-    results = run_suite(suite, specs, args.out, force=args.force, progress_bar=not args.no_progress)
+    results = run_suite(
+        suite,
+        specs,
+        args.out,
+        force=args.force,
+        progress_bar=not args.no_progress,
+        time_limit_s=args.time_limit,
+        chunk=args.chunk,  # None: the harness's default
+    )
     written = write_report(results, args.out, suite.episodes)
     print()
     print(leaderboard_text(results))
@@ -234,6 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=1800.0,
         help="seconds per isolator before it is recorded as failed",
+    )
+    bench.add_argument(
+        "--chunk",
+        type=_positive_int,
+        default=None,
+        help="episodes per vector env (default 4096); the outcomes do not depend on it",
     )
     bench.set_defaults(run=_bench)
     rep = sub.add_parser(

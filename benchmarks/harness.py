@@ -33,7 +33,8 @@ from fdigym.envs.rollout import run_episodes
 from fdigym.metrics import compute_metrics
 
 RESULTS_SCHEMA = "fdigym.results/1"
-#: Episodes per vector env (memory stays bounded for any suite size).
+#: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
+#: runs with its own seed, so the outcomes do not depend on the chunk size.
 CHUNK = 4096
 
 
@@ -43,16 +44,24 @@ def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.nda
     return np.minimum(onset, t_end)
 
 
-def evaluate(spec: str, suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
-    """Run one isolator on a whole suite; the result entry of ``results.json``."""
+def evaluate(
+    spec: str,
+    suite: Suite,
+    progress: Callable[[int], None] | None = None,
+    chunk: int = CHUNK,
+) -> dict:
+    """Run one isolator on a whole suite, ``chunk`` episodes per vector env; the result entry
+    of ``results.json``."""
     start = time.perf_counter()
     isolator = make_isolator(spec, suite.env_kwargs)
     options = [e.get("options", {}) for e in suite.episodes]
     parts = []
-    for k in range(0, len(options), CHUNK):
-        chunk = options[k : k + CHUNK]
-        parts.append(run_episodes(isolator, chunk, seed=int(suite.episodes[k]["seed"]),
-                                  env_kwargs=suite.env_kwargs, progress=progress))  # fmt: skip
+    for k in range(0, len(options), chunk):
+        seeds = [int(e["seed"]) for e in suite.episodes[k : k + chunk]]
+        parts.append(
+            run_episodes(isolator, options[k : k + chunk], seed=seeds,
+                         env_kwargs=suite.env_kwargs, progress=progress)
+        )  # fmt: skip
     outcome = np.concatenate([p.outcome for p in parts])
     declared = np.concatenate([p.declared for p in parts])
     delay = np.concatenate([p.delay for p in parts])
@@ -179,6 +188,7 @@ def run_suite(
     progress_bar: bool = True,
     time_limit_s: float | None = 1800.0,
     log: Callable[[str], None] = print,
+    chunk: int | None = None,
 ) -> dict:
     """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
 
@@ -211,7 +221,8 @@ def run_suite(
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
             with time_limit(time_limit_s):
-                entry = evaluate(spec, suite, progress=bar.update if bar else None)
+                entry = evaluate(spec, suite, progress=bar.update if bar else None,
+                                 chunk=chunk or CHUNK)
         except Exception as err:  # an isolator's failure is a result, not a crash
             entry = {"status": "failed", "error": f"{type(err).__name__}: {err}",
                      "traceback": traceback.format_exc(limit=8)}  # fmt: skip

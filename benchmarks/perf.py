@@ -2,10 +2,10 @@
 (shared machines are noisy; ratios against a reference measured in the same run are not).
 
 * P1: one ``fdigym/GE21-v0`` step (``raw``, ``both``) against one ``CartPole-v1`` step, both
-  through ``gym.make``; targets 2x and 4x.
+  through ``gym.make``; targets 1.5x and 3x.
 * P2: native vector env engine-steps per second at 1, 64, 1024 and 4096 engines against
-  Gymnasium's ``CartPoleVectorEnv`` at the same counts; targets at 4096: 0.25x (``raw``,
-  and 2 M/s) and 0.12x (``both``).
+  Gymnasium's ``CartPoleVectorEnv`` at the same counts (one thread); targets at 4096: 0.5x
+  (``raw``) and 0.25x (``both``).
 * P3: the harness over ``standard/test`` with ``gps-direction`` against stepping the same
   episodes one env at a time (measured on a subset, per episode); target 20x.
 * P4: training time of each shipped learned model (from its checkpoint); target 10 min.
@@ -29,6 +29,9 @@ from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
 from fdigym.envs.rollout import run_episodes
 
 COUNTS = (1, 64, 1024, 4096)
+#: P1: largest step-time ratios to CartPole-v1; P2: smallest throughput ratios at 4096 engines.
+P1_TARGETS = {"raw": 1.5, "both": 3.0}
+P2_TARGETS = {"raw_ratio": 0.5, "both_ratio": 0.25}
 
 
 def _best_of(fn, repeats: int = 5) -> float:
@@ -73,7 +76,7 @@ def p3(subset: int = 24) -> dict:
     isolator.reset(1)  # calibrate outside the timings
     options = [e["options"] for e in suite.episodes]
     start = time.perf_counter()
-    run_episodes(isolator, options, seed=int(suite.episodes[0]["seed"]))
+    run_episodes(isolator, options, seed=[int(e["seed"]) for e in suite.episodes])
     vector_s = time.perf_counter() - start
     env = GE21Env(**suite.env_kwargs)
     start = time.perf_counter()
@@ -142,7 +145,7 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
             "both_us": both,
             "raw_ratio": raw / cart,
             "both_ratio": both / cart,
-            "targets": {"raw": 2.0, "both": 4.0},
+            "targets": P1_TARGETS,
         },  # fmt: skip
         "P2": {},
     }
@@ -156,7 +159,7 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
             rate = vector_rate(GE21VectorEnv(num_envs=n, obs_mode=mode), reps)
             row[f"{mode}_per_s"], row[f"{mode}_ratio"] = rate, rate / cart_rate
         results["P2"][str(n)] = row
-    results["P2"]["targets"] = {"raw_ratio": 0.25, "raw_per_s": 2e6, "both_ratio": 0.12}
+    results["P2"]["targets"] = P2_TARGETS
     results["P3"] = p3(subset=6 if quick else 16)
     results["P4"] = p4()
     results["isolator_us_per_engine_step"] = isolator_costs(64 if quick else 256)
@@ -182,19 +185,21 @@ def perf_markdown(r: dict) -> str:
         f"torch {m['torch']} ({m['torch_threads']} threads), BLAS thread settings "
         f"{m['blas_threads']}. Run took {r['seconds']:.0f} s.", "",
         "| target | measured | goal | met |", "|---|---|---|---|",
-        f"| P1 raw step / CartPole step | {p1['raw_ratio']:.1f}x ({p1['raw_us']:.1f} us vs "
-        f"{p1['cartpole_us']:.1f} us) | <= 2x | {'yes' if p1['raw_ratio'] <= 2 else 'no'} |",
-        f"| P1 both step / CartPole step | {p1['both_ratio']:.1f}x ({p1['both_us']:.1f} us) | "
-        f"<= 4x | {'yes' if p1['both_ratio'] <= 4 else 'no'} |",
+        f"| P1 raw step / CartPole step | {p1['raw_ratio']:.2f}x ({p1['raw_us']:.1f} us vs "
+        f"{p1['cartpole_us']:.1f} us) | <= {P1_TARGETS['raw']}x | "
+        f"{'yes' if p1['raw_ratio'] <= P1_TARGETS['raw'] else 'no'} |",
+        f"| P1 both step / CartPole step | {p1['both_ratio']:.2f}x ({p1['both_us']:.1f} us) | "
+        f"<= {P1_TARGETS['both']}x | {'yes' if p1['both_ratio'] <= P1_TARGETS['both'] else 'no'} |",
     ]  # fmt: skip
     big = p2["4096"]
     lines += [
         f"| P2 raw, 4096 engines / CartPoleVectorEnv | {big['raw_ratio']:.2f}x "
         f"({big['raw_per_s'] / 1e6:.2f} M/s vs {big['cartpole_per_s'] / 1e6:.1f} M/s) | "
-        f">= 0.25x and >= 2 M/s | "
-        f"{'yes' if big['raw_ratio'] >= 0.25 and big['raw_per_s'] >= 2e6 else 'no'} |",
+        f">= {P2_TARGETS['raw_ratio']}x | "
+        f"{'yes' if big['raw_ratio'] >= P2_TARGETS['raw_ratio'] else 'no'} |",
         f"| P2 both, 4096 engines | {big['both_ratio']:.2f}x ({big['both_per_s'] / 1e6:.2f} M/s)"
-        f" | >= 0.12x | {'yes' if big['both_ratio'] >= 0.12 else 'no'} |",
+        f" | >= {P2_TARGETS['both_ratio']}x | "
+        f"{'yes' if big['both_ratio'] >= P2_TARGETS['both_ratio'] else 'no'} |",
         f"| P3 harness vs one env at a time (gps-direction, standard/test) | "
         f"{p3_['ratio']:.0f}x ({p3_['vector_s']:.1f} s vs {p3_['single_s_extrapolated']:.0f} s, "
         f"extrapolated from {p3_['single_subset_episodes']} episodes) | >= 20x | "

@@ -30,11 +30,13 @@ def run_episodes(
     isolator: Isolator,
     options: Sequence[Mapping[str, Any]],
     *,
-    seed: int,
+    seed: int | Sequence[int],
     env_kwargs: Mapping[str, Any] | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> EpisodeRecords:
-    """Run ``isolator`` on the episodes ``options`` (one vector-env row each).
+    """Run ``isolator`` on the episodes ``options`` (one vector-env row each); episode ``i``
+    has seed ``seed[i]`` (or ``seed + i``), so its engine and noise are those of
+    ``gym.make(...).reset(seed=seed[i], options=options[i])`` whatever the batch.
 
     The isolator's :meth:`reset` (where it may calibrate) is not timed; its ``act`` calls are.
     Rows keep stepping after their episode ends (the batch moves as one array) but only the
@@ -43,7 +45,7 @@ def run_episodes(
     n = len(options)
     venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), "obs_mode": isolator.obs_mode})
     obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
-    isolator.reset(n, seed=seed)
+    isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
     outcome = np.full(n, None, dtype=object)
     declared = np.full(n, None, dtype=object)
     delay = np.full(n, np.nan)

@@ -251,3 +251,39 @@ def test_harness_survives_bad_actions_and_hangs(tmp_path):
     assert entries[specs[3]]["status"] == "ok"
     write_report(results, tmp_path)
     assert "time limit" in (tmp_path / "leaderboard.md").read_text()
+
+
+@pytest.mark.parametrize("spec", ["gps-direction", "kalman-bank"])
+def test_outcomes_do_not_depend_on_the_chunk_size(spec):
+    from fdigym.benchmarks.harness import evaluate
+
+    suite = builtin_suite("standard/test", size=40)
+    runs = [evaluate(spec, suite, chunk=chunk)["episodes"] for chunk in (1, 7, 4096)]
+    assert runs[0] == runs[1] == runs[2]
+    assert any(e["declared"] for e in runs[0])
+
+
+def test_a_suite_episode_replays_alone_with_gym_make():
+    """The harness's episode equals gym.make(...).reset(seed, options) stepped alone."""
+    import gymnasium as gym
+
+    from fdigym.benchmarks.harness import evaluate
+
+    suite = builtin_suite("standard/test", size=14)
+    result = evaluate("gps-direction", suite, chunk=14)["episodes"]
+    isolator = make_isolator("gps-direction", suite.env_kwargs)
+    k = next(i for i, e in enumerate(result) if e["declared"])
+    episode = suite.episodes[k]
+    env = gym.make("fdigym/GE21-v0", **{**suite.env_kwargs, "obs_mode": isolator.obs_mode})
+    obs, _ = env.reset(seed=episode["seed"], options=episode["options"])
+    isolator.reset(1)
+    done = np.ones(1, dtype=bool)
+    while True:
+        action = int(isolator.act(obs[None], done)[0])
+        done[:] = False
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert info["outcome"] == result[k]["outcome"]
+    assert info["declared"] == result[k]["declared"]
+    assert info["t"] == pytest.approx(result[k]["t_end"])
