@@ -150,8 +150,7 @@ def normal_pair(key, counter):
     uint64): SplitMix64 of the counter, each 32-bit half through the ziggurat (24-bit
     uniforms, ample for noise observed in float32)."""
     bits = _mix(key + (counter + _ONE) * _GOLDEN)
-    return (_half(bits & _WORD, bits ^ _REDRAW_LOW),
-            _half(bits >> _S32, bits ^ _REDRAW_HIGH))
+    return (_half(bits & _WORD, bits ^ _REDRAW_LOW), _half(bits >> _S32, bits ^ _REDRAW_HIGH))
 
 
 @compiled(allocates=True)
