@@ -46,8 +46,12 @@ with the schedules (each constant below says which target it serves):
   actuator (-1.0) or a 200 % fault keeps the polynomial terms bounded.
 
 Sensor noise, servo-sensor (``u_d`` reading) noise and process disturbance ``w`` are white and
-Gaussian (drawn in float32: ample for noise, twice as fast), configured by :class:`NoiseConfig`;
-all zero reproduces the paper's conditions.
+Gaussian, configured by :class:`NoiseConfig`; all zero reproduces the paper's conditions. The
+deviates are counter based (:mod:`fdigym.envs.kernel`): a pure function of the episode's noise
+key (:func:`noise_key` of its seed), the sample and the channel. The equations above are
+written once, in that compiled kernel; this module holds the constants and schedules and
+wraps the kernel for NumPy callers (:func:`state_derivative`, :func:`outputs`,
+:func:`steady_state`, :class:`GE21Engine`).
 Actuator outputs, states and readings saturate at ``[-1, 1]`` per unit (0 to twice the
 trim value): that is the documented physical range, and it keeps every signal finite.
 
