@@ -204,22 +204,7 @@ class EngineBatch:
         self.outcome[rows] = kernel.RUNNING
         self.reward[rows] = 0.0
         kernel.env_reset_rows(
-            rows,
-            self.steps,
-            self.keys,
-            self.state,
-            self.coef,
-            self.faults.codes,
-            self.faults.values,
-            self.cfg,
-            self.icfg,
-            self.gpv_out,
-            self.gpv_rest,
-            self.lines,
-            self.planes,
-            self.feat_low,
-            self.feat_high,
-            self.obs,
+            rows, *self._rows_state(), self.gpv_out, self.gpv_rest, *self._features_out()
         )
 
     def step(self, actions: np.ndarray, skip: np.ndarray) -> None:
@@ -228,25 +213,32 @@ class EngineBatch:
         kernel.env_step(
             actions,
             skip,
+            *self._rows_state(),
+            self.gains,
+            self.gpv_out,
+            self.gpv_state,
+            *self._features_out(),
+            self.reward,
+            self.outcome,
+        )
+
+    def _rows_state(self) -> tuple:
+        """The kernel's per-row arrays and configuration (the fault arrays may be reallocated
+        when an episode brings more faults, so they are read at each call)."""
+        faults = self.faults
+        return (
             self.steps,
             self.keys,
             self.state,
             self.coef,
-            self.faults.codes,
-            self.faults.values,
+            faults.codes,
+            faults.values,
             self.cfg,
             self.icfg,
-            self.gains,
-            self.gpv_out,
-            self.gpv_state,
-            self.lines,
-            self.planes,
-            self.feat_low,
-            self.feat_high,
-            self.obs,
-            self.reward,
-            self.outcome,
         )
+
+    def _features_out(self) -> tuple:
+        return self.lines, self.planes, self.feat_low, self.feat_high, self.obs
 
     def t(self) -> np.ndarray:
         """Each row's time in seconds."""

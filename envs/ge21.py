@@ -454,29 +454,23 @@ class GE21Engine:
         u_d_reading : ndarray (n, 3)
             Actuator servo-sensor readings: ``u_d`` plus servo noise, saturated.
         """
-        kernel.engine_step(
-            _rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3),
-            self.steps,
-            self.keys,
-            self.state,
-            self._coef,
-            self.faults.codes,
-            self.faults.values,
-            self.config,
-            self.substeps,
-        )
-        return self._readings()
+        return self._run(kernel.engine_step, u_d)
 
     def readings(self, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sensor and servo-sensor readings at the current time for commands ``u_d``."""
-        kernel.engine_read(
-            _rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3),
+        return self._run(kernel.engine_read, u_d)
+
+    def _run(self, entry, u_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u_d = _rows(np.broadcast_to(u_d, (self.n_engines, 3)), 3)
+        faults = self.faults
+        entry(
+            u_d,
             self.steps,
             self.keys,
             self.state,
             self._coef,
-            self.faults.codes,
-            self.faults.values,
+            faults.codes,
+            faults.values,
             self.config,
             self.substeps,
         )
