@@ -54,6 +54,9 @@ def validate_actions(actions: object, n: int, n_actions: int) -> np.ndarray:
     """Actions as an int64 array ``(n,)`` in ``0 .. n_actions - 1``; booleans, non-integral or
     out-of-range values raise ``ValueError`` naming them."""
     a = np.asarray(actions)
+    if a.dtype == np.int64 and a.shape == (n,):  # the common case: two reductions, no copy
+        if a.min() >= 0 and a.max() < n_actions:
+            return a
     if a.shape != (n,) and not (n == 1 and a.shape == ()):
         raise ValueError(f"actions must have shape ({n},), got {a.shape}")
     a = a.reshape(n)

@@ -335,12 +335,13 @@ class GE21VectorEnv(VectorEnv):
             rows = np.flatnonzero(restart)
             batch.restart(rows)
             reward[rows], outcome[rows] = 0.0, kernel.RUNNING
-        terminated = (outcome >= 0) & (outcome <= Outcome.FALSE_ALARM)
-        truncated = outcome >= Outcome.MISSED
+        # Outcome codes: RUNNING < 0 <= terminal codes <= FALSE_ALARM < truncation codes.
+        truncated = outcome >= kernel.MISSED
+        mask = outcome != kernel.RUNNING
+        terminated = mask ^ truncated
         infos = self._infos()
-        ended = np.flatnonzero(outcome != kernel.RUNNING)
+        ended = np.flatnonzero(mask)
         if len(ended):
-            mask = outcome != kernel.RUNNING
             names = np.empty(self.num_envs, dtype=object)
             declared = np.empty(self.num_envs, dtype=object)
             delay = np.full(self.num_envs, np.nan)

@@ -35,7 +35,10 @@ S_X, S_XI, S_Z, S_UD, S_Y, S_UR, S_FEAT, S_EFFECT = 0, 2, 5, 8, 11, 14, 17, 29
 #: faulty components as a bit mask (bit ``k``: component ``k``), so that rows without an active
 #: fault skip the fault evaluation.
 S_ONSET, S_ONSET_U, S_ONSET_Y, S_FAULTY = 35, 36, 37, 38
-N_STATE = 39
+#: The last actuator outputs saturated (``u``, then ``L tanh(u / L)``): the integration and
+#: the readings of one sample see the same outputs unless a fault changes them in between.
+S_SAT_U, S_SAT = 39, 42
+N_STATE = 45
 N_FEATURES = 12
 #: Pairs of deviates in a sample block: sensors N2, N25; sensor PS3, servo WF36; servos STP48,
 #: A8; then one pair (rotor N2, rotor N25) of process noise per RK4 substep.
@@ -139,8 +142,9 @@ def _half(word, chain):
     idx = int(word & _LAYER)
     rabs = word >> _S8
     if rabs < _KI[idx]:
-        x = float(rabs) * _WI[idx]
-        return -x if ((word >> _S7) & _ONE) == _ONE else x
+        # The sign bit by arithmetic, not a branch: it is a coin flip, unpredictable.
+        sign = 1.0 - 2.0 * float((word >> _S7) & _ONE)
+        return sign * (float(rabs) * _WI[idx])
     return _ziggurat_slow(word, chain)
 
 
@@ -178,6 +182,18 @@ def saturate(u):
     return (
         NONLINEAR_INPUT_LIMIT * numerator / (135135.0 + z2 * (62370.0 + z2 * (3150.0 + z2 * 28.0)))
     )
+
+
+@compiled(inline="always")
+def _saturated(fs, i, u0, u1, u2):
+    """``saturate`` of the three actuator outputs, from the row's cache when they are the
+    outputs it was computed for."""
+    if u0 == fs[i, S_SAT_U] and u1 == fs[i, S_SAT_U + 1] and u2 == fs[i, S_SAT_U + 2]:
+        return fs[i, S_SAT], fs[i, S_SAT + 1], fs[i, S_SAT + 2]
+    v0, v1, v2 = saturate(u0), saturate(u1), saturate(u2)
+    fs[i, S_SAT_U], fs[i, S_SAT_U + 1], fs[i, S_SAT_U + 2] = u0, u1, u2
+    fs[i, S_SAT], fs[i, S_SAT + 1], fs[i, S_SAT + 2] = v0, v1, v2
+    return v0, v1, v2
 
 
 @compiled(inline="always")
@@ -287,14 +303,13 @@ def steady_state_rows(coef, u, iterations, out):
 
 # -- one row: readings, integration, regulator, GPV --------------------------------------------
 @compiled(inline="always")
-def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
+def _read(i, steps, fs, coef, fint, ffl, cfg, noise):
     """Readings of row ``i`` at sample ``steps[i]`` for the commands in its state: sensor
-    readings (true outputs, noise, sensor faults, saturation) and servo-sensor readings."""
+    readings (true outputs, ``noise``, sensor faults, saturation) and servo-sensor readings
+    (``noise``: the six deviates of :func:`_reading_noise`)."""
     c = coef[i]
     k = steps[i]
     t = k * cfg[C_DT]
-    block = np.uint64(k) * np.uint64(PAIR_PROCESS + substeps)
-    noisy = cfg[C_NOISY_READINGS] != 0.0
     ud0, ud1, ud2 = fs[i, S_UD], fs[i, S_UD + 1], fs[i, S_UD + 2]
     u0, u1, u2 = ud0, ud1, ud2
     if t >= fs[i, S_ONSET_U]:
@@ -302,18 +317,15 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
         u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     y0, y1 = x0, x1
-    y2 = _ps3(c, x0, x1, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
-    r0, r1, r2 = ud0, ud1, ud2
-    if noisy:
-        n0, n1 = normal_pair(key[i], block + np.uint64(PAIR_SENSOR))
-        n2, n3 = normal_pair(key[i], block + np.uint64(PAIR_MIXED))
-        n4, n5 = normal_pair(key[i], block + np.uint64(PAIR_SERVO))
-        y0 += cfg[C_SENSOR_STD] * n0
-        y1 += cfg[C_SENSOR_STD + 1] * n1
-        y2 += cfg[C_SENSOR_STD + 2] * n2
-        r0 += cfg[C_SERVO_STD] * n3
-        r1 += cfg[C_SERVO_STD + 1] * n4
-        r2 += cfg[C_SERVO_STD + 2] * n5
+    v0, v1, v2 = _saturated(fs, i, u0, u1, u2)
+    y2 = _ps3(c, x0, x1, u0, u1, u2, v0, v1, v2)
+    n0, n1, n2, n3, n4, n5 = noise
+    y0 += cfg[C_SENSOR_STD] * n0
+    y1 += cfg[C_SENSOR_STD + 1] * n1
+    y2 += cfg[C_SENSOR_STD + 2] * n2
+    r0 = ud0 + cfg[C_SERVO_STD] * n3
+    r1 = ud1 + cfg[C_SERVO_STD + 1] * n4
+    r2 = ud2 + cfg[C_SERVO_STD + 2] * n5
     f0, f1, f2 = y0, y1, y2
     if t >= fs[i, S_ONSET_Y]:
         f0, f1, f2 = apply_faults3(fint, ffl, i, t, 3, y0, y1, y2)
@@ -324,6 +336,19 @@ def _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     fs[i, S_EFFECT + 4] = f1 - _clip(y1)
     fs[i, S_EFFECT + 5] = f2 - _clip(y2)
     fs[i, S_UR], fs[i, S_UR + 1], fs[i, S_UR + 2] = _clip(r0), _clip(r1), _clip(r2)
+
+
+@compiled(inline="always")
+def _reading_noise(key, k, cfg, substeps):
+    """The six deviates of the readings at sample ``k`` (sensors, then servo sensors), zeros
+    for a noise-free engine."""
+    if cfg[C_NOISY_READINGS] == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    block = np.uint64(k) * np.uint64(PAIR_PROCESS + substeps)
+    n0, n1 = normal_pair(key, block + np.uint64(PAIR_SENSOR))
+    n2, n3 = normal_pair(key, block + np.uint64(PAIR_MIXED))
+    n4, n5 = normal_pair(key, block + np.uint64(PAIR_SERVO))
+    return n0, n1, n2, n3, n4, n5
 
 
 @compiled(inline="always")
@@ -338,7 +363,8 @@ def _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps):
     if t >= fs[i, S_ONSET_U]:
         u0, u1, u2 = apply_faults3(fint, ffl, i, t, 0, u0, u1, u2)
         u0, u1, u2 = _clip(u0), _clip(u1), _clip(u2)
-    d0, d1 = _drive(c, u0, u1, u2, saturate(u0), saturate(u1), saturate(u2))
+    v0, v1, v2 = _saturated(fs, i, u0, u1, u2)
+    d0, d1 = _drive(c, u0, u1, u2, v0, v1, v2)
     x0, x1 = fs[i, S_X], fs[i, S_X + 1]
     noisy = cfg[C_PROCESS_STD] != 0.0 or cfg[C_PROCESS_STD + 1] != 0.0
     block = np.uint64(k + 1) * np.uint64(PAIR_PROCESS + substeps)
@@ -373,6 +399,43 @@ def _regulate(i, fs, gains, dt):
     fs[i, S_XI + 2] -= dt * y2
 
 
+#: Cephes' rational approximation of ``asin`` on ``[0, 0.5]`` (``asin a = a + a z P(z)/Q(z)``,
+#: ``z = a^2``; Q monic): with the half-angle formula it gives ``acos`` within 1 ulp.
+_ASIN_P = (
+    4.253011369004428248960e-3,
+    -6.019598008014123785661e-1,
+    5.444622390564711410273e0,
+    -1.626247967210700244449e1,
+    1.956261983317594739197e1,
+    -8.198089802484824371615e0,
+)
+_ASIN_Q = (
+    -1.474091372988853791896e1,
+    7.049610280856842141659e1,
+    -1.471791292232726029859e2,
+    1.395105614657485689735e2,
+    -4.918853881490881290097e1,
+)
+
+
+@compiled(inline="always")
+def _asin_half(a):
+    z = a * a
+    p = ((((_ASIN_P[0] * z + _ASIN_P[1]) * z + _ASIN_P[2]) * z + _ASIN_P[3]) * z + _ASIN_P[4]) * z
+    p += _ASIN_P[5]
+    q = ((((z + _ASIN_Q[0]) * z + _ASIN_Q[1]) * z + _ASIN_Q[2]) * z + _ASIN_Q[3]) * z + _ASIN_Q[4]
+    return a + a * (z * p / q)
+
+
+@compiled(inline="always")
+def acos_unit(c):
+    """``acos c`` for ``c`` in ``[0, 1]``, within 1 ulp of libm and inlined (half the cost of a
+    libm call); near 1 by the half-angle form ``2 asin sqrt((1 - c) / 2)``, without cancellation."""
+    if c > 0.5:
+        return 2.0 * _asin_half(math.sqrt(0.5 * (1.0 - c)))
+    return 0.5 * math.pi - _asin_half(c)
+
+
 @compiled(inline="always")
 def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     """GPV, its norm and its angles to the reference lines and sensor planes (radians)."""
@@ -381,11 +444,11 @@ def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     fs[i, S_FEAT], fs[i, S_FEAT + 1], fs[i, S_FEAT + 2], fs[i, S_FEAT + 3] = p0, p1, p2, norm
     for r in range(lines.shape[0]):
         cosine = abs(lines[r, 0] * p0 + lines[r, 1] * p1 + lines[r, 2] * p2) * scale
-        fs[i, S_FEAT + 4 + r] = math.acos(min(cosine, 1.0))
+        fs[i, S_FEAT + 4 + r] = acos_unit(min(cosine, 1.0))
     for r in range(planes.shape[0] // 2):
         a = planes[2 * r, 0] * p0 + planes[2 * r, 1] * p1 + planes[2 * r, 2] * p2
         b = planes[2 * r + 1, 0] * p0 + planes[2 * r + 1, 1] * p1 + planes[2 * r + 1, 2] * p2
-        fs[i, S_FEAT + 10 + r] = math.acos(min(math.sqrt(a * a + b * b) * scale, 1.0))
+        fs[i, S_FEAT + 10 + r] = acos_unit(min(math.sqrt(a * a + b * b) * scale, 1.0))
 
 
 @compiled(inline="always")
@@ -476,7 +539,8 @@ def env_reset_rows(
     """First readings, GPV filter at rest and first observation of freshly set ``rows`` (their
     state, coefficients and faults written already, ``steps`` zero)."""
     for i in rows:
-        _read(i, steps, key, fs, coef, fint, ffl, cfg, icfg[I_SUBSTEPS])
+        noise = _reading_noise(key[i], steps[i], cfg, icfg[I_SUBSTEPS])
+        _read(i, steps, fs, coef, fint, ffl, cfg, noise)
         if icfg[I_WITH_GPV]:
             _gpv_step(i, fs, gpv_out, gpv_rest, lines, planes, True)
         _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
@@ -517,9 +581,10 @@ def env_step(
         if a == 0:
             if icfg[I_CLOSED]:
                 _regulate(i, fs, gains, cfg[C_DT])
+            noise = _reading_noise(key[i], steps[i] + 1, cfg, substeps)
             _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
             steps[i] += 1
-            _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+            _read(i, steps, fs, coef, fint, ffl, cfg, noise)
             if icfg[I_WITH_GPV]:
                 _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, False)
             _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
@@ -533,9 +598,10 @@ def engine_step(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
     for i in range(u_d.shape[0]):
         for j in range(3):
             fs[i, S_UD + j] = _clip(u_d[i, j])
+        noise = _reading_noise(key[i], steps[i] + 1, cfg, substeps)
         _integrate(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
         steps[i] += 1
-        _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+        _read(i, steps, fs, coef, fint, ffl, cfg, noise)
 
 
 @compiled
@@ -544,4 +610,4 @@ def engine_read(u_d, steps, key, fs, coef, fint, ffl, cfg, substeps):
     for i in range(u_d.shape[0]):
         for j in range(3):
             fs[i, S_UD + j] = _clip(u_d[i, j])
-        _read(i, steps, key, fs, coef, fint, ffl, cfg, substeps)
+        _read(i, steps, fs, coef, fint, ffl, cfg, _reading_noise(key[i], steps[i], cfg, substeps))
