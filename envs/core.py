@@ -204,15 +204,18 @@ class EngineBatch:
         for k, i in enumerate(rows):
             self.seeds[i] = int(seeds[k])
             self.fault_lists[i] = [f.to_dict() for f in fault_lists[k]]
-        self.outcome[rows] = kernel.RUNNING
-        self.reward[rows] = 0.0
         kernel.env_reset_rows(
             rows, *self._rows_state(), self.gpv_out, self.gpv_rest, *self._features_out()
         )
 
     def step(self, actions: np.ndarray, skip: np.ndarray) -> None:
-        """One step of every row not in ``skip``: writes :attr:`obs`, :attr:`reward` and
-        :attr:`outcome` (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on)."""
+        """One step of every row not in ``skip``, into fresh :attr:`obs`, :attr:`reward` and
+        :attr:`outcome` arrays (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on),
+        so that arrays handed out earlier stay as they were. The observations of skipped rows
+        are left unwritten: restart those rows next."""
+        self.obs = np.empty_like(self.obs)
+        self.reward = np.empty_like(self.reward)
+        self.outcome = np.empty_like(self.outcome)
         kernel.env_step(
             actions,
             skip,

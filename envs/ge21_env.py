@@ -330,11 +330,9 @@ class GE21VectorEnv(VectorEnv):
         actions = validate_actions(actions, self.num_envs, self.single_action_space.n)
         restart = self._autoreset
         batch.step(actions, restart)
-        reward, outcome = batch.reward.copy(), batch.outcome.copy()
+        reward, outcome = batch.reward, batch.outcome
         if restart.any():
-            rows = np.flatnonzero(restart)
-            batch.restart(rows)
-            reward[rows], outcome[rows] = 0.0, kernel.RUNNING
+            batch.restart(np.flatnonzero(restart))
         # Outcome codes: RUNNING < 0 <= terminal codes <= FALSE_ALARM < truncation codes.
         truncated = outcome >= kernel.MISSED
         mask = outcome != kernel.RUNNING
@@ -358,13 +356,12 @@ class GE21VectorEnv(VectorEnv):
                 delay=delay,
                 _delay=mask.copy(),
             )
-        obs = batch.obs.copy()
+        obs = batch.obs
         if self._same_step:
             if len(ended):
                 final = np.empty(self.num_envs, dtype=object)
-                final[ended] = list(obs[ended])
+                final[ended] = list(obs[ended].copy())
                 batch.restart(ended)
-                obs = batch.obs.copy()
                 infos.update(final_obs=final, _final_obs=mask.copy())
         else:
             self._autoreset = terminated | truncated

@@ -571,11 +571,13 @@ def env_step(
 ):
     """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
     before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
-    integration, readings, GPV filter) and judges it. Writes ``obs``, ``reward`` and
-    ``outcome`` (``RUNNING`` while the episode goes on)."""
+    integration, readings, GPV filter) and judges it. Writes every row of ``obs`` (left
+    unwritten for skipped rows), ``reward`` (0 for skipped rows) and ``outcome``
+    (``RUNNING`` while the episode goes on, and for skipped rows)."""
     substeps, max_steps = icfg[I_SUBSTEPS], icfg[I_MAX_STEPS]
     for i in range(actions.shape[0]):
         if skip[i]:
+            outcome[i], reward[i] = RUNNING, 0.0
             continue
         a = actions[i]
         if a == 0:
@@ -587,7 +589,7 @@ def env_step(
             _read(i, steps, fs, coef, fint, ffl, cfg, noise)
             if icfg[I_WITH_GPV]:
                 _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, False)
-            _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
+        _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
         outcome[i], reward[i] = _judge(i, a, steps, fs, cfg, max_steps)
 
 
