@@ -94,29 +94,40 @@ def _positive_int(text: str) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from fdigym.benchmarks.harness import run_suite
     from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, isolator_factory
-    from fdigym.benchmarks.report import leaderboard_text, write_report
-    from fdigym.benchmarks.suites import load_suite
+    from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
+    from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
-    suite = load_suite(args.suite)
+    names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
+    suites = [load_suite(name) for name in names]
     specs = args.isolator or list(BUILTIN_ISOLATORS)
     for spec in specs:
         isolator_factory(spec)  # unknown names fail before any work
+    out = Path(args.out)
+    board = len(suites) > 1
     print(
-        f"fdigym bench: suite {suite.name} ({len(suite.episodes)} episodes), "
-        f"{len(specs)} isolator(s), report in {args.out}"
+        f"fdigym bench: {', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
+        f"{len(specs)} isolator(s), report in {out}"
     )
-    results = run_suite(
-        suite,
-        specs,
-        args.out,
-        force=args.force,
-        progress_bar=not args.no_progress,
-        time_limit_s=args.time_limit,
-        chunk=args.chunk,  # None: the harness's default
-    )
-    written = write_report(results, args.out, suite.episodes)
-    print()
-    print(leaderboard_text(results))
+    per_suite, pages, written = {}, {}, []
+    for suite in suites:
+        folder = out / suite.name.replace("/", "-") if board else out
+        results = run_suite(
+            suite,
+            specs,
+            folder,
+            force=args.force,
+            progress_bar=not args.no_progress,
+            time_limit_s=args.time_limit,
+            chunk=args.chunk,  # None: the harness's default
+        )
+        written += write_report(results, folder, suite.episodes)
+        per_suite[suite.name], pages[suite.name] = results, folder.name
+        print()
+        print(leaderboard_text(results))
+    if board:
+        written += write_board(per_suite, out, pages)
+        print()
+        print(board_text(per_suite))
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
     return 0
 
@@ -233,8 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--suite",
-        default="standard/test",
-        help="paper, standard/train, standard/test, shift, or a suite JSON path",
+        default=None,
+        help="run one suite: paper, standard/train, standard/test, shift, nominal, or a suite "
+        "JSON path (default: the board of standard/test, shift, paper and nominal)",
     )
     bench.add_argument(
         "--isolator",

@@ -29,6 +29,7 @@ import numpy as np
 from fdigym import __version__
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.suites import Suite
+from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
 from fdigym.metrics import compute_metrics
 
@@ -69,8 +70,18 @@ def evaluate(
     steps = sum(p.engine_steps for p in parts)
     us = sum(p.us_per_engine_step * p.engine_steps for p in parts) / max(steps, 1)
     true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
-    metrics = compute_metrics(outcome, declared, true_components, delay,
-                              _fault_free_seconds(options, t_end), us)  # fmt: skip
+    config = EnvConfig.from_kwargs(**suite.env_kwargs)
+    metrics = compute_metrics(
+        outcome,
+        declared,
+        true_components,
+        delay,
+        _fault_free_seconds(options, t_end),
+        us,
+        deadline_s=suite.deadline_s,
+        sample_s=config.dt,
+        horizon_s=config.episode_seconds,
+    )
     return {
         "status": "ok",
         "name": getattr(isolator, "name", spec),
@@ -208,6 +219,7 @@ def run_suite(
             "name": suite.name,
             "digest": suite.digest,
             "episodes": len(suite.episodes),
+            "deadline_s": suite.deadline_s,
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
         },  # fmt: skip
         "isolators": dict(previous["isolators"]) if same else {},
@@ -221,8 +233,9 @@ def run_suite(
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
             with time_limit(time_limit_s):
-                entry = evaluate(spec, suite, progress=bar.update if bar else None,
-                                 chunk=chunk or CHUNK)
+                entry = evaluate(
+                    spec, suite, progress=bar.update if bar else None, chunk=chunk or CHUNK
+                )
         except Exception as err:  # an isolator's failure is a result, not a crash
             entry = {"status": "failed", "error": f"{type(err).__name__}: {err}",
                      "traceback": traceback.format_exc(limit=8)}  # fmt: skip
@@ -237,8 +250,6 @@ def run_suite(
 
 
 def _max_steps(suite: Suite) -> int:
-    from fdigym.envs.ge21_env import EnvConfig
-
     return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps
 
 

@@ -1,8 +1,10 @@
 """Leaderboard reports from ``results.json``: the terminal table, ``leaderboard.md``, a
 self-contained ``leaderboard.html`` (images embedded, no external requests) and the plots.
 
-Ranking rule: balanced accuracy (higher first), then median delay of correct isolations
-(shorter first; none counts as infinitely long), then name.
+Ranking rule of a suite: ``score`` (balanced accuracy at the suite's deadline, higher first),
+then balanced accuracy without a deadline, then median delay of correct isolations (shorter
+first; none counts as infinitely long), then name. The board over several suites ranks by the
+worst of an entry's per-suite scores (:func:`board_rows`).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import json
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +25,18 @@ from fdigym.envs.ge21_env import EnvConfig
 from fdigym.metrics import CLASSES
 
 RANKING_RULE = (
-    "Ranked by balanced accuracy over the 7 classes (none and the six components), higher "
-    "first; ties broken by the median delay of correct isolations, shorter first."
+    "Ranked by score: balanced accuracy over the 7 classes (none and the six components) with "
+    "a correct declaration counted only within the suite's deadline of onset, higher first; "
+    "ties broken by balanced accuracy without a deadline, then by the median delay of correct "
+    "isolations, shorter first."
+)
+BOARD_RULE = (
+    "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
+    "ties broken by the mean of its per-suite scores."
 )
 COLUMNS = (
-    ("rank", "rank"), ("isolator", "isolator"), ("balanced_accuracy", "bal. acc."),
+    ("rank", "rank"), ("isolator", "isolator"), ("score", "score"),
+    ("balanced_accuracy", "bal. acc."), ("early_false_alarms", "early FA"),
     ("kappa", "kappa"), ("isolation_accuracy", "isolation acc."), ("a8_recall", "A8 recall"),
     ("false_alarm_rate", "false alarms / fault-free ep."), ("false_alarms_per_hour", "FA / h"),
     ("missed_detection_rate", "missed"), ("median_delay_s", "median delay s"),
@@ -42,6 +52,11 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def _number(value: Any) -> float:
+    """A metric for sorting: missing or NaN sorts as 0."""
+    return float(value) if value is not None and np.isfinite(value) else 0.0
+
+
 def leaderboard_rows(results: dict) -> list[dict]:
     """One row per isolator, ranked; failed isolators last with their error."""
     ok, failed = [], []
@@ -53,7 +68,7 @@ def leaderboard_rows(results: dict) -> list[dict]:
         row = {k: m.get(k) for k, _ in COLUMNS if k in m}
         row.update(isolator=spec, status="ok", a8_recall=m["recall"].get("A8"))
         ok.append(row)
-    ok.sort(key=lambda r: (-(r["balanced_accuracy"] or 0.0),
+    ok.sort(key=lambda r: (-_number(r.get("score")), -_number(r["balanced_accuracy"]),
                            r["median_delay_s"] if r["median_delay_s"] is not None else np.inf,
                            r["isolator"]))  # fmt: skip
     for k, row in enumerate(ok, start=1):
@@ -64,9 +79,11 @@ def leaderboard_rows(results: dict) -> list[dict]:
 def leaderboard_text(results: dict) -> str:
     """The leaderboard as a plain-text table for the terminal."""
     rows = leaderboard_rows(results)
-    keys = ["rank", "isolator", "balanced_accuracy", "kappa", "a8_recall", "false_alarm_rate",
-            "missed_detection_rate", "median_delay_s", "us_per_engine_step"]  # fmt: skip
-    heads = ["#", "isolator", "bal.acc", "kappa", "A8 rec", "FA rate", "missed", "delay s", "us/st"]
+    keys = ["rank", "isolator", "score", "balanced_accuracy", "a8_recall", "false_alarm_rate",
+            "early_false_alarms", "missed_detection_rate", "median_delay_s",
+            "us_per_engine_step"]  # fmt: skip
+    heads = ["#", "isolator", "score", "bal.acc", "A8 rec", "FA rate", "early FA", "missed",
+             "delay s", "us/st"]  # fmt: skip
     table = [heads] + [[_fmt(r.get(k)) if r["status"] == "ok" else
                         (r["isolator"] if k == "isolator" else ("FAILED" if k == "rank" else ""))
                         for k in keys] for r in rows]  # fmt: skip
@@ -74,7 +91,8 @@ def leaderboard_text(results: dict) -> str:
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
     suite = results["suite"]
-    lines.insert(0, f"suite {suite['name']} ({suite['episodes']} episodes); {RANKING_RULE}")
+    lines.insert(0, f"suite {suite['name']} ({suite['episodes']} episodes, deadline "
+                    f"{suite.get('deadline_s', 5.0):g} s); {RANKING_RULE}")  # fmt: skip
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {r['isolator']}: {r['error']}")
@@ -280,3 +298,87 @@ def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] 
     (out / "leaderboard.html").write_text(page)
     written.append(out / "leaderboard.html")
     return written
+
+
+def board_rows(per_suite: dict[str, dict]) -> list[dict]:
+    """The board over several suites' results: per entry its ``score`` on each suite and the
+    worst of them (a suite where the entry failed counts as 0), ranked by that worst score."""
+    names: list[str] = []
+    for results in per_suite.values():
+        names += [n for n in results["isolators"] if n not in names]
+    rows = []
+    for name in names:
+        scores, failed = {}, []
+        for suite, results in per_suite.items():
+            entry = results["isolators"].get(name, {})
+            if entry.get("status") == "ok":
+                scores[suite] = entry["metrics"].get("score")
+            else:
+                scores[suite] = None
+                failed.append(suite)
+        values = [_number(v) for v in scores.values()]
+        rows.append({"isolator": name, "scores": scores, "worst": min(values),
+                     "mean": float(np.mean(values)), "failed": failed})  # fmt: skip
+    rows.sort(key=lambda r: (-r["worst"], -r["mean"], r["isolator"]))
+    for k, row in enumerate(rows, start=1):
+        row["rank"] = k
+    return rows
+
+
+def board_text(per_suite: dict[str, dict]) -> str:
+    """The board as a plain-text table for the terminal."""
+    suites = list(per_suite)
+    heads = ["#", "isolator", "worst", *suites]
+    table = [heads] + [[str(r["rank"]), r["isolator"], _fmt(r["worst"]),
+                        *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED"
+                          for s in suites)] for r in board_rows(per_suite)]  # fmt: skip
+    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n" + "\n".join(lines)
+
+
+def write_board(
+    per_suite: dict[str, dict], out_dir: str | Path, pages: dict[str, str]
+) -> list[Path]:
+    """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page
+    (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = board_rows(per_suite)
+    suites = list(per_suite)
+    deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
+    heads = ["rank", "isolator", "worst score", *(f"{s} score" for s in suites)]
+    md = ["# fdigym board", "", BOARD_RULE, "",
+          "Score: balanced accuracy with a correct declaration counted only within the "
+          "suite's deadline of onset (" + ", ".join(f"{s}: {d:g} s" for s, d in
+                                                     deadlines.items()) + ").", "",
+          "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]  # fmt: skip
+    for r in rows:
+        cells = [str(r["rank"]), r["isolator"], _fmt(r["worst"])]
+        cells += [_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed" for s in suites]
+        md.append("| " + " | ".join(cells) + " |")
+    md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
+    (out / "leaderboard.md").write_text("\n".join(md) + "\n")
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in (
+            str(r["rank"]), r["isolator"], _fmt(r["worst"]),
+            *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed" for s in suites)))
+        + "</tr>" for r in rows
+    )  # fmt: skip
+    links = " ".join(
+        f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
+    )
+    page = (
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym board"
+        "</title><style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}</style></head><body>"
+        f"<h1>fdigym board</h1><p><b>{html.escape(BOARD_RULE)}</b></p><table><tr>"
+        + "".join(f"<th>{html.escape(h)}</th>" for h in heads)
+        + f"</tr>{body}</table><p>Per-suite pages: {links}</p></body></html>"
+    )
+    (out / "leaderboard.html").write_text(page)
+    board = {"rule": BOARD_RULE, "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]}
+                                           for s in suites}, "rows": rows}  # fmt: skip
+    (out / "board.json").write_text(json.dumps(board, indent=1))
+    return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]

@@ -27,15 +27,23 @@ from pathlib import Path
 from typing import Any
 
 from fdigym import PAPER_KWARGS
-from fdigym.envs.episodes import SHIFT_ENV_KWARGS, shift_options, standard_options
+from fdigym.envs.episodes import (
+    SHIFT_ENV_KWARGS,
+    nominal_options,
+    shift_options,
+    standard_options,
+)
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.faults import parse_faults
+from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
 ENV_ID = "fdigym/GE21-v0"
-SUITE_SIZES = {"standard/train": 2400, "standard/test": 2400, "shift": 1200}
-BUILTIN_SUITES = ("paper", "standard/train", "standard/test", "shift")
+SUITE_SIZES = {"standard/train": 2400, "standard/test": 2400, "shift": 1200, "nominal": 3000}
+BUILTIN_SUITES = ("paper", "standard/train", "standard/test", "shift", "nominal")
+#: The suites of the board that ``fdigym bench`` runs by default.
+BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 
 
 @dataclass(frozen=True)
@@ -46,11 +54,13 @@ class Suite:
     env_kwargs: dict[str, Any]
     episodes: list[dict[str, Any]] = field(default_factory=list)
     env_id: str = ENV_ID
+    #: Seconds from onset within which a correct declaration counts for ``score``.
+    deadline_s: float = DEFAULT_DEADLINE_S
 
     def to_dict(self) -> dict:
         """The suite's JSON shape."""
         return {"name": self.name, "env": {"id": self.env_id, "kwargs": self.env_kwargs},
-                "episodes": self.episodes}  # fmt: skip
+                "deadline_s": self.deadline_s, "episodes": self.episodes}  # fmt: skip
 
     @property
     def digest(self) -> str:
@@ -85,7 +95,7 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
     start = SEED_RANGES[name][0]
-    make = shift_options if name == "shift" else standard_options
+    make = {"shift": shift_options, "nominal": nominal_options}.get(name, standard_options)
     episodes = [{"seed": start + k, "options": make(start + k, k)} for k in range(n)]
     return Suite(name, dict(SHIFT_ENV_KWARGS) if name == "shift" else {}, episodes)
 
@@ -97,6 +107,16 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
     for key in ("name", "env", "episodes"):
         if key not in d:
             raise ValueError(f"{source}: missing field {key!r}")
+    extra = sorted(set(d) - {"name", "env", "episodes", "deadline_s"})
+    if extra:
+        raise ValueError(f"{source}: unknown field(s) {extra}")
+    deadline = d.get("deadline_s", DEFAULT_DEADLINE_S)
+    if (
+        isinstance(deadline, bool)
+        or not isinstance(deadline, (int, float))
+        or not 0 < deadline < float("inf")
+    ):
+        raise ValueError(f"{source}: field 'deadline_s'={deadline!r} must be a positive number")
     if not isinstance(d["name"], str) or not d["name"]:
         raise ValueError(f"{source}: field 'name' must be a non-empty string")
     env = d["env"]
@@ -139,7 +159,7 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
                     value, (int, float)) or not low <= value <= high):  # fmt: skip
                 raise ValueError(f"{where}: field 'options.{key}'={value!r} must be in "
                                  f"[{low}, {high}]")  # fmt: skip
-    return Suite(d["name"], dict(kwargs), [dict(e) for e in episodes])
+    return Suite(d["name"], dict(kwargs), [dict(e) for e in episodes], deadline_s=float(deadline))
 
 
 def load_suite(name_or_path: str | Path) -> Suite:

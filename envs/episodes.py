@@ -5,6 +5,9 @@ fixed list of fully specified reset options.
 * ``standard_options``: ops in [3, 9], shapes bias, ramp, sine and drift, stratified over the
   six components and fault-free episodes (one in seven); magnitudes log-uniform from half of
   each component's smallest detectable fault (:func:`noise_limited_magnitudes`) to 10 %.
+* ``nominal_options``: fault-free engines over the whole envelope (operating points 1-9),
+  new to fully aged (deterioration 0-1), under the default closed loop and noise: the
+  false-alarm rate of the board.
 * ``shift_options``: ops in [1, 3), deterioration 0.3-1, stuck and dead components, 10-20 %
   biases and fast sines; the suite runs open loop with twice the noise
   (:data:`SHIFT_ENV_KWARGS`).
@@ -69,6 +72,16 @@ def standard_options(seed: int, k: int) -> dict:
     elif shape == "drift":
         fault["rate"] = round(magnitude / float(rng.uniform(5.0, 15.0)), 8)
     return {"operating_point": op, "faults": [fault]}
+
+
+def nominal_options(seed: int, k: int) -> dict:
+    """Reset options of the ``k``-th episode of ``nominal``, drawn from ``seed``."""
+    rng = np.random.default_rng(seed)
+    return {
+        "operating_point": round(float(rng.uniform(1.0, 9.0)), 4),
+        "deterioration": round(float(rng.uniform(0.0, 1.0)), 3),
+        "faults": [],
+    }
 
 
 def shift_options(seed: int, k: int) -> dict:

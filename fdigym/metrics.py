@@ -9,9 +9,17 @@ fault-free episode), ``missed`` (a fault episode never declared) or ``correct_re
   rejections / fault-free episodes);
 * the 7x7 confusion matrix, rows true (``none`` then the components), columns declared;
   an episode's true class is its declared component when that is one of its faults, else
-  its first fault; a declaration before onset counts in the declared column;
-* balanced accuracy (the mean recall over the classes present: the leaderboard's primary
-  score) and Cohen's kappa of the confusion matrix;
+  its first fault; a declaration before onset (a false alarm) sits in the ``none`` row,
+  the state of the engine when it was made, even when it names the component that fails
+  later;
+* balanced accuracy (the mean recall over the classes present, without a deadline) and
+  Cohen's kappa of the confusion matrix;
+* ``score``: the balanced accuracy at the suite's deadline ``deadline_s`` (a correct
+  declaration counts only within ``deadline_s`` of onset: the leaderboard's primary score),
+  and ``ba_vs_deadline``, the ``[deadline_s, balanced accuracy]`` curve from one sample to
+  the episode length;
+* ``early_false_alarms``: declarations before onset in faulty episodes (a rate over the
+  faulty episodes);
 * false-alarm rate per fault-free episode and per hour of fault-free operation (the time
   before onset, or before a declaration, summed over every episode);
 * missed-detection rate; detection delay (declaration - onset) of correct isolations:
@@ -45,6 +53,8 @@ class Outcome(IntEnum):
 
 
 OUTCOMES: tuple[str, ...] = tuple(o.label for o in Outcome)
+#: Seconds from onset within which a correct declaration counts for ``score``.
+DEFAULT_DEADLINE_S = 5.0
 _Z95 = 1.959963984540054
 
 
@@ -96,6 +106,10 @@ def compute_metrics(
     delay: Sequence[float],
     fault_free_seconds: Sequence[float],
     us_per_engine_step: float = float("nan"),
+    *,
+    deadline_s: float = DEFAULT_DEADLINE_S,
+    sample_s: float = 0.02,
+    horizon_s: float | None = None,
 ) -> dict:
     """All metrics of one isolator on one list of episodes.
 
@@ -111,13 +125,22 @@ def compute_metrics(
         Time the episode ran without an active fault and without a declaration.
     us_per_engine_step : float
         The isolator's compute per engine-step, microseconds.
+    deadline_s : float
+        The deadline of ``score``: seconds from onset within which a correct declaration
+        counts.
+    sample_s, horizon_s : float
+        The sample time and the episode length: the range of ``ba_vs_deadline`` (the
+        horizon defaults to the longest delay seen, at least ``deadline_s``).
 
     Returns
     -------
-    dict with ``balanced_accuracy, kappa, isolation_accuracy, false_alarm_rate,
-    false_alarms_per_hour, missed_detection_rate, median_delay_s, p95_delay_s,
-    us_per_engine_step, recall, confusion`` and ``intervals`` (95 % intervals and counts).
+    dict with ``balanced_accuracy, score, deadline_s, ba_vs_deadline, kappa,
+    isolation_accuracy, false_alarm_rate, early_false_alarms, false_alarms_per_hour,
+    missed_detection_rate, median_delay_s, p95_delay_s, us_per_engine_step, recall,
+    confusion`` and ``intervals`` (95 % intervals and counts).
     """
+    if not (np.isfinite(deadline_s) and deadline_s > 0):
+        raise ValueError(f"deadline_s={deadline_s!r} must be a positive number of seconds")
     outcome = np.asarray(outcome, dtype=object)
     n = len(outcome)
     bad = sorted({str(o) for o in outcome} - set(OUTCOMES))
@@ -133,25 +156,39 @@ def compute_metrics(
          for d, comps in zip(declared, true_components, strict=True)]
     )  # fmt: skip
     predicted = np.array([index[d] if d is not None else 0 for d in declared])
+    early = outcome == Outcome.FALSE_ALARM.label
     confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
-    np.add.at(confusion, (true_class, predicted), 1)
+    np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
 
     counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
     n_fault, n_free = int(faulty.sum()), int((~faulty).sum())
+    delay = np.asarray(delay, dtype=float)
+    correct = outcome == Outcome.CORRECT.label
+    rejected = outcome == Outcome.CORRECT_REJECTION.label
+    members = [(true_class == k) & (faulty if k else ~faulty) for k in range(len(CLASSES))]
     recall, recall_ci = {}, {}
     for k, name in enumerate(CLASSES):
-        rows = (true_class == k) & (faulty if k else ~faulty)
-        hits = int(np.sum(rows & (outcome == ("correct" if k else "correct_rejection"))))
-        rate = _rate(hits, int(rows.sum()))
+        rate = _rate(int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum()))
         recall[name], recall_ci[name] = rate["value"], rate
+
+    def balanced_accuracy_at(deadline: float) -> float:
+        hit = correct & (delay <= deadline + 1e-9)
+        recalls = [np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members)
+                   if rows.any()]  # fmt: skip
+        return float(np.mean(recalls)) if recalls else float("nan")
+
+    finite = delay[np.isfinite(delay)]
+    horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
+    deadlines = np.unique(np.r_[np.geomspace(sample_s, horizon, 40), deadline_s, horizon])
     present = [v for v in recall.values() if np.isfinite(v)]
-    correct_delays = np.asarray(delay, dtype=float)[outcome == "correct"]
+    correct_delays = delay[correct]
     correct_delays = correct_delays[np.isfinite(correct_delays)]
     hours = float(np.sum(fault_free_seconds)) / 3600.0
     false_alarms_total = counts["false_alarm"]
     free_alarms = int(np.sum((outcome == "false_alarm") & ~faulty))
     intervals = {
         "isolation_accuracy": _rate(counts["correct"], n_fault),
+        "early_false_alarms": _rate(int(np.sum(early & faulty)), n_fault),
         "false_alarm_rate": _rate(free_alarms, n_free),
         "missed_detection_rate": _rate(counts["missed"], n_fault),
         "recall": recall_ci,
@@ -166,9 +203,13 @@ def compute_metrics(
         "fault_free_episodes": n_free,
         "outcomes": counts,
         "balanced_accuracy": float(np.mean(present)) if present else float("nan"),
+        "score": balanced_accuracy_at(deadline_s),
+        "deadline_s": float(deadline_s),
+        "ba_vs_deadline": [[float(d), balanced_accuracy_at(d)] for d in deadlines],
         "kappa": cohen_kappa(confusion),
         "isolation_accuracy": intervals["isolation_accuracy"]["value"],
         "false_alarm_rate": intervals["false_alarm_rate"]["value"],
+        "early_false_alarms": intervals["early_false_alarms"]["value"],
         "false_alarms_per_hour": false_alarms_total / hours if hours > 0 else float("nan"),
         "missed_detection_rate": intervals["missed_detection_rate"]["value"],
         "median_delay_s": float(np.median(correct_delays)) if correct_delays.size else None,

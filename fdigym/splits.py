@@ -8,12 +8,13 @@ SEED_RANGES: dict[str, tuple[int, int]] = {
     "standard/train": (1_000_000, 2_000_000),
     "standard/test": (2_000_000, 3_000_000),
     "shift": (3_000_000, 4_000_000),
+    "nominal": (4_000_000, 5_000_000),
 }
 
 
 def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
     """Refuse every seed outside ``standard/train``, naming the held-out suite it belongs to."""
-    for name in ("standard/test", "shift"):
+    for name in ("standard/test", "shift", "nominal"):
         low, high = SEED_RANGES[name]
         if low <= seed < high:
             raise ValueError(f"seed {seed} belongs to the held-out suite {name!r} "

@@ -58,13 +58,44 @@ def test_metrics_on_a_hand_made_outcome_list():
     assert m["p95_delay_s"] == pytest.approx(1.45)
     confusion = np.array(m["confusion"])
     assert confusion.sum() == 8 and confusion[0, 0] == 2 and confusion[0, 6] == 1
-    assert confusion[3, 4] == 1 and confusion[6, 5] == 1  # A8 declared N2; PS3 declared N25
-    assert m["kappa"] == pytest.approx(cohen_kappa(confusion))
+    # A8 declared N2; N25 declared before the PS3 fault's onset: a false alarm, row none.
+    assert confusion[3, 4] == 1 and confusion[0, 5] == 1 and confusion[6].sum() == 0
+    # kappa by hand: observed agreement 4/8 (diagonal: 2 none, WF36, A8); chance agreement
+    # from the row sums (none 4, WF36 1, A8 2, N25 1) and column sums (none 3, WF36 1, A8 1,
+    # N2 1, N25 1, PS3 1).
+    expected = (4 * 3 + 1 * 1 + 2 * 1 + 1 * 1) / 64
+    assert m["kappa"] == pytest.approx((4 / 8 - expected) / (1 - expected))
+    assert m["early_false_alarms"] == pytest.approx(1 / 5)
     assert m["intervals"]["isolation_accuracy"]["ci95"] == pytest.approx(
         list(wilson_interval(2, 5))
     )
     with pytest.raises(ValueError, match="unknown outcome"):
         compute_metrics(["great"], [None], [[]], [np.nan], [1.0])
+
+
+def test_score_counts_correct_declarations_within_the_deadline_only():
+    outcome = ["correct", "correct", "correct", "false_alarm", "correct_rejection", "missed"]
+    declared = ["WF36", "WF36", "A8", "A8", None, None]
+    true = [["WF36"], ["WF36"], ["A8"], ["A8"], [], ["A8"]]
+    delay = [0.5, 5.0, 7.0, np.nan, np.nan, np.nan]
+    m = compute_metrics(outcome, declared, true, delay, [1.0] * 6, deadline_s=5.0,
+                        horizon_s=20.0)  # fmt: skip
+    # Without a deadline: none 1, WF36 2/2, A8 1/3 (the early correct component is a false alarm).
+    assert m["balanced_accuracy"] == pytest.approx(np.mean([1.0, 1.0, 1 / 3]))
+    # At 5 s the 5.0 s declaration is just in time, the 7 s one is late.
+    assert m["score"] == pytest.approx(np.mean([1.0, 1.0, 0.0]))
+    curve = dict((round(d, 9), v) for d, v in m["ba_vs_deadline"])
+    assert curve[0.02] == pytest.approx(np.mean([1.0, 0.0, 0.0]))
+    assert curve[20.0] == pytest.approx(m["balanced_accuracy"])
+    values = [v for _, v in m["ba_vs_deadline"]]
+    assert values == sorted(values)  # never falls with a longer deadline
+    assert m["early_false_alarms"] == pytest.approx(1 / 5)
+    assert np.array(m["confusion"])[0, 3] == 1  # the early A8 declaration: row none
+    # Classes absent from a small suite do not count.
+    only = compute_metrics(["correct"], ["N2"], [["N2"]], [1.0], [1.0])
+    assert only["score"] == 1.0 and only["balanced_accuracy"] == 1.0
+    with pytest.raises(ValueError, match="deadline_s"):
+        compute_metrics(["correct"], ["N2"], [["N2"]], [1.0], [1.0], deadline_s=0.0)
 
 
 def test_kappa_of_perfect_and_chance_agreement():
@@ -194,7 +225,7 @@ def test_bench_command_writes_a_self_contained_report(tmp_path, capsys):
                  "--isolator", "_plugin_isolators:AlwaysWatch", "--out", str(out),
                  "--no-progress"]) == 0  # fmt: skip
     printed = capsys.readouterr().out
-    assert "gps-direction" in printed and "Ranked by balanced accuracy" in printed
+    assert "gps-direction" in printed and "Ranked by score" in printed
     names = {p.name for p in out.iterdir()}
     assert {
         "leaderboard.md",
@@ -287,3 +318,52 @@ def test_a_suite_episode_replays_alone_with_gym_make():
     assert info["outcome"] == result[k]["outcome"]
     assert info["declared"] == result[k]["declared"]
     assert info["t"] == pytest.approx(result[k]["t_end"])
+
+
+def test_the_board_ranks_by_the_worst_per_suite_score(tmp_path):
+    from fdigym.benchmarks.report import board_rows, write_board
+
+    def results(scores):
+        return {"suite": {"name": "s", "deadline_s": 5.0},
+                "isolators": {n: {"status": "ok", "metrics": {"score": v}} if v is not None
+                              else {"status": "failed", "error": "x"}
+                              for n, v in scores.items()}}  # fmt: skip
+
+    per_suite = {
+        "standard/test": results({"steady": 0.80, "brittle": 0.99, "broken": 0.95}),
+        "shift": results({"steady": 0.70, "brittle": 0.01, "broken": None}),
+    }
+    rows = board_rows(per_suite)
+    assert [r["isolator"] for r in rows] == ["steady", "brittle", "broken"]
+    assert rows[0]["worst"] == 0.70 and rows[2]["failed"] == ["shift"]
+    written = write_board(per_suite, tmp_path, {"standard/test": "standard-test", "shift": "shift"})
+    assert {p.name for p in written} == {"leaderboard.md", "leaderboard.html", "board.json"}
+    assert "standard-test/leaderboard.md" in (tmp_path / "leaderboard.md").read_text()
+
+
+def test_bench_without_suite_runs_the_board(tmp_path, monkeypatch, capsys):
+    import fdigym.benchmarks.suites as suites
+
+    small = {name: builtin_suite(name).episodes[:3] for name in ("standard/test", "nominal")}
+    monkeypatch.setattr(suites, "BOARD_SUITES", tuple(small))
+    real = suites.load_suite
+    monkeypatch.setattr(suites, "load_suite", lambda name: suites.Suite(
+        real(name).name, real(name).env_kwargs, small[name]))  # fmt: skip
+    out = tmp_path / "board"
+    assert main(["bench", "--isolator", "gps-direction", "--out", str(out), "--no-progress"]) == 0
+    assert "board of 2 suites" in capsys.readouterr().out
+    assert (out / "standard-test" / "results.json").is_file()
+    assert (out / "nominal" / "leaderboard.html").is_file()
+    board = json.loads((out / "board.json").read_text())
+    assert set(board["rows"][0]["scores"]) == {"standard/test", "nominal"}
+
+
+def test_nominal_suite_is_large_and_fault_free():
+    suite = builtin_suite("nominal")
+    assert len(suite.episodes) >= 3000
+    assert all(e["options"]["faults"] == [] for e in suite.episodes)
+    ops = [e["options"]["operating_point"] for e in suite.episodes]
+    ages = [e["options"]["deterioration"] for e in suite.episodes]
+    assert min(ops) < 1.1 and max(ops) > 8.9 and min(ages) < 0.01 and max(ages) > 0.99
+    with pytest.raises(ValueError, match="nominal"):
+        check_seed_allowed(suite.episodes[0]["seed"])
