@@ -200,11 +200,14 @@ def run_suite(
     time_limit_s: float | None = 1800.0,
     log: Callable[[str], None] = print,
     chunk: int | None = None,
+    bounds: bool = True,
 ) -> dict:
     """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
 
     Each isolator gets at most ``time_limit_s`` seconds (construction, calibration and the
     run); one that raises, returns bad actions or runs out of time is recorded as failed.
+    With ``bounds``, the suite's ``genie`` bound (:mod:`fdigym.benchmarks.genie`) is computed
+    once and kept under ``results["bounds"]``: never ranked.
     """
     path = Path(out_dir) / "results.json"
     previous = None if force else load_results(path)
@@ -223,6 +226,7 @@ def run_suite(
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
         },  # fmt: skip
         "isolators": dict(previous["isolators"]) if same else {},
+        "bounds": dict(previous.get("bounds", {})) if same else {},
     }
     steps_per_episode = _max_steps(suite)
     for spec in specs:
@@ -246,6 +250,15 @@ def run_suite(
         results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         write_json_atomic(path, results)
         log(f"{spec}: {entry['status']}" + (f" ({entry['error']})" if "error" in entry else ""))
+    if bounds and "genie" not in results["bounds"]:
+        from fdigym.benchmarks.genie import genie_bound
+
+        bar = _progress(progress_bar, len(suite.episodes), "genie bound", unit="episode")
+        results["bounds"]["genie"] = genie_bound(suite, progress=bar.update if bar else None)
+        if bar:
+            bar.close()
+        write_json_atomic(path, results)
+        log(f"genie bound: score {results['bounds']['genie']['metrics']['score']:.3f}")
     return json.loads(path.read_text()) if path.exists() else results
 
 
@@ -253,9 +266,9 @@ def _max_steps(suite: Suite) -> int:
     return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps
 
 
-def _progress(enabled: bool, total: int, label: str):
+def _progress(enabled: bool, total: int, label: str, unit: str = "engine-step"):
     if not enabled:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=label, unit="engine-step", unit_scale=True, leave=False)
+    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False)

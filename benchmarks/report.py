@@ -96,7 +96,22 @@ def leaderboard_text(results: dict) -> str:
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {r['isolator']}: {r['error']}")
+    line = genie_line(results)
+    if line:
+        lines.append(line)
     return "\n".join(lines)
+
+
+def genie_line(results: dict) -> str | None:
+    """One sentence on the suite's genie bound (not ranked), or None without one."""
+    genie = results.get("bounds", {}).get("genie")
+    if not genie:
+        return None
+    m = genie["metrics"]
+    return (
+        f"bound (not ranked): genie, the GLR that knows the fault's time profile, score "
+        f"{_fmt(m['score'])}, balanced accuracy {_fmt(m['balanced_accuracy'])}"
+    )
 
 
 def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
@@ -233,7 +248,71 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
         ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
     plots["false_alarms_vs_delay.png"] = _png(fig)
+    genie = results.get("bounds", {}).get("genie")
+    styles = entry_styles(names)
+
+    fig, _ = _figure(8, 4.5)
+    ax = fig.add_subplot(1, 1, 1)
+    for spec in names:
+        curve = np.array(ok[spec]["metrics"].get("ba_vs_deadline") or [[np.nan, np.nan]])
+        ax.plot(curve[:, 0], curve[:, 1], label=spec, **styles[spec])
+    if genie:
+        curve = np.array(genie["metrics"]["ba_vs_deadline"])
+        ax.plot(curve[:, 0], curve[:, 1], color="black", lw=2.0, ls="--", label="genie (bound)")
+    deadline = results["suite"].get("deadline_s")
+    if deadline:
+        ax.axvline(deadline, color="grey", lw=0.8, ls=":")
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("deadline after onset [s]")
+    ax.set_ylabel("balanced accuracy within the deadline")
+    ax.legend(fontsize=6, ncol=2, loc="upper left")
+    fig.tight_layout()
+    plots["ba_vs_deadline.png"] = _png(fig)
+
+    if genie:
+        snr = np.array([np.nan if e["snr"] is None else e["snr"] for e in genie["episodes"]])
+        faulty = np.isfinite(snr)
+        if faulty.sum() >= 10:
+            edges = np.unique(np.quantile(snr[faulty], np.linspace(0, 1, 9)))
+            centres = np.sqrt(edges[:-1] * np.maximum(edges[1:], 1e-12))
+            fig, _ = _figure(8, 4.5)
+            ax = fig.add_subplot(1, 1, 1)
+            for spec in [*names, "genie"]:
+                episodes = genie["episodes"] if spec == "genie" else ok[spec]["episodes"]
+                if len(episodes) != len(snr):
+                    continue
+                correct = np.array([e["outcome"] == "correct" for e in episodes])
+                bins = np.clip(np.digitize(snr, edges[1:-1]), 0, len(centres) - 1)
+                recall = [correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b))
+                          else np.nan for b in range(len(centres))]  # fmt: skip
+                style = ({"color": "black", "lw": 2.0, "ls": "--"} if spec == "genie"
+                         else styles[spec])  # fmt: skip
+                ax.plot(centres, recall, label=spec if spec != "genie" else "genie (bound)",
+                        **style)  # fmt: skip
+            ax.set_xscale("log")
+            ax.set_ylim(0, 1.02)
+            ax.set_xlabel("isolation SNR of the episode (true component against nearest rival)")
+            ax.set_ylabel("recall (correct isolations)")
+            ax.legend(fontsize=6, ncol=2, loc="upper left")
+            fig.tight_layout()
+            plots["recall_vs_snr.png"] = _png(fig)
     return plots
+
+
+#: Line styles and markers, combined so that 20+ entries stay distinct.
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
+_DASHES = ("-", "--", "-.", ":")
+
+
+def entry_styles(names: list[str]) -> dict[str, dict]:
+    """A colour, marker and dash per entry (tab20 colours, ten markers, four dashes)."""
+    from matplotlib import colormaps
+
+    colours = colormaps["tab20"].colors
+    return {n: {"color": colours[k % 20], "marker": _MARKERS[k % len(_MARKERS)],
+                "ls": _DASHES[(k // 10) % len(_DASHES)], "lw": 1.0, "ms": 3}
+            for k, n in enumerate(names)}  # fmt: skip
 
 
 def _markdown_table(rows: list[dict]) -> str:
@@ -266,6 +345,9 @@ def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] 
         f"machine {results['machine']['cpu']} ({results['machine']['cores']} cores)."
     )
     md = ["# fdigym leaderboard", "", intro, "", RANKING_RULE, "", _markdown_table(rows), ""]
+    line = genie_line(results)
+    if line:
+        md += [line[0].upper() + line[1:] + ".", ""]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
@@ -293,7 +375,7 @@ def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] 
         "</style></head><body><h1>fdigym leaderboard</h1>"
         f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>"
         f"<p><b>{html.escape(RANKING_RULE)}</b></p><table><tr>{cells}</tr>{''.join(body)}"
-        f"</table>{images}</body></html>"
+        f"</table><p>{html.escape(genie_line(results) or '')}</p>{images}</body></html>"
     )
     (out / "leaderboard.html").write_text(page)
     written.append(out / "leaderboard.html")
@@ -358,6 +440,11 @@ def write_board(
         cells = [str(r["rank"]), r["isolator"], _fmt(r["worst"])]
         cells += [_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed" for s in suites]
         md.append("| " + " | ".join(cells) + " |")
+    genie = [per_suite[s].get("bounds", {}).get("genie") for s in suites]
+    if all(genie):
+        scores = [g["metrics"]["score"] for g in genie]
+        md.append("| bound | genie (not ranked) | " + _fmt(min(scores)) + " | "
+                  + " | ".join(_fmt(v) for v in scores) + " |")  # fmt: skip
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     body = "".join(

@@ -93,6 +93,19 @@ def cohen_kappa(confusion: np.ndarray) -> float:
     return float((observed - expected) / (1 - expected)) if expected < 1 else 1.0
 
 
+def deadline_grid(sample_s: float, horizon_s: float, deadline_s: float) -> np.ndarray:
+    """The deadlines of ``ba_vs_deadline``: 40 log-spaced from one sample to the horizon,
+    with the suite's deadline and the horizon themselves."""
+    horizon_s = max(horizon_s, deadline_s, sample_s)
+    return np.unique(np.r_[np.geomspace(sample_s, horizon_s, 40), deadline_s, horizon_s])
+
+
+def balanced_accuracy(hits: np.ndarray, classes: np.ndarray) -> float:
+    """Mean recall over the classes present: ``hits`` and ``classes`` per episode."""
+    recalls = [np.mean(hits[classes == k]) for k in np.unique(classes)]
+    return float(np.mean(recalls)) if recalls else float("nan")
+
+
 def _rate(successes: int, trials: int) -> dict:
     low, high = wilson_interval(successes, trials)
     return {"value": successes / trials if trials else float("nan"), "ci95": [low, high],
@@ -179,7 +192,7 @@ def compute_metrics(
 
     finite = delay[np.isfinite(delay)]
     horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
-    deadlines = np.unique(np.r_[np.geomspace(sample_s, horizon, 40), deadline_s, horizon])
+    deadlines = deadline_grid(sample_s, horizon, deadline_s)
     present = [v for v in recall.values() if np.isfinite(v)]
     correct_delays = delay[correct]
     correct_delays = correct_delays[np.isfinite(correct_delays)]

@@ -192,10 +192,10 @@ def test_harness_records_failures_and_resumes(tmp_path):
     assert rows[0]["isolator"] == specs[0] and rows[-1]["status"] == "failed"
     logs.clear()
     run_suite(tiny_suite(), specs[:1], tmp_path, progress_bar=False, log=logs.append)
-    assert "skipped" in logs[0]
+    assert "skipped" in logs[0] and len(logs) == 1  # the genie bound is kept too
     logs.clear()
     run_suite(tiny_suite(), specs[:1], tmp_path, force=True, progress_bar=False, log=logs.append)
-    assert logs == [f"{specs[0]}: ok"]
+    assert logs[0] == f"{specs[0]}: ok" and logs[1].startswith("genie bound: score")
 
 
 def test_results_file_is_validated(tmp_path):

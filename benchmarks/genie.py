@@ -1,0 +1,291 @@
+"""The physical limit on the board: a ``genie`` bound, and each episode's isolation SNR.
+
+The genie knows what no isolator knows: the fault's time profile (shape, onset, ramp time,
+period) and the linearized engine at the episode's operating point and age. It does not know
+the faulty component or the amplitude. On the whitened innovations ``eps`` of a steady-state
+Kalman filter of that linear model (designed from the env's noise, the same timing as the
+kernel: the command of a step moves the state to the next reading), each component ``c``
+has a whitened signature ``w_c(t)`` (the innovations a unit fault of that profile on ``c``
+causes), and the generalized likelihood ratio with the amplitude maximized out is
+
+    ``lambda_c(T) = (sum_{t <= T} w_c(t) . eps(t))^2 / sum_{t <= T} |w_c(t)|^2``.
+
+Its decision at ``T`` is ``argmax_c lambda_c(T)`` (equal priors): the maximum-likelihood
+component given the data up to ``T``. The genie declares its decision at the end of the
+episode, with the delay after which the decision no longer changes; it never declares in a
+fault-free episode (it knows there is no fault). Its ``score`` and ``ba_vs_deadline`` are
+those of its decision at ``onset + deadline``: what deciding then with perfect knowledge of
+the profile achieves: no
+isolator that knows less can do better to first order, except where the linearization is
+off (large faults near take-off, where A8 is nonlinear, and dead or stuck components, whose
+effect the genie takes as a step).
+
+The isolation SNR of an episode is ``sqrt(min_{c' != c} |w_c a|^2 - (w_c a . w_c')^2 /
+|w_c'|^2)`` over the deadline window after onset, for the true component ``c`` and the
+fault's amplitude ``a``: the distance, in noise standard deviations, between the true
+hypothesis and its nearest rival.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import control
+import numpy as np
+import scipy.linalg
+
+from fdigym._jit import compiled
+from fdigym.benchmarks.suites import Suite
+from fdigym.envs.config import EnvConfig
+from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, steady_state
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.metrics import Outcome, balanced_accuracy, compute_metrics, deadline_grid
+
+#: Noise floors (per unit): keep the filter well posed for noise-free suites.
+SENSOR_FLOOR, PROCESS_FLOOR = 1e-4, 1e-4
+#: Episodes simulated per batch (memory stays bounded for any suite size).
+CHUNK = 512
+
+
+def linear_model(operating_point: float, deterioration: float = 0.0) -> tuple[np.ndarray, ...]:
+    """``(A, B, C, D)`` of the surrogate linearized at the trim of an operating point and
+    age: ``A = A(op) - 2 diag(kappa x_trim)``, ``B = B(op)``, ``C = [I; C3]``,
+    ``D = [0; 0; E3(op)]`` (the nonlinear input terms are flat at zero input)."""
+    p = SurrogateParameters.at(operating_point, deterioration)
+    x0 = steady_state(p, np.zeros((1, 3)))[0]
+    A = p.A[0] - 2.0 * np.diag(p.kappa[0] * x0)
+    C = np.vstack([np.eye(2), p.coefficients[0, -2:]])
+    D = np.vstack([np.zeros((2, 3)), p.E3[0]])
+    return A, p.B[0], C, D
+
+
+def innovation_filter(operating_point: float, deterioration: float, config: EnvConfig
+                      ) -> tuple[np.ndarray, ...]:  # fmt: skip
+    """The steady-state Kalman filter of :func:`linear_model` at the env's sample time, as
+    an LTI system of the readings ``[y; u_d]`` with the kernel's timing (the command
+    ``u_k`` read at sample ``k`` moved the state from sample ``k - 1``):
+    ``q' = Aq q + By y + Bu u``, ``e = Cq q + y + Du u``; returns ``(Aq, By, Bu, Cq, Du, F,
+    G, H, D, W)`` with the discretized plant ``(F, G, H, D)`` and the whitening ``W``
+    (``W' W = S^-1``)."""
+    A, B, H, D = linear_model(operating_point, deterioration)
+    sysd = control.ss(A, B, H, D).sample(config.dt, method="zoh")
+    F, G = np.asarray(sysd.A), np.asarray(sysd.B)
+    sensor = np.maximum(np.asarray(config.noise.sensor), SENSOR_FLOOR)
+    servo = np.asarray(config.noise.servo)
+    process = np.maximum(np.asarray(config.noise.process), PROCESS_FLOOR)
+    Q = np.diag(process**2 * config.dt) + G @ np.diag(servo**2) @ G.T
+    R = np.diag(sensor**2) + D @ np.diag(servo**2) @ D.T
+    P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)  # prior covariance
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    Aq = F - K @ H @ F
+    Bu = G - K @ H @ G - K @ D
+    Cq = -H @ F
+    Du = -(H @ G + D)
+    W = np.linalg.cholesky(np.linalg.inv(S)).T
+    return Aq, K, Bu, Cq, Du, F, G, H, D, W
+
+
+@compiled(allocates=True)
+def lti_response(A, B, C, D, v, out):
+    """``out[k] = C s[k] + D v[k]``, ``s[k + 1] = A s[k] + B v[k]`` from ``s[0] = 0``: a
+    discrete LTI system's response ``(T, p)`` to inputs ``v (T, m)``."""
+    s = np.zeros(A.shape[0])
+    nxt = np.zeros(A.shape[0])
+    for k in range(v.shape[0]):
+        for r in range(C.shape[0]):
+            acc = 0.0
+            for j in range(s.shape[0]):
+                acc += C[r, j] * s[j]
+            for j in range(v.shape[1]):
+                acc += D[r, j] * v[k, j]
+            out[k, r] = acc
+        for r in range(s.shape[0]):
+            acc = 0.0
+            for j in range(s.shape[0]):
+                acc += A[r, j] * s[j]
+            for j in range(v.shape[1]):
+                acc += B[r, j] * v[k, j]
+            nxt[r] = acc
+        s[:] = nxt
+
+
+def fault_profile(fault: dict, t: np.ndarray, unit: bool) -> np.ndarray:
+    """The fault's signal at times ``t`` (0 before onset): its shape with amplitude 1 when
+    ``unit`` (what the genie knows), else with the fault's own amplitude. Stuck and dead
+    components are taken as steps (of -1 for dead, of ``value`` or 0 for stuck)."""
+    tau = t - fault["onset"]
+    on = tau >= 0
+    shape = fault["shape"]
+    if shape == "ramp":
+        signal = np.minimum(np.maximum(tau, 0.0) / fault["ramp_time"], 1.0)
+    elif shape == "sine":
+        signal = np.sin(2 * np.pi * tau / fault["period"])
+    elif shape == "drift":
+        signal = tau.copy()
+    else:
+        signal = np.ones_like(t)
+    if not unit:
+        amplitude = {"bias": "magnitude", "ramp": "magnitude", "sine": "magnitude",
+                     "drift": "rate"}.get(shape)  # fmt: skip
+        if amplitude is not None:
+            scale = fault[amplitude]
+        elif shape == "dead":
+            scale = -1.0
+        else:
+            scale = fault.get("value") or 0.0
+        signal = signal * scale
+    return np.where(on, signal, 0.0)
+
+
+def signatures(design: tuple[np.ndarray, ...], profile: np.ndarray) -> np.ndarray:
+    """Whitened innovation signatures ``(6, T, 3)`` of a fault profile (its signal at each
+    sample) on each component. An actuator's signal at sample ``k`` is held over the
+    integration into ``k + 1`` and enters the reading at ``k`` through ``D``; a sensor's adds
+    to its reading."""
+    Aq, By, _, Cq, _, F, G, H, D, W = design
+    T = len(profile)
+    v = np.ascontiguousarray(profile[:, None])
+    out = np.empty((len(COMPONENTS), T, 3))
+    y = np.empty((T, 3))
+    e = np.empty((T, 3))
+    for c in range(len(COMPONENTS)):
+        if c < 3:
+            lti_response(F, G[:, c : c + 1], H, D[:, c : c + 1], v, y)
+        else:
+            y[:] = 0.0
+            y[:, c - 3] = profile
+        lti_response(Aq, By, Cq, np.eye(3), y, e)
+        out[c] = e @ W.T
+    return out
+
+
+def _data_innovations(design: tuple[np.ndarray, ...], obs: np.ndarray) -> np.ndarray:
+    """Whitened innovations ``(T, 3)`` of an episode's raw observations ``(T, 6)``."""
+    Aq, By, Bu, Cq, Du, *_, W = design
+    e = np.empty((len(obs), 3))
+    lti_response(Aq, np.hstack([By, Bu]), Cq, np.hstack([np.eye(3), Du]),
+                 np.ascontiguousarray(obs, dtype=float), e)  # fmt: skip
+    return e @ W.T
+
+
+def glr_decisions(eps: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``argmax_c lambda_c(T)`` for every ``T``: the maximum-likelihood component ``(T,)``
+    (``-1`` while no signature has energy)."""
+    numerator = np.cumsum(np.einsum("ctj,tj->ct", w, eps), axis=1) ** 2
+    energy = np.cumsum(np.sum(w * w, axis=2), axis=1)
+    glr = np.where(energy > 0, numerator / np.where(energy > 0, energy, 1.0), -np.inf)
+    decision = np.argmax(glr, axis=0)
+    return np.where(np.isfinite(glr.max(axis=0)), decision, -1)
+
+
+def isolation_snr(w_true: np.ndarray, w_unit: np.ndarray, true: int) -> float:
+    """Distance in noise standard deviations between the true hypothesis (signature
+    ``w_true``, amplitude included) and its nearest rival's best fit (unit signatures)."""
+    e_true = float(np.sum(w_true * w_true))
+    gaps = []
+    for c in range(len(w_unit)):
+        if c == true:
+            continue
+        energy = float(np.sum(w_unit[c] * w_unit[c]))
+        cross = float(np.sum(w_true * w_unit[c]))
+        gaps.append(e_true - (cross * cross / energy if energy > 0 else 0.0))
+    return float(np.sqrt(max(min(gaps), 0.0)))
+
+
+def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
+    """The genie's entry of ``results.json`` (``"status": "bound"``): metrics as for an
+    isolator (``score`` and ``ba_vs_deadline`` from its decisions at each deadline), and per
+    episode the outcome, declaration, delay and isolation SNR."""
+    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    t = np.arange(config.max_steps + 1) * config.dt
+    deadlines = deadline_grid(config.dt, config.episode_seconds, suite.deadline_s)
+    episodes = suite.episodes
+    records: list[dict] = []
+    for start in range(0, len(episodes), CHUNK):
+        part = episodes[start : start + CHUNK]
+        faulty = [k for k, e in enumerate(part) if (e.get("options") or {}).get("faults")]
+        obs = (
+            simulate_observations(
+                len(faulty),
+                seed=[int(part[k]["seed"]) for k in faulty],
+                options=[part[k]["options"] for k in faulty],
+                **{**suite.env_kwargs, "obs_mode": "raw"},
+            )
+            if faulty
+            else None
+        )
+        by_row = {k: row for row, k in enumerate(faulty)}
+        for k, episode in enumerate(part):
+            if k not in by_row:
+                records.append({"outcome": Outcome.CORRECT_REJECTION.label, "declared": None,
+                                "delay": None, "t_end": float(t[-1]), "snr": None,
+                                "correct_at": [True] * len(deadlines)})  # fmt: skip
+                continue
+            records.append(_decide(episode, obs[by_row[k]], t, config, suite.deadline_s, deadlines))
+        if progress is not None:
+            progress(len(part))
+    true = [
+        [f["component"] for f in (e.get("options") or {}).get("faults") or []] for e in episodes
+    ]
+    metrics = compute_metrics(
+        [r["outcome"] for r in records],
+        [r["declared"] for r in records],
+        true,
+        [np.nan if r["delay"] is None else r["delay"] for r in records],
+        [min(min((f["onset"] for f in (e.get("options") or {}).get("faults") or []),
+                 default=np.inf), r["t_end"]) for e, r in zip(episodes, records, strict=True)],
+        deadline_s=suite.deadline_s,
+        sample_s=config.dt,
+        horizon_s=config.episode_seconds,
+    )  # fmt: skip
+    classes = np.array([COMPONENTS.index(c[0]) + 1 if c else 0 for c in true])
+    hits = np.array([r.pop("correct_at") for r in records], dtype=bool)  # (episodes, deadlines)
+    curve = [[float(d), balanced_accuracy(hits[:, k], classes)] for k, d in enumerate(deadlines)]
+    metrics["ba_vs_deadline"] = curve
+    metrics["score"] = dict((d, v) for d, v in curve)[float(suite.deadline_s)]
+    return {"status": "bound", "name": "genie", "metrics": metrics, "episodes": records}
+
+
+def _decide(episode: dict, obs: np.ndarray, t: np.ndarray, config: EnvConfig, deadline_s: float,
+            deadlines: np.ndarray) -> dict:  # fmt: skip
+    options = episode["options"]
+    fault = options["faults"][0]
+    design = innovation_filter(
+        float(options.get("operating_point") or 9.0),
+        float(options.get("deterioration") or 0.0),
+        config,
+    )
+    onset = min(f["onset"] for f in options["faults"])
+    eps = _data_innovations(design, obs)
+    before = t < onset
+    if before.any():  # the reference learned before onset: an aged engine's trim offsets
+        eps = eps - eps[before].mean(axis=0)
+    unit = signatures(design, fault_profile(fault, t, True))
+    decision = glr_decisions(eps, unit)
+    final = int(decision[-1])
+    changed = np.flatnonzero(decision != final)
+    settle = t[changed[-1] + 1] if changed.size else t[0]
+    component = COMPONENTS[final] if final >= 0 else None
+    comps = [f["component"] for f in options["faults"]]
+    outcome = (Outcome.MISSED if component is None else
+               Outcome.CORRECT if component in comps else Outcome.WRONG)  # fmt: skip
+    window = (t >= onset) & (t <= onset + deadline_s)
+    true = COMPONENTS.index(fault["component"])
+    actual = signatures(design, fault_profile(fault, t, False))
+    snr = isolation_snr(actual[true][window], unit[:, window], true)
+    at = np.minimum(np.searchsorted(t, onset + deadlines - 1e-9), len(t) - 1)
+    correct_at = [bool(d >= 0 and COMPONENTS[d] in comps) for d in decision[at]]
+    return {
+        "correct_at": correct_at,
+        "outcome": outcome.label,
+        "declared": component,
+        "delay": float(max(settle - onset, 0.0)) if component is not None else None,
+        "t_end": float(t[-1]),
+        "snr": snr,
+    }
+
+
+def episode_snr(records: Sequence[dict]) -> np.ndarray:
+    """The isolation SNR of each episode of a genie entry (NaN for fault-free episodes)."""
+    return np.array([np.nan if r.get("snr") is None else r["snr"] for r in records])
