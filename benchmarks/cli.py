@@ -92,7 +92,7 @@ def _positive_int(text: str) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from fdigym.benchmarks.harness import run_suite
+    from fdigym.benchmarks.harness import check_writable, run_suite
     from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, isolator_factory
     from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
@@ -102,7 +102,7 @@ def _bench(args: argparse.Namespace) -> int:
     specs = args.isolator or list(BUILTIN_ISOLATORS)
     for spec in specs:
         isolator_factory(spec)  # unknown names fail before any work
-    out = Path(args.out)
+    out = check_writable(args.out)  # resolved before any plugin code runs
     board = len(suites) > 1
     print(
         f"fdigym bench: {', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
@@ -253,8 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="NAME",
-        help="built-in name, fdigym.isolators entry point or module:Class "
-        "(repeatable; default: every built-in)",
+        help="built-in name, fdigym.isolators entry point or module:Class (modules in the "
+        "current directory are found, as python -m finds them; repeatable; default: every "
+        "built-in)",
     )
     bench.add_argument("--out", default="runs/bench", help="report folder (default runs/bench)")
     bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")

@@ -145,10 +145,26 @@ def write_json_atomic(path: Path, data: dict) -> None:
             json.dump(_jsonable(data), f, indent=1, allow_nan=False)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600: results are for others to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def check_writable(out_dir: str | Path) -> Path:
+    """``out_dir`` resolved and created, or ``ValueError`` naming it when it cannot be
+    written (checked before any work, so that no run is lost at the end)."""
+    out = Path(out_dir).resolve()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".write-check.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise ValueError(f"--out {str(out_dir)!r} is not a writable folder ({reason})") from None
+    return out
 
 
 def load_results(path: Path) -> dict | None:

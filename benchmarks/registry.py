@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import os
+import sys
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -32,6 +34,9 @@ def _load(target: str) -> Any:
     if not module or not attr:
         raise ValueError(f"isolator {target!r} must be a built-in name, an entry point or "
                          f"'module:Class'; built-ins: {sorted(BUILTIN_ISOLATORS)}")  # fmt: skip
+    # Modules in the current directory are found, as ``python -m`` finds them.
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())
     try:
         obj = importlib.import_module(module)
     except ImportError as err:

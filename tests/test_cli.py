@@ -1,5 +1,7 @@
 """The fdigym command line and the package's import hygiene."""
 
+import json
+import os
 import subprocess
 import sys
 
@@ -62,3 +64,39 @@ def test_perf_quick_run_reports_every_target(tmp_path, monkeypatch):
     for target in ("P1 raw", "P1 both", "P2 raw", "P2 both", "P3", "P4 mlp-gpv"):
         assert target in table
     assert (tmp_path / "perf.json").exists()
+
+
+def test_python_m_fdigym_prints_the_version():
+    out = subprocess.run([sys.executable, "-m", "fdigym", "--version"], capture_output=True,
+                         text=True, check=True)  # fmt: skip
+    assert out.stdout.startswith("fdigym ")
+
+
+def test_a_plugin_in_the_current_directory_runs_without_pythonpath(tmp_path):
+    (tmp_path / "my_watcher.py").write_text(
+        "import numpy as np\n"
+        "class Watch:\n"
+        "    name, obs_mode = 'watch', 'raw'\n"
+        "    def reset(self, n_envs, seed=None): pass\n"
+        "    def act(self, obs, done): return np.zeros(len(obs), dtype=np.int64)\n"
+    )
+    suite = {"name": "one", "env": {"id": "fdigym/GE21-v0", "kwargs": {"episode_seconds": 0.2}},
+             "episodes": [{"seed": 1, "options": {"faults": []}}]}  # fmt: skip
+    (tmp_path / "one.json").write_text(json.dumps(suite))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run(
+        [sys.executable, "-m", "fdigym", "bench", "--suite", "one.json", "--isolator",
+         "my_watcher:Watch", "--out", "report", "--no-progress"],
+        cwd=tmp_path, capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "report" / "results.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_an_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert main(["bench", "--suite", "paper", "--isolator", "fica", "--out",
+                 str(blocked / "report"), "--no-progress"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "not a writable folder" in err and len(err.strip().splitlines()) == 1
