@@ -10,6 +10,7 @@ isolators already ``ok`` for the same suite (by digest) and fdigym version are s
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import platform
@@ -226,7 +227,39 @@ def run_suite(
     once and kept under ``results["bounds"]``: never ranked.
     """
     path = Path(out_dir) / "results.json"
-    previous = None if force else load_results(path)
+    with locked(Path(out_dir)):
+        previous = None if force else load_results(path)
+        if previous is not None and previous["suite"]["digest"] != suite.digest:
+            raise ValueError(
+                f"{path} holds results of suite {previous['suite']['name']!r} (another "
+                f"digest); use another --out for suite {suite.name!r}, or --force to replace them"
+            )
+        return _run_suite(suite, specs, path, previous, progress_bar, time_limit_s, log,
+                          chunk, bounds)  # fmt: skip
+
+
+@contextmanager
+def locked(out_dir: Path):
+    """Hold ``out_dir/.lock`` for the block; a second run on the same folder is refused
+    (``ValueError``) instead of silently losing one run's results."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    handle = open(out_dir / ".lock", "w")  # noqa: SIM115 (held for the block)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise ValueError(f"{out_dir} is in use by another fdigym bench run; wait for it or "
+                         "use another --out") from None  # fmt: skip
+    try:
+        yield
+    finally:
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
+
+
+def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | None,
+               progress_bar: bool, time_limit_s: float | None, log: Callable[[str], None],
+               chunk: int | None, bounds: bool) -> dict:  # fmt: skip
     same = (previous is not None and previous["suite"]["digest"] == suite.digest
             and previous.get("fdigym_version") == __version__)  # fmt: skip
     results = {

@@ -367,3 +367,23 @@ def test_nominal_suite_is_large_and_fault_free():
     assert min(ops) < 1.1 and max(ops) > 8.9 and min(ages) < 0.01 and max(ages) > 0.99
     with pytest.raises(ValueError, match="nominal"):
         check_seed_allowed(suite.episodes[0]["seed"])
+
+
+def test_a_second_run_on_the_same_out_is_refused(tmp_path):
+    from fdigym.benchmarks.harness import locked
+
+    with locked(tmp_path):
+        with pytest.raises(ValueError, match="in use by another"):
+            run_suite(tiny_suite(), ["_plugin_isolators:AlwaysWatch"], tmp_path,
+                      progress_bar=False, log=lambda _: None)  # fmt: skip
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_another_suite_never_replaces_results(tmp_path):
+    run_suite(tiny_suite(), ["_plugin_isolators:AlwaysWatch"], tmp_path, progress_bar=False,
+              log=lambda _: None)  # fmt: skip
+    before = (tmp_path / "results.json").read_text()
+    other = builtin_suite("paper")
+    with pytest.raises(ValueError, match="holds results of suite 'tiny'"):
+        run_suite(other, ["fica"], tmp_path, progress_bar=False, log=lambda _: None)
+    assert (tmp_path / "results.json").read_text() == before
