@@ -37,7 +37,7 @@ import scipy.linalg
 from fdigym._jit import compiled
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
-from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, steady_state
+from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, outputs, steady_state
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.metrics import Outcome, balanced_accuracy, compute_metrics, deadline_grid
 
@@ -57,6 +57,14 @@ def linear_model(operating_point: float, deterioration: float = 0.0) -> tuple[np
     C = np.vstack([np.eye(2), p.coefficients[0, -2:]])
     D = np.vstack([np.zeros((2, 3)), p.E3[0]])
     return A, p.B[0], C, D
+
+
+def fault_free_readings(operating_point: float, deterioration: float) -> np.ndarray:
+    """The readings ``[y; u_d]`` of the fault-free engine at rest: zero for a new engine, the
+    trim offsets of an aged one."""
+    p = SurrogateParameters.at(operating_point, deterioration)
+    x0 = steady_state(p, np.zeros((1, 3)))
+    return np.r_[outputs(p, x0, np.zeros((1, 3)))[0], np.zeros(3)]
 
 
 def innovation_filter(operating_point: float, deterioration: float, config: EnvConfig
@@ -257,10 +265,11 @@ def _decide(episode: dict, obs: np.ndarray, t: np.ndarray, config: EnvConfig, de
         config,
     )
     onset = min(f["onset"] for f in options["faults"])
-    eps = _data_innovations(design, obs)
-    before = t < onset
-    if before.any():  # the reference learned before onset: an aged engine's trim offsets
-        eps = eps - eps[before].mean(axis=0)
+    # The genie knows the engine's age, so its trim readings too (an aged engine's offsets).
+    trim = fault_free_readings(
+        float(options.get("operating_point") or 9.0), float(options.get("deterioration") or 0.0)
+    )
+    eps = _data_innovations(design, obs - trim)
     unit = signatures(design, fault_profile(fault, t, True))
     decision = glr_decisions(eps, unit)
     final = int(decision[-1])
