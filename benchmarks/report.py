@@ -125,32 +125,47 @@ def _png(fig: Figure) -> bytes:
     return buffer.getvalue()
 
 
-def lorden_bound(env_kwargs: dict, magnitudes: dict[str, float], hours: np.ndarray) -> dict:
+def lorden_bound(
+    env_kwargs: dict, magnitudes: dict[str, float], hours: np.ndarray, isolation: bool = False
+) -> dict:
     """Quickest-detection lower bound on the delay, per component, against false alarms/hour.
 
     Page's CUSUM with threshold ``h`` has mean time to false alarm at least ``e^h`` samples and
     delay about ``h / KL`` samples (Lorden: no test does better to first order), with
     ``KL = 0.5 d' S^-1 d`` for the steady-state shift ``d`` of the sensed outputs caused by a
     bias of the given magnitude (actuators through the OP9 DC gain) in the white sensor noise
-    ``S``. Process noise would only lengthen the delays, so this stays a lower bound. Returns
-    ``{component: delays_s}`` for false-alarm rates ``3600 / hours`` per hour; empty when the
-    suite is noise free (the bound is zero).
+    ``S``. With ``isolation``, ``d`` is the part of that shift the nearest rival component
+    cannot explain with any amplitude (the smallest divergence between the true hypothesis
+    and its rivals): the bound on isolating, not only detecting. Process noise would only
+    lengthen the delays, so these stay lower bounds; no rule declares within one sample, so
+    the delays are floored at the sample time. Returns ``{component: delays_s}`` for
+    false-alarm rates ``3600 / hours`` per hour; empty when the suite is noise free (the bound
+    is then one sample).
     """
     config = EnvConfig.from_kwargs(**env_kwargs)
     sigma = np.asarray(config.noise.sensor)
     if not np.all(sigma > 0):
         return {}
     gain = dc_gain_op9()
-    mean_time_samples = hours * 3600.0 / config.dt
-    h = np.log(mean_time_samples)
+    directions = np.hstack([gain, np.eye(3)]) / sigma[:, None]  # whitened unit-fault shifts
+    h = np.log(hours * 3600.0 / config.dt)
     out = {}
     for k, component in enumerate(COMPONENTS):
         b = magnitudes.get(component)
         if not b:
             continue
-        d = gain[:, k] * b if k < 3 else np.eye(3)[k - 3] * b
-        kl = 0.5 * float(np.sum((d / sigma) ** 2))
-        out[component] = config.dt * h / kl
+        d = directions[:, k] * b
+        if isolation:
+            rivals = []
+            for j in range(len(COMPONENTS)):
+                if j != k:
+                    r = directions[:, j]
+                    rivals.append(d - r * (r @ d) / (r @ r))
+            d = min(rivals, key=lambda r: float(r @ r))
+        kl = 0.5 * float(d @ d)
+        out[component] = (
+            np.maximum(config.dt * h / kl, config.dt) if kl > 0 else np.full_like(h, np.inf)
+        )
     return out
 
 
@@ -225,8 +240,14 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     hours = np.logspace(-3, 3, 60)
     bound = lorden_bound(results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes),
                          hours)  # fmt: skip
-    for component, delay in bound.items():
-        ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", label=f"bound {component}")
+    isolation = lorden_bound(results["suite"]["env"]["kwargs"],
+                             _small_magnitudes(suite_episodes), hours, isolation=True)  # fmt: skip
+    for k, (component, delay) in enumerate(bound.items()):
+        colour = f"C{k}"
+        ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", color=colour, label=f"detect {component}")
+        if component in isolation:
+            ax.plot(isolation[component], 1.0 / hours, lw=0.8, ls=":", color=colour,
+                    label=f"isolate {component}")  # fmt: skip
     for spec in names:
         m = ok[spec]["metrics"]
         rate = m["false_alarms_per_hour"]
@@ -239,7 +260,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     ax.set_xlabel("median detection delay [s]")
     ax.set_ylabel("false alarms per hour (0 drawn at 1e-3)")
     title = (
-        "Lorden bound at the suite's median fault size"
+        "Lorden bounds (dashed: detect, dotted: isolate) at the suite's small faults"
         if bound
         else ("noise-free suite: the quickest-detection bound is zero")
     )

@@ -387,3 +387,17 @@ def test_another_suite_never_replaces_results(tmp_path):
     with pytest.raises(ValueError, match="holds results of suite 'tiny'"):
         run_suite(other, ["fica"], tmp_path, progress_bar=False, log=lambda _: None)
     assert (tmp_path / "results.json").read_text() == before
+
+
+def test_quickest_detection_bounds_are_floored_at_one_sample_and_isolation_is_slower():
+    from fdigym.benchmarks.report import lorden_bound
+
+    hours = np.logspace(-3, 3, 20)
+    big = {c: 0.5 for c in ("WF36", "N2")}
+    detect = lorden_bound({}, big, hours)
+    assert all(np.all(d >= 0.02) for d in detect.values())
+    small = {c: 0.002 for c in ("WF36", "STP48", "A8", "N2", "N25", "PS3")}
+    detect, isolate = lorden_bound({}, small, hours), lorden_bound({}, small, hours, True)
+    for c in small:
+        assert np.all(isolate[c] >= detect[c])
+    assert lorden_bound({"noise": None}, small, hours) == {}
