@@ -17,10 +17,13 @@ def compiled(fn: Callable | None = None, *, allocates: bool = False, **options: 
     takes an array inside the loop over rows paid an atomic incref/decref pair per row that
     numba's pruning could not remove across branches (measured: 260 against 109 ns per
     engine-step at 4096 rows). ``error_model="numpy"`` drops the division-by-zero checks (a
-    division by zero gives inf, as in NumPy). Falls back to ``cache=False`` when numba finds
-    no writable cache location (a read-only install and home): slower imports, same code.
+    division by zero gives inf, as in NumPy). ``fastmath={"contract"}`` lets LLVM fuse
+    multiply-adds (FMA) and nothing else: the same compiled code serves every row, so an
+    engine's results do not depend on its batch, but may differ from NumPy in the last bit
+    (about 5 % faster at 4096 rows). Falls back to ``cache=False`` when numba finds no
+    writable cache location (a read-only install and home): slower imports, same code.
     """
-    options = {"error_model": "numpy", **options}
+    options = {"error_model": "numpy", "fastmath": {"contract"}, **options}
     if not allocates:
         options["_nrt"] = False
 
