@@ -123,6 +123,10 @@ class EngineBatch:
         self.obs = np.zeros((n, observation_space(config.obs_mode).shape[0]), dtype=np.float32)
         self.reward = np.zeros(n)
         self.outcome = np.full(n, kernel.RUNNING, dtype=np.int64)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.time = np.zeros(n)  # each row's time after the last step (restarted rows: 0)
+        self.fault_active = np.zeros(n, dtype=bool)
         self.operating_point = np.zeros(n)
         self.deterioration = np.zeros(n)
         self.fault_lists = np.empty(n, dtype=object)  # the ground truth: fault dicts per row
@@ -139,6 +143,8 @@ class EngineBatch:
         self, rows: np.ndarray, seeds: Sequence[int], options: Sequence[Mapping | None]
     ) -> None:
         """Start first episodes with ``seeds`` in ``rows`` (the next ones: :meth:`restart`)."""
+        # Fresh info arrays: those handed out with the last step stay as they were.
+        self.time, self.fault_active = self.time.copy(), self.fault_active.copy()
         for i, s in zip(rows, seeds, strict=True):
             self.first_seeds[i] = int(s)
         self.episode_count[rows] = 0
@@ -200,23 +206,40 @@ class EngineBatch:
         self.steps[rows] = 0
         self.keys[rows] = [noise_key(s) for s in seeds]
         self.faults.set(rows, fault_lists)
+        # Copy on write: the arrays handed out in infos are never changed afterwards.
+        self.operating_point, self.deterioration = (
+            self.operating_point.copy(),
+            self.deterioration.copy(),
+        )
+        self.fault_lists = self.fault_lists.copy()
         self.operating_point[rows], self.deterioration[rows] = ops, dets
         for k, i in enumerate(rows):
             self.seeds[i] = int(seeds[k])
             self.fault_lists[i] = [f.to_dict() for f in fault_lists[k]]
+        for handed_out in (self.operating_point, self.deterioration, self.fault_lists):
+            handed_out.flags.writeable = False
+        self.time[rows] = 0.0
+        self.fault_active[rows] = self.state[rows, kernel.S_ONSET] <= 0.0
         kernel.env_reset_rows(
             rows, *self._rows_state(), self.gpv_out, self.gpv_rest, *self._features_out()
         )
 
-    def step(self, actions: np.ndarray, skip: np.ndarray) -> None:
-        """One step of every row not in ``skip``, into fresh :attr:`obs`, :attr:`reward` and
-        :attr:`outcome` arrays (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on),
+    def step(self, actions: np.ndarray, skip: np.ndarray) -> tuple[int, int]:
+        """One step of every row not in ``skip``, into fresh :attr:`obs`, :attr:`reward`,
+        :attr:`outcome` (:data:`fdigym.envs.kernel.RUNNING` while an episode goes on),
+        :attr:`terminated`, :attr:`truncated`, :attr:`time` and :attr:`fault_active` arrays,
         so that arrays handed out earlier stay as they were. The observations of skipped rows
-        are left unwritten: restart those rows next."""
+        are left unwritten: restart those rows next. Returns the numbers of rows that ended
+        and of rows skipped."""
+        n = self.n
         self.obs = np.empty_like(self.obs)
-        self.reward = np.empty_like(self.reward)
-        self.outcome = np.empty_like(self.outcome)
-        kernel.env_step(
+        self.reward = np.empty(n)
+        self.outcome = np.empty(n, dtype=np.int64)
+        self.terminated = np.empty(n, dtype=bool)
+        self.truncated = np.empty(n, dtype=bool)
+        self.time = np.empty(n)
+        self.fault_active = np.empty(n, dtype=bool)
+        return kernel.env_step(
             actions,
             skip,
             *self._rows_state(),
@@ -226,6 +249,10 @@ class EngineBatch:
             *self._features_out(),
             self.reward,
             self.outcome,
+            self.terminated,
+            self.truncated,
+            self.time,
+            self.fault_active,
         )
 
     def _rows_state(self) -> tuple:
@@ -245,10 +272,6 @@ class EngineBatch:
 
     def _features_out(self) -> tuple:
         return self.lines, self.planes, self.feat_low, self.feat_high, self.obs
-
-    def t(self) -> np.ndarray:
-        """Each row's time in seconds."""
-        return self.steps * self.config.dt
 
     def fault_effect(self, i: int) -> np.ndarray:
         """Row ``i``'s fault signals at the last reading ``[a, s]`` (faulty minus true)."""

@@ -194,8 +194,8 @@ class GE21Env(gym.Env):
         return (
             batch.obs[0].copy(),
             float(batch.reward[0]),
-            outcome in _TERMINAL,
-            outcome in _TRUNCATED,
+            bool(batch.terminated[0]),
+            bool(batch.truncated[0]),
             info,
         )
 
@@ -212,7 +212,7 @@ class GE21Env(gym.Env):
     def _record(self) -> None:
         if self.render_mode is not None:
             batch = self._batch
-            self._history.append(np.r_[batch.t()[0], batch.fault_effect(0), batch.gpv_features(0)])
+            self._history.append(np.r_[batch.time[0], batch.fault_effect(0), batch.gpv_features(0)])
 
     def render(self):
         if self.render_mode is None:
@@ -221,10 +221,6 @@ class GE21Env(gym.Env):
         from fdigym.envs.rendering import render_history
 
         return render_history(np.array(self._history), self._batch.fault_lists[0])
-
-
-_TERMINAL = frozenset(int(o) for o in (Outcome.CORRECT, Outcome.WRONG, Outcome.FALSE_ALARM))
-_TRUNCATED = frozenset(int(o) for o in (Outcome.MISSED, Outcome.CORRECT_REJECTION))
 
 
 def _action_index(action: object, n: int) -> int:
@@ -329,17 +325,15 @@ class GE21VectorEnv(VectorEnv):
         batch = self._batch
         actions = validate_actions(actions, self.num_envs, self.single_action_space.n)
         restart = self._autoreset
-        batch.step(actions, restart)
+        n_ended, n_restart = batch.step(actions, restart)
         reward, outcome = batch.reward, batch.outcome
-        if restart.any():
+        terminated, truncated = batch.terminated, batch.truncated
+        if n_restart:
             batch.restart(np.flatnonzero(restart))
-        # Outcome codes: RUNNING < 0 <= terminal codes <= FALSE_ALARM < truncation codes.
-        truncated = outcome >= kernel.MISSED
-        mask = outcome != kernel.RUNNING
-        terminated = mask ^ truncated
         infos = self._infos()
-        ended = np.flatnonzero(mask)
-        if len(ended):
+        if n_ended:
+            mask = terminated | truncated
+            ended = np.flatnonzero(mask)
             names = np.empty(self.num_envs, dtype=object)
             declared = np.empty(self.num_envs, dtype=object)
             delay = np.full(self.num_envs, np.nan)
@@ -358,29 +352,28 @@ class GE21VectorEnv(VectorEnv):
             )
         obs = batch.obs
         if self._same_step:
-            if len(ended):
+            if n_ended:
                 final = np.empty(self.num_envs, dtype=object)
                 final[ended] = list(obs[ended].copy())
                 batch.restart(ended)
                 infos.update(final_obs=final, _final_obs=mask.copy())
         else:
-            self._autoreset = terminated | truncated
+            self._autoreset = mask if n_ended else np.zeros(self.num_envs, dtype=bool)
         return obs, reward, terminated, truncated, infos
 
     def _infos(self) -> dict:
         batch = self._batch
-        t = batch.t()
         ones = self._ones
         return {
-            "t": t,
+            "t": batch.time,
             "_t": ones,
-            "operating_point": batch.operating_point.copy(),
+            "operating_point": batch.operating_point,
             "_operating_point": ones,
-            "deterioration": batch.deterioration.copy(),
+            "deterioration": batch.deterioration,
             "_deterioration": ones,
-            "fault_active": t >= batch.onset,
+            "fault_active": batch.fault_active,
             "_fault_active": ones,
-            "faults": batch.fault_lists.copy(),
+            "faults": batch.fault_lists,
             "_faults": ones,
         }
 

@@ -568,16 +568,27 @@ def env_step(
     obs,
     reward,
     outcome,
+    terminated,
+    truncated,
+    t_out,
+    active,
 ):
     """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
     before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
     integration, readings, GPV filter) and judges it. Writes every row of ``obs`` (left
-    unwritten for skipped rows), ``reward`` (0 for skipped rows) and ``outcome``
-    (``RUNNING`` while the episode goes on, and for skipped rows)."""
+    unwritten for skipped rows), ``reward`` (0 for skipped rows), ``outcome`` (``RUNNING``
+    while the episode goes on, and for skipped rows), ``terminated``, ``truncated``, and
+    each row's time ``t_out`` and whether a fault is ``active`` (for the infos; skipped rows
+    too, as they stand). Returns the numbers of rows that ended and of rows skipped."""
     substeps, max_steps = icfg[I_SUBSTEPS], icfg[I_MAX_STEPS]
+    ended = skipped = 0
     for i in range(actions.shape[0]):
         if skip[i]:
+            t_out[i] = steps[i] * cfg[C_DT]
+            active[i] = t_out[i] >= fs[i, S_ONSET]
             outcome[i], reward[i] = RUNNING, 0.0
+            terminated[i] = truncated[i] = False
+            skipped += 1
             continue
         a = actions[i]
         if a == 0:
@@ -590,7 +601,15 @@ def env_step(
             if icfg[I_WITH_GPV]:
                 _gpv_step(i, fs, gpv_out, gpv_state, lines, planes, False)
         _observe(i, fs, icfg[I_OBS_MODE], feat_low, feat_high, obs)
-        outcome[i], reward[i] = _judge(i, a, steps, fs, cfg, max_steps)
+        code, reward[i] = _judge(i, a, steps, fs, cfg, max_steps)
+        outcome[i] = code
+        # Codes: RUNNING < 0 <= terminal codes <= FALSE_ALARM < truncation codes.
+        terminated[i] = code >= 0 and code <= FALSE_ALARM
+        truncated[i] = code > FALSE_ALARM
+        ended += code != RUNNING
+        t_out[i] = steps[i] * cfg[C_DT]
+        active[i] = t_out[i] >= fs[i, S_ONSET]
+    return ended, skipped
 
 
 @compiled

@@ -230,3 +230,17 @@ def test_the_kernel_runs_where_no_cache_can_be_written(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(18,)"
+
+
+def test_infos_handed_out_never_change_afterwards():
+    venv = GE21VectorEnv(num_envs=3, episode_seconds=0.1)
+    _, first = venv.reset(seed=[1, 2, 3])
+    kept = {k: np.array(first[k], copy=True) for k in ("t", "operating_point", "deterioration")}
+    faults = list(first["faults"])
+    for _ in range(12):  # through several autoresets
+        venv.step(np.zeros(3, dtype=np.int64))
+    for k, v in kept.items():
+        np.testing.assert_array_equal(first[k], v)
+    assert list(first["faults"]) == faults
+    with pytest.raises(ValueError):
+        first["operating_point"][0] = 5.0
