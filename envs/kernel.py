@@ -431,9 +431,11 @@ def _asin_half(a):
 def acos_unit(c):
     """``acos c`` for ``c`` in ``[0, 1]``, within 1 ulp of libm and inlined (half the cost of a
     libm call); near 1 by the half-angle form ``2 asin sqrt((1 - c) / 2)``, without cancellation."""
-    if c > 0.5:
-        return 2.0 * _asin_half(math.sqrt(0.5 * (1.0 - c)))
-    return 0.5 * math.pi - _asin_half(c)
+    # One polynomial on a selected argument, so that the two cases are selects, not a branch
+    # (the cosines of noisy GPVs fall on both sides of 0.5 unpredictably).
+    big = c > 0.5
+    p = _asin_half(math.sqrt(0.5 * (1.0 - c)) if big else c)
+    return 2.0 * p if big else 0.5 * math.pi - p
 
 
 @compiled(inline="always")

@@ -244,3 +244,19 @@ def test_infos_handed_out_never_change_afterwards():
     assert list(first["faults"]) == faults
     with pytest.raises(ValueError):
         first["operating_point"][0] = 5.0
+
+
+def test_the_inlined_acos_is_within_one_ulp_of_libm():
+    from fdigym._jit import compiled
+
+    @compiled(allocates=True)
+    def many(x):
+        out = np.empty_like(x)
+        for i in range(x.size):
+            out[i] = kernel.acos_unit(x[i])
+        return out
+
+    x = np.r_[np.linspace(0, 1, 200_001), 1 - np.logspace(-16, -1, 2000), 0.5, np.nextafter(0.5, 1)]
+    ref = np.arccos(x)
+    err = np.abs(many(x) - ref)
+    assert np.all(err <= np.spacing(np.maximum(ref, np.finfo(float).tiny)) + 1e-300)
