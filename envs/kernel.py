@@ -40,6 +40,8 @@ S_ONSET, S_ONSET_U, S_ONSET_Y, S_FAULTY = 35, 36, 37, 38
 S_SAT_U, S_SAT = 39, 42
 N_STATE = 45
 N_FEATURES = 12
+#: Reference lines and sensor planes of the GPV features (fixed, so the loops unroll).
+N_LINES, N_PLANES = 6, 2
 #: Pairs of deviates in a sample block: sensors N2, N25; sensor PS3, servo WF36; servos STP48,
 #: A8; then one pair (rotor N2, rotor N25) of process noise per RK4 substep.
 PAIR_SENSOR, PAIR_MIXED, PAIR_SERVO, PAIR_PROCESS = 0, 1, 2, 3
@@ -444,10 +446,10 @@ def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
     scale = 1.0 / norm if norm > 0.0 else 0.0  # a zero GPV is at pi/2 of everything
     fs[i, S_FEAT], fs[i, S_FEAT + 1], fs[i, S_FEAT + 2], fs[i, S_FEAT + 3] = p0, p1, p2, norm
-    for r in range(lines.shape[0]):
+    for r in range(N_LINES):
         cosine = abs(lines[r, 0] * p0 + lines[r, 1] * p1 + lines[r, 2] * p2) * scale
         fs[i, S_FEAT + 4 + r] = acos_unit(min(cosine, 1.0))
-    for r in range(planes.shape[0] // 2):
+    for r in range(N_PLANES):
         a = planes[2 * r, 0] * p0 + planes[2 * r, 1] * p1 + planes[2 * r, 2] * p2
         b = planes[2 * r + 1, 0] * p0 + planes[2 * r + 1, 1] * p1 + planes[2 * r + 1, 2] * p2
         fs[i, S_FEAT + 10 + r] = acos_unit(min(math.sqrt(a * a + b * b) * scale, 1.0))
