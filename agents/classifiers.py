@@ -26,12 +26,15 @@ Checkpoints load with ``torch.load(..., weights_only=True)`` only.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+
+from fdigym.agents.common import read_checkpoint, write_checkpoint
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -125,34 +128,34 @@ def build_model(kind: str, window: int, features: int) -> nn.Module:
 
 def save_checkpoint(path: str | Path, model: nn.Module, kind: str, window: int,
                     threshold: float, persistence: int, info: dict[str, Any]) -> None:  # fmt: skip
-    """Save weights and everything needed to rebuild the isolator (tensors and plain data)."""
-    torch.save({"format": CHECKPOINT_FORMAT, "kind": kind, "window": int(window),
-                "features": int(model.standardize.mean.numel()), "threshold": float(threshold),
-                "persistence": int(persistence), "state_dict": model.state_dict(),
-                "info": info}, Path(path))  # fmt: skip
+    """Save weights and everything needed to rebuild the isolator (tensors and plain data),
+    with the SHA-256 of the weights."""
+    write_checkpoint(path, {"format": CHECKPOINT_FORMAT, "kind": kind, "window": int(window),
+                            "features": int(model.standardize.mean.numel()),
+                            "threshold": float(threshold), "persistence": int(persistence),
+                            "state_dict": model.state_dict(), "info": info})  # fmt: skip
 
 
 def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
-    """Load a checkpoint saved by :func:`save_checkpoint` (``weights_only=True``).
+    """Load a checkpoint saved by :func:`save_checkpoint` (``weights_only=True``, weights
+    checked against their SHA-256, header values validated).
 
     Raises
     ------
     ValueError
-        For a missing, truncated, corrupt or foreign file, naming it and the reason.
+        For a missing, truncated, corrupt, foreign or tampered file, or a header value out of
+        range, naming the file, the field and what is allowed.
     """
-    path = Path(path)
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such checkpoint") from None
-    except Exception as err:  # torch raises many types for corrupt or unsafe files
-        raise ValueError(f"{path}: not a loadable fdigym checkpoint ({type(err).__name__}: "
-                         f"{str(err).splitlines()[0][:200]})") from None  # fmt: skip
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"{path}: not an fdigym classifier checkpoint (format "
-            f"{data.get('format') if isinstance(data, dict) else type(data)!r})"
-        )
+    data = read_checkpoint(path, CHECKPOINT_FORMAT, "classifier")
+    for field, ok, allowed in (
+        ("window", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
+        ("features", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
+        ("persistence", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
+        ("threshold", lambda v: isinstance(v, float) and math.isfinite(v), "a finite number"),
+    ):
+        if not ok(data.get(field)):
+            raise ValueError(f"{path}: checkpoint field {field!r}={data.get(field)!r} must be "
+                             f"{allowed}")  # fmt: skip
     try:
         model = build_model(data["kind"], data["window"], data["features"])
         model.load_state_dict(data["state_dict"])

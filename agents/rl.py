@@ -24,6 +24,7 @@ import torch
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecNormalize
 
 from fdigym import __version__
+from fdigym.agents.common import read_checkpoint, write_checkpoint
 from fdigym.agents.datasets import training_episodes
 from fdigym.envs.ge21_env import GE21VectorEnv
 
@@ -134,10 +135,10 @@ def train_rl(
             "epochs": 1, "timesteps": timesteps, "num_envs": num_envs, "n_stack": n_stack,
             "validation_episodes": validation_episodes,
             "validation_seeds": [val_seeds[0], val_seeds[-1]], "validation": metrics}  # fmt: skip
-    torch.save({"format": RL_FORMAT, "algo": algo, "n_stack": n_stack,
-                "mean": torch.as_tensor(rms.mean), "var": torch.as_tensor(rms.var),
-                "clip": float(env.clip_obs), "epsilon": float(env.epsilon),
-                "state_dict": model.policy.state_dict(), "info": card}, out)  # fmt: skip
+    write_checkpoint(out, {"format": RL_FORMAT, "algo": algo, "n_stack": n_stack,
+                           "mean": torch.as_tensor(rms.mean), "var": torch.as_tensor(rms.var),
+                           "clip": float(env.clip_obs), "epsilon": float(env.epsilon),
+                           "state_dict": model.policy.state_dict(), "info": card})  # fmt: skip
     write_model_card(out.with_suffix(".md"), card)
     return card
 
@@ -160,15 +161,10 @@ class RLIsolator:
     def from_checkpoint(cls, path: str | Path, name: str | None = None) -> RLIsolator:
         """Rebuild the policy of a checkpoint saved by :func:`train_rl`."""
         path = Path(path)
-        try:
-            data = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such checkpoint") from None
-        except Exception as err:
-            raise ValueError(f"{path}: not a loadable fdigym checkpoint ({type(err).__name__})"
-                             ) from None  # fmt: skip
-        if not isinstance(data, dict) or data.get("format") != RL_FORMAT:
-            raise ValueError(f"{path}: not an fdigym RL checkpoint")
+        data = read_checkpoint(path, RL_FORMAT, "RL")
+        if not isinstance(data.get("n_stack"), int) or data["n_stack"] < 1:
+            raise ValueError(f"{path}: checkpoint field 'n_stack'={data.get('n_stack')!r} must "
+                             "be an integer >= 1")  # fmt: skip
         n_stack = int(data["n_stack"])
         env = VecFrameStack(SB3VecEnv(8), n_stack=n_stack)  # 8 x 128 steps = one PPO batch
         model = _build(data["algo"], env, seed=0)

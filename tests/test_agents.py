@@ -123,6 +123,39 @@ def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path):
         RLIsolator.from_checkpoint(tmp_path / "foreign.pt")
 
 
+def test_tampered_checkpoints_and_bad_headers_are_refused(tmp_path):
+    model = build_model("cnn-raw", 25, 6).eval()
+    save_checkpoint(tmp_path / "m.pt", model, "cnn-raw", 25, 0.7, 4, {})
+    data = torch.load(tmp_path / "m.pt", weights_only=True)
+    name = next(iter(data["state_dict"]))
+    flipped = {**data, "state_dict": dict(data["state_dict"])}
+    weights = flipped["state_dict"][name].clone()
+    weights.view(-1).view(torch.uint8)[0] ^= 1  # one flipped bit
+    flipped["state_dict"][name] = weights
+    torch.save(flipped, tmp_path / "flipped.pt")
+    with pytest.raises(ValueError, match="do not match their SHA-256"):
+        load_checkpoint(tmp_path / "flipped.pt")
+    torch.save({k: v for k, v in data.items() if k != "sha256"}, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="no SHA-256"):
+        load_checkpoint(tmp_path / "old.pt")
+    for field, bad in (("threshold", float("nan")), ("persistence", 0), ("window", 2.5)):
+        torch.save({**data, field: bad}, tmp_path / "bad.pt")
+        with pytest.raises(ValueError, match=f"field '{field}'"):
+            load_checkpoint(tmp_path / "bad.pt")
+
+
+@pytest.mark.parametrize("name", ["mlp-gpv", "cnn-raw", "tcn-both", "ppo", "dqn"])
+def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
+    from fdigym.agents.common import read_checkpoint, weights_digest
+    from fdigym.agents.pretrained import CLASSIFIERS, checkpoint
+
+    fmt, what = (
+        ("fdigym.classifier/1", "classifier") if name in CLASSIFIERS else ("fdigym.rl/1", "RL")
+    )
+    data = read_checkpoint(checkpoint(name), fmt, what)
+    assert data["sha256"] == weights_digest(data["state_dict"])
+
+
 def test_learned_isolator_declares_after_persistence_and_restarts():
     model = build_model("cnn-raw", 5, 6)
     with torch.no_grad():

@@ -1,0 +1,65 @@
+"""Checkpoint files shared by the classifiers and the RL agents: one way to write them (with a
+SHA-256 of the weights) and one way to read them (``weights_only=True``, format and checksum
+checked, errors naming the file and the reason)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over every tensor of a state dict: its name, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().to("cpu").contiguous()
+        digest.update(name.encode())
+        digest.update(str(tensor.dtype).encode())
+        digest.update(str(tuple(tensor.shape)).encode())
+        digest.update(tensor.view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
+
+
+def write_checkpoint(path: str | Path, data: dict[str, Any]) -> None:
+    """Save ``data`` (plain values and tensors, with a ``state_dict``) and the SHA-256 of its
+    weights."""
+    torch.save({**data, "sha256": weights_digest(data["state_dict"])}, Path(path))
+
+
+def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
+    """Load a checkpoint of format ``fmt`` (``weights_only=True``) and check its weights
+    against their SHA-256.
+
+    Raises
+    ------
+    ValueError
+        For a missing, truncated, corrupt, foreign or tampered file, naming it and the reason.
+    """
+    path = Path(path)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except Exception as err:  # torch raises many types for corrupt or unsafe files
+        first = str(err).splitlines()[0][:200] if str(err) else ""
+        raise ValueError(
+            f"{path}: not a loadable fdigym checkpoint ({type(err).__name__}: {first})"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"{path}: not an fdigym {what} checkpoint (format {found!r}, "
+                         f"expected {fmt!r})")  # fmt: skip
+    if not isinstance(data.get("state_dict"), dict):
+        raise ValueError(f"{path}: checkpoint field 'state_dict' is missing")
+    expected = data.get("sha256")
+    if not isinstance(expected, str):
+        raise ValueError(f"{path}: checkpoint has no SHA-256 of its weights; regenerate it "
+                         "with `fdigym train`")  # fmt: skip
+    actual = weights_digest(data["state_dict"])
+    if actual != expected:
+        raise ValueError(f"{path}: weights do not match their SHA-256 (file damaged or "
+                         f"edited): {actual[:12]}... != {expected[:12]}...")  # fmt: skip
+    return data
