@@ -46,6 +46,54 @@ def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.nda
     return np.minimum(onset, t_end)
 
 
+def suite_metrics(
+    suite: Suite,
+    outcome: Sequence,
+    declared: Sequence,
+    delay: Sequence[float],
+    t_end: Sequence[float],
+    us_per_engine_step: float,
+) -> dict:
+    """The metrics of per-episode records on ``suite`` (its faults, deadline and timing)."""
+    options = [e.get("options", {}) for e in suite.episodes]
+    true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
+    config = EnvConfig.from_kwargs(**suite.env_kwargs)
+    return compute_metrics(
+        outcome,
+        declared,
+        true_components,
+        np.asarray(delay, dtype=float),
+        _fault_free_seconds(options, np.asarray(t_end, dtype=float)),
+        us_per_engine_step,
+        deadline_s=suite.deadline_s,
+        sample_s=config.dt,
+        horizon_s=config.episode_seconds,
+    )
+
+
+def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
+    """Whether an ``ok`` entry's stored metrics are those of its stored episodes (an edited
+    results file, or one whose episodes were lost, fails)."""
+    try:
+        episodes = entry["episodes"]
+        if len(episodes) != len(suite.episodes):
+            return False
+        metrics = entry["metrics"]
+        again = suite_metrics(
+            suite,
+            [e["outcome"] for e in episodes],
+            [e["declared"] for e in episodes],
+            [np.nan if e["delay"] is None else e["delay"] for e in episodes],
+            [e["t_end"] for e in episodes],
+            metrics["us_per_engine_step"],
+        )
+    except (KeyError, TypeError, ValueError):
+        return False
+    return json.dumps(_jsonable(again), sort_keys=True) == json.dumps(
+        _jsonable(metrics), sort_keys=True
+    )
+
+
 def evaluate(
     spec: str,
     suite: Suite,
@@ -70,19 +118,7 @@ def evaluate(
     t_end = np.concatenate([p.t_end for p in parts])
     steps = sum(p.engine_steps for p in parts)
     us = sum(p.us_per_engine_step * p.engine_steps for p in parts) / max(steps, 1)
-    true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
-    config = EnvConfig.from_kwargs(**suite.env_kwargs)
-    metrics = compute_metrics(
-        outcome,
-        declared,
-        true_components,
-        delay,
-        _fault_free_seconds(options, t_end),
-        us,
-        deadline_s=suite.deadline_s,
-        sample_s=config.dt,
-        horizon_s=config.episode_seconds,
-    )
+    metrics = suite_metrics(suite, outcome, declared, delay, t_end, us)
     return {
         "status": "ok",
         "name": getattr(isolator, "name", spec),
@@ -280,6 +316,10 @@ def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | 
     steps_per_episode = _max_steps(suite)
     for spec in specs:
         done = results["isolators"].get(spec, {})
+        if done.get("status") == "ok" and not stored_metrics_hold(suite, done):
+            log(f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
+                "results file); rerunning it")  # fmt: skip
+            done = {}
         if done.get("status") == "ok":
             log(f"{spec}: done earlier, skipped (use --force to rerun)")
             continue

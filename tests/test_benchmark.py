@@ -401,3 +401,17 @@ def test_quickest_detection_bounds_are_floored_at_one_sample_and_isolation_is_sl
     for c in small:
         assert np.all(isolate[c] >= detect[c])
     assert lorden_bound({"noise": None}, small, hours) == {}
+
+
+def test_edited_metrics_are_detected_and_the_entry_rerun(tmp_path):
+    spec = "_plugin_isolators:AlwaysWatch"
+    run_suite(tiny_suite(), [spec], tmp_path, progress_bar=False, log=lambda _: None)
+    path = tmp_path / "results.json"
+    data = json.loads(path.read_text())
+    honest = data["isolators"][spec]["metrics"]["balanced_accuracy"]
+    data["isolators"][spec]["metrics"]["balanced_accuracy"] = 0.99  # same digest, faked score
+    path.write_text(json.dumps(data))
+    logs = []
+    results = run_suite(tiny_suite(), [spec], tmp_path, progress_bar=False, log=logs.append)
+    assert "do not match its stored episodes" in logs[0]
+    assert results["isolators"][spec]["metrics"]["balanced_accuracy"] == honest
