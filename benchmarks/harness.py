@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import fcntl
 import json
+import multiprocessing
 import os
 import platform
 import signal
 import subprocess
 import tempfile
-import threading
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
@@ -217,30 +217,81 @@ def load_results(path: Path) -> dict | None:
     return data
 
 
-class IsolatorTimeout(Exception):
-    """An isolator ran past its time limit."""
-
-
-@contextmanager
-def time_limit(seconds: float | None):
-    """Raise :class:`IsolatorTimeout` in the block after ``seconds`` (SIGALRM, main thread of
-    a POSIX process; elsewhere the block runs without a limit)."""
-    usable = (seconds is not None and hasattr(signal, "setitimer")
-              and threading.current_thread() is threading.main_thread())  # fmt: skip
-    if not usable:
-        yield
-        return
-
-    def expire(signum, frame):
-        raise IsolatorTimeout(f"ran past its time limit of {seconds:g} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+def _describe(err: BaseException) -> str:
+    """``Type: message`` of an exception, even one whose ``__str__`` raises."""
     try:
-        yield
+        text = str(err)
+    except Exception:  # a hostile __str__ must not kill the harness's own handler
+        text = f"<unprintable {type(err).__name__}>"
+    return f"{type(err).__name__}: {text}"
+
+
+def _worker(spec: str, suite: Suite, chunk: int, counter: Any, pipe: Any) -> None:
+    """The isolator's process: evaluate, then send the entry (or the failure) to the parent."""
+
+    def progress(n: int) -> None:
+        with counter.get_lock():
+            counter.value += n
+
+    try:
+        entry = evaluate(spec, suite, progress=progress, chunk=chunk)
+    except BaseException as err:  # everything the isolator does wrong is a result
+        entry = {"status": "failed", "error": _describe(err),
+                 "traceback": traceback.format_exc(limit=8)}  # fmt: skip
+    pipe.send(entry)
+    pipe.close()
+
+
+def evaluate_isolated(
+    spec: str,
+    suite: Suite,
+    *,
+    chunk: int = CHUNK,
+    time_limit_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """:func:`evaluate` in a worker process, watched from here: a time limit enforced by
+    killing the worker, and exits, crashes, signals and hangs recorded as ``failed`` with the
+    reason, whatever the isolator does to its own process (``sys.exit``, ``os._exit``,
+    ignoring signals, changing directory)."""
+    context = multiprocessing.get_context("fork")  # the parent's imports and compiled kernel
+    counter = context.Value("q", 0)
+    receive, send = context.Pipe(duplex=False)
+    worker = context.Process(target=_worker, args=(spec, suite, chunk, counter, send),
+                             daemon=True)  # fmt: skip
+    worker.start()
+    send.close()
+    start, reported, entry = time.monotonic(), 0, None
+    try:
+        while entry is None:
+            if receive.poll(0.2):
+                try:
+                    entry = receive.recv()
+                except (EOFError, OSError):
+                    break
+            elif not worker.is_alive() and not receive.poll(0.2):
+                break
+            if progress is not None and counter.value > reported:
+                progress(counter.value - reported)
+                reported = counter.value
+            if time_limit_s is not None and time.monotonic() - start > time_limit_s:
+                worker.kill()
+                worker.join()
+                return {"status": "failed",
+                        "error": f"ran past its time limit of {time_limit_s:g} s (killed)"}
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        receive.close()
+    worker.join(5.0)
+    if entry is not None:
+        return entry
+    if worker.exitcode is None:
+        worker.kill()
+        worker.join()
+    code = worker.exitcode
+    reason = (f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0
+              else f"exited with status {code}")  # fmt: skip
+    return {"status": "failed", "error": f"the isolator's process {reason} before returning a "
+            "result"}  # fmt: skip
 
 
 def run_suite(
@@ -257,13 +308,16 @@ def run_suite(
 ) -> dict:
     """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
 
-    Each isolator gets at most ``time_limit_s`` seconds (construction, calibration and the
-    run); one that raises, returns bad actions or runs out of time is recorded as failed.
+    Each isolator runs in its own worker process (:func:`evaluate_isolated`) and gets at most
+    ``time_limit_s`` seconds (construction, calibration and the run); one that raises,
+    returns bad actions, exits, crashes or runs out of time is recorded as failed, and the
+    others go on.
     With ``bounds``, the suite's ``genie`` bound (:mod:`fdigym.benchmarks.genie`) is computed
     once and kept under ``results["bounds"]``: never ranked.
     """
-    path = Path(out_dir) / "results.json"
-    with locked(Path(out_dir)):
+    out_dir = Path(out_dir).resolve()  # before any isolator code runs (it may chdir)
+    path = out_dir / "results.json"
+    with locked(out_dir):
         previous = None if force else load_results(path)
         if previous is not None and previous["suite"]["digest"] != suite.digest:
             raise ValueError(
@@ -325,13 +379,9 @@ def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | 
             continue
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
-            with time_limit(time_limit_s):
-                entry = evaluate(
-                    spec, suite, progress=bar.update if bar else None, chunk=chunk or CHUNK
-                )
-        except Exception as err:  # an isolator's failure is a result, not a crash
-            entry = {"status": "failed", "error": f"{type(err).__name__}: {err}",
-                     "traceback": traceback.format_exc(limit=8)}  # fmt: skip
+            entry = evaluate_isolated(spec, suite, chunk=chunk or CHUNK,
+                                      time_limit_s=time_limit_s,
+                                      progress=bar.update if bar else None)  # fmt: skip
         finally:
             if bar:
                 bar.close()

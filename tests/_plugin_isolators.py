@@ -75,3 +75,66 @@ class Hangs(AlwaysWatch):
         while self.calls >= 5:
             time.sleep(0.05)
         return super().act(obs, done)
+
+
+class ExitsCleanly(AlwaysWatch):
+    """Calls ``sys.exit(0)`` in ``act``."""
+
+    name = "exits"
+
+    def act(self, obs, done):
+        import sys
+
+        sys.exit(0)
+
+
+class HardExit(AlwaysWatch):
+    """Calls ``os._exit(0)`` in ``act``: no exception, no cleanup."""
+
+    name = "hard-exit"
+
+    def act(self, obs, done):
+        import os
+
+        os._exit(0)
+
+
+class IgnoresAlarmAndHangs(AlwaysWatch):
+    """Ignores SIGALRM, then never returns."""
+
+    name = "ignores-alarm"
+
+    def act(self, obs, done):
+        import signal
+        import time
+
+        signal.signal(signal.SIGALRM, signal.SIG_IGN)
+        while True:
+            time.sleep(0.05)
+
+
+class ChangesDirectory(AlwaysWatch):
+    """Moves the process to another directory in ``reset``."""
+
+    name = "changes-directory"
+
+    def reset(self, n_envs, seed=None):
+        import os
+        import tempfile
+
+        os.chdir(tempfile.gettempdir())
+        super().reset(n_envs, seed)
+
+
+class _Unprintable(Exception):
+    def __str__(self):
+        raise RuntimeError("no text for you")
+
+
+class RaisesUnprintable(AlwaysWatch):
+    """Raises an exception whose ``__str__`` raises."""
+
+    name = "raises-unprintable"
+
+    def act(self, obs, done):
+        raise _Unprintable()

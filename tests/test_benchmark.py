@@ -415,3 +415,32 @@ def test_edited_metrics_are_detected_and_the_entry_rerun(tmp_path):
     results = run_suite(tiny_suite(), [spec], tmp_path, progress_bar=False, log=logs.append)
     assert "do not match its stored episodes" in logs[0]
     assert results["isolators"][spec]["metrics"]["balanced_accuracy"] == honest
+
+
+def test_hostile_isolators_fail_alone_and_the_report_stays_where_asked(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    specs = ["_plugin_isolators:ExitsCleanly", "_plugin_isolators:HardExit",
+             "_plugin_isolators:IgnoresAlarmAndHangs", "_plugin_isolators:ChangesDirectory",
+             "_plugin_isolators:RaisesUnprintable", "_plugin_isolators:AlwaysWatch"]  # fmt: skip
+    results = run_suite(tiny_suite(), specs, "out", progress_bar=False, time_limit_s=3.0,
+                        log=lambda _: None)  # fmt: skip
+    entries = results["isolators"]
+    assert entries[specs[0]]["error"].startswith("SystemExit")
+    assert "exited with status 0" in entries[specs[1]]["error"]
+    assert "time limit of 3 s" in entries[specs[2]]["error"]
+    assert entries[specs[3]]["status"] == "ok"  # its chdir stayed in its own process
+    assert "unprintable _Unprintable" in entries[specs[4]]["error"]
+    assert entries[specs[5]]["status"] == "ok"
+    assert (tmp_path / "out" / "results.json").is_file()
+
+
+def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
+    suite_path = tmp_path / "tiny.json"
+    save_suite(tiny_suite(), suite_path)
+    status = main(["bench", "--suite", str(suite_path), "--isolator", "_plugin_isolators:Raises",
+                   "--isolator", "_plugin_isolators:AlwaysWatch", "--out", str(tmp_path / "r"),
+                   "--no-progress"])  # fmt: skip
+    printed = capsys.readouterr()
+    assert status == 1
+    assert "1 of 2 entries failed" in printed.err
+    assert (tmp_path / "r" / "leaderboard.md").is_file()
