@@ -1,5 +1,6 @@
-"""Speed benchmarks P1-P4 of the design notes, measured in one run and reported as ratios
-(shared machines are noisy; ratios against a reference measured in the same run are not).
+"""Speed benchmarks P1-P4 of the design notes (docs/DESIGN.md), measured in one run and
+reported as ratios (shared machines are noisy; ratios against a reference measured in the
+same run are not).
 
 * P1: one ``fdigym/GE21-v0`` step (``raw``, ``both``) against one ``CartPole-v1`` step, both
   through ``gym.make``; targets 1.5x and 3x.

@@ -1,6 +1,6 @@
-"""Measure the surrogate's calibration targets (C1, C3-C6 of the design notes) from the static
-steady-state GPV of the paper's GE-21 design: the figures the README and the closing notes
-quote, next to the paper's."""
+"""Measure the surrogate's calibration targets (C1, C3-C6 of the design notes,
+docs/DESIGN.md) from the static steady-state GPV of the paper's GE-21 design: the figures
+the README and the closing notes quote, next to the paper's."""
 
 from __future__ import annotations
 

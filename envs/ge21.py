@@ -8,9 +8,9 @@ that trim's own values: states ``x = [N2, N25]`` (LP and HP rotor speeds), actua
 The paper's nonlinear GE-21 simulation (Kapasouris, 1984) is not public. The engine here is a
 *surrogate*: its Jacobian at the OP9 trim is Table 3.2 exactly (target C1) and its
 nonlinearity is calibrated so that the paper's GPS isolator sees what the paper reports
-(targets C3-C6 of the design notes). The equations, for an engine at operating point
-``op`` (a float on the paper's scale, 1 = low power ... 9 = take-off) and deterioration level
-``d`` (0 = new), are
+(targets C3-C6 of the design notes, docs/DESIGN.md). The equations, for an engine at
+operating point ``op`` (a float on the paper's scale, 1 = low power ... 9 = take-off) and
+deterioration level ``d`` (0 = new), are
 
 .. math::
 

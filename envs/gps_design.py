@@ -1,4 +1,5 @@
-"""The paper's GPS design for the GE-21 at operating point 9 (Sec. 6.1-6.2, with ERRATA E1-E5).
+"""The paper's GPS design for the GE-21 at operating point 9 (Sec. 6.1-6.2, with
+docs/ERRATA.md E1-E5).
 
 With ``F = [A + sigma I, 0]`` (3.3), ``J(s)`` of (6.2) and ``T`` of (6.10) (E1: ``T[0, 0] =
 -0.245``), the generalized parity vector ``p = J [Dbar y - Nbar u_d]`` (6.1) is
@@ -29,7 +30,7 @@ from fdigym.residuals import (
 
 #: Filter pole of J(s) (Sec. 6.2): roughly twice the magnitude of the eigenvalues of A.
 SIGMA = 5.0
-#: The transformation T of (6.10), with the sign of T[0, 0] of ERRATA E1.
+#: The transformation T of (6.10), with the sign of T[0, 0] of docs/ERRATA.md E1.
 T = np.array([[-0.245, 1.255, -0.738], [0.914, 0.744, 2.180], [-0.167, 0.124, -3.357]])
 
 C3 = C_OP9[2:3]
@@ -40,11 +41,11 @@ B_N = T @ np.vstack([B_OP9, E3])
 E_D = T @ np.diag([1.0, 1.0, 0.0])
 #: (6.2): B_d = T [[-(sigma I + A), 0], [-C_3, 1]].
 B_D = T @ np.block([[-(SIGMA * np.eye(2) + A_OP9), np.zeros((2, 1))], [-C3, np.ones((1, 1))]])
-#: (6.9) with ERRATA E3: steady-state sensor directions.
+#: (6.9) with docs/ERRATA.md E3: steady-state sensor directions.
 B_S = SIGMA * E_D + B_D
 #: The six steady-state reference directions (columns): WF36, STP48, A8, N2, N25, PS3.
 REFERENCE_DIRECTIONS = np.hstack([B_N, B_S])
-#: The planes of the N2 and N25 sensor GPVs, span(E_d^i, B_d^i) (ERRATA E4): (2, 3, 2).
+#: The planes of the N2 and N25 sensor GPVs, span(E_d^i, B_d^i) (docs/ERRATA.md E4): (2, 3, 2).
 SENSOR_PLANES = np.stack([np.column_stack([E_D[:, i], B_D[:, i]]) for i in (0, 1)])
 #: The reference lines and sensor planes, prepared once for the per-sample angle computations.
 REFERENCE_LINES = ReferenceLines(REFERENCE_DIRECTIONS)
@@ -65,7 +66,7 @@ def ge21_factors() -> CoprimeFactors:
 
 
 def weighting_J() -> control.StateSpace:
-    """``J(s) = T [[I_2, 0], [-C_3/(s + sigma), 1/(s + sigma)]]`` of (6.2) with ERRATA E2."""
+    """``J(s) = T [[I_2, 0], [-C_3/(s + sigma), 1/(s + sigma)]]`` of (6.2), docs/ERRATA.md E2."""
     return control.ss(
         [[-SIGMA]], np.hstack([-C3, np.ones((1, 1))]), T[:, 2:3], T @ np.diag([1.0, 1.0, 0.0])
     )

@@ -59,7 +59,7 @@ def _number(d: Mapping, key: str, *, positive: bool = False) -> float:
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault of one component, built from the fault dict of the design notes.
+    """One fault of one component, built from the fault dict of docs/DESIGN.md.
 
     Parameters
     ----------

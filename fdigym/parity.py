@@ -2,7 +2,7 @@
 and planes (the isolation logic of Sec. 5.4.2 and 6.2 of the paper).
 
 Angles are between *lines*, not rays (a bias of either sign isolates the same way), so they lie
-in ``[0, pi/2]``: ``arccos(|<p, r>| / (|p| |r|))`` (ERRATA E6).
+in ``[0, pi/2]``: ``arccos(|<p, r>| / (|p| |r|))`` (docs/ERRATA.md E6).
 """
 
 from __future__ import annotations
