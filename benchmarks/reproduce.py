@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -237,24 +238,28 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
               "fdigym's fault-free GPV is exactly zero (the surrogate sits at its trim), so "
               "its no-failure angles are undefined."),
     ]  # fmt: skip
+    tables: dict[str, dict] = {}
     if what in ("all", "tables"):
         columns = list(COMPONENTS)
-        blocks += _table("Table 6.1: analytic angles between reference directions",
-                         table_6_1(), columns, False)  # fmt: skip
-        blocks += _table(
-            "Table 6.2: -5 % ramp failures, OP9", bias_table(-0.05, 9.0, TABLE_6_2), columns, True
-        )
-        blocks += _table(
-            "Table 6.3: -10 % ramp failures, OP9", bias_table(-0.10, 9.0, TABLE_6_3), columns, True
-        )
-        blocks += _table("Table 6.4: A8 bias, angle to its reference direction", table_6_4(),
-                         ["angle to B_n^3"], False)  # fmt: skip
-        blocks += _table(
-            "Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
-            bias_table(-0.05, 8.5, TABLE_6_5),
-            columns,
-            True,
-        )
+        specs = [
+            ("Table 6.1: analytic angles between reference directions", table_6_1(), columns,
+             False),
+            ("Table 6.2: -5 % ramp failures, OP9", bias_table(-0.05, 9.0, TABLE_6_2), columns,
+             True),
+            ("Table 6.3: -10 % ramp failures, OP9", bias_table(-0.10, 9.0, TABLE_6_3), columns,
+             True),
+            ("Table 6.4: A8 bias, angle to its reference direction", table_6_4(),
+             ["angle to B_n^3"], False),
+            ("Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
+             bias_table(-0.05, 8.5, TABLE_6_5), columns, True),
+        ]  # fmt: skip
+        for title, rows, cols, magnitudes in specs:
+            blocks += _table(title, rows, cols, magnitudes)
+            tables[title] = {
+                "columns": cols,
+                "units": "degrees",
+                "rows": [_json_row(r) for r in rows],
+            }
     written, images = [], {}
     if what in ("all", "figures"):
         for name, (title, angles, fault, seconds) in FIGURES.items():
@@ -264,4 +269,25 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
             blocks.append(("img", name, title))
     (out / "reproduce.md").write_text(_markdown(blocks))
     (out / "reproduce.html").write_text(_html(blocks, images))
-    return [*written, out / "reproduce.md", out / "reproduce.html"]
+    figures = {name: {"title": FIGURES[name][0], "path": name} for name in images}
+    (out / "reproduce.json").write_text(
+        json.dumps(
+            {"schema": "fdigym.reproduce/1", "tables": tables, "figures": figures}, indent=1
+        )  # fmt: skip
+    )
+    return [*written, out / "reproduce.md", out / "reproduce.html", out / "reproduce.json"]
+
+
+def _json_row(row: dict) -> dict:
+    """A table row for ``reproduce.json``: paper and fdigym values and their differences
+    (``None`` where fdigym has no value, as for the no-failure angles)."""
+    paper, ours = list(row["paper"]), row["fdigym"]
+    out = {
+        "row": row["row"],
+        "paper": paper,
+        "fdigym": ours,
+        "difference": None if ours is None else [o - p for o, p in zip(ours, paper, strict=True)],
+    }
+    if "paper_magnitude" in row:
+        out.update(paper_magnitude=row["paper_magnitude"], fdigym_magnitude=row["fdigym_magnitude"])
+    return out

@@ -39,3 +39,21 @@ def test_reproduce_all_writes_markdown_html_and_figures(tmp_path, capsys):
     sources = re.findall(r"(?:src|href)=['\"]([^'\"]+)", page)
     assert len(sources) == 6 and all(s.startswith("data:image/png;base64,") for s in sources)
     assert page.count("<table>") == 5
+
+
+def test_reproduce_json_matches_the_markdown_tables(tmp_path):
+    import json
+
+    assert main(["reproduce", "tables", "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "reproduce.json").read_text())
+    md = (tmp_path / "reproduce.md").read_text()
+    assert len(data["tables"]) == 5
+    for title, table in data["tables"].items():
+        assert title in md
+        for row in table["rows"]:
+            if row["fdigym"] is None:
+                continue
+            for paper, ours, diff in zip(row["paper"], row["fdigym"], row["difference"],
+                                         strict=True):  # fmt: skip
+                assert diff == ours - paper
+                assert f"{paper:.1f} / {ours:.1f} ({diff:+.1f})" in md
