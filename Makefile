@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install bench reproduce test lint clean
+.PHONY: install browser bench reproduce test lint clean
 
 $(BIN)/fdigym: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,7 +21,12 @@ bench: install
 reproduce: install
 	$(BIN)/fdigym reproduce all --out runs/reproduce
 
-test: install
+# Debian's chromium for the browser test (needs root; without it the browser test skips).
+browser:
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
+		|| echo "could not install Debian's chromium: the browser test will be skipped"
+
+test: install browser
 	$(BIN)/python -m pytest -q
 
 lint: install

@@ -277,8 +277,10 @@ def evaluate_isolated(
             if time_limit_s is not None and time.monotonic() - start > time_limit_s:
                 worker.kill()
                 worker.join()
-                return {"status": "failed",
-                        "error": f"ran past its time limit of {time_limit_s:g} s (killed)"}
+                return {
+                    "status": "failed",
+                    "error": f"ran past its time limit of {time_limit_s:g} s (killed)",
+                }
     finally:
         receive.close()
     worker.join(5.0)

@@ -9,7 +9,6 @@ worst of an entry's per-suite scores (:func:`board_rows`).
 
 from __future__ import annotations
 
-import base64
 import html
 import io
 import json
@@ -20,6 +19,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fdigym.benchmarks import html_page
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.metrics import CLASSES
@@ -119,9 +119,9 @@ def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
     return fig, FigureCanvasAgg(fig)
 
 
-def _png(fig: Figure) -> bytes:
+def _render(fig: Figure, fmt: str) -> bytes:
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", bbox_inches="tight")
+    fig.savefig(buffer, format=fmt, bbox_inches="tight")
     return buffer.getvalue()
 
 
@@ -180,13 +180,41 @@ def _small_magnitudes(suite_episodes: list[dict] | None) -> dict[str, float]:
     return {c: float(np.percentile(v, 10)) for c, v in sizes.items()}
 
 
-def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[str, bytes]:
-    """PNG plots: confusion matrices, recall per class, delays, false alarms against delay."""
+#: What to read from each figure (the reports' captions).
+CAPTIONS = {
+    "confusion": "Confusion matrices in rank order. Rows: the true class (none, then the six "
+    "components); columns: what the isolator declared; a declaration before onset sits in "
+    "the none row. The darker the diagonal, the better; off-diagonal cells show which "
+    "component is taken for which.",
+    "recall": "Recall per class: the share of each class's episodes isolated correctly (none: "
+    "fault-free episodes never declared). Look for the class an entry cannot see.",
+    "delays": "Delay of correct isolations (declaration minus onset), in rank order; boxes: "
+    "quartiles, whiskers: 1.5 interquartile ranges.",
+    "false_alarms_vs_delay": "Each entry's median delay against its false alarms per hour of "
+    "fault-free operation, beside the lower bounds at the suite's small faults (dashed: "
+    "detection, dotted: isolation): no entry can sit left of its component's bound at its "
+    "false-alarm rate.",
+    "ba_vs_deadline": "Balanced accuracy counting only declarations within the deadline after "
+    "onset, against the deadline; black dashes: the genie bound; the vertical line is the "
+    "suite's deadline, where the score is read.",
+    "recall_vs_snr": "Recall against the episode's isolation SNR (its true component's "
+    "distance from the nearest rival, in noise standard deviations, within the deadline); "
+    "the genie shows what was possible at each SNR.",
+}
+
+
+def make_plots(
+    results: dict, suite_episodes: list[dict] | None = None, fmt: str = "png"
+) -> dict[str, bytes]:
+    """Plots (``fmt``: png or svg), entries in rank order: confusion matrices, recall per
+    class, delays, false alarms against delay, balanced accuracy against deadline, recall
+    against SNR; keys are ``<figure>.<fmt>`` (see :data:`CAPTIONS`)."""
     ok = {s: e for s, e in results["isolators"].items() if e.get("status") == "ok"}
     plots: dict[str, bytes] = {}
     if not ok:
         return plots
-    names = list(ok)
+    names = [r["isolator"] for r in leaderboard_rows(results) if r["status"] == "ok"]
+    styles = entry_styles(names)
     cols = min(3, len(names))
     rows = int(np.ceil(len(names) / cols))
     fig, _ = _figure(4.2 * cols, 3.8 * rows)
@@ -206,7 +234,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
         ax.set_xlabel("declared", fontsize=8)
         ax.set_ylabel("true", fontsize=8)
     fig.tight_layout()
-    plots["confusion.png"] = _png(fig)
+    plots[f"confusion.{fmt}"] = _render(fig, fmt)
 
     fig, _ = _figure(9, 3.6)
     ax = fig.add_subplot(1, 1, 1)
@@ -214,16 +242,16 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     for k, spec in enumerate(names):
         recall = ok[spec]["metrics"]["recall"]
         values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
-        ax.bar(
-            np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width, label=spec.lstrip("_")
-        )
+        ax.bar(np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width,
+               label=spec.lstrip("_"), color=styles[spec]["color"],
+               hatch=("", "//", "..", "xx")[(k // 20) % 4])  # fmt: skip
     ax.set_xticks(range(7), CLASSES)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("recall")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7, ncol=min(len(names), 4), loc="lower right")
+    if ax.get_legend_handles_labels()[0]:  # beside the bars, never over them
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    plots["recall.png"] = _png(fig)
+    plots[f"recall.{fmt}"] = _render(fig, fmt)
 
     fig, _ = _figure(9, 3.6)
     ax = fig.add_subplot(1, 1, 1)
@@ -233,7 +261,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
     ax.set_ylabel("delay of correct isolations [s]")
     fig.tight_layout()
-    plots["delays.png"] = _png(fig)
+    plots[f"delays.{fmt}"] = _render(fig, fmt)
 
     fig, _ = _figure(7, 4.5)
     ax = fig.add_subplot(1, 1, 1)
@@ -252,9 +280,9 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
         m = ok[spec]["metrics"]
         rate = m["false_alarms_per_hour"]
         if m["median_delay_s"] is not None and rate is not None:
-            ax.scatter(
-                [m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec.lstrip("_"), zorder=3
-            )
+            style = styles[spec]
+            ax.scatter([m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec.lstrip("_"),
+                       zorder=3, color=style["color"], marker=style["marker"])  # fmt: skip
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("median detection delay [s]")
@@ -268,9 +296,8 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    plots["false_alarms_vs_delay.png"] = _png(fig)
+    plots[f"false_alarms_vs_delay.{fmt}"] = _render(fig, fmt)
     genie = results.get("bounds", {}).get("genie")
-    styles = entry_styles(names)
 
     fig, _ = _figure(8, 4.5)
     ax = fig.add_subplot(1, 1, 1)
@@ -289,7 +316,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
     ax.set_ylabel("balanced accuracy within the deadline")
     ax.legend(fontsize=6, ncol=2, loc="upper left")
     fig.tight_layout()
-    plots["ba_vs_deadline.png"] = _png(fig)
+    plots[f"ba_vs_deadline.{fmt}"] = _render(fig, fmt)
 
     if genie:
         snr = np.array([np.nan if e["snr"] is None else e["snr"] for e in genie["episodes"]])
@@ -317,7 +344,7 @@ def make_plots(results: dict, suite_episodes: list[dict] | None = None) -> dict[
             ax.set_ylabel("recall (correct isolations)")
             ax.legend(fontsize=6, ncol=2, loc="upper left")
             fig.tight_layout()
-            plots["recall_vs_snr.png"] = _png(fig)
+            plots[f"recall_vs_snr.{fmt}"] = _render(fig, fmt)
     return plots
 
 
@@ -373,34 +400,64 @@ def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] 
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     written.append(out / "leaderboard.md")
-    cells = "".join(f"<th>{html.escape(h)}</th>" for _, h in COLUMNS)
-    body = []
-    for r in rows:
-        if r["status"] == "ok":
-            body.append("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(k)))}</td>"
-                                         for k, _ in COLUMNS) + "</tr>")  # fmt: skip
-        else:
-            body.append(
-                f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
-                f"<td colspan='{len(COLUMNS) - 2}'>{html.escape(str(r['error']))}</td></tr>"
-            )
-    images = "".join(
-        f"<figure><img alt='{html.escape(n)}' src='data:image/png;base64,"
-        f"{base64.b64encode(d).decode()}'/><figcaption>{html.escape(n)}</figcaption></figure>"
-        for n, d in plots.items()
-    )  # fmt: skip
-    page = (
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym leaderboard"
-        "</title><style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
-        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}img{max-width:100%}"
-        "</style></head><body><h1>fdigym leaderboard</h1>"
-        f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>"
-        f"<p><b>{html.escape(RANKING_RULE)}</b></p><table><tr>{cells}</tr>{''.join(body)}"
-        f"</table><p>{html.escape(genie_line(results) or '')}</p>{images}</body></html>"
-    )
+    svgs = make_plots(results, suite_episodes, fmt="svg")
+    body = [f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
+            f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
+            _html_table(rows, genie_line(results))]  # fmt: skip
+    body += [html_page.svg_figure(name.rsplit(".", 1)[0], data,
+                                  CAPTIONS[name.rsplit(".", 1)[0]])
+             for name, data in svgs.items()]  # fmt: skip
+    body.append(_entry_details(results, rows))
+    page = html_page.page(f"fdigym leaderboard: {suite['name']}", "".join(body))
     (out / "leaderboard.html").write_text(page)
     written.append(out / "leaderboard.html")
     return written
+
+
+def _html_table(rows: list[dict], bound: str | None) -> str:
+    """The suite's leaderboard as a sortable table; failures and the bound stay below."""
+    numeric = {k for k, _ in COLUMNS} - {"isolator"}
+    body, foot = [], []
+    for r in rows:
+        if r["status"] != "ok":
+            error = html.escape(str(r["error"]))
+            foot.append(f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
+                        f"<td colspan='{len(COLUMNS) - 2}'>{error}</td></tr>")  # fmt: skip
+            continue
+        cells = [html_page.cell(_fmt(r.get(k)), _finite(r.get(k)), k in numeric)
+                 for k, _ in COLUMNS]  # fmt: skip
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    if bound:
+        foot.append(f"<tr><td colspan='{len(COLUMNS)}'>{html.escape(bound)}</td></tr>")
+    return html_page.sortable_table("leaderboard", [h for _, h in COLUMNS], body, foot)
+
+
+def _finite(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and np.isfinite(value) else None
+
+
+def _entry_details(results: dict, rows: list[dict]) -> str:
+    """Per entry, in rank order: its confusion matrix and its recall per class."""
+    parts = ["<h2>Entries</h2>"]
+    for r in rows:
+        if r["status"] != "ok":
+            continue
+        m = results["isolators"][r["isolator"]]["metrics"]
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in ("true \\ declared", *CLASSES))
+        grid = "".join(
+            "<tr><th>" + html.escape(c) + "</th>"
+            + "".join(f"<td>{v}</td>" for v in m["confusion"][i]) + "</tr>"
+            for i, c in enumerate(CLASSES)
+        )  # fmt: skip
+        recall = "".join(f"<td>{html.escape(_fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
+        parts.append(
+            f"<details><summary>{r['rank']}. {html.escape(r['isolator'])}: score "
+            f"{_fmt(m.get('score'))}, balanced accuracy {_fmt(m['balanced_accuracy'])}</summary>"
+            f"<table><tr>{head}</tr>{grid}</table><table><tr><th>recall</th>"
+            + "".join(f"<th>{html.escape(c)}</th>" for c in CLASSES)
+            + f"</tr><tr><th></th>{recall}</tr></table></details>"
+        )
+    return "".join(parts)
 
 
 def board_rows(per_suite: dict[str, dict]) -> list[dict]:
@@ -468,22 +525,26 @@ def write_board(
                   + " | ".join(_fmt(v) for v in scores) + " |")  # fmt: skip
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in (
-            str(r["rank"]), r["isolator"], _fmt(r["worst"]),
-            *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed" for s in suites)))
-        + "</tr>" for r in rows
-    )  # fmt: skip
+    table_rows = []
+    for r in rows:
+        cells = [html_page.cell(str(r["rank"]), r["rank"], True), html_page.cell(r["isolator"]),
+                 html_page.cell(_fmt(r["worst"]), r["worst"], True)]  # fmt: skip
+        cells += [html_page.cell(_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed",
+                                 r["scores"][s], True) for s in suites]  # fmt: skip
+        table_rows.append("<tr>" + "".join(cells) + "</tr>")
+    foot = []
+    if all(genie):
+        values = "".join(f"<td>{_fmt(v)}</td>" for v in scores)
+        foot.append(f"<tr><td>bound</td><td>genie (not ranked)</td><td>{_fmt(min(scores))}</td>"
+                    f"{values}</tr>")  # fmt: skip
     links = " ".join(
         f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
     )
-    page = (
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym board"
-        "</title><style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
-        "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}</style></head><body>"
-        f"<h1>fdigym board</h1><p><b>{html.escape(BOARD_RULE)}</b></p><table><tr>"
-        + "".join(f"<th>{html.escape(h)}</th>" for h in heads)
-        + f"</tr>{body}</table><p>Per-suite pages: {links}</p></body></html>"
+    page = html_page.page(
+        "fdigym board",
+        f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
+        + html_page.sortable_table("board", heads, table_rows, foot)
+        + f"<p>Per-suite pages: {links}</p>",
     )
     (out / "leaderboard.html").write_text(page)
     board = {"rule": BOARD_RULE, "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]}

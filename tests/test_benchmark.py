@@ -238,7 +238,7 @@ def test_bench_command_writes_a_self_contained_report(tmp_path, capsys):
     } <= names
     parser = _Resources()
     parser.feed((out / "leaderboard.html").read_text())
-    assert parser.urls and all(u.startswith("data:image/png;base64,") for u in parser.urls)
+    assert parser.urls and all(u.startswith("data:image/svg+xml;base64,") for u in parser.urls)
     results = json.loads((out / "results.json").read_text())
     direction = results["isolators"]["gps-direction"]["metrics"]
     for key in ("balanced_accuracy", "kappa", "isolation_accuracy", "false_alarm_rate",

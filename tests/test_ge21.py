@@ -269,9 +269,7 @@ def test_extreme_faults_stay_finite_and_in_range(loop_input):
         ]
     specs.append([{"component": c, "shape": "dead", "onset": 0.0} for c in ge21.COMPONENTS])
     ops = np.resize(np.linspace(1, 9, 9), len(specs))
-    engine = GE21Engine(
-        len(specs), noise=NoiseConfig(0.01, 0.01, 0.01), seed=0
-    )
+    engine = GE21Engine(len(specs), noise=NoiseConfig(0.01, 0.01, 0.01), seed=0)
     engine.reset(
         operating_point=ops,
         deterioration=1.0,
