@@ -93,13 +93,18 @@ def _positive_int(text: str) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from fdigym.benchmarks.harness import check_writable, run_suite
-    from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, isolator_factory
+    from fdigym.benchmarks.registry import (
+        BUILTIN_ISOLATORS,
+        CHECKPOINT_PREFIX,
+        isolator_factory,
+    )
     from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
     suites = [load_suite(name) for name in names]
-    specs = args.isolator or list(BUILTIN_ISOLATORS)
+    models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
+    specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
     for spec in specs:
         isolator_factory(spec)  # unknown names fail before any work
     out = check_writable(args.out)  # resolved before any plugin code runs
@@ -264,6 +269,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="built-in name, fdigym.isolators entry point or module:Class (modules in the "
         "current directory are found, as python -m finds them; repeatable; default: every "
         "built-in)",
+    )
+    bench.add_argument(
+        "--model",
+        action="append",
+        default=None,
+        metavar="PATH",
+        help="a checkpoint written by fdigym train (classifier or RL agent; repeatable; "
+        "with no --isolator, only the models run)",
     )
     bench.add_argument("--out", default="runs/bench", help="report folder (default runs/bench)")
     bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")

@@ -242,6 +242,15 @@ def _worker(spec: str, suite: Suite, chunk: int, counter: Any, pipe: Any) -> Non
     pipe.close()
 
 
+def _worker_context() -> Any:
+    """Worker processes forked from a fork server that has imported the harness (and with it
+    the compiled kernel) once: fast to start, and clean of the caller's threads (a plain fork
+    after torch ran in the caller can deadlock the child in torch's thread pool)."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["fdigym.benchmarks.harness"])
+    return context
+
+
 def evaluate_isolated(
     spec: str,
     suite: Suite,
@@ -254,7 +263,7 @@ def evaluate_isolated(
     killing the worker, and exits, crashes, signals and hangs recorded as ``failed`` with the
     reason, whatever the isolator does to its own process (``sys.exit``, ``os._exit``,
     ignoring signals, changing directory)."""
-    context = multiprocessing.get_context("fork")  # the parent's imports and compiled kernel
+    context = _worker_context()
     counter = context.Value("q", 0)
     receive, send = context.Pipe(duplex=False)
     worker = context.Process(target=_worker, args=(spec, suite, chunk, counter, send),

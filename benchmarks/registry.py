@@ -48,8 +48,39 @@ def _load(target: str) -> Any:
     return obj
 
 
+#: Prefix of a spec naming a checkpoint written by ``fdigym train`` (``fdigym bench --model``).
+CHECKPOINT_PREFIX = "checkpoint:"
+
+
+def checkpoint_factory(path: str) -> Any:
+    """A factory of the isolator saved in a checkpoint of ``fdigym train`` (a classifier or an
+    RL agent, told apart by the checkpoint's format), named after the file."""
+    from pathlib import Path
+
+    import torch
+
+    from fdigym.agents.classifiers import CHECKPOINT_FORMAT, LearnedIsolator
+    from fdigym.agents.rl import RL_FORMAT, RLIsolator
+
+    file = Path(path)
+    if not file.is_file():
+        raise ValueError(f"--model {path!r}: no such checkpoint file")
+    try:
+        fmt = torch.load(file, map_location="cpu", weights_only=True).get("format")
+    except Exception as err:  # the loaders below give the full reason
+        fmt = f"unreadable ({type(err).__name__})"
+    loaders = {CHECKPOINT_FORMAT: LearnedIsolator.from_checkpoint,
+               RL_FORMAT: RLIsolator.from_checkpoint}  # fmt: skip
+    if fmt not in loaders:
+        raise ValueError(f"--model {path!r}: not a checkpoint of fdigym train (format {fmt!r}; "
+                         f"allowed: {sorted(loaders)})")  # fmt: skip
+    return lambda: loaders[fmt](file, name=file.stem)
+
+
 def isolator_factory(spec: str) -> Any:
     """The class (or factory) named by ``spec``."""
+    if spec.startswith(CHECKPOINT_PREFIX):
+        return checkpoint_factory(spec[len(CHECKPOINT_PREFIX) :])
     if spec in BUILTIN_ISOLATORS:
         return _load(BUILTIN_ISOLATORS[spec])
     for ep in entry_points(group=ENTRY_POINT_GROUP):

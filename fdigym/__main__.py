@@ -4,4 +4,5 @@ import sys
 
 from fdigym.benchmarks.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # worker processes import this module too: they must not rerun it
+    sys.exit(main())

@@ -100,3 +100,21 @@ def test_an_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
                  str(blocked / "report"), "--no-progress"]) == 2  # fmt: skip
     err = capsys.readouterr().err
     assert "not a writable folder" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
+    from fdigym.agents.train import train_classifier
+
+    path = tmp_path / "mine.pt"
+    train_classifier("mlp-gpv", path, episodes=28, validation_episodes=14, epochs=1,
+                     progress=False)  # fmt: skip
+    out = tmp_path / "report"
+    assert main(["bench", "--suite", "paper", "--model", str(path), "--out", str(out),
+                 "--no-progress"]) == 0  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    (spec,) = results["isolators"]
+    assert spec.endswith("mine.pt") and results["isolators"][spec]["status"] == "ok"
+    assert results["isolators"][spec]["metrics"]["episodes"] == 38
+    assert "mine" in capsys.readouterr().out
+    assert main(["bench", "--suite", "paper", "--model", str(tmp_path / "none.pt"),
+                 "--out", str(out), "--no-progress"]) == 2  # fmt: skip
