@@ -493,11 +493,13 @@ def _observe(i, fs, mode, feat_low, feat_high, obs):
             obs[i, 3 + j] = fs[i, S_UR + j]
         col = 6
     if mode != OBS_RAW:
-        for j in range(N_FEATURES):
+        for j in range(4):  # p and |p| are clipped to their bounds
             v = fs[i, S_FEAT + j]
             obs[i, col + j] = (
                 feat_low[j] if v < feat_low[j] else feat_high[j] if v > feat_high[j] else v
             )
+        for j in range(4, N_FEATURES):  # angles lie in [0, pi/2], their bounds, already
+            obs[i, col + j] = fs[i, S_FEAT + j]
 
 
 @compiled(inline="always")
