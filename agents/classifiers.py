@@ -59,9 +59,13 @@ class GPVMLP(nn.Module):
         super().__init__()
         self.standardize = _Standardize(features)
         self.net = nn.Sequential(
-            nn.Flatten(), nn.Linear(window * features, hidden), nn.ReLU(),
-            nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, N_CLASSES),
-        )  # fmt: skip
+            nn.Flatten(),
+            nn.Linear(window * features, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, N_CLASSES),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(self.standardize(x))
@@ -76,10 +80,14 @@ class RawCNN(nn.Module):
         super().__init__()
         self.standardize = _Standardize(features)
         self.net = nn.Sequential(
-            nn.Conv1d(features, channels, 5, padding=2), nn.ReLU(),
-            nn.Conv1d(channels, channels, 5, padding=2), nn.ReLU(),
-            nn.AdaptiveAvgPool1d(1), nn.Flatten(), nn.Linear(channels, N_CLASSES),
-        )  # fmt: skip
+            nn.Conv1d(features, channels, 5, padding=2),
+            nn.ReLU(),
+            nn.Conv1d(channels, channels, 5, padding=2),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool1d(1),
+            nn.Flatten(),
+            nn.Linear(channels, N_CLASSES),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(self.standardize(x).transpose(1, 2))
@@ -115,8 +123,11 @@ class BothTCN(nn.Module):
         return self.out(h[:, :, -1])
 
 
-ARCHITECTURES: dict[str, type[nn.Module]] = {"mlp-gpv": GPVMLP, "cnn-raw": RawCNN,
-                                             "tcn-both": BothTCN}  # fmt: skip
+ARCHITECTURES: dict[str, type[nn.Module]] = {
+    "mlp-gpv": GPVMLP,
+    "cnn-raw": RawCNN,
+    "tcn-both": BothTCN,
+}
 
 
 def build_model(kind: str, window: int, features: int) -> nn.Module:
@@ -126,14 +137,30 @@ def build_model(kind: str, window: int, features: int) -> nn.Module:
     return ARCHITECTURES[kind](window, features)
 
 
-def save_checkpoint(path: str | Path, model: nn.Module, kind: str, window: int,
-                    threshold: float, persistence: int, info: dict[str, Any]) -> None:  # fmt: skip
+def save_checkpoint(
+    path: str | Path,
+    model: nn.Module,
+    kind: str,
+    window: int,
+    threshold: float,
+    persistence: int,
+    info: dict[str, Any],
+) -> None:
     """Save weights and everything needed to rebuild the isolator (tensors and plain data),
     with the SHA-256 of the weights."""
-    write_checkpoint(path, {"format": CHECKPOINT_FORMAT, "kind": kind, "window": int(window),
-                            "features": int(model.standardize.mean.numel()),
-                            "threshold": float(threshold), "persistence": int(persistence),
-                            "state_dict": model.state_dict(), "info": info})  # fmt: skip
+    write_checkpoint(
+        path,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "kind": kind,
+            "window": int(window),
+            "features": int(model.standardize.mean.numel()),
+            "threshold": float(threshold),
+            "persistence": int(persistence),
+            "state_dict": model.state_dict(),
+            "info": info,
+        },
+    )
 
 
 def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
@@ -154,8 +181,9 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
         ("threshold", lambda v: isinstance(v, float) and math.isfinite(v), "a finite number"),
     ):
         if not ok(data.get(field)):
-            raise ValueError(f"{path}: checkpoint field {field!r}={data.get(field)!r} must be "
-                             f"{allowed}")  # fmt: skip
+            raise ValueError(
+                f"{path}: checkpoint field {field!r}={data.get(field)!r} must be {allowed}"
+            )
     try:
         model = build_model(data["kind"], data["window"], data["features"])
         model.load_state_dict(data["state_dict"])
@@ -174,8 +202,9 @@ class LearnedIsolator:
     ``persistence`` consecutive samples (the same component throughout).
     """
 
-    def __init__(self, model: nn.Module, *, name: str, window: int, threshold: float,
-                 persistence: int):  # fmt: skip
+    def __init__(
+        self, model: nn.Module, *, name: str, window: int, threshold: float, persistence: int
+    ):
         self.model = model.eval()
         self.name = name
         self.obs_mode = model.obs_mode
@@ -187,8 +216,13 @@ class LearnedIsolator:
     def from_checkpoint(cls, path: str | Path, name: str | None = None) -> LearnedIsolator:
         """The isolator stored in a checkpoint file."""
         model, data = load_checkpoint(path)
-        return cls(model, name=name or data["kind"], window=data["window"],
-                   threshold=data["threshold"], persistence=data["persistence"])  # fmt: skip
+        return cls(
+            model,
+            name=name or data["kind"],
+            window=data["window"],
+            threshold=data["threshold"],
+            persistence=data["persistence"],
+        )
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows."""
@@ -218,7 +252,8 @@ class LearnedIsolator:
         odds = self.log_odds(obs, done)
         best = 1 + np.argmax(odds, axis=1)
         confident = odds[np.arange(self.n), best - 1] > self.threshold
-        self._run = np.where(confident & (best == self._last), self._run + 1,
-                             np.where(confident, 1, 0))  # fmt: skip
+        self._run = np.where(
+            confident & (best == self._last), self._run + 1, np.where(confident, 1, 0)
+        )
         self._last = best
         return np.where(self._run >= self.persistence, best, 0)

@@ -50,16 +50,20 @@ def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
         ) from None
     if not isinstance(data, dict) or data.get("format") != fmt:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: not an fdigym {what} checkpoint (format {found!r}, "
-                         f"expected {fmt!r})")  # fmt: skip
+        raise ValueError(
+            f"{path}: not an fdigym {what} checkpoint (format {found!r}, expected {fmt!r})"
+        )
     if not isinstance(data.get("state_dict"), dict):
         raise ValueError(f"{path}: checkpoint field 'state_dict' is missing")
     expected = data.get("sha256")
     if not isinstance(expected, str):
-        raise ValueError(f"{path}: checkpoint has no SHA-256 of its weights; regenerate it "
-                         "with `fdigym train`")  # fmt: skip
+        raise ValueError(
+            f"{path}: checkpoint has no SHA-256 of its weights; regenerate it with `fdigym train`"
+        )
     actual = weights_digest(data["state_dict"])
     if actual != expected:
-        raise ValueError(f"{path}: weights do not match their SHA-256 (file damaged or "
-                         f"edited): {actual[:12]}... != {expected[:12]}...")  # fmt: skip
+        raise ValueError(
+            f"{path}: weights do not match their SHA-256 (file damaged or "
+            f"edited): {actual[:12]}... != {expected[:12]}..."
+        )
     return data

@@ -37,8 +37,9 @@ def training_episodes(n: int, first: int = 0) -> tuple[list[int], list[dict]]:
     """Seeds and reset options of ``standard/train`` episodes ``first .. first + n - 1``."""
     start = SEED_RANGES["standard/train"][0]
     seeds = [start + k for k in range(first, first + n)]
-    return seeds, [standard_options(s, k) for s, k in zip(seeds, range(first, first + n),
-                                                          strict=True)]  # fmt: skip
+    return seeds, [
+        standard_options(s, k) for s, k in zip(seeds, range(first, first + n), strict=True)
+    ]
 
 
 @dataclass
@@ -89,32 +90,51 @@ def generate_dataset(
     Xs, ys, episodes = [], [], []
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(options), desc=f"dataset {obs_mode}", unit="episode",
-               disable=not progress, leave=False)  # fmt: skip
+    bar = tqdm(
+        total=len(options),
+        desc=f"dataset {obs_mode}",
+        unit="episode",
+        disable=not progress,
+        leave=False,
+    )
     for start in range(0, len(options), chunk):
         part = options[start : start + chunk]
         obs = simulate_observations(
             len(part), seed=[int(x) for x in seeds[start : start + chunk]], options=part, **kwargs
         )
-        labels = labels_over_time([o.get("faults") or [] for o in part], config.max_steps,
-                                  config.dt)  # fmt: skip
+        labels = labels_over_time(
+            [o.get("faults") or [] for o in part], config.max_steps, config.dt
+        )
         index = ends[:, None] - np.arange(window - 1, -1, -1)[None, :]  # (n_ends, window)
         Xs.append(obs[:, index].reshape(-1, window, obs.shape[-1]))
         ys.append(labels[:, ends].reshape(-1))
         episodes.append(np.repeat(np.arange(start, start + len(part)), len(ends)))
         bar.update(len(part))
     bar.close()
-    meta = {"format": FORMAT, "obs_mode": obs_mode, "window": window, "stride": stride,
-            "dt": config.dt, "env_kwargs": dict(env_kwargs or {}), "seeds": [int(s) for s in seeds],
-            "fdigym_version": __version__}  # fmt: skip
-    return Dataset(np.concatenate(Xs).astype(np.float32), np.concatenate(ys),
-                   np.concatenate(episodes), meta)  # fmt: skip
+    meta = {
+        "format": FORMAT,
+        "obs_mode": obs_mode,
+        "window": window,
+        "stride": stride,
+        "dt": config.dt,
+        "env_kwargs": dict(env_kwargs or {}),
+        "seeds": [int(s) for s in seeds],
+        "fdigym_version": __version__,
+    }
+    return Dataset(
+        np.concatenate(Xs).astype(np.float32), np.concatenate(ys), np.concatenate(episodes), meta
+    )
 
 
 def save_dataset(dataset: Dataset, path: str | Path) -> None:
     """Write a dataset as ``.npz`` (see the module docstring)."""
-    np.savez_compressed(Path(path), X=dataset.X, y=dataset.y, episode=dataset.episode,
-                        meta=np.array(json.dumps(dataset.meta)))  # fmt: skip
+    np.savez_compressed(
+        Path(path),
+        X=dataset.X,
+        y=dataset.y,
+        episode=dataset.episode,
+        meta=np.array(json.dumps(dataset.meta)),
+    )
 
 
 def load_dataset(path: str | Path) -> Dataset:

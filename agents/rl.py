@@ -37,8 +37,9 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, num_envs: int, **env_kwargs: Any):
         self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
-        super().__init__(num_envs, self.venv.single_observation_space,
-                         self.venv.single_action_space)  # fmt: skip
+        super().__init__(
+            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
         self._actions = np.zeros(num_envs, dtype=np.int64)
 
     def reset(self) -> np.ndarray:
@@ -55,9 +56,11 @@ class SB3VecEnv(VecEnv):
         dones = terminated | truncated
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         for i in np.flatnonzero(dones):
-            infos[i] = {"terminal_observation": info["final_obs"][i],
-                        "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
-                        "outcome": info["outcome"][i]}  # fmt: skip
+            infos[i] = {
+                "terminal_observation": info["final_obs"][i],
+                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+                "outcome": info["outcome"][i],
+            }
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
@@ -87,16 +90,38 @@ def _algorithm(name: str):
 
 def _build(algo: str, env: VecEnv, seed: int, tensorboard_log: str | None = None):
     cls = _algorithm(algo)
-    common = {"policy": "MlpPolicy", "env": env, "seed": seed, "device": "cpu", "verbose": 0,
-              "tensorboard_log": tensorboard_log}  # fmt: skip
+    common = {
+        "policy": "MlpPolicy",
+        "env": env,
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "tensorboard_log": tensorboard_log,
+    }
     if algo == "ppo":
-        return cls(n_steps=128, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=0.99,
-                   ent_coef=0.01, **common)  # fmt: skip
+        return cls(
+            n_steps=128,
+            batch_size=1024,
+            n_epochs=4,
+            learning_rate=3e-4,
+            gamma=0.99,
+            ent_coef=0.01,
+            **common,
+        )
     # One vector step brings num_envs transitions: train 8 batches per vector step.
-    return cls(learning_rate=5e-4, buffer_size=200_000, learning_starts=5_000, batch_size=256,
-               train_freq=1, gradient_steps=8, target_update_interval=2_000,
-               exploration_fraction=0.3, exploration_final_eps=0.02, gamma=0.99,
-               **common)  # fmt: skip
+    return cls(
+        learning_rate=5e-4,
+        buffer_size=200_000,
+        learning_starts=5_000,
+        batch_size=256,
+        train_freq=1,
+        gradient_steps=8,
+        target_update_interval=2_000,
+        exploration_fraction=0.3,
+        exploration_final_eps=0.02,
+        gamma=0.99,
+        **common,
+    )
 
 
 def train_rl(
@@ -124,21 +149,47 @@ def train_rl(
     model = _build(algo, env, seed, tensorboard_log=str(Path("runs") / "tensorboard" / out.stem))
     model.learn(total_timesteps=timesteps, progress_bar=progress)
     rms = env.obs_rms
-    isolator = RLIsolator(model.policy, algo=algo, n_stack=n_stack, mean=rms.mean,
-                          var=rms.var, clip=env.clip_obs, epsilon=env.epsilon)  # fmt: skip
+    isolator = RLIsolator(
+        model.policy,
+        algo=algo,
+        n_stack=n_stack,
+        mean=rms.mean,
+        var=rms.var,
+        clip=env.clip_obs,
+        epsilon=env.epsilon,
+    )
     val_seeds, val_options = training_episodes(validation_episodes, first=100_000)
     metrics = validation_metrics(isolator, val_options, seed=int(val_seeds[0]))
-    card = {"kind": algo, "obs_mode": "raw", "command": command, "seed": seed,
-            "fdigym_version": __version__,
-            "training_seconds": round(time.perf_counter() - started, 1),
-            "optimisation_seconds": round(time.perf_counter() - started, 1),
-            "epochs": 1, "timesteps": timesteps, "num_envs": num_envs, "n_stack": n_stack,
-            "validation_episodes": validation_episodes,
-            "validation_seeds": [val_seeds[0], val_seeds[-1]], "validation": metrics}  # fmt: skip
-    write_checkpoint(out, {"format": RL_FORMAT, "algo": algo, "n_stack": n_stack,
-                           "mean": torch.as_tensor(rms.mean), "var": torch.as_tensor(rms.var),
-                           "clip": float(env.clip_obs), "epsilon": float(env.epsilon),
-                           "state_dict": model.policy.state_dict(), "info": card})  # fmt: skip
+    card = {
+        "kind": algo,
+        "obs_mode": "raw",
+        "command": command,
+        "seed": seed,
+        "fdigym_version": __version__,
+        "training_seconds": round(time.perf_counter() - started, 1),
+        "optimisation_seconds": round(time.perf_counter() - started, 1),
+        "epochs": 1,
+        "timesteps": timesteps,
+        "num_envs": num_envs,
+        "n_stack": n_stack,
+        "validation_episodes": validation_episodes,
+        "validation_seeds": [val_seeds[0], val_seeds[-1]],
+        "validation": metrics,
+    }
+    write_checkpoint(
+        out,
+        {
+            "format": RL_FORMAT,
+            "algo": algo,
+            "n_stack": n_stack,
+            "mean": torch.as_tensor(rms.mean),
+            "var": torch.as_tensor(rms.var),
+            "clip": float(env.clip_obs),
+            "epsilon": float(env.epsilon),
+            "state_dict": model.policy.state_dict(),
+            "info": card,
+        },
+    )
     write_model_card(out.with_suffix(".md"), card)
     return card
 
@@ -149,8 +200,7 @@ class RLIsolator:
 
     obs_mode = "raw"
 
-    def __init__(self, policy, *, algo: str, n_stack: int, mean, var, clip: float,
-                 epsilon: float):  # fmt: skip
+    def __init__(self, policy, *, algo: str, n_stack: int, mean, var, clip: float, epsilon: float):
         self.policy = policy
         self.name = algo
         self.n_stack = int(n_stack)
@@ -163,8 +213,10 @@ class RLIsolator:
         path = Path(path)
         data = read_checkpoint(path, RL_FORMAT, "RL")
         if not isinstance(data.get("n_stack"), int) or data["n_stack"] < 1:
-            raise ValueError(f"{path}: checkpoint field 'n_stack'={data.get('n_stack')!r} must "
-                             "be an integer >= 1")  # fmt: skip
+            raise ValueError(
+                f"{path}: checkpoint field 'n_stack'={data.get('n_stack')!r} must "
+                "be an integer >= 1"
+            )
         n_stack = int(data["n_stack"])
         env = VecFrameStack(SB3VecEnv(8), n_stack=n_stack)  # 8 x 128 steps = one PPO batch
         model = _build(data["algo"], env, seed=0)
@@ -172,9 +224,15 @@ class RLIsolator:
             model.policy.load_state_dict(data["state_dict"])
         except RuntimeError as err:
             raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
-        isolator = cls(model.policy, algo=data["algo"], n_stack=n_stack,
-                       mean=data["mean"].numpy(), var=data["var"].numpy(), clip=data["clip"],
-                       epsilon=data["epsilon"])  # fmt: skip
+        isolator = cls(
+            model.policy,
+            algo=data["algo"],
+            n_stack=n_stack,
+            mean=data["mean"].numpy(),
+            var=data["var"].numpy(),
+            clip=data["clip"],
+            epsilon=data["epsilon"],
+        )
         isolator.name = name or data["algo"]
         return isolator
 
@@ -189,7 +247,8 @@ class RLIsolator:
         self._stack[:, :-6] = self._stack[:, 6:]
         self._stack[restart] = 0.0
         self._stack[:, -6:] = obs
-        x = np.clip((self._stack - self.mean) / np.sqrt(self.var + self.epsilon),
-                    -self.clip, self.clip).astype(np.float32)  # fmt: skip
+        x = np.clip(
+            (self._stack - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip, self.clip
+        ).astype(np.float32)
         actions, _ = self.policy.predict(x, deterministic=True)
         return np.asarray(actions, dtype=np.int64)

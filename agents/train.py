@@ -29,8 +29,9 @@ from fdigym.isolation import threshold_for_false_alarm_rate
 from fdigym.metrics import compute_metrics
 
 
-def calibrate_threshold(isolator: LearnedIsolator, fault_free_obs: np.ndarray,
-                        false_alarm_rate: float) -> float:  # fmt: skip
+def calibrate_threshold(
+    isolator: LearnedIsolator, fault_free_obs: np.ndarray, false_alarm_rate: float
+) -> float:
     """Log-odds threshold for the false-alarm target on fault-free episodes ``(E, T, d)``.
 
     The statistic is the largest log-odds of a component against ``none``; requiring the
@@ -39,10 +40,15 @@ def calibrate_threshold(isolator: LearnedIsolator, fault_free_obs: np.ndarray,
     """
     isolator.reset(len(fault_free_obs))
     done = np.zeros(len(fault_free_obs), dtype=bool)
-    stats = [isolator.log_odds(fault_free_obs[:, k], done).max(axis=1)
-             for k in range(fault_free_obs.shape[1])]  # fmt: skip
-    return float(threshold_for_false_alarm_rate(np.stack(stats, axis=1), false_alarm_rate,
-                                                isolator.persistence, floor=0.0))  # fmt: skip
+    stats = [
+        isolator.log_odds(fault_free_obs[:, k], done).max(axis=1)
+        for k in range(fault_free_obs.shape[1])
+    ]
+    return float(
+        threshold_for_false_alarm_rate(
+            np.stack(stats, axis=1), false_alarm_rate, isolator.persistence, floor=0.0
+        )
+    )
 
 
 def validation_metrics(
@@ -50,12 +56,17 @@ def validation_metrics(
 ) -> dict:
     """Metrics of an isolator on validation episodes (training seeds, never test seeds)."""
     records = run_episodes(isolator, options, seed=seed)
-    onset = np.array([min((f["onset"] for f in o.get("faults") or []), default=np.inf)
-                      for o in options])  # fmt: skip
-    metrics = compute_metrics(records.outcome, records.declared,
-                              [[f["component"] for f in o.get("faults") or []] for o in options],
-                              records.delay, np.minimum(onset, records.t_end),
-                              records.us_per_engine_step)  # fmt: skip
+    onset = np.array(
+        [min((f["onset"] for f in o.get("faults") or []), default=np.inf) for o in options]
+    )
+    metrics = compute_metrics(
+        records.outcome,
+        records.declared,
+        [[f["component"] for f in o.get("faults") or []] for o in options],
+        records.delay,
+        np.minimum(onset, records.t_end),
+        records.us_per_engine_step,
+    )
     keep = (
         "balanced_accuracy",
         "isolation_accuracy",
@@ -104,8 +115,9 @@ def train_classifier(
     started = time.perf_counter()
     obs_mode = ARCHITECTURES[kind].obs_mode
     seeds, options = training_episodes(episodes)
-    data = generate_dataset(seeds, options, obs_mode=obs_mode, window=window, stride=stride,
-                            progress=progress)  # fmt: skip
+    data = generate_dataset(
+        seeds, options, obs_mode=obs_mode, window=window, stride=stride, progress=progress
+    )
     val_seeds, val_options = training_episodes(validation_episodes, first=episodes)
     X, y = torch.from_numpy(data.X), torch.from_numpy(data.y)
     model = build_model(kind, window, X.shape[-1])
@@ -148,26 +160,36 @@ def train_classifier(
         obs_mode=obs_mode,
         options=[{**o, "faults": []} for o in val_options],
     )
-    isolator = LearnedIsolator(model, name=kind, window=window, threshold=0.0,
-                               persistence=persistence)  # fmt: skip
+    isolator = LearnedIsolator(
+        model, name=kind, window=window, threshold=0.0, persistence=persistence
+    )
     isolator.threshold = calibrate_threshold(isolator, fault_free, false_alarm_rate)
     metrics = validation_metrics(isolator, val_options, seed=[int(x) for x in val_seeds])
     writer.add_scalar("validation/balanced_accuracy", metrics["balanced_accuracy"], 0)
     writer.close()
     card = {
-        "kind": kind, "obs_mode": obs_mode, "command": command, "seed": seed,
+        "kind": kind,
+        "obs_mode": obs_mode,
+        "command": command,
+        "seed": seed,
         "fdigym_version": __version__,
         "training_seconds": round(time.perf_counter() - started, 1),
-        "optimisation_seconds": round(optimising, 1), "epochs": len(history),
-        "train_episodes": episodes, "train_seeds": [seeds[0], seeds[-1]],
+        "optimisation_seconds": round(optimising, 1),
+        "epochs": len(history),
+        "train_episodes": episodes,
+        "train_seeds": [seeds[0], seeds[-1]],
         "validation_episodes": validation_episodes,
-        "validation_seeds": [val_seeds[0], val_seeds[-1]], "windows": len(y),
-        "window": window, "stride": stride, "threshold": isolator.threshold,
-        "persistence": persistence, "false_alarm_target": false_alarm_rate,
+        "validation_seeds": [val_seeds[0], val_seeds[-1]],
+        "windows": len(y),
+        "window": window,
+        "stride": stride,
+        "threshold": isolator.threshold,
+        "persistence": persistence,
+        "false_alarm_target": false_alarm_rate,
         "loss_history": [round(v, 5) for v in history],
         "parameters": sum(p.numel() for p in model.parameters()),
         "validation": metrics,
-    }  # fmt: skip
+    }
     save_checkpoint(out, model, kind, window, isolator.threshold, persistence, card)
     write_model_card(out.with_suffix(".md"), card)
     return card
@@ -177,15 +199,18 @@ def write_model_card(path: Path, card: dict[str, Any]) -> None:
     """A markdown model card: the command, seeds, training time and validation metrics."""
     v = card["validation"]
     delay = "-" if v["median_delay_s"] is None else f"{v['median_delay_s']:.2f}"
-    recall = ", ".join(f"{k} {x:.2f}" if x is not None and np.isfinite(x) else f"{k} -"
-                       for k, x in v["recall"].items())  # fmt: skip
+    recall = ", ".join(
+        f"{k} {x:.2f}" if x is not None and np.isfinite(x) else f"{k} -"
+        for k, x in v["recall"].items()
+    )
     lines = [
-        f"# {card['kind']}", "",
+        f"# {card['kind']}",
+        "",
         f"- command: `{card['command']}`" if card.get("command") else "- command: (API call)",
         f"- seed: {card['seed']}; fdigym {card['fdigym_version']}",
         f"- training time on this machine: {card['training_seconds']} s "
         f"({card['optimisation_seconds']} s optimising, {card['epochs']} epochs)",
-    ]  # fmt: skip
+    ]
     if "windows" in card:
         lines += [
             f"- data: {card['train_episodes']} standard/train episodes (seeds "
@@ -194,15 +219,18 @@ def write_model_card(path: Path, card: dict[str, Any]) -> None:
             f"- stopping rule: log-odds > {card['threshold']:.3f} for {card['persistence']} "
             f"samples (fault-free validation, false-alarm target {card['false_alarm_target']})",
             f"- parameters: {card['parameters']}",
-        ]  # fmt: skip
+        ]
     lines += [
         f"- validation ({card['validation_episodes']} standard/train episodes, seeds "
         f"{card['validation_seeds'][0]}-{card['validation_seeds'][1]}): balanced accuracy "
         f"{v['balanced_accuracy']:.3f}, isolation accuracy {v['isolation_accuracy']:.3f}, "
         f"false-alarm rate {v['false_alarm_rate']:.3f}, missed {v['missed_detection_rate']:.3f},"
         f" median delay {delay} s",
-        f"- recall: {recall}", "",
-        "```json", json.dumps({k: c for k, c in card.items() if k != "loss_history"}, indent=1,
-                              default=float), "```", "",
-    ]  # fmt: skip
+        f"- recall: {recall}",
+        "",
+        "```json",
+        json.dumps({k: c for k, c in card.items() if k != "loss_history"}, indent=1, default=float),
+        "```",
+        "",
+    ]
     path.write_text("\n".join(lines))

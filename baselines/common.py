@@ -143,21 +143,29 @@ class ResidualIsolator:
         self._above = np.where(stat > self.threshold, self._above + 1, 0)
         detected = self._above >= self.persistence
         if detected.ndim > 1:
-            columns = detected if self.detection_column is None else detected[:, [
-                self.detection_column]]  # fmt: skip
+            columns = (
+                detected if self.detection_column is None else detected[:, [self.detection_column]]
+            )
             detected = columns.any(axis=1)
         return self.decide(smooth, detected)
 
     def calibrate(self) -> np.ndarray | float:
         """Threshold for the false-alarm target on fault-free episodes of ``env_kwargs``."""
-        kwargs = {**self.env_kwargs, "obs_mode": "raw",
-                  "fault_distribution": {"probability": 0.0}}  # fmt: skip
-        key = json.dumps([type(self).__name__, self.alpha, self.persistence,
-                          self.false_alarm_rate, self.calibration_episodes, kwargs],
-                         sort_keys=True, default=str)  # fmt: skip
+        kwargs = {**self.env_kwargs, "obs_mode": "raw", "fault_distribution": {"probability": 0.0}}
+        key = json.dumps(
+            [
+                type(self).__name__,
+                self.alpha,
+                self.persistence,
+                self.false_alarm_rate,
+                self.calibration_episodes,
+                kwargs,
+            ],
+            sort_keys=True,
+            default=str,
+        )
         if key not in _THRESHOLD_CACHE:
-            obs = simulate_observations(self.calibration_episodes, seed=CALIBRATION_SEED,
-                                        **kwargs)  # fmt: skip
+            obs = simulate_observations(self.calibration_episodes, seed=CALIBRATION_SEED, **kwargs)
             n, steps = obs.shape[:2]
             self._start(n)
             stats = []

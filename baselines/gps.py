@@ -79,8 +79,10 @@ class GPSSubspace(GPVMagnitudeIsolator):
     ):
         if isolation_margin < 1.0:
             raise ValueError(f"isolation_margin={isolation_margin!r} must be >= 1")
-        for name, value in (("line_tolerance", line_tolerance),
-                            ("plane_tolerance", plane_tolerance)):  # fmt: skip
+        for name, value in (
+            ("line_tolerance", line_tolerance),
+            ("plane_tolerance", plane_tolerance),
+        ):
             if not 0.0 < value < 90.0:
                 raise ValueError(f"{name}={value!r} must be in (0, 90) degrees")
         self.line_tolerance = np.radians(line_tolerance)

@@ -84,9 +84,14 @@ def steady_state_kalman(
 
 
 def innovation_system(
-    F: np.ndarray, G: np.ndarray, H: np.ndarray, D: np.ndarray, K: np.ndarray,
-    select: np.ndarray, dt: float,
-) -> control.StateSpace:  # fmt: skip
+    F: np.ndarray,
+    G: np.ndarray,
+    H: np.ndarray,
+    D: np.ndarray,
+    K: np.ndarray,
+    select: np.ndarray,
+    dt: float,
+) -> control.StateSpace:
     """The innovation ``e = S y - H x_prior - D u`` of a steady-state Kalman filter as a
     discrete system of ``[y; u_d]``: ``x_prior' = F (x_prior + K e) + G u``."""
     A = F @ (np.eye(F.shape[0]) - K @ H)
@@ -129,8 +134,9 @@ def hypothesis_filters(env_kwargs: dict | None) -> list[_Filter]:
     for j in range(3):
         keep = [k for k in range(3) if k != j]
         select = np.eye(3)[keep]
-        filters.append(_Filter(Ad, Bd, C_OP9[keep], E_OP9[keep], Q, R[np.ix_(keep, keep)],
-                               select, dt))  # fmt: skip
+        filters.append(
+            _Filter(Ad, Bd, C_OP9[keep], E_OP9[keep], Q, R[np.ix_(keep, keep)], select, dt)
+        )
     return filters
 
 
@@ -276,9 +282,13 @@ class CusumGPV(GPVMagnitudeIsolator):
         config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
         noise = config.noise
         std = np.maximum(np.r_[noise.sensor, noise.servo], SENSOR_FLOOR)
-        covariance = residual_covariance(gps_design.gpv_filter(), config.dt, std,
-                                         linear_model_op9(),
-                                         np.maximum(noise.process, PROCESS_FLOOR))  # fmt: skip
+        covariance = residual_covariance(
+            gps_design.gpv_filter(),
+            config.dt,
+            std,
+            linear_model_op9(),
+            np.maximum(noise.process, PROCESS_FLOOR),
+        )
         self._whiten = np.linalg.cholesky(np.linalg.inv(covariance))  # z = r @ W, W W' = S^-1
         directions = self._whiten.T @ gps_design.REFERENCE_DIRECTIONS
         self._directions = directions / np.linalg.norm(directions, axis=0)

@@ -13,9 +13,15 @@ from typing import Any
 
 #: Flags that keep Chromium off the network and quiet on a machine without a display.
 CHROMIUM_ARGS = (
-    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-)  # fmt: skip
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
 
 
 def chromium_path() -> str | None:
@@ -45,8 +51,10 @@ def open_page(path: str | Path, width: int = 1280, height: int = 900):
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
             visit = Visit(page)
-            page.on("console", lambda m: visit.console_errors.append(m.text)
-                    if m.type == "error" else None)  # fmt: skip
+            page.on(
+                "console",
+                lambda m: visit.console_errors.append(m.text) if m.type == "error" else None,
+            )
             page.on("pageerror", lambda e: visit.console_errors.append(str(e)))
             page.on("request", lambda r: visit.requests.append(r.url))
             page.goto(Path(path).resolve().as_uri())

@@ -134,13 +134,20 @@ def _bench(args: argparse.Namespace) -> int:
         print()
         print(board_text(per_suite))
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
-    failed = sorted({f"{name} on {suite}" for suite, results in per_suite.items()
-                     for name, entry in results["isolators"].items()
-                     if name in specs and entry.get("status") != "ok"})  # fmt: skip
+    failed = sorted(
+        {
+            f"{name} on {suite}"
+            for suite, results in per_suite.items()
+            for name, entry in results["isolators"].items()
+            if name in specs and entry.get("status") != "ok"
+        }
+    )
     if failed:
         total = len(specs) * len(per_suite)
-        print(f"fdigym bench: {len(failed)} of {total} entries failed: {', '.join(failed)}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"fdigym bench: {len(failed)} of {total} entries failed: {', '.join(failed)}",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -67,8 +67,9 @@ def fault_free_readings(operating_point: float, deterioration: float) -> np.ndar
     return np.r_[outputs(p, x0, np.zeros((1, 3)))[0], np.zeros(3)]
 
 
-def innovation_filter(operating_point: float, deterioration: float, config: EnvConfig
-                      ) -> tuple[np.ndarray, ...]:  # fmt: skip
+def innovation_filter(
+    operating_point: float, deterioration: float, config: EnvConfig
+) -> tuple[np.ndarray, ...]:
     """The steady-state Kalman filter of :func:`linear_model` at the env's sample time, as
     an LTI system of the readings ``[y; u_d]`` with the kernel's timing (the command
     ``u_k`` read at sample ``k`` moved the state from sample ``k - 1``):
@@ -134,8 +135,12 @@ def fault_profile(fault: dict, t: np.ndarray, unit: bool) -> np.ndarray:
     else:
         signal = np.ones_like(t)
     if not unit:
-        amplitude = {"bias": "magnitude", "ramp": "magnitude", "sine": "magnitude",
-                     "drift": "rate"}.get(shape)  # fmt: skip
+        amplitude = {
+            "bias": "magnitude",
+            "ramp": "magnitude",
+            "sine": "magnitude",
+            "drift": "rate",
+        }.get(shape)
         if amplitude is not None:
             scale = fault[amplitude]
         elif shape == "dead":
@@ -172,8 +177,14 @@ def _data_innovations(design: tuple[np.ndarray, ...], obs: np.ndarray) -> np.nda
     """Whitened innovations ``(T, 3)`` of an episode's raw observations ``(T, 6)``."""
     Aq, By, Bu, Cq, Du, *_, W = design
     e = np.empty((len(obs), 3))
-    lti_response(Aq, np.hstack([By, Bu]), Cq, np.hstack([np.eye(3), Du]),
-                 np.ascontiguousarray(obs, dtype=float), e)  # fmt: skip
+    lti_response(
+        Aq,
+        np.hstack([By, Bu]),
+        Cq,
+        np.hstack([np.eye(3), Du]),
+        np.ascontiguousarray(obs, dtype=float),
+        e,
+    )
     return e @ W.T
 
 
@@ -226,9 +237,16 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
         by_row = {k: row for row, k in enumerate(faulty)}
         for k, episode in enumerate(part):
             if k not in by_row:
-                records.append({"outcome": Outcome.CORRECT_REJECTION.label, "declared": None,
-                                "delay": None, "t_end": float(t[-1]), "snr": None,
-                                "correct_at": [True] * len(deadlines)})  # fmt: skip
+                records.append(
+                    {
+                        "outcome": Outcome.CORRECT_REJECTION.label,
+                        "declared": None,
+                        "delay": None,
+                        "t_end": float(t[-1]),
+                        "snr": None,
+                        "correct_at": [True] * len(deadlines),
+                    }
+                )
                 continue
             records.append(_decide(episode, obs[by_row[k]], t, config, suite.deadline_s, deadlines))
         if progress is not None:
@@ -241,12 +259,20 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
         [r["declared"] for r in records],
         true,
         [np.nan if r["delay"] is None else r["delay"] for r in records],
-        [min(min((f["onset"] for f in (e.get("options") or {}).get("faults") or []),
-                 default=np.inf), r["t_end"]) for e, r in zip(episodes, records, strict=True)],
+        [
+            min(
+                min(
+                    (f["onset"] for f in (e.get("options") or {}).get("faults") or []),
+                    default=np.inf,
+                ),
+                r["t_end"],
+            )
+            for e, r in zip(episodes, records, strict=True)
+        ],
         deadline_s=suite.deadline_s,
         sample_s=config.dt,
         horizon_s=config.episode_seconds,
-    )  # fmt: skip
+    )
     classes = np.array([COMPONENTS.index(c[0]) + 1 if c else 0 for c in true])
     hits = np.array([r.pop("correct_at") for r in records], dtype=bool)  # (episodes, deadlines)
     curve = [[float(d), balanced_accuracy(hits[:, k], classes)] for k, d in enumerate(deadlines)]
@@ -255,8 +281,14 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
     return {"status": "bound", "name": "genie", "metrics": metrics, "episodes": records}
 
 
-def _decide(episode: dict, obs: np.ndarray, t: np.ndarray, config: EnvConfig, deadline_s: float,
-            deadlines: np.ndarray) -> dict:  # fmt: skip
+def _decide(
+    episode: dict,
+    obs: np.ndarray,
+    t: np.ndarray,
+    config: EnvConfig,
+    deadline_s: float,
+    deadlines: np.ndarray,
+) -> dict:
     options = episode["options"]
     fault = options["faults"][0]
     design = innovation_filter(
@@ -277,8 +309,13 @@ def _decide(episode: dict, obs: np.ndarray, t: np.ndarray, config: EnvConfig, de
     settle = t[changed[-1] + 1] if changed.size else t[0]
     component = COMPONENTS[final] if final >= 0 else None
     comps = [f["component"] for f in options["faults"]]
-    outcome = (Outcome.MISSED if component is None else
-               Outcome.CORRECT if component in comps else Outcome.WRONG)  # fmt: skip
+    outcome = (
+        Outcome.MISSED
+        if component is None
+        else Outcome.CORRECT
+        if component in comps
+        else Outcome.WRONG
+    )
     window = (t >= onset) & (t <= onset + deadline_s)
     true = COMPONENTS.index(fault["component"])
     actual = signatures(design, fault_profile(fault, t, False))

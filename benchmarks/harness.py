@@ -41,8 +41,9 @@ CHUNK = 4096
 
 
 def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.ndarray:
-    onset = np.array([min((f["onset"] for f in (o.get("faults") or [])), default=np.inf)
-                      for o in options])  # fmt: skip
+    onset = np.array(
+        [min((f["onset"] for f in (o.get("faults") or [])), default=np.inf) for o in options]
+    )
     return np.minimum(onset, t_end)
 
 
@@ -109,9 +110,14 @@ def evaluate(
     for k in range(0, len(options), chunk):
         seeds = [int(e["seed"]) for e in suite.episodes[k : k + chunk]]
         parts.append(
-            run_episodes(isolator, options[k : k + chunk], seed=seeds,
-                         env_kwargs=suite.env_kwargs, progress=progress)
-        )  # fmt: skip
+            run_episodes(
+                isolator,
+                options[k : k + chunk],
+                seed=seeds,
+                env_kwargs=suite.env_kwargs,
+                progress=progress,
+            )
+        )
     outcome = np.concatenate([p.outcome for p in parts])
     declared = np.concatenate([p.declared for p in parts])
     delay = np.concatenate([p.delay for p in parts])
@@ -132,7 +138,7 @@ def evaluate(
                 "t_end": float(t),
             }
             for o, d, x, t in zip(outcome, declared, delay, t_end, strict=True)
-        ],  # fmt: skip
+        ],
         "timings": {"wall_s": time.perf_counter() - start, "engine_steps": steps},
     }
 
@@ -147,15 +153,25 @@ def machine_description() -> dict:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "numpy": np.__version__, "platform": platform.platform()}  # fmt: skip
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+    }
 
 
 def git_commit() -> str | None:
     """The commit of the fdigym checkout, if it is one."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
-                             capture_output=True, text=True, timeout=5)  # fmt: skip
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -236,8 +252,11 @@ def _worker(spec: str, suite: Suite, chunk: int, counter: Any, pipe: Any) -> Non
     try:
         entry = evaluate(spec, suite, progress=progress, chunk=chunk)
     except BaseException as err:  # everything the isolator does wrong is a result
-        entry = {"status": "failed", "error": _describe(err),
-                 "traceback": traceback.format_exc(limit=8)}  # fmt: skip
+        entry = {
+            "status": "failed",
+            "error": _describe(err),
+            "traceback": traceback.format_exc(limit=8),
+        }
     pipe.send(entry)
     pipe.close()
 
@@ -266,8 +285,7 @@ def evaluate_isolated(
     context = _worker_context()
     counter = context.Value("q", 0)
     receive, send = context.Pipe(duplex=False)
-    worker = context.Process(target=_worker, args=(spec, suite, chunk, counter, send),
-                             daemon=True)  # fmt: skip
+    worker = context.Process(target=_worker, args=(spec, suite, chunk, counter, send), daemon=True)
     worker.start()
     send.close()
     start, reported, entry = time.monotonic(), 0, None
@@ -299,10 +317,15 @@ def evaluate_isolated(
         worker.kill()
         worker.join()
     code = worker.exitcode
-    reason = (f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0
-              else f"exited with status {code}")  # fmt: skip
-    return {"status": "failed", "error": f"the isolator's process {reason} before returning a "
-            "result"}  # fmt: skip
+    reason = (
+        f"killed by signal {signal.Signals(-code).name}"
+        if code is not None and code < 0
+        else f"exited with status {code}"
+    )
+    return {
+        "status": "failed",
+        "error": f"the isolator's process {reason} before returning a result",
+    }
 
 
 def run_suite(
@@ -335,8 +358,9 @@ def run_suite(
                 f"{path} holds results of suite {previous['suite']['name']!r} (another "
                 f"digest); use another --out for suite {suite.name!r}, or --force to replace them"
             )
-        return _run_suite(suite, specs, path, previous, progress_bar, time_limit_s, log,
-                          chunk, bounds)  # fmt: skip
+        return _run_suite(
+            suite, specs, path, previous, progress_bar, time_limit_s, log, chunk, bounds
+        )
 
 
 @contextmanager
@@ -349,8 +373,9 @@ def locked(out_dir: Path):
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         handle.close()
-        raise ValueError(f"{out_dir} is in use by another fdigym bench run; wait for it or "
-                         "use another --out") from None  # fmt: skip
+        raise ValueError(
+            f"{out_dir} is in use by another fdigym bench run; wait for it or use another --out"
+        ) from None
     try:
         yield
     finally:
@@ -358,11 +383,22 @@ def locked(out_dir: Path):
         handle.close()
 
 
-def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | None,
-               progress_bar: bool, time_limit_s: float | None, log: Callable[[str], None],
-               chunk: int | None, bounds: bool) -> dict:  # fmt: skip
-    same = (previous is not None and previous["suite"]["digest"] == suite.digest
-            and previous.get("fdigym_version") == __version__)  # fmt: skip
+def _run_suite(
+    suite: Suite,
+    specs: Sequence[str],
+    path: Path,
+    previous: dict | None,
+    progress_bar: bool,
+    time_limit_s: float | None,
+    log: Callable[[str], None],
+    chunk: int | None,
+    bounds: bool,
+) -> dict:
+    same = (
+        previous is not None
+        and previous["suite"]["digest"] == suite.digest
+        and previous.get("fdigym_version") == __version__
+    )
     results = {
         "schema": RESULTS_SCHEMA,
         "fdigym_version": __version__,
@@ -374,7 +410,7 @@ def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | 
             "episodes": len(suite.episodes),
             "deadline_s": suite.deadline_s,
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
-        },  # fmt: skip
+        },
         "isolators": dict(previous["isolators"]) if same else {},
         "bounds": dict(previous.get("bounds", {})) if same else {},
     }
@@ -382,17 +418,23 @@ def _run_suite(suite: Suite, specs: Sequence[str], path: Path, previous: dict | 
     for spec in specs:
         done = results["isolators"].get(spec, {})
         if done.get("status") == "ok" and not stored_metrics_hold(suite, done):
-            log(f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
-                "results file); rerunning it")  # fmt: skip
+            log(
+                f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
+                "results file); rerunning it"
+            )
             done = {}
         if done.get("status") == "ok":
             log(f"{spec}: done earlier, skipped (use --force to rerun)")
             continue
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
-            entry = evaluate_isolated(spec, suite, chunk=chunk or CHUNK,
-                                      time_limit_s=time_limit_s,
-                                      progress=bar.update if bar else None)  # fmt: skip
+            entry = evaluate_isolated(
+                spec,
+                suite,
+                chunk=chunk or CHUNK,
+                time_limit_s=time_limit_s,
+                progress=bar.update if bar else None,
+            )
         finally:
             if bar:
                 bar.close()

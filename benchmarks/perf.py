@@ -93,9 +93,13 @@ def p3(subset: int = 24) -> dict:
                 break
     single_s = (time.perf_counter() - start) / subset * len(options)
     return {
-        "episodes": len(options), "vector_s": vector_s, "single_s_extrapolated": single_s,
-        "single_subset_episodes": subset, "ratio": single_s / vector_s, "target": 20.0,
-    }  # fmt: skip
+        "episodes": len(options),
+        "vector_s": vector_s,
+        "single_s_extrapolated": single_s,
+        "single_subset_episodes": subset,
+        "ratio": single_s / vector_s,
+        "target": 20.0,
+    }
 
 
 def p4() -> dict:
@@ -109,8 +113,11 @@ def p4() -> dict:
         path = HERE / f"{name}.pt"
         if path.is_file():
             info = torch.load(path, map_location="cpu", weights_only=True)["info"]
-            out[name] = {"training_seconds": info["training_seconds"], "target_s": 600.0,
-                         "met": info["training_seconds"] <= 600.0}  # fmt: skip
+            out[name] = {
+                "training_seconds": info["training_seconds"],
+                "target_s": 600.0,
+                "met": info["training_seconds"] <= 600.0,
+            }
         else:
             out[name] = {"training_seconds": None, "missing": True}
     return out
@@ -147,7 +154,7 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
             "raw_ratio": raw / cart,
             "both_ratio": both / cart,
             "targets": P1_TARGETS,
-        },  # fmt: skip
+        },
         "P2": {},
     }
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
@@ -167,9 +174,14 @@ def run_perf(out_dir: str | Path = "runs/perf", quick: bool = False) -> dict:
     import torch
 
     machine = machine_description()
-    machine.update(torch=torch.__version__, torch_threads=torch.get_num_threads(),
-                   blas_threads={k: os.environ.get(k) for k in (
-                       "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")})  # fmt: skip
+    machine.update(
+        torch=torch.__version__,
+        torch_threads=torch.get_num_threads(),
+        blas_threads={
+            k: os.environ.get(k)
+            for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+        },
+    )
     results["machine"] = machine
     results["seconds"] = time.perf_counter() - started
     out = Path(out_dir)
@@ -184,14 +196,16 @@ def perf_markdown(r: dict) -> str:
     lines = [
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
         f"torch {m['torch']} ({m['torch_threads']} threads), BLAS thread settings "
-        f"{m['blas_threads']}. Run took {r['seconds']:.0f} s.", "",
-        "| target | measured | goal | met |", "|---|---|---|---|",
+        f"{m['blas_threads']}. Run took {r['seconds']:.0f} s.",
+        "",
+        "| target | measured | goal | met |",
+        "|---|---|---|---|",
         f"| P1 raw step / CartPole step | {p1['raw_ratio']:.2f}x ({p1['raw_us']:.1f} us vs "
         f"{p1['cartpole_us']:.1f} us) | <= {P1_TARGETS['raw']}x | "
         f"{'yes' if p1['raw_ratio'] <= P1_TARGETS['raw'] else 'no'} |",
         f"| P1 both step / CartPole step | {p1['both_ratio']:.2f}x ({p1['both_us']:.1f} us) | "
         f"<= {P1_TARGETS['both']}x | {'yes' if p1['both_ratio'] <= P1_TARGETS['both'] else 'no'} |",
-    ]  # fmt: skip
+    ]
     big = p2["4096"]
     lines += [
         f"| P2 raw, 4096 engines / CartPoleVectorEnv | {big['raw_ratio']:.2f}x "
@@ -205,20 +219,27 @@ def perf_markdown(r: dict) -> str:
         f"{p3_['ratio']:.0f}x ({p3_['vector_s']:.1f} s vs {p3_['single_s_extrapolated']:.0f} s, "
         f"extrapolated from {p3_['single_subset_episodes']} episodes) | >= 20x | "
         f"{'yes' if p3_['ratio'] >= 20 else 'no'} |",
-    ]  # fmt: skip
+    ]
     for name, row in r["P4"].items():
         if row.get("training_seconds") is None:
             lines.append(f"| P4 {name} training | missing | <= 600 s | - |")
         else:
-            lines.append(f"| P4 {name} training | {row['training_seconds']:.0f} s | <= 600 s | "
-                         f"{'yes' if row['met'] else 'no'} |")  # fmt: skip
-    lines += ["", "| engines | CartPoleVectorEnv /s | raw /s | raw ratio | both /s | both ratio |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+            lines.append(
+                f"| P4 {name} training | {row['training_seconds']:.0f} s | <= 600 s | "
+                f"{'yes' if row['met'] else 'no'} |"
+            )
+    lines += [
+        "",
+        "| engines | CartPoleVectorEnv /s | raw /s | raw ratio | both /s | both ratio |",
+        "|---|---|---|---|---|---|",
+    ]
     for n in COUNTS:
         row = p2[str(n)]
-        lines.append(f"| {n} | {row['cartpole_per_s']:.3g} | {row['raw_per_s']:.3g} | "
-                     f"{row['raw_ratio']:.3f} | {row['both_per_s']:.3g} | "
-                     f"{row['both_ratio']:.3f} |")  # fmt: skip
+        lines.append(
+            f"| {n} | {row['cartpole_per_s']:.3g} | {row['raw_per_s']:.3g} | "
+            f"{row['raw_ratio']:.3f} | {row['both_per_s']:.3g} | "
+            f"{row['both_ratio']:.3f} |"
+        )
     lines += ["", "| isolator | us per engine-step |", "|---|---|"]
     for name, cost in r["isolator_us_per_engine_step"].items():
         lines.append(f"| {name} | {cost if isinstance(cost, str) else f'{cost:.2f}'} |")

@@ -32,8 +32,10 @@ ENTRY_POINT_GROUP = "fdigym.isolators"
 def _load(target: str) -> Any:
     module, _, attr = target.partition(":")
     if not module or not attr:
-        raise ValueError(f"isolator {target!r} must be a built-in name, an entry point or "
-                         f"'module:Class'; built-ins: {sorted(BUILTIN_ISOLATORS)}")  # fmt: skip
+        raise ValueError(
+            f"isolator {target!r} must be a built-in name, an entry point or "
+            f"'module:Class'; built-ins: {sorted(BUILTIN_ISOLATORS)}"
+        )
     # Modules in the current directory are found, as ``python -m`` finds them.
     if os.getcwd() not in sys.path and "" not in sys.path:
         sys.path.append(os.getcwd())
@@ -69,11 +71,15 @@ def checkpoint_factory(path: str) -> Any:
         fmt = torch.load(file, map_location="cpu", weights_only=True).get("format")
     except Exception as err:  # the loaders below give the full reason
         fmt = f"unreadable ({type(err).__name__})"
-    loaders = {CHECKPOINT_FORMAT: LearnedIsolator.from_checkpoint,
-               RL_FORMAT: RLIsolator.from_checkpoint}  # fmt: skip
+    loaders = {
+        CHECKPOINT_FORMAT: LearnedIsolator.from_checkpoint,
+        RL_FORMAT: RLIsolator.from_checkpoint,
+    }
     if fmt not in loaders:
-        raise ValueError(f"--model {path!r}: not a checkpoint of fdigym train (format {fmt!r}; "
-                         f"allowed: {sorted(loaders)})")  # fmt: skip
+        raise ValueError(
+            f"--model {path!r}: not a checkpoint of fdigym train (format {fmt!r}; "
+            f"allowed: {sorted(loaders)})"
+        )
     return lambda: loaders[fmt](file, name=file.stem)
 
 
@@ -89,9 +95,11 @@ def isolator_factory(spec: str) -> Any:
     if ":" in spec:
         return _load(spec)
     plugins = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
-    raise ValueError(f"unknown isolator {spec!r}; built-ins: {sorted(BUILTIN_ISOLATORS)}"
-                     + (f", plugins: {plugins}" if plugins else "")
-                     + "; or give 'module:Class'")  # fmt: skip
+    raise ValueError(
+        f"unknown isolator {spec!r}; built-ins: {sorted(BUILTIN_ISOLATORS)}"
+        + (f", plugins: {plugins}" if plugins else "")
+        + "; or give 'module:Class'"
+    )
 
 
 def make_isolator(spec: str, env_kwargs: dict | None = None) -> Isolator:

@@ -35,13 +35,21 @@ BOARD_RULE = (
     "ties broken by the mean of its per-suite scores."
 )
 COLUMNS = (
-    ("rank", "rank"), ("isolator", "isolator"), ("score", "score"),
-    ("balanced_accuracy", "bal. acc."), ("early_false_alarms", "early FA"),
-    ("kappa", "kappa"), ("isolation_accuracy", "isolation acc."), ("a8_recall", "A8 recall"),
-    ("false_alarm_rate", "false alarms / fault-free ep."), ("false_alarms_per_hour", "FA / h"),
-    ("missed_detection_rate", "missed"), ("median_delay_s", "median delay s"),
-    ("p95_delay_s", "p95 delay s"), ("us_per_engine_step", "us / engine-step"),
-)  # fmt: skip
+    ("rank", "rank"),
+    ("isolator", "isolator"),
+    ("score", "score"),
+    ("balanced_accuracy", "bal. acc."),
+    ("early_false_alarms", "early FA"),
+    ("kappa", "kappa"),
+    ("isolation_accuracy", "isolation acc."),
+    ("a8_recall", "A8 recall"),
+    ("false_alarm_rate", "false alarms / fault-free ep."),
+    ("false_alarms_per_hour", "FA / h"),
+    ("missed_detection_rate", "missed"),
+    ("median_delay_s", "median delay s"),
+    ("p95_delay_s", "p95 delay s"),
+    ("us_per_engine_step", "us / engine-step"),
+)
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -68,9 +76,14 @@ def leaderboard_rows(results: dict) -> list[dict]:
         row = {k: m.get(k) for k, _ in COLUMNS if k in m}
         row.update(isolator=spec, status="ok", a8_recall=m["recall"].get("A8"))
         ok.append(row)
-    ok.sort(key=lambda r: (-_number(r.get("score")), -_number(r["balanced_accuracy"]),
-                           r["median_delay_s"] if r["median_delay_s"] is not None else np.inf,
-                           r["isolator"]))  # fmt: skip
+    ok.sort(
+        key=lambda r: (
+            -_number(r.get("score")),
+            -_number(r["balanced_accuracy"]),
+            r["median_delay_s"] if r["median_delay_s"] is not None else np.inf,
+            r["isolator"],
+        )
+    )
     for k, row in enumerate(ok, start=1):
         row["rank"] = k
     return ok + failed
@@ -79,20 +92,48 @@ def leaderboard_rows(results: dict) -> list[dict]:
 def leaderboard_text(results: dict) -> str:
     """The leaderboard as a plain-text table for the terminal."""
     rows = leaderboard_rows(results)
-    keys = ["rank", "isolator", "score", "balanced_accuracy", "a8_recall", "false_alarm_rate",
-            "early_false_alarms", "missed_detection_rate", "median_delay_s",
-            "us_per_engine_step"]  # fmt: skip
-    heads = ["#", "isolator", "score", "bal.acc", "A8 rec", "FA rate", "early FA", "missed",
-             "delay s", "us/st"]  # fmt: skip
-    table = [heads] + [[_fmt(r.get(k)) if r["status"] == "ok" else
-                        (r["isolator"] if k == "isolator" else ("FAILED" if k == "rank" else ""))
-                        for k in keys] for r in rows]  # fmt: skip
+    keys = [
+        "rank",
+        "isolator",
+        "score",
+        "balanced_accuracy",
+        "a8_recall",
+        "false_alarm_rate",
+        "early_false_alarms",
+        "missed_detection_rate",
+        "median_delay_s",
+        "us_per_engine_step",
+    ]
+    heads = [
+        "#",
+        "isolator",
+        "score",
+        "bal.acc",
+        "A8 rec",
+        "FA rate",
+        "early FA",
+        "missed",
+        "delay s",
+        "us/st",
+    ]
+    table = [heads] + [
+        [
+            _fmt(r.get(k))
+            if r["status"] == "ok"
+            else (r["isolator"] if k == "isolator" else ("FAILED" if k == "rank" else ""))
+            for k in keys
+        ]
+        for r in rows
+    ]
     widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
     suite = results["suite"]
-    lines.insert(0, f"suite {suite['name']} ({suite['episodes']} episodes, deadline "
-                    f"{suite.get('deadline_s', 5.0):g} s); {RANKING_RULE}")  # fmt: skip
+    lines.insert(
+        0,
+        f"suite {suite['name']} ({suite['episodes']} episodes, deadline "
+        f"{suite.get('deadline_s', 5.0):g} s); {RANKING_RULE}",
+    )
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {r['isolator']}: {r['error']}")
@@ -226,8 +267,15 @@ def make_plots(
         for i in range(7):
             for j in range(7):
                 if confusion[i, j]:
-                    ax.text(j, i, int(confusion[i, j]), ha="center", va="center", fontsize=6,
-                            color="white" if share[i, j] > 0.5 else "black")  # fmt: skip
+                    ax.text(
+                        j,
+                        i,
+                        int(confusion[i, j]),
+                        ha="center",
+                        va="center",
+                        fontsize=6,
+                        color="white" if share[i, j] > 0.5 else "black",
+                    )
         ax.set_xticks(range(7), CLASSES, rotation=60, fontsize=7)
         ax.set_yticks(range(7), CLASSES, fontsize=7)
         ax.set_title(spec, fontsize=9)
@@ -242,9 +290,14 @@ def make_plots(
     for k, spec in enumerate(names):
         recall = ok[spec]["metrics"]["recall"]
         values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
-        ax.bar(np.arange(7) + (k - (len(names) - 1) / 2) * width, values, width,
-               label=spec.lstrip("_"), color=styles[spec]["color"],
-               hatch=("", "//", "..", "xx")[(k // 20) % 4])  # fmt: skip
+        ax.bar(
+            np.arange(7) + (k - (len(names) - 1) / 2) * width,
+            values,
+            width,
+            label=spec.lstrip("_"),
+            color=styles[spec]["color"],
+            hatch=("", "//", "..", "xx")[(k // 20) % 4],
+        )
     ax.set_xticks(range(7), CLASSES)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("recall")
@@ -255,8 +308,15 @@ def make_plots(
 
     fig, _ = _figure(9, 3.6)
     ax = fig.add_subplot(1, 1, 1)
-    delays = [[e["delay"] for e in ok[s]["episodes"] if e["outcome"] == "correct"
-               and e["delay"] is not None] or [np.nan] for s in names]  # fmt: skip
+    delays = [
+        [
+            e["delay"]
+            for e in ok[s]["episodes"]
+            if e["outcome"] == "correct" and e["delay"] is not None
+        ]
+        or [np.nan]
+        for s in names
+    ]
     ax.boxplot(delays, showfliers=False)
     ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
     ax.set_ylabel("delay of correct isolations [s]")
@@ -266,23 +326,38 @@ def make_plots(
     fig, _ = _figure(7, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     hours = np.logspace(-3, 3, 60)
-    bound = lorden_bound(results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes),
-                         hours)  # fmt: skip
-    isolation = lorden_bound(results["suite"]["env"]["kwargs"],
-                             _small_magnitudes(suite_episodes), hours, isolation=True)  # fmt: skip
+    bound = lorden_bound(
+        results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes), hours
+    )
+    isolation = lorden_bound(
+        results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes), hours, isolation=True
+    )
     for k, (component, delay) in enumerate(bound.items()):
         colour = f"C{k}"
         ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", color=colour, label=f"detect {component}")
         if component in isolation:
-            ax.plot(isolation[component], 1.0 / hours, lw=0.8, ls=":", color=colour,
-                    label=f"isolate {component}")  # fmt: skip
+            ax.plot(
+                isolation[component],
+                1.0 / hours,
+                lw=0.8,
+                ls=":",
+                color=colour,
+                label=f"isolate {component}",
+            )
     for spec in names:
         m = ok[spec]["metrics"]
         rate = m["false_alarms_per_hour"]
         if m["median_delay_s"] is not None and rate is not None:
             style = styles[spec]
-            ax.scatter([m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec.lstrip("_"),
-                       zorder=3, color=style["color"], marker=style["marker"])  # fmt: skip
+            ax.scatter(
+                [m["median_delay_s"]],
+                [max(rate, 1e-3)],
+                s=40,
+                label=spec.lstrip("_"),
+                zorder=3,
+                color=style["color"],
+                marker=style["marker"],
+            )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("median detection delay [s]")
@@ -332,12 +407,16 @@ def make_plots(
                     continue
                 correct = np.array([e["outcome"] == "correct" for e in episodes])
                 bins = np.clip(np.digitize(snr, edges[1:-1]), 0, len(centres) - 1)
-                recall = [correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b))
-                          else np.nan for b in range(len(centres))]  # fmt: skip
-                style = ({"color": "black", "lw": 2.0, "ls": "--"} if spec == "genie"
-                         else styles[spec])  # fmt: skip
-                ax.plot(centres, recall, label=spec if spec != "genie" else "genie (bound)",
-                        **style)  # fmt: skip
+                recall = [
+                    correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan
+                    for b in range(len(centres))
+                ]
+                style = (
+                    {"color": "black", "lw": 2.0, "ls": "--"} if spec == "genie" else styles[spec]
+                )
+                ax.plot(
+                    centres, recall, label=spec if spec != "genie" else "genie (bound)", **style
+                )
             ax.set_xscale("log")
             ax.set_ylim(0, 1.02)
             ax.set_xlabel("isolation SNR of the episode (true component against nearest rival)")
@@ -358,9 +437,16 @@ def entry_styles(names: list[str]) -> dict[str, dict]:
     from matplotlib import colormaps
 
     colours = colormaps["tab20"].colors
-    return {n: {"color": colours[k % 20], "marker": _MARKERS[k % len(_MARKERS)],
-                "ls": _DASHES[(k // 10) % len(_DASHES)], "lw": 1.0, "ms": 3}
-            for k, n in enumerate(names)}  # fmt: skip
+    return {
+        n: {
+            "color": colours[k % 20],
+            "marker": _MARKERS[k % len(_MARKERS)],
+            "ls": _DASHES[(k // 10) % len(_DASHES)],
+            "lw": 1.0,
+            "ms": 3,
+        }
+        for k, n in enumerate(names)
+    }
 
 
 def _markdown_table(rows: list[dict]) -> str:
@@ -374,8 +460,9 @@ def _markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] | None = None
-                 ) -> list[Path]:  # fmt: skip
+def write_report(
+    results: dict, out_dir: str | Path, suite_episodes: list[dict] | None = None
+) -> list[Path]:
     """Write ``leaderboard.md``, ``leaderboard.html`` and the plots into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -401,12 +488,15 @@ def write_report(results: dict, out_dir: str | Path, suite_episodes: list[dict] 
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     written.append(out / "leaderboard.md")
     svgs = make_plots(results, suite_episodes, fmt="svg")
-    body = [f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
-            f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
-            _html_table(rows, genie_line(results))]  # fmt: skip
-    body += [html_page.svg_figure(name.rsplit(".", 1)[0], data,
-                                  CAPTIONS[name.rsplit(".", 1)[0]])
-             for name, data in svgs.items()]  # fmt: skip
+    body = [
+        f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
+        f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
+        _html_table(rows, genie_line(results)),
+    ]
+    body += [
+        html_page.svg_figure(name.rsplit(".", 1)[0], data, CAPTIONS[name.rsplit(".", 1)[0]])
+        for name, data in svgs.items()
+    ]
     body.append(_entry_details(results, rows))
     page = html_page.page(f"fdigym leaderboard: {suite['name']}", "".join(body))
     (out / "leaderboard.html").write_text(page)
@@ -421,11 +511,14 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
     for r in rows:
         if r["status"] != "ok":
             error = html.escape(str(r["error"]))
-            foot.append(f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
-                        f"<td colspan='{len(COLUMNS) - 2}'>{error}</td></tr>")  # fmt: skip
+            foot.append(
+                f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
+                f"<td colspan='{len(COLUMNS) - 2}'>{error}</td></tr>"
+            )
             continue
-        cells = [html_page.cell(_fmt(r.get(k)), _finite(r.get(k)), k in numeric)
-                 for k, _ in COLUMNS]  # fmt: skip
+        cells = [
+            html_page.cell(_fmt(r.get(k)), _finite(r.get(k)), k in numeric) for k, _ in COLUMNS
+        ]
         body.append("<tr>" + "".join(cells) + "</tr>")
     if bound:
         foot.append(f"<tr><td colspan='{len(COLUMNS)}'>{html.escape(bound)}</td></tr>")
@@ -445,10 +538,13 @@ def _entry_details(results: dict, rows: list[dict]) -> str:
         m = results["isolators"][r["isolator"]]["metrics"]
         head = "".join(f"<th>{html.escape(c)}</th>" for c in ("true \\ declared", *CLASSES))
         grid = "".join(
-            "<tr><th>" + html.escape(c) + "</th>"
-            + "".join(f"<td>{v}</td>" for v in m["confusion"][i]) + "</tr>"
+            "<tr><th>"
+            + html.escape(c)
+            + "</th>"
+            + "".join(f"<td>{v}</td>" for v in m["confusion"][i])
+            + "</tr>"
             for i, c in enumerate(CLASSES)
-        )  # fmt: skip
+        )
         recall = "".join(f"<td>{html.escape(_fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
         parts.append(
             f"<details><summary>{r['rank']}. {html.escape(r['isolator'])}: score "
@@ -477,8 +573,15 @@ def board_rows(per_suite: dict[str, dict]) -> list[dict]:
                 scores[suite] = None
                 failed.append(suite)
         values = [_number(v) for v in scores.values()]
-        rows.append({"isolator": name, "scores": scores, "worst": min(values),
-                     "mean": float(np.mean(values)), "failed": failed})  # fmt: skip
+        rows.append(
+            {
+                "isolator": name,
+                "scores": scores,
+                "worst": min(values),
+                "mean": float(np.mean(values)),
+                "failed": failed,
+            }
+        )
     rows.sort(key=lambda r: (-r["worst"], -r["mean"], r["isolator"]))
     for k, row in enumerate(rows, start=1):
         row["rank"] = k
@@ -489,9 +592,15 @@ def board_text(per_suite: dict[str, dict]) -> str:
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
     heads = ["#", "isolator", "worst", *suites]
-    table = [heads] + [[str(r["rank"]), r["isolator"], _fmt(r["worst"]),
-                        *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED"
-                          for s in suites)] for r in board_rows(per_suite)]  # fmt: skip
+    table = [heads] + [
+        [
+            str(r["rank"]),
+            r["isolator"],
+            _fmt(r["worst"]),
+            *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
+        ]
+        for r in board_rows(per_suite)
+    ]
     widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -509,11 +618,19 @@ def write_board(
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
     heads = ["rank", "isolator", "worst score", *(f"{s} score" for s in suites)]
-    md = ["# fdigym board", "", BOARD_RULE, "",
-          "Score: balanced accuracy with a correct declaration counted only within the "
-          "suite's deadline of onset (" + ", ".join(f"{s}: {d:g} s" for s, d in
-                                                     deadlines.items()) + ").", "",
-          "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]  # fmt: skip
+    md = [
+        "# fdigym board",
+        "",
+        BOARD_RULE,
+        "",
+        "Score: balanced accuracy with a correct declaration counted only within the "
+        "suite's deadline of onset ("
+        + ", ".join(f"{s}: {d:g} s" for s, d in deadlines.items())
+        + ").",
+        "",
+        "| " + " | ".join(heads) + " |",
+        "|" + "---|" * len(heads),
+    ]
     for r in rows:
         cells = [str(r["rank"]), r["isolator"], _fmt(r["worst"])]
         cells += [_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed" for s in suites]
@@ -521,22 +638,38 @@ def write_board(
     genie = [per_suite[s].get("bounds", {}).get("genie") for s in suites]
     if all(genie):
         scores = [g["metrics"]["score"] for g in genie]
-        md.append("| bound | genie (not ranked) | " + _fmt(min(scores)) + " | "
-                  + " | ".join(_fmt(v) for v in scores) + " |")  # fmt: skip
+        md.append(
+            "| bound | genie (not ranked) | "
+            + _fmt(min(scores))
+            + " | "
+            + " | ".join(_fmt(v) for v in scores)
+            + " |"
+        )
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     table_rows = []
     for r in rows:
-        cells = [html_page.cell(str(r["rank"]), r["rank"], True), html_page.cell(r["isolator"]),
-                 html_page.cell(_fmt(r["worst"]), r["worst"], True)]  # fmt: skip
-        cells += [html_page.cell(_fmt(r["scores"][s]) if r["scores"][s] is not None else "failed",
-                                 r["scores"][s], True) for s in suites]  # fmt: skip
+        cells = [
+            html_page.cell(str(r["rank"]), r["rank"], True),
+            html_page.cell(r["isolator"]),
+            html_page.cell(_fmt(r["worst"]), r["worst"], True),
+        ]
+        cells += [
+            html_page.cell(
+                _fmt(r["scores"][s]) if r["scores"][s] is not None else "failed",
+                r["scores"][s],
+                True,
+            )
+            for s in suites
+        ]
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
     foot = []
     if all(genie):
         values = "".join(f"<td>{_fmt(v)}</td>" for v in scores)
-        foot.append(f"<tr><td>bound</td><td>genie (not ranked)</td><td>{_fmt(min(scores))}</td>"
-                    f"{values}</tr>")  # fmt: skip
+        foot.append(
+            f"<tr><td>bound</td><td>genie (not ranked)</td><td>{_fmt(min(scores))}</td>"
+            f"{values}</tr>"
+        )
     links = " ".join(
         f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
     )
@@ -547,7 +680,10 @@ def write_board(
         + f"<p>Per-suite pages: {links}</p>",
     )
     (out / "leaderboard.html").write_text(page)
-    board = {"rule": BOARD_RULE, "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]}
-                                           for s in suites}, "rows": rows}  # fmt: skip
+    board = {
+        "rule": BOARD_RULE,
+        "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
+        "rows": rows,
+    }
     (out / "board.json").write_text(json.dumps(board, indent=1))
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]

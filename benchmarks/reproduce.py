@@ -27,15 +27,27 @@ from fdigym.faults import Fault
 from fdigym.parity import line_angles
 
 PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
-TABLE_6_1 = np.array([[0, 75, 53, 82, 55, 28], [75, 0, 78, 88, 28, 59], [53, 78, 0, 30, 80, 75],
-                      [82, 88, 30, 0, 75, 75], [55, 28, 80, 75, 0, 32], [28, 59, 75, 75, 32, 0]],
-                     dtype=float)  # fmt: skip
-_SENSOR_6_2 = {"N2": ([82.0, 87.6, 30.5, 0.1, 74.7, 74.5], 2.3e-2),
-               "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 4.0e-2),
-               "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 2.9e-2)}  # fmt: skip
-_SENSOR_6_3 = {"N2": ([82.0, 87.6, 30.5, 0.0, 74.7, 74.6], 4.7e-2),
-               "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 7.9e-2),
-               "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 5.8e-2)}  # fmt: skip
+TABLE_6_1 = np.array(
+    [
+        [0, 75, 53, 82, 55, 28],
+        [75, 0, 78, 88, 28, 59],
+        [53, 78, 0, 30, 80, 75],
+        [82, 88, 30, 0, 75, 75],
+        [55, 28, 80, 75, 0, 32],
+        [28, 59, 75, 75, 32, 0],
+    ],
+    dtype=float,
+)
+_SENSOR_6_2 = {
+    "N2": ([82.0, 87.6, 30.5, 0.1, 74.7, 74.5], 2.3e-2),
+    "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 4.0e-2),
+    "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 2.9e-2),
+}
+_SENSOR_6_3 = {
+    "N2": ([82.0, 87.6, 30.5, 0.0, 74.7, 74.6], 4.7e-2),
+    "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 7.9e-2),
+    "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 5.8e-2),
+}
 NO_FAILURE = ([34.5, 56.5, 80.3, 69.4, 29.1, 6.2], 2.7e-5)
 TABLE_6_2 = {**CAL_6_2, **_SENSOR_6_2}
 TABLE_6_3 = {**CAL_6_3, **_SENSOR_6_3}
@@ -53,23 +65,36 @@ NO_FAILURE_6_5 = ([16.9, 87.9, 43.7, 70.1, 70.5, 45.1], 6.2e-5)
 
 def steady_state_gpvs(faults: list[list[dict]], operating_point: float) -> np.ndarray:
     """GPV ``(n, 3)`` at t = 10 s of paper-condition episodes with the given fault lists."""
-    obs = simulate_observations(len(faults), seed=0, obs_mode="gpv",
-                                options=[{"operating_point": operating_point, "faults": f}
-                                         for f in faults], **PAPER_ENV)  # fmt: skip
+    obs = simulate_observations(
+        len(faults),
+        seed=0,
+        obs_mode="gpv",
+        options=[{"operating_point": operating_point, "faults": f} for f in faults],
+        **PAPER_ENV,
+    )
     return obs[:, -1, :3].astype(float)
 
 
 def _ramp(component: str, magnitude: float) -> list[dict]:
-    return [{"component": component, "shape": "ramp", "magnitude": magnitude, "onset": 1.0,
-             "ramp_time": 1.0}]  # fmt: skip
+    return [
+        {
+            "component": component,
+            "shape": "ramp",
+            "magnitude": magnitude,
+            "onset": 1.0,
+            "ramp_time": 1.0,
+        }
+    ]
 
 
 def table_6_1() -> list[dict]:
     """Analytic angles between the reference directions, next to Table 6.1."""
     R = gps_design.REFERENCE_DIRECTIONS
     ours = np.degrees(line_angles(R.T, R))
-    return [{"row": c, "paper": TABLE_6_1[i].tolist(), "fdigym": ours[i].tolist()}
-            for i, c in enumerate(COMPONENTS)]  # fmt: skip
+    return [
+        {"row": c, "paper": TABLE_6_1[i].tolist(), "fdigym": ours[i].tolist()}
+        for i, c in enumerate(COMPONENTS)
+    ]
 
 
 def bias_table(magnitude: float, operating_point: float, paper: dict) -> list[dict]:
@@ -78,8 +103,15 @@ def bias_table(magnitude: float, operating_point: float, paper: dict) -> list[di
     angles = np.degrees(line_angles(p, gps_design.REFERENCE_DIRECTIONS))
     norms = np.linalg.norm(p, axis=1)
     no_fault = NO_FAILURE if operating_point == 9.0 else NO_FAILURE_6_5
-    rows = [{"row": "NO FAILURE", "paper": no_fault[0], "fdigym": None,
-             "paper_magnitude": no_fault[1], "fdigym_magnitude": float(norms[-1])}]  # fmt: skip
+    rows = [
+        {
+            "row": "NO FAILURE",
+            "paper": no_fault[0],
+            "fdigym": None,
+            "paper_magnitude": no_fault[1],
+            "fdigym_magnitude": float(norms[-1]),
+        }
+    ]
     for i, c in enumerate(COMPONENTS):
         rows.append(
             {
@@ -98,30 +130,50 @@ def table_6_4() -> list[dict]:
     sizes = sorted(TABLE_6_4)
     p = steady_state_gpvs([_ramp("A8", m) for m in sizes], 9.0)
     angles = np.degrees(line_angles(p, gps_design.REFERENCE_DIRECTIONS))[:, 2]
-    return [{"row": f"{m:+.0%}", "paper": [TABLE_6_4[m]], "fdigym": [float(a)]}
-            for m, a in zip(sizes, angles, strict=True)]  # fmt: skip
+    return [
+        {"row": f"{m:+.0%}", "paper": [TABLE_6_4[m]], "fdigym": [float(a)]}
+        for m, a in zip(sizes, angles, strict=True)
+    ]
 
 
 FIGURES = {
-    "fig_6_1.png": ("Fig. 6.1: -10 % bias, actuator 1 (WF36)", "lines",
-                    {"component": "WF36", "shape": "ramp", "magnitude": -0.10, "onset": 1.0,
-                     "ramp_time": 1.0}, 10.0),
-    "fig_6_2.png": ("Fig. 6.2: slow -10 % ramp over 20 s, actuator 3 (A8)", "lines",
-                    {"component": "A8", "shape": "ramp", "magnitude": -0.10, "onset": 1.0,
-                     "ramp_time": 20.0}, 25.0),
-    "fig_6_3.png": ("Fig. 6.3: 10 % sine, actuator 1 (WF36)", "lines",
-                    {"component": "WF36", "shape": "sine", "magnitude": 0.10, "onset": 1.0,
-                     "period": 2.0}, 10.0),
-    "fig_6_4.png": ("Fig. 6.4: 10 % sine, sensor 1 (N2), steady-state directions", "lines",
-                    {"component": "N2", "shape": "sine", "magnitude": 0.10, "onset": 1.0,
-                     "period": 2.0}, 10.0),
-    "fig_6_5.png": ("Fig. 6.5: 10 % sine, actuator 3 (A8)", "lines",
-                    {"component": "A8", "shape": "sine", "magnitude": 0.10, "onset": 1.0,
-                     "period": 2.0}, 10.0),
-    "fig_6_6.png": ("Fig. 6.6: 10 % sine, sensor 1 (N2), sensor-plane projection", "planes",
-                    {"component": "N2", "shape": "sine", "magnitude": 0.10, "onset": 1.0,
-                     "period": 2.0}, 10.0),
-}  # fmt: skip
+    "fig_6_1.png": (
+        "Fig. 6.1: -10 % bias, actuator 1 (WF36)",
+        "lines",
+        {"component": "WF36", "shape": "ramp", "magnitude": -0.10, "onset": 1.0, "ramp_time": 1.0},
+        10.0,
+    ),
+    "fig_6_2.png": (
+        "Fig. 6.2: slow -10 % ramp over 20 s, actuator 3 (A8)",
+        "lines",
+        {"component": "A8", "shape": "ramp", "magnitude": -0.10, "onset": 1.0, "ramp_time": 20.0},
+        25.0,
+    ),
+    "fig_6_3.png": (
+        "Fig. 6.3: 10 % sine, actuator 1 (WF36)",
+        "lines",
+        {"component": "WF36", "shape": "sine", "magnitude": 0.10, "onset": 1.0, "period": 2.0},
+        10.0,
+    ),
+    "fig_6_4.png": (
+        "Fig. 6.4: 10 % sine, sensor 1 (N2), steady-state directions",
+        "lines",
+        {"component": "N2", "shape": "sine", "magnitude": 0.10, "onset": 1.0, "period": 2.0},
+        10.0,
+    ),
+    "fig_6_5.png": (
+        "Fig. 6.5: 10 % sine, actuator 3 (A8)",
+        "lines",
+        {"component": "A8", "shape": "sine", "magnitude": 0.10, "onset": 1.0, "period": 2.0},
+        10.0,
+    ),
+    "fig_6_6.png": (
+        "Fig. 6.6: 10 % sine, sensor 1 (N2), sensor-plane projection",
+        "planes",
+        {"component": "N2", "shape": "sine", "magnitude": 0.10, "onset": 1.0, "period": 2.0},
+        10.0,
+    ),
+}
 
 
 def figure(title: str, angles: str, fault: dict, seconds: float) -> bytes:
@@ -180,8 +232,11 @@ def _table(title: str, rows: list[dict], columns: list[str], magnitudes: bool) -
         if magnitudes:
             cells.append(f"{r['paper_magnitude']:.1e} / {r['fdigym_magnitude']:.1e}")
         body.append([r["row"], *cells])
-    return [("h3", title), ("p", "Each cell: paper / fdigym (difference), degrees."),
-            ("table", heads, body)]  # fmt: skip
+    return [
+        ("h3", title),
+        ("p", "Each cell: paper / fdigym (difference), degrees."),
+        ("table", heads, body),
+    ]
 
 
 def _markdown(blocks: list[tuple]) -> str:
@@ -203,24 +258,30 @@ def _markdown(blocks: list[tuple]) -> str:
 
 
 def _html(blocks: list[tuple], images: dict[str, bytes]) -> str:
-    parts = ["<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym "
-             "reproduction</title><style>body{font-family:sans-serif;margin:2em}"
-             "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 5px;"
-             "font-size:12px}img{max-width:100%}</style></head><body>"]  # fmt: skip
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>fdigym "
+        "reproduction</title><style>body{font-family:sans-serif;margin:2em}"
+        "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 5px;"
+        "font-size:12px}img{max-width:100%}</style></head><body>"
+    ]
     for block in blocks:
         kind = block[0]
         if kind in ("h1", "h3", "p"):
             parts.append(f"<{kind}>{html.escape(block[1])}</{kind}>")
         elif kind == "table":
             head = "".join(f"<th>{html.escape(h)}</th>" for h in block[1])
-            rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
-                           for row in block[2])  # fmt: skip
+            rows = "".join(
+                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
+                for row in block[2]
+            )
             parts.append(f"<table><tr>{head}</tr>{rows}</table>")
         elif kind == "img":
             data = base64.b64encode(images[block[1]]).decode()
-            parts.append(f"<figure><img alt='{html.escape(block[2])}' src='data:image/png;"
-                         f"base64,{data}'/><figcaption>{html.escape(block[2])}</figcaption>"
-                         "</figure>")  # fmt: skip
+            parts.append(
+                f"<figure><img alt='{html.escape(block[2])}' src='data:image/png;"
+                f"base64,{data}'/><figcaption>{html.escape(block[2])}</figcaption>"
+                "</figure>"
+            )
     return "".join(parts) + "</body></html>"
 
 
@@ -233,26 +294,49 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     blocks: list[tuple] = [
         ("h1", "fdigym: reproduction of the paper's Sec. 6"),
-        ("p", "Surrogate GE-21 engine, paper conditions: open loop, noise free, OP9 (Table "
-              "6.5: OP 8.5), faults ramped in over 1 s from t = 1 s, read at t = 10 s. "
-              "fdigym's fault-free GPV is exactly zero (the surrogate sits at its trim), so "
-              "its no-failure angles are undefined."),
-    ]  # fmt: skip
+        (
+            "p",
+            "Surrogate GE-21 engine, paper conditions: open loop, noise free, OP9 (Table "
+            "6.5: OP 8.5), faults ramped in over 1 s from t = 1 s, read at t = 10 s. "
+            "fdigym's fault-free GPV is exactly zero (the surrogate sits at its trim), so "
+            "its no-failure angles are undefined.",
+        ),
+    ]
     tables: dict[str, dict] = {}
     if what in ("all", "tables"):
         columns = list(COMPONENTS)
         specs = [
-            ("Table 6.1: analytic angles between reference directions", table_6_1(), columns,
-             False),
-            ("Table 6.2: -5 % ramp failures, OP9", bias_table(-0.05, 9.0, TABLE_6_2), columns,
-             True),
-            ("Table 6.3: -10 % ramp failures, OP9", bias_table(-0.10, 9.0, TABLE_6_3), columns,
-             True),
-            ("Table 6.4: A8 bias, angle to its reference direction", table_6_4(),
-             ["angle to B_n^3"], False),
-            ("Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
-             bias_table(-0.05, 8.5, TABLE_6_5), columns, True),
-        ]  # fmt: skip
+            (
+                "Table 6.1: analytic angles between reference directions",
+                table_6_1(),
+                columns,
+                False,
+            ),
+            (
+                "Table 6.2: -5 % ramp failures, OP9",
+                bias_table(-0.05, 9.0, TABLE_6_2),
+                columns,
+                True,
+            ),
+            (
+                "Table 6.3: -10 % ramp failures, OP9",
+                bias_table(-0.10, 9.0, TABLE_6_3),
+                columns,
+                True,
+            ),
+            (
+                "Table 6.4: A8 bias, angle to its reference direction",
+                table_6_4(),
+                ["angle to B_n^3"],
+                False,
+            ),
+            (
+                "Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
+                bias_table(-0.05, 8.5, TABLE_6_5),
+                columns,
+                True,
+            ),
+        ]
         for title, rows, cols, magnitudes in specs:
             blocks += _table(title, rows, cols, magnitudes)
             tables[title] = {
@@ -271,9 +355,7 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
     (out / "reproduce.html").write_text(_html(blocks, images))
     figures = {name: {"title": FIGURES[name][0], "path": name} for name in images}
     (out / "reproduce.json").write_text(
-        json.dumps(
-            {"schema": "fdigym.reproduce/1", "tables": tables, "figures": figures}, indent=1
-        )  # fmt: skip
+        json.dumps({"schema": "fdigym.reproduce/1", "tables": tables, "figures": figures}, indent=1)
     )
     return [*written, out / "reproduce.md", out / "reproduce.html", out / "reproduce.json"]
 

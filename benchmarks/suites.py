@@ -59,8 +59,12 @@ class Suite:
 
     def to_dict(self) -> dict:
         """The suite's JSON shape."""
-        return {"name": self.name, "env": {"id": self.env_id, "kwargs": self.env_kwargs},
-                "deadline_s": self.deadline_s, "episodes": self.episodes}  # fmt: skip
+        return {
+            "name": self.name,
+            "env": {"id": self.env_id, "kwargs": self.env_kwargs},
+            "deadline_s": self.deadline_s,
+            "episodes": self.episodes,
+        }
 
     @property
     def digest(self) -> str:
@@ -74,13 +78,35 @@ def _paper_suite() -> Suite:
     for op, magnitudes in ((9.0, (-0.01, -0.02, -0.05, -0.10)), (8.5, (-0.05,))):
         for component in COMPONENTS:
             for m in magnitudes:
-                episodes.append({"operating_point": op, "faults": [
-                    {"component": component, "shape": "ramp", "magnitude": m, "onset": 1.0,
-                     "ramp_time": 1.0}]})  # fmt: skip
+                episodes.append(
+                    {
+                        "operating_point": op,
+                        "faults": [
+                            {
+                                "component": component,
+                                "shape": "ramp",
+                                "magnitude": m,
+                                "onset": 1.0,
+                                "ramp_time": 1.0,
+                            }
+                        ],
+                    }
+                )
     for component in COMPONENTS:
-        episodes.append({"operating_point": 9.0, "faults": [
-            {"component": component, "shape": "sine", "magnitude": 0.10, "onset": 1.0,
-             "period": 2.0}]})  # fmt: skip
+        episodes.append(
+            {
+                "operating_point": 9.0,
+                "faults": [
+                    {
+                        "component": component,
+                        "shape": "sine",
+                        "magnitude": 0.10,
+                        "onset": 1.0,
+                        "period": 2.0,
+                    }
+                ],
+            }
+        )
     episodes += [{"operating_point": 9.0, "faults": []}, {"operating_point": 8.5, "faults": []}]
     env_kwargs = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
     return Suite("paper", env_kwargs, [{"seed": k, "options": o} for k, o in enumerate(episodes)])
@@ -121,8 +147,10 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
         raise ValueError(f"{source}: field 'name' must be a non-empty string")
     env = d["env"]
     if not isinstance(env, Mapping) or env.get("id") != ENV_ID:
-        raise ValueError(f"{source}: field 'env.id' must be {ENV_ID!r}, got "
-                         f"{env.get('id') if isinstance(env, Mapping) else env!r}")  # fmt: skip
+        raise ValueError(
+            f"{source}: field 'env.id' must be {ENV_ID!r}, got "
+            f"{env.get('id') if isinstance(env, Mapping) else env!r}"
+        )
     kwargs = env.get("kwargs", {})
     if not isinstance(kwargs, Mapping):
         raise ValueError(f"{source}: field 'env.kwargs' must be an object")
@@ -155,10 +183,14 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
             raise ValueError(f"{where}: field 'options.faults': {err}") from None
         for key, low, high in (("operating_point", 1.0, 9.0), ("deterioration", 0.0, 1.0)):
             value = options.get(key)
-            if value is not None and (isinstance(value, bool) or not isinstance(
-                    value, (int, float)) or not low <= value <= high):  # fmt: skip
-                raise ValueError(f"{where}: field 'options.{key}'={value!r} must be in "
-                                 f"[{low}, {high}]")  # fmt: skip
+            if value is not None and (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not low <= value <= high
+            ):
+                raise ValueError(
+                    f"{where}: field 'options.{key}'={value!r} must be in [{low}, {high}]"
+                )
     return Suite(d["name"], dict(kwargs), [dict(e) for e in episodes], deadline_s=float(deadline))
 
 
@@ -168,8 +200,10 @@ def load_suite(name_or_path: str | Path) -> Suite:
         return builtin_suite(str(name_or_path))
     path = Path(name_or_path)
     if not path.is_file():
-        raise ValueError(f"suite {str(name_or_path)!r} is neither a built-in "
-                         f"({', '.join(BUILTIN_SUITES)}) nor a file")  # fmt: skip
+        raise ValueError(
+            f"suite {str(name_or_path)!r} is neither a built-in "
+            f"({', '.join(BUILTIN_SUITES)}) nor a file"
+        )
     try:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:

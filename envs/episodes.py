@@ -46,8 +46,10 @@ def noise_limited_magnitudes() -> dict[str, float]:
         gpv, 0.02, std, linear_model_op9(), np.full(2, DEFAULT_NOISE["process"])
     )
     gap = fault_to_noise_gap(fault_transfer(gpv, linear_model_op9()), covariance)
-    return {c: 0.5 * float(m) for c, m in zip(COMPONENTS, smallest_detectable_fault(gap, 5.0),
-                                               strict=True)}  # fmt: skip
+    return {
+        c: 0.5 * float(m)
+        for c, m in zip(COMPONENTS, smallest_detectable_fault(gap, 5.0), strict=True)
+    }
 
 
 def standard_options(seed: int, k: int) -> dict:
@@ -61,8 +63,11 @@ def standard_options(seed: int, k: int) -> dict:
     low = noise_limited_magnitudes()[component]
     size = float(np.exp(rng.uniform(np.log(low), np.log(0.10))))
     magnitude = round(float(rng.choice([-1.0, 1.0])) * size, 6)
-    fault: dict[str, Any] = {"component": component, "shape": shape,
-                             "onset": round(float(rng.uniform(2.0, 10.0)), 2)}  # fmt: skip
+    fault: dict[str, Any] = {
+        "component": component,
+        "shape": shape,
+        "onset": round(float(rng.uniform(2.0, 10.0)), 2),
+    }
     if shape in ("bias", "ramp", "sine"):
         fault["magnitude"] = magnitude
     if shape == "ramp":
@@ -108,7 +113,11 @@ def shift_options(seed: int, k: int) -> dict:
             "magnitude": round(float(rng.choice([-1, 1]) * rng.uniform(0.10, 0.20)), 6),
         }
     else:
-        fault = {"component": component, "shape": "sine", "onset": onset,
-                 "magnitude": round(float(rng.uniform(0.05, 0.15)), 6),
-                 "period": round(float(rng.uniform(0.3, 0.9)), 2)}  # fmt: skip
+        fault = {
+            "component": component,
+            "shape": "sine",
+            "onset": onset,
+            "magnitude": round(float(rng.uniform(0.05, 0.15)), 6),
+            "period": round(float(rng.uniform(0.3, 0.9)), 2),
+        }
     return {**options, "faults": [fault]}

@@ -58,8 +58,9 @@ def run_episodes(
         actions = np.asarray(isolator.act(obs, done))
         compute += time.perf_counter() - start
         if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"act() returned {actions.dtype} {actions.shape}, expected {n} "
-                             "integer actions")  # fmt: skip
+            raise ValueError(
+                f"act() returned {actions.dtype} {actions.shape}, expected {n} integer actions"
+            )
         if actions.min() < 0 or actions.max() > 6:
             bad = actions[(actions < 0) | (actions > 6)][:3].tolist()
             raise ValueError(f"act() returned actions {bad} outside 0..6")
@@ -76,5 +77,6 @@ def run_episodes(
             finished |= new
         if progress is not None:
             progress(n)
-    return EpisodeRecords(outcome, declared, delay, t_end,
-                          1e6 * compute / max(steps * n, 1), steps * n)  # fmt: skip
+    return EpisodeRecords(
+        outcome, declared, delay, t_end, 1e6 * compute / max(steps * n, 1), steps * n
+    )

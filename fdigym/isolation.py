@@ -64,6 +64,7 @@ def threshold_for_false_alarm_rate(
     if not 0.0 < false_alarm_rate < 1.0:
         raise ValueError(f"false_alarm_rate={false_alarm_rate!r} must be in (0, 1)")
     levels = persistent_level(statistic, persistence)
-    threshold = np.maximum(np.quantile(levels, 1.0 - false_alarm_rate, axis=0, method="higher"),
-                           floor)  # fmt: skip
+    threshold = np.maximum(
+        np.quantile(levels, 1.0 - false_alarm_rate, axis=0, method="higher"), floor
+    )
     return float(threshold) if np.ndim(threshold) == 0 else threshold

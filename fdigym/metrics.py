@@ -108,8 +108,12 @@ def balanced_accuracy(hits: np.ndarray, classes: np.ndarray) -> float:
 
 def _rate(successes: int, trials: int) -> dict:
     low, high = wilson_interval(successes, trials)
-    return {"value": successes / trials if trials else float("nan"), "ci95": [low, high],
-            "count": int(successes), "of": int(trials)}  # fmt: skip
+    return {
+        "value": successes / trials if trials else float("nan"),
+        "ci95": [low, high],
+        "count": int(successes),
+        "of": int(trials),
+    }
 
 
 def compute_metrics(
@@ -160,14 +164,18 @@ def compute_metrics(
     if bad:
         raise ValueError(f"unknown outcome(s) {bad}; allowed: {list(OUTCOMES)}")
     if not (len(declared) == len(true_components) == len(delay) == len(fault_free_seconds) == n):
-        raise ValueError("outcome, declared, true_components, delay and fault_free_seconds "
-                         "must have one entry per episode")  # fmt: skip
+        raise ValueError(
+            "outcome, declared, true_components, delay and fault_free_seconds "
+            "must have one entry per episode"
+        )
     faulty = np.array([len(c) > 0 for c in true_components], dtype=bool)
     index = {c: k for k, c in enumerate(CLASSES)}
     true_class = np.array(
-        [index[d] if d in comps else (index[comps[0]] if comps else 0)
-         for d, comps in zip(declared, true_components, strict=True)]
-    )  # fmt: skip
+        [
+            index[d] if d in comps else (index[comps[0]] if comps else 0)
+            for d, comps in zip(declared, true_components, strict=True)
+        ]
+    )
     predicted = np.array([index[d] if d is not None else 0 for d in declared])
     early = outcome == Outcome.FALSE_ALARM.label
     confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
@@ -186,8 +194,9 @@ def compute_metrics(
 
     def balanced_accuracy_at(deadline: float) -> float:
         hit = correct & (delay <= deadline + 1e-9)
-        recalls = [np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members)
-                   if rows.any()]  # fmt: skip
+        recalls = [
+            np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members) if rows.any()
+        ]
         return float(np.mean(recalls)) if recalls else float("nan")
 
     finite = delay[np.isfinite(delay)]
@@ -206,10 +215,11 @@ def compute_metrics(
         "missed_detection_rate": _rate(counts["missed"], n_fault),
         "recall": recall_ci,
         "median_delay_s": bootstrap_interval(correct_delays, np.median),
-        "p95_delay_s": bootstrap_interval(correct_delays, lambda a, axis: np.percentile(a, 95,
-                                                                                   axis=axis)),
+        "p95_delay_s": bootstrap_interval(
+            correct_delays, lambda a, axis: np.percentile(a, 95, axis=axis)
+        ),
         "false_alarms_per_hour": {"count": false_alarms_total, "hours": hours},
-    }  # fmt: skip
+    }
     return {
         "episodes": n,
         "fault_episodes": n_fault,

@@ -17,10 +17,14 @@ def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
     for name in ("standard/test", "shift", "nominal"):
         low, high = SEED_RANGES[name]
         if low <= seed < high:
-            raise ValueError(f"seed {seed} belongs to the held-out suite {name!r} "
-                             f"[{low}, {high}); {purpose} may use only standard/train seeds "
-                             f"{list(SEED_RANGES['standard/train'])}")  # fmt: skip
+            raise ValueError(
+                f"seed {seed} belongs to the held-out suite {name!r} "
+                f"[{low}, {high}); {purpose} may use only standard/train seeds "
+                f"{list(SEED_RANGES['standard/train'])}"
+            )
     low, high = SEED_RANGES["standard/train"]
     if not low <= seed < high:
-        raise ValueError(f"seed {seed} is outside standard/train [{low}, {high}); {purpose} "
-                         "may use only standard/train seeds")  # fmt: skip
+        raise ValueError(
+            f"seed {seed} is outside standard/train [{low}, {high}); {purpose} "
+            "may use only standard/train seeds"
+        )

@@ -28,13 +28,21 @@ from fdigym.envs.rollout import run_episodes
 from fdigym.splits import SEED_RANGES
 
 TRAIN0 = SEED_RANGES["standard/train"][0]
-A8_AT_2S = {"operating_point": 9.0, "faults": [{"component": "A8", "shape": "bias",
-            "magnitude": -0.05, "onset": 2.0}]}  # fmt: skip
+A8_AT_2S = {
+    "operating_point": 9.0,
+    "faults": [{"component": "A8", "shape": "bias", "magnitude": -0.05, "onset": 2.0}],
+}
 
 
 def small_dataset(obs_mode="raw", n=3, window=10, stride=5):
-    return generate_dataset([TRAIN0 + k for k in range(n)], [A8_AT_2S] * n, obs_mode=obs_mode,
-                            window=window, stride=stride, progress=False)  # fmt: skip
+    return generate_dataset(
+        [TRAIN0 + k for k in range(n)],
+        [A8_AT_2S] * n,
+        obs_mode=obs_mode,
+        window=window,
+        stride=stride,
+        progress=False,
+    )
 
 
 def test_dataset_labels_match_the_forced_faults():
@@ -44,8 +52,9 @@ def test_dataset_labels_match_the_forced_faults():
     t_end = np.tile(ends * 0.02, 3)
     np.testing.assert_array_equal(data.y, np.where(t_end >= 2.0 - 1e-9, 3, 0))
     np.testing.assert_array_equal(np.bincount(data.episode), [len(ends)] * 3)
-    labels = labels_over_time([[{"component": "N2", "onset": 0.04},
-                                {"component": "PS3", "onset": 0.02}]], 3, 0.02)  # fmt: skip
+    labels = labels_over_time(
+        [[{"component": "N2", "onset": 0.04}, {"component": "PS3", "onset": 0.02}]], 3, 0.02
+    )
     assert labels.tolist() == [[0, 6, 6, 6]]
 
 
@@ -169,10 +178,18 @@ def test_learned_isolator_declares_after_persistence_and_restarts():
     assert isolator.act(np.zeros((2, 6)), np.array([False, True])).tolist() == [4, 0]
 
 
-DETERMINISTIC = {"noise": None, "operating_point": 9.0, "episode_seconds": 0.5,
-                 "fault_distribution": {"probability": 1.0, "components": ["PS3"],
-                                        "shapes": ["bias"], "magnitude": [-0.05],
-                                        "onset": 0.2}}  # fmt: skip
+DETERMINISTIC = {
+    "noise": None,
+    "operating_point": 9.0,
+    "episode_seconds": 0.5,
+    "fault_distribution": {
+        "probability": 1.0,
+        "components": ["PS3"],
+        "shapes": ["bias"],
+        "magnitude": [-0.05],
+        "onset": 0.2,
+    },
+}
 
 
 def test_sb3_adapter_matches_dummy_vec_env():
@@ -211,12 +228,18 @@ def test_rl_isolator_sees_what_vecframestack_and_vecnormalize_give():
             return np.zeros(len(x), dtype=np.int64), None
 
     policy = Echo()
-    isolator = RLIsolator(policy, algo="ppo", n_stack=3, mean=rms.mean, var=rms.var,
-                          clip=env.clip_obs, epsilon=env.epsilon)  # fmt: skip
+    isolator = RLIsolator(
+        policy,
+        algo="ppo",
+        n_stack=3,
+        mean=rms.mean,
+        var=rms.var,
+        clip=env.clip_obs,
+        epsilon=env.epsilon,
+    )
     raw = SB3VecEnv(4)
     raw.seed(1)
-    venv = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False,
-                        training=False)  # fmt: skip
+    venv = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False, training=False)
     venv.obs_rms = rms
     venv.venv.venv.seed(1)
     expected = venv.reset()
@@ -228,8 +251,14 @@ def test_rl_isolator_sees_what_vecframestack_and_vecnormalize_give():
 @pytest.mark.parametrize("name", SHIPPED)
 def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
     isolator = make_isolator(name)
-    records = run_episodes(isolator, [A8_AT_2S, {"faults": []}] * 2, seed=3,
-                           env_kwargs={"episode_seconds": 4.0})  # fmt: skip
-    assert set(records.outcome) <= {"correct", "wrong", "false_alarm", "missed",
-                                    "correct_rejection"}  # fmt: skip
+    records = run_episodes(
+        isolator, [A8_AT_2S, {"faults": []}] * 2, seed=3, env_kwargs={"episode_seconds": 4.0}
+    )
+    assert set(records.outcome) <= {
+        "correct",
+        "wrong",
+        "false_alarm",
+        "missed",
+        "correct_rejection",
+    }
     assert len(records.outcome) == 4

@@ -29,8 +29,16 @@ def test_wilson_interval_known_values():
 
 
 def test_metrics_on_a_hand_made_outcome_list():
-    outcome = ["correct", "correct", "wrong", "missed", "false_alarm", "correct_rejection",
-               "correct_rejection", "false_alarm"]  # fmt: skip
+    outcome = [
+        "correct",
+        "correct",
+        "wrong",
+        "missed",
+        "false_alarm",
+        "correct_rejection",
+        "correct_rejection",
+        "false_alarm",
+    ]
     declared = ["WF36", "A8", "N2", None, "PS3", None, None, "N25"]
     true = [["WF36"], ["A8"], ["A8"], ["N25"], [], [], [], ["PS3"]]
     delay = [0.5, 1.5, 1.0, np.nan, np.nan, np.nan, np.nan, np.nan]
@@ -78,8 +86,7 @@ def test_score_counts_correct_declarations_within_the_deadline_only():
     declared = ["WF36", "WF36", "A8", "A8", None, None]
     true = [["WF36"], ["WF36"], ["A8"], ["A8"], [], ["A8"]]
     delay = [0.5, 5.0, 7.0, np.nan, np.nan, np.nan]
-    m = compute_metrics(outcome, declared, true, delay, [1.0] * 6, deadline_s=5.0,
-                        horizon_s=20.0)  # fmt: skip
+    m = compute_metrics(outcome, declared, true, delay, [1.0] * 6, deadline_s=5.0, horizon_s=20.0)
     # Without a deadline: none 1, WF36 2/2, A8 1/3 (the early correct component is a false alarm).
     assert m["balanced_accuracy"] == pytest.approx(np.mean([1.0, 1.0, 1 / 3]))
     # At 5 s the 5.0 s declaration is just in time, the 7 s one is late.
@@ -108,8 +115,10 @@ def test_builtin_suites_are_reproducible_and_disjoint():
     assert a.episodes == b.episodes and a.digest == b.digest
     train = builtin_suite("standard/train", size=50)
     assert {e["seed"] for e in train.episodes}.isdisjoint({e["seed"] for e in a.episodes})
-    comps = [e["options"]["faults"][0]["component"] if e["options"]["faults"] else "none"
-             for e in builtin_suite("standard/test").episodes]  # fmt: skip
+    comps = [
+        e["options"]["faults"][0]["component"] if e["options"]["faults"] else "none"
+        for e in builtin_suite("standard/test").episodes
+    ]
     assert all(abs(comps.count(c) - 2400 / 7) < 2 for c in set(comps))
     paper = builtin_suite("paper")
     assert paper.env_kwargs["loop"] == "open" and len(paper.episodes) == 38
@@ -171,15 +180,30 @@ def test_held_out_seeds_are_refused():
 
 
 def tiny_suite():
-    return Suite("tiny", {"episode_seconds": 3.0},
-                 [{"seed": 1, "options": {"operating_point": 9.0, "faults": [
-                     {"component": "PS3", "shape": "bias", "magnitude": -0.1, "onset": 1.0}]}},
-                  {"seed": 2, "options": {"operating_point": 9.0, "faults": []}}])  # fmt: skip
+    return Suite(
+        "tiny",
+        {"episode_seconds": 3.0},
+        [
+            {
+                "seed": 1,
+                "options": {
+                    "operating_point": 9.0,
+                    "faults": [
+                        {"component": "PS3", "shape": "bias", "magnitude": -0.1, "onset": 1.0}
+                    ],
+                },
+            },
+            {"seed": 2, "options": {"operating_point": 9.0, "faults": []}},
+        ],
+    )
 
 
 def test_harness_records_failures_and_resumes(tmp_path):
-    specs = ["_plugin_isolators:AlwaysWatch", "_plugin_isolators:Raises",
-             "_plugin_isolators:WrongShape"]  # fmt: skip
+    specs = [
+        "_plugin_isolators:AlwaysWatch",
+        "_plugin_isolators:Raises",
+        "_plugin_isolators:WrongShape",
+    ]
     logs = []
     results = run_suite(tiny_suite(), specs, tmp_path, progress_bar=False, log=logs.append)
     entries = results["isolators"]
@@ -221,9 +245,23 @@ def test_bench_command_writes_a_self_contained_report(tmp_path, capsys):
     suite_path = tmp_path / "tiny.json"
     save_suite(tiny_suite(), suite_path)
     out = tmp_path / "report"
-    assert main(["bench", "--suite", str(suite_path), "--isolator", "gps-direction",
-                 "--isolator", "_plugin_isolators:AlwaysWatch", "--out", str(out),
-                 "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "bench",
+                "--suite",
+                str(suite_path),
+                "--isolator",
+                "gps-direction",
+                "--isolator",
+                "_plugin_isolators:AlwaysWatch",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "gps-direction" in printed and "Ranked by score" in printed
     names = {p.name for p in out.iterdir()}
@@ -241,9 +279,18 @@ def test_bench_command_writes_a_self_contained_report(tmp_path, capsys):
     assert parser.urls and all(u.startswith("data:image/svg+xml;base64,") for u in parser.urls)
     results = json.loads((out / "results.json").read_text())
     direction = results["isolators"]["gps-direction"]["metrics"]
-    for key in ("balanced_accuracy", "kappa", "isolation_accuracy", "false_alarm_rate",
-                "missed_detection_rate", "median_delay_s", "p95_delay_s", "us_per_engine_step",
-                "recall", "confusion"):  # fmt: skip
+    for key in (
+        "balanced_accuracy",
+        "kappa",
+        "isolation_accuracy",
+        "false_alarm_rate",
+        "missed_detection_rate",
+        "median_delay_s",
+        "p95_delay_s",
+        "us_per_engine_step",
+        "recall",
+        "confusion",
+    ):
         assert key in direction
     assert direction["outcomes"]["correct"] == 1 and direction["outcomes"]["correct_rejection"] == 1
 
@@ -262,19 +309,27 @@ def test_registry_passes_env_kwargs_to_factories_that_take_them():
 
 
 def test_leaderboard_text_and_report_on_failed_only(tmp_path):
-    results = {"suite": {"name": "x", "episodes": 1, "env": {"id": "fdigym/GE21-v0",
-               "kwargs": {}}}, "fdigym_version": "0", "machine": {"cpu": "c", "cores": 2},
-               "isolators": {"bad": {"status": "failed", "error": "boom"}}}  # fmt: skip
+    results = {
+        "suite": {"name": "x", "episodes": 1, "env": {"id": "fdigym/GE21-v0", "kwargs": {}}},
+        "fdigym_version": "0",
+        "machine": {"cpu": "c", "cores": 2},
+        "isolators": {"bad": {"status": "failed", "error": "boom"}},
+    }
     assert "FAILED bad: boom" in leaderboard_text(results)
     written = write_report(results, tmp_path)
     assert "boom" in (tmp_path / "leaderboard.html").read_text() and written
 
 
 def test_harness_survives_bad_actions_and_hangs(tmp_path):
-    specs = ["_plugin_isolators:NaNActions", "_plugin_isolators:OutOfRange",
-             "_plugin_isolators:Hangs", "_plugin_isolators:AlwaysWatch"]  # fmt: skip
-    results = run_suite(tiny_suite(), specs, tmp_path, progress_bar=False, time_limit_s=2.0,
-                        log=lambda _: None)  # fmt: skip
+    specs = [
+        "_plugin_isolators:NaNActions",
+        "_plugin_isolators:OutOfRange",
+        "_plugin_isolators:Hangs",
+        "_plugin_isolators:AlwaysWatch",
+    ]
+    results = run_suite(
+        tiny_suite(), specs, tmp_path, progress_bar=False, time_limit_s=2.0, log=lambda _: None
+    )
     entries = results["isolators"]
     assert "integer actions" in entries[specs[0]]["error"]
     assert "outside 0..6" in entries[specs[1]]["error"]
@@ -324,10 +379,15 @@ def test_the_board_ranks_by_the_worst_per_suite_score(tmp_path):
     from fdigym.benchmarks.report import board_rows, write_board
 
     def results(scores):
-        return {"suite": {"name": "s", "deadline_s": 5.0},
-                "isolators": {n: {"status": "ok", "metrics": {"score": v}} if v is not None
-                              else {"status": "failed", "error": "x"}
-                              for n, v in scores.items()}}  # fmt: skip
+        return {
+            "suite": {"name": "s", "deadline_s": 5.0},
+            "isolators": {
+                n: {"status": "ok", "metrics": {"score": v}}
+                if v is not None
+                else {"status": "failed", "error": "x"}
+                for n, v in scores.items()
+            },
+        }
 
     per_suite = {
         "standard/test": results({"steady": 0.80, "brittle": 0.99, "broken": 0.95}),
@@ -347,8 +407,11 @@ def test_bench_without_suite_runs_the_board(tmp_path, monkeypatch, capsys):
     small = {name: builtin_suite(name).episodes[:3] for name in ("standard/test", "nominal")}
     monkeypatch.setattr(suites, "BOARD_SUITES", tuple(small))
     real = suites.load_suite
-    monkeypatch.setattr(suites, "load_suite", lambda name: suites.Suite(
-        real(name).name, real(name).env_kwargs, small[name]))  # fmt: skip
+    monkeypatch.setattr(
+        suites,
+        "load_suite",
+        lambda name: suites.Suite(real(name).name, real(name).env_kwargs, small[name]),
+    )
     out = tmp_path / "board"
     assert main(["bench", "--isolator", "gps-direction", "--out", str(out), "--no-progress"]) == 0
     assert "board of 2 suites" in capsys.readouterr().out
@@ -374,14 +437,24 @@ def test_a_second_run_on_the_same_out_is_refused(tmp_path):
 
     with locked(tmp_path):
         with pytest.raises(ValueError, match="in use by another"):
-            run_suite(tiny_suite(), ["_plugin_isolators:AlwaysWatch"], tmp_path,
-                      progress_bar=False, log=lambda _: None)  # fmt: skip
+            run_suite(
+                tiny_suite(),
+                ["_plugin_isolators:AlwaysWatch"],
+                tmp_path,
+                progress_bar=False,
+                log=lambda _: None,
+            )
     assert not (tmp_path / "results.json").exists()
 
 
 def test_another_suite_never_replaces_results(tmp_path):
-    run_suite(tiny_suite(), ["_plugin_isolators:AlwaysWatch"], tmp_path, progress_bar=False,
-              log=lambda _: None)  # fmt: skip
+    run_suite(
+        tiny_suite(),
+        ["_plugin_isolators:AlwaysWatch"],
+        tmp_path,
+        progress_bar=False,
+        log=lambda _: None,
+    )
     before = (tmp_path / "results.json").read_text()
     other = builtin_suite("paper")
     with pytest.raises(ValueError, match="holds results of suite 'tiny'"):
@@ -419,11 +492,17 @@ def test_edited_metrics_are_detected_and_the_entry_rerun(tmp_path):
 
 def test_hostile_isolators_fail_alone_and_the_report_stays_where_asked(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    specs = ["_plugin_isolators:ExitsCleanly", "_plugin_isolators:HardExit",
-             "_plugin_isolators:IgnoresAlarmAndHangs", "_plugin_isolators:ChangesDirectory",
-             "_plugin_isolators:RaisesUnprintable", "_plugin_isolators:AlwaysWatch"]  # fmt: skip
-    results = run_suite(tiny_suite(), specs, "out", progress_bar=False, time_limit_s=3.0,
-                        log=lambda _: None)  # fmt: skip
+    specs = [
+        "_plugin_isolators:ExitsCleanly",
+        "_plugin_isolators:HardExit",
+        "_plugin_isolators:IgnoresAlarmAndHangs",
+        "_plugin_isolators:ChangesDirectory",
+        "_plugin_isolators:RaisesUnprintable",
+        "_plugin_isolators:AlwaysWatch",
+    ]
+    results = run_suite(
+        tiny_suite(), specs, "out", progress_bar=False, time_limit_s=3.0, log=lambda _: None
+    )
     entries = results["isolators"]
     assert entries[specs[0]]["error"].startswith("SystemExit")
     assert "exited with status 0" in entries[specs[1]]["error"]
@@ -437,9 +516,20 @@ def test_hostile_isolators_fail_alone_and_the_report_stays_where_asked(tmp_path,
 def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
     suite_path = tmp_path / "tiny.json"
     save_suite(tiny_suite(), suite_path)
-    status = main(["bench", "--suite", str(suite_path), "--isolator", "_plugin_isolators:Raises",
-                   "--isolator", "_plugin_isolators:AlwaysWatch", "--out", str(tmp_path / "r"),
-                   "--no-progress"])  # fmt: skip
+    status = main(
+        [
+            "bench",
+            "--suite",
+            str(suite_path),
+            "--isolator",
+            "_plugin_isolators:Raises",
+            "--isolator",
+            "_plugin_isolators:AlwaysWatch",
+            "--out",
+            str(tmp_path / "r"),
+            "--no-progress",
+        ]
+    )
     printed = capsys.readouterr()
     assert status == 1
     assert "1 of 2 entries failed" in printed.err

@@ -13,10 +13,14 @@ if chromium_path() is None:  # .ci/run and `make test` install Debian's chromium
 
 
 def small_suite(name):
-    faults = [{"component": c, "shape": "bias", "magnitude": m, "onset": 1.0}
-              for c, m in (("PS3", -0.1), ("N2", 0.05), ("WF36", -0.08))]  # fmt: skip
-    episodes = [{"seed": k, "options": {"operating_point": 9.0, "faults": [f]}}
-                for k, f in enumerate(faults)]  # fmt: skip
+    faults = [
+        {"component": c, "shape": "bias", "magnitude": m, "onset": 1.0}
+        for c, m in (("PS3", -0.1), ("N2", 0.05), ("WF36", -0.08))
+    ]
+    episodes = [
+        {"seed": k, "options": {"operating_point": 9.0, "faults": [f]}}
+        for k, f in enumerate(faults)
+    ]
     episodes.append({"seed": 9, "options": {"operating_point": 9.0, "faults": []}})
     return Suite(name, {"episode_seconds": 4.0}, episodes)
 
@@ -28,8 +32,9 @@ def reports(tmp_path_factory):
     per_suite, pages = {}, {}
     for name in ("first", "second"):
         folder = out / name
-        results = run_suite(small_suite(name), specs, folder, progress_bar=False,
-                            log=lambda _: None)  # fmt: skip
+        results = run_suite(
+            small_suite(name), specs, folder, progress_bar=False, log=lambda _: None
+        )
         write_report(results, folder, small_suite(name).episodes)
         per_suite[name], pages[name] = results, name
     write_board(per_suite, out, pages)

@@ -55,9 +55,18 @@ def test_console_script_and_lazy_import():
 def test_perf_quick_run_reports_every_target(tmp_path, monkeypatch):
     from fdigym.benchmarks import perf
 
-    monkeypatch.setattr(perf, "p3", lambda subset: {"episodes": 1, "vector_s": 1.0,
-                        "single_s_extrapolated": 30.0, "single_subset_episodes": subset,
-                        "ratio": 30.0, "target": 20.0})  # fmt: skip
+    monkeypatch.setattr(
+        perf,
+        "p3",
+        lambda subset: {
+            "episodes": 1,
+            "vector_s": 1.0,
+            "single_s_extrapolated": 30.0,
+            "single_subset_episodes": subset,
+            "ratio": 30.0,
+            "target": 20.0,
+        },
+    )
     monkeypatch.setattr(perf, "isolator_costs", lambda episodes: {"gps-direction": 1.0})
     assert main(["perf", "--quick", "--out", str(tmp_path)]) == 0
     table = (tmp_path / "perf.md").read_text()
@@ -67,8 +76,9 @@ def test_perf_quick_run_reports_every_target(tmp_path, monkeypatch):
 
 
 def test_python_m_fdigym_prints_the_version():
-    out = subprocess.run([sys.executable, "-m", "fdigym", "--version"], capture_output=True,
-                         text=True, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "fdigym", "--version"], capture_output=True, text=True, check=True
+    )
     assert out.stdout.startswith("fdigym ")
 
 
@@ -80,15 +90,32 @@ def test_a_plugin_in_the_current_directory_runs_without_pythonpath(tmp_path):
         "    def reset(self, n_envs, seed=None): pass\n"
         "    def act(self, obs, done): return np.zeros(len(obs), dtype=np.int64)\n"
     )
-    suite = {"name": "one", "env": {"id": "fdigym/GE21-v0", "kwargs": {"episode_seconds": 0.2}},
-             "episodes": [{"seed": 1, "options": {"faults": []}}]}  # fmt: skip
+    suite = {
+        "name": "one",
+        "env": {"id": "fdigym/GE21-v0", "kwargs": {"episode_seconds": 0.2}},
+        "episodes": [{"seed": 1, "options": {"faults": []}}],
+    }
     (tmp_path / "one.json").write_text(json.dumps(suite))
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     out = subprocess.run(
-        [sys.executable, "-m", "fdigym", "bench", "--suite", "one.json", "--isolator",
-         "my_watcher:Watch", "--out", "report", "--no-progress"],
-        cwd=tmp_path, capture_output=True, text=True, env=env,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "fdigym",
+            "bench",
+            "--suite",
+            "one.json",
+            "--isolator",
+            "my_watcher:Watch",
+            "--out",
+            "report",
+            "--no-progress",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "report" / "results.json").stat().st_mode & 0o777 == 0o644
 
@@ -96,8 +123,21 @@ def test_a_plugin_in_the_current_directory_runs_without_pythonpath(tmp_path):
 def test_an_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
     blocked = tmp_path / "file"
     blocked.write_text("")
-    assert main(["bench", "--suite", "paper", "--isolator", "fica", "--out",
-                 str(blocked / "report"), "--no-progress"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "bench",
+                "--suite",
+                "paper",
+                "--isolator",
+                "fica",
+                "--out",
+                str(blocked / "report"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "not a writable folder" in err and len(err.strip().splitlines()) == 1
 
@@ -106,15 +146,31 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
     from fdigym.agents.train import train_classifier
 
     path = tmp_path / "mine.pt"
-    train_classifier("mlp-gpv", path, episodes=28, validation_episodes=14, epochs=1,
-                     progress=False)  # fmt: skip
+    train_classifier("mlp-gpv", path, episodes=28, validation_episodes=14, epochs=1, progress=False)
     out = tmp_path / "report"
-    assert main(["bench", "--suite", "paper", "--model", str(path), "--out", str(out),
-                 "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            ["bench", "--suite", "paper", "--model", str(path), "--out", str(out), "--no-progress"]
+        )
+        == 0
+    )
     results = json.loads((out / "results.json").read_text())
     (spec,) = results["isolators"]
     assert spec.endswith("mine.pt") and results["isolators"][spec]["status"] == "ok"
     assert results["isolators"][spec]["metrics"]["episodes"] == 38
     assert "mine" in capsys.readouterr().out
-    assert main(["bench", "--suite", "paper", "--model", str(tmp_path / "none.pt"),
-                 "--out", str(out), "--no-progress"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "bench",
+                "--suite",
+                "paper",
+                "--model",
+                str(tmp_path / "none.pt"),
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )

@@ -53,8 +53,10 @@ def test_the_linear_model_is_the_surrogates_jacobian():
     for j in range(2):
         dx = np.zeros((1, 2))
         dx[0, j] = h
-        column = (state_derivative(p, x0 + dx, np.zeros((1, 3)))
-                  - state_derivative(p, x0 - dx, np.zeros((1, 3))))[0] / (2 * h)  # fmt: skip
+        column = (
+            state_derivative(p, x0 + dx, np.zeros((1, 3)))
+            - state_derivative(p, x0 - dx, np.zeros((1, 3)))
+        )[0] / (2 * h)
         np.testing.assert_allclose(A[:, j], column, atol=1e-7)
     for j in range(3):
         du = np.zeros((1, 3))

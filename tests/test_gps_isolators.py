@@ -14,13 +14,33 @@ WELL_ISOLATED = ["WF36", "STP48", "N2", "N25", "PS3"]
 
 
 def paper_ramp(component, magnitude):
-    return {"operating_point": 9.0, "faults": [{"component": component, "shape": "ramp",
-            "magnitude": magnitude, "onset": 1.0, "ramp_time": 1.0}]}  # fmt: skip
+    return {
+        "operating_point": 9.0,
+        "faults": [
+            {
+                "component": component,
+                "shape": "ramp",
+                "magnitude": magnitude,
+                "onset": 1.0,
+                "ramp_time": 1.0,
+            }
+        ],
+    }
 
 
 def paper_sine(component):
-    return {"operating_point": 9.0, "faults": [{"component": component, "shape": "sine",
-            "magnitude": 0.10, "onset": 1.0, "period": 2.0}]}  # fmt: skip
+    return {
+        "operating_point": 9.0,
+        "faults": [
+            {
+                "component": component,
+                "shape": "sine",
+                "magnitude": 0.10,
+                "onset": 1.0,
+                "period": 2.0,
+            }
+        ],
+    }
 
 
 def outcomes(isolator, options, env_kwargs=PAPER_ENV, seed=0):
@@ -71,9 +91,14 @@ def test_no_declarations_on_fault_free_ge21_v0_at_the_false_alarm_target():
 
 def test_noisy_five_percent_biases_are_isolated_by_direction():
     rng = np.random.default_rng(4)
-    options = [{"operating_point": float(rng.uniform(6, 9)), "faults": [
-        {"component": c, "shape": "bias", "magnitude": -0.05, "onset": 2.0}]}
-        for c in WELL_ISOLATED for _ in range(10)]  # fmt: skip
+    options = [
+        {
+            "operating_point": float(rng.uniform(6, 9)),
+            "faults": [{"component": c, "shape": "bias", "magnitude": -0.05, "onset": 2.0}],
+        }
+        for c in WELL_ISOLATED
+        for _ in range(10)
+    ]
     result = np.array(outcomes(GPSDirection(), options, env_kwargs={}, seed=9))
     assert np.mean(result == "correct") >= 0.95
 

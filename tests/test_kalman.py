@@ -26,8 +26,11 @@ OPEN = {"loop": "open"}
 
 def biases(components, seeds=4, magnitude=-0.10):
     fault = {"shape": "bias", "magnitude": magnitude, "onset": 2.0}
-    return [{"operating_point": 9.0, "faults": [{"component": c, **fault}]}
-            for c in components for _ in range(seeds)]  # fmt: skip
+    return [
+        {"operating_point": 9.0, "faults": [{"component": c, **fault}]}
+        for c in components
+        for _ in range(seeds)
+    ]
 
 
 def test_steady_state_gain_solves_the_riccati_equation():
@@ -63,8 +66,9 @@ def test_vectorized_and_filterpy_paths_agree(which):
 
 
 def test_kalman_bank_isolates_sensor_and_actuator_biases():
-    result = run_episodes(KalmanBank(env_kwargs=OPEN), biases(SENSORS + ACTUATORS), seed=5,
-                          env_kwargs=OPEN)  # fmt: skip
+    result = run_episodes(
+        KalmanBank(env_kwargs=OPEN), biases(SENSORS + ACTUATORS), seed=5, env_kwargs=OPEN
+    )
     assert list(result.outcome) == ["correct"] * 20
 
 
@@ -74,8 +78,9 @@ def test_cusum_gpv_isolates_sensor_biases():
 
 
 def test_fica_detects_every_bias_and_isolates_the_sensors():
-    result = run_episodes(FICA(env_kwargs=OPEN), biases(SENSORS + ACTUATORS, seeds=3), seed=7,
-                          env_kwargs=OPEN)  # fmt: skip
+    result = run_episodes(
+        FICA(env_kwargs=OPEN), biases(SENSORS + ACTUATORS, seeds=3), seed=7, env_kwargs=OPEN
+    )
     assert list(result.outcome[:9]) == ["correct"] * 9
     # FICA has no actuator hypothesis: it declares a sensor after the onset, never nothing.
     assert set(result.outcome[9:]) == {"wrong"}
@@ -104,6 +109,7 @@ def test_noise_covariances_follow_the_env_configuration():
     assert dt == 0.02
     np.testing.assert_allclose(np.diag(R2) - np.diag(R1), 0.004**2 - 0.002**2, rtol=1e-9)
     np.testing.assert_allclose(Q1, Q2)
-    K, P, S = steady_state_kalman(np.array([[0.9]]), np.array([[1.0]]), np.array([[0.01]]),
-                                  np.array([[0.04]]))  # fmt: skip
+    K, P, S = steady_state_kalman(
+        np.array([[0.9]]), np.array([[1.0]]), np.array([[0.01]]), np.array([[0.04]])
+    )
     assert 0 < K[0, 0] < 1 and S[0, 0] > 0.04

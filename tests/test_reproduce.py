@@ -53,7 +53,8 @@ def test_reproduce_json_matches_the_markdown_tables(tmp_path):
         for row in table["rows"]:
             if row["fdigym"] is None:
                 continue
-            for paper, ours, diff in zip(row["paper"], row["fdigym"], row["difference"],
-                                         strict=True):  # fmt: skip
+            for paper, ours, diff in zip(
+                row["paper"], row["fdigym"], row["difference"], strict=True
+            ):
                 assert diff == ours - paper
                 assert f"{paper:.1f} / {ours:.1f} ({diff:+.1f})" in md

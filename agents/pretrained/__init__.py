@@ -23,8 +23,9 @@ def checkpoint(name: str) -> Path:
         raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
     path = HERE / f"{name}.pt"
     if not path.is_file():
-        raise ValueError(f"shipped model {path} is missing; regenerate with "
-                         "`fdigym train pretrained`")  # fmt: skip
+        raise ValueError(
+            f"shipped model {path} is missing; regenerate with `fdigym train pretrained`"
+        )
     return path
 
 
