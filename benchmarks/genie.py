@@ -95,6 +95,18 @@ def innovation_filter(
     return Aq, K, Bu, Cq, Du, F, G, H, D, W
 
 
+@compiled
+def _affine(M, N, s, v, k, out):
+    """``out = M s + N v[k]``."""
+    for r in range(M.shape[0]):
+        acc = 0.0
+        for j in range(s.shape[0]):
+            acc += M[r, j] * s[j]
+        for j in range(v.shape[1]):
+            acc += N[r, j] * v[k, j]
+        out[r] = acc
+
+
 @compiled(allocates=True)
 def lti_response(A, B, C, D, v, out):
     """``out[k] = C s[k] + D v[k]``, ``s[k + 1] = A s[k] + B v[k]`` from ``s[0] = 0``: a
@@ -102,20 +114,8 @@ def lti_response(A, B, C, D, v, out):
     s = np.zeros(A.shape[0])
     nxt = np.zeros(A.shape[0])
     for k in range(v.shape[0]):
-        for r in range(C.shape[0]):
-            acc = 0.0
-            for j in range(s.shape[0]):
-                acc += C[r, j] * s[j]
-            for j in range(v.shape[1]):
-                acc += D[r, j] * v[k, j]
-            out[k, r] = acc
-        for r in range(s.shape[0]):
-            acc = 0.0
-            for j in range(s.shape[0]):
-                acc += A[r, j] * s[j]
-            for j in range(v.shape[1]):
-                acc += B[r, j] * v[k, j]
-            nxt[r] = acc
+        _affine(C, D, s, v, k, out[k])
+        _affine(A, B, s, v, k, nxt)
         s[:] = nxt
 
 

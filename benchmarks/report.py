@@ -385,12 +385,7 @@ def make_plots(
     deadline = results["suite"].get("deadline_s")
     if deadline:
         ax.axvline(deadline, color="grey", lw=0.8, ls=":")
-    ax.set_xscale("log")
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel("deadline after onset [s]")
-    ax.set_ylabel("balanced accuracy within the deadline")
-    ax.legend(fontsize=6, ncol=2, loc="upper left")
-    fig.tight_layout()
+    _curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     plots[f"ba_vs_deadline.{fmt}"] = _render(fig, fmt)
 
     if genie:
@@ -417,14 +412,23 @@ def make_plots(
                 ax.plot(
                     centres, recall, label=spec if spec != "genie" else "genie (bound)", **style
                 )
-            ax.set_xscale("log")
-            ax.set_ylim(0, 1.02)
-            ax.set_xlabel("isolation SNR of the episode (true component against nearest rival)")
-            ax.set_ylabel("recall (correct isolations)")
-            ax.legend(fontsize=6, ncol=2, loc="upper left")
-            fig.tight_layout()
+            _curve_axes(
+                ax,
+                "isolation SNR of the episode (true component against nearest rival)",
+                "recall (correct isolations)",
+            )
             plots[f"recall_vs_snr.{fmt}"] = _render(fig, fmt)
     return plots
+
+
+def _curve_axes(ax: Any, xlabel: str, ylabel: str) -> None:
+    """A rate (0-1) against a log-scaled abscissa, legend top left."""
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=6, ncol=2, loc="upper left")
+    ax.figure.tight_layout()
 
 
 #: Line styles and markers, combined so that 20+ entries stay distinct.
