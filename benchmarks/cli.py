@@ -193,7 +193,7 @@ def _train(args: argparse.Namespace) -> int:
             )
         ]
     else:
-        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE
+        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE, PRETRAINED_TIMESTEPS
         from fdigym.agents.rl import train_rl
         from fdigym.agents.train import train_classifier
 
@@ -206,7 +206,12 @@ def _train(args: argparse.Namespace) -> int:
         ]
         cards += [
             train_rl(
-                a, out / f"{a}.pt", seed=args.seed, command=command, progress=not args.no_progress
+                a,
+                out / f"{a}.pt",
+                timesteps=PRETRAINED_TIMESTEPS[a],  # the budgets on the shipped model cards
+                seed=args.seed,
+                command=command,
+                progress=not args.no_progress,
             )
             for a in AGENTS
         ]

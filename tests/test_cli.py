@@ -174,3 +174,32 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
         )
         == 2
     )
+
+
+def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
+    import fdigym.agents.rl as rl
+    import fdigym.agents.train as train
+    from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, PRETRAINED_TIMESTEPS
+
+    calls = []
+    card = {
+        "validation": {
+            "balanced_accuracy": 0.5,
+            "false_alarm_rate": 0.0,
+            "recall": {"A8": 0.5},
+            "median_delay_s": 1.0,
+        }
+    }
+
+    def record(kind, out, **kwargs):
+        calls.append((kind, out, kwargs))
+        return {**card, "kind": kind, "training_seconds": 1.0}
+
+    monkeypatch.setattr(train, "train_classifier", record)
+    monkeypatch.setattr(rl, "train_rl", record)
+    assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert [c[0] for c in calls] == [*CLASSIFIERS, *AGENTS]
+    for kind, out, kwargs in calls:
+        assert out == tmp_path / f"{kind}.pt"
+        if kind in AGENTS:
+            assert kwargs["timesteps"] == PRETRAINED_TIMESTEPS[kind]
