@@ -432,29 +432,28 @@ def test_nominal_suite_is_large_and_fault_free():
         check_seed_allowed(suite.episodes[0]["seed"])
 
 
+def watch(out, suite=None):
+    """The never-declaring plugin on ``suite`` (the tiny one by default), quietly."""
+    return run_suite(
+        suite or tiny_suite(),
+        ["_plugin_isolators:AlwaysWatch"],
+        out,
+        progress_bar=False,
+        log=lambda _: None,
+    )
+
+
 def test_a_second_run_on_the_same_out_is_refused(tmp_path):
     from fdigym.benchmarks.harness import locked
 
     with locked(tmp_path):
         with pytest.raises(ValueError, match="in use by another"):
-            run_suite(
-                tiny_suite(),
-                ["_plugin_isolators:AlwaysWatch"],
-                tmp_path,
-                progress_bar=False,
-                log=lambda _: None,
-            )
+            watch(tmp_path)
     assert not (tmp_path / "results.json").exists()
 
 
 def test_another_suite_never_replaces_results(tmp_path):
-    run_suite(
-        tiny_suite(),
-        ["_plugin_isolators:AlwaysWatch"],
-        tmp_path,
-        progress_bar=False,
-        log=lambda _: None,
-    )
+    watch(tmp_path)
     before = (tmp_path / "results.json").read_text()
     other = builtin_suite("paper")
     with pytest.raises(ValueError, match="holds results of suite 'tiny'"):

@@ -6,6 +6,7 @@ import pytest
 
 from fdigym import PAPER_KWARGS
 from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
+from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.rollout import run_episodes
 from fdigym.isolation import Isolator, persistent_level, threshold_for_false_alarm_rate
 
@@ -29,18 +30,15 @@ def paper_ramp(component, magnitude):
 
 
 def paper_sine(component):
-    return {
-        "operating_point": 9.0,
-        "faults": [
-            {
-                "component": component,
-                "shape": "sine",
-                "magnitude": 0.10,
-                "onset": 1.0,
-                "period": 2.0,
-            }
-        ],
-    }
+    """The paper suite's 10 % sine episode of ``component`` (Sec. 6.3, Figs. 6.3-6.6)."""
+    (options,) = [
+        e["options"]
+        for e in builtin_suite("paper").episodes
+        if e["options"]["faults"]
+        and e["options"]["faults"][0]["shape"] == "sine"
+        and e["options"]["faults"][0]["component"] == component
+    ]
+    return options
 
 
 def outcomes(isolator, options, env_kwargs=PAPER_ENV, seed=0):
