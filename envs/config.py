@@ -168,6 +168,7 @@ class EnvConfig:
     reward_false_alarm: float = -2.0
     reward_missed: float = -1.0
     step_penalty: float = 0.0005
+    observe_operating_point: bool = False
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
@@ -208,6 +209,12 @@ class EnvConfig:
                 kwargs["noise"] = NoiseConfig(**noise)
             elif not isinstance(noise, NoiseConfig):
                 raise ValueError(f"noise={noise!r} must be a dict, a NoiseConfig or None")
+        if "observe_operating_point" in kwargs and not isinstance(
+            kwargs["observe_operating_point"], bool
+        ):
+            raise ValueError(
+                f"observe_operating_point={kwargs['observe_operating_point']!r} must be True or False"
+            )
         if "fault_distribution" in kwargs:
             kwargs["fault_distribution"] = FaultDistribution.from_kwargs(
                 kwargs["fault_distribution"]
@@ -275,8 +282,9 @@ def _gpv_bounds() -> np.ndarray:
     )
 
 
-def observation_space(obs_mode: str) -> spaces.Box:
-    """The single-engine observation space of an obs mode (float32, finite bounds)."""
+def observation_space(obs_mode: str, observe_operating_point: bool = False) -> spaces.Box:
+    """The single-engine observation space of an obs mode (float32, finite bounds), with the
+    operating point as a last entry when ``observe_operating_point``."""
     raw_low, raw_high = np.full(6, SIGNAL_RANGE[0]), np.full(6, SIGNAL_RANGE[1])
     p = _gpv_bounds()
     gpv_low = np.r_[-p, 0.0, np.zeros(8)]
@@ -286,4 +294,6 @@ def observation_space(obs_mode: str) -> spaces.Box:
         "gpv": (gpv_low, gpv_high),
         "both": (np.r_[raw_low, gpv_low], np.r_[raw_high, gpv_high]),
     }[obs_mode]
+    if observe_operating_point:
+        low, high = np.r_[low, OP_MIN], np.r_[high, OP_MAX]
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)

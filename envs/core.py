@@ -21,6 +21,7 @@ from fdigym.envs.ge21 import (
     ACTUATORS,
     COMPONENTS,
     SurrogateParameters,
+    closed_loop_trim,
     noise_key,
     steady_state,
     validate_deterioration,
@@ -108,6 +109,7 @@ class EngineBatch:
         self.cfg, self.icfg = config.kernel_config(with_gpv)
         Kx, Ki = regulator_gains()
         self.gains = np.ascontiguousarray(np.hstack([Kx, Ki]))
+        self._integral_gain_inv = np.linalg.inv(Ki)
         self.gpv_out, self.gpv_state, self.gpv_rest = _gpv_matrices(config.dt)
         self.lines = np.ascontiguousarray(gps_design.REFERENCE_LINES.unit.T)
         self.planes = np.ascontiguousarray(gps_design.SENSOR_PLANE_SET.basis.T)
@@ -121,6 +123,7 @@ class EngineBatch:
         self.keys = np.zeros(n, dtype=np.uint64)
         self.faults = FaultSchedule(n, COMPONENTS)
         self.obs = np.zeros((n, observation_space(config.obs_mode).shape[0]), dtype=np.float32)
+        self._power_column = config.observe_operating_point
         self.reward = np.zeros(n)
         self.outcome = np.full(n, kernel.RUNNING, dtype=np.int64)
         self.terminated = np.zeros(n, dtype=bool)
@@ -188,9 +191,18 @@ class EngineBatch:
         params = SurrogateParameters.at(np.array(ops), np.array(dets))
         self.coef[rows] = params.coefficients
         self.state[rows] = 0.0
-        self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(
-            params, np.zeros((len(rows), 3))
-        )
+        # Every engine starts at the trim of its loop: in closed loop where the regulator holds
+        # it (an aged engine at other actuator positions, its integrators to match), in open
+        # loop at the constant inputs (an aged engine's outputs off their nominal values).
+        trim = np.zeros((len(rows), 3))
+        if cfg.loop == "closed":
+            trim = closed_loop_trim(params)
+            self.state[rows, kernel.S_UD : kernel.S_UD + 3] = trim
+            # Elementwise, not a matrix product: BLAS rounds differently by batch size.
+            self.state[rows, kernel.S_XI : kernel.S_XI + 3] = -(
+                trim[:, None, :] * self._integral_gain_inv[None]
+            ).sum(axis=2)
+        self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(params, trim)
         n_actuators = len(ACTUATORS)
         for k, i in enumerate(rows):
             faults = fault_lists[k]
@@ -254,6 +266,13 @@ class EngineBatch:
             self.time,
             self.fault_active,
         )
+
+    def observations(self) -> np.ndarray:
+        """The rows' observations as the env hands them out: :attr:`obs`, with each row's
+        operating point as a last column when the kwargs ``observe_operating_point``."""
+        if not self._power_column:
+            return self.obs
+        return np.hstack([self.obs, self.operating_point[:, None].astype(np.float32)])
 
     def _rows_state(self) -> tuple:
         """The kernel's per-row arrays and configuration (the fault arrays may be reallocated

@@ -282,6 +282,40 @@ def steady_state(p: SurrogateParameters, u: np.ndarray, iterations: int = 30) ->
     return out
 
 
+def closed_loop_trim(p: SurrogateParameters, iterations: int = 20) -> np.ndarray:
+    """Actuator outputs ``(n, 3)`` that hold every sensed output at zero deviation
+    (``dx/dt = 0`` at ``x = 0`` and ``PS3 = 0``): where the regulator, which integrates all
+    three sensed outputs, settles each engine. Zero for a new engine; an aged engine needs
+    other actuator positions for the same outputs. Newton with a central-difference
+    Jacobian, stopped when a step no longer changes the outputs."""
+    n = len(p.A)
+    coef = p.coefficients
+    x = np.zeros((n, 2))
+
+    def residual(u: np.ndarray) -> np.ndarray:
+        dx, y = np.empty((n, 2)), np.empty((n, 3))
+        kernel.state_derivative_rows(coef, x, u, dx)
+        kernel.outputs_rows(coef, x, u, y)
+        return np.hstack([dx, y[:, 2:]])
+
+    u = np.zeros((n, 3))
+    g = residual(u)
+    h = 1e-6
+    for _ in range(int(iterations)):
+        active = np.abs(g).max(axis=1) > 1e-15
+        if not active.any():
+            break
+        jacobian = np.empty((n, 3, 3))
+        for k in range(3):
+            step = np.zeros(3)
+            step[k] = h
+            jacobian[:, :, k] = (residual(u + step) - residual(u - step)) / (2 * h)
+        delta = np.linalg.solve(jacobian[active], g[active][:, :, None])[:, :, 0]
+        u[active] -= delta
+        g = residual(u)
+    return u
+
+
 def _rows(a: np.ndarray, width: int) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=float)
     if a.ndim != 2 or a.shape[1] != width:

@@ -75,6 +75,13 @@ class GE21Env(gym.Env):
       steady-state reference lines and to the N2 and N25 sensor planes;
     * ``both`` (18): ``raw`` then ``gpv``.
 
+    With ``observe_operating_point=True`` every mode gets one more, last entry: the episode's
+    operating point (power setting, in ``[1, 9]``). The engine controller always knows its
+    power setting, so it is a known input, not ground truth. It is an observation entry
+    rather than a side channel of the isolator protocol because it is read like any other
+    signal at every step (a row's autoreset brings the new episode's value with its first
+    observation), and learned isolators and agents can use it through the same path.
+
     ## Rewards
 
     A declaration of a faulty component after onset earns ``reward_correct`` (1.0); of
@@ -87,8 +94,12 @@ class GE21Env(gym.Env):
 
     ## Starting State
 
-    The engine at the trim of its operating point (every deviation zero, or the aged
-    engine's offset), the GPV filter at rest. The operating point, deterioration and fault
+    The engine at the trim of its operating point and loop, the GPV filter at rest. A new
+    engine: every deviation zero. An aged engine in closed loop: where the regulator holds
+    it (sensed outputs zero, actuators at the positions the aged engine needs, integrators to
+    match), as a regulated engine at a steady power setting is; in open loop: at the nominal
+    inputs, its outputs off their nominal values. Faults start at ``onset``; suites keep every
+    onset at 1 s or later, so isolators may learn a reference (trim, health offsets) first. The operating point, deterioration and fault
     are drawn from the kwargs' distributions, or forced by ``reset(options=...)``:
     ``{"operating_point": 8.5, "deterioration": 0.0, "faults": [fault dicts]}``
     (``"faults": []`` is fault-free).
@@ -122,7 +133,8 @@ class GE21Env(gym.Env):
     [0, 1]; 0), ``noise`` (dict of ``sensor``, ``servo``, ``process`` standard deviations;
     ``None`` is noise free; default ``DEFAULT_NOISE``), ``fault_distribution`` (dict, see
     :class:`FaultDistribution`), ``reward_correct``, ``reward_wrong``, ``reward_false_alarm``,
-    ``reward_missed``, ``step_penalty``, ``render_mode`` (``"rgb_array"`` or None).
+    ``reward_missed``, ``step_penalty``, ``observe_operating_point`` (False),
+    ``render_mode`` (``"rgb_array"`` or None).
 
     ``fdigym/GE21Paper-v0`` is this env with the paper's conditions: OP9, open loop, noise
     free, 10 s episodes, one ramp bias of -5 % or -10 % (1 s ramp) with onset at 1 s.
@@ -142,7 +154,9 @@ class GE21Env(gym.Env):
         self.config = EnvConfig.from_kwargs(**kwargs)
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(COMPONENTS) + 1)
-        self.observation_space = observation_space(self.config.obs_mode)
+        self.observation_space = observation_space(
+            self.config.obs_mode, self.config.observe_operating_point
+        )
         self._batch = EngineBatch(self.config, 1, with_gpv=render_mode is not None)
         self._rows = np.zeros(1, dtype=np.intp)
         self._actions = np.zeros(1, dtype=np.int64)
@@ -173,7 +187,7 @@ class GE21Env(gym.Env):
         )
         self._history = []
         self._record()
-        return batch.obs[0].copy(), self._info(0.0)
+        return batch.observations()[0].copy(), self._info(0.0)
 
     def step(self, action):
         if not self._started:
@@ -192,7 +206,7 @@ class GE21Env(gym.Env):
             info.update(_ending(t, self._static[2], a, outcome))
         self._record()
         return (
-            batch.obs[0].copy(),
+            batch.observations()[0].copy(),
             float(batch.reward[0]),
             bool(batch.terminated[0]),
             bool(batch.truncated[0]),
@@ -286,7 +300,9 @@ class GE21VectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.single_action_space = spaces.Discrete(len(COMPONENTS) + 1)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.single_observation_space = observation_space(self.config.obs_mode)
+        self.single_observation_space = observation_space(
+            self.config.obs_mode, self.config.observe_operating_point
+        )
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._batch = EngineBatch(self.config, self.num_envs)
         self._started = False
@@ -317,7 +333,7 @@ class GE21VectorEnv(VectorEnv):
         self._batch.start(self._all, self._seeds(seed), per_env)
         self._started = True
         self._autoreset[:] = False
-        return self._batch.obs.copy(), self._infos()
+        return self._batch.observations().copy(), self._infos()
 
     def step(self, actions):
         if not self._started:
@@ -350,12 +366,13 @@ class GE21VectorEnv(VectorEnv):
                 delay=delay,
                 _delay=mask.copy(),
             )
-        obs = batch.obs
+        obs = batch.observations()
         if self._same_step:
             if n_ended:
                 final = np.empty(self.num_envs, dtype=object)
                 final[ended] = list(obs[ended].copy())
                 batch.restart(ended)
+                obs = batch.observations()
                 infos.update(final_obs=final, _final_obs=mask.copy())
         else:
             self._autoreset = mask if n_ended else np.zeros(self.num_envs, dtype=bool)

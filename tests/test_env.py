@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import fdigym  # noqa: F401
-from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
+from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv, simulate_observations
 
 NO_NOISE = {"noise": None}
 WF36_BIAS = {"component": "WF36", "shape": "bias", "magnitude": -0.05, "onset": 1.0}
@@ -254,3 +254,42 @@ def test_ppo_trains_a_few_thousand_steps():
     model.learn(total_timesteps=2048)
     action, _ = model.predict(np.zeros(6, dtype=np.float32), deterministic=True)
     assert 0 <= int(action) < 7
+
+
+def test_operating_point_is_observed_as_a_last_entry_when_asked():
+    options = [{"operating_point": op, "faults": []} for op in (2.5, 7.25)]
+    venv = GE21VectorEnv(num_envs=2, observe_operating_point=True, episode_seconds=0.1)
+    plain = GE21VectorEnv(num_envs=2, episode_seconds=0.1)
+    assert venv.single_observation_space.shape == (7,)
+    obs, _ = venv.reset(seed=[3, 4], options={"per_env": options})
+    reference, _ = plain.reset(seed=[3, 4], options={"per_env": options})
+    np.testing.assert_array_equal(obs[:, :6], reference)
+    np.testing.assert_array_equal(obs[:, 6], [2.5, 7.25])
+    for _ in range(6):  # through the autoreset: the new episodes' operating points
+        obs, *_ = venv.step(np.zeros(2, dtype=np.int64))
+        assert venv.single_observation_space.contains(obs[0])
+    assert set(obs[:, 6]) <= set(np.float32(venv._batch.operating_point))
+    single = gym.make("fdigym/GE21-v0", observe_operating_point=True)
+    first, _ = single.reset(seed=3, options=options[0])
+    np.testing.assert_array_equal(first, np.r_[reference[0], np.float32(2.5)])
+    with pytest.raises(ValueError, match="observe_operating_point=1 must be True or False"):
+        GE21VectorEnv(num_envs=1, observe_operating_point=1)
+
+
+def test_aged_engines_start_at_the_trim_of_their_loop():
+    quiet = {"noise": None, "episode_seconds": 2.0}
+    options = [{"operating_point": op, "deterioration": 1.0, "faults": []} for op in (1.5, 9.0)]
+    closed = simulate_observations(2, seed=1, options=options, **quiet)
+    # Closed loop: the regulator's equilibrium from the first sample (no start-up transient):
+    # sensed outputs at zero deviation, the actuators where the aged engine needs them.
+    np.testing.assert_allclose(closed[:, :, :3], 0.0, atol=1e-12)
+    np.testing.assert_allclose(closed[:, :, 3:] - closed[:, :1, 3:], 0.0, atol=1e-7)
+    assert np.abs(closed[:, 0, 3]).min() > 0.03  # the aged engine burns more fuel
+    opened = simulate_observations(2, seed=1, options=options, loop="open", **quiet)
+    np.testing.assert_allclose(opened[:, :, 3:], 0.0, atol=0)
+    np.testing.assert_allclose(opened - opened[:, :1], 0.0, atol=1e-7)
+    assert np.abs(opened[:, 0, :3]).min() > 0.005  # outputs off their nominal values
+    new = simulate_observations(
+        1, seed=1, options=[{"operating_point": 5.0, "faults": []}], **quiet
+    )
+    np.testing.assert_array_equal(new, 0.0)
