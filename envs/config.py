@@ -212,9 +212,8 @@ class EnvConfig:
         if "observe_operating_point" in kwargs and not isinstance(
             kwargs["observe_operating_point"], bool
         ):
-            raise ValueError(
-                f"observe_operating_point={kwargs['observe_operating_point']!r} must be True or False"
-            )
+            value = kwargs["observe_operating_point"]
+            raise ValueError(f"observe_operating_point={value!r} must be True or False")
         if "fault_distribution" in kwargs:
             kwargs["fault_distribution"] = FaultDistribution.from_kwargs(
                 kwargs["fault_distribution"]

@@ -99,8 +99,9 @@ class GE21Env(gym.Env):
     it (sensed outputs zero, actuators at the positions the aged engine needs, integrators to
     match), as a regulated engine at a steady power setting is; in open loop: at the nominal
     inputs, its outputs off their nominal values. Faults start at ``onset``; suites keep every
-    onset at 1 s or later, so isolators may learn a reference (trim, health offsets) first. The operating point, deterioration and fault
-    are drawn from the kwargs' distributions, or forced by ``reset(options=...)``:
+    onset at 1 s or later, so isolators may learn a reference (trim, health offsets) first.
+    The operating point, deterioration and fault are drawn from the kwargs' distributions, or
+    forced by ``reset(options=...)``:
     ``{"operating_point": 8.5, "deterioration": 0.0, "faults": [fault dicts]}``
     (``"faults": []`` is fault-free).
 
