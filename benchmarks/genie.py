@@ -30,93 +30,22 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import control
 import numpy as np
-import scipy.linalg
 
-from fdigym._jit import compiled
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
-from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, outputs, steady_state
+from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.innovations import (
+    fault_free_readings,
+    innovation_filter,
+    signatures,
+    whitened_innovations,
+)
 from fdigym.metrics import Outcome, balanced_accuracy, compute_metrics, deadline_grid
 
-#: Noise floors (per unit): keep the filter well posed for noise-free suites.
-SENSOR_FLOOR, PROCESS_FLOOR = 1e-4, 1e-4
 #: Episodes simulated per batch (memory stays bounded for any suite size).
 CHUNK = 512
-
-
-def linear_model(operating_point: float, deterioration: float = 0.0) -> tuple[np.ndarray, ...]:
-    """``(A, B, C, D)`` of the surrogate linearized at the trim of an operating point and
-    age: ``A = A(op) - 2 diag(kappa x_trim)``, ``B = B(op)``, ``C = [I; C3]``,
-    ``D = [0; 0; E3(op)]`` (the nonlinear input terms are flat at zero input)."""
-    p = SurrogateParameters.at(operating_point, deterioration)
-    x0 = steady_state(p, np.zeros((1, 3)))[0]
-    A = p.A[0] - 2.0 * np.diag(p.kappa[0] * x0)
-    C = np.vstack([np.eye(2), p.coefficients[0, -2:]])
-    D = np.vstack([np.zeros((2, 3)), p.E3[0]])
-    return A, p.B[0], C, D
-
-
-def fault_free_readings(operating_point: float, deterioration: float) -> np.ndarray:
-    """The readings ``[y; u_d]`` of the fault-free engine at rest: zero for a new engine, the
-    trim offsets of an aged one."""
-    p = SurrogateParameters.at(operating_point, deterioration)
-    x0 = steady_state(p, np.zeros((1, 3)))
-    return np.r_[outputs(p, x0, np.zeros((1, 3)))[0], np.zeros(3)]
-
-
-def innovation_filter(
-    operating_point: float, deterioration: float, config: EnvConfig
-) -> tuple[np.ndarray, ...]:
-    """The steady-state Kalman filter of :func:`linear_model` at the env's sample time, as
-    an LTI system of the readings ``[y; u_d]`` with the kernel's timing (the command
-    ``u_k`` read at sample ``k`` moved the state from sample ``k - 1``):
-    ``q' = Aq q + By y + Bu u``, ``e = Cq q + y + Du u``; returns ``(Aq, By, Bu, Cq, Du, F,
-    G, H, D, W)`` with the discretized plant ``(F, G, H, D)`` and the whitening ``W``
-    (``W' W = S^-1``)."""
-    A, B, H, D = linear_model(operating_point, deterioration)
-    sysd = control.ss(A, B, H, D).sample(config.dt, method="zoh")
-    F, G = np.asarray(sysd.A), np.asarray(sysd.B)
-    sensor = np.maximum(np.asarray(config.noise.sensor), SENSOR_FLOOR)
-    servo = np.asarray(config.noise.servo)
-    process = np.maximum(np.asarray(config.noise.process), PROCESS_FLOOR)
-    Q = np.diag(process**2 * config.dt) + G @ np.diag(servo**2) @ G.T
-    R = np.diag(sensor**2) + D @ np.diag(servo**2) @ D.T
-    P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)  # prior covariance
-    S = H @ P @ H.T + R
-    K = P @ H.T @ np.linalg.inv(S)
-    Aq = F - K @ H @ F
-    Bu = G - K @ H @ G - K @ D
-    Cq = -H @ F
-    Du = -(H @ G + D)
-    W = np.linalg.cholesky(np.linalg.inv(S)).T
-    return Aq, K, Bu, Cq, Du, F, G, H, D, W
-
-
-@compiled
-def _affine(M, N, s, v, k, out):
-    """``out = M s + N v[k]``."""
-    for r in range(M.shape[0]):
-        acc = 0.0
-        for j in range(s.shape[0]):
-            acc += M[r, j] * s[j]
-        for j in range(v.shape[1]):
-            acc += N[r, j] * v[k, j]
-        out[r] = acc
-
-
-@compiled(allocates=True)
-def lti_response(A, B, C, D, v, out):
-    """``out[k] = C s[k] + D v[k]``, ``s[k + 1] = A s[k] + B v[k]`` from ``s[0] = 0``: a
-    discrete LTI system's response ``(T, p)`` to inputs ``v (T, m)``."""
-    s = np.zeros(A.shape[0])
-    nxt = np.zeros(A.shape[0])
-    for k in range(v.shape[0]):
-        _affine(C, D, s, v, k, out[k])
-        _affine(A, B, s, v, k, nxt)
-        s[:] = nxt
 
 
 def fault_profile(fault: dict, t: np.ndarray, unit: bool) -> np.ndarray:
@@ -149,43 +78,6 @@ def fault_profile(fault: dict, t: np.ndarray, unit: bool) -> np.ndarray:
             scale = fault.get("value") or 0.0
         signal = signal * scale
     return np.where(on, signal, 0.0)
-
-
-def signatures(design: tuple[np.ndarray, ...], profile: np.ndarray) -> np.ndarray:
-    """Whitened innovation signatures ``(6, T, 3)`` of a fault profile (its signal at each
-    sample) on each component. An actuator's signal at sample ``k`` is held over the
-    integration into ``k + 1`` and enters the reading at ``k`` through ``D``; a sensor's adds
-    to its reading."""
-    Aq, By, _, Cq, _, F, G, H, D, W = design
-    T = len(profile)
-    v = np.ascontiguousarray(profile[:, None])
-    out = np.empty((len(COMPONENTS), T, 3))
-    y = np.empty((T, 3))
-    e = np.empty((T, 3))
-    for c in range(len(COMPONENTS)):
-        if c < 3:
-            lti_response(F, G[:, c : c + 1], H, D[:, c : c + 1], v, y)
-        else:
-            y[:] = 0.0
-            y[:, c - 3] = profile
-        lti_response(Aq, By, Cq, np.eye(3), y, e)
-        out[c] = e @ W.T
-    return out
-
-
-def _data_innovations(design: tuple[np.ndarray, ...], obs: np.ndarray) -> np.ndarray:
-    """Whitened innovations ``(T, 3)`` of an episode's raw observations ``(T, 6)``."""
-    Aq, By, Bu, Cq, Du, *_, W = design
-    e = np.empty((len(obs), 3))
-    lti_response(
-        Aq,
-        np.hstack([By, Bu]),
-        Cq,
-        np.hstack([np.eye(3), Du]),
-        np.ascontiguousarray(obs, dtype=float),
-        e,
-    )
-    return e @ W.T
 
 
 def glr_decisions(eps: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -299,9 +191,11 @@ def _decide(
     onset = min(f["onset"] for f in options["faults"])
     # The genie knows the engine's age, so its trim readings too (an aged engine's offsets).
     trim = fault_free_readings(
-        float(options.get("operating_point") or 9.0), float(options.get("deterioration") or 0.0)
+        float(options.get("operating_point") or 9.0),
+        float(options.get("deterioration") or 0.0),
+        config.loop,
     )
-    eps = _data_innovations(design, obs - trim)
+    eps = whitened_innovations(design, obs - trim)
     unit = signatures(design, fault_profile(fault, t, True))
     decision = glr_decisions(eps, unit)
     final = int(decision[-1])

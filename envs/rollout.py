@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import Isolator
+from fdigym.isolation import Isolator, observation_kwargs
 
 
 @dataclass
@@ -43,7 +43,7 @@ def run_episodes(
     first episode of each row counts; the run stops when every row has ended.
     """
     n = len(options)
-    venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), "obs_mode": isolator.obs_mode})
+    venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), **observation_kwargs(isolator)})
     obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
     isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
     outcome = np.full(n, None, dtype=object)

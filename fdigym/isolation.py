@@ -19,7 +19,9 @@ class Isolator(Protocol):
     ``reset(n_envs, seed)`` starts a batch; ``act(obs, done)`` maps observations
     ``(n_envs, obs_dim)`` of ``obs_mode`` to actions ``(n_envs,)``. ``done[i]`` marks rows whose
     episode ended on the previous step (their ``obs`` is the first of a new episode), so
-    stateful isolators restart those rows.
+    stateful isolators restart those rows. An isolator with a true ``observe_operating_point``
+    attribute (optional, default False) gets the episode's operating point (power setting, a
+    known input) as a last observation entry.
     """
 
     name: str
@@ -28,6 +30,14 @@ class Isolator(Protocol):
     def reset(self, n_envs: int, seed: int | None = None) -> None: ...
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray: ...
+
+
+def observation_kwargs(isolator: Isolator) -> dict:
+    """The env kwargs that give ``isolator`` its observations."""
+    return {
+        "obs_mode": isolator.obs_mode,
+        "observe_operating_point": bool(getattr(isolator, "observe_operating_point", False)),
+    }
 
 
 def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:

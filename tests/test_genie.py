@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from fdigym.benchmarks.genie import fault_profile, genie_bound, glr_decisions, linear_model
+from fdigym.benchmarks.genie import fault_profile, genie_bound, glr_decisions
+from fdigym.innovations import linear_model
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, outputs, state_derivative
 

@@ -1,0 +1,394 @@
+"""``glr-bank``: a sequential generalized-likelihood-ratio isolator over the six component
+hypotheses, on the whitened innovations of a scheduled steady-state Kalman filter.
+
+The model (:mod:`fdigym.innovations`): the surrogate linearized for a new engine at the node
+of a grid of operating points nearest the episode's power setting (a known input: the
+isolator asks the env for ``observe_operating_point``; the node at OP9 is the OP9 design of
+Table 3.2), its steady-state Kalman filter designed from the env's noise and run as an LTI
+system of the readings. The health reference: an aged engine sits at other trim readings
+than a new one, so the first ``reference_time`` seconds of each episode (fault free: suites
+keep onsets at 1 s or later) give the row's trim readings, and the filter runs on the
+deviations from them (the reference is frozen afterwards, so no fault is absorbed). Only the
+readings whose trim is unknown are learned: in closed loop the regulator integrates all three
+sensed outputs, so their trim is zero and the actuators' positions are learned; in open loop
+the inputs are held at trim and the outputs' offsets are learned. (A learned reference's
+error is a constant offset that the GLR's long windows would accumulate.)
+
+The test (Willsky and Jones' window-limited GLR): a fault on component ``c`` with time
+profile ``f`` and unknown amplitude, starting at onset ``theta``, adds ``a w_cf(t - theta)``
+to the whitened innovations ``eps``, where ``w_cf`` is the filter's whitened response to a
+unit fault of that profile (:func:`fdigym.innovations.signatures`). With the amplitude
+maximized out, the log-likelihood ratio against no fault is
+
+    ``lambda_cf(theta, t) = b' M^-1 b``, ``b = sum_{s = theta}^t w_cf(s - theta)' eps(s)``,
+    ``M = sum_{s = theta}^t w_cf(s - theta) w_cf(s - theta)'``
+
+(twice the log-likelihood ratio). Profiles: a step (bias, and stuck or dead components), a
+ramp, an unbounded drift, and sines of a few periods with unknown phase (an in-phase and a
+quadrature column, so ``b`` has two entries); candidate onsets start every
+``onset_stride`` seconds and are kept for ``window`` seconds, and ``b`` of each is updated
+recursively (``M`` depends only on the candidate's age and is tabulated). Per component,
+``Lambda_c(t)`` is the largest ``lambda_cf(theta, t)`` over profiles and onsets.
+
+Decision: the detection statistic is ``max_c Lambda_c``; when it stays above the threshold
+for ``persistence`` samples and the best component beats its best rival by the isolation
+margin ``2 ln(isolation_odds)`` (posterior odds of at least ``isolation_odds`` to one with
+equal priors, under the linear model), that component is declared. The threshold is set on
+fault-free ``standard/train``-seed episodes of the env configuration, over the whole
+envelope and engines of every age (deterioration 0-1), for the false-alarm target per
+episode: the per-episode peaks' tail above their 90 % quantile is exponential (peaks over a
+threshold, the shape-0 generalized Pareto law of maxima of chi-square statistics), fitted
+there and extrapolated to the target, so that a rate of 1e-3 needs no 10^4 episodes.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from fdigym._jit import compiled
+from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.innovations import nearest_node, scheduled_filters, signatures
+from fdigym.isolation import persistent_level
+from fdigym.splits import SEED_RANGES
+
+#: First seed of the calibration episodes: the top of the ``standard/train`` range, away from
+#: the suite's own episodes and the training datasets' first seeds.
+CALIBRATION_SEED = SEED_RANGES["standard/train"][1] - 100_000
+#: Fraction of calibration peaks above which the exponential tail is fitted.
+TAIL_QUANTILE = 0.9
+#: Smallest threshold: in noise-free configurations the statistic is of rounding size.
+THRESHOLD_FLOOR = 25.0
+
+_THRESHOLD_CACHE: dict[str, float] = {}
+
+
+def profile_columns(
+    dt: float, steps: int, ramp_times: tuple[float, ...], sine_periods: tuple[float, ...]
+) -> np.ndarray:
+    """Unit fault profiles ``(P, 2, steps)`` from onset: pairs of columns (a step, each ramp,
+    a drift with a second column of zeros; each sine and its quadrature)."""
+    t = np.arange(steps) * dt
+    zeros = np.zeros(steps)
+    pairs = [(np.ones(steps), zeros)]
+    pairs += [(np.minimum(t / r, 1.0), zeros) for r in ramp_times]
+    pairs.append((t, zeros))
+    pairs += [(np.sin(2 * np.pi * t / p), np.cos(2 * np.pi * t / p)) for p in sine_periods]
+    return np.array(pairs)
+
+
+def signature_tables(design: Any, profiles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened signatures ``(steps, 6, P, 2, 3)`` of each profile column on each component,
+    and the inverse Gram matrices ``(steps, 6, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``)
+    of each pair summed from onset to each age (a column of zeros gets a zero inverse)."""
+    P, _, steps = profiles.shape
+    sig = np.zeros((steps, len(COMPONENTS), P, 2, 3))
+    for p in range(P):
+        for col in range(2):
+            if np.any(profiles[p, col]):
+                sig[:, :, p, col] = signatures(design, profiles[p, col]).transpose(1, 0, 2)
+    g11 = np.cumsum(np.sum(sig[..., 0, :] ** 2, axis=-1), axis=0)
+    g12 = np.cumsum(np.sum(sig[..., 0, :] * sig[..., 1, :], axis=-1), axis=0)
+    g22 = np.cumsum(np.sum(sig[..., 1, :] ** 2, axis=-1), axis=0)
+    det = g11 * g22 - g12**2
+    pair = g22 > 0
+    inverse = np.zeros((steps, len(COMPONENTS), P, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse[..., 0] = np.where(pair, g22 / det, np.where(g11 > 0, 1.0 / g11, 0.0))
+        inverse[..., 1] = np.where(pair, -g12 / det, 0.0)
+        inverse[..., 2] = np.where(pair, g11 / det, 0.0)
+    return sig, np.nan_to_num(inverse)
+
+
+@compiled(allocates=True)
+def glr_step(
+    v, node, count, ref, q, acc, age, slot, above,
+    Aq, By, Bu, Cq, Du, W, sig, ginv,
+    referenced, reference_steps, stride, threshold, margin, persistence,
+    best, stat, action,
+):  # fmt: skip
+    """One sample of every row: the reference while ``count < reference_steps``, then the
+    innovation filter, the candidate onsets' correlations and the decision (see the module
+    docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``stat`` (``max_c Lambda_c``; both
+    0 during the reference) and ``action``."""
+    n_rows, n_cand = age.shape
+    n_comp, n_prof = acc.shape[2], acc.shape[3]
+    length = sig.shape[1]
+    d = np.empty(6)
+    e = np.empty(3)
+    eps = np.empty(3)
+    for i in range(n_rows):
+        k = count[i]
+        count[i] = k + 1
+        action[i] = 0
+        if k < reference_steps:
+            for j in range(6):
+                if referenced[j]:
+                    ref[i, j] += v[i, j] / reference_steps
+            best[i] = 0.0
+            stat[i] = 0.0
+            continue
+        nd = node[i]
+        for j in range(6):
+            d[j] = v[i, j] - ref[i, j]
+        for r in range(3):
+            acc_e = Cq[nd, r, 0] * q[i, 0] + Cq[nd, r, 1] * q[i, 1] + d[r]
+            for j in range(3):
+                acc_e += Du[nd, r, j] * d[3 + j]
+            e[r] = acc_e
+        q0, q1 = q[i, 0], q[i, 1]
+        for r in range(2):
+            nxt = Aq[nd, r, 0] * q0 + Aq[nd, r, 1] * q1
+            for j in range(3):
+                nxt += By[nd, r, j] * d[j] + Bu[nd, r, j] * d[3 + j]
+            q[i, r] = nxt
+        for r in range(3):
+            eps[r] = W[nd, r, 0] * e[0] + W[nd, r, 1] * e[1] + W[nd, r, 2] * e[2]
+        if (k - reference_steps) % stride == 0:
+            s = slot[i]
+            acc[i, s] = 0.0
+            age[i, s] = 0
+            slot[i] = (s + 1) % n_cand
+        for c in range(n_comp):
+            best[i, c] = 0.0
+        for j in range(n_cand):
+            a = age[i, j]
+            if a < 0:
+                continue
+            for c in range(n_comp):
+                for p in range(n_prof):
+                    b1 = acc[i, j, c, p, 0]
+                    b2 = acc[i, j, c, p, 1]
+                    for r in range(3):
+                        b1 += sig[nd, a, c, p, 0, r] * eps[r]
+                        b2 += sig[nd, a, c, p, 1, r] * eps[r]
+                    acc[i, j, c, p, 0] = b1
+                    acc[i, j, c, p, 1] = b2
+                    lam = (
+                        ginv[nd, a, c, p, 0] * b1 * b1
+                        + 2.0 * ginv[nd, a, c, p, 1] * b1 * b2
+                        + ginv[nd, a, c, p, 2] * b2 * b2
+                    )
+                    if lam > best[i, c]:
+                        best[i, c] = lam
+            age[i, j] = a + 1 if a + 1 < length else -1
+        top, second, arg = -1.0, -1.0, 0
+        for c in range(n_comp):
+            if best[i, c] > top:
+                second, top, arg = top, best[i, c], c
+            elif best[i, c] > second:
+                second = best[i, c]
+        stat[i] = top
+        above[i] = above[i] + 1 if top > threshold else 0
+        if above[i] >= persistence and top - second >= margin:
+            action[i] = arg + 1
+
+
+class GLRBank:
+    """``glr-bank``: the sequential GLR isolator of the module docstring.
+
+    Parameters
+    ----------
+    threshold : float or None
+        Threshold on ``max_c Lambda_c``; ``None`` calibrates at the first :meth:`reset`.
+    false_alarm_rate : float
+        Target fraction of fault-free episodes with a declaration (calibration).
+    isolation_odds : float
+        Posterior odds (> 1) the declared component must have over its best rival.
+    persistence : int
+        Consecutive samples above threshold before a declaration.
+    window, onset_stride, reference_time : float
+        Seconds a candidate onset is kept, between candidate onsets, and of the start-up
+        reference.
+    ramp_times, sine_periods : tuple of float
+        Seconds of the ramp profiles and periods of the sine profiles.
+    env_kwargs : dict or None
+        The env configuration the isolator watches (sample time, loop and noise of the
+        design, and of the calibration episodes).
+    calibration_episodes : int
+        Fault-free episodes used for calibration.
+    """
+
+    name: ClassVar[str] = "glr-bank"
+    obs_mode: ClassVar[str] = "raw"
+    observe_operating_point: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        threshold: float | None = None,
+        false_alarm_rate: float = 1e-3,
+        isolation_odds: float = 100.0,
+        persistence: int = 3,
+        window: float = 5.0,
+        onset_stride: float = 0.1,
+        reference_time: float = 0.8,
+        ramp_times: tuple[float, ...] = (2.0,),
+        sine_periods: tuple[float, ...] = (1.5, 3.5),
+        env_kwargs: dict | None = None,
+        calibration_episodes: int = 2000,
+    ):
+        self.env_kwargs = dict(env_kwargs or {})
+        self.config = EnvConfig.from_kwargs(**self.env_kwargs)
+        dt = self.config.dt
+        if not 0.0 < false_alarm_rate < 1.0:
+            raise ValueError(f"false_alarm_rate={false_alarm_rate!r} must be in (0, 1)")
+        if not isolation_odds > 1.0:
+            raise ValueError(f"isolation_odds={isolation_odds!r} must be > 1")
+        if int(persistence) < 1:
+            raise ValueError(f"persistence={persistence!r} must be >= 1")
+        if not (dt <= onset_stride <= window):
+            raise ValueError(
+                f"onset_stride={onset_stride!r} and window={window!r} must satisfy "
+                f"dt={dt} <= onset_stride <= window"
+            )
+        if not 0.0 < reference_time < 1.0:
+            raise ValueError(
+                f"reference_time={reference_time!r} must be in (0, 1) s (suites keep onsets "
+                "at 1 s or later)"
+            )
+        self.false_alarm_rate = float(false_alarm_rate)
+        self.margin = 2.0 * float(np.log(isolation_odds))
+        self.persistence = int(persistence)
+        self.stride = max(int(round(onset_stride / dt)), 1)
+        self.length = max(int(round(window / dt)), self.stride)
+        self.candidates = -(-self.length // self.stride)
+        self.reference_steps = max(int(round(reference_time / dt)), 1)
+        # The regulator integrates all three sensed outputs, so in closed loop their trim is
+        # zero and only the actuators' is learned; in open loop the inputs are the trim.
+        closed = self.config.loop == "closed"
+        self._referenced = np.array([not closed] * 3 + [closed] * 3, dtype=np.bool_)
+        self.calibration_episodes = int(calibration_episodes)
+        self.threshold = None if threshold is None else float(threshold)
+        filters = scheduled_filters(self.config)
+        self._design = tuple(
+            np.ascontiguousarray(np.stack([getattr(f, name) for f in filters]))
+            for name in ("Aq", "By", "Bu", "Cq", "Du", "W")
+        )
+        profiles = profile_columns(dt, self.length, tuple(ramp_times), tuple(sine_periods))
+        tables = [signature_tables(f, profiles) for f in filters]
+        self._sig = np.ascontiguousarray(np.stack([t[0] for t in tables]))
+        self._ginv = np.ascontiguousarray(np.stack([t[1] for t in tables]))
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        """Start ``n_envs`` rows (calibrating the threshold first if it is not set)."""
+        if self.threshold is None:
+            self.threshold = self.calibrate()
+        self._start(int(n_envs))
+
+    def _start(self, n: int) -> None:
+        n_comp, n_prof = self._sig.shape[2], self._sig.shape[3]
+        self.n = n
+        self._node = np.zeros(n, dtype=np.int64)
+        self._count = np.zeros(n, dtype=np.int64)
+        self._ref = np.zeros((n, 6))
+        self._q = np.zeros((n, 2))
+        self._acc = np.zeros((n, self.candidates, n_comp, n_prof, 2))
+        self._age = np.full((n, self.candidates), -1, dtype=np.int64)
+        self._slot = np.zeros(n, dtype=np.int64)
+        self._above = np.zeros(n, dtype=np.int64)
+        self._fresh = np.ones(n, dtype=bool)
+        self.statistic = np.zeros(n)
+        self.component_statistics = np.zeros((n, len(COMPONENTS)))
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Actions ``(n,)`` for raw observations with the operating point ``(n, 7)``; ``done``
+        rows restart."""
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim != 2 or obs.shape[1] != 7:
+            raise ValueError(
+                f"glr-bank needs raw observations with the operating point (n, 7), got "
+                f"{obs.shape}: make the env with observe_operating_point=True"
+            )
+        restart = np.asarray(done, dtype=bool) | self._fresh
+        self._fresh[:] = False
+        if restart.any():
+            rows = np.flatnonzero(restart)
+            self._node[rows] = nearest_node(obs[rows, 6])
+            self._count[rows] = 0
+            self._ref[rows] = 0.0
+            self._q[rows] = 0.0
+            self._age[rows] = -1
+            self._slot[rows] = 0
+            self._above[rows] = 0
+        action = np.empty(self.n, dtype=np.int64)
+        glr_step(
+            np.ascontiguousarray(obs),
+            self._node,
+            self._count,
+            self._ref,
+            self._q,
+            self._acc,
+            self._age,
+            self._slot,
+            self._above,
+            *self._design,
+            self._sig,
+            self._ginv,
+            self._referenced,
+            self.reference_steps,
+            self.stride,
+            np.inf if self.threshold is None else self.threshold,
+            self.margin,
+            self.persistence,
+            self.component_statistics,
+            self.statistic,
+            action,
+        )
+        return action
+
+    def calibration_kwargs(self) -> dict:
+        """Env kwargs of the calibration episodes: the watched configuration, fault free,
+        engines of every age."""
+        return {
+            **self.env_kwargs,
+            "obs_mode": "raw",
+            "observe_operating_point": True,
+            "deterioration": (0.0, 1.0),
+            "fault_distribution": {"probability": 0.0},
+        }
+
+    def fault_free_peaks(self, n_episodes: int, seed: int = CALIBRATION_SEED) -> np.ndarray:
+        """Per fault-free episode, the highest level ``max_c Lambda_c`` exceeds for
+        ``persistence`` samples (:func:`fdigym.isolation.persistent_level`)."""
+        kwargs = self.calibration_kwargs()
+        seeds = [seed + i for i in range(n_episodes)]
+        obs = simulate_observations(n_episodes, seed=seeds, **kwargs)
+        threshold, self.threshold = self.threshold, None
+        self._start(n_episodes)
+        stats = np.empty(obs.shape[:2])
+        done = np.ones(n_episodes, dtype=bool)
+        for k in range(obs.shape[1]):
+            self.act(obs[:, k], done)
+            stats[:, k] = self.statistic
+            done[:] = False
+        self.threshold = threshold
+        return persistent_level(stats, self.persistence)
+
+    def calibrate(self) -> float:
+        """Threshold for the false-alarm target (module docstring: exponential tail of the
+        fault-free peaks above their 90 % quantile)."""
+        key = repr((self.env_kwargs, self.calibration_episodes, self.false_alarm_rate,
+                    self.persistence, self.length, self.stride, self.reference_steps,
+                    self._sig.shape))  # fmt: skip
+        if key not in _THRESHOLD_CACHE:
+            peaks = self.fault_free_peaks(self.calibration_episodes)
+            _THRESHOLD_CACHE[key] = tail_threshold(peaks, self.false_alarm_rate)
+        return _THRESHOLD_CACHE[key]
+
+
+def tail_threshold(peaks: np.ndarray, rate: float, quantile: float = TAIL_QUANTILE) -> float:
+    """The level exceeded by a fraction ``rate`` of episodes, from their peaks: the empirical
+    quantile where ``rate`` is resolved, else the exponential tail fitted above the
+    ``quantile`` level (mean excess) and extrapolated; never below ``THRESHOLD_FLOOR``."""
+    peaks = np.asarray(peaks, dtype=float)
+    u = float(np.quantile(peaks, quantile))
+    if rate >= 1.0 - quantile:
+        level = float(np.quantile(peaks, 1.0 - rate, method="higher"))
+    else:
+        excess = peaks[peaks > u] - u
+        scale = float(excess.mean()) if excess.size else 0.0
+        level = u + scale * float(np.log((1.0 - quantile) / rate))
+    return max(level, THRESHOLD_FLOOR)
