@@ -50,6 +50,9 @@ class ResidualIsolator:
         sets the filter's sample time, and calibration runs on it.
     calibration_episodes : int
         Fault-free episodes used for calibration.
+    reference_time : float or None
+        Seconds of each episode's start-up reference (:class:`StartupReference`), during
+        which nothing is declared; ``None`` runs on the readings as they come (the paper).
     """
 
     name: ClassVar[str] = ""
@@ -65,9 +68,13 @@ class ResidualIsolator:
         settle_time: float = 0.2,
         env_kwargs: dict | None = None,
         calibration_episodes: int = 300,
+        reference_time: float | None = None,
     ):
         self.env_kwargs = dict(env_kwargs or {})
-        self.dt = EnvConfig.from_kwargs(**self.env_kwargs).dt
+        config = EnvConfig.from_kwargs(**self.env_kwargs)
+        self.dt = config.dt
+        self.reference_steps = StartupReference.steps_for(reference_time, self.dt)
+        self._referenced = StartupReference.unknown_trims(config.loop)
         if smoothing_time < 0 or settle_time < self.dt:
             raise ValueError(
                 f"smoothing_time={smoothing_time!r} must be >= 0 and settle_time="
@@ -115,6 +122,11 @@ class ResidualIsolator:
         self._above = np.zeros((n,) + np.shape(self.threshold), dtype=np.int64)
         self._age = np.zeros(n, dtype=np.int64)
         self._fresh = np.ones(n, dtype=bool)
+        self._reference = (
+            StartupReference(n, self.reference_steps, self._referenced)
+            if self.reference_steps
+            else None
+        )
         self._allocate_logic(n)
 
     def _allocate_logic(self, n: int) -> None:
@@ -134,12 +146,24 @@ class ResidualIsolator:
         self._age += 1
         return self._smooth
 
+    def _observe(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The smoothed residual and the statistic of this sample (``-inf`` while a row
+        learns its start-up reference; the filter starts once the reference is known)."""
+        v = np.asarray(obs, dtype=float)
+        learning = None
+        if self._reference is not None:
+            v, learning, restart = self._reference.update(v, restart)
+        smooth = self._filter(v, restart)
+        stat = self.statistic(smooth)
+        if learning is not None and learning.any():
+            stat = np.where(learning.reshape((-1,) + (1,) * (np.ndim(stat) - 1)), -np.inf, stat)
+        return smooth, stat
+
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)`` for raw observations ``(n, 6)``; ``done`` rows restart."""
         restart = np.asarray(done, dtype=bool) | self._fresh
         self._fresh[:] = False
-        smooth = self._filter(obs, restart)
-        stat = self.statistic(smooth)
+        smooth, stat = self._observe(obs, restart)
         self._above = np.where(stat > self.threshold, self._above + 1, 0)
         detected = self._above >= self.persistence
         if detected.ndim > 1:
@@ -159,6 +183,7 @@ class ResidualIsolator:
                 self.persistence,
                 self.false_alarm_rate,
                 self.calibration_episodes,
+                self.reference_steps,
                 kwargs,
             ],
             sort_keys=True,
@@ -171,7 +196,7 @@ class ResidualIsolator:
             stats = []
             restart = np.ones(n, dtype=bool)
             for k in range(steps):
-                stats.append(self.statistic(self._filter(obs[:, k], restart)))
+                stats.append(self._observe(obs[:, k], restart)[1])
                 restart = np.zeros(n, dtype=bool)
             _THRESHOLD_CACHE[key] = threshold_for_false_alarm_rate(
                 np.stack(stats, axis=1),
@@ -185,6 +210,56 @@ class ResidualIsolator:
     _alarm_tests = 1
     #: With several statistic columns, the one that detects (None: any column).
     detection_column: int | None = None
+
+
+class StartupReference:
+    """Each row's trim readings, learned over the first ``steps`` samples of its episode (a
+    health reference: an aged engine's trim differs from a new one's; suites keep onsets at
+    1 s or later, so these samples are fault free) and frozen afterwards, so that no fault is
+    absorbed. Only the readings whose trim is unknown are learned (:meth:`unknown_trims`).
+    """
+
+    def __init__(self, n: int, steps: int, referenced: np.ndarray):
+        self.steps = int(steps)
+        self.mask = np.asarray(referenced, dtype=float)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.total = np.zeros((n, len(self.mask)))
+
+    @staticmethod
+    def steps_for(reference_time: float | None, dt: float) -> int:
+        """Samples of a reference of ``reference_time`` seconds (0 for ``None``)."""
+        if reference_time is None:
+            return 0
+        if not 0.0 < reference_time < 1.0:
+            raise ValueError(
+                f"reference_time={reference_time!r} must be in (0, 1) s (suites keep onsets "
+                "at 1 s or later) or None"
+            )
+        return max(int(round(reference_time / dt)), 1)
+
+    @staticmethod
+    def unknown_trims(loop: str) -> np.ndarray:
+        """Which readings ``[y; u_d]`` have an unknown trim: in closed loop the regulator
+        integrates all three sensed outputs, so their trim is zero and the actuators'
+        positions are learned; in open loop the inputs are the trim and the outputs' offsets
+        are learned."""
+        closed = loop == "closed"
+        return np.array([not closed] * 3 + [closed] * 3, dtype=bool)
+
+    def update(
+        self, v: np.ndarray, restart: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Take this sample's readings ``v (n, 6)``; ``restart`` rows begin a new episode.
+        Returns the deviations from the reference, which rows are still learning it, and
+        which rows start their filters now (the first sample after the reference)."""
+        if restart.any():
+            self.count[restart] = 0
+            self.total[restart] = 0.0
+        learning = self.count < self.steps
+        self.total[learning] += v[learning] * self.mask
+        starting = self.count == self.steps
+        self.count += 1
+        return v - self.total / self.steps, learning, starting
 
 
 class SteadyDirection:

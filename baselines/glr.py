@@ -39,18 +39,31 @@ envelope and engines of every age (deterioration 0-1), for the false-alarm targe
 episode: the per-episode peaks' tail above their 90 % quantile is exponential (peaks over a
 threshold, the shape-0 generalized Pareto law of maxima of chi-square statistics), fitted
 there and extrapolated to the target, so that a rate of 1e-3 needs no 10^4 episodes.
+
+A stuck sensor (its reading held) shifts no mean while the engine is steady, so a stale-data
+check runs beside the GLR, as in engine controllers: a sensor reading that repeats exactly for
+``flatline_samples`` samples, where the env's sensor noise is not zero, is declared. (A stuck
+actuator in open loop, whose command is constant anyway, changes nothing that can be seen.)
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from fdigym._jit import compiled
+from fdigym.baselines.common import StartupReference
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.innovations import nearest_node, scheduled_filters, signatures
+from fdigym.innovations import (
+    InnovationFilter,
+    grid_nodes,
+    nearest_node,
+    quadratic_input_design,
+    scheduled_filters,
+    signatures,
+)
 from fdigym.isolation import persistent_level
 from fdigym.splits import SEED_RANGES
 
@@ -61,6 +74,10 @@ CALIBRATION_SEED = SEED_RANGES["standard/train"][1] - 100_000
 TAIL_QUANTILE = 0.9
 #: Smallest threshold: in noise-free configurations the statistic is of rounding size.
 THRESHOLD_FLOOR = 25.0
+
+#: Smallest energy of A8's quadratic signature, relative to its linear one, that is kept.
+QUADRATIC_FLOOR = 1e-3
+A8 = COMPONENTS.index("A8")
 
 _THRESHOLD_CACHE: dict[str, float] = {}
 
@@ -79,16 +96,27 @@ def profile_columns(
     return np.array(pairs)
 
 
-def signature_tables(design: Any, profiles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def signature_tables(
+    design: InnovationFilter, profiles: np.ndarray, quadratic: InnovationFilter | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Whitened signatures ``(steps, 6, P, 2, 3)`` of each profile column on each component,
     and the inverse Gram matrices ``(steps, 6, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``)
-    of each pair summed from onset to each age (a column of zeros gets a zero inverse)."""
+    of each pair summed from onset to each age (a column of zeros gets a zero inverse).
+
+    With a ``quadratic`` design (:func:`fdigym.innovations.quadratic_input_design`), A8's
+    single-column profiles get a second column: the signature of the squared profile through
+    A8's quadratic terms, with its own free amplitude, where it is not negligible (near OP9
+    the direction of an A8 fault turns with its size)."""
     P, _, steps = profiles.shape
     sig = np.zeros((steps, len(COMPONENTS), P, 2, 3))
     for p in range(P):
         for col in range(2):
             if np.any(profiles[p, col]):
                 sig[:, :, p, col] = signatures(design, profiles[p, col]).transpose(1, 0, 2)
+        if quadratic is not None and not np.any(profiles[p, 1]):
+            curved = signatures(quadratic, profiles[p, 0] ** 2)[A8]
+            if np.sum(curved**2) > QUADRATIC_FLOOR * np.sum(sig[:, A8, p, 0] ** 2):
+                sig[:, A8, p, 1] = curved
     g11 = np.cumsum(np.sum(sig[..., 0, :] ** 2, axis=-1), axis=0)
     g12 = np.cumsum(np.sum(sig[..., 0, :] * sig[..., 1, :], axis=-1), axis=0)
     g22 = np.cumsum(np.sum(sig[..., 1, :] ** 2, axis=-1), axis=0)
@@ -104,9 +132,9 @@ def signature_tables(design: Any, profiles: np.ndarray) -> tuple[np.ndarray, np.
 
 @compiled(allocates=True)
 def glr_step(
-    v, node, count, ref, q, acc, age, slot, above,
+    v, node, count, ref, q, acc, age, slot, above, last, run,
     Aq, By, Bu, Cq, Du, W, sig, ginv,
-    referenced, reference_steps, stride, threshold, margin, persistence,
+    referenced, flatline, reference_steps, stride, threshold, margin, persistence,
     best, stat, action,
 ):  # fmt: skip
     """One sample of every row: the reference while ``count < reference_steps``, then the
@@ -123,6 +151,12 @@ def glr_step(
         k = count[i]
         count[i] = k + 1
         action[i] = 0
+        frozen = -1
+        for j in range(3):
+            run[i, j] = run[i, j] + 1 if k > 0 and v[i, j] == last[i, j] else 0
+            last[i, j] = v[i, j]
+            if flatline[j] > 0 and run[i, j] >= flatline[j]:
+                frozen = j
         if k < reference_steps:
             for j in range(6):
                 if referenced[j]:
@@ -184,6 +218,8 @@ def glr_step(
         above[i] = above[i] + 1 if top > threshold else 0
         if above[i] >= persistence and top - second >= margin:
             action[i] = arg + 1
+        if frozen >= 0:
+            action[i] = 4 + frozen
 
 
 class GLRBank:
@@ -204,6 +240,9 @@ class GLRBank:
         reference.
     ramp_times, sine_periods : tuple of float
         Seconds of the ramp profiles and periods of the sine profiles.
+    flatline_samples : int
+        A sensor reading that repeats exactly for this many samples is declared stuck
+        (where the env's sensor noise is not zero; 0 turns the check off).
     env_kwargs : dict or None
         The env configuration the isolator watches (sample time, loop and noise of the
         design, and of the calibration episodes).
@@ -226,7 +265,8 @@ class GLRBank:
         onset_stride: float = 0.1,
         reference_time: float = 0.8,
         ramp_times: tuple[float, ...] = (2.0,),
-        sine_periods: tuple[float, ...] = (1.5, 3.5),
+        sine_periods: tuple[float, ...] = (0.5, 1.5, 3.5),
+        flatline_samples: int = 5,
         env_kwargs: dict | None = None,
         calibration_episodes: int = 2000,
     ):
@@ -239,15 +279,12 @@ class GLRBank:
             raise ValueError(f"isolation_odds={isolation_odds!r} must be > 1")
         if int(persistence) < 1:
             raise ValueError(f"persistence={persistence!r} must be >= 1")
+        if int(flatline_samples) < 0:
+            raise ValueError(f"flatline_samples={flatline_samples!r} must be >= 0")
         if not (dt <= onset_stride <= window):
             raise ValueError(
                 f"onset_stride={onset_stride!r} and window={window!r} must satisfy "
                 f"dt={dt} <= onset_stride <= window"
-            )
-        if not 0.0 < reference_time < 1.0:
-            raise ValueError(
-                f"reference_time={reference_time!r} must be in (0, 1) s (suites keep onsets "
-                "at 1 s or later)"
             )
         self.false_alarm_rate = float(false_alarm_rate)
         self.margin = 2.0 * float(np.log(isolation_odds))
@@ -255,11 +292,11 @@ class GLRBank:
         self.stride = max(int(round(onset_stride / dt)), 1)
         self.length = max(int(round(window / dt)), self.stride)
         self.candidates = -(-self.length // self.stride)
-        self.reference_steps = max(int(round(reference_time / dt)), 1)
-        # The regulator integrates all three sensed outputs, so in closed loop their trim is
-        # zero and only the actuators' is learned; in open loop the inputs are the trim.
-        closed = self.config.loop == "closed"
-        self._referenced = np.array([not closed] * 3 + [closed] * 3, dtype=np.bool_)
+        self.reference_steps = StartupReference.steps_for(float(reference_time), dt)
+        self._referenced = StartupReference.unknown_trims(self.config.loop)
+        # A noisy reading never repeats exactly; a stuck sensor's does.
+        noisy = np.broadcast_to(np.asarray(self.config.noise.sensor, dtype=float), 3) > 0
+        self._flatline = np.where(noisy, int(flatline_samples), 0).astype(np.int64)
         self.calibration_episodes = int(calibration_episodes)
         self.threshold = None if threshold is None else float(threshold)
         filters = scheduled_filters(self.config)
@@ -268,7 +305,10 @@ class GLRBank:
             for name in ("Aq", "By", "Bu", "Cq", "Du", "W")
         )
         profiles = profile_columns(dt, self.length, tuple(ramp_times), tuple(sine_periods))
-        tables = [signature_tables(f, profiles) for f in filters]
+        tables = [
+            signature_tables(f, profiles, quadratic_input_design(f, float(op), self.config))
+            for f, op in zip(filters, grid_nodes(), strict=True)
+        ]
         self._sig = np.ascontiguousarray(np.stack([t[0] for t in tables]))
         self._ginv = np.ascontiguousarray(np.stack([t[1] for t in tables]))
 
@@ -289,6 +329,8 @@ class GLRBank:
         self._age = np.full((n, self.candidates), -1, dtype=np.int64)
         self._slot = np.zeros(n, dtype=np.int64)
         self._above = np.zeros(n, dtype=np.int64)
+        self._last = np.zeros((n, 3))
+        self._run = np.zeros((n, 3), dtype=np.int64)
         self._fresh = np.ones(n, dtype=bool)
         self.statistic = np.zeros(n)
         self.component_statistics = np.zeros((n, len(COMPONENTS)))
@@ -313,6 +355,7 @@ class GLRBank:
             self._age[rows] = -1
             self._slot[rows] = 0
             self._above[rows] = 0
+            self._run[rows] = 0
         action = np.empty(self.n, dtype=np.int64)
         glr_step(
             np.ascontiguousarray(obs),
@@ -324,10 +367,13 @@ class GLRBank:
             self._age,
             self._slot,
             self._above,
+            self._last,
+            self._run,
             *self._design,
             self._sig,
             self._ginv,
             self._referenced,
+            self._flatline,
             self.reference_steps,
             self.stride,
             np.inf if self.threshold is None else self.threshold,

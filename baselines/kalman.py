@@ -35,6 +35,8 @@ from fdigym.envs.ge21_env import EnvConfig
 from fdigym.isolation import KEEP_WATCHING
 from fdigym.residuals import residual_covariance
 
+#: Seconds of the start-up health reference (:class:`~fdigym.baselines.common.StartupReference`).
+DEFAULT_REFERENCE_TIME = 0.8
 #: Noise floors (per unit) so the filters stay well posed in noise-free configurations.
 SENSOR_FLOOR, PROCESS_FLOOR, BIAS_WALK = 1e-4, 1e-4, 0.05
 
@@ -164,6 +166,7 @@ class FICA(ResidualIsolator):
 
     def __init__(self, **kwargs: Any):
         kwargs.setdefault("smoothing_time", 0.0)
+        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
         self.filter = nominal_filter(kwargs.get("env_kwargs"))
         self._scale = 1.0 / np.sqrt(np.diag(self.filter.S))
         super().__init__(**kwargs)
@@ -199,6 +202,7 @@ class KalmanBank(ResidualIsolator):
     def __init__(self, *, fallback_time: float = 2.0, **kwargs: Any):
         kwargs.setdefault("smoothing_time", 0.3)
         kwargs.setdefault("settle_time", 0.6)
+        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
         env_kwargs = kwargs.get("env_kwargs")
         self.filters = [nominal_filter(env_kwargs), *hypothesis_filters(env_kwargs)]
         self._sizes = [f.system.noutputs for f in self.filters]
@@ -279,6 +283,7 @@ class CusumGPV(GPVMagnitudeIsolator):
         self.shift = float(shift)
         self.settle_tolerance = float(settle_tolerance)
         kwargs.setdefault("persistence", 1)
+        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
         config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
         noise = config.noise
         std = np.maximum(np.r_[noise.sensor, noise.servo], SENSOR_FLOOR)

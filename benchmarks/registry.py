@@ -20,6 +20,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "fica": "fdigym.baselines.kalman:FICA",
     "kalman-bank": "fdigym.baselines.kalman:KalmanBank",
     "cusum-gpv": "fdigym.baselines.kalman:CusumGPV",
+    "glr-bank": "fdigym.baselines.glr:GLRBank",
     "mlp-gpv": "fdigym.agents.pretrained:mlp_gpv",
     "cnn-raw": "fdigym.agents.pretrained:cnn_raw",
     "tcn-both": "fdigym.agents.pretrained:tcn_both",

@@ -9,7 +9,7 @@ isolators (which know only the power setting, and design for a new engine).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import control
 import numpy as np
@@ -123,6 +123,20 @@ def innovation_filter(
         D=D,
         W=np.linalg.cholesky(np.linalg.inv(S)).T,
     )
+
+
+def quadratic_input_design(
+    design: InnovationFilter, operating_point: float, config: EnvConfig
+) -> InnovationFilter:
+    """``design`` with the plant's input matrices ``(G, D)`` replaced by those of the
+    actuators' quadratic terms (``G2 v^2`` in the torque balances, ``H2 v^2`` in PS3) at a new
+    engine's trim, discretized like ``B``: the signatures of the part of an actuator fault
+    that grows with its square (A8 near OP9, Table 6.4)."""
+    p = SurrogateParameters.at(operating_point, 0.0)
+    A, *_ = linear_model(operating_point, 0.0, config.loop)
+    sysd = control.ss(A, p.G2[0], np.eye(2), np.zeros((2, 3))).sample(config.dt, method="zoh")
+    D = np.vstack([np.zeros((2, 3)), p.H2[0]])
+    return replace(design, G=np.asarray(sysd.B), D=D)
 
 
 def grid_nodes(step: float = GRID_STEP) -> np.ndarray:

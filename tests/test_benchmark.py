@@ -17,6 +17,7 @@ from fdigym.benchmarks.suites import (
     save_suite,
     suite_from_dict,
 )
+from fdigym.isolation import observation_kwargs
 from fdigym.metrics import cohen_kappa, compute_metrics, wilson_interval
 from fdigym.splits import SEED_RANGES, check_seed_allowed
 
@@ -360,7 +361,7 @@ def test_a_suite_episode_replays_alone_with_gym_make():
     isolator = make_isolator("gps-direction", suite.env_kwargs)
     k = next(i for i, e in enumerate(result) if e["declared"])
     episode = suite.episodes[k]
-    env = gym.make("fdigym/GE21-v0", **{**suite.env_kwargs, "obs_mode": isolator.obs_mode})
+    env = gym.make("fdigym/GE21-v0", **{**suite.env_kwargs, **observation_kwargs(isolator)})
     obs, _ = env.reset(seed=episode["seed"], options=episode["options"])
     isolator.reset(1)
     done = np.ones(1, dtype=bool)

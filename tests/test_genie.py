@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from fdigym.benchmarks.genie import fault_profile, genie_bound, glr_decisions
-from fdigym.innovations import linear_model
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.ge21 import COMPONENTS, SurrogateParameters, outputs, state_derivative
+from fdigym.innovations import linear_model
 
 
 def forced_suite(magnitude, shape="bias", op=5.0):
