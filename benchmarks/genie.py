@@ -28,7 +28,7 @@ hypothesis and its nearest rival.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 
@@ -170,7 +170,10 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
     curve = [[float(d), balanced_accuracy(hits[:, k], classes)] for k, d in enumerate(deadlines)]
     metrics["ba_vs_deadline"] = curve
     metrics["score"] = dict((d, v) for d, v in curve)[float(suite.deadline_s)]
-    return {"status": "bound", "name": "genie", "metrics": metrics, "episodes": records}
+    columns = {
+        key: [r[key] for r in records] for key in ("outcome", "declared", "delay", "t_end", "snr")
+    }
+    return {"status": "bound", "name": "genie", "metrics": metrics, "episodes": columns}
 
 
 def _decide(
@@ -226,6 +229,6 @@ def _decide(
     }
 
 
-def episode_snr(records: Sequence[dict]) -> np.ndarray:
+def episode_snr(columns: dict) -> np.ndarray:
     """The isolation SNR of each episode of a genie entry (NaN for fault-free episodes)."""
-    return np.array([np.nan if r.get("snr") is None else r["snr"] for r in records])
+    return np.array([np.nan if x is None else x for x in columns["snr"]], dtype=float)

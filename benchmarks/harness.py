@@ -34,7 +34,9 @@ from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
 from fdigym.metrics import compute_metrics
 
-RESULTS_SCHEMA = "fdigym.results/1"
+RESULTS_SCHEMA = "fdigym.results/2"
+#: The per-episode columns of an entry's ``episodes``.
+EPISODE_COLUMNS = ("outcome", "declared", "delay", "t_end")
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
 #: runs with its own seed, so the outcomes do not depend on the chunk size.
 CHUNK = 4096
@@ -45,6 +47,19 @@ def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.nda
         [min((f["onset"] for f in (o.get("faults") or [])), default=np.inf) for o in options]
     )
     return np.minimum(onset, t_end)
+
+
+def episode_columns(
+    outcome: Sequence, declared: Sequence, delay: Sequence[float], t_end: Sequence[float]
+) -> dict[str, list]:
+    """Per-episode records as columns (:data:`EPISODE_COLUMNS`, one list each, in suite
+    order): a million episodes stay a few tens of MB and load in a second."""
+    return {
+        "outcome": [str(o) for o in outcome],
+        "declared": [None if d is None else str(d) for d in declared],
+        "delay": [None if x is None or np.isnan(x) else float(x) for x in delay],
+        "t_end": [float(t) for t in t_end],
+    }
 
 
 def suite_metrics(
@@ -77,15 +92,15 @@ def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
     results file, or one whose episodes were lost, fails)."""
     try:
         episodes = entry["episodes"]
-        if len(episodes) != len(suite.episodes):
+        if any(len(episodes[c]) != len(suite.episodes) for c in EPISODE_COLUMNS):
             return False
         metrics = entry["metrics"]
         again = suite_metrics(
             suite,
-            [e["outcome"] for e in episodes],
-            [e["declared"] for e in episodes],
-            [np.nan if e["delay"] is None else e["delay"] for e in episodes],
-            [e["t_end"] for e in episodes],
+            episodes["outcome"],
+            episodes["declared"],
+            [np.nan if x is None else x for x in episodes["delay"]],
+            episodes["t_end"],
             metrics["us_per_engine_step"],
         )
     except (KeyError, TypeError, ValueError):
@@ -130,15 +145,7 @@ def evaluate(
         "name": getattr(isolator, "name", spec),
         "obs_mode": isolator.obs_mode,
         "metrics": metrics,
-        "episodes": [
-            {
-                "outcome": o,
-                "declared": d,
-                "delay": None if np.isnan(x) else float(x),
-                "t_end": float(t),
-            }
-            for o, d, x, t in zip(outcome, declared, delay, t_end, strict=True)
-        ],
+        "episodes": episode_columns(outcome, declared, delay, t_end),
         "timings": {"wall_s": time.perf_counter() - start, "engine_steps": steps},
     }
 

@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.genie import episode_snr
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.metrics import CLASSES
@@ -310,9 +311,9 @@ def make_plots(
     ax = fig.add_subplot(1, 1, 1)
     delays = [
         [
-            e["delay"]
-            for e in ok[s]["episodes"]
-            if e["outcome"] == "correct" and e["delay"] is not None
+            d
+            for o, d in zip(ok[s]["episodes"]["outcome"], ok[s]["episodes"]["delay"], strict=True)
+            if o == "correct" and d is not None
         ]
         or [np.nan]
         for s in names
@@ -389,7 +390,7 @@ def make_plots(
     plots[f"ba_vs_deadline.{fmt}"] = _render(fig, fmt)
 
     if genie:
-        snr = np.array([np.nan if e["snr"] is None else e["snr"] for e in genie["episodes"]])
+        snr = episode_snr(genie["episodes"])
         faulty = np.isfinite(snr)
         if faulty.sum() >= 10:
             edges = np.unique(np.quantile(snr[faulty], np.linspace(0, 1, 9)))
@@ -398,9 +399,9 @@ def make_plots(
             ax = fig.add_subplot(1, 1, 1)
             for spec in [*names, "genie"]:
                 episodes = genie["episodes"] if spec == "genie" else ok[spec]["episodes"]
-                if len(episodes) != len(snr):
+                if len(episodes["outcome"]) != len(snr):
                     continue
-                correct = np.array([e["outcome"] == "correct" for e in episodes])
+                correct = np.array(episodes["outcome"]) == "correct"
                 bins = np.clip(np.digitize(snr, edges[1:-1]), 0, len(centres) - 1)
                 recall = [
                     correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan

@@ -347,7 +347,7 @@ def test_outcomes_do_not_depend_on_the_chunk_size(spec):
     suite = builtin_suite("standard/test", size=40)
     runs = [evaluate(spec, suite, chunk=chunk)["episodes"] for chunk in (1, 7, 4096)]
     assert runs[0] == runs[1] == runs[2]
-    assert any(e["declared"] for e in runs[0])
+    assert any(runs[0]["declared"])
 
 
 def test_a_suite_episode_replays_alone_with_gym_make():
@@ -359,7 +359,7 @@ def test_a_suite_episode_replays_alone_with_gym_make():
     suite = builtin_suite("standard/test", size=14)
     result = evaluate("gps-direction", suite, chunk=14)["episodes"]
     isolator = make_isolator("gps-direction", suite.env_kwargs)
-    k = next(i for i, e in enumerate(result) if e["declared"])
+    k = next(i for i, d in enumerate(result["declared"]) if d)
     episode = suite.episodes[k]
     env = gym.make("fdigym/GE21-v0", **{**suite.env_kwargs, **observation_kwargs(isolator)})
     obs, _ = env.reset(seed=episode["seed"], options=episode["options"])
@@ -371,9 +371,9 @@ def test_a_suite_episode_replays_alone_with_gym_make():
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
-    assert info["outcome"] == result[k]["outcome"]
-    assert info["declared"] == result[k]["declared"]
-    assert info["t"] == pytest.approx(result[k]["t_end"])
+    assert info["outcome"] == result["outcome"][k]
+    assert info["declared"] == result["declared"][k]
+    assert info["t"] == pytest.approx(result["t_end"][k])
 
 
 def test_the_board_ranks_by_the_worst_per_suite_score(tmp_path):

@@ -30,18 +30,18 @@ def forced_suite(magnitude, shape="bias", op=5.0):
 def test_the_genie_isolates_forced_large_faults(shape):
     result = genie_bound(forced_suite(0.05, shape))
     assert result["status"] == "bound"
-    outcomes = [e["outcome"] for e in result["episodes"]]
+    outcomes = result["episodes"]["outcome"]
     assert outcomes == ["correct"] * 6 + ["correct_rejection"]
     assert result["metrics"]["balanced_accuracy"] == 1.0
-    assert all(e["snr"] > 5 for e in result["episodes"][:6])
+    assert all(snr > 5 for snr in result["episodes"]["snr"][:6])
 
 
 def test_snr_grows_with_the_fault_and_small_faults_are_hard():
-    small = genie_bound(forced_suite(0.0005))["episodes"][:6]
-    large = genie_bound(forced_suite(0.01))["episodes"][:6]
+    small = genie_bound(forced_suite(0.0005))["episodes"]["snr"][:6]
+    large = genie_bound(forced_suite(0.01))["episodes"]["snr"][:6]
     for s, big in zip(small, large, strict=True):
-        assert big["snr"] == pytest.approx(20 * s["snr"], rel=0.05)  # linear in the amplitude
-    assert min(s["snr"] for s in small) < 3
+        assert big == pytest.approx(20 * s, rel=0.05)  # linear in the amplitude
+    assert min(small) < 3
 
 
 def test_the_linear_model_is_the_surrogates_jacobian():
