@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from fdigym import __version__
+from fdigym.benchmarks.formats import RESULTS_SCHEMA, ResultsFile, validate
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
 from fdigym.metrics import compute_metrics
 
-RESULTS_SCHEMA = "fdigym.results/2"
 #: The per-episode columns of an entry's ``episodes``.
 EPISODE_COLUMNS = ("outcome", "declared", "delay", "t_end")
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
@@ -235,8 +235,10 @@ def load_results(path: Path) -> dict | None:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: not a results file ({err}); remove it or use --force") from None
-    if not isinstance(data, dict) or data.get("schema") != RESULTS_SCHEMA:
-        raise ValueError(f"{path}: schema is not {RESULTS_SCHEMA!r}; remove it or use --force")
+    try:
+        validate(ResultsFile, data, str(path))
+    except ValueError as err:
+        raise ValueError(f"{err}; remove it or use --force") from None
     return data
 
 

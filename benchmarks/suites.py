@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from fdigym import PAPER_KWARGS
+from fdigym.benchmarks.formats import ENV_ID, SuiteFile, validate
 from fdigym.envs.episodes import (
     SHIFT_ENV_KWARGS,
     nominal_options,
@@ -34,12 +34,9 @@ from fdigym.envs.episodes import (
     standard_options,
 )
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.envs.ge21_env import EnvConfig
-from fdigym.faults import parse_faults
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
-ENV_ID = "fdigym/GE21-v0"
 SUITE_SIZES = {"standard/train": 2400, "standard/test": 2400, "shift": 1200, "nominal": 3000}
 BUILTIN_SUITES = ("paper", "standard/train", "standard/test", "shift", "nominal")
 #: The suites of the board that ``fdigym bench`` runs by default.
@@ -127,71 +124,15 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
 
 
 def suite_from_dict(d: object, source: str = "suite") -> Suite:
-    """Validate a suite's JSON shape; errors name the episode and the field."""
-    if not isinstance(d, Mapping):
-        raise ValueError(f"{source}: a suite must be a JSON object, got {type(d).__name__}")
-    for key in ("name", "env", "episodes"):
-        if key not in d:
-            raise ValueError(f"{source}: missing field {key!r}")
-    extra = sorted(set(d) - {"name", "env", "episodes", "deadline_s"})
-    if extra:
-        raise ValueError(f"{source}: unknown field(s) {extra}")
-    deadline = d.get("deadline_s", DEFAULT_DEADLINE_S)
-    if (
-        isinstance(deadline, bool)
-        or not isinstance(deadline, (int, float))
-        or not 0 < deadline < float("inf")
-    ):
-        raise ValueError(f"{source}: field 'deadline_s'={deadline!r} must be a positive number")
-    if not isinstance(d["name"], str) or not d["name"]:
-        raise ValueError(f"{source}: field 'name' must be a non-empty string")
-    env = d["env"]
-    if not isinstance(env, Mapping) or env.get("id") != ENV_ID:
-        raise ValueError(
-            f"{source}: field 'env.id' must be {ENV_ID!r}, got "
-            f"{env.get('id') if isinstance(env, Mapping) else env!r}"
-        )
-    kwargs = env.get("kwargs", {})
-    if not isinstance(kwargs, Mapping):
-        raise ValueError(f"{source}: field 'env.kwargs' must be an object")
-    try:
-        EnvConfig.from_kwargs(**dict(kwargs))
-    except ValueError as err:
-        raise ValueError(f"{source}: field 'env.kwargs': {err}") from None
-    episodes = d["episodes"]
-    if not isinstance(episodes, list) or not episodes:
-        raise ValueError(f"{source}: field 'episodes' must be a non-empty list")
-    for i, episode in enumerate(episodes):
-        where = f"{source}: episode {i}"
-        if not isinstance(episode, Mapping):
-            raise ValueError(f"{where}: must be an object with 'seed' and 'options'")
-        extra = sorted(set(episode) - {"seed", "options"})
-        if extra:
-            raise ValueError(f"{where}: unknown field(s) {extra}")
-        seed = episode.get("seed")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ValueError(f"{where}: field 'seed' must be a non-negative integer, got {seed!r}")
-        options = episode.get("options", {})
-        if not isinstance(options, Mapping):
-            raise ValueError(f"{where}: field 'options' must be an object")
-        unknown = sorted(set(options) - {"operating_point", "deterioration", "faults"})
-        if unknown:
-            raise ValueError(f"{where}: field 'options' has unknown key(s) {unknown}")
-        try:
-            parse_faults(options.get("faults", []), COMPONENTS)
-        except ValueError as err:
-            raise ValueError(f"{where}: field 'options.faults': {err}") from None
-        for key, low, high in (("operating_point", 1.0, 9.0), ("deterioration", 0.0, 1.0)):
-            value = options.get(key)
-            if value is not None and (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not low <= value <= high
-            ):
-                raise ValueError(
-                    f"{where}: field 'options.{key}'={value!r} must be in [{low}, {high}]"
-                )
-    return Suite(d["name"], dict(kwargs), [dict(e) for e in episodes], deadline_s=float(deadline))
+    """Validate a suite's JSON shape (:class:`fdigym.benchmarks.formats.SuiteFile`); errors
+    name the episode, the field and the bad value."""
+    suite = validate(SuiteFile, d, source)
+    return Suite(
+        suite.name,
+        dict(suite.env.kwargs),
+        [dict(e) for e in d["episodes"]],  # as given: the digest is of the file's own shape
+        deadline_s=float(suite.deadline_s),
+    )
 
 
 def load_suite(name_or_path: str | Path) -> Suite:

@@ -152,7 +152,7 @@ def test_suite_round_trips_through_json(tmp_path):
         ),
         (lambda d: d["env"].update(id="CartPole-v1"), "field 'env.id'"),
         (lambda d: d["env"]["kwargs"].update(loop="sideways"), "env.kwargs.*loop='sideways'"),
-        (lambda d: d.pop("episodes"), "missing field 'episodes'"),
+        (lambda d: d.pop("episodes"), "field 'episodes': missing"),
     ],
 )
 def test_a_malformed_suite_is_rejected_naming_episode_and_field(mutate, needle, tmp_path):
@@ -534,3 +534,39 @@ def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
     assert status == 1
     assert "1 of 2 entries failed" in printed.err
     assert (tmp_path / "r" / "leaderboard.md").is_file()
+
+
+def test_a_damaged_results_file_is_refused_naming_entry_and_field(tmp_path):
+    results = run_suite(
+        tiny_suite(), ["_plugin_isolators:AlwaysWatch"], tmp_path, progress_bar=False, log=print
+    )
+    path = tmp_path / "results.json"
+    spec = "_plugin_isolators:AlwaysWatch"
+    cases = [
+        (lambda d: d["isolators"][spec].pop("metrics"), f"entry '{spec}'.*needs 'metrics'"),
+        (
+            lambda d: d["isolators"][spec]["episodes"]["outcome"].__setitem__(0, "great"),
+            r"field 'episodes.outcome.0'='great'",
+        ),
+        (lambda d: d["isolators"][spec]["episodes"]["delay"].append(1.0), "unequal lengths"),
+        (lambda d: d["suite"].pop("digest"), "field 'suite.digest': missing"),
+        (lambda d: d["isolators"][spec]["metrics"].pop("score"), "field 'metrics.score': missing"),
+    ]
+    for mutate, needle in cases:
+        d = json.loads(json.dumps(results))
+        mutate(d)
+        path.write_text(json.dumps(d))
+        with pytest.raises(ValueError, match=needle):
+            load_results(path)
+
+
+def test_the_published_json_schemas_are_current():
+    from pathlib import Path
+
+    from fdigym.benchmarks.formats import json_schemas
+
+    folder = Path(__file__).resolve().parent.parent / "docs" / "schemas"
+    for name, schema in json_schemas().items():
+        assert json.loads((folder / name).read_text()) == schema, (
+            f"docs/schemas/{name} is stale: run python -m fdigym.benchmarks.formats docs/schemas"
+        )
