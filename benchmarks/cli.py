@@ -92,6 +92,7 @@ def _positive_int(text: str) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from fdigym.benchmarks.executors import make_executor
     from fdigym.benchmarks.harness import check_writable, run_suite
     from fdigym.benchmarks.registry import (
         BUILTIN_ISOLATORS,
@@ -107,6 +108,7 @@ def _bench(args: argparse.Namespace) -> int:
     specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
     for spec in specs:
         isolator_factory(spec)  # unknown names fail before any work
+    executor = make_executor(args.executor, args.address, args.workers)
     out = check_writable(args.out)  # resolved before any plugin code runs
     board = len(suites) > 1
     print(
@@ -124,6 +126,7 @@ def _bench(args: argparse.Namespace) -> int:
             progress_bar=not args.no_progress,
             time_limit_s=args.time_limit,
             chunk=args.chunk,  # None: the harness's default
+            executor=executor,
         )
         written += write_report(results, folder, suite.episodes)
         per_suite[suite.name], pages[suite.name] = results, folder.name
@@ -304,6 +307,22 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         help="episodes per vector env (default 4096); the outcomes do not depend on it",
+    )
+    bench.add_argument(
+        "--executor",
+        default="local",
+        choices=["local", "ray"],
+        help="local: a worker process per isolator (default); ray: tasks of (isolator, chunk "
+        "of episodes) on Ray (pip install 'fdigym[ray]')",
+    )
+    bench.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local instance)"
+    )
+    bench.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="CPUs of the local Ray instance (default: all)",
     )
     bench.set_defaults(run=_bench)
     rep = sub.add_parser(

@@ -110,6 +110,71 @@ def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
     )
 
 
+def run_part(
+    spec: str,
+    suite: Suite,
+    start: int = 0,
+    stop: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    chunk: int = CHUNK,
+) -> dict:
+    """Run one isolator on the suite's episodes ``[start, stop)``, ``chunk`` episodes per
+    vector env: their :func:`episode_columns`, engine-steps, ``act`` seconds and the
+    isolator's name and obs mode. Every episode runs with its own seed, so a part's records
+    equal those of the same episodes in a whole run."""
+    isolator = make_isolator(spec, suite.env_kwargs)
+    stop = len(suite.episodes) if stop is None else stop
+    episodes = suite.episodes[start:stop]
+    parts = []
+    for k in range(0, len(episodes), chunk):
+        part = episodes[k : k + chunk]
+        parts.append(
+            run_episodes(
+                isolator,
+                [e.get("options", {}) for e in part],
+                seed=[int(e["seed"]) for e in part],
+                env_kwargs=suite.env_kwargs,
+                progress=progress,
+            )
+        )
+    steps = sum(p.engine_steps for p in parts)
+    return {
+        "name": getattr(isolator, "name", spec),
+        "obs_mode": isolator.obs_mode,
+        "episodes": episode_columns(
+            np.concatenate([p.outcome for p in parts]),
+            np.concatenate([p.declared for p in parts]),
+            np.concatenate([p.delay for p in parts]),
+            np.concatenate([p.t_end for p in parts]),
+        ),
+        "engine_steps": steps,
+        "act_seconds": sum(p.us_per_engine_step * p.engine_steps for p in parts) / 1e6,
+    }
+
+
+def entry_from_parts(suite: Suite, parts: Sequence[dict], wall_s: float) -> dict:
+    """The ``ok`` entry of ``results.json`` from the parts of a suite, in suite order."""
+    columns = {c: [v for p in parts for v in p["episodes"][c]] for c in EPISODE_COLUMNS}
+    steps = sum(p["engine_steps"] for p in parts)
+    us = 1e6 * sum(p["act_seconds"] for p in parts) / max(steps, 1)
+    metrics = suite_metrics(
+        suite,
+        columns["outcome"],
+        columns["declared"],
+        [np.nan if x is None else x for x in columns["delay"]],
+        columns["t_end"],
+        us,
+    )
+    return {
+        "status": "ok",
+        "name": parts[0]["name"],
+        "obs_mode": parts[0]["obs_mode"],
+        "metrics": metrics,
+        "episodes": columns,
+        "timings": {"wall_s": wall_s, "engine_steps": steps},
+    }
+
+
 def evaluate(
     spec: str,
     suite: Suite,
@@ -119,35 +184,8 @@ def evaluate(
     """Run one isolator on a whole suite, ``chunk`` episodes per vector env; the result entry
     of ``results.json``."""
     start = time.perf_counter()
-    isolator = make_isolator(spec, suite.env_kwargs)
-    options = [e.get("options", {}) for e in suite.episodes]
-    parts = []
-    for k in range(0, len(options), chunk):
-        seeds = [int(e["seed"]) for e in suite.episodes[k : k + chunk]]
-        parts.append(
-            run_episodes(
-                isolator,
-                options[k : k + chunk],
-                seed=seeds,
-                env_kwargs=suite.env_kwargs,
-                progress=progress,
-            )
-        )
-    outcome = np.concatenate([p.outcome for p in parts])
-    declared = np.concatenate([p.declared for p in parts])
-    delay = np.concatenate([p.delay for p in parts])
-    t_end = np.concatenate([p.t_end for p in parts])
-    steps = sum(p.engine_steps for p in parts)
-    us = sum(p.us_per_engine_step * p.engine_steps for p in parts) / max(steps, 1)
-    metrics = suite_metrics(suite, outcome, declared, delay, t_end, us)
-    return {
-        "status": "ok",
-        "name": getattr(isolator, "name", spec),
-        "obs_mode": isolator.obs_mode,
-        "metrics": metrics,
-        "episodes": episode_columns(outcome, declared, delay, t_end),
-        "timings": {"wall_s": time.perf_counter() - start, "engine_steps": steps},
-    }
+    part = run_part(spec, suite, progress=progress, chunk=chunk)
+    return entry_from_parts(suite, [part], time.perf_counter() - start)
 
 
 def machine_description() -> dict:
@@ -348,13 +386,15 @@ def run_suite(
     log: Callable[[str], None] = print,
     chunk: int | None = None,
     bounds: bool = True,
+    executor: Callable[..., dict] | None = None,
 ) -> dict:
     """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
 
     Each isolator runs in its own worker process (:func:`evaluate_isolated`) and gets at most
     ``time_limit_s`` seconds (construction, calibration and the run); one that raises,
     returns bad actions, exits, crashes or runs out of time is recorded as failed, and the
-    others go on.
+    others go on. ``executor`` (default :func:`evaluate_isolated`) runs one isolator on the
+    suite and returns its entry (:mod:`fdigym.benchmarks.executors`: ``ray``).
     With ``bounds``, the suite's ``genie`` bound (:mod:`fdigym.benchmarks.genie`) is computed
     once and kept under ``results["bounds"]``: never ranked.
     """
@@ -368,7 +408,16 @@ def run_suite(
                 f"digest); use another --out for suite {suite.name!r}, or --force to replace them"
             )
         return _run_suite(
-            suite, specs, path, previous, progress_bar, time_limit_s, log, chunk, bounds
+            suite,
+            specs,
+            path,
+            previous,
+            progress_bar,
+            time_limit_s,
+            log,
+            chunk,
+            bounds,
+            executor or evaluate_isolated,
         )
 
 
@@ -402,6 +451,7 @@ def _run_suite(
     log: Callable[[str], None],
     chunk: int | None,
     bounds: bool,
+    executor: Callable[..., dict],
 ) -> dict:
     same = (
         previous is not None
@@ -437,7 +487,7 @@ def _run_suite(
             continue
         bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
         try:
-            entry = evaluate_isolated(
+            entry = executor(
                 spec,
                 suite,
                 chunk=chunk or CHUNK,

@@ -1,0 +1,157 @@
+"""Where an isolator's episodes run: ``local`` (one worker process per isolator, watched by
+the harness: :func:`fdigym.benchmarks.harness.evaluate_isolated`) or ``ray`` (tasks of
+(isolator, chunk of episodes) on a Ray cluster, :class:`RayExecutor`).
+
+Both return the same entry of ``results.json``: every episode runs with its own seed, so the
+per-episode records do not depend on how the suite is split. Failures behave alike: an
+isolator that raises, exits, crashes or runs past the time limit is recorded as ``failed``
+with the reason, and the other isolators go on. Ray is an optional extra (``pip install
+fdigym[ray]``); workers need only the installed package (and, for ``module:Class`` plugins,
+the project folders on the driver's path, passed to local workers as ``PYTHONPATH``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fdigym.benchmarks.harness import (
+    CHUNK,
+    _describe,
+    entry_from_parts,
+    evaluate_isolated,
+    run_part,
+)
+from fdigym.benchmarks.suites import Suite
+
+EXECUTORS = ("local", "ray")
+
+
+def _part_task(spec: str, suite: Suite, start: int, stop: int, chunk: int) -> dict:
+    """One Ray task: the isolator on the episodes ``[start, stop)``."""
+    return run_part(spec, suite, start, stop, chunk=chunk)
+
+
+def project_paths() -> list[str]:
+    """The driver's import paths inside the current folder (where ``module:Class`` plugins
+    live), and the folder itself."""
+    here = Path.cwd().resolve()
+    paths = [str(here)]
+    for entry in sys.path:
+        if entry and Path(entry).is_dir() and Path(entry).resolve().is_relative_to(here):
+            paths.append(str(Path(entry).resolve()))
+    return list(dict.fromkeys(paths))
+
+
+@dataclass
+class RayExecutor:
+    """Run each isolator as Ray tasks of ``chunk`` episodes, on the cluster at ``address``
+    (``None``: a local instance with ``workers`` CPUs, all of the machine's by default)."""
+
+    address: str | None = None
+    workers: int | None = None
+
+    def start(self) -> None:
+        """Connect to (or start) Ray once."""
+        import ray
+
+        if ray.is_initialized():
+            return
+        ray.init(
+            address=self.address,
+            num_cpus=self.workers if self.address is None else None,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+            runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(project_paths())}},
+        )
+
+    def __call__(
+        self,
+        spec: str,
+        suite: Suite,
+        *,
+        chunk: int = CHUNK,
+        time_limit_s: float | None = None,
+        progress: Callable[[int], None] | None = None,
+    ) -> dict:
+        """The entry of ``spec`` on ``suite``, its chunks run as tasks."""
+        import ray
+
+        self.start()
+        started = time.monotonic()
+        remote = ray.remote(max_retries=0, num_cpus=1)(_part_task)
+        suite_ref = ray.put(suite)
+        n = len(suite.episodes)
+        ranges = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+        index = {remote.remote(spec, suite_ref, a, b, chunk): k for k, (a, b) in enumerate(ranges)}
+        pending, parts = list(index), [None] * len(ranges)
+        steps = _steps_per_episode(suite)
+        while pending:
+            left = None if time_limit_s is None else time_limit_s - (time.monotonic() - started)
+            ready, pending = ray.wait(
+                pending, num_returns=1, timeout=None if left is None else max(left, 0.0)
+            )
+            if not ready:
+                _cancel(pending)
+                return {
+                    "status": "failed",
+                    "error": f"ran past its time limit of {time_limit_s:g} s (tasks cancelled)",
+                }
+            k = index[ready[0]]
+            try:
+                parts[k] = ray.get(ready[0])
+            except Exception as err:
+                _cancel(pending)
+                return {"status": "failed", "error": _task_error(err)}
+            if progress is not None:
+                a, b = ranges[k]
+                progress((b - a) * steps)
+        return entry_from_parts(suite, parts, time.monotonic() - started)
+
+
+def _steps_per_episode(suite: Suite) -> int:
+    from fdigym.envs.config import EnvConfig
+
+    return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps + 1
+
+
+def _cancel(refs: list) -> None:
+    import ray
+
+    for ref in refs:
+        ray.cancel(ref, force=True)
+
+
+def _task_error(err: BaseException) -> str:
+    """The reason a task failed: the isolator's own exception where Ray carries it, else what
+    happened to its worker."""
+    import ray.exceptions
+
+    if isinstance(err, ray.exceptions.RayTaskError):
+        cause = getattr(err, "cause", None)
+        if cause is not None:
+            return _describe(cause)
+    if isinstance(err, ray.exceptions.WorkerCrashedError):
+        return "the isolator's Ray worker died before returning a result (exited or crashed)"
+    return _describe(err)
+
+
+def make_executor(name: str, address: str | None = None, workers: int | None = None) -> Any:
+    """The executor ``name`` (one of :data:`EXECUTORS`)."""
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address needs --executor ray")
+        return evaluate_isolated
+    if name == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("--executor ray needs Ray: pip install 'fdigym[ray]'") from None
+        return RayExecutor(address=address, workers=workers)
+    raise ValueError(f"--executor {name!r} is not one of {list(EXECUTORS)}")
