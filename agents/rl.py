@@ -16,6 +16,7 @@ are not used because loading them can run code.
 from __future__ import annotations
 
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -124,21 +125,33 @@ def _build(algo: str, env: VecEnv, seed: int, tensorboard_log: str | None = None
     )
 
 
+@dataclass(frozen=True)
+class RLSettings:
+    """Training settings of an RL agent (one home for their defaults; recorded on the model
+    card): environment steps, parallel envs, stacked frames, seed, validation episodes."""
+
+    timesteps: int = 300_000
+    num_envs: int = 64
+    n_stack: int = 8
+    seed: int = 0
+    validation_episodes: int = 210
+
+
 def train_rl(
     algo: str,
     out: str | Path,
+    settings: RLSettings | None = None,
     *,
-    timesteps: int = 300_000,
-    num_envs: int = 64,
-    n_stack: int = 8,
-    seed: int = 0,
-    validation_episodes: int = 210,
     progress: bool = True,
     command: str = "",
 ) -> dict:
     """Train PPO or DQN on ``fdigym/GE21-v0`` (frame-stacked, normalized), save a checkpoint
     and a model card, and return the card."""
     from fdigym.agents.train import validation_metrics, write_model_card
+
+    c = settings or RLSettings()
+    timesteps, num_envs, n_stack, seed = c.timesteps, c.num_envs, c.n_stack, c.seed
+    validation_episodes = c.validation_episodes
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -165,6 +178,7 @@ def train_rl(
         "obs_mode": "raw",
         "command": command,
         "seed": seed,
+        "settings": asdict(c),
         "fdigym_version": __version__,
         "training_seconds": round(time.perf_counter() - started, 1),
         "optimisation_seconds": round(time.perf_counter() - started, 1),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -79,65 +80,77 @@ def validation_metrics(
     return {k: metrics[k] for k in keep}
 
 
+@dataclass(frozen=True)
+class ClassifierSettings:
+    """Training settings of a classifier (one home for their defaults; recorded on the model
+    card): ``standard/train`` episodes for training and validation, window and stride of the
+    samples, at most ``epochs`` or ``time_limit_s`` seconds of optimisation, the batch and
+    learning rate, the stopping rule's persistence and false-alarm target, the seed."""
+
+    episodes: int = 700
+    validation_episodes: int = 210
+    window: int = 25
+    stride: int = 8
+    epochs: int = 30
+    time_limit_s: float = 300.0
+    batch_size: int = 512
+    learning_rate: float = 2e-3
+    persistence: int = 5
+    false_alarm_rate: float = 0.01
+    seed: int = 0
+
+
 def train_classifier(
     kind: str,
     out: str | Path,
+    settings: ClassifierSettings | None = None,
     *,
-    episodes: int = 700,
-    validation_episodes: int = 210,
-    window: int = 25,
-    stride: int = 8,
-    epochs: int = 30,
-    time_limit_s: float = 300.0,
-    batch_size: int = 512,
-    learning_rate: float = 2e-3,
-    persistence: int = 5,
-    false_alarm_rate: float = 0.01,
-    seed: int = 0,
     progress: bool = True,
     command: str = "",
 ) -> dict[str, Any]:
     """Train classifier ``kind`` and write ``out`` (checkpoint) and ``out`` + ``.md`` (card).
 
-    Training stops after ``epochs`` or ``time_limit_s`` seconds of optimisation, whichever
+    Training stops after ``c.epochs`` or ``c.time_limit_s`` seconds of optimisation, whichever
     comes first; a checkpoint is written after every epoch, so an interrupted run keeps the
     last one. TensorBoard logs go to ``runs/tensorboard/<out stem>/``.
     """
     from torch.utils.tensorboard import SummaryWriter
+
+    c = settings or ClassifierSettings()
     from tqdm.auto import tqdm
 
     if kind not in ARCHITECTURES:
         raise ValueError(f"classifier kind {kind!r} is not one of {list(ARCHITECTURES)}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
+    torch.manual_seed(c.seed)
+    rng = np.random.default_rng(c.seed)
     started = time.perf_counter()
     obs_mode = ARCHITECTURES[kind].obs_mode
-    seeds, options = training_episodes(episodes)
+    seeds, options = training_episodes(c.episodes)
     data = generate_dataset(
-        seeds, options, obs_mode=obs_mode, window=window, stride=stride, progress=progress
+        seeds, options, obs_mode=obs_mode, window=c.window, stride=c.stride, progress=progress
     )
-    val_seeds, val_options = training_episodes(validation_episodes, first=episodes)
+    val_seeds, val_options = training_episodes(c.validation_episodes, first=c.episodes)
     X, y = torch.from_numpy(data.X), torch.from_numpy(data.y)
-    model = build_model(kind, window, X.shape[-1])
+    model = build_model(kind, c.window, X.shape[-1])
     flat = X.reshape(-1, X.shape[-1])
     model.standardize.mean.copy_(flat.mean(0))
     model.standardize.std.copy_(flat.std(0).clamp_min(1e-6))
     counts = torch.bincount(y, minlength=7).float()
     weights = counts.sum() / (7 * counts.clamp_min(1))
     loss_fn = nn.CrossEntropyLoss(weight=weights)
-    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    optimiser = torch.optim.Adam(model.parameters(), lr=c.learning_rate)
     writer = SummaryWriter(log_dir=str(Path("runs") / "tensorboard" / out.stem))
     history, optimising, step = [], 0.0, 0
-    bar = tqdm(range(epochs), desc=f"train {kind}", disable=not progress, leave=False)
+    bar = tqdm(range(c.epochs), desc=f"train {kind}", disable=not progress, leave=False)
     for epoch in bar:
         t0 = time.perf_counter()
         model.train()
         order = torch.from_numpy(rng.permutation(len(y)))
         total = 0.0
-        for start in range(0, len(y), batch_size):
-            batch = order[start : start + batch_size]
+        for start in range(0, len(y), c.batch_size):
+            batch = order[start : start + c.batch_size]
             loss = loss_fn(model(X[batch]), y[batch])
             optimiser.zero_grad()
             loss.backward()
@@ -150,8 +163,8 @@ def train_classifier(
         writer.add_scalar("loss/epoch", history[-1], epoch)
         bar.set_postfix(loss=f"{history[-1]:.4f}")
         model.eval()
-        save_checkpoint(out, model, kind, window, 0.0, persistence, {"epoch": epoch})
-        if optimising > time_limit_s:
+        save_checkpoint(out, model, kind, c.window, 0.0, c.persistence, {"epoch": epoch})
+        if optimising > c.time_limit_s:
             break
     bar.close()
     fault_free = simulate_observations(
@@ -161,9 +174,9 @@ def train_classifier(
         options=[{**o, "faults": []} for o in val_options],
     )
     isolator = LearnedIsolator(
-        model, name=kind, window=window, threshold=0.0, persistence=persistence
+        model, name=kind, window=c.window, threshold=0.0, persistence=c.persistence
     )
-    isolator.threshold = calibrate_threshold(isolator, fault_free, false_alarm_rate)
+    isolator.threshold = calibrate_threshold(isolator, fault_free, c.false_alarm_rate)
     metrics = validation_metrics(isolator, val_options, seed=[int(x) for x in val_seeds])
     writer.add_scalar("validation/balanced_accuracy", metrics["balanced_accuracy"], 0)
     writer.close()
@@ -171,26 +184,27 @@ def train_classifier(
         "kind": kind,
         "obs_mode": obs_mode,
         "command": command,
-        "seed": seed,
+        "seed": c.seed,
+        "settings": asdict(c),
         "fdigym_version": __version__,
         "training_seconds": round(time.perf_counter() - started, 1),
         "optimisation_seconds": round(optimising, 1),
         "epochs": len(history),
-        "train_episodes": episodes,
+        "train_episodes": c.episodes,
         "train_seeds": [seeds[0], seeds[-1]],
-        "validation_episodes": validation_episodes,
+        "validation_episodes": c.validation_episodes,
         "validation_seeds": [val_seeds[0], val_seeds[-1]],
         "windows": len(y),
-        "window": window,
-        "stride": stride,
+        "window": c.window,
+        "stride": c.stride,
         "threshold": isolator.threshold,
-        "persistence": persistence,
-        "false_alarm_target": false_alarm_rate,
+        "persistence": c.persistence,
+        "false_alarm_target": c.false_alarm_rate,
         "loss_history": [round(v, 5) for v in history],
         "parameters": sum(p.numel() for p in model.parameters()),
         "validation": metrics,
     }
-    save_checkpoint(out, model, kind, window, isolator.threshold, persistence, card)
+    save_checkpoint(out, model, kind, c.window, isolator.threshold, c.persistence, card)
     write_model_card(out.with_suffix(".md"), card)
     return card
 
@@ -211,6 +225,8 @@ def write_model_card(path: Path, card: dict[str, Any]) -> None:
         f"- training time on this machine: {card['training_seconds']} s "
         f"({card['optimisation_seconds']} s optimising, {card['epochs']} epochs)",
     ]
+    if "settings" in card:
+        lines.append(f"- settings: `{json.dumps(card['settings'], sort_keys=True)}`")
     if "windows" in card:
         lines += [
             f"- data: {card['train_episodes']} standard/train episodes (seeds "

@@ -11,9 +11,19 @@ from pathlib import Path
 import numpy as np
 
 from fdigym import __version__
+from fdigym.benchmarks.commands import (
+    BenchArgs,
+    CalibrationArgs,
+    PerfArgs,
+    ReproduceArgs,
+    SimulateArgs,
+    TrainArgs,
+    add_arguments,
+    from_namespace,
+)
 
 
-def _simulate(args: argparse.Namespace) -> int:
+def _simulate(args: SimulateArgs) -> int:
     from fdigym.envs.ge21 import COMPONENTS, GE21Engine, NoiseConfig
     from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
     from fdigym.faults import parse_faults
@@ -68,7 +78,7 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _calibration(args: argparse.Namespace) -> int:
+def _calibration(args: CalibrationArgs) -> int:
     from fdigym.envs.calibration import calibration_report
 
     rows = calibration_report()
@@ -81,17 +91,7 @@ def _calibration(args: argparse.Namespace) -> int:
     return 0 if all(r["met"] for r in rows) else 1
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be a positive integer")
-    return value
-
-
-def _bench(args: argparse.Namespace) -> int:
+def _bench(args: BenchArgs) -> int:
     from fdigym.benchmarks.executors import make_executor
     from fdigym.benchmarks.harness import check_writable, run_suite
     from fdigym.benchmarks.registry import (
@@ -155,7 +155,7 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _reproduce(args: argparse.Namespace) -> int:
+def _reproduce(args: ReproduceArgs) -> int:
     from fdigym.benchmarks.reproduce import write_reproduction
 
     written = write_reproduction(args.out, args.what)
@@ -163,72 +163,57 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace) -> int:
+def _train(args: TrainArgs) -> int:
     import shlex
 
+    from fdigym.agents.sweep import run_sweep, summary, train_model
+
     command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    if args.what == "classifier":
-        from fdigym.agents.train import train_classifier
-
-        cards = [
-            train_classifier(
-                args.kind,
-                args.out or f"runs/models/{args.kind}.pt",
-                episodes=args.episodes,
-                epochs=args.epochs,
-                time_limit_s=args.time_limit,
-                seed=args.seed,
-                progress=not args.no_progress,
-                command=command,
-            )
-        ]
-    elif args.what == "rl":
-        from fdigym.agents.rl import train_rl
-
-        cards = [
-            train_rl(
-                args.algo,
-                args.out or f"runs/models/{args.algo}.pt",
-                timesteps=args.timesteps,
-                seed=args.seed,
-                progress=not args.no_progress,
-                command=command,
-            )
-        ]
-    else:
+    progress = not args.no_progress
+    if args.what == "pretrained":
         from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE, PRETRAINED_TIMESTEPS
-        from fdigym.agents.rl import train_rl
-        from fdigym.agents.train import train_classifier
+        from fdigym.agents.rl import RLSettings
+        from fdigym.agents.train import ClassifierSettings
 
         out = Path(args.out) if args.out else HERE
-        cards = [
-            train_classifier(
-                k, out / f"{k}.pt", seed=args.seed, command=command, progress=not args.no_progress
-            )
-            for k in CLASSIFIERS
+        jobs = [("classifier", k, ClassifierSettings(seed=args.seed)) for k in CLASSIFIERS]
+        jobs += [  # the budgets on the shipped model cards
+            ("rl", a, RLSettings(timesteps=PRETRAINED_TIMESTEPS[a], seed=args.seed)) for a in AGENTS
         ]
-        cards += [
-            train_rl(
-                a,
-                out / f"{a}.pt",
-                timesteps=PRETRAINED_TIMESTEPS[a],  # the budgets on the shipped model cards
-                seed=args.seed,
+        rows = [
+            summary(train_model(w, n, out / f"{n}.pt", c, progress=progress, command=command))
+            for w, n, c in jobs
+        ]
+    else:
+        name = args.kind if args.what == "classifier" else args.algo
+        settings = args.classifier_settings() if args.what == "classifier" else args.rl_settings()
+        out = args.out or f"runs/models/{name}.pt"
+        if args.seeds is None:
+            if args.executor != "local":
+                raise ValueError("--executor ray trains a sweep: give --seeds too")
+            card = train_model(args.what, name, out, settings, progress=progress, command=command)
+            rows = [summary(card)]
+        else:
+            rows = run_sweep(
+                args.what,
+                name,
+                out,
+                settings,
+                args.seeds,
+                executor=args.executor,
+                progress=progress,
                 command=command,
-                progress=not args.no_progress,
             )
-            for a in AGENTS
-        ]
-    for card in cards:
-        v = card["validation"]
+    for r in rows:
         print(
-            f"{card['kind']}: {card['training_seconds']} s; validation balanced accuracy "
-            f"{v['balanced_accuracy']:.3f}, A8 recall {v['recall']['A8']}, false-alarm rate "
-            f"{v['false_alarm_rate']:.3f}, median delay {v['median_delay_s']}"
+            f"{r['kind']} (seed {r['seed']}): {r['training_seconds']} s; validation balanced "
+            f"accuracy {r['balanced_accuracy']:.3f}, A8 recall {r['a8_recall']}, false-alarm "
+            f"rate {r['false_alarm_rate']:.3f}, median delay {r['median_delay_s']}"
         )
     return 0
 
 
-def _perf(args: argparse.Namespace) -> int:
+def _perf(args: PerfArgs) -> int:
     from fdigym.benchmarks.perf import perf_markdown, run_perf
 
     results = run_perf(args.out, quick=args.quick)
@@ -237,129 +222,45 @@ def _perf(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Each subcommand: its help, settings and function.
+COMMANDS = {
+    "simulate": (
+        "simulate a fault-free and a faulty engine episode and print their summaries",
+        SimulateArgs,
+        _simulate,
+    ),
+    "calibration": (
+        "measure the surrogate's calibration targets C1, C3-C6 against the paper's tables",
+        CalibrationArgs,
+        _calibration,
+    ),
+    "bench": (
+        "score isolators on a suite and write the leaderboard report (the main job)",
+        BenchArgs,
+        _bench,
+    ),
+    "reproduce": (
+        "Tables 6.1-6.5 and Figs. 6.1-6.6 of the paper, computed by fdigym",
+        ReproduceArgs,
+        _reproduce,
+    ),
+    "train": ("train learned isolators (classifiers, RL agents)", TrainArgs, _train),
+    "perf": ("speed benchmarks P1-P4 and isolator costs, as ratios", PerfArgs, _perf),
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``fdigym`` command."""
+    """The argument parser of the ``fdigym`` command, from the commands' settings."""
     parser = argparse.ArgumentParser(
         prog="fdigym",
         description="fdigym: fault detection and isolation benchmark on a GE-21 turbofan.",
     )
     parser.add_argument("--version", action="version", version=f"fdigym {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sim = sub.add_parser(
-        "simulate",
-        help="simulate a fault-free and a faulty engine episode and print their summaries",
-    )
-    sim.add_argument("--operating-point", type=float, default=9.0, help="1..9 (9 = take-off)")
-    sim.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
-    sim.add_argument("--dt", type=float, default=0.02, help="sample time in seconds")
-    sim.add_argument("--noise", type=float, default=0.0, help="sensor and servo noise std")
-    sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument(
-        "--fault",
-        default=None,
-        help='JSON list of fault dicts, e.g. \'[{"component": "A8", "shape": "bias", '
-        '"magnitude": -0.05, "onset": 1.0}]\' (default: -10 %% WF36 ramp)',
-    )
-    sim.set_defaults(run=_simulate)
-    cal = sub.add_parser(
-        "calibration",
-        help="measure the surrogate's calibration targets C1, C3-C6 against the paper's tables",
-    )
-    cal.set_defaults(run=_calibration)
-    bench = sub.add_parser(
-        "bench",
-        help="score isolators on a suite and write the leaderboard report (the main job)",
-    )
-    bench.add_argument(
-        "--suite",
-        default=None,
-        help="run one suite: paper, standard/train, standard/test, shift, nominal, or a suite "
-        "JSON path (default: the board of standard/test, shift, paper and nominal)",
-    )
-    bench.add_argument(
-        "--isolator",
-        action="append",
-        default=None,
-        metavar="NAME",
-        help="built-in name, fdigym.isolators entry point or module:Class (modules in the "
-        "current directory are found, as python -m finds them; repeatable; default: every "
-        "built-in)",
-    )
-    bench.add_argument(
-        "--model",
-        action="append",
-        default=None,
-        metavar="PATH",
-        help="a checkpoint written by fdigym train (classifier or RL agent; repeatable; "
-        "with no --isolator, only the models run)",
-    )
-    bench.add_argument("--out", default="runs/bench", help="report folder (default runs/bench)")
-    bench.add_argument("--force", action="store_true", help="rerun isolators done earlier")
-    bench.add_argument("--no-progress", action="store_true", help="no progress bars")
-    bench.add_argument(
-        "--time-limit",
-        type=float,
-        default=1800.0,
-        help="seconds per isolator before it is recorded as failed",
-    )
-    bench.add_argument(
-        "--chunk",
-        type=_positive_int,
-        default=None,
-        help="episodes per vector env (default 4096); the outcomes do not depend on it",
-    )
-    bench.add_argument(
-        "--executor",
-        default="local",
-        choices=["local", "ray"],
-        help="local: a worker process per isolator (default); ray: tasks of (isolator, chunk "
-        "of episodes) on Ray (pip install 'fdigym[ray]')",
-    )
-    bench.add_argument(
-        "--address", default=None, help="Ray cluster address (default: start a local instance)"
-    )
-    bench.add_argument(
-        "--workers",
-        type=_positive_int,
-        default=None,
-        help="CPUs of the local Ray instance (default: all)",
-    )
-    bench.set_defaults(run=_bench)
-    rep = sub.add_parser(
-        "reproduce", help="Tables 6.1-6.5 and Figs. 6.1-6.6 of the paper, computed by fdigym"
-    )
-    rep.add_argument("what", choices=["all", "tables", "figures"])
-    rep.add_argument("--out", default="runs/reproduce", help="output folder")
-    rep.set_defaults(run=_reproduce)
-    train = sub.add_parser("train", help="train learned isolators (classifiers, RL agents)")
-    train.add_argument(
-        "what",
-        choices=["classifier", "rl", "pretrained"],
-        help="one classifier, one RL agent, or every shipped model",
-    )
-    train.add_argument("--kind", default="mlp-gpv", choices=["mlp-gpv", "cnn-raw", "tcn-both"])
-    train.add_argument("--algo", default="ppo", choices=["ppo", "dqn"])
-    train.add_argument("--episodes", type=int, default=700, help="standard/train episodes")
-    train.add_argument("--epochs", type=int, default=30)
-    train.add_argument(
-        "--time-limit",
-        type=float,
-        default=300.0,
-        help="seconds of optimisation at most (classifiers)",
-    )
-    train.add_argument("--timesteps", type=int, default=300_000, help="RL environment steps")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument(
-        "--out",
-        default=None,
-        help="checkpoint path (a folder for pretrained; default: the package's)",
-    )
-    train.add_argument("--no-progress", action="store_true")
-    train.set_defaults(run=_train)
-    perf = sub.add_parser("perf", help="speed benchmarks P1-P4 and isolator costs, as ratios")
-    perf.add_argument("--out", default="runs/perf", help="output folder")
-    perf.add_argument("--quick", action="store_true", help="short timings (a smoke run)")
-    perf.set_defaults(run=_perf)
+    for name, (help_text, config, run) in COMMANDS.items():
+        command = sub.add_parser(name, help=help_text)
+        add_arguments(command, config)
+        command.set_defaults(run=run)
     return parser
 
 
@@ -371,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.run(args)
+        return args.run(from_namespace(args))
     except ValueError as err:
         print(f"fdigym {args.command}: error: {err}", file=sys.stderr)
         return 2

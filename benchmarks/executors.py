@@ -16,7 +16,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +32,10 @@ from fdigym.benchmarks.suites import Suite
 EXECUTORS = ("local", "ray")
 
 
-def _part_task(spec: str, suite: Suite, start: int, stop: int, chunk: int) -> dict:
-    """One Ray task: the isolator on the episodes ``[start, stop)``."""
-    return run_part(spec, suite, start, stop, chunk=chunk)
+def _part_task(spec: str, part: Suite, chunk: int) -> dict:
+    """One Ray task: the isolator on a part of a suite (only its episodes travel, so a
+    worker's memory is bounded by the chunk, whatever the suite's size)."""
+    return run_part(spec, part, chunk=chunk)
 
 
 def project_paths() -> list[str]:
@@ -86,10 +87,12 @@ class RayExecutor:
         self.start()
         started = time.monotonic()
         remote = ray.remote(max_retries=0, num_cpus=1)(_part_task)
-        suite_ref = ray.put(suite)
         n = len(suite.episodes)
         ranges = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-        index = {remote.remote(spec, suite_ref, a, b, chunk): k for k, (a, b) in enumerate(ranges)}
+        index = {
+            remote.remote(spec, replace(suite, episodes=suite.episodes[a:b]), chunk): k
+            for k, (a, b) in enumerate(ranges)
+        }
         pending, parts = list(index), [None] * len(ranges)
         steps = _steps_per_episode(suite)
         while pending:

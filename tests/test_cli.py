@@ -143,10 +143,15 @@ def test_an_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
 
 
 def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
-    from fdigym.agents.train import train_classifier
+    from fdigym.agents.train import ClassifierSettings, train_classifier
 
     path = tmp_path / "mine.pt"
-    train_classifier("mlp-gpv", path, episodes=28, validation_episodes=14, epochs=1, progress=False)
+    train_classifier(
+        "mlp-gpv",
+        path,
+        ClassifierSettings(episodes=28, validation_episodes=14, epochs=1),
+        progress=False,
+    )
     out = tmp_path / "report"
     assert (
         main(
@@ -177,29 +182,118 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
 
 
 def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
-    import fdigym.agents.rl as rl
-    import fdigym.agents.train as train
+    import fdigym.agents.sweep as sweep
     from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, PRETRAINED_TIMESTEPS
+    from fdigym.agents.rl import RLSettings
+    from fdigym.agents.train import ClassifierSettings
 
+    calls = record_training(monkeypatch, sweep)
+    assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert [c[0] for c in calls] == [*CLASSIFIERS, *AGENTS]
+    for kind, out, settings, _ in calls:
+        assert out == tmp_path / f"{kind}.pt"
+        if kind in AGENTS:
+            assert settings == RLSettings(timesteps=PRETRAINED_TIMESTEPS[kind])
+        else:
+            assert settings == ClassifierSettings()
+
+
+def record_training(monkeypatch, sweep):
+    """Replace the trainers by recorders of what reaches them."""
     calls = []
-    card = {
-        "validation": {
+
+    def record(kind, out, settings, **kwargs):
+        calls.append((kind, out, settings, kwargs))
+        validation = {
             "balanced_accuracy": 0.5,
             "false_alarm_rate": 0.0,
             "recall": {"A8": 0.5},
             "median_delay_s": 1.0,
         }
-    }
+        return {
+            "validation": validation,
+            "kind": kind,
+            "seed": settings.seed,
+            "training_seconds": 1.0,
+        }
 
-    def record(kind, out, **kwargs):
-        calls.append((kind, out, kwargs))
-        return {**card, "kind": kind, "training_seconds": 1.0}
+    monkeypatch.setattr(sweep, "train_classifier", record)
+    monkeypatch.setattr(sweep, "train_rl", record)
+    return calls
 
-    monkeypatch.setattr(train, "train_classifier", record)
-    monkeypatch.setattr(rl, "train_rl", record)
-    assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
-    assert [c[0] for c in calls] == [*CLASSIFIERS, *AGENTS]
-    for kind, out, kwargs in calls:
-        assert out == tmp_path / f"{kind}.pt"
-        if kind in AGENTS:
-            assert kwargs["timesteps"] == PRETRAINED_TIMESTEPS[kind]
+
+def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
+    import fdigym.agents.sweep as sweep
+    from fdigym.agents.rl import RLSettings
+    from fdigym.agents.train import ClassifierSettings
+
+    calls = record_training(monkeypatch, sweep)
+    out = tmp_path / "m.pt"
+    args = "train classifier --kind cnn-raw --episodes 50 --epochs 2 --time-limit 9 --seed 3"
+    args += f" --out {out}"
+    assert main(args.split()) == 0
+    assert calls[-1][:3] == (
+        "cnn-raw",
+        str(out),
+        ClassifierSettings(episodes=50, epochs=2, time_limit_s=9.0, seed=3),
+    )
+    assert main(["train", "rl", "--algo", "dqn", "--timesteps", "1234", "--no-progress"]) == 0
+    assert calls[-1][:3] == ("dqn", "runs/models/dqn.pt", RLSettings(timesteps=1234))
+    assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"]}
+    calls.clear()
+    assert main(["train", "classifier", "--seeds", "0-2", "--out", str(out)]) == 0
+    assert [(c[1], c[2].seed) for c in calls] == [(tmp_path / f"m-seed{k}.pt", k) for k in range(3)]
+    assert "(seed 2)" in capsys.readouterr().out
+    assert main(["train", "rl", "--executor", "ray"]) == 2  # a sweep needs --seeds
+    assert "give --seeds" in capsys.readouterr().err
+
+
+def test_every_command_reads_its_defaults_from_its_settings():
+    from fdigym.benchmarks.cli import COMMANDS, build_parser
+    from fdigym.benchmarks.commands import from_namespace
+
+    parser = build_parser()
+    positional = {"reproduce": ["all"], "train": ["classifier"]}
+    for name, (_, config, _) in COMMANDS.items():
+        args = from_namespace(parser.parse_args([name, *positional.get(name, [])]))
+        assert args == config(*positional.get(name, []))
+
+
+def test_bench_options_reach_the_harness(tmp_path, monkeypatch):
+    import fdigym.benchmarks.harness as harness
+    import fdigym.benchmarks.report as report
+
+    seen = []
+
+    def fake_run_suite(suite, specs, out_dir, **kwargs):
+        seen.append((suite.name, list(specs), kwargs))
+        return {"suite": {"name": suite.name}, "isolators": {s: {"status": "ok"} for s in specs}}
+
+    monkeypatch.setattr(harness, "run_suite", fake_run_suite)
+    monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
+    monkeypatch.setattr(report, "leaderboard_text", lambda results: "")
+    args = f"bench --suite paper --isolator fica --out {tmp_path} --time-limit 7 --chunk 9 --force"
+    assert main([*args.split(), "--no-progress"]) == 0
+    ((suite, specs, kwargs),) = seen
+    assert suite == "paper" and specs == ["fica"]
+    assert kwargs["time_limit_s"] == 7.0 and kwargs["chunk"] == 9 and kwargs["force"] is True
+    assert kwargs["progress_bar"] is False and kwargs["executor"] is harness.evaluate_isolated
+    assert main(["bench", "--executor", "local", "--address", "x:1", "--out", str(tmp_path)]) == 2
+
+
+def test_reproduce_and_perf_options_reach_their_functions(tmp_path, monkeypatch):
+    import fdigym.benchmarks.perf as perf
+    import fdigym.benchmarks.reproduce as reproduce
+
+    seen = {}
+    monkeypatch.setattr(
+        reproduce,
+        "write_reproduction",
+        lambda out, what: seen.setdefault("rep", (out, what)) and [],
+    )
+    monkeypatch.setattr(perf, "run_perf", lambda out, quick: seen.setdefault("perf", (out, quick)))
+    monkeypatch.setattr(perf, "perf_markdown", lambda results: "")
+    assert main(["reproduce", "tables", "--out", str(tmp_path)]) == 0
+    assert seen["rep"] == (str(tmp_path), "tables")
+    assert main(["perf", "--quick", "--out", str(tmp_path)]) == 0
+    assert seen["perf"] == (str(tmp_path), True)

@@ -79,3 +79,15 @@ def test_bench_command_runs_on_ray(executor, tmp_path, capsys):
     assert results["isolators"]["gps-direction"]["status"] == "ok"
     with pytest.raises(ValueError, match="--address needs --executor ray"):
         make_executor("local", address="ray://x:10001")
+
+
+def test_a_seed_sweep_runs_as_ray_tune_trials_each_writing_its_card(executor, tmp_path, capsys):
+    out = tmp_path / "mlp.pt"
+    args = f"train classifier --kind mlp-gpv --episodes 28 --epochs 1 --seeds 0-1 --out {out}"
+    assert main([*args.split(), "--executor", "ray", "--no-progress"]) == 0
+    for seed in (0, 1):
+        card = (tmp_path / f"mlp-seed{seed}.md").read_text()
+        assert f"- seed: {seed};" in card and '"episodes": 28' in card
+        assert (tmp_path / f"mlp-seed{seed}.pt").is_file()
+    printed = capsys.readouterr().out
+    assert "(seed 0)" in printed and "(seed 1)" in printed

@@ -1,0 +1,201 @@
+"""The settings of each ``fdigym`` command as a dataclass (CleanRL's ``Args``): one home for
+every default, read by the argument parser (:func:`add_arguments`) and handed whole to the
+command's function, so the command line and the function cannot disagree. Training defaults
+come from the trainers' own settings (:class:`fdigym.agents.train.ClassifierSettings`,
+:class:`fdigym.agents.rl.RLSettings`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any
+
+from fdigym.agents.rl import RLSettings
+from fdigym.agents.train import ClassifierSettings
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be a positive integer")
+    return value
+
+
+def seed_list(text: str) -> list[int]:
+    """An argparse type: seeds as ``0-4`` (inclusive) or ``0,3,7``."""
+    try:
+        if "-" in text.strip("-"):
+            low, high = (int(v) for v in text.split("-"))
+            seeds = list(range(low, high + 1))
+        else:
+            seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: use a range 0-4 or a list 0,3,7") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: seeds must be non-negative, at least one")
+    return seeds
+
+
+def option(default: Any, help: str, **argparse_kwargs: Any) -> Any:
+    """A dataclass field that is also a command-line option (``--name-with-dashes``)."""
+    return field(default=default, metadata={"help": help, **argparse_kwargs})
+
+
+def positional(help: str, **argparse_kwargs: Any) -> Any:
+    """A dataclass field that is a positional argument."""
+    return field(metadata={"help": help, "positional": True, **argparse_kwargs})
+
+
+def add_arguments(parser: argparse.ArgumentParser, config: type) -> None:
+    """Add one argument per field of the dataclass ``config`` to ``parser``."""
+    for f in fields(config):
+        meta = dict(f.metadata)
+        if meta.pop("positional", False):
+            parser.add_argument(f.name, **meta)
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if f.default is False:
+            parser.add_argument(flag, action="store_true", **meta)
+            continue
+        if "type" not in meta and "action" not in meta and f.default not in (None, MISSING):
+            meta["type"] = type(f.default)
+        parser.add_argument(flag, default=f.default, dest=f.name, **meta)
+    parser.set_defaults(config=config)
+
+
+def from_namespace(ns: argparse.Namespace) -> Any:
+    """The command's config dataclass from parsed arguments."""
+    config = ns.config
+    return config(**{f.name: getattr(ns, f.name) for f in fields(config)})
+
+
+@dataclass
+class SimulateArgs:
+    """``fdigym simulate``."""
+
+    operating_point: float = option(9.0, "1..9 (9 = take-off)")
+    duration: float = option(10.0, "seconds (default 10)")
+    dt: float = option(0.02, "sample time in seconds")
+    noise: float = option(0.0, "sensor and servo noise std")
+    seed: int = option(0, "noise seed")
+    fault: str | None = option(
+        None,
+        'JSON list of fault dicts, e.g. \'[{"component": "A8", "shape": "bias", '
+        '"magnitude": -0.05, "onset": 1.0}]\' (default: -10 %% WF36 ramp)',
+    )
+
+
+@dataclass
+class CalibrationArgs:
+    """``fdigym calibration`` (no options)."""
+
+
+@dataclass
+class BenchArgs:
+    """``fdigym bench``."""
+
+    suite: str | None = option(
+        None,
+        "run one suite: paper, standard/train, standard/test, shift, nominal, or a suite JSON "
+        "path (default: the board of standard/test, shift, paper and nominal)",
+    )
+    isolator: list[str] | None = option(
+        None,
+        "built-in name, fdigym.isolators entry point or module:Class (modules in the current "
+        "directory are found, as python -m finds them; repeatable; default: every built-in)",
+        action="append",
+        metavar="NAME",
+    )
+    model: list[str] | None = option(
+        None,
+        "a checkpoint written by fdigym train (classifier or RL agent; repeatable; with no "
+        "--isolator, only the models run)",
+        action="append",
+        metavar="PATH",
+    )
+    out: str = option("runs/bench", "report folder (default runs/bench)")
+    force: bool = option(False, "rerun isolators done earlier")
+    no_progress: bool = option(False, "no progress bars")
+    time_limit: float = option(1800.0, "seconds per isolator before it is recorded as failed")
+    chunk: int | None = option(
+        None,
+        "episodes per vector env (default 4096); the outcomes do not depend on it",
+        type=positive_int,
+    )
+    executor: str = option(
+        "local",
+        "local: a worker process per isolator (default); ray: tasks of (isolator, chunk of "
+        "episodes) on Ray (pip install 'fdigym[ray]')",
+        choices=["local", "ray"],
+    )
+    address: str | None = option(None, "Ray cluster address (default: start a local instance)")
+    workers: int | None = option(
+        None, "CPUs of the local Ray instance (default: all)", type=positive_int
+    )
+
+
+@dataclass
+class ReproduceArgs:
+    """``fdigym reproduce``."""
+
+    what: str = positional("what to reproduce", choices=["all", "tables", "figures"])
+    out: str = option("runs/reproduce", "output folder")
+
+
+@dataclass
+class TrainArgs:
+    """``fdigym train``."""
+
+    what: str = positional(
+        "one classifier, one RL agent, or every shipped model",
+        choices=["classifier", "rl", "pretrained"],
+    )
+    kind: str = option("mlp-gpv", "classifier family", choices=["mlp-gpv", "cnn-raw", "tcn-both"])
+    algo: str = option("ppo", "RL algorithm", choices=["ppo", "dqn"])
+    episodes: int = option(ClassifierSettings.episodes, "standard/train episodes (classifiers)")
+    epochs: int = option(ClassifierSettings.epochs, "epochs at most (classifiers)")
+    time_limit: float = option(
+        ClassifierSettings.time_limit_s, "seconds of optimisation at most (classifiers)"
+    )
+    timesteps: int = option(RLSettings.timesteps, "RL environment steps")
+    seed: int = option(0, "training seed")
+    seeds: list[int] | None = option(
+        None,
+        "a sweep over seeds, 0-4 or 0,3,7: one model and card per seed (<out stem>-seed<k>)",
+        type=seed_list,
+    )
+    executor: str = option(
+        "local",
+        "where a sweep's trials run: local (one after the other) or ray (Ray Tune trials)",
+        choices=["local", "ray"],
+    )
+    out: str | None = option(
+        None, "checkpoint path (a folder for pretrained; default: runs/models/<kind>.pt)"
+    )
+    no_progress: bool = option(False, "no progress bars")
+
+    def classifier_settings(self, seed: int | None = None) -> ClassifierSettings:
+        """The classifier's training settings from these arguments."""
+        return ClassifierSettings(
+            episodes=self.episodes,
+            epochs=self.epochs,
+            time_limit_s=self.time_limit,
+            seed=self.seed if seed is None else seed,
+        )
+
+    def rl_settings(self, seed: int | None = None) -> RLSettings:
+        """The RL agent's training settings from these arguments."""
+        return RLSettings(timesteps=self.timesteps, seed=self.seed if seed is None else seed)
+
+
+@dataclass
+class PerfArgs:
+    """``fdigym perf``."""
+
+    out: str = option("runs/perf", "output folder")
+    quick: bool = option(False, "short timings (a smoke run)")
