@@ -93,13 +93,14 @@ def _calibration(args: CalibrationArgs) -> int:
 
 def _bench(args: BenchArgs) -> int:
     from fdigym.benchmarks.executors import make_executor
-    from fdigym.benchmarks.harness import check_writable, run_suite
+    from fdigym.benchmarks.harness import run_suite
     from fdigym.benchmarks.registry import (
         BUILTIN_ISOLATORS,
         CHECKPOINT_PREFIX,
         isolator_factory,
     )
     from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
+    from fdigym.benchmarks.storage import check_writable
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)

@@ -23,8 +23,9 @@ import gymnasium as gym
 import numpy as np
 
 import fdigym  # noqa: F401  (registers the envs)
-from fdigym.benchmarks.harness import machine_description, write_json_atomic
+from fdigym.benchmarks.harness import machine_description
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, make_isolator
+from fdigym.benchmarks.storage import write_json_atomic
 from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
 from fdigym.envs.rollout import run_episodes

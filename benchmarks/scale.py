@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from fdigym.benchmarks.executors import RayExecutor
-from fdigym.benchmarks.harness import evaluate_isolated, load_results, run_suite
+from fdigym.benchmarks.harness import evaluate_isolated, run_suite
+from fdigym.benchmarks.storage import load_results
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.splits import SEED_RANGES
 
@@ -72,7 +73,7 @@ def large_suite_run(spec: str, n: int, out_dir: Path) -> dict:
     executor.start()
     start = time.perf_counter()
     run_suite(
-        suite, [spec], out_dir, progress_bar=True, log=print, chunk=8192, bounds=False,
+        suite, [spec], out_dir, force=True, progress_bar=True, log=print, chunk=8192, bounds=False,
         executor=executor, time_limit_s=None,
     )  # fmt: skip
     wall = time.perf_counter() - start

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from fdigym.benchmarks.cli import main
-from fdigym.benchmarks.harness import load_results, run_suite, write_json_atomic
+from fdigym.benchmarks.harness import run_suite
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.report import leaderboard_rows, leaderboard_text, write_report
+from fdigym.benchmarks.storage import load_results, write_json_atomic
 from fdigym.benchmarks.suites import (
     Suite,
     builtin_suite,
@@ -445,7 +446,7 @@ def watch(out, suite=None):
 
 
 def test_a_second_run_on_the_same_out_is_refused(tmp_path):
-    from fdigym.benchmarks.harness import locked
+    from fdigym.benchmarks.storage import locked
 
     with locked(tmp_path):
         with pytest.raises(ValueError, match="in use by another"):

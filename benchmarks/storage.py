@@ -1,0 +1,95 @@
+"""Results on disk: JSON written atomically and readable by others, the report folder checked
+before any work, results files loaded through their typed model, and a lock on the folder so
+that two runs never write one folder."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdigym.benchmarks.formats import ResultsFile, validate
+
+
+def jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON to ``path`` through a temporary file and an atomic replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(jsonable(data), f, indent=1, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600: results are for others to read
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def check_writable(out_dir: str | Path) -> Path:
+    """``out_dir`` resolved and created, or ``ValueError`` naming it when it cannot be
+    written (checked before any work, so that no run is lost at the end)."""
+    out = Path(out_dir).resolve()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".write-check.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise ValueError(f"--out {str(out_dir)!r} is not a writable folder ({reason})") from None
+    return out
+
+
+def load_results(path: Path) -> dict | None:
+    """Previous results at ``path``, or None if absent; a corrupt or foreign file raises."""
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not a results file ({err}); remove it or use --force") from None
+    try:
+        validate(ResultsFile, data, str(path))
+    except ValueError as err:
+        raise ValueError(f"{err}; remove it or use --force") from None
+    return data
+
+
+@contextmanager
+def locked(out_dir: Path):
+    """Hold ``out_dir/.lock`` for the block; a second run on the same folder is refused
+    (``ValueError``) instead of silently losing one run's results."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    handle = open(out_dir / ".lock", "w")  # noqa: SIM115 (held for the block)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise ValueError(
+            f"{out_dir} is in use by another fdigym bench run; wait for it or use another --out"
+        ) from None
+    try:
+        yield
+    finally:
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
