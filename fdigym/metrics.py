@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from enum import IntEnum
 
 import numpy as np
+import scipy.stats
 
 CLASSES: tuple[str, ...] = ("none", "WF36", "STP48", "A8", "N2", "N25", "PS3")
 
@@ -55,31 +56,39 @@ class Outcome(IntEnum):
 OUTCOMES: tuple[str, ...] = tuple(o.label for o in Outcome)
 #: Seconds from onset within which a correct declaration counts for ``score``.
 DEFAULT_DEADLINE_S = 5.0
-_Z95 = 1.959963984540054
 
 
-def wilson_interval(successes: float, trials: float, z: float = _Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion; ``(nan, nan)`` with no trials."""
+def wilson_interval(successes: int, trials: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (scipy's ``binomtest``);
+    ``(nan, nan)`` with no trials."""
     if trials <= 0:
         return (float("nan"), float("nan"))
-    p = successes / trials
-    denominator = 1.0 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denominator
-    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return (float(max(centre - half, 0.0)), float(min(centre + half, 1.0)))
+    ci = scipy.stats.binomtest(int(successes), int(trials)).proportion_ci(
+        confidence_level=0.95, method="wilson"
+    )
+    return (float(ci.low), float(ci.high))
 
 
 def bootstrap_interval(
     values: np.ndarray, statistic, n_resamples: int = 2000, seed: int = 0
 ) -> tuple[float, float]:
-    """95 % percentile-bootstrap interval of ``statistic(values)``; nan for no values."""
+    """95 % percentile-bootstrap interval of ``statistic(values)`` (scipy's ``bootstrap``);
+    nan for no values, the value itself for one."""
     values = np.asarray(values, dtype=float)
     if values.size == 0:
         return (float("nan"), float("nan"))
-    rng = np.random.default_rng(seed)
-    samples = values[rng.integers(0, values.size, size=(n_resamples, values.size))]
-    stats = statistic(samples, axis=1)
-    return (float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5)))
+    if values.size == 1 or np.all(values == values[0]):
+        value = float(statistic(values[None], axis=1)[0])
+        return (value, value)
+    result = scipy.stats.bootstrap(
+        (values,),
+        statistic,
+        n_resamples=n_resamples,
+        confidence_level=0.95,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    return (float(result.confidence_interval.low), float(result.confidence_interval.high))
 
 
 def cohen_kappa(confusion: np.ndarray) -> float:

@@ -571,3 +571,14 @@ def test_the_published_json_schemas_are_current():
         assert json.loads((folder / name).read_text()) == schema, (
             f"docs/schemas/{name} is stale: run python -m fdigym.benchmarks.formats docs/schemas"
         )
+
+
+def test_bootstrap_interval_brackets_the_median_of_a_hand_case():
+    from fdigym.metrics import bootstrap_interval
+
+    # Median 51; a uniform sample's median has standard error about range / (2 sqrt(n)) = 5.
+    values = np.arange(1.0, 102.0)
+    low, high = bootstrap_interval(values, np.median)
+    assert 39 < low < 51 < high < 63 and 12 < high - low < 28
+    assert bootstrap_interval(np.array([2.5]), np.median) == (2.5, 2.5)
+    assert np.isnan(bootstrap_interval(np.array([]), np.median)[0])
