@@ -30,10 +30,10 @@ quadrature column, so ``b`` has two entries); candidate onsets start every
 recursively (``M`` depends only on the candidate's age and is tabulated). Per component,
 ``Lambda_c(t)`` is the largest ``lambda_cf(theta, t)`` over profiles and onsets.
 
-Decision: the detection statistic is ``max_c Lambda_c``; when it stays above the threshold
-for ``persistence`` samples and the best component beats its best rival by the isolation
-margin ``2 ln(isolation_odds)`` (posterior odds of at least ``isolation_odds`` to one with
-equal priors, under the linear model), that component is declared. The threshold is set on
+Decision: the detection statistic is ``max_c Lambda_c``; when, for ``persistence`` samples
+in a row, it stays above the threshold and the same component beats its best rival by the
+isolation margin ``2 ln(isolation_odds)`` (posterior odds of at least ``isolation_odds`` to
+one with equal priors, under the linear model), that component is declared. The threshold is set on
 fault-free ``standard/train``-seed episodes of the env configuration, over the whole
 envelope and engines of every age (deterioration 0-1), for the false-alarm target per
 episode: the per-episode peaks' tail above their 90 % quantile is exponential (peaks over a
@@ -85,13 +85,14 @@ _THRESHOLD_CACHE: dict[str, float] = {}
 def profile_columns(
     dt: float, steps: int, ramp_times: tuple[float, ...], sine_periods: tuple[float, ...]
 ) -> np.ndarray:
-    """Unit fault profiles ``(P, 2, steps)`` from onset: pairs of columns (a step, each ramp,
-    a drift with a second column of zeros; each sine and its quadrature)."""
+    """Unit fault profiles ``(P, 2, steps)`` from onset: pairs of columns (a step and each
+    ramp, with a second column of zeros; a drift with a step, so that a drift that began
+    before the oldest candidate onset still fits; each sine and its quadrature)."""
     t = np.arange(steps) * dt
     zeros = np.zeros(steps)
     pairs = [(np.ones(steps), zeros)]
     pairs += [(np.minimum(t / r, 1.0), zeros) for r in ramp_times]
-    pairs.append((t, zeros))
+    pairs.append((t, np.ones(steps)))  # a drift with an offset: one that began earlier
     pairs += [(np.sin(2 * np.pi * t / p), np.cos(2 * np.pi * t / p)) for p in sine_periods]
     return np.array(pairs)
 
@@ -132,7 +133,7 @@ def signature_tables(
 
 @compiled(allocates=True)
 def glr_step(
-    v, node, count, ref, q, acc, age, slot, above, last, run,
+    v, node, count, ref, q, acc, age, slot, above, leader, last, run,
     Aq, By, Bu, Cq, Du, W, sig, ginv,
     referenced, flatline, reference_steps, stride, threshold, margin, persistence,
     best, stat, action,
@@ -215,8 +216,12 @@ def glr_step(
             elif best[i, c] > second:
                 second = best[i, c]
         stat[i] = top
-        above[i] = above[i] + 1 if top > threshold else 0
-        if above[i] >= persistence and top - second >= margin:
+        # Persistence counts samples in a row that pass the threshold and the margin with the
+        # same component (a large fault's first samples can favour a rival for a moment).
+        ok = top > threshold and top - second >= margin
+        above[i] = above[i] + 1 if ok and (above[i] == 0 or leader[i] == arg) else (1 if ok else 0)
+        leader[i] = arg
+        if above[i] >= persistence:
             action[i] = arg + 1
         if frozen >= 0:
             action[i] = 4 + frozen
@@ -260,7 +265,7 @@ class GLRBank:
         threshold: float | None = None,
         false_alarm_rate: float = 1e-3,
         isolation_odds: float = 100.0,
-        persistence: int = 3,
+        persistence: int = 5,
         window: float = 5.0,
         onset_stride: float = 0.1,
         reference_time: float = 0.8,
@@ -329,6 +334,7 @@ class GLRBank:
         self._age = np.full((n, self.candidates), -1, dtype=np.int64)
         self._slot = np.zeros(n, dtype=np.int64)
         self._above = np.zeros(n, dtype=np.int64)
+        self._leader = np.zeros(n, dtype=np.int64)
         self._last = np.zeros((n, 3))
         self._run = np.zeros((n, 3), dtype=np.int64)
         self._fresh = np.ones(n, dtype=bool)
@@ -367,6 +373,7 @@ class GLRBank:
             self._age,
             self._slot,
             self._above,
+            self._leader,
             self._last,
             self._run,
             *self._design,
