@@ -22,7 +22,7 @@ from typing import Any
 
 from fdigym.benchmarks.harness import (
     CHUNK,
-    _describe,
+    describe_error,
     entry_from_parts,
     evaluate_isolated,
     run_part,
@@ -139,10 +139,10 @@ def _task_error(err: BaseException) -> str:
     if isinstance(err, ray.exceptions.RayTaskError):
         cause = getattr(err, "cause", None)
         if cause is not None:
-            return _describe(cause)
+            return describe_error(cause)
     if isinstance(err, ray.exceptions.WorkerCrashedError):
         return "the isolator's Ray worker died before returning a result (exited or crashed)"
-    return _describe(err)
+    return describe_error(err)
 
 
 def make_executor(name: str, address: str | None = None, workers: int | None = None) -> Any:

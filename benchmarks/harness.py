@@ -220,7 +220,7 @@ def git_commit() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
-def _describe(err: BaseException) -> str:
+def describe_error(err: BaseException) -> str:
     """``Type: message`` of an exception, even one whose ``__str__`` raises."""
     try:
         text = str(err)
@@ -241,7 +241,7 @@ def _worker(spec: str, suite: Suite, chunk: int, counter: Any, pipe: Any) -> Non
     except BaseException as err:  # everything the isolator does wrong is a result
         entry = {
             "status": "failed",
-            "error": _describe(err),
+            "error": describe_error(err),
             "traceback": traceback.format_exc(limit=8),
         }
     pipe.send(entry)
