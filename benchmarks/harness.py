@@ -85,6 +85,20 @@ def suite_metrics(
     )
 
 
+def column_metrics(
+    suite: Suite, columns: Mapping[str, Sequence], us_per_engine_step: float
+) -> dict:
+    """:func:`suite_metrics` of per-episode records stored as :func:`episode_columns`."""
+    return suite_metrics(
+        suite,
+        columns["outcome"],
+        columns["declared"],
+        [np.nan if x is None else x for x in columns["delay"]],
+        columns["t_end"],
+        us_per_engine_step,
+    )
+
+
 def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
     """Whether an ``ok`` entry's stored metrics are those of its stored episodes (an edited
     results file, or one whose episodes were lost, fails)."""
@@ -93,14 +107,7 @@ def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
         if any(len(episodes[c]) != len(suite.episodes) for c in EPISODE_COLUMNS):
             return False
         metrics = entry["metrics"]
-        again = suite_metrics(
-            suite,
-            episodes["outcome"],
-            episodes["declared"],
-            [np.nan if x is None else x for x in episodes["delay"]],
-            episodes["t_end"],
-            metrics["us_per_engine_step"],
-        )
+        again = column_metrics(suite, episodes, metrics["us_per_engine_step"])
     except (KeyError, TypeError, ValueError):
         return False
     return json.dumps(jsonable(again), sort_keys=True) == json.dumps(
@@ -155,14 +162,7 @@ def entry_from_parts(suite: Suite, parts: Sequence[dict], wall_s: float) -> dict
     columns = {c: [v for p in parts for v in p["episodes"][c]] for c in EPISODE_COLUMNS}
     steps = sum(p["engine_steps"] for p in parts)
     us = 1e6 * sum(p["act_seconds"] for p in parts) / max(steps, 1)
-    metrics = suite_metrics(
-        suite,
-        columns["outcome"],
-        columns["declared"],
-        [np.nan if x is None else x for x in columns["delay"]],
-        columns["t_end"],
-        us,
-    )
+    metrics = column_metrics(suite, columns, us)
     return {
         "status": "ok",
         "name": parts[0]["name"],
