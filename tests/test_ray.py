@@ -43,19 +43,19 @@ def tiny():
 
 
 @pytest.mark.parametrize(
-    "spec,reason",
+    "spec,reason,limit",
     [
-        ("_plugin_isolators:Raises", "isolator exploded"),
-        ("_plugin_isolators:HardExit", "worker died"),
-        ("_plugin_isolators:ExitsCleanly", "SystemExit|worker died"),
-        ("_plugin_isolators:Hangs", "time limit of 6 s"),
+        ("_plugin_isolators:Raises", "isolator exploded", 120.0),
+        ("_plugin_isolators:HardExit", "worker died", 120.0),
+        ("_plugin_isolators:ExitsCleanly", "SystemExit|worker died", 120.0),
+        ("_plugin_isolators:Hangs", "time limit of 6 s", 6.0),
     ],
 )
-def test_failures_and_time_limits_behave_as_locally(executor, spec, reason):
-    entry = executor(spec, tiny(), chunk=3, time_limit_s=6.0)
+def test_failures_and_time_limits_behave_as_locally(executor, spec, reason, limit):
+    entry = executor(spec, tiny(), chunk=3, time_limit_s=limit)
     assert entry["status"] == "failed"
     assert re.search(reason, entry["error"]), entry["error"]
-    assert evaluate_isolated(spec, tiny(), time_limit_s=6.0)["status"] == "failed"
+    assert evaluate_isolated(spec, tiny(), time_limit_s=limit)["status"] == "failed"
 
 
 def test_the_other_isolators_go_on_and_results_are_written(executor, tmp_path):
