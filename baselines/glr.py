@@ -63,6 +63,8 @@ from fdigym.innovations import (
     quadratic_input_design,
     scheduled_filters,
     signatures,
+    stacked_design,
+    whiten_sample,
 )
 from fdigym.isolation import persistent_level
 from fdigym.splits import SEED_RANGES
@@ -145,8 +147,6 @@ def glr_step(
     n_rows, n_cand = age.shape
     n_comp, n_prof = acc.shape[2], acc.shape[3]
     length = sig.shape[1]
-    d = np.empty(6)
-    e = np.empty(3)
     eps = np.empty(3)
     for i in range(n_rows):
         k = count[i]
@@ -158,29 +158,13 @@ def glr_step(
             last[i, j] = v[i, j]
             if flatline[j] > 0 and run[i, j] >= flatline[j]:
                 frozen = j
-        if k < reference_steps:
-            for j in range(6):
-                if referenced[j]:
-                    ref[i, j] += v[i, j] / reference_steps
+        if not whiten_sample(
+            i, k, v, node[i], ref, q, Aq, By, Bu, Cq, Du, W, referenced, reference_steps, eps
+        ):
             best[i] = 0.0
             stat[i] = 0.0
             continue
         nd = node[i]
-        for j in range(6):
-            d[j] = v[i, j] - ref[i, j]
-        for r in range(3):
-            acc_e = Cq[nd, r, 0] * q[i, 0] + Cq[nd, r, 1] * q[i, 1] + d[r]
-            for j in range(3):
-                acc_e += Du[nd, r, j] * d[3 + j]
-            e[r] = acc_e
-        q0, q1 = q[i, 0], q[i, 1]
-        for r in range(2):
-            nxt = Aq[nd, r, 0] * q0 + Aq[nd, r, 1] * q1
-            for j in range(3):
-                nxt += By[nd, r, j] * d[j] + Bu[nd, r, j] * d[3 + j]
-            q[i, r] = nxt
-        for r in range(3):
-            eps[r] = W[nd, r, 0] * e[0] + W[nd, r, 1] * e[1] + W[nd, r, 2] * e[2]
         if (k - reference_steps) % stride == 0:
             s = slot[i]
             acc[i, s] = 0.0
@@ -305,10 +289,7 @@ class GLRBank:
         self.calibration_episodes = int(calibration_episodes)
         self.threshold = None if threshold is None else float(threshold)
         filters = scheduled_filters(self.config)
-        self._design = tuple(
-            np.ascontiguousarray(np.stack([getattr(f, name) for f in filters]))
-            for name in ("Aq", "By", "Bu", "Cq", "Du", "W")
-        )
+        self._design = stacked_design(filters)
         profiles = profile_columns(dt, self.length, tuple(ramp_times), tuple(sine_periods))
         tables = [
             signature_tables(f, profiles, quadratic_input_design(f, float(op), self.config))

@@ -195,6 +195,47 @@ def lti_response(A, B, C, D, v, out):
         s[:] = nxt
 
 
+@compiled
+def whiten_sample(i, k, v, nd, ref, q, Aq, By, Bu, Cq, Du, W, referenced, reference_steps, eps):
+    """Sample ``k`` of row ``i``'s readings ``v[i, :6]`` through the scheduled filter of node
+    ``nd`` (stacked :class:`InnovationFilter` matrices ``Aq .. W``, one per node): while
+    ``k < reference_steps`` it adds to the start-up reference ``ref[i]`` of the ``referenced``
+    readings and returns False; afterwards it writes the whitened innovation of the readings
+    less their reference into ``eps`` (3), advances the filter state ``q[i]`` and returns True.
+    """
+    if k < reference_steps:
+        for j in range(6):
+            if referenced[j]:
+                ref[i, j] += v[i, j] / reference_steps
+        return False
+    for r in range(3):
+        acc = Cq[nd, r, 0] * q[i, 0] + Cq[nd, r, 1] * q[i, 1] + (v[i, r] - ref[i, r])
+        for j in range(3):
+            acc += Du[nd, r, j] * (v[i, 3 + j] - ref[i, 3 + j])
+        eps[r] = acc
+    q0, q1 = q[i, 0], q[i, 1]
+    for r in range(2):
+        nxt = Aq[nd, r, 0] * q0 + Aq[nd, r, 1] * q1
+        for j in range(3):
+            nxt += By[nd, r, j] * (v[i, j] - ref[i, j]) + Bu[nd, r, j] * (
+                v[i, 3 + j] - ref[i, 3 + j]
+            )
+        q[i, r] = nxt
+    e0, e1, e2 = eps[0], eps[1], eps[2]
+    for r in range(3):
+        eps[r] = W[nd, r, 0] * e0 + W[nd, r, 1] * e1 + W[nd, r, 2] * e2
+    return True
+
+
+def stacked_design(filters: tuple[InnovationFilter, ...]) -> tuple[np.ndarray, ...]:
+    """The matrices ``(Aq, By, Bu, Cq, Du, W)`` of scheduled filters stacked over the nodes,
+    as :func:`whiten_sample` takes them."""
+    return tuple(
+        np.ascontiguousarray(np.stack([getattr(f, name) for f in filters]))
+        for name in ("Aq", "By", "Bu", "Cq", "Du", "W")
+    )
+
+
 def signatures(design: InnovationFilter, profile: np.ndarray) -> np.ndarray:
     """Whitened innovation signatures ``(6, T, 3)`` of a fault profile (its signal at each
     sample) on each component. An actuator's signal at sample ``k`` is held over the
