@@ -1,7 +1,7 @@
 """Torch classifiers of observation windows and their batch-first isolator wrapper.
 
-Three families, each mapping a window ``(batch, window, features)`` to 7 class logits (none
-and the six components):
+Four families, each mapping an input ``(batch, window, features)`` from its stream
+(:mod:`fdigym.agents.features`) to 7 class logits (none and the six components):
 
 * :class:`GPVMLP` (``mlp-gpv``): a multilayer perceptron on the flattened window of ``gpv``
   features: the paper's parity vector and angles, learned isolation logic on top;
@@ -13,14 +13,23 @@ and the six components):
   (a declaration uses only the past, as an online isolator must), trains in parallel over
   time unlike a recurrent network, and has matched or beaten LSTMs on sequence
   classification benchmarks; a random-convolution model would need a feature bank far larger
-  than the 2 MB shipped-weights budget.
+  than the 2 MB shipped-weights budget;
+* :class:`InnovationMLP` (``mlp-innov``): a multilayer perceptron on the innovation features
+  of one sample (:class:`fdigym.agents.features.InnovationStream`: multi-scale weighted means
+  of the whitened innovations of the scheduled Kalman filter, the readings less their start-up
+  reference, stale-reading counts and the power setting): learned isolation logic on the
+  statistics the model-based isolators use; it needs the env's loop, sample time and noise
+  (``env_kwargs``) for its filter, as ``glr-bank`` does.
 
 Inputs are standardized with the training set's per-feature mean and deviation, stored in the
 model. :class:`LearnedIsolator` turns posteriors into declarations with a stopping rule: a
 component is declared when its log-odds against ``none`` (``logit_c - logit_none``, which
 does not saturate as a float32 posterior does) stays above ``threshold`` for
-``persistence`` samples, the threshold calibrated on fault-free validation episodes for a
-false-alarm target.
+``persistence`` samples, ahead of its best rival by an isolation margin, once the stream is
+ready (a full window; the innovations' start-up reference learned), the threshold
+calibrated on fault-free episodes for a false-alarm target. Inference runs on ``threads``
+torch threads (1 by default: on a busy 2-core machine more threads made small batches up to
+80x slower).
 Checkpoints load with ``torch.load(..., weights_only=True)`` only.
 """
 
@@ -34,7 +43,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from fdigym.agents.common import read_checkpoint, write_checkpoint
+from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
+from fdigym.agents.features import InnovationStream, WindowStream
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -50,7 +60,20 @@ class _Standardize(nn.Module):
         return (x - self.mean) / self.std
 
 
-class GPVMLP(nn.Module):
+class _WindowModel(nn.Module):
+    """A classifier of observation windows (:class:`fdigym.agents.features.WindowStream`)."""
+
+    obs_mode = "raw"
+    observe_operating_point = False
+
+    @staticmethod
+    def stream(
+        window: int, features: int, env_kwargs: dict | None = None
+    ) -> WindowStream | InnovationStream:
+        return WindowStream(window, features)
+
+
+class GPVMLP(_WindowModel):
     """MLP on the flattened window of ``gpv`` features."""
 
     obs_mode = "gpv"
@@ -71,7 +94,7 @@ class GPVMLP(nn.Module):
         return self.net(self.standardize(x))
 
 
-class RawCNN(nn.Module):
+class RawCNN(_WindowModel):
     """1-D CNN over time on ``raw`` windows: two convolutions, global average pooling."""
 
     obs_mode = "raw"
@@ -106,7 +129,7 @@ class _CausalBlock(nn.Module):
         return x + h
 
 
-class BothTCN(nn.Module):
+class BothTCN(_WindowModel):
     """Temporal convolutional network on ``both`` windows; classifies from the last sample."""
 
     obs_mode = "both"
@@ -123,15 +146,29 @@ class BothTCN(nn.Module):
         return self.out(h[:, :, -1])
 
 
-ARCHITECTURES: dict[str, type[nn.Module]] = {
+class InnovationMLP(GPVMLP):
+    """MLP on one sample of innovation features (window 1)."""
+
+    obs_mode = "raw"
+    observe_operating_point = True
+
+    @staticmethod
+    def stream(
+        window: int, features: int, env_kwargs: dict | None = None
+    ) -> WindowStream | InnovationStream:
+        return InnovationStream(env_kwargs)
+
+
+ARCHITECTURES: dict[str, type[_WindowModel]] = {
     "mlp-gpv": GPVMLP,
     "cnn-raw": RawCNN,
     "tcn-both": BothTCN,
+    "mlp-innov": InnovationMLP,
 }
 
 
-def build_model(kind: str, window: int, features: int) -> nn.Module:
-    """A fresh classifier of ``kind`` (``mlp-gpv``, ``cnn-raw``, ``tcn-both``)."""
+def build_model(kind: str, window: int, features: int) -> _WindowModel:
+    """A fresh classifier of ``kind`` (one of :data:`ARCHITECTURES`)."""
     if kind not in ARCHITECTURES:
         raise ValueError(f"classifier kind {kind!r} is not one of {list(ARCHITECTURES)}")
     return ARCHITECTURES[kind](window, features)
@@ -145,6 +182,7 @@ def save_checkpoint(
     threshold: float,
     persistence: int,
     info: dict[str, Any],
+    margin: float = 0.0,
 ) -> None:
     """Save weights and everything needed to rebuild the isolator (tensors and plain data),
     with the SHA-256 of the weights."""
@@ -157,6 +195,7 @@ def save_checkpoint(
             "features": int(model.standardize.mean.numel()),
             "threshold": float(threshold),
             "persistence": int(persistence),
+            "margin": float(margin),
             "state_dict": model.state_dict(),
             "info": info,
         },
@@ -174,11 +213,13 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
         range, naming the file, the field and what is allowed.
     """
     data = read_checkpoint(path, CHECKPOINT_FORMAT, "classifier")
+    data.setdefault("margin", 0.0)  # checkpoints of the first wave declare on the threshold only
     for field, ok, allowed in (
         ("window", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
         ("features", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
         ("persistence", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
         ("threshold", lambda v: isinstance(v, float) and math.isfinite(v), "a finite number"),
+        ("margin", lambda v: isinstance(v, float) and v >= 0.0, "a number >= 0"),
     ):
         if not ok(data.get(field)):
             raise ValueError(
@@ -196,24 +237,61 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
 class LearnedIsolator:
     """A trained classifier as a batch-first isolator.
 
-    Keeps a rolling window of each row's observations (a new episode's window starts filled
-    with its first observation), computes the class logits every sample, and declares the
-    most likely component when its log-odds against ``none`` has exceeded ``threshold`` for
-    ``persistence`` consecutive samples (the same component throughout).
+    Feeds each row's observations to the model's stream, computes the class logits every
+    sample, and declares the most likely component when its log-odds against ``none`` has
+    exceeded ``threshold`` for ``persistence`` consecutive samples (the same component
+    throughout), beating its best rival by ``margin`` in log-odds, while the stream is ready.
+
+    Parameters
+    ----------
+    model : nn.Module
+        One of :data:`ARCHITECTURES`.
+    name : str
+    window, persistence : int
+    threshold : float
+    margin : float
+        Log-odds the declared component must have over its best rival (``ln 100``: posterior
+        odds of 100 to one); 0 declares on the threshold alone.
+    threads : int
+        Torch threads for inference (set around each call, restored after).
+    env_kwargs : dict or None
+        The watched env configuration (used by streams that design a filter for it).
     """
 
     def __init__(
-        self, model: nn.Module, *, name: str, window: int, threshold: float, persistence: int
+        self,
+        model: _WindowModel,
+        *,
+        name: str,
+        window: int,
+        threshold: float,
+        persistence: int,
+        threads: int = 1,
+        env_kwargs: dict | None = None,
+        margin: float = 0.0,
     ):
+        if int(threads) < 1:
+            raise ValueError(f"threads={threads!r} must be an integer >= 1")
         self.model = model.eval()
         self.name = name
         self.obs_mode = model.obs_mode
+        self.observe_operating_point = model.observe_operating_point
         self.window = int(window)
         self.threshold = float(threshold)
         self.persistence = int(persistence)
+        self.threads = int(threads)
+        self.margin = float(margin)
+        self.stream = model.stream(self.window, int(model.standardize.mean.numel()), env_kwargs)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, name: str | None = None) -> LearnedIsolator:
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        name: str | None = None,
+        *,
+        threads: int = 1,
+        env_kwargs: dict | None = None,
+    ) -> LearnedIsolator:
         """The isolator stored in a checkpoint file."""
         model, data = load_checkpoint(path)
         return cls(
@@ -222,36 +300,38 @@ class LearnedIsolator:
             window=data["window"],
             threshold=data["threshold"],
             persistence=data["persistence"],
+            threads=threads,
+            env_kwargs=env_kwargs,
+            margin=data["margin"],
         )
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows."""
         self.n = int(n_envs)
-        features = int(self.model.standardize.mean.numel())
-        self._buffer = np.zeros((self.n, self.window, features), dtype=np.float32)
+        self.stream.reset(self.n)
         self._run = np.zeros(self.n, dtype=np.int64)
         self._last = np.zeros(self.n, dtype=np.int64)
         self._fresh = np.ones(self.n, dtype=bool)
 
     def log_odds(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Log-odds ``(n, 6)`` of each component against ``none`` after adding this sample
-        to each row's window."""
+        """Log-odds ``(n, 6)`` of each component against ``none`` after this sample; ``-inf``
+        for rows whose stream is not ready."""
         restart = np.asarray(done, dtype=bool) | self._fresh
         self._fresh[:] = False
-        self._buffer[:, :-1] = self._buffer[:, 1:]
-        self._buffer[:, -1] = obs
-        if restart.any():
-            self._buffer[restart] = np.asarray(obs, dtype=np.float32)[restart, None, :]
-            self._run[restart] = 0
-        with torch.inference_mode():
-            logits = self.model(torch.from_numpy(self._buffer)).numpy()
-        return logits[:, 1:] - logits[:, :1]
+        x, ready = self.stream.update(obs, restart)
+        self._run[restart] = 0
+        with torch_threads(self.threads), torch.inference_mode():
+            logits = self.model(torch.from_numpy(x)).numpy()
+        return np.where(ready[:, None], logits[:, 1:] - logits[:, :1], -np.inf)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Actions ``(n,)``: 0, or the component whose log-odds persisted above threshold."""
+        """Actions ``(n,)``: 0, or the component whose log-odds persisted above threshold
+        (and above its best rival's by ``margin``)."""
         odds = self.log_odds(obs, done)
         best = 1 + np.argmax(odds, axis=1)
-        confident = odds[np.arange(self.n), best - 1] > self.threshold
+        top2 = np.partition(odds, -2, axis=1)[:, -2:]
+        with np.errstate(invalid="ignore"):  # rows not ready: -inf - -inf
+            confident = (top2[:, 1] > self.threshold) & (top2[:, 1] - top2[:, 0] >= self.margin)
         self._run = np.where(
             confident & (best == self._last), self._run + 1, np.where(confident, 1, 0)
         )

@@ -1,10 +1,13 @@
-"""Checkpoint files shared by the classifiers and the RL agents: one way to write them (with a
-SHA-256 of the weights) and one way to read them (``weights_only=True``, format and checksum
-checked, errors naming the file and the reason)."""
+"""Glue shared by the classifiers and the RL agents: checkpoint files (one way to write them,
+with a SHA-256 of the weights, and one way to read them: ``weights_only=True``, format and
+checksum checked, errors naming the file and the reason) and torch's thread count for
+inference."""
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -67,3 +70,16 @@ def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
             f"edited): {actual[:12]}... != {expected[:12]}..."
         )
     return data
+
+
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the body on ``threads`` torch threads and restore the count after."""
+    before = torch.get_num_threads()
+    if threads != before:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        if threads != before:
+            torch.set_num_threads(before)

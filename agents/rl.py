@@ -151,8 +151,6 @@ def train_rl(
 
     c = settings or RLSettings()
     timesteps, num_envs, n_stack, seed = c.timesteps, c.num_envs, c.n_stack, c.seed
-    validation_episodes = c.validation_episodes
-
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -171,7 +169,7 @@ def train_rl(
         clip=env.clip_obs,
         epsilon=env.epsilon,
     )
-    val_seeds, val_options = training_episodes(validation_episodes, first=100_000)
+    val_seeds, val_options = training_episodes(c.validation_episodes, first=100_000)
     metrics = validation_metrics(isolator, val_options, seed=int(val_seeds[0]))
     card = {
         "kind": algo,
@@ -186,26 +184,31 @@ def train_rl(
         "timesteps": timesteps,
         "num_envs": num_envs,
         "n_stack": n_stack,
-        "validation_episodes": validation_episodes,
+        "validation_episodes": c.validation_episodes,
         "validation_seeds": [val_seeds[0], val_seeds[-1]],
         "validation": metrics,
     }
+    _save(out, algo, n_stack, env, model, card)
+    write_model_card(out.with_suffix(".md"), card)
+    return card
+
+
+def _save(out: Path, algo: str, n_stack: int, env: VecNormalize, model: Any, card: dict) -> None:
+    """The checkpoint of a trained agent: policy weights, frame stack, normalization, card."""
     write_checkpoint(
         out,
         {
             "format": RL_FORMAT,
             "algo": algo,
             "n_stack": n_stack,
-            "mean": torch.as_tensor(rms.mean),
-            "var": torch.as_tensor(rms.var),
+            "mean": torch.as_tensor(env.obs_rms.mean),
+            "var": torch.as_tensor(env.obs_rms.var),
             "clip": float(env.clip_obs),
             "epsilon": float(env.epsilon),
             "state_dict": model.policy.state_dict(),
             "info": card,
         },
     )
-    write_model_card(out.with_suffix(".md"), card)
-    return card
 
 
 class RLIsolator:

@@ -1,7 +1,8 @@
 """Training entry points for the learned isolators, one readable path from data to model:
-episodes from ``standard/train`` seeds -> labelled windows -> a torch classifier trained with
-cross-entropy -> a stopping rule calibrated on fault-free validation episodes -> validation
-metrics -> a checkpoint and its model card.
+episodes from ``standard/train`` seeds (ages randomized) -> the classifier's stream at sampled
+moments -> a torch classifier trained with cross-entropy -> a stopping rule calibrated on
+fault-free episodes of seeds of their own -> validation metrics -> a checkpoint and its model
+card.
 """
 
 from __future__ import annotations
@@ -23,33 +24,133 @@ from fdigym.agents.classifiers import (
     build_model,
     save_checkpoint,
 )
-from fdigym.agents.datasets import generate_dataset, training_episodes
+from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import threshold_for_false_alarm_rate
-from fdigym.metrics import compute_metrics
+from fdigym.isolation import observation_kwargs, persistent_level, tail_threshold
+from fdigym.metrics import metrics_of_episodes, wilson_interval
+from fdigym.splits import SEED_RANGES
+
+#: First seed of the fault-free episodes that set a classifier's threshold: 800,000 above the
+#: training and validation episodes (which count up from the range's start), below
+#: ``glr-bank``'s calibration seeds.
+CALIBRATION_SEED = SEED_RANGES["standard/train"][0] + 800_000
 
 
-def calibrate_threshold(
-    isolator: LearnedIsolator, fault_free_obs: np.ndarray, false_alarm_rate: float
-) -> float:
-    """Log-odds threshold for the false-alarm target on fault-free episodes ``(E, T, d)``.
+@dataclass(frozen=True)
+class ClassifierSettings:
+    """Training settings of a classifier (one home for their defaults; recorded on the model
+    card): ``standard/train`` episodes for training (engine ages drawn from
+    ``deterioration``) and validation, ``samples_per_episode`` samples of a ``window`` each,
+    at most ``epochs`` or ``time_limit_s`` seconds of optimisation, the batch and learning
+    rate, the stopping rule's persistence, the posterior odds the declared component must
+    have over its best rival (measured on 1400 validation episodes of ``mlp-innov``: balanced
+    accuracy 0.879 with none, 0.951 at odds e^2, 0.975 at 100, 0.946 at e^7), its false-alarm
+    target and the fault-free
+    ``calibration_episodes`` that set it, the seed."""
 
-    The statistic is the largest log-odds of a component against ``none``; requiring the
-    same component over the persistence window only makes alarms rarer, so the target holds.
-    The threshold is at least 0 (a component more likely than ``none``).
-    """
-    isolator.reset(len(fault_free_obs))
-    done = np.zeros(len(fault_free_obs), dtype=bool)
-    stats = [
-        isolator.log_odds(fault_free_obs[:, k], done).max(axis=1)
-        for k in range(fault_free_obs.shape[1])
-    ]
-    return float(
-        threshold_for_false_alarm_rate(
-            np.stack(stats, axis=1), false_alarm_rate, isolator.persistence, floor=0.0
+    episodes: int = 50_000
+    samples_per_episode: int = 24
+    deterioration: tuple[float, float] = (0.0, 1.0)
+    validation_episodes: int = 700
+    calibration_episodes: int = 5000
+    window: int = 25
+    epochs: int = 30
+    time_limit_s: float = 300.0
+    batch_size: int = 1024
+    learning_rate: float = 2e-3
+    persistence: int = 5
+    isolation_odds: float = 100.0
+    false_alarm_rate: float = 1e-3
+    seed: int = 0
+
+    @property
+    def margin(self) -> float:
+        """The isolation margin in log-odds, ``ln(isolation_odds)``."""
+        return float(np.log(self.isolation_odds))
+
+    @classmethod
+    def for_kind(cls, kind: str, **overrides: Any) -> ClassifierSettings:
+        """The settings of classifier ``kind`` (the defaults, with the family's own from
+        :data:`KIND_SETTINGS`), with ``overrides`` (``None`` values are ignored)."""
+        if kind not in ARCHITECTURES:
+            raise ValueError(f"classifier kind {kind!r} is not one of {list(ARCHITECTURES)}")
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return cls(**{**KIND_SETTINGS.get(kind, {}), **given})
+
+    def __post_init__(self) -> None:
+        used = self.episodes + self.validation_episodes
+        room = CALIBRATION_SEED - SEED_RANGES["standard/train"][0]
+        if used > room:
+            raise ValueError(
+                f"episodes + validation_episodes = {used} would reach the calibration seeds "
+                f"({CALIBRATION_SEED}); at most {room}"
+            )
+
+
+#: Each family's own settings (the shipped models are trained with these): the innovation MLP
+#: sees one sample; the convolutional families, slower per sample, take fewer samples per
+#: episode so that data, training, calibration and validation fit in 10 minutes on 2 cores.
+KIND_SETTINGS: dict[str, dict[str, Any]] = {
+    "mlp-innov": {"window": 1},
+    "cnn-raw": {"samples_per_episode": 8, "time_limit_s": 240.0},
+    "tcn-both": {"samples_per_episode": 8, "time_limit_s": 120.0},
+    "mlp-gpv": {"samples_per_episode": 12, "time_limit_s": 240.0},
+}
+
+
+def fault_free_peaks(
+    isolator: LearnedIsolator,
+    seeds: list[int],
+    env_kwargs: dict | None = None,
+    chunk: int = 1000,
+) -> np.ndarray:
+    """Per fault-free episode (engines of every age over the env's envelope), the highest
+    log-odds of a component against ``none`` that persists for the isolator's persistence
+    (:func:`fdigym.isolation.persistent_level`): the rule fires in an episode exactly when
+    its threshold is below the peak."""
+    kwargs = {
+        **dict(env_kwargs or {}),
+        **observation_kwargs(isolator),
+        "deterioration": (0.0, 1.0),
+        "fault_distribution": {"probability": 0.0},
+    }
+    peaks = []
+    for start in range(0, len(seeds), chunk):
+        part = [int(s) for s in seeds[start : start + chunk]]
+        obs = simulate_observations(len(part), seed=part, **kwargs)
+        isolator.reset(len(part))
+        done = np.zeros(len(part), dtype=bool)
+        stats = np.stack(
+            [isolator.log_odds(obs[:, k], done).max(axis=1) for k in range(obs.shape[1])], axis=1
         )
-    )
+        peaks.append(persistent_level(stats, isolator.persistence))
+    return np.concatenate(peaks)
+
+
+def calibrate(isolator: LearnedIsolator, c: ClassifierSettings) -> dict[str, Any]:
+    """Set the isolator's threshold for ``c.false_alarm_rate`` on ``c.calibration_episodes``
+    fault-free episodes (:func:`fdigym.isolation.tail_threshold`, at least 0: a component
+    more likely than ``none``); the achieved rate on them and its Wilson interval. The peaks
+    ignore the isolation margin, which only makes alarms rarer."""
+    seeds = [CALIBRATION_SEED + k for k in range(c.calibration_episodes)]
+    peaks = fault_free_peaks(isolator, seeds)
+    isolator.threshold = tail_threshold(peaks, c.false_alarm_rate, floor=0.0)
+    alarms = int(np.sum(peaks > isolator.threshold))
+    low, high = wilson_interval(alarms, len(peaks))
+    return {
+        "episodes": len(peaks),
+        "seeds": [seeds[0], seeds[-1]],
+        "false_alarms": alarms,
+        "false_alarm_rate": alarms / len(peaks),
+        "wilson95": [low, high],
+    }
+
+
+def validation_episodes(c: ClassifierSettings) -> tuple[list[int], list[dict]]:
+    """Seeds and options of the validation episodes of settings ``c``: the
+    ``standard/train`` episodes right after the training ones, ages drawn alike."""
+    return training_episodes(c.validation_episodes, first=c.episodes, deterioration=c.deterioration)
 
 
 def validation_metrics(
@@ -57,15 +158,12 @@ def validation_metrics(
 ) -> dict:
     """Metrics of an isolator on validation episodes (training seeds, never test seeds)."""
     records = run_episodes(isolator, options, seed=seed)
-    onset = np.array(
-        [min((f["onset"] for f in o.get("faults") or []), default=np.inf) for o in options]
-    )
-    metrics = compute_metrics(
+    metrics = metrics_of_episodes(
+        options,
         records.outcome,
         records.declared,
-        [[f["component"] for f in o.get("faults") or []] for o in options],
         records.delay,
-        np.minimum(onset, records.t_end),
+        records.t_end,
         records.us_per_engine_step,
     )
     keep = (
@@ -80,70 +178,28 @@ def validation_metrics(
     return {k: metrics[k] for k in keep}
 
 
-@dataclass(frozen=True)
-class ClassifierSettings:
-    """Training settings of a classifier (one home for their defaults; recorded on the model
-    card): ``standard/train`` episodes for training and validation, window and stride of the
-    samples, at most ``epochs`` or ``time_limit_s`` seconds of optimisation, the batch and
-    learning rate, the stopping rule's persistence and false-alarm target, the seed."""
-
-    episodes: int = 700
-    validation_episodes: int = 210
-    window: int = 25
-    stride: int = 8
-    epochs: int = 30
-    time_limit_s: float = 300.0
-    batch_size: int = 512
-    learning_rate: float = 2e-3
-    persistence: int = 5
-    false_alarm_rate: float = 0.01
-    seed: int = 0
-
-
-def train_classifier(
-    kind: str,
-    out: str | Path,
-    settings: ClassifierSettings | None = None,
-    *,
-    progress: bool = True,
-    command: str = "",
-) -> dict[str, Any]:
-    """Train classifier ``kind`` and write ``out`` (checkpoint) and ``out`` + ``.md`` (card).
-
-    Training stops after ``c.epochs`` or ``c.time_limit_s`` seconds of optimisation, whichever
-    comes first; a checkpoint is written after every epoch, so an interrupted run keeps the
-    last one. TensorBoard logs go to ``runs/tensorboard/<out stem>/``.
-    """
+def fit(
+    model: nn.Module, kind: str, data: Dataset, c: ClassifierSettings, out: Path, progress: bool
+) -> tuple[list[float], float]:
+    """Cross-entropy training (class-balanced) for ``c.epochs`` or ``c.time_limit_s`` seconds
+    of optimisation; a checkpoint after every epoch, so an interrupted run keeps the last one;
+    TensorBoard logs in ``runs/tensorboard/<out stem>/``. The loss per epoch and the seconds
+    spent optimising."""
     from torch.utils.tensorboard import SummaryWriter
-
-    c = settings or ClassifierSettings()
     from tqdm.auto import tqdm
 
-    if kind not in ARCHITECTURES:
-        raise ValueError(f"classifier kind {kind!r} is not one of {list(ARCHITECTURES)}")
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(c.seed)
-    rng = np.random.default_rng(c.seed)
-    started = time.perf_counter()
-    obs_mode = ARCHITECTURES[kind].obs_mode
-    seeds, options = training_episodes(c.episodes)
-    data = generate_dataset(
-        seeds, options, obs_mode=obs_mode, window=c.window, stride=c.stride, progress=progress
-    )
-    val_seeds, val_options = training_episodes(c.validation_episodes, first=c.episodes)
     X, y = torch.from_numpy(data.X), torch.from_numpy(data.y)
-    model = build_model(kind, c.window, X.shape[-1])
     flat = X.reshape(-1, X.shape[-1])
     model.standardize.mean.copy_(flat.mean(0))
     model.standardize.std.copy_(flat.std(0).clamp_min(1e-6))
     counts = torch.bincount(y, minlength=7).float()
-    weights = counts.sum() / (7 * counts.clamp_min(1))
-    loss_fn = nn.CrossEntropyLoss(weight=weights)
+    loss_fn = nn.CrossEntropyLoss(weight=counts.sum() / (7 * counts.clamp_min(1)))
     optimiser = torch.optim.Adam(model.parameters(), lr=c.learning_rate)
     writer = SummaryWriter(log_dir=str(Path("runs") / "tensorboard" / out.stem))
+    writer.add_text("settings", json.dumps(asdict(c)))
+    rng = np.random.default_rng(c.seed)
     history, optimising, step = [], 0.0, 0
-    bar = tqdm(range(c.epochs), desc=f"train {kind}", disable=not progress, leave=False)
+    bar = tqdm(range(c.epochs), desc=f"train {out.stem}", disable=not progress)
     for epoch in bar:
         t0 = time.perf_counter()
         model.train()
@@ -156,7 +212,6 @@ def train_classifier(
             loss.backward()
             optimiser.step()
             total += float(loss.detach()) * len(batch)
-            writer.add_scalar("loss/batch", float(loss.detach()), step)
             step += 1
         optimising += time.perf_counter() - t0
         history.append(total / len(y))
@@ -167,22 +222,40 @@ def train_classifier(
         if optimising > c.time_limit_s:
             break
     bar.close()
-    fault_free = simulate_observations(
-        len(val_options),
-        seed=int(val_seeds[0]),
-        obs_mode=obs_mode,
-        options=[{**o, "faults": []} for o in val_options],
-    )
-    isolator = LearnedIsolator(
-        model, name=kind, window=c.window, threshold=0.0, persistence=c.persistence
-    )
-    isolator.threshold = calibrate_threshold(isolator, fault_free, c.false_alarm_rate)
-    metrics = validation_metrics(isolator, val_options, seed=[int(x) for x in val_seeds])
-    writer.add_scalar("validation/balanced_accuracy", metrics["balanced_accuracy"], 0)
     writer.close()
+    return history, optimising
+
+
+def train_classifier(
+    kind: str,
+    out: str | Path,
+    settings: ClassifierSettings | None = None,
+    *,
+    progress: bool = True,
+    command: str = "",
+) -> dict[str, Any]:
+    """Train classifier ``kind`` and write ``out`` (checkpoint) and ``out`` + ``.md`` (card)."""
+    c = settings or ClassifierSettings.for_kind(kind)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(c.seed)
+    started = time.perf_counter()
+    seeds, options = training_episodes(c.episodes, deterioration=c.deterioration)
+    sampling = {"window": c.window, "samples_per_episode": c.samples_per_episode}
+    data = generate_dataset(seeds, options, kind=kind, progress=progress, **sampling)
+    model = build_model(kind, c.window, data.X.shape[-1])
+    history, optimising = fit(model, kind, data, c, out, progress)
+    # Calibration and validation run thousands of rows: all of torch's threads.
+    rule = {"threshold": 0.0, "persistence": c.persistence, "margin": c.margin}
+    isolator = LearnedIsolator(
+        model, name=kind, window=c.window, threads=torch.get_num_threads(), **rule
+    )
+    calibration = calibrate(isolator, c)
+    val_seeds, val_options = validation_episodes(c)
+    metrics = validation_metrics(isolator, val_options, seed=val_seeds)
     card = {
         "kind": kind,
-        "obs_mode": obs_mode,
+        "obs_mode": ARCHITECTURES[kind].obs_mode,
         "command": command,
         "seed": c.seed,
         "settings": asdict(c),
@@ -194,17 +267,20 @@ def train_classifier(
         "train_seeds": [seeds[0], seeds[-1]],
         "validation_episodes": c.validation_episodes,
         "validation_seeds": [val_seeds[0], val_seeds[-1]],
-        "windows": len(y),
+        "windows": len(data.y),
         "window": c.window,
-        "stride": c.stride,
         "threshold": isolator.threshold,
         "persistence": c.persistence,
+        "margin": c.margin,
         "false_alarm_target": c.false_alarm_rate,
+        "calibration": calibration,
         "loss_history": [round(v, 5) for v in history],
         "parameters": sum(p.numel() for p in model.parameters()),
         "validation": metrics,
     }
-    save_checkpoint(out, model, kind, c.window, isolator.threshold, c.persistence, card)
+    save_checkpoint(
+        out, model, kind, c.window, isolator.threshold, c.persistence, card, margin=c.margin
+    )
     write_model_card(out.with_suffix(".md"), card)
     return card
 
@@ -230,10 +306,9 @@ def write_model_card(path: Path, card: dict[str, Any]) -> None:
     if "windows" in card:
         lines += [
             f"- data: {card['train_episodes']} standard/train episodes (seeds "
-            f"{card['train_seeds'][0]}-{card['train_seeds'][1]}), {card['windows']} windows of "
-            f"{card['window']} samples ({card['obs_mode']}), stride {card['stride']}",
-            f"- stopping rule: log-odds > {card['threshold']:.3f} for {card['persistence']} "
-            f"samples (fault-free validation, false-alarm target {card['false_alarm_target']})",
+            f"{card['train_seeds'][0]}-{card['train_seeds'][1]}), {card['windows']} samples "
+            f"of a window of {card['window']} ({card['obs_mode']})",
+            _stopping_rule(card),
             f"- parameters: {card['parameters']}",
         ]
     lines += [
@@ -250,3 +325,20 @@ def write_model_card(path: Path, card: dict[str, Any]) -> None:
         "",
     ]
     path.write_text("\n".join(lines))
+
+
+def _stopping_rule(card: dict[str, Any]) -> str:
+    rule = (
+        f"- stopping rule: log-odds > {card['threshold']:.3f} for {card['persistence']} "
+        f"samples, ahead of its best rival by {card.get('margin', 0.0):.2f}, once the stream is "
+        f"ready (false-alarm target {card['false_alarm_target']})"
+    )
+    cal = card.get("calibration")
+    if cal is None:
+        return rule
+    low, high = cal["wilson95"]
+    return (
+        f"{rule}; set on {cal['episodes']} fault-free standard/train episodes (seeds "
+        f"{cal['seeds'][0]}-{cal['seeds'][1]}, ages 0-1): {cal['false_alarms']} alarms, rate "
+        f"{cal['false_alarm_rate']:.4f} (Wilson 95 % {low:.4f}-{high:.4f})"
+    )

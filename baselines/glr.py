@@ -66,14 +66,12 @@ from fdigym.innovations import (
     stacked_design,
     whiten_sample,
 )
-from fdigym.isolation import persistent_level
+from fdigym.isolation import persistent_level, tail_threshold
 from fdigym.splits import SEED_RANGES
 
 #: First seed of the calibration episodes: the top of the ``standard/train`` range, away from
 #: the suite's own episodes and the training datasets' first seeds.
 CALIBRATION_SEED = SEED_RANGES["standard/train"][1] - 100_000
-#: Fraction of calibration peaks above which the exponential tail is fitted.
-TAIL_QUANTILE = 0.9
 #: Smallest threshold: in noise-free configurations the statistic is of rounding size.
 THRESHOLD_FLOOR = 25.0
 
@@ -133,6 +131,38 @@ def signature_tables(
     return sig, np.nan_to_num(inverse)
 
 
+@compiled(inline="always")
+def _correlate(i, nd, eps, acc, age, sig, ginv, best):
+    """Add the whitened innovation ``eps`` to row ``i``'s correlations ``b`` of every
+    candidate onset, component and profile (signatures of node ``nd``), age the candidates
+    and write ``best[i] = Lambda_c``."""
+    n_cand, n_comp, n_prof = acc.shape[1], acc.shape[2], acc.shape[3]
+    length = sig.shape[1]
+    for c in range(n_comp):
+        best[i, c] = 0.0
+    for j in range(n_cand):
+        a = age[i, j]
+        if a < 0:
+            continue
+        for c in range(n_comp):
+            for p in range(n_prof):
+                b1 = acc[i, j, c, p, 0]
+                b2 = acc[i, j, c, p, 1]
+                for r in range(3):
+                    b1 += sig[nd, a, c, p, 0, r] * eps[r]
+                    b2 += sig[nd, a, c, p, 1, r] * eps[r]
+                acc[i, j, c, p, 0] = b1
+                acc[i, j, c, p, 1] = b2
+                lam = (
+                    ginv[nd, a, c, p, 0] * b1 * b1
+                    + 2.0 * ginv[nd, a, c, p, 1] * b1 * b2
+                    + ginv[nd, a, c, p, 2] * b2 * b2
+                )
+                if lam > best[i, c]:
+                    best[i, c] = lam
+        age[i, j] = a + 1 if a + 1 < length else -1
+
+
 @compiled(allocates=True)
 def glr_step(
     v, node, count, ref, q, acc, age, slot, above, leader, last, run,
@@ -145,8 +175,7 @@ def glr_step(
     docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``stat`` (``max_c Lambda_c``; both
     0 during the reference) and ``action``."""
     n_rows, n_cand = age.shape
-    n_comp, n_prof = acc.shape[2], acc.shape[3]
-    length = sig.shape[1]
+    n_comp = acc.shape[2]
     eps = np.empty(3)
     for i in range(n_rows):
         k = count[i]
@@ -170,29 +199,7 @@ def glr_step(
             acc[i, s] = 0.0
             age[i, s] = 0
             slot[i] = (s + 1) % n_cand
-        for c in range(n_comp):
-            best[i, c] = 0.0
-        for j in range(n_cand):
-            a = age[i, j]
-            if a < 0:
-                continue
-            for c in range(n_comp):
-                for p in range(n_prof):
-                    b1 = acc[i, j, c, p, 0]
-                    b2 = acc[i, j, c, p, 1]
-                    for r in range(3):
-                        b1 += sig[nd, a, c, p, 0, r] * eps[r]
-                        b2 += sig[nd, a, c, p, 1, r] * eps[r]
-                    acc[i, j, c, p, 0] = b1
-                    acc[i, j, c, p, 1] = b2
-                    lam = (
-                        ginv[nd, a, c, p, 0] * b1 * b1
-                        + 2.0 * ginv[nd, a, c, p, 1] * b1 * b2
-                        + ginv[nd, a, c, p, 2] * b2 * b2
-                    )
-                    if lam > best[i, c]:
-                        best[i, c] = lam
-            age[i, j] = a + 1 if a + 1 < length else -1
+        _correlate(i, nd, eps, acc, age, sig, ginv, best)
         top, second, arg = -1.0, -1.0, 0
         for c in range(n_comp):
             if best[i, c] > top:
@@ -409,20 +416,5 @@ class GLRBank:
                     self._sig.shape))  # fmt: skip
         if key not in _THRESHOLD_CACHE:
             peaks = self.fault_free_peaks(self.calibration_episodes)
-            _THRESHOLD_CACHE[key] = tail_threshold(peaks, self.false_alarm_rate)
+            _THRESHOLD_CACHE[key] = tail_threshold(peaks, self.false_alarm_rate, THRESHOLD_FLOOR)
         return _THRESHOLD_CACHE[key]
-
-
-def tail_threshold(peaks: np.ndarray, rate: float, quantile: float = TAIL_QUANTILE) -> float:
-    """The level exceeded by a fraction ``rate`` of episodes, from their peaks: the empirical
-    quantile where ``rate`` is resolved, else the exponential tail fitted above the
-    ``quantile`` level (mean excess) and extrapolated; never below ``THRESHOLD_FLOOR``."""
-    peaks = np.asarray(peaks, dtype=float)
-    u = float(np.quantile(peaks, quantile))
-    if rate >= 1.0 - quantile:
-        level = float(np.quantile(peaks, 1.0 - rate, method="higher"))
-    else:
-        excess = peaks[peaks > u] - u
-        scale = float(excess.mean()) if excess.size else 0.0
-        level = u + scale * float(np.log((1.0 - quantile) / rate))
-    return max(level, THRESHOLD_FLOOR)

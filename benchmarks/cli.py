@@ -24,8 +24,9 @@ from fdigym.benchmarks.commands import (
 
 
 def _simulate(args: SimulateArgs) -> int:
-    from fdigym.envs.ge21 import COMPONENTS, GE21Engine, NoiseConfig
+    from fdigym.envs.ge21 import COMPONENTS, GE21Engine
     from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
+    from fdigym.envs.noise import NoiseConfig
     from fdigym.faults import parse_faults
     from fdigym.parity import line_angles
 
@@ -138,13 +139,16 @@ def _bench(args: BenchArgs) -> int:
         print()
         print(board_text(per_suite))
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
+    return _report_failures(per_suite, specs)
+
+
+def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
+    """Exit status of ``fdigym bench``: 1, naming them, when entries failed; else 0."""
     failed = sorted(
-        {
-            f"{name} on {suite}"
-            for suite, results in per_suite.items()
-            for name, entry in results["isolators"].items()
-            if name in specs and entry.get("status") != "ok"
-        }
+        f"{name} on {suite}"
+        for suite, results in per_suite.items()
+        for name, entry in results["isolators"].items()
+        if name in specs and entry.get("status") != "ok"
     )
     if failed:
         total = len(specs) * len(per_suite)
@@ -177,7 +181,9 @@ def _train(args: TrainArgs) -> int:
         from fdigym.agents.train import ClassifierSettings
 
         out = Path(args.out) if args.out else HERE
-        jobs = [("classifier", k, ClassifierSettings(seed=args.seed)) for k in CLASSIFIERS]
+        jobs = [
+            ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
+        ]
         jobs += [  # the budgets on the shipped model cards
             ("rl", a, RLSettings(timesteps=PRETRAINED_TIMESTEPS[a], seed=args.seed)) for a in AGENTS
         ]

@@ -11,6 +11,7 @@ import argparse
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
+from fdigym.agents.classifiers import ARCHITECTURES
 from fdigym.agents.rl import RLSettings
 from fdigym.agents.train import ClassifierSettings
 
@@ -155,12 +156,18 @@ class TrainArgs:
         "one classifier, one RL agent, or every shipped model",
         choices=["classifier", "rl", "pretrained"],
     )
-    kind: str = option("mlp-gpv", "classifier family", choices=["mlp-gpv", "cnn-raw", "tcn-both"])
+    kind: str = option("mlp-gpv", "classifier family", choices=list(ARCHITECTURES))
     algo: str = option("ppo", "RL algorithm", choices=["ppo", "dqn"])
-    episodes: int = option(ClassifierSettings.episodes, "standard/train episodes (classifiers)")
-    epochs: int = option(ClassifierSettings.epochs, "epochs at most (classifiers)")
-    time_limit: float = option(
-        ClassifierSettings.time_limit_s, "seconds of optimisation at most (classifiers)"
+    episodes: int | None = option(
+        None,
+        "standard/train episodes (classifiers; default: the family's settings)",
+        type=positive_int,
+    )
+    epochs: int | None = option(
+        None, "epochs at most (classifiers; default: the family's)", type=positive_int
+    )
+    time_limit: float | None = option(
+        None, "seconds of optimisation at most (classifiers; default: the family's)", type=float
     )
     timesteps: int = option(RLSettings.timesteps, "RL environment steps")
     seed: int = option(0, "training seed")
@@ -181,7 +188,8 @@ class TrainArgs:
 
     def classifier_settings(self, seed: int | None = None) -> ClassifierSettings:
         """The classifier's training settings from these arguments."""
-        return ClassifierSettings(
+        return ClassifierSettings.for_kind(
+            self.kind,
             episodes=self.episodes,
             epochs=self.epochs,
             time_limit_s=self.time_limit,

@@ -32,6 +32,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from fdigym.benchmarks.harness import suite_metrics
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
@@ -42,7 +43,7 @@ from fdigym.innovations import (
     signatures,
     whitened_innovations,
 )
-from fdigym.metrics import Outcome, balanced_accuracy, compute_metrics, deadline_grid
+from fdigym.metrics import Outcome, balanced_accuracy, deadline_grid
 
 #: Episodes simulated per batch (memory stays bounded for any suite size).
 CHUNK = 512
@@ -143,28 +144,17 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
             records.append(_decide(episode, obs[by_row[k]], t, config, suite.deadline_s, deadlines))
         if progress is not None:
             progress(len(part))
+    metrics = suite_metrics(
+        suite,
+        [r["outcome"] for r in records],
+        [r["declared"] for r in records],
+        [np.nan if r["delay"] is None else r["delay"] for r in records],
+        [r["t_end"] for r in records],
+        float("nan"),
+    )
     true = [
         [f["component"] for f in (e.get("options") or {}).get("faults") or []] for e in episodes
     ]
-    metrics = compute_metrics(
-        [r["outcome"] for r in records],
-        [r["declared"] for r in records],
-        true,
-        [np.nan if r["delay"] is None else r["delay"] for r in records],
-        [
-            min(
-                min(
-                    (f["onset"] for f in (e.get("options") or {}).get("faults") or []),
-                    default=np.inf,
-                ),
-                r["t_end"],
-            )
-            for e, r in zip(episodes, records, strict=True)
-        ],
-        deadline_s=suite.deadline_s,
-        sample_s=config.dt,
-        horizon_s=config.episode_seconds,
-    )
     classes = np.array([COMPONENTS.index(c[0]) + 1 if c else 0 for c in true])
     hits = np.array([r.pop("correct_at") for r in records], dtype=bool)  # (episodes, deadlines)
     curve = [[float(d), balanced_accuracy(hits[:, k], classes)] for k, d in enumerate(deadlines)]

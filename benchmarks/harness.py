@@ -31,20 +31,13 @@ from fdigym.benchmarks.storage import jsonable, load_results, locked, write_json
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
-from fdigym.metrics import compute_metrics
+from fdigym.metrics import metrics_of_episodes
 
 #: The per-episode columns of an entry's ``episodes``.
 EPISODE_COLUMNS = ("outcome", "declared", "delay", "t_end")
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
 #: runs with its own seed, so the outcomes do not depend on the chunk size.
 CHUNK = 4096
-
-
-def _fault_free_seconds(options: Sequence[Mapping], t_end: np.ndarray) -> np.ndarray:
-    onset = np.array(
-        [min((f["onset"] for f in (o.get("faults") or [])), default=np.inf) for o in options]
-    )
-    return np.minimum(onset, t_end)
 
 
 def episode_columns(
@@ -69,15 +62,13 @@ def suite_metrics(
     us_per_engine_step: float,
 ) -> dict:
     """The metrics of per-episode records on ``suite`` (its faults, deadline and timing)."""
-    options = [e.get("options", {}) for e in suite.episodes]
-    true_components = [[f["component"] for f in (o.get("faults") or [])] for o in options]
     config = EnvConfig.from_kwargs(**suite.env_kwargs)
-    return compute_metrics(
+    return metrics_of_episodes(
+        [e.get("options", {}) for e in suite.episodes],
         outcome,
         declared,
-        true_components,
-        np.asarray(delay, dtype=float),
-        _fault_free_seconds(options, np.asarray(t_end, dtype=float)),
+        delay,
+        t_end,
         us_per_engine_step,
         deadline_s=suite.deadline_s,
         sample_s=config.dt,
@@ -373,26 +364,7 @@ def _run_suite(
     bounds: bool,
     executor: Callable[..., dict],
 ) -> dict:
-    same = (
-        previous is not None
-        and previous["suite"]["digest"] == suite.digest
-        and previous.get("fdigym_version") == __version__
-    )
-    results = {
-        "schema": RESULTS_SCHEMA,
-        "fdigym_version": __version__,
-        "commit": git_commit(),
-        "machine": machine_description(),
-        "suite": {
-            "name": suite.name,
-            "digest": suite.digest,
-            "episodes": len(suite.episodes),
-            "deadline_s": suite.deadline_s,
-            "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
-        },
-        "isolators": dict(previous["isolators"]) if same else {},
-        "bounds": dict(previous.get("bounds", {})) if same else {},
-    }
+    results = _results_header(suite, previous)
     steps_per_episode = _max_steps(suite)
     for spec in specs:
         done = results["isolators"].get(spec, {})
@@ -422,15 +394,47 @@ def _run_suite(
         write_json_atomic(path, results)
         log(f"{spec}: {entry['status']}" + (f" ({entry['error']})" if "error" in entry else ""))
     if bounds and "genie" not in results["bounds"]:
-        from fdigym.benchmarks.genie import genie_bound
-
-        bar = _progress(progress_bar, len(suite.episodes), "genie bound", unit="episode")
-        results["bounds"]["genie"] = genie_bound(suite, progress=bar.update if bar else None)
-        if bar:
-            bar.close()
-        write_json_atomic(path, results)
-        log(f"genie bound: score {results['bounds']['genie']['metrics']['score']:.3f}")
+        _add_genie(suite, results, path, progress_bar, log)
     return json.loads(path.read_text()) if path.exists() else results
+
+
+def _results_header(suite: Suite, previous: dict | None) -> dict:
+    """A results file for ``suite``, keeping the entries and bounds of ``previous`` when it
+    holds the same suite and fdigym version."""
+    same = (
+        previous is not None
+        and previous["suite"]["digest"] == suite.digest
+        and previous.get("fdigym_version") == __version__
+    )
+    return {
+        "schema": RESULTS_SCHEMA,
+        "fdigym_version": __version__,
+        "commit": git_commit(),
+        "machine": machine_description(),
+        "suite": {
+            "name": suite.name,
+            "digest": suite.digest,
+            "episodes": len(suite.episodes),
+            "deadline_s": suite.deadline_s,
+            "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
+        },
+        "isolators": dict(previous["isolators"]) if same else {},
+        "bounds": dict(previous.get("bounds", {})) if same else {},
+    }
+
+
+def _add_genie(
+    suite: Suite, results: dict, path: Path, progress_bar: bool, log: Callable[[str], None]
+) -> None:
+    """Compute the genie bound of ``suite`` into ``results`` and write them."""
+    from fdigym.benchmarks.genie import genie_bound
+
+    bar = _progress(progress_bar, len(suite.episodes), "genie bound", unit="episode")
+    results["bounds"]["genie"] = genie_bound(suite, progress=bar.update if bar else None)
+    if bar:
+        bar.close()
+    write_json_atomic(path, results)
+    log(f"genie bound: score {results['bounds']['genie']['metrics']['score']:.3f}")
 
 
 def _max_steps(suite: Suite) -> int:

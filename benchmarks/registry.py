@@ -24,6 +24,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "mlp-gpv": "fdigym.agents.pretrained:mlp_gpv",
     "cnn-raw": "fdigym.agents.pretrained:cnn_raw",
     "tcn-both": "fdigym.agents.pretrained:tcn_both",
+    "mlp-innov": "fdigym.agents.pretrained:mlp_innov",
     "ppo": "fdigym.agents.pretrained:ppo",
     "dqn": "fdigym.agents.pretrained:dqn",
 }
@@ -80,6 +81,10 @@ def checkpoint_factory(path: str) -> Any:
         raise ValueError(
             f"--model {path!r}: not a checkpoint of fdigym train (format {fmt!r}; "
             f"allowed: {sorted(loaders)})"
+        )
+    if fmt == CHECKPOINT_FORMAT:
+        return lambda env_kwargs=None: LearnedIsolator.from_checkpoint(
+            file, name=file.stem, env_kwargs=env_kwargs
         )
     return lambda: loaders[fmt](file, name=file.stem)
 

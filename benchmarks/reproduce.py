@@ -304,40 +304,7 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
     ]
     tables: dict[str, dict] = {}
     if what in ("all", "tables"):
-        columns = list(COMPONENTS)
-        specs = [
-            (
-                "Table 6.1: analytic angles between reference directions",
-                table_6_1(),
-                columns,
-                False,
-            ),
-            (
-                "Table 6.2: -5 % ramp failures, OP9",
-                bias_table(-0.05, 9.0, TABLE_6_2),
-                columns,
-                True,
-            ),
-            (
-                "Table 6.3: -10 % ramp failures, OP9",
-                bias_table(-0.10, 9.0, TABLE_6_3),
-                columns,
-                True,
-            ),
-            (
-                "Table 6.4: A8 bias, angle to its reference direction",
-                table_6_4(),
-                ["angle to B_n^3"],
-                False,
-            ),
-            (
-                "Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
-                bias_table(-0.05, 8.5, TABLE_6_5),
-                columns,
-                True,
-            ),
-        ]
-        for title, rows, cols, magnitudes in specs:
+        for title, rows, cols, magnitudes in _table_specs():
             blocks += _table(title, rows, cols, magnitudes)
             tables[title] = {
                 "columns": cols,
@@ -358,6 +325,28 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
         json.dumps({"schema": "fdigym.reproduce/1", "tables": tables, "figures": figures}, indent=1)
     )
     return [*written, out / "reproduce.md", out / "reproduce.html", out / "reproduce.json"]
+
+
+def _table_specs() -> list[tuple[str, list[dict], list[str], bool]]:
+    """Title, rows, columns and whether rows carry fault magnitudes, of Tables 6.1-6.5."""
+    columns = list(COMPONENTS)
+    return [
+        ("Table 6.1: analytic angles between reference directions", table_6_1(), columns, False),
+        ("Table 6.2: -5 % ramp failures, OP9", bias_table(-0.05, 9.0, TABLE_6_2), columns, True),
+        ("Table 6.3: -10 % ramp failures, OP9", bias_table(-0.10, 9.0, TABLE_6_3), columns, True),
+        (
+            "Table 6.4: A8 bias, angle to its reference direction",
+            table_6_4(),
+            ["angle to B_n^3"],
+            False,
+        ),
+        (
+            "Table 6.5: -5 % ramp failures, halfway between OP8 and OP9",
+            bias_table(-0.05, 8.5, TABLE_6_5),
+            columns,
+            True,
+        ),
+    ]
 
 
 def _json_row(row: dict) -> dict:

@@ -49,66 +49,41 @@ def jacobian_error(step: float = 1e-5) -> float:
     return float(np.abs(got - table).max())
 
 
+def _row(target: str, case: str, paper: float, value: float, tolerance: float) -> dict:
+    return {
+        "target": target,
+        "case": case,
+        "paper": paper,
+        "fdigym": float(value),
+        "tolerance": tolerance,
+    }
+
+
 def calibration_report() -> list[dict]:
     """One row per calibration figure: target id, case, paper value, fdigym value, tolerance."""
-    rows = [
-        {
-            "target": "C1",
-            "case": "max |Jacobian - Table 3.2| at OP9",
-            "paper": 0.0,
-            "fdigym": jacobian_error(),
-            "tolerance": 1e-6,
-        }
-    ]
+    rows = [_row("C1", "max |Jacobian - Table 3.2| at OP9", 0.0, jacobian_error(), 1e-6)]
     for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
         for component in ("WF36", "STP48"):
             angles = np.degrees(
                 line_angles(static_gpv(9.0, component, magnitude), REFERENCE_DIRECTIONS)
             )
             worst = int(np.argmax(np.abs(angles - table[component][0])))
-            rows.append(
-                {
-                    "target": "C3",
-                    "case": f"Table {name} {component}: worst column {ge21.COMPONENTS[worst]}",
-                    "paper": table[component][0][worst],
-                    "fdigym": float(angles[worst]),
-                    "tolerance": 2.0,
-                }
-            )
+            case = f"Table {name} {component}: worst column {ge21.COMPONENTS[worst]}"
+            rows.append(_row("C3", case, table[component][0][worst], angles[worst], 2.0))
     for magnitude, paper in TABLE_6_4.items():
         angle = np.degrees(line_angles(static_gpv(9.0, "A8", magnitude), REFERENCE_DIRECTIONS))[2]
         rows.append(
-            {
-                "target": "C4",
-                "case": f"A8 bias {magnitude:+.0%} at OP9, angle to B_n^3",
-                "paper": paper,
-                "fdigym": float(angle),
-                "tolerance": 8.0,
-            }
+            _row("C4", f"A8 bias {magnitude:+.0%} at OP9, angle to B_n^3", paper, angle, 8.0)
         )
     for component, paper in TABLE_6_5_DIAGONAL.items():
         angle = np.degrees(line_angles(static_gpv(8.5, component, -0.05), REFERENCE_DIRECTIONS))
-        rows.append(
-            {
-                "target": "C5",
-                "case": f"{component} -5 % at OP8.5, diagonal angle",
-                "paper": paper,
-                "fdigym": float(angle[ge21.COMPONENTS.index(component)]),
-                "tolerance": 3.0,
-            }
-        )
+        value = angle[ge21.COMPONENTS.index(component)]
+        rows.append(_row("C5", f"{component} -5 % at OP8.5, diagonal angle", paper, value, 3.0))
     for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
         for component in ("WF36", "STP48", "A8"):
             size = float(np.linalg.norm(static_gpv(9.0, component, magnitude)))
-            rows.append(
-                {
-                    "target": "C6",
-                    "case": f"Table {name} {component} |p| (factor)",
-                    "paper": table[component][1],
-                    "fdigym": size,
-                    "tolerance": 2.0,
-                }
-            )
+            case = f"Table {name} {component} |p| (factor)"
+            rows.append(_row("C6", case, table[component][1], size, 2.0))
     for row in rows:
         if row["target"] == "C6":
             ratio = row["fdigym"] / row["paper"]

@@ -3,7 +3,7 @@ distribution episodes draw from (:class:`FaultDistribution`) and the observation
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -16,9 +16,9 @@ from fdigym.envs.ge21 import (
     OP_MAX,
     OP_MIN,
     SIGNAL_RANGE,
-    NoiseConfig,
     default_substeps,
 )
+from fdigym.envs.noise import NoiseConfig
 from fdigym.faults import SHAPES
 
 OBS_MODES = ("raw", "gpv", "both")
@@ -172,69 +172,15 @@ class EnvConfig:
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
-        """Validate env kwargs; a bad value raises ``ValueError`` naming it and what is allowed."""
+        """Validate env kwargs; a bad value raises ``ValueError`` naming it and what is allowed
+        (one check per kwarg, :data:`_KWARG_CHECKS`)."""
         allowed = [f.name for f in fields(cls)]
         unknown = sorted(set(kwargs) - set(allowed))
         if unknown:
             raise ValueError(f"unknown GE21 env kwarg(s) {unknown}; allowed: {allowed}")
-        if "obs_mode" in kwargs and kwargs["obs_mode"] not in OBS_MODES:
-            raise ValueError(f"obs_mode={kwargs['obs_mode']!r} is not one of {list(OBS_MODES)}")
-        if "loop" in kwargs and kwargs["loop"] not in LOOPS:
-            raise ValueError(f"loop={kwargs['loop']!r} is not one of {list(LOOPS)}")
-        for name in ("dt", "episode_seconds"):
-            if name in kwargs:
-                value = kwargs[name]
-                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-                if not ok or not np.isfinite(value) or value <= 0:
-                    raise ValueError(f"{name}={value!r} must be a positive number of seconds")
-                kwargs[name] = float(value)
-        if "dt" in kwargs and kwargs["dt"] > 0.05:
-            raise ValueError(f"dt={kwargs['dt']!r} must be <= 0.05 s (the regulator's limit)")
-        if "operating_point" in kwargs:
-            kwargs["operating_point"] = _range(
-                "operating_point", kwargs["operating_point"], OP_MIN, OP_MAX
-            )
-        if "deterioration" in kwargs:
-            kwargs["deterioration"] = _range("deterioration", kwargs["deterioration"], 0.0, 1.0)
-        if "noise" in kwargs:
-            noise = kwargs["noise"]
-            if noise is None:
-                kwargs["noise"] = NoiseConfig()
-            elif isinstance(noise, Mapping):
-                unknown_noise = sorted(set(noise) - {"sensor", "servo", "process"})
-                if unknown_noise:
-                    raise ValueError(
-                        f"noise key(s) {unknown_noise} unknown; allowed: sensor, servo, process"
-                    )
-                kwargs["noise"] = NoiseConfig(**noise)
-            elif not isinstance(noise, NoiseConfig):
-                raise ValueError(f"noise={noise!r} must be a dict, a NoiseConfig or None")
-        if "observe_operating_point" in kwargs and not isinstance(
-            kwargs["observe_operating_point"], bool
-        ):
-            value = kwargs["observe_operating_point"]
-            raise ValueError(f"observe_operating_point={value!r} must be True or False")
-        if "fault_distribution" in kwargs:
-            kwargs["fault_distribution"] = FaultDistribution.from_kwargs(
-                kwargs["fault_distribution"]
-            )
-        for name in (
-            "reward_correct",
-            "reward_wrong",
-            "reward_false_alarm",
-            "reward_missed",
-            "step_penalty",
-        ):
-            if name in kwargs:
-                value = kwargs[name]
-                if (
-                    isinstance(value, bool)
-                    or not isinstance(value, (int, float))
-                    or not (np.isfinite(value))
-                ):
-                    raise ValueError(f"{name}={value!r} must be a finite number")
-                kwargs[name] = float(value)
-        config = cls(**kwargs)
+        config = cls(**{name: _KWARG_CHECKS[name](name, v) for name, v in kwargs.items()})
+        if config.dt > 0.05:
+            raise ValueError(f"dt={config.dt!r} must be <= 0.05 s (the regulator's limit)")
         if config.episode_seconds < config.dt:
             raise ValueError(
                 f"episode_seconds={config.episode_seconds!r} is shorter than dt={config.dt!r}"
@@ -267,6 +213,66 @@ class EnvConfig:
         icfg[kernel.I_WITH_GPV] = with_gpv or self.obs_mode != "raw"
         icfg[kernel.I_OBS_MODE] = OBS_MODES.index(self.obs_mode)
         return cfg, icfg
+
+
+def _choice(allowed: tuple[str, ...]) -> Callable[[str, Any], str]:
+    def check(name: str, value: Any) -> str:
+        if value not in allowed:
+            raise ValueError(f"{name}={value!r} is not one of {list(allowed)}")
+        return value
+
+    return check
+
+
+def _seconds(name: str, value: Any) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not ok or not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name}={value!r} must be a positive number of seconds")
+    return float(value)
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be a finite number")
+    return float(value)
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name}={value!r} must be True or False")
+    return value
+
+
+def _noise(name: str, noise: Any) -> NoiseConfig:
+    if noise is None:
+        return NoiseConfig()
+    if isinstance(noise, Mapping):
+        unknown = sorted(set(noise) - {"sensor", "servo", "process"})
+        if unknown:
+            raise ValueError(f"noise key(s) {unknown} unknown; allowed: sensor, servo, process")
+        return NoiseConfig(**noise)
+    if not isinstance(noise, NoiseConfig):
+        raise ValueError(f"noise={noise!r} must be a dict, a NoiseConfig or None")
+    return noise
+
+
+#: The check (and conversion) of each env kwarg: ``check(name, value) -> value``.
+_KWARG_CHECKS: dict[str, Callable[[str, Any], Any]] = {
+    "obs_mode": _choice(OBS_MODES),
+    "loop": _choice(LOOPS),
+    "dt": _seconds,
+    "episode_seconds": _seconds,
+    "operating_point": lambda name, v: _range(name, v, OP_MIN, OP_MAX),
+    "deterioration": lambda name, v: _range(name, v, 0.0, 1.0),
+    "noise": _noise,
+    "fault_distribution": lambda name, v: FaultDistribution.from_kwargs(v),
+    "reward_correct": _finite,
+    "reward_wrong": _finite,
+    "reward_false_alarm": _finite,
+    "reward_missed": _finite,
+    "step_penalty": _finite,
+    "observe_operating_point": _flag,
+}
 
 
 def _gpv_bounds() -> np.ndarray:

@@ -22,11 +22,11 @@ from fdigym.envs.ge21 import (
     COMPONENTS,
     SurrogateParameters,
     closed_loop_trim,
-    noise_key,
     steady_state,
     validate_deterioration,
     validate_operating_point,
 )
+from fdigym.envs.noise import noise_key
 from fdigym.envs.regulator import regulator_gains
 from fdigym.faults import FaultSchedule, parse_faults
 
@@ -87,6 +87,51 @@ def _gpv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         np.ascontiguousarray(np.hstack([C, D])),
         np.ascontiguousarray(np.hstack([A, B])),
         np.ascontiguousarray(rest),
+    )
+
+
+def _draw_episodes(
+    cfg: EnvConfig, seeds: Sequence[int], options: Sequence[Mapping | None]
+) -> tuple[list[float], list[float], list[list]]:
+    """Operating points, ages and fault lists of episodes: drawn from each seed, overridden
+    by the reset options given (validated)."""
+    ops, dets, fault_lists = [], [], []
+    for seed, opt in zip(seeds, options, strict=True):
+        opt = {} if opt is None else opt
+        if not isinstance(opt, Mapping):
+            raise ValueError(f"options={opt!r} must be a dict")
+        unknown = sorted(set(opt) - set(RESET_OPTION_KEYS))
+        if unknown:
+            raise ValueError(
+                f"reset option(s) {unknown} unknown; allowed: {list(RESET_OPTION_KEYS)}"
+            )
+        rng = np.random.default_rng(seed)
+        op = float(rng.uniform(*cfg.operating_point))
+        det = float(rng.uniform(*cfg.deterioration))
+        faults = cfg.fault_distribution.sample(rng)
+        if opt.get("operating_point") is not None:
+            op = float(validate_operating_point(opt["operating_point"]))
+        if opt.get("deterioration") is not None:
+            det = float(validate_deterioration(opt["deterioration"]))
+        if opt.get("faults") is not None:
+            faults = opt["faults"]
+        ops.append(op)
+        dets.append(det)
+        fault_lists.append(parse_faults(faults, COMPONENTS))
+    return ops, dets, fault_lists
+
+
+def _onsets(faults: Sequence) -> tuple[float, float, float, int]:
+    """The kernel's ``S_ONSET, S_ONSET_U, S_ONSET_Y, S_FAULTY`` of a row's faults: earliest
+    onset of any, of an actuator and of a sensor fault (inf: none), and the faulty components
+    as a bit mask."""
+    onsets = [(f.onset, COMPONENTS.index(f.component)) for f in faults]
+    n_actuators = len(ACTUATORS)
+    return (
+        min((t for t, _ in onsets), default=np.inf),
+        min((t for t, c in onsets if c < n_actuators), default=np.inf),
+        min((t for t, c in onsets if c >= n_actuators), default=np.inf),
+        sum({1 << c for _, c in onsets}),
     )
 
 
@@ -165,29 +210,7 @@ class EngineBatch:
     ) -> None:
         rows = np.asarray(rows, dtype=np.intp)
         cfg = self.config
-        ops, dets, fault_lists = [], [], []
-        for seed, opt in zip(seeds, options, strict=True):
-            opt = {} if opt is None else opt
-            if not isinstance(opt, Mapping):
-                raise ValueError(f"options={opt!r} must be a dict")
-            unknown = sorted(set(opt) - set(RESET_OPTION_KEYS))
-            if unknown:
-                raise ValueError(
-                    f"reset option(s) {unknown} unknown; allowed: {list(RESET_OPTION_KEYS)}"
-                )
-            rng = np.random.default_rng(seed)
-            op = float(rng.uniform(*cfg.operating_point))
-            det = float(rng.uniform(*cfg.deterioration))
-            faults = cfg.fault_distribution.sample(rng)
-            if opt.get("operating_point") is not None:
-                op = float(validate_operating_point(opt["operating_point"]))
-            if opt.get("deterioration") is not None:
-                det = float(validate_deterioration(opt["deterioration"]))
-            if opt.get("faults") is not None:
-                faults = opt["faults"]
-            ops.append(op)
-            dets.append(det)
-            fault_lists.append(parse_faults(faults, COMPONENTS))
+        ops, dets, fault_lists = _draw_episodes(cfg, seeds, options)
         params = SurrogateParameters.at(np.array(ops), np.array(dets))
         self.coef[rows] = params.coefficients
         self.state[rows] = 0.0
@@ -203,18 +226,8 @@ class EngineBatch:
                 trim[:, None, :] * self._integral_gain_inv[None]
             ).sum(axis=2)
         self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(params, trim)
-        n_actuators = len(ACTUATORS)
         for k, i in enumerate(rows):
-            faults = fault_lists[k]
-            onsets = [(f.onset, COMPONENTS.index(f.component)) for f in faults]
-            self.state[i, kernel.S_ONSET] = min((t for t, _ in onsets), default=np.inf)
-            self.state[i, kernel.S_ONSET_U] = min(
-                (t for t, c in onsets if c < n_actuators), default=np.inf
-            )
-            self.state[i, kernel.S_ONSET_Y] = min(
-                (t for t, c in onsets if c >= n_actuators), default=np.inf
-            )
-            self.state[i, kernel.S_FAULTY] = sum({1 << c for _, c in onsets})
+            self.state[i, kernel.S_ONSET : kernel.S_FAULTY + 1] = _onsets(fault_lists[k])
         self.steps[rows] = 0
         self.keys[rows] = [noise_key(s) for s in seeds]
         self.faults.set(rows, fault_lists)

@@ -4,13 +4,8 @@ features, written once with numba and run over rows of a batch (one engine or th
 Everything that moves an engine lives here; :mod:`fdigym.envs.ge21` holds the constants and the
 parameter schedules, :mod:`fdigym.envs.core` the batch's arrays and the episode bookkeeping.
 
-Noise is counter based: the normal deviates of pair ``c`` in sample block ``k`` of an episode
-with noise key ``key`` are a pure function of ``(key, k, c)`` (SplitMix64 of the counter, each
-32-bit half of the hash through the 128-layer ziggurat of Marsaglia and Tsang). An episode's
-noise therefore does not depend on the batch it runs in, on the other rows or on what they
-declare, and no noise is stored ahead. Block ``k`` holds the noise of the readings taken at
-sample ``k`` (block 0: the readings at reset) and of the integration that leads to them; the
-pairs of a block are listed at :data:`PAIR_SENSOR`.
+Noise is counter based (:mod:`fdigym.envs.deviates`): an episode's noise does not depend on
+the batch it runs in; the pairs of a sample block are listed at :data:`PAIR_SENSOR`.
 """
 
 from __future__ import annotations
@@ -20,6 +15,8 @@ import math
 import numpy as np
 
 from fdigym._jit import compiled
+from fdigym.envs.angles import acos_unit
+from fdigym.envs.deviates import normal_pair
 from fdigym.faults import apply_faults3
 from fdigym.metrics import Outcome
 
@@ -62,110 +59,6 @@ RUNNING = -1
 LOW, HIGH = -1.0, 1.0
 #: Saturation level ``L`` of the nonlinear input terms, per unit.
 NONLINEAR_INPUT_LIMIT = 0.3
-
-# -- counter-based normal deviates -------------------------------------------------------------
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_REDRAW_LOW, _REDRAW_HIGH = np.uint64(0xD1B54A32D192ED03), np.uint64(0x8CB92BA72F3D8DD7)
-_S7, _S8, _S11, _S27, _S30, _S31, _S32 = (np.uint64(s) for s in (7, 8, 11, 27, 30, 31, 32))
-_ONE = np.uint64(1)
-_LAYER, _WORD = np.uint64(0x7F), np.uint64(0xFFFFFFFF)
-_TO_UNIT = 2.0**-53
-#: Base of the ziggurat's 128 layers (Marsaglia and Tsang, 2000).
-_R = 3.442619855899
-_INV_R = 1.0 / _R
-
-
-def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Marsaglia and Tsang's 128-layer ziggurat for the standard normal, for 24-bit uniforms."""
-    r, v, scale = _R, 9.91256303526217e-3, 2.0**24
-    ki = np.zeros(128, dtype=np.uint64)
-    wi, fi = np.zeros(128), np.zeros(128)
-    f = math.exp(-0.5 * r * r)
-    q = v / f
-    ki[0] = np.uint64((r / q) * scale)
-    wi[0], wi[127] = q / scale, r / scale
-    fi[0], fi[127] = 1.0, f
-    dn = tn = r
-    for i in range(126, 0, -1):
-        dn = math.sqrt(-2.0 * math.log(v / dn + math.exp(-0.5 * dn * dn)))
-        ki[i + 1] = np.uint64((dn / tn) * scale)
-        tn = dn
-        fi[i] = math.exp(-0.5 * dn * dn)
-        wi[i] = dn / scale
-    return ki, wi, fi
-
-
-_KI, _WI, _FI = _ziggurat_tables()
-
-
-@compiled(inline="always")
-def _mix(z):
-    """The SplitMix64 finalizer (a bijection of 64-bit words)."""
-    z = (z ^ (z >> _S30)) * _M1
-    z = (z ^ (z >> _S27)) * _M2
-    return z ^ (z >> _S31)
-
-
-@compiled(inline="always")
-def _unit(bits):
-    return float(bits >> _S11) * _TO_UNIT
-
-
-@compiled
-def _ziggurat_slow(word, chain):
-    """The ~2 % of 32-bit words the ziggurat's fast test rejects: the wedge and tail tests,
-    with further words and uniforms from the 64-bit ``chain``."""
-    while True:
-        idx = int(word & _LAYER)
-        negative = ((word >> _S7) & _ONE) == _ONE
-        rabs = word >> _S8
-        x = float(rabs) * _WI[idx]
-        if rabs < _KI[idx]:
-            return -x if negative else x
-        chain = _mix(chain + _GOLDEN)
-        if idx == 0:  # the tail beyond r
-            while True:
-                xx = -_INV_R * math.log1p(-_unit(chain))
-                chain = _mix(chain + _GOLDEN)
-                yy = -math.log1p(-_unit(chain))
-                chain = _mix(chain + _GOLDEN)
-                if yy + yy > xx * xx:
-                    return -(_R + xx) if negative else _R + xx
-        if (_FI[idx - 1] - _FI[idx]) * _unit(chain) + _FI[idx] < math.exp(-0.5 * x * x):
-            return -x if negative else x
-        chain = _mix(chain + _GOLDEN)
-        word = chain & _WORD
-
-
-@compiled(inline="always")
-def _half(word, chain):
-    idx = int(word & _LAYER)
-    rabs = word >> _S8
-    if rabs < _KI[idx]:
-        # The sign bit by arithmetic, not a branch: it is a coin flip, unpredictable.
-        sign = 1.0 - 2.0 * float((word >> _S7) & _ONE)
-        return sign * (float(rabs) * _WI[idx])
-    return _ziggurat_slow(word, chain)
-
-
-@compiled(inline="always")
-def normal_pair(key, counter):
-    """Two standard normal deviates, the pair number ``counter`` of the stream ``key`` (both
-    uint64): SplitMix64 of the counter, each 32-bit half through the ziggurat (24-bit
-    uniforms, ample for noise observed in float32)."""
-    bits = _mix(key + (counter + _ONE) * _GOLDEN)
-    return (_half(bits & _WORD, bits ^ _REDRAW_LOW), _half(bits >> _S32, bits ^ _REDRAW_HIGH))
-
-
-@compiled(allocates=True)
-def normals(key, start, count):
-    """``2 count`` consecutive deviates of stream ``key`` from pair ``start`` (for tests)."""
-    out = np.empty(2 * count)
-    for k in range(count):
-        out[2 * k], out[2 * k + 1] = normal_pair(key, np.uint64(start + k))
-    return out
 
 
 # -- the surrogate's equations (see fdigym.envs.ge21 for their derivation) ----------------------
@@ -401,45 +294,6 @@ def _regulate(i, fs, gains, dt):
     fs[i, S_XI + 2] -= dt * y2
 
 
-#: Cephes' rational approximation of ``asin`` on ``[0, 0.5]`` (``asin a = a + a z P(z)/Q(z)``,
-#: ``z = a^2``; Q monic): with the half-angle formula it gives ``acos`` within 1 ulp.
-_ASIN_P = (
-    4.253011369004428248960e-3,
-    -6.019598008014123785661e-1,
-    5.444622390564711410273e0,
-    -1.626247967210700244449e1,
-    1.956261983317594739197e1,
-    -8.198089802484824371615e0,
-)
-_ASIN_Q = (
-    -1.474091372988853791896e1,
-    7.049610280856842141659e1,
-    -1.471791292232726029859e2,
-    1.395105614657485689735e2,
-    -4.918853881490881290097e1,
-)
-
-
-@compiled(inline="always")
-def _asin_half(a):
-    z = a * a
-    p = ((((_ASIN_P[0] * z + _ASIN_P[1]) * z + _ASIN_P[2]) * z + _ASIN_P[3]) * z + _ASIN_P[4]) * z
-    p += _ASIN_P[5]
-    q = ((((z + _ASIN_Q[0]) * z + _ASIN_Q[1]) * z + _ASIN_Q[2]) * z + _ASIN_Q[3]) * z + _ASIN_Q[4]
-    return a + a * (z * p / q)
-
-
-@compiled(inline="always")
-def acos_unit(c):
-    """``acos c`` for ``c`` in ``[0, 1]``, within 1 ulp of libm and inlined (half the cost of a
-    libm call); near 1 by the half-angle form ``2 asin sqrt((1 - c) / 2)``, without cancellation."""
-    # One polynomial on a selected argument, so that the two cases are selects, not a branch
-    # (the cosines of noisy GPVs fall on both sides of 0.5 unpredictably).
-    big = c > 0.5
-    p = _asin_half(math.sqrt(0.5 * (1.0 - c)) if big else c)
-    return 2.0 * p if big else 0.5 * math.pi - p
-
-
 @compiled(inline="always")
 def _gpv_features(i, fs, p0, p1, p2, lines, planes):
     """GPV, its norm and its angles to the reference lines and sensor planes (radians)."""
@@ -554,31 +408,9 @@ def env_reset_rows(
 
 @compiled
 def env_step(
-    actions,
-    skip,
-    steps,
-    key,
-    fs,
-    coef,
-    fint,
-    ffl,
-    cfg,
-    icfg,
-    gains,
-    gpv_out,
-    gpv_state,
-    lines,
-    planes,
-    feat_low,
-    feat_high,
-    obs,
-    reward,
-    outcome,
-    terminated,
-    truncated,
-    t_out,
-    active,
-):
+    actions, skip, steps, key, fs, coef, fint, ffl, cfg, icfg, gains, gpv_out, gpv_state,
+    lines, planes, feat_low, feat_high, obs, reward, outcome, terminated, truncated, t_out, active,
+):  # fmt: skip
     """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
     before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
     integration, readings, GPV filter) and judges it. Writes every row of ``obs`` (left

@@ -15,6 +15,7 @@ built here from their realizations.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import control
@@ -76,23 +77,8 @@ def doubly_coprime_factors(
         raise ValueError(f"plant must be continuous-time, got dt={plant.dt!r}")
     A, B, C, E = (np.asarray(M, dtype=float) for M in (plant.A, plant.B, plant.C, plant.D))
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    if K is None:
-        K = (
-            control.place(A, B, state_feedback_poles)
-            if state_feedback_poles is not None
-            else np.zeros((m, n))
-        )
-    if F is None:
-        F = (
-            control.place(A.T, C.T, observer_poles).T
-            if observer_poles is not None
-            else np.zeros((n, p))
-        )
-    K, F = np.asarray(K, dtype=float), np.asarray(F, dtype=float)
-    if K.shape != (m, n):
-        raise ValueError(f"K has shape {K.shape}, expected {(m, n)}")
-    if F.shape != (n, p):
-        raise ValueError(f"F has shape {F.shape}, expected {(n, p)}")
+    K = _gain(K, state_feedback_poles, lambda poles: control.place(A, B, poles), (m, n), "K")
+    F = _gain(F, observer_poles, lambda poles: control.place(A.T, C.T, poles).T, (n, p), "F")
     Ao, Ac = A - F @ C, A - B @ K
     _check_stable(Ao, "A - F C")
     _check_stable(Ac, "A - B K")
@@ -110,6 +96,22 @@ def doubly_coprime_factors(
         K=K,
         F=F,
     )
+
+
+def _gain(
+    gain: np.ndarray | None,
+    poles: np.ndarray | None,
+    place: Callable[[np.ndarray], np.ndarray],
+    shape: tuple[int, int],
+    name: str,
+) -> np.ndarray:
+    """A given gain, or one placing ``poles``, or zero; checked against its shape."""
+    if gain is None:
+        gain = place(poles) if poles is not None else np.zeros(shape)
+    gain = np.asarray(gain, dtype=float)
+    if gain.shape != shape:
+        raise ValueError(f"{name} has shape {gain.shape}, expected {shape}")
+    return gain
 
 
 def frequency_response(sys: control.StateSpace, s: complex) -> np.ndarray:

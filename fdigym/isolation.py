@@ -8,6 +8,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+#: Fraction of fault-free peaks above which :func:`tail_threshold` fits the exponential tail.
+TAIL_QUANTILE = 0.9
+
 #: The action that declares nothing (keep watching); ``k >= 1`` declares component ``k - 1``.
 KEEP_WATCHING = 0
 
@@ -78,3 +81,22 @@ def threshold_for_false_alarm_rate(
         np.quantile(levels, 1.0 - false_alarm_rate, axis=0, method="higher"), floor
     )
     return float(threshold) if np.ndim(threshold) == 0 else threshold
+
+
+def tail_threshold(
+    peaks: np.ndarray, rate: float, floor: float = 0.0, quantile: float = TAIL_QUANTILE
+) -> float:
+    """The level exceeded by a fraction ``rate`` of fault-free episodes, from their peaks
+    (:func:`persistent_level`): the empirical quantile where ``rate`` is resolved
+    (``rate >= 1 - quantile``), else the exponential tail (peaks over a threshold: the shape-0
+    generalized Pareto law of maxima of light-tailed statistics) fitted by its mean excess
+    above the ``quantile`` level and extrapolated to ``rate``; never below ``floor``."""
+    peaks = np.asarray(peaks, dtype=float)
+    u = float(np.quantile(peaks, quantile))
+    if rate >= 1.0 - quantile:
+        level = float(np.quantile(peaks, 1.0 - rate, method="higher"))
+    else:
+        excess = peaks[peaks > u] - u
+        scale = float(excess.mean()) if excess.size else 0.0
+        level = u + scale * float(np.log((1.0 - quantile) / rate))
+    return max(level, floor)

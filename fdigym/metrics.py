@@ -29,8 +29,9 @@ fault-free episode), ``missed`` (a fault episode never declared) or ``correct_re
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 import scipy.stats
@@ -165,19 +166,148 @@ def compute_metrics(
     missed_detection_rate, median_delay_s, p95_delay_s, us_per_engine_step, recall,
     confusion`` and ``intervals`` (95 % intervals and counts).
     """
+    outcome = _checked(outcome, declared, true_components, delay, fault_free_seconds, deadline_s)
+    faulty = np.array([len(c) > 0 for c in true_components], dtype=bool)
+    true_class, predicted = _classes(declared, true_components)
+    early = outcome == Outcome.FALSE_ALARM.label
+    confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
+    np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
+    counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
+    delay = np.asarray(delay, dtype=float)
+    correct = outcome == Outcome.CORRECT.label
+    rejected = outcome == Outcome.CORRECT_REJECTION.label
+    members = [(true_class == k) & (faulty if k else ~faulty) for k in range(len(CLASSES))]
+    recall_ci = {
+        name: _rate(int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum()))
+        for k, name in enumerate(CLASSES)
+    }
+    correct_delays = delay[correct & np.isfinite(delay)]
+    hours = float(np.sum(fault_free_seconds)) / 3600.0
+    intervals = _intervals(counts, faulty, early, recall_ci, correct_delays, hours)
+    finite = delay[np.isfinite(delay)]
+    horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
+    curve = [
+        [float(d), _balanced_accuracy_within(d, correct, rejected, delay, members)]
+        for d in deadline_grid(sample_s, horizon, deadline_s)
+    ]
+    return {
+        "episodes": len(outcome),
+        "fault_episodes": int(faulty.sum()),
+        "fault_free_episodes": int((~faulty).sum()),
+        "outcomes": counts,
+        **_headline(recall_ci, curve, deadline_s, intervals, correct_delays),
+        "kappa": cohen_kappa(confusion),
+        "false_alarms_per_hour": counts["false_alarm"] / hours if hours > 0 else float("nan"),
+        "us_per_engine_step": float(us_per_engine_step),
+        "confusion": confusion.tolist(),
+        "intervals": intervals,
+    }
+
+
+def _headline(
+    recall_ci: dict[str, dict],
+    curve: list[list[float]],
+    deadline_s: float,
+    intervals: dict,
+    correct_delays: np.ndarray,
+) -> dict:
+    """The balanced accuracy, score, rates, delays and recall of :func:`compute_metrics`."""
+    recall = {name: rate["value"] for name, rate in recall_ci.items()}
+    present = [v for v in recall.values() if np.isfinite(v)]
+    some = correct_delays.size > 0
+    return {
+        "balanced_accuracy": float(np.mean(present)) if present else float("nan"),
+        "score": dict((d, v) for d, v in curve)[float(deadline_s)],
+        "deadline_s": float(deadline_s),
+        "ba_vs_deadline": curve,
+        "isolation_accuracy": intervals["isolation_accuracy"]["value"],
+        "false_alarm_rate": intervals["false_alarm_rate"]["value"],
+        "early_false_alarms": intervals["early_false_alarms"]["value"],
+        "missed_detection_rate": intervals["missed_detection_rate"]["value"],
+        "median_delay_s": float(np.median(correct_delays)) if some else None,
+        "p95_delay_s": float(np.percentile(correct_delays, 95)) if some else None,
+        "recall": recall,
+    }
+
+
+def metrics_of_episodes(
+    options: Sequence[Mapping],
+    outcome: Sequence[str],
+    declared: Sequence[str | None],
+    delay: Sequence[float],
+    t_end: Sequence[float],
+    us_per_engine_step: float = float("nan"),
+    **kwargs: Any,
+) -> dict:
+    """:func:`compute_metrics` of episodes given by their reset options (their faults give the
+    true components and the fault-free time before onset) and per-episode records; ``kwargs``
+    go to :func:`compute_metrics`."""
+    faults = [o.get("faults") or [] for o in options]
+    onset = np.array([min((f["onset"] for f in fs), default=np.inf) for fs in faults])
+    return compute_metrics(
+        outcome,
+        declared,
+        [[f["component"] for f in fs] for fs in faults],
+        np.asarray(delay, dtype=float),
+        np.minimum(onset, np.asarray(t_end, dtype=float)),
+        us_per_engine_step,
+        **kwargs,
+    )
+
+
+def _intervals(
+    counts: dict[str, int],
+    faulty: np.ndarray,
+    early: np.ndarray,
+    recall_ci: dict[str, dict],
+    correct_delays: np.ndarray,
+    hours: float,
+) -> dict:
+    """The 95 % intervals and counts of :func:`compute_metrics`."""
+    n_fault, n_free = int(faulty.sum()), int((~faulty).sum())
+    return {
+        "isolation_accuracy": _rate(counts["correct"], n_fault),
+        "early_false_alarms": _rate(int(np.sum(early & faulty)), n_fault),
+        "false_alarm_rate": _rate(int(np.sum(early & ~faulty)), n_free),
+        "missed_detection_rate": _rate(counts["missed"], n_fault),
+        "recall": recall_ci,
+        "median_delay_s": bootstrap_interval(correct_delays, np.median),
+        "p95_delay_s": bootstrap_interval(
+            correct_delays, lambda a, axis: np.percentile(a, 95, axis=axis)
+        ),
+        "false_alarms_per_hour": {"count": counts["false_alarm"], "hours": hours},
+    }
+
+
+def _checked(
+    outcome: Sequence[str],
+    declared: Sequence[str | None],
+    true_components: Sequence[Sequence[str]],
+    delay: Sequence[float],
+    fault_free_seconds: Sequence[float],
+    deadline_s: float,
+) -> np.ndarray:
+    """The outcomes as an array, once every input of :func:`compute_metrics` is valid."""
     if not (np.isfinite(deadline_s) and deadline_s > 0):
         raise ValueError(f"deadline_s={deadline_s!r} must be a positive number of seconds")
     outcome = np.asarray(outcome, dtype=object)
-    n = len(outcome)
     bad = sorted({str(o) for o in outcome} - set(OUTCOMES))
     if bad:
         raise ValueError(f"unknown outcome(s) {bad}; allowed: {list(OUTCOMES)}")
+    n = len(outcome)
     if not (len(declared) == len(true_components) == len(delay) == len(fault_free_seconds) == n):
         raise ValueError(
             "outcome, declared, true_components, delay and fault_free_seconds "
             "must have one entry per episode"
         )
-    faulty = np.array([len(c) > 0 for c in true_components], dtype=bool)
+    return outcome
+
+
+def _classes(
+    declared: Sequence[str | None], true_components: Sequence[Sequence[str]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode, the true class (the declared component when it is one of the episode's
+    faults, else its first fault; 0 when fault free) and the declared class (0: none)."""
     index = {c: k for k, c in enumerate(CLASSES)}
     true_class = np.array(
         [
@@ -185,69 +315,19 @@ def compute_metrics(
             for d, comps in zip(declared, true_components, strict=True)
         ]
     )
-    predicted = np.array([index[d] if d is not None else 0 for d in declared])
-    early = outcome == Outcome.FALSE_ALARM.label
-    confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
-    np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
+    return true_class, np.array([index[d] if d is not None else 0 for d in declared])
 
-    counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
-    n_fault, n_free = int(faulty.sum()), int((~faulty).sum())
-    delay = np.asarray(delay, dtype=float)
-    correct = outcome == Outcome.CORRECT.label
-    rejected = outcome == Outcome.CORRECT_REJECTION.label
-    members = [(true_class == k) & (faulty if k else ~faulty) for k in range(len(CLASSES))]
-    recall, recall_ci = {}, {}
-    for k, name in enumerate(CLASSES):
-        rate = _rate(int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum()))
-        recall[name], recall_ci[name] = rate["value"], rate
 
-    def balanced_accuracy_at(deadline: float) -> float:
-        hit = correct & (delay <= deadline + 1e-9)
-        recalls = [
-            np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members) if rows.any()
-        ]
-        return float(np.mean(recalls)) if recalls else float("nan")
-
-    finite = delay[np.isfinite(delay)]
-    horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
-    deadlines = deadline_grid(sample_s, horizon, deadline_s)
-    present = [v for v in recall.values() if np.isfinite(v)]
-    correct_delays = delay[correct]
-    correct_delays = correct_delays[np.isfinite(correct_delays)]
-    hours = float(np.sum(fault_free_seconds)) / 3600.0
-    false_alarms_total = counts["false_alarm"]
-    free_alarms = int(np.sum((outcome == "false_alarm") & ~faulty))
-    intervals = {
-        "isolation_accuracy": _rate(counts["correct"], n_fault),
-        "early_false_alarms": _rate(int(np.sum(early & faulty)), n_fault),
-        "false_alarm_rate": _rate(free_alarms, n_free),
-        "missed_detection_rate": _rate(counts["missed"], n_fault),
-        "recall": recall_ci,
-        "median_delay_s": bootstrap_interval(correct_delays, np.median),
-        "p95_delay_s": bootstrap_interval(
-            correct_delays, lambda a, axis: np.percentile(a, 95, axis=axis)
-        ),
-        "false_alarms_per_hour": {"count": false_alarms_total, "hours": hours},
-    }
-    return {
-        "episodes": n,
-        "fault_episodes": n_fault,
-        "fault_free_episodes": n_free,
-        "outcomes": counts,
-        "balanced_accuracy": float(np.mean(present)) if present else float("nan"),
-        "score": balanced_accuracy_at(deadline_s),
-        "deadline_s": float(deadline_s),
-        "ba_vs_deadline": [[float(d), balanced_accuracy_at(d)] for d in deadlines],
-        "kappa": cohen_kappa(confusion),
-        "isolation_accuracy": intervals["isolation_accuracy"]["value"],
-        "false_alarm_rate": intervals["false_alarm_rate"]["value"],
-        "early_false_alarms": intervals["early_false_alarms"]["value"],
-        "false_alarms_per_hour": false_alarms_total / hours if hours > 0 else float("nan"),
-        "missed_detection_rate": intervals["missed_detection_rate"]["value"],
-        "median_delay_s": float(np.median(correct_delays)) if correct_delays.size else None,
-        "p95_delay_s": float(np.percentile(correct_delays, 95)) if correct_delays.size else None,
-        "us_per_engine_step": float(us_per_engine_step),
-        "recall": recall,
-        "confusion": confusion.tolist(),
-        "intervals": intervals,
-    }
+def _balanced_accuracy_within(
+    deadline: float,
+    correct: np.ndarray,
+    rejected: np.ndarray,
+    delay: np.ndarray,
+    members: list[np.ndarray],
+) -> float:
+    """Balanced accuracy counting a correct declaration only within ``deadline`` of onset."""
+    hit = correct & (delay <= deadline + 1e-9)
+    recalls = [
+        np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members) if rows.any()
+    ]
+    return float(np.mean(recalls)) if recalls else float("nan")

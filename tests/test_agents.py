@@ -17,9 +17,11 @@ from fdigym.agents.datasets import (
     generate_dataset,
     labels_over_time,
     load_dataset,
+    sample_mask,
     save_dataset,
     training_episodes,
 )
+from fdigym.agents.features import INNOVATION_FEATURES
 from fdigym.agents.pretrained import SHIPPED
 from fdigym.agents.rl import RLIsolator, SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
@@ -34,20 +36,21 @@ A8_AT_2S = {
 }
 
 
-def small_dataset(obs_mode="raw", n=3, window=10, stride=5):
+def small_dataset(kind="cnn-raw", n=3, window=10, stride=5, samples=None):
     return generate_dataset(
         [TRAIN0 + k for k in range(n)],
         [A8_AT_2S] * n,
-        obs_mode=obs_mode,
+        kind=kind,
         window=window,
         stride=stride,
+        samples_per_episode=samples,
         progress=False,
     )
 
 
 def test_dataset_labels_match_the_forced_faults():
     data = small_dataset()
-    ends = np.arange(9, 1001, 5)
+    ends = np.arange(10, 1001, 5)  # every 5th sample once the 10-sample window is full
     assert data.X.shape == (3 * len(ends), 10, 6) and data.X.dtype == np.float32
     t_end = np.tile(ends * 0.02, 3)
     np.testing.assert_array_equal(data.y, np.where(t_end >= 2.0 - 1e-9, 3, 0))
@@ -61,12 +64,33 @@ def test_dataset_labels_match_the_forced_faults():
 @pytest.mark.parametrize("suite", ["standard/test", "shift"])
 def test_generation_from_held_out_seeds_is_refused(suite):
     with pytest.raises(ValueError, match=suite):
-        generate_dataset([SEED_RANGES[suite][0]], [A8_AT_2S], obs_mode="raw", progress=False)
+        generate_dataset([SEED_RANGES[suite][0]], [A8_AT_2S], kind="cnn-raw", progress=False)
 
 
 def test_training_episodes_come_from_the_train_range():
     seeds, options = training_episodes(5, first=10)
     assert seeds == [TRAIN0 + k for k in range(10, 15)] and len(options) == 5
+    assert all("deterioration" not in o for o in options)
+
+
+def test_training_episodes_randomize_the_age_and_keep_the_fault():
+    plain = training_episodes(200)[1]
+    aged = training_episodes(200, deterioration=(0.2, 0.9))[1]
+    ages = np.array([o["deterioration"] for o in aged])
+    assert 0.2 <= ages.min() and ages.max() <= 0.9 and ages.std() > 0.15
+    assert [o["faults"] for o in aged] == [o["faults"] for o in plain]
+    with pytest.raises(ValueError, match="deterioration"):
+        training_episodes(2, deterioration=(0.5, 1.5))
+
+
+def test_drawn_samples_fall_half_in_the_decision_horizon():
+    mask = sample_mask([TRAIN0 + k for k in range(40)], [A8_AT_2S] * 40, 1000, 0.02, 5, 20)
+    steps = np.nonzero(mask)[1]
+    inside = np.mean((steps >= 100) & (steps <= 350))  # onset 2 s to the 5 s horizon
+    assert 0.5 < inside < 0.75  # half drawn there, a quarter of the other half: 0.625
+    assert 15 <= mask.sum(axis=1).min() and mask.sum(axis=1).max() <= 20  # repeats merge
+    fault_free = sample_mask([TRAIN0], [{"faults": []}], 1000, 0.02, 5, 20)
+    assert np.nonzero(fault_free)[1].max() > 350
 
 
 def test_dataset_round_trip_and_bad_files(tmp_path):
@@ -74,7 +98,7 @@ def test_dataset_round_trip_and_bad_files(tmp_path):
     save_dataset(data, tmp_path / "d.npz")
     again = load_dataset(tmp_path / "d.npz")
     np.testing.assert_array_equal(again.X, data.X)
-    assert again.meta == data.meta and again.meta["obs_mode"] == "raw"
+    assert again.meta == data.meta and again.meta["kind"] == "cnn-raw"
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not an fdigym dataset"):
         load_dataset(tmp_path / "bad.npz")
@@ -83,10 +107,11 @@ def test_dataset_round_trip_and_bad_files(tmp_path):
 @pytest.mark.parametrize("kind", list(ARCHITECTURES))
 def test_each_classifier_trains_and_its_loss_falls(kind):
     torch.manual_seed(0)
-    data = small_dataset(ARCHITECTURES[kind].obs_mode, n=2, window=25)
+    window = 1 if kind == "mlp-innov" else 25
+    data = small_dataset(kind, n=2, window=window)
     keep = np.r_[0:64, len(data.y) - 64 : len(data.y)]  # fault-free and faulty windows
     X, y = torch.from_numpy(data.X[keep]), torch.from_numpy(data.y[keep])
-    model = build_model(kind, 25, X.shape[-1])
+    model = build_model(kind, window, X.shape[-1])
     model.standardize.mean.copy_(X.reshape(-1, X.shape[-1]).mean(0))
     model.standardize.std.copy_(X.reshape(-1, X.shape[-1]).std(0).clamp_min(1e-6))
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
@@ -103,10 +128,12 @@ def test_each_classifier_trains_and_its_loss_falls(kind):
 @pytest.mark.parametrize("kind", list(ARCHITECTURES))
 def test_checkpoint_round_trip_gives_identical_outputs(kind, tmp_path):
     features = {"raw": 6, "gpv": 12, "both": 18}[ARCHITECTURES[kind].obs_mode]
-    model = build_model(kind, 25, features).eval()
-    save_checkpoint(tmp_path / "m.pt", model, kind, 25, 0.7, 4, {"note": "test"})
+    window = 1 if kind == "mlp-innov" else 25
+    features = INNOVATION_FEATURES if kind == "mlp-innov" else features
+    model = build_model(kind, window, features).eval()
+    save_checkpoint(tmp_path / "m.pt", model, kind, window, 0.7, 4, {"note": "test"})
     again, data = load_checkpoint(tmp_path / "m.pt")
-    x = torch.randn(8, 25, features)
+    x = torch.randn(8, window, features)
     with torch.no_grad():
         torch.testing.assert_close(model(x), again(x), rtol=0, atol=0)
     assert data["threshold"] == 0.7 and data["persistence"] == 4
@@ -165,17 +192,37 @@ def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
     assert data["sha256"] == weights_digest(data["state_dict"])
 
 
-def test_learned_isolator_declares_after_persistence_and_restarts():
-    model = build_model("cnn-raw", 5, 6)
+def always_n2(window=5):
+    model = build_model("cnn-raw", window, 6)
     with torch.no_grad():
         for p in model.parameters():
             p.zero_()
         model.net[-1].bias[4] = 10.0  # always "N2"
-    isolator = LearnedIsolator(model, name="t", window=5, threshold=5.0, persistence=3)
+    return model
+
+
+def test_learned_isolator_declares_after_warm_up_and_persistence_and_restarts():
+    isolator = LearnedIsolator(always_n2(), name="t", window=5, threshold=5.0, persistence=3)
     isolator.reset(2)
-    actions = [isolator.act(np.zeros((2, 6)), np.zeros(2, bool)).tolist() for _ in range(3)]
-    assert actions == [[0, 0], [0, 0], [4, 4]]
+    actions = [isolator.act(np.zeros((2, 6)), np.zeros(2, bool)).tolist() for _ in range(7)]
+    # The window is full at the 5th sample; 3 samples above threshold from there.
+    assert actions == [[0, 0]] * 6 + [[4, 4]]
     assert isolator.act(np.zeros((2, 6)), np.array([False, True])).tolist() == [4, 0]
+
+
+def test_learned_isolator_runs_inference_on_its_thread_count():
+    seen = []
+    model = always_n2()
+    model.register_forward_hook(lambda *_: seen.append(torch.get_num_threads()))
+    before = torch.get_num_threads()
+    for threads in (1, 2):
+        isolator = LearnedIsolator(model, name="t", window=5, threshold=5.0, persistence=3,
+                                   threads=threads)  # fmt: skip
+        isolator.reset(1)
+        isolator.act(np.zeros((1, 6)), np.zeros(1, bool))
+    assert seen == [1, 2] and torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="threads=0"):
+        LearnedIsolator(model, name="t", window=5, threshold=5.0, persistence=3, threads=0)
 
 
 DETERMINISTIC = {
@@ -262,3 +309,33 @@ def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
         "correct_rejection",
     }
     assert len(records.outcome) == 4
+
+
+@pytest.mark.parametrize("name", ["mlp-innov", "cnn-raw", "mlp-gpv", "tcn-both"])
+def test_shipped_classifier_reproduces_its_recorded_validation(name):
+    from fdigym.agents.pretrained import checkpoint
+    from fdigym.agents.train import ClassifierSettings, validation_episodes, validation_metrics
+
+    card = load_checkpoint(checkpoint(name))[1]["info"]
+    settings = {**card["settings"], "deterioration": tuple(card["settings"]["deterioration"])}
+    seeds, options = validation_episodes(ClassifierSettings(**settings))
+    assert [seeds[0], seeds[-1]] == card["validation_seeds"]
+    metrics = validation_metrics(make_isolator(name), options, seed=seeds)
+    # The same episodes and weights: equal but for float summation order across thread counts.
+    # One changed declaration of 700 episodes (100 per class) moves the balanced accuracy by
+    # 0.0014 and the false-alarm rate by 0.01: the tolerances allow three.
+    recorded = card["validation"]
+    assert metrics["balanced_accuracy"] == pytest.approx(recorded["balanced_accuracy"], abs=0.005)
+    assert metrics["false_alarm_rate"] == pytest.approx(recorded["false_alarm_rate"], abs=0.031)
+
+
+def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family():
+    from fdigym.agents.train import CALIBRATION_SEED, ClassifierSettings
+
+    room = CALIBRATION_SEED - TRAIN0
+    ClassifierSettings(episodes=room - 700, validation_episodes=700)
+    with pytest.raises(ValueError, match="calibration seeds"):
+        ClassifierSettings(episodes=room, validation_episodes=1)
+    assert ClassifierSettings.for_kind("mlp-innov", seed=3) == ClassifierSettings(window=1, seed=3)
+    with pytest.raises(ValueError, match="not one of"):
+        ClassifierSettings.for_kind("rocket")

@@ -149,7 +149,7 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
     train_classifier(
         "mlp-gpv",
         path,
-        ClassifierSettings(episodes=28, validation_episodes=14, epochs=1),
+        ClassifierSettings(episodes=28, validation_episodes=14, calibration_episodes=30, epochs=1),
         progress=False,
     )
     out = tmp_path / "report"
@@ -195,7 +195,8 @@ def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
         if kind in AGENTS:
             assert settings == RLSettings(timesteps=PRETRAINED_TIMESTEPS[kind])
         else:
-            assert settings == ClassifierSettings()
+            assert settings == ClassifierSettings.for_kind(kind)
+    assert ClassifierSettings.for_kind("mlp-innov").window == 1
 
 
 def record_training(monkeypatch, sweep):
@@ -235,7 +236,7 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
     assert calls[-1][:3] == (
         "cnn-raw",
         str(out),
-        ClassifierSettings(episodes=50, epochs=2, time_limit_s=9.0, seed=3),
+        ClassifierSettings.for_kind("cnn-raw", episodes=50, epochs=2, time_limit_s=9.0, seed=3),
     )
     assert main(["train", "rl", "--algo", "dqn", "--timesteps", "1234", "--no-progress"]) == 0
     assert calls[-1][:3] == ("dqn", "runs/models/dqn.pt", RLSettings(timesteps=1234))

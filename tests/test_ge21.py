@@ -13,8 +13,9 @@ from fdigym.envs.calibration import (
     calibration_report,
     static_gpv,
 )
-from fdigym.envs.ge21 import GE21Engine, NoiseConfig, SurrogateParameters
+from fdigym.envs.ge21 import GE21Engine, SurrogateParameters
 from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
+from fdigym.envs.noise import NoiseConfig
 from fdigym.faults import parse_faults
 from fdigym.parity import line_angles
 

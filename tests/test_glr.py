@@ -4,13 +4,14 @@ health reference of the Kalman-family baselines."""
 import numpy as np
 import pytest
 
-from fdigym.baselines.glr import GLRBank, tail_threshold
+from fdigym.baselines.glr import THRESHOLD_FLOOR, GLRBank
 from fdigym.baselines.kalman import CusumGPV, KalmanBank
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
 from fdigym.innovations import grid_nodes, innovation_filter, nearest_node, scheduled_filters
+from fdigym.isolation import tail_threshold
 
 SHAPES = {
     "bias": {"magnitude": 0.05},
@@ -101,7 +102,7 @@ def test_tail_threshold_extrapolates_an_exponential_tail():
     # P(peak > h) = exp(-(h - 10) / 4): the 1e-3 level is 10 + 4 ln(1000) = 37.6.
     assert tail_threshold(peaks, 1e-3) == pytest.approx(10 + 4 * np.log(1000), rel=0.03)
     assert tail_threshold(peaks + 20, 0.2) == pytest.approx(np.quantile(peaks + 20, 0.8), rel=0.01)
-    assert tail_threshold(np.zeros(100), 1e-3) == 25.0  # the floor
+    assert tail_threshold(np.zeros(100), 1e-3, THRESHOLD_FLOOR) == 25.0  # the floor
 
 
 @pytest.mark.parametrize("cls", [KalmanBank, CusumGPV])

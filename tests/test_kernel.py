@@ -13,10 +13,12 @@ import pytest
 from scipy import stats
 
 import fdigym  # noqa: F401
-from fdigym.envs import kernel
+from fdigym.envs import deviates
+from fdigym.envs.angles import acos_unit
 from fdigym.envs.core import episode_seed
-from fdigym.envs.ge21 import noise_key
+from fdigym.envs.deviates import normals
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
+from fdigym.envs.noise import noise_key
 
 #: Every fault shape, actuators and sensors, single and double faults.
 FAULT_SETS = [
@@ -40,23 +42,23 @@ FAULT_SETS = [
 
 
 def test_normal_deviates_are_standard_normal():
-    x = kernel.normals(noise_key(123), 0, 1_000_000)
+    x = normals(noise_key(123), 0, 1_000_000)
     assert stats.kstest(x, "norm").pvalue > 1e-3
     assert abs(x.mean()) < 5 * 1 / np.sqrt(len(x))
     assert abs(x.std() - 1) < 5 * np.sqrt(0.5 / len(x))
     # The tail beyond the ziggurat's base (r = 3.44) takes its own branch: its mass is right.
-    tail = np.mean(np.abs(x) > kernel._R)
-    expected = 2 * stats.norm.sf(kernel._R)
+    tail = np.mean(np.abs(x) > deviates._R)
+    expected = 2 * stats.norm.sf(deviates._R)
     assert abs(tail - expected) < 5 * np.sqrt(expected / len(x))
 
 
 def test_noise_is_a_pure_function_of_key_and_counter():
     key = noise_key(7)
-    whole = kernel.normals(key, 0, 500)
-    np.testing.assert_array_equal(kernel.normals(key, 200, 5), whole[400:410])
-    assert not np.array_equal(kernel.normals(noise_key(8), 0, 500), whole)
+    whole = normals(key, 0, 500)
+    np.testing.assert_array_equal(normals(key, 200, 5), whole[400:410])
+    assert not np.array_equal(normals(noise_key(8), 0, 500), whole)
     # Neighbouring streams are uncorrelated.
-    assert abs(np.corrcoef(whole, kernel.normals(noise_key(8), 0, 500))[0, 1]) < 0.15
+    assert abs(np.corrcoef(whole, normals(noise_key(8), 0, 500))[0, 1]) < 0.15
 
 
 def single_episode(kwargs, seed, options, declare_at=None):
@@ -253,7 +255,7 @@ def test_the_inlined_acos_is_within_one_ulp_of_libm():
     def many(x):
         out = np.empty_like(x)
         for i in range(x.size):
-            out[i] = kernel.acos_unit(x[i])
+            out[i] = acos_unit(x[i])
         return out
 
     x = np.r_[np.linspace(0, 1, 200_001), 1 - np.logspace(-16, -1, 2000), 0.5, np.nextafter(0.5, 1)]

@@ -10,7 +10,7 @@ from fdigym.agents.classifiers import LearnedIsolator
 from fdigym.agents.rl import RLIsolator
 
 HERE = Path(__file__).parent
-CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both")
+CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov")
 AGENTS = ("ppo", "dqn")
 SHIPPED = CLASSIFIERS + AGENTS
 #: Environment steps of the shipped RL agents (each trains within P4's 10 minutes).
@@ -29,27 +29,33 @@ def checkpoint(name: str) -> Path:
     return path
 
 
-def load(name: str) -> LearnedIsolator | RLIsolator:
-    """The shipped isolator ``name`` (``mlp-gpv``, ``cnn-raw``, ``tcn-both``, ``ppo``, ``dqn``)."""
+def load(name: str, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsolator:
+    """The shipped isolator ``name`` (one of :data:`SHIPPED`) for the env configuration
+    ``env_kwargs`` (the classifiers' streams design their filters for it)."""
     path = checkpoint(name)
     if name in CLASSIFIERS:
-        return LearnedIsolator.from_checkpoint(path, name=name)
+        return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
     return RLIsolator.from_checkpoint(path, name=name)
 
 
-def mlp_gpv() -> LearnedIsolator:
+def mlp_gpv(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``mlp-gpv``."""
-    return load("mlp-gpv")
+    return load("mlp-gpv", env_kwargs)
 
 
-def cnn_raw() -> LearnedIsolator:
+def cnn_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``cnn-raw``."""
-    return load("cnn-raw")
+    return load("cnn-raw", env_kwargs)
 
 
-def tcn_both() -> LearnedIsolator:
+def tcn_both(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``tcn-both``."""
-    return load("tcn-both")
+    return load("tcn-both", env_kwargs)
+
+
+def mlp_innov(env_kwargs: dict | None = None) -> LearnedIsolator:
+    """Shipped ``mlp-innov``."""
+    return load("mlp-innov", env_kwargs)
 
 
 def ppo() -> RLIsolator:

@@ -1,0 +1,90 @@
+"""The learned isolators' streams: warm-up, and innovation features whose fault-free law does
+not depend on the configuration."""
+
+import numpy as np
+import pytest
+
+from fdigym.agents.features import (
+    INNOVATION_FEATURES,
+    REFERENCE_TIME,
+    SINE_PERIODS,
+    TIME_CONSTANTS,
+    InnovationStream,
+    WindowStream,
+)
+from fdigym.envs.episodes import SHIFT_ENV_KWARGS
+from fdigym.envs.ge21_env import simulate_observations
+
+SCALES = len(TIME_CONSTANTS)
+STALE = slice(3 + 9 * SCALES + 6 * len(SINE_PERIODS), INNOVATION_FEATURES - 1)
+
+
+def features(options, env_kwargs=None, seed=1_000_003):
+    kwargs = {**dict(env_kwargs or {}), "obs_mode": "raw", "observe_operating_point": True}
+    obs = simulate_observations(len(options), seed=seed, options=options, **kwargs)
+    stream = InnovationStream(env_kwargs)
+    stream.reset(len(options))
+    out, ready = [], []
+    for k in range(obs.shape[1]):
+        x, r = stream.update(obs[:, k], np.full(len(options), k == 0))
+        out.append(x[:, 0])
+        ready.append(r)
+    return np.stack(out, axis=1), np.stack(ready, axis=1)
+
+
+def test_window_stream_is_ready_once_its_window_is_full():
+    stream = WindowStream(4, 2)
+    stream.reset(2)
+    ready = [stream.update(np.ones((2, 2)), np.array([k == 0, k in (0, 5)]))[1] for k in range(8)]
+    assert [r.tolist() for r in ready] == [[False, False]] * 3 + [[True, True]] * 2 + [
+        [True, False]
+    ] * 3
+
+
+def test_fault_free_innovation_features_have_one_law_in_either_configuration():
+    options = [{"operating_point": op, "deterioration": 0.6, "faults": []} for op in (1.5, 5, 8)]
+    reference = int(round(REFERENCE_TIME / 0.02))
+    deviations = []
+    for env_kwargs in (None, SHIFT_ENV_KWARGS):  # closed loop; open loop with twice the noise
+        x, ready = features(options, env_kwargs)
+        assert not ready[:, :reference].any() and ready[:, reference:].all()
+        assert x.shape[-1] == INNOVATION_FEATURES and not x[:, :reference].any()
+        late = x[:, reference + 500 :]  # 10 s after the reference: the weighted means settled
+        means = late[..., : 3 + 3 * 3].reshape(-1, 12)  # eps and its 0.1, 0.3 and 1 s means
+        deviations.append(means.std(axis=0))
+        # The whitened innovation has unit deviation (3000 samples: within 0.07).
+        np.testing.assert_allclose(deviations[-1][:3], 1.0, atol=0.07)
+        assert not late[..., STALE].any()  # noisy readings never repeat
+    # Its weighted means are z-scores up to the model's colour (N25's, from the new-engine
+    # linearization, reaches 1.9 at 1 s), the same in both configurations (within 0.15).
+    assert 0.8 < deviations[0].min() and deviations[0].max() < 2.0
+    np.testing.assert_allclose(deviations[0], deviations[1], atol=0.15)
+
+
+def test_a_stuck_sensor_fills_its_stale_feature_and_noise_free_readings_do_not():
+    stuck = {"component": "N25", "shape": "stuck", "onset": 3.0}
+    x, _ = features([{"operating_point": 6.0, "faults": [stuck]}])
+    stale = x[0, :, STALE]
+    # Readings are [N2, N25, PS3, WF36, STP48, A8]: N25 is the second.
+    assert stale[:150].max() == 0 and np.all(stale[170:, 1] == 1.0)
+    assert not stale[:, [0, 2, 3, 4, 5]].any()
+    quiet, _ = features([{"operating_point": 9.0, "faults": []}], {"noise": None, "loop": "open"})
+    assert not quiet[0, :, STALE].any()
+
+
+def test_innovation_features_need_the_operating_point():
+    stream = InnovationStream()
+    stream.reset(1)
+    with pytest.raises(ValueError, match="observe_operating_point=True"):
+        stream.update(np.zeros((1, 6)), np.ones(1, bool))
+
+
+def test_a_sine_fault_shows_at_its_period_in_the_demodulated_innovations():
+    sine = {"component": "PS3", "shape": "sine", "magnitude": 0.004, "period": 2.0, "onset": 4.0}
+    x, _ = features([{"operating_point": 6.0, "faults": [sine]}])
+    start = 3 + 9 * SCALES
+    demodulated = x[0, :, start : start + 6 * len(SINE_PERIODS)].reshape(-1, len(SINE_PERIODS), 6)
+    energy = (demodulated**2).sum(axis=-1)  # (steps, periods): chi-square with 6 dof at rest
+    before, after = energy[100:200].mean(axis=0), energy[500:].mean(axis=0)
+    at = SINE_PERIODS.index(2.0)
+    assert before.max() < 15 and after[at] > 10 * before[at] and after.argmax() == at
