@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
-from fdigym.agents.features import InnovationStream, WindowStream
+from fdigym.agents.features import InnovationStream, WindowStream, noise_gain
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -66,11 +66,11 @@ class _WindowModel(nn.Module):
     obs_mode = "raw"
     observe_operating_point = False
 
-    @staticmethod
+    @classmethod
     def stream(
-        window: int, features: int, env_kwargs: dict | None = None
+        cls, window: int, features: int, env_kwargs: dict | None = None
     ) -> WindowStream | InnovationStream:
-        return WindowStream(window, features)
+        return WindowStream(window, features, noise_gain(cls.obs_mode, env_kwargs))
 
 
 class GPVMLP(_WindowModel):
@@ -152,9 +152,9 @@ class InnovationMLP(GPVMLP):
     obs_mode = "raw"
     observe_operating_point = True
 
-    @staticmethod
+    @classmethod
     def stream(
-        window: int, features: int, env_kwargs: dict | None = None
+        cls, window: int, features: int, env_kwargs: dict | None = None
     ) -> WindowStream | InnovationStream:
         return InnovationStream(env_kwargs)
 

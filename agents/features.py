@@ -5,6 +5,9 @@ the stopping rule).
 * :class:`WindowStream`: the last ``window`` observations of the row; ready once ``window``
   samples of the episode have arrived, so that no declaration comes from a window padded with
   copies of the first observation (such windows carried the threshold in the first wave).
+  Entries that grow with the noise (readings, the GPV and its norm) are scaled by
+  :func:`noise_gain`, so that a noisier env than the training one reads at the training noise
+  (the same signal-to-noise ratio); at the training noise the gain is 1.
 * :class:`InnovationStream`: features of the whitened innovations of the scheduled new-engine
   Kalman filter (:mod:`fdigym.innovations`, the design of ``glr-bank``; the power setting is a
   known input, read from the observation's last entry), after a start-up reference of the
@@ -59,13 +62,37 @@ REFERENCE_TIME = 0.8
 INNOVATION_FEATURES = 3 + 9 * len(TIME_CONSTANTS) + 6 * len(SINE_PERIODS) + 6 + 1
 
 
-class WindowStream:
-    """Rolling windows ``(n, window, obs_dim)`` of each row's observations (a new episode's
-    window starts filled with its first observation and is not ready until full)."""
+def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
+    """Per entry of an ``obs_mode`` observation, the ratio of the training noise (the default
+    of ``GE21-v0``) to the env's: sensor noise for the sensed outputs and the GPV entries
+    ``p1 p2 p3 |p|``, servo noise for the actuator readings, at most 1 (a quieter env is not
+    amplified); 1 for the GPV's angles, whose law under noise does not depend on its level."""
+    noise = EnvConfig.from_kwargs(**dict(env_kwargs or {})).noise
 
-    def __init__(self, window: int, features: int):
+    def ratio(actual: tuple[float, ...], default: float) -> np.ndarray:
+        actual_ = np.asarray(actual, dtype=float)
+        return np.where(actual_ > default, default / np.maximum(actual_, 1e-300), 1.0)
+
+    sensors, servos = (
+        ratio(noise.sensor, DEFAULT_NOISE["sensor"]),
+        ratio(noise.servo, DEFAULT_NOISE["servo"]),
+    )
+    raw = np.r_[sensors, servos]
+    gpv = np.r_[np.full(4, sensors.mean()), np.ones(8)]
+    return {"raw": raw, "gpv": gpv, "both": np.r_[raw, gpv]}[obs_mode].astype(np.float32)
+
+
+class WindowStream:
+    """Rolling windows ``(n, window, obs_dim)`` of each row's observations times ``gain``
+    (a new episode's window starts filled with its first observation and is not ready until
+    full)."""
+
+    def __init__(self, window: int, features: int, gain: np.ndarray | None = None):
         self.window = int(window)
         self.features = int(features)
+        self.gain = (
+            np.ones(self.features, np.float32) if gain is None else np.asarray(gain, np.float32)
+        )
 
     def reset(self, n: int) -> None:
         self._buffer = np.zeros((n, self.window, self.features), dtype=np.float32)
@@ -74,10 +101,11 @@ class WindowStream:
     def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add a sample to every row (``restart`` rows begin a new episode with it); the
         windows and which rows are ready."""
+        obs = np.asarray(obs, dtype=np.float32) * self.gain
         self._buffer[:, :-1] = self._buffer[:, 1:]
         self._buffer[:, -1] = obs
         if restart.any():
-            self._buffer[restart] = np.asarray(obs, dtype=np.float32)[restart, None, :]
+            self._buffer[restart] = obs[restart, None, :]
             self._count[restart] = 0
         self._count += 1
         return self._buffer, self._count >= self.window

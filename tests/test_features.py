@@ -11,6 +11,7 @@ from fdigym.agents.features import (
     TIME_CONSTANTS,
     InnovationStream,
     WindowStream,
+    noise_gain,
 )
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21_env import simulate_observations
@@ -88,3 +89,14 @@ def test_a_sine_fault_shows_at_its_period_in_the_demodulated_innovations():
     before, after = energy[100:200].mean(axis=0), energy[500:].mean(axis=0)
     at = SINE_PERIODS.index(2.0)
     assert before.max() < 15 and after[at] > 10 * before[at] and after.argmax() == at
+
+
+def test_noise_gain_brings_a_noisier_env_to_the_training_noise_only():
+    assert np.all(noise_gain("both") == 1.0) and np.all(noise_gain("raw", {"noise": None}) == 1.0)
+    gain = noise_gain("both", SHIFT_ENV_KWARGS)  # twice the default noise
+    np.testing.assert_allclose(gain[:10], 0.5)  # readings, p1 p2 p3 and |p|
+    np.testing.assert_allclose(gain[10:], 1.0)  # the GPV's angles
+    stream = WindowStream(2, 6, noise_gain("raw", {"noise": {"sensor": 0.008, "servo": 0.001}}))
+    stream.reset(1)
+    x, _ = stream.update(np.ones((1, 6)), np.ones(1, bool))
+    np.testing.assert_allclose(x[0, -1], [0.25, 0.25, 0.25, 1, 1, 1])
