@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from enum import IntEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.stats
@@ -167,41 +167,70 @@ def compute_metrics(
     confusion`` and ``intervals`` (95 % intervals and counts).
     """
     outcome = _checked(outcome, declared, true_components, delay, fault_free_seconds, deadline_s)
+    t = _tally(outcome, declared, true_components)
+    delay = np.asarray(delay, dtype=float)
+    correct_delays = delay[t.correct & np.isfinite(delay)]
+    hours = float(np.sum(fault_free_seconds)) / 3600.0
+    intervals = _intervals(t.counts, t.faulty, t.early, t.recall_ci, correct_delays, hours)
+    curve = _deadline_curve(t, delay, sample_s, horizon_s, deadline_s)
+    return {
+        "episodes": len(outcome),
+        "fault_episodes": int(t.faulty.sum()),
+        "fault_free_episodes": int((~t.faulty).sum()),
+        "outcomes": t.counts,
+        **_headline(t.recall_ci, curve, deadline_s, intervals, correct_delays),
+        "kappa": cohen_kappa(t.confusion),
+        "false_alarms_per_hour": t.counts["false_alarm"] / hours if hours > 0 else float("nan"),
+        "us_per_engine_step": float(us_per_engine_step),
+        "confusion": t.confusion.tolist(),
+        "intervals": intervals,
+    }
+
+
+def _deadline_curve(
+    t: _Tally, delay: np.ndarray, sample_s: float, horizon_s: float | None, deadline_s: float
+) -> list[list[float]]:
+    """``ba_vs_deadline``: balanced accuracy within each deadline of :func:`deadline_grid` up to
+    the horizon (at least the longest delay seen and ``deadline_s``)."""
+    finite = delay[np.isfinite(delay)]
+    horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
+    return [
+        [float(d), _balanced_accuracy_within(d, t.correct, t.rejected, delay, t.members)]
+        for d in deadline_grid(sample_s, horizon, deadline_s)
+    ]
+
+
+class _Tally(NamedTuple):
+    faulty: np.ndarray
+    early: np.ndarray
+    correct: np.ndarray
+    rejected: np.ndarray
+    confusion: np.ndarray
+    members: list[np.ndarray]
+    counts: dict[str, int]
+    recall_ci: dict[str, dict]
+
+
+def _tally(
+    outcome: np.ndarray, declared: Sequence[str | None], true_components: Sequence[Sequence[str]]
+) -> _Tally:
+    """Which episodes are faulty, alarmed early, were isolated or rejected correctly; the
+    confusion matrix (an early alarm counts in the none row); each class's member episodes;
+    the outcome counts and each class's recall with its interval."""
     faulty = np.array([len(c) > 0 for c in true_components], dtype=bool)
     true_class, predicted = _classes(declared, true_components)
     early = outcome == Outcome.FALSE_ALARM.label
-    confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
-    np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
-    counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
-    delay = np.asarray(delay, dtype=float)
     correct = outcome == Outcome.CORRECT.label
     rejected = outcome == Outcome.CORRECT_REJECTION.label
+    confusion = np.zeros((len(CLASSES), len(CLASSES)), dtype=np.int64)
+    np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
     members = [(true_class == k) & (faulty if k else ~faulty) for k in range(len(CLASSES))]
     recall_ci = {
         name: _rate(int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum()))
         for k, name in enumerate(CLASSES)
     }
-    correct_delays = delay[correct & np.isfinite(delay)]
-    hours = float(np.sum(fault_free_seconds)) / 3600.0
-    intervals = _intervals(counts, faulty, early, recall_ci, correct_delays, hours)
-    finite = delay[np.isfinite(delay)]
-    horizon = max(horizon_s or 0.0, deadline_s, float(finite.max()) if finite.size else 0.0)
-    curve = [
-        [float(d), _balanced_accuracy_within(d, correct, rejected, delay, members)]
-        for d in deadline_grid(sample_s, horizon, deadline_s)
-    ]
-    return {
-        "episodes": len(outcome),
-        "fault_episodes": int(faulty.sum()),
-        "fault_free_episodes": int((~faulty).sum()),
-        "outcomes": counts,
-        **_headline(recall_ci, curve, deadline_s, intervals, correct_delays),
-        "kappa": cohen_kappa(confusion),
-        "false_alarms_per_hour": counts["false_alarm"] / hours if hours > 0 else float("nan"),
-        "us_per_engine_step": float(us_per_engine_step),
-        "confusion": confusion.tolist(),
-        "intervals": intervals,
-    }
+    counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
+    return _Tally(faulty, early, correct, rejected, confusion, members, counts, recall_ci)
 
 
 def _headline(
