@@ -45,6 +45,7 @@ from torch import nn
 
 from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
 from fdigym.agents.features import InnovationStream, WindowStream, noise_gain
+from fdigym.isolation import KEEP_WATCHING, declare
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -328,7 +329,7 @@ class LearnedIsolator:
         """Actions ``(n,)``: 0, or the component whose log-odds persisted above threshold
         (and above its best rival's by ``margin``)."""
         odds = self.log_odds(obs, done)
-        best = 1 + np.argmax(odds, axis=1)
+        best = declare(np.argmax(odds, axis=1))
         top2 = np.partition(odds, -2, axis=1)[:, -2:]
         with np.errstate(invalid="ignore"):  # rows not ready: -inf - -inf
             confident = (top2[:, 1] > self.threshold) & (top2[:, 1] - top2[:, 0] >= self.margin)
@@ -336,4 +337,4 @@ class LearnedIsolator:
             confident & (best == self._last), self._run + 1, np.where(confident, 1, 0)
         )
         self._last = best
-        return np.where(self._run >= self.persistence, best, 0)
+        return np.where(self._run >= self.persistence, best, KEEP_WATCHING)

@@ -17,7 +17,7 @@ import numpy as np
 
 from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.isolation import KEEP_WATCHING, threshold_for_false_alarm_rate
+from fdigym.isolation import KEEP_WATCHING, declare, threshold_for_false_alarm_rate
 from fdigym.residuals import DiscreteFilterBank
 
 #: Seed of the fault-free calibration episodes (outside every suite's seed range).
@@ -278,7 +278,7 @@ class SteadyDirection:
         spread = np.abs(self.history - gpv[:, None, :]).max(axis=(1, 2))
         steady = (spread <= self.tolerance * np.linalg.norm(gpv, axis=1)) & (age >= self.window)
         nearest = np.argmin(gps_design.REFERENCE_LINES.angles(gpv), axis=1)
-        return np.where(detected & steady, nearest + 1, KEEP_WATCHING)
+        return np.where(detected & steady, declare(nearest), KEEP_WATCHING)
 
 
 class StableCandidate:

@@ -66,7 +66,12 @@ from fdigym.innovations import (
     stacked_design,
     whiten_sample,
 )
-from fdigym.isolation import persistent_level, tail_threshold
+from fdigym.isolation import (
+    FIRST_DECLARATION,
+    FIRST_SENSOR_DECLARATION,
+    persistent_level,
+    tail_threshold,
+)
 from fdigym.splits import SEED_RANGES
 
 #: First seed of the calibration episodes: the top of the ``standard/train`` range, away from
@@ -213,9 +218,9 @@ def glr_step(
         above[i] = above[i] + 1 if ok and (above[i] == 0 or leader[i] == arg) else (1 if ok else 0)
         leader[i] = arg
         if above[i] >= persistence:
-            action[i] = arg + 1
+            action[i] = FIRST_DECLARATION + arg
         if frozen >= 0:
-            action[i] = 4 + frozen
+            action[i] = FIRST_SENSOR_DECLARATION + frozen
 
 
 class GLRBank:

@@ -22,7 +22,7 @@ from fdigym.baselines.common import (
     SteadyDirection,
 )
 from fdigym.envs import gps_design
-from fdigym.isolation import KEEP_WATCHING
+from fdigym.isolation import KEEP_WATCHING, declare
 from fdigym.voting import decode
 
 
@@ -110,7 +110,7 @@ class GPSSubspace(GPVMagnitudeIsolator):
         candidate = self.candidates(residual)
         size = np.linalg.norm(residual, axis=1)
         strong = detected & (size >= self.isolation_margin * self.threshold) & (candidate >= 0)
-        return np.where(self._stable.update(candidate, strong), candidate + 1, KEEP_WATCHING)
+        return np.where(self._stable.update(candidate, strong), declare(candidate), KEEP_WATCHING)
 
 
 class GPSVoting(ResidualIsolator):
@@ -154,5 +154,5 @@ class GPSVoting(ResidualIsolator):
         excess = np.abs(residual) / self.threshold
         score = np.where(named, excess @ gps_design.VOTING_STRUCTURE, -np.inf)
         return np.where(
-            detected & (self._run >= self.window), np.argmax(score, axis=1) + 1, KEEP_WATCHING
+            detected & (self._run >= self.window), declare(np.argmax(score, axis=1)), KEEP_WATCHING
         )

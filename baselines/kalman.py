@@ -32,7 +32,7 @@ from fdigym.baselines.common import (
 from fdigym.envs import gps_design
 from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
-from fdigym.isolation import KEEP_WATCHING
+from fdigym.isolation import FIRST_SENSOR_DECLARATION, KEEP_WATCHING, declare
 from fdigym.residuals import residual_covariance
 
 #: Seconds of the start-up health reference (:class:`~fdigym.baselines.common.StartupReference`).
@@ -179,7 +179,7 @@ class FICA(ResidualIsolator):
 
     def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
         channel = np.argmax(np.abs(residual * self._scale), axis=1)
-        return np.where(detected, 4 + channel, KEEP_WATCHING)
+        return np.where(detected, FIRST_SENSOR_DECLARATION + channel, KEEP_WATCHING)
 
 
 class KalmanBank(ResidualIsolator):
@@ -255,7 +255,7 @@ class KalmanBank(ResidualIsolator):
         long_detected = self._above[:, 0] >= self.persistence + self.fallback_steps
         consistent = (ratio[np.arange(len(best)), best] < 1.0) | long_detected
         stable = self._stable.update(best, detected & consistent)
-        return np.where(stable, best + 1, KEEP_WATCHING)
+        return np.where(stable, declare(best), KEEP_WATCHING)
 
 
 class CusumGPV(GPVMagnitudeIsolator):

@@ -30,6 +30,7 @@ from fdigym.envs.config import (
 )
 from fdigym.envs.core import SEED_BOUND, EngineBatch, validate_actions, validate_seed
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.isolation import declared_component
 from fdigym.metrics import Outcome
 
 __all__ = [
@@ -253,7 +254,7 @@ def _ending(t: float, onset: float, action: int, outcome: int) -> dict:
     after_onset = outcome in (Outcome.CORRECT, Outcome.WRONG)
     return {
         "outcome": Outcome(outcome).label,
-        "declared": COMPONENTS[action - 1] if action > 0 else None,
+        "declared": COMPONENTS[declared_component(action)] if action > 0 else None,
         "delay": float(t - onset) if after_onset else None,
     }
 

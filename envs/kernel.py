@@ -18,6 +18,7 @@ from fdigym._jit import compiled
 from fdigym.envs.angles import acos_unit
 from fdigym.envs.deviates import normal_pair
 from fdigym.faults import apply_faults3
+from fdigym.isolation import FIRST_DECLARATION
 from fdigym.metrics import Outcome
 
 # -- layouts ---------------------------------------------------------------------------------
@@ -365,7 +366,7 @@ def _judge(i, action, steps, fs, cfg, max_steps):
     if action > 0:
         if not active:
             return FALSE_ALARM, cfg[C_FALSE_ALARM]
-        if (int(fs[i, S_FAULTY]) >> (action - 1)) & 1:
+        if (int(fs[i, S_FAULTY]) >> (action - FIRST_DECLARATION)) & 1:
             return CORRECT, cfg[C_CORRECT]
         return WRONG, cfg[C_WRONG]
     reward = -cfg[C_STEP_PENALTY] if active else 0.0

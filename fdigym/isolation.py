@@ -13,6 +13,20 @@ TAIL_QUANTILE = 0.9
 
 #: The action that declares nothing (keep watching); ``k >= 1`` declares component ``k - 1``.
 KEEP_WATCHING = 0
+#: The action declaring component index 0 (``WF36``): component ``c`` is ``FIRST_DECLARATION + c``.
+FIRST_DECLARATION = 1
+#: The action declaring the first sensor (``N2``, component index 3, after the three actuators).
+FIRST_SENSOR_DECLARATION = FIRST_DECLARATION + 3
+
+
+def declare(component: np.ndarray | int) -> np.ndarray | int:
+    """The action declaring component index ``component`` (0-5: WF36 STP48 A8 N2 N25 PS3)."""
+    return component + FIRST_DECLARATION
+
+
+def declared_component(action: np.ndarray | int) -> np.ndarray | int:
+    """The component index an action ``>= 1`` declares."""
+    return action - FIRST_DECLARATION
 
 
 @runtime_checkable
