@@ -75,7 +75,8 @@ def steady_state_gpvs(faults: list[list[dict]], operating_point: float) -> np.nd
     return obs[:, -1, :3].astype(float)
 
 
-def _ramp(component: str, magnitude: float) -> list[dict]:
+def paper_ramp(component: str, magnitude: float) -> list[dict]:
+    """The fault list of Sec. 6.3: a ramp to ``magnitude`` over 1 s from t = 1 s."""
     return [
         {
             "component": component,
@@ -99,7 +100,7 @@ def table_6_1() -> list[dict]:
 
 def bias_table(magnitude: float, operating_point: float, paper: dict) -> list[dict]:
     """Steady-state angles and magnitudes of -x % ramp biases, next to the paper's table."""
-    p = steady_state_gpvs([_ramp(c, magnitude) for c in COMPONENTS] + [[]], operating_point)
+    p = steady_state_gpvs([paper_ramp(c, magnitude) for c in COMPONENTS] + [[]], operating_point)
     angles = np.degrees(line_angles(p, gps_design.REFERENCE_DIRECTIONS))
     norms = np.linalg.norm(p, axis=1)
     no_fault = NO_FAILURE if operating_point == 9.0 else NO_FAILURE_6_5
@@ -128,7 +129,7 @@ def bias_table(magnitude: float, operating_point: float, paper: dict) -> list[di
 def table_6_4() -> list[dict]:
     """A8 bias angle to its own reference direction against its size, next to Table 6.4."""
     sizes = sorted(TABLE_6_4)
-    p = steady_state_gpvs([_ramp("A8", m) for m in sizes], 9.0)
+    p = steady_state_gpvs([paper_ramp("A8", m) for m in sizes], 9.0)
     angles = np.degrees(line_angles(p, gps_design.REFERENCE_DIRECTIONS))[:, 2]
     return [
         {"row": f"{m:+.0%}", "paper": [TABLE_6_4[m]], "fdigym": [float(a)]}

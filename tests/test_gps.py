@@ -5,7 +5,7 @@ import control
 import numpy as np
 import pytest
 
-from fdigym.benchmarks.reproduce import TABLE_6_1
+from fdigym.benchmarks.reproduce import TABLE_6_1, paper_ramp
 from fdigym.envs import gps_design as g
 from fdigym.envs.calibration import TABLE_6_2, TABLE_6_3
 from fdigym.envs.ge21 import COMPONENTS, GE21Engine, linear_model_op9
@@ -115,18 +115,6 @@ def simulate(fault_dicts, op=9.0, duration=10.0, dt=0.02):
     return np.array(out)
 
 
-def ramp(component, magnitude):
-    return [
-        {
-            "component": component,
-            "shape": "ramp",
-            "magnitude": magnitude,
-            "onset": 1.0,
-            "ramp_time": 1.0,
-        }
-    ]
-
-
 def test_c6_no_fault_gpv_magnitude_below_1e_4():
     assert np.linalg.norm(simulate([]), axis=1).max() < 1e-4
 
@@ -134,7 +122,7 @@ def test_c6_no_fault_gpv_magnitude_below_1e_4():
 @pytest.mark.parametrize("magnitude,column", [(-0.05, 0), (-0.10, 1)])
 @pytest.mark.parametrize("component", ["WF36", "STP48", "N2", "N25", "PS3"])
 def test_c3_c6_steady_state_angles_and_magnitudes(component, magnitude, column):
-    p = simulate(ramp(component, magnitude))[-1]
+    p = simulate(paper_ramp(component, magnitude))[-1]
     angles = np.degrees(line_angles(p, g.REFERENCE_DIRECTIONS))
     if component in SENSOR_ROWS:
         expected, size = SENSOR_ROWS[component], SENSOR_MAGNITUDES[component][column]
@@ -147,7 +135,7 @@ def test_c3_c6_steady_state_angles_and_magnitudes(component, magnitude, column):
 
 @pytest.mark.parametrize("magnitude,table", [(-0.05, TABLE_6_2), (-0.10, TABLE_6_3)])
 def test_c6_a8_magnitude_within_factor_2(magnitude, table):
-    p = simulate(ramp("A8", magnitude))[-1]
+    p = simulate(paper_ramp("A8", magnitude))[-1]
     assert 0.5 < np.linalg.norm(p) / table["A8"][1] < 2.0
 
 
