@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.vec_env import VecFrameStack
 
 import fdigym  # noqa: F401
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv, simulate_observations
@@ -239,21 +240,28 @@ def test_module_colon_id_works_in_a_fresh_process():
     assert out.stdout.strip() == "(6,)"
 
 
-def test_ppo_trains_a_few_thousand_steps():
-    from stable_baselines3 import PPO
+def test_ppo_training_improves_the_return_over_the_initial_policy():
+    """A near-uniform initial policy declares within a step or two, before onset (-2). With
+    the miss and step penalties off, waiting is worth 2 more, and 16k PPO steps learn it (with
+    the default rewards the gain of waiting one more step is 0.02: the reward problem of the
+    RL issue)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
 
-    model = PPO(
-        "MlpPolicy",
-        GE21Env(episode_seconds=2.0),
-        n_steps=512,
-        batch_size=128,
-        n_epochs=2,
-        seed=0,
-        device="cpu",
-    )
-    model.learn(total_timesteps=2048)
-    action, _ = model.predict(np.zeros(6, dtype=np.float32), deterministic=True)
-    assert 0 <= int(action) < 7
+    from fdigym.agents.rl import SB3VecEnv, _build
+
+    kwargs = {
+        "episode_seconds": 3.0,
+        "reward_missed": 0.0,
+        "step_penalty": 0.0,
+        "fault_distribution": {"probability": 1.0, "magnitude": [0.1], "onset": 1.0},
+    }
+    env = VecFrameStack(SB3VecEnv(8, **kwargs), n_stack=4)
+    env.seed(0)
+    model = _build("ppo", env, seed=0)
+    before, _ = evaluate_policy(model, env, n_eval_episodes=32)
+    model.learn(total_timesteps=16_384)
+    after, _ = evaluate_policy(model, env, n_eval_episodes=32)
+    assert before < -1.5 and after > before + 1.0
 
 
 def test_operating_point_is_observed_as_a_last_entry_when_asked():
