@@ -27,7 +27,7 @@ from fdigym.agents.classifiers import (
 from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import observation_kwargs, persistent_level, tail_threshold
+from fdigym.isolation import calibration_kwargs, persistent_level, tail_threshold
 from fdigym.metrics import metrics_of_episodes, wilson_interval
 from fdigym.splits import SEED_RANGES
 
@@ -109,12 +109,7 @@ def fault_free_peaks(
     log-odds of a component against ``none`` that persists for the isolator's persistence
     (:func:`fdigym.isolation.persistent_level`): the rule fires in an episode exactly when
     its threshold is below the peak."""
-    kwargs = {
-        **dict(env_kwargs or {}),
-        **observation_kwargs(isolator),
-        "deterioration": (0.0, 1.0),
-        "fault_distribution": {"probability": 0.0},
-    }
+    kwargs = calibration_kwargs(isolator, env_kwargs)
     peaks = []
     for start in range(0, len(seeds), chunk):
         part = [int(s) for s in seeds[start : start + chunk]]

@@ -69,6 +69,7 @@ from fdigym.innovations import (
 from fdigym.isolation import (
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
+    calibration_kwargs,
     persistent_level,
     tail_threshold,
 )
@@ -388,13 +389,7 @@ class GLRBank:
     def calibration_kwargs(self) -> dict:
         """Env kwargs of the calibration episodes: the watched configuration, fault free,
         engines of every age."""
-        return {
-            **self.env_kwargs,
-            "obs_mode": "raw",
-            "observe_operating_point": True,
-            "deterioration": (0.0, 1.0),
-            "fault_distribution": {"probability": 0.0},
-        }
+        return calibration_kwargs(self, self.env_kwargs)
 
     def fault_free_peaks(self, n_episodes: int, seed: int = CALIBRATION_SEED) -> np.ndarray:
         """Per fault-free episode, the highest level ``max_c Lambda_c`` exceeds for

@@ -57,6 +57,18 @@ def observation_kwargs(isolator: Isolator) -> dict:
     }
 
 
+def calibration_kwargs(isolator: Isolator, env_kwargs: dict | None = None) -> dict:
+    """Env kwargs of the fault-free episodes that calibrate ``isolator`` for the configuration
+    ``env_kwargs``: its observations, no fault, engines of every age (deterioration 0-1) over
+    the configuration's envelope."""
+    return {
+        **dict(env_kwargs or {}),
+        **observation_kwargs(isolator),
+        "deterioration": (0.0, 1.0),
+        "fault_distribution": {"probability": 0.0},
+    }
+
+
 def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:
     """Per episode, the highest level the statistic exceeds for ``persistence`` samples in a row.
 
