@@ -26,7 +26,7 @@ the stopping rule).
   - per reading, how many samples in a row it has repeated exactly, capped at 10 and divided
     by 10 (6): a held (stuck) reading, which moves no mean (0 for readings the env does not
     make noisy, which repeat at rest);
-  - the operating point (1).
+  - the operating point (1), also while the reference is being learned (the rest is 0).
 
 Every feature is free of physical units, and its fault-free law is the same in every
 configuration where the linear model holds (whitened by the env's noise), so that a loop or
@@ -113,15 +113,15 @@ class WindowStream:
 
 @compiled(allocates=True)
 def innovation_features_step(
-    v, node, count, ref, q, means, moments, demodulated, last, run,
+    rows, v, node, count, ref, q, means, moments, demodulated, last, run,
     Aq, By, Bu, Cq, Du, W, referenced, reference_steps, alphas, gains, noisy,
     omegas, demod_alpha, demod_gain, out, ready,
 ):  # fmt: skip
-    """One sample of every row of :class:`InnovationStream` (see the module docstring for the
-    layout of ``out``); ``ready`` is False while the row's reference is being learned."""
+    """One sample of the ``rows`` of :class:`InnovationStream` (see the module docstring for
+    the layout of ``out``); ``ready`` is False while the row's reference is being learned."""
     eps = np.empty(3)
     n_scales = alphas.shape[0]
-    for i in range(v.shape[0]):
+    for i in rows:
         k = count[i]
         count[i] = k + 1
         for j in range(6):
@@ -132,6 +132,7 @@ def innovation_features_step(
         )
         if not ready[i]:
             out[i] = 0.0
+            out[i, out.shape[1] - 1] = v[i, 6]
             continue
         col = 0
         for r in range(3):
@@ -170,12 +171,18 @@ def innovation_features_step(
 
 class InnovationStream:
     """Innovation features ``(n, 1, INNOVATION_FEATURES)`` of raw observations with the
-    operating point ``(n, 7)``, for the loop, sample time and noise of ``env_kwargs``."""
+    operating point ``(n, 7)``, for the loop, sample time and noise of ``env_kwargs`` (or of
+    a validated :class:`~fdigym.envs.config.EnvConfig`). The env's ``innovations``
+    observation mode is this stream's output."""
 
     features = INNOVATION_FEATURES
 
-    def __init__(self, env_kwargs: dict | None = None):
-        self.config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
+    def __init__(self, env_kwargs: dict | EnvConfig | None = None):
+        self.config = (
+            env_kwargs
+            if isinstance(env_kwargs, EnvConfig)
+            else EnvConfig.from_kwargs(**dict(env_kwargs or {}))
+        )
         noise = self.config.noise
         floored = type(noise)(
             **{k: np.maximum(getattr(noise, k), v).tolist() for k, v in DEFAULT_NOISE.items()}
@@ -210,10 +217,14 @@ class InnovationStream:
         self._run = np.zeros((n, 6), dtype=np.int64)
         self._out = np.zeros((n, INNOVATION_FEATURES))
         self._ready = np.zeros(n, dtype=np.bool_)
+        self._all = np.arange(n)
 
-    def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Add a sample to every row (``restart`` rows begin a new episode with it); the
-        features and which rows are ready."""
+    def update(
+        self, obs: np.ndarray, restart: np.ndarray, rows: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Add a sample to every row, or to ``rows`` only (``restart`` rows begin a new
+        episode with it; the other rows' ``obs`` are not read); the features and which rows
+        are ready."""
         obs = np.asarray(obs, dtype=float)
         if obs.ndim != 2 or obs.shape[1] != 7:
             raise ValueError(
@@ -227,6 +238,7 @@ class InnovationStream:
                           self._demodulated, self._run):  # fmt: skip
                 state[rows] = 0
         innovation_features_step(
+            self._all if rows is None else np.asarray(rows, dtype=np.int64),
             np.ascontiguousarray(obs),
             self._node,
             self._count,

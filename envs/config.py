@@ -1,5 +1,6 @@
 """The GE-21 env's configuration: validated kwargs (:class:`EnvConfig`), the fault
-distribution episodes draw from (:class:`FaultDistribution`) and the observation spaces."""
+distribution episodes draw from (:class:`FaultDistribution`), the Bayes-risk reward
+(:class:`BayesRisk`) and the observation spaces."""
 
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ from fdigym.envs.ge21 import (
 from fdigym.envs.noise import NoiseConfig
 from fdigym.faults import SHAPES
 
-OBS_MODES = ("raw", "gpv", "both")
+OBS_MODES = ("raw", "gpv", "both", "innovations")
+#: The observation modes of the compiled kernel (``innovations`` are computed from ``raw``).
+KERNEL_OBS_MODES = ("raw", "gpv", "both")
 LOOPS = ("open", "closed")
 #: Names of the ``raw`` observation entries.
 RAW_NAMES = ("y_N2", "y_N25", "y_PS3", "u_WF36", "u_STP48", "u_A8")
@@ -43,6 +46,16 @@ GPV_NAMES = (
 #: Realistic noise of ``GE21-v0`` (per unit): sensors, servo sensors, rotor disturbance.
 DEFAULT_NOISE = {"sensor": 0.002, "servo": 0.001, "process": 0.002}
 RESET_OPTION_KEYS = ("operating_point", "deterioration", "faults")
+#: The kwargs of the default (outcome) reward, which ``bayes_risk`` replaces.
+OUTCOME_REWARD_KWARGS = (
+    "reward_correct",
+    "reward_wrong",
+    "reward_false_alarm",
+    "reward_missed",
+    "step_penalty",
+)
+#: Finite bound of the ``innovations`` observation entries (z-scores, clipped to it).
+INNOVATION_BOUND = 1e6
 
 
 def _range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
@@ -152,6 +165,58 @@ class FaultDistribution:
 
 
 @dataclass(frozen=True)
+class BayesRisk:
+    """Costs of the Bayes-risk reward: with them the undiscounted return of an episode is
+    minus the risk of the stopping rule that played it.
+
+    Parameters
+    ----------
+    delay_cost : float
+        Cost per second of an active fault not yet declared (charged for every sample from
+        onset until the declaration or the episode's end: a miss costs its whole exposure).
+    false_alarm_cost : float
+        Cost of a declaration before onset or in a fault-free episode.
+    wrong_cost : float
+        Cost of declaring a component that is not faulty (on top of the delay until then).
+    """
+
+    delay_cost: float = 0.1
+    false_alarm_cost: float = 10.0
+    wrong_cost: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < np.inf:
+                raise ValueError(f"bayes_risk {f.name}={v!r} must be a finite number >= 0")
+            object.__setattr__(self, f.name, float(v))
+
+    @classmethod
+    def from_kwargs(cls, spec: Mapping | BayesRisk | bool | None) -> BayesRisk | None:
+        """``None``/``False``: the outcome reward; ``True``: the default costs; a dict of the
+        fields above."""
+        if spec is None or spec is False:
+            return None
+        if spec is True:
+            return cls()
+        if isinstance(spec, BayesRisk):
+            return spec
+        if not isinstance(spec, Mapping):
+            raise ValueError(f"bayes_risk={spec!r} must be True, a dict of costs or None")
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(spec) - set(allowed))
+        if unknown:
+            raise ValueError(f"bayes_risk key(s) {unknown} unknown; allowed: {allowed}")
+        return cls(**spec)
+
+    def risk(self, outcome: str, exposure_s: float) -> float:
+        """The loss of one episode: ``outcome`` (an outcome label) after ``exposure_s``
+        seconds of an active, undeclared fault."""
+        extra = {"false_alarm": self.false_alarm_cost, "wrong": self.wrong_cost}
+        return self.delay_cost * float(exposure_s) + extra.get(outcome, 0.0)
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """The validated kwargs of the GE-21 env (see :class:`GE21Env` for their meaning)."""
 
@@ -169,6 +234,7 @@ class EnvConfig:
     reward_missed: float = -1.0
     step_penalty: float = 0.0005
     observe_operating_point: bool = False
+    bayes_risk: BayesRisk | None = None
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
@@ -178,6 +244,12 @@ class EnvConfig:
         unknown = sorted(set(kwargs) - set(allowed))
         if unknown:
             raise ValueError(f"unknown GE21 env kwarg(s) {unknown}; allowed: {allowed}")
+        if kwargs.get("bayes_risk") not in (None, False):
+            both = sorted(set(kwargs) & set(OUTCOME_REWARD_KWARGS))
+            if both:
+                raise ValueError(
+                    f"bayes_risk replaces the outcome reward: do not pass {both} with it"
+                )
         config = cls(**{name: _KWARG_CHECKS[name](name, v) for name, v in kwargs.items()})
         if config.dt > 0.05:
             raise ValueError(f"dt={config.dt!r} must be <= 0.05 s (the regulator's limit)")
@@ -201,18 +273,32 @@ class EnvConfig:
         """The kernel's float and integer configuration vectors (:mod:`fdigym.envs.kernel`,
         entries ``C_*`` and ``I_*``) for these kwargs."""
         cfg = self.noise.kernel_config(self.dt, self.substeps)
-        cfg[kernel.C_STEP_PENALTY] = self.step_penalty
-        cfg[kernel.C_CORRECT] = self.reward_correct
-        cfg[kernel.C_WRONG] = self.reward_wrong
-        cfg[kernel.C_FALSE_ALARM] = self.reward_false_alarm
-        cfg[kernel.C_MISSED] = self.reward_missed
+        risk = self.bayes_risk
+        rewards = (
+            (self.step_penalty, self.reward_correct, self.reward_wrong)
+            + (self.reward_false_alarm, self.reward_missed)
+            if risk is None
+            else (risk.delay_cost * self.dt, 0.0, -risk.wrong_cost, -risk.false_alarm_cost, 0.0)
+        )
+        for entry, value in zip(
+            (kernel.C_STEP_PENALTY, kernel.C_CORRECT, kernel.C_WRONG)
+            + (kernel.C_FALSE_ALARM, kernel.C_MISSED),
+            rewards,
+            strict=True,
+        ):
+            cfg[entry] = value
         icfg = np.zeros(kernel.N_ICONFIG, dtype=np.int64)
         icfg[kernel.I_SUBSTEPS] = self.substeps
         icfg[kernel.I_MAX_STEPS] = self.max_steps
         icfg[kernel.I_CLOSED] = self.loop == "closed"
-        icfg[kernel.I_WITH_GPV] = with_gpv or self.obs_mode != "raw"
-        icfg[kernel.I_OBS_MODE] = OBS_MODES.index(self.obs_mode)
+        icfg[kernel.I_WITH_GPV] = with_gpv or self.obs_mode in ("gpv", "both")
+        icfg[kernel.I_OBS_MODE] = KERNEL_OBS_MODES.index(self.kernel_obs_mode)
         return cfg, icfg
+
+    @property
+    def kernel_obs_mode(self) -> str:
+        """The observation mode the kernel computes (``raw`` under ``innovations``)."""
+        return "raw" if self.obs_mode == "innovations" else self.obs_mode
 
 
 def _choice(allowed: tuple[str, ...]) -> Callable[[str, Any], str]:
@@ -272,6 +358,7 @@ _KWARG_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "reward_missed": _finite,
     "step_penalty": _finite,
     "observe_operating_point": _flag,
+    "bayes_risk": lambda name, v: BayesRisk.from_kwargs(v),
 }
 
 
@@ -290,6 +377,14 @@ def _gpv_bounds() -> np.ndarray:
 def observation_space(obs_mode: str, observe_operating_point: bool = False) -> spaces.Box:
     """The single-engine observation space of an obs mode (float32, finite bounds), with the
     operating point as a last entry when ``observe_operating_point``."""
+    if obs_mode == "innovations":
+        from fdigym.agents.features import INNOVATION_FEATURES
+
+        low = np.r_[np.full(INNOVATION_FEATURES - 1, -INNOVATION_BOUND), OP_MIN]
+        high = np.r_[np.full(INNOVATION_FEATURES - 1, INNOVATION_BOUND), OP_MAX]
+        if observe_operating_point:
+            low, high = np.r_[low, OP_MIN], np.r_[high, OP_MAX]
+        return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
     raw_low, raw_high = np.full(6, SIGNAL_RANGE[0]), np.full(6, SIGNAL_RANGE[1])
     p = _gpv_bounds()
     gpv_low = np.r_[-p, 0.0, np.zeros(8)]

@@ -16,7 +16,13 @@ from functools import lru_cache
 import numpy as np
 
 from fdigym.envs import gps_design, kernel
-from fdigym.envs.config import GPV_NAMES, RESET_OPTION_KEYS, EnvConfig, observation_space
+from fdigym.envs.config import (
+    GPV_NAMES,
+    INNOVATION_BOUND,
+    RESET_OPTION_KEYS,
+    EnvConfig,
+    observation_space,
+)
 from fdigym.envs.ge21 import (
     ACTUATORS,
     COMPONENTS,
@@ -167,8 +173,18 @@ class EngineBatch:
         self.steps = np.zeros(n, dtype=np.int64)
         self.keys = np.zeros(n, dtype=np.uint64)
         self.faults = FaultSchedule(n, COMPONENTS)
-        self.obs = np.zeros((n, observation_space(config.obs_mode).shape[0]), dtype=np.float32)
+        self.obs = np.zeros(
+            (n, observation_space(config.kernel_obs_mode).shape[0]), dtype=np.float32
+        )
         self._power_column = config.observe_operating_point
+        self._innovations = None
+        if config.obs_mode == "innovations":
+            # One home for the innovation features: the learned isolators' stream.
+            from fdigym.agents.features import InnovationStream
+
+            self._innovations = InnovationStream(config)
+            self._innovations.reset(n)
+            self._innovation_obs = np.zeros((n, InnovationStream.features), dtype=np.float32)
         self.reward = np.zeros(n)
         self.outcome = np.full(n, kernel.RUNNING, dtype=np.int64)
         self.terminated = np.zeros(n, dtype=bool)
@@ -248,6 +264,7 @@ class EngineBatch:
         kernel.env_reset_rows(
             rows, *self._rows_state(), self.gpv_out, self.gpv_rest, *self._features_out()
         )
+        self._update_innovations(rows, restart=True)
 
     def step(self, actions: np.ndarray, skip: np.ndarray) -> tuple[int, int]:
         """One step of every row not in ``skip``, into fresh :attr:`obs`, :attr:`reward`,
@@ -264,7 +281,7 @@ class EngineBatch:
         self.truncated = np.empty(n, dtype=bool)
         self.time = np.empty(n)
         self.fault_active = np.empty(n, dtype=bool)
-        return kernel.env_step(
+        counts = kernel.env_step(
             actions,
             skip,
             *self._rows_state(),
@@ -279,13 +296,30 @@ class EngineBatch:
             self.time,
             self.fault_active,
         )
+        if self._innovations is not None:
+            self._update_innovations(np.flatnonzero(~skip), restart=False)
+        return counts
+
+    def _update_innovations(self, rows: np.ndarray, restart: bool) -> None:
+        """Feed the rows' new readings to the innovation stream (``innovations`` mode)."""
+        if self._innovations is None or not len(rows):
+            return
+        raw = np.hstack([self.obs, self.operating_point[:, None].astype(np.float32)])
+        flags = np.zeros(self.n, dtype=bool)
+        flags[rows] = restart
+        features, _ = self._innovations.update(raw, flags, rows)
+        # A fresh array: the observations handed out earlier stay as they were.
+        self._innovation_obs = self._innovation_obs.copy()
+        self._innovation_obs[rows] = np.clip(features[rows, 0], -INNOVATION_BOUND, INNOVATION_BOUND)
 
     def observations(self) -> np.ndarray:
-        """The rows' observations as the env hands them out: :attr:`obs`, with each row's
-        operating point as a last column when the kwargs ``observe_operating_point``."""
+        """The rows' observations as the env hands them out: :attr:`obs` (the innovation
+        features in ``innovations`` mode), with each row's operating point as a last column
+        when the kwargs ``observe_operating_point``."""
+        obs = self.obs if self._innovations is None else self._innovation_obs
         if not self._power_column:
-            return self.obs
-        return np.hstack([self.obs, self.operating_point[:, None].astype(np.float32)])
+            return obs
+        return np.hstack([obs, self.operating_point[:, None].astype(np.float32)])
 
     def _rows_state(self) -> tuple:
         """The kernel's per-row arrays and configuration (the fault arrays may be reallocated

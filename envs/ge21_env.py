@@ -74,7 +74,17 @@ class GE21Env(gym.Env):
     * ``gpv`` (12): ``[p1, p2, p3, |p|, th_WF36 ... th_PS3, ph_N2, ph_N25]``, the generalized
       parity vector of the paper's OP9 design (6.1), its norm, its angles (radians) to the six
       steady-state reference lines and to the N2 and N25 sensor planes;
-    * ``both`` (18): ``raw`` then ``gpv``.
+    * ``both`` (18): ``raw`` then ``gpv``;
+    * ``innovations`` (85): features of the whitened innovations of the scheduled new-engine
+      steady-state Kalman filter (the model of ``glr-bank``, at the grid point nearest the
+      episode's power setting), normalized by their fault-free statistics: the innovations,
+      their weighted means over 0.1-10 s and second moments as z-scores, their demodulation
+      at periods of 1-4 s, stale-reading counts and the power setting (the layout of
+      :class:`fdigym.agents.features.InnovationStream`), clipped to ``+-1e6``. All zero
+      but the power setting until a start-up reference of 0.8 s is learned (suites keep
+      onsets at 1 s or later).
+      Under the linear model the innovations are a sufficient statistic, so any learner
+      can use them without a normalization of its own.
 
     With ``observe_operating_point=True`` every mode gets one more, last entry: the episode's
     operating point (power setting, in ``[1, 9]``). The engine controller always knows its
@@ -92,6 +102,14 @@ class GE21Env(gym.Env):
     costs ``reward_missed`` (-1.0). A fault-free episode watched to the end earns 0. A false
     alarm costs more than a miss (an unneeded engine shutdown), so that watching beats
     declaring at once for an agent that knows nothing yet.
+
+    With ``bayes_risk`` (``True`` or a dict of :class:`~fdigym.envs.config.BayesRisk` costs)
+    the reward is instead minus a loss: ``delay_cost`` (0.1) per second of an active fault
+    not yet declared (a miss pays its whole exposure), ``false_alarm_cost`` (10) for a
+    declaration before onset or in a fault-free episode, ``wrong_cost`` (1) for a wrong
+    component, nothing for a correct one. The undiscounted return (train with gamma 1) is
+    then minus the Bayes risk of the agent's stopping rule; it replaces the ``reward_*`` and
+    ``step_penalty`` kwargs (passing both raises).
 
     ## Starting State
 
@@ -135,7 +153,8 @@ class GE21Env(gym.Env):
     [0, 1]; 0), ``noise`` (dict of ``sensor``, ``servo``, ``process`` standard deviations;
     ``None`` is noise free; default ``DEFAULT_NOISE``), ``fault_distribution`` (dict, see
     :class:`FaultDistribution`), ``reward_correct``, ``reward_wrong``, ``reward_false_alarm``,
-    ``reward_missed``, ``step_penalty``, ``observe_operating_point`` (False),
+    ``reward_missed``, ``step_penalty``, ``observe_operating_point`` (False), ``bayes_risk``
+    (None),
     ``render_mode`` (``"rgb_array"`` or None).
 
     ``fdigym/GE21Paper-v0`` is this env with the paper's conditions: OP9, open loop, noise

@@ -17,16 +17,17 @@ NO_NOISE = {"noise": None}
 WF36_BIAS = {"component": "WF36", "shape": "bias", "magnitude": -0.05, "onset": 1.0}
 
 
-@pytest.mark.parametrize("obs_mode", ["raw", "gpv", "both"])
+@pytest.mark.parametrize("obs_mode", ["raw", "gpv", "both", "innovations"])
 def test_gymnasium_check_env_passes_without_warnings(obs_mode):
     env = gym.make("fdigym/GE21-v0", obs_mode=obs_mode)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped, skip_render_check=True)
-    assert env.observation_space.shape == {"raw": (6,), "gpv": (12,), "both": (18,)}[obs_mode]
+    shapes = {"raw": (6,), "gpv": (12,), "both": (18,), "innovations": (85,)}
+    assert env.observation_space.shape == shapes[obs_mode]
 
 
-@pytest.mark.parametrize("obs_mode", ["raw", "gpv", "both"])
+@pytest.mark.parametrize("obs_mode", ["raw", "gpv", "both", "innovations"])
 def test_stable_baselines3_check_env_passes_without_warnings(obs_mode):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -109,6 +110,53 @@ def test_rewards_and_outcomes():
     assert custom.step(1)[1] == 5.0
 
 
+def test_bayes_risk_return_is_minus_the_risk_of_the_outcomes():
+    costs = {"delay_cost": 0.3, "false_alarm_cost": 7.0, "wrong_cost": 2.0}
+    env = gym.make("fdigym/GE21-v0", episode_seconds=6.0, bayes_risk=costs)
+    risk = env.unwrapped.config.bayes_risk
+    dt = env.unwrapped.config.dt
+    for k, (onset, action, at) in enumerate(
+        [(2.0, 1, 150), (2.0, 4, 200), (3.0, 2, 40), (1.5, 0, None), (None, 0, None)]
+    ):
+        faults = [] if onset is None else [{**WF36_BIAS, "onset": onset}]
+        env.reset(seed=k, options={"operating_point": 5.0, "faults": faults})
+        total, step = 0.0, 0
+        while True:
+            obs, reward, terminated, truncated, info = env.step(action if step == at else 0)
+            total, step = total + reward, step + 1
+            if terminated or truncated:
+                break
+        exposure = info["delay"] if info["delay"] is not None else 0.0
+        if info["outcome"] == "missed":
+            exposure = 6.0 - onset
+        expected = risk.risk(info["outcome"], exposure)
+        # The loss is charged per sample: within one sample's delay cost of the exposure.
+        assert -total == pytest.approx(expected, abs=costs["delay_cost"] * dt + 1e-9)
+    assert [risk.risk(o, 0.0) for o in ("correct", "wrong", "false_alarm")] == [0.0, 2.0, 7.0]
+
+
+def test_innovations_mode_is_the_innovation_stream_of_raw_readings():
+    from fdigym.agents.features import InnovationStream
+
+    kwargs = {"deterioration": (0, 1), "episode_seconds": 4.0}
+    venv = GE21VectorEnv(num_envs=6, obs_mode="innovations", **kwargs)
+    raw = GE21VectorEnv(num_envs=6, observe_operating_point=True, **kwargs)
+    stream = InnovationStream(kwargs)
+    stream.reset(6)
+    obs, _ = venv.reset(seed=40)
+    readings, _ = raw.reset(seed=40)
+    restart = np.ones(6, dtype=bool)
+    watch = np.zeros(6, dtype=np.int64)
+    for _ in range(150):
+        features, ready = stream.update(readings, restart)
+        np.testing.assert_array_equal(obs, features[:, 0])
+        restart[:] = False
+        obs = venv.step(watch)[0]
+        readings = raw.step(watch)[0]
+    assert ready.all() and np.abs(obs[:, :-1]).max() > 0
+    np.testing.assert_array_equal(obs[:, -1], venv._batch.operating_point.astype(np.float32))
+
+
 @pytest.mark.parametrize(
     "kwargs,needle",
     [
@@ -126,6 +174,10 @@ def test_rewards_and_outcomes():
         ({"fault_distribution": {"shapes": ["spike"]}}, "spike"),
         ({"fault_distribution": {"colour": 1}}, "colour"),
         ({"reward_correct": "a lot"}, "reward_correct"),
+        ({"bayes_risk": {"delay_cost": -1}}, "delay_cost=-1"),
+        ({"bayes_risk": {"miss_cost": 1}}, "miss_cost"),
+        ({"bayes_risk": True, "step_penalty": 0.1}, "step_penalty"),
+        ({"bayes_risk": "yes"}, "bayes_risk='yes'"),
         ({"speed": 3}, "speed"),
     ],
 )

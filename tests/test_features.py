@@ -49,7 +49,7 @@ def test_fault_free_innovation_features_have_one_law_in_either_configuration():
     for env_kwargs in (None, SHIFT_ENV_KWARGS):  # closed loop; open loop with twice the noise
         x, ready = features(options, env_kwargs)
         assert not ready[:, :reference].any() and ready[:, reference:].all()
-        assert x.shape[-1] == INNOVATION_FEATURES and not x[:, :reference].any()
+        assert x.shape[-1] == INNOVATION_FEATURES and not x[:, :reference, :-1].any()
         late = x[:, reference + 500 :]  # 10 s after the reference: the weighted means settled
         means = late[..., : 3 + 3 * 3].reshape(-1, 12)  # eps and its 0.1, 0.3 and 1 s means
         deviations.append(means.std(axis=0))

@@ -99,7 +99,7 @@ def vector_episodes(kwargs, seeds, options, declare_at, rng):
 
 
 @pytest.mark.parametrize("loop", ["closed", "open"])
-@pytest.mark.parametrize("obs_mode", ["raw", "both"])
+@pytest.mark.parametrize("obs_mode", ["raw", "both", "innovations"])
 @pytest.mark.parametrize("n_rows", [1, 7])
 def test_single_env_equals_a_vector_row_bit_for_bit(loop, obs_mode, n_rows):
     kwargs = {"loop": loop, "obs_mode": obs_mode, "episode_seconds": 3.0, "deterioration": (0, 1)}
