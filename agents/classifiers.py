@@ -321,14 +321,21 @@ class LearnedIsolator:
         self._fresh[:] = False
         x, ready = self.stream.update(obs, restart)
         self._run[restart] = 0
+        return self.input_log_odds(x, ready)
+
+    def input_log_odds(self, x: np.ndarray, ready: np.ndarray) -> np.ndarray:
+        """Log-odds ``(n, 6)`` of the stream's inputs ``x`` (``-inf`` where not ``ready``)."""
         with torch_threads(self.threads), torch.inference_mode():
-            logits = self.model(torch.from_numpy(x)).numpy()
+            logits = self.model(torch.from_numpy(np.asarray(x, dtype=np.float32))).numpy()
         return np.where(ready[:, None], logits[:, 1:] - logits[:, :1], -np.inf)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)``: 0, or the component whose log-odds persisted above threshold
         (and above its best rival's by ``margin``)."""
-        odds = self.log_odds(obs, done)
+        return self.stop(self.log_odds(obs, done))
+
+    def stop(self, odds: np.ndarray) -> np.ndarray:
+        """The stopping rule on this sample's log-odds ``(n, 6)``: the actions."""
         best = declare(np.argmax(odds, axis=1))
         top2 = np.partition(odds, -2, axis=1)[:, -2:]
         with np.errstate(invalid="ignore"):  # rows not ready: -inf - -inf

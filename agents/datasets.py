@@ -66,6 +66,24 @@ def training_episodes(
     return seeds, options
 
 
+def fault_free_envelope_episodes(n: int, first_seed: int) -> tuple[list[int], list[dict]]:
+    """Seeds ``first_seed ..`` and options of ``n`` fault-free engines over the whole envelope
+    (operating point uniform over [1, 9], age over [0, 1], drawn from a stream of the seed):
+    the engines a controller runs every day, which the classifiers' calibration uses."""
+    seeds = [first_seed + k for k in range(n)]
+    options = []
+    for seed in seeds:
+        op, age = np.random.default_rng([seed, 2]).uniform((1.0, 0.0), (9.0, 1.0))
+        options.append(
+            {
+                "operating_point": round(float(op), 4),
+                "deterioration": round(float(age), 3),
+                "faults": [],
+            }
+        )
+    return seeds, options
+
+
 @dataclass
 class Dataset:
     """Samples, labels and their provenance (see the module docstring)."""

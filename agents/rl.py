@@ -1,140 +1,512 @@
-"""Reinforcement-learning isolators with stable-baselines3 on ``fdigym/GE21-v0``: the SB3
-``VecEnv`` adapter over the native vector env, PPO and DQN training with frame-stacked,
-normalized observations, and the trained policy as a batch-first isolator.
+"""Reinforcement-learning isolators with stable-baselines3 and sb3-contrib on
+``fdigym/GE21-v0``: the SB3 ``VecEnv`` adapter over the native vector env, training of
+MaskablePPO (warm-started by behaviour cloning of a classifier) and DQN on the Bayes-risk
+reward, and the trained policy as a batch-first isolator.
+
+What the agents see and optimise (one readable path, as CleanRL's scripts):
+
+* observations: the env's ``innovations`` mode (whitened innovations of the scheduled Kalman
+  filter and their multi-scale statistics, z-scores by construction: no running
+  normalization, which set its scale by dead and stuck faults and normalized the small-fault
+  signatures away), through ``asinh`` in the policy (linear over the fault-free range,
+  logarithmic beyond);
+* reward: the env's ``bayes_risk`` option, undiscounted (``gamma = 1``): the return of an
+  episode is minus the risk of the agent's stopping rule;
+* decisions every :attr:`RLSettings.action_repeat` samples (the persistence of the
+  classifiers' stopping rule), none during the innovations' start-up reference (MaskablePPO's
+  masks; a declaration there is taken as watching, for DQN too);
+* episodes: ``standard/train`` seeds and options only, engine ages drawn over [0, 1], fed to
+  the rows in turn; a curriculum from large to small faults (the first
+  :attr:`RLSettings.curriculum_fraction` of the steps sees faults of size at least
+  :attr:`RLSettings.curriculum_magnitude` only);
+* PPO's warm start: the policy first imitates a shipped classifier's declarations (its
+  stopping rule applied to every sample of watched episodes), then fine-tunes on the reward.
 
 stable-baselines3 does not take a Gymnasium ``VectorEnv``: :class:`SB3VecEnv` runs
 :class:`~fdigym.envs.ge21_env.GE21VectorEnv` in same-step autoreset mode and returns what SB3
 expects (``reset()`` gives observations only; ``step_wait()`` gives ``obs, rewards, dones,
-infos`` with ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``), so
-agents train at vector speed.
-
-Checkpoints hold the policy's ``state_dict`` and the normalization statistics as tensors,
-loaded with ``torch.load(..., weights_only=True)``; SB3's own zip and ``VecNormalize`` pickles
-are not used because loading them can run code.
+infos`` with ``infos[i]["terminal_observation"]``), so agents train at vector speed.
+Checkpoints hold the policy's ``state_dict`` and the training settings, loaded with
+``torch.load(..., weights_only=True)``; SB3's own zip is not used because loading it can run
+code.
 """
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecNormalize
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+from tqdm.auto import tqdm
 
 from fdigym import __version__
-from fdigym.agents.common import read_checkpoint, write_checkpoint
-from fdigym.agents.datasets import training_episodes
+from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
+from fdigym.agents.datasets import fault_free_envelope_episodes, training_episodes
+from fdigym.agents.features import REFERENCE_TIME
+from fdigym.baselines.common import StartupReference
+from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import GE21VectorEnv
+from fdigym.isolation import KEEP_WATCHING
 
-RL_FORMAT = "fdigym.rl/1"
+RL_FORMAT = "fdigym.rl/2"
 ALGORITHMS = ("ppo", "dqn")
+#: First seed index (in ``standard/train``) of the agents' validation episodes.
+VALIDATION_FIRST = 100_000
+
+
+def fault_size(fault: dict) -> float:
+    """How large a fault gets: ``|magnitude|``, a drift's rate times 10 s, inf for stuck and
+    dead readings (the curriculum's measure)."""
+    if "magnitude" in fault:
+        return abs(float(fault["magnitude"]))
+    if "rate" in fault:
+        return abs(float(fault["rate"])) * 10.0
+    return float("inf")
+
+
+@dataclass(frozen=True)
+class RLSettings:
+    """Training settings of an RL agent: one home for their defaults, recorded on the model
+    card and in TensorBoard (``for_algo`` gives each algorithm's own)."""
+
+    algo: str = "ppo"
+    timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
+    num_envs: int = 128
+    action_repeat: int = 5
+    seed: int = 0
+    episodes: int = 50_000  # standard/train episodes fed in turn
+    # Fault-free engines over the whole envelope (the classifiers' calibration seeds, OP 1-9,
+    # ages 0-1) mixed in: without them the agent false-alarmed in 6 % of fault-free engines
+    # below OP 3, which standard/train does not reach (46 of its 50 false alarms on nominal).
+    fault_free_episodes: int = 5000
+    bc_fault_free: int = 2000
+    deterioration: tuple[float, float] = (0.0, 1.0)
+    bayes_risk: dict = field(default_factory=lambda: asdict(BayesRisk()))
+    curriculum_fraction: float = 0.25
+    curriculum_magnitude: float = 0.02
+    warm_start: str | None = "mlp-innov"  # PPO: the shipped classifier it first imitates
+    bc_episodes: int = 8000
+    bc_epochs: int = 8
+    critic_warm_up: int = 100_000  # PPO: decisions that train the critic alone, actor frozen
+    learning_rate: float = 3e-5
+    gamma: float = 1.0
+    hidden: int = 256
+    # PPO
+    n_steps: int = 64
+    batch_size: int = 2048
+    n_epochs: int = 4
+    clip_range: float = 0.1
+    ent_coef: float = 0.0
+    target_kl: float | None = 0.01
+    # DQN
+    buffer_size: int = 300_000
+    learning_starts: int = 20_000
+    gradient_steps: int = 2  # per vector step (num_envs transitions)
+    target_update_interval: int = 10_000
+    # One-step targets: 10-step returns of a behaviour policy that declares made watching
+    # look as bad as declaring (measured: a false alarm in every validation episode).
+    n_step_returns: int = 1
+    exploration_fraction: float = 0.1
+    # One random action per 200-decision episode: at 0.02 (4, 6 of 7 of them declarations)
+    # few episodes lived to their fault's onset (validation balanced accuracy 0.18).
+    exploration_final_eps: float = 0.005
+    # torch threads of training and inference (more made small batches far slower on a
+    # busy 2-core machine)
+    threads: int = 1
+    # Evaluation
+    validation_episodes: int = 700
+    curve_points: int = 8
+    curve_episodes: int = 420
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"algo={self.algo!r} is not one of {list(ALGORITHMS)}")
+        for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if not 0.0 <= self.curriculum_fraction < 1.0:
+            raise ValueError(f"curriculum_fraction={self.curriculum_fraction!r}: use [0, 1)")
+        if VALIDATION_FIRST < self.episodes:
+            raise ValueError(
+                f"episodes={self.episodes} would reach the validation seeds at "
+                f"{VALIDATION_FIRST}: use fewer"
+            )
+        BayesRisk.from_kwargs(self.bayes_risk)
+
+    @classmethod
+    def for_algo(cls, algo: str, **overrides: Any) -> RLSettings:
+        """The settings of ``algo``'s shipped agent, with ``overrides`` (None: keep)."""
+        if algo not in ALGORITHMS:
+            raise ValueError(f"algorithm {algo!r} is not one of {list(ALGORITHMS)}")
+        base = cls(algo=algo, **ALGO_SETTINGS[algo])
+        return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The env kwargs of training (and of the checkpoint's policy spaces)."""
+        return {"obs_mode": "innovations", "bayes_risk": dict(self.bayes_risk)}
+
+
+#: Each algorithm's own settings (the shipped agents'): DQN learns from scratch, without
+#: the warm start, and bootstraps from a target network updated every 10k transitions.
+#: PPO fine-tunes its cloned policy with a small step (3e-5, KL target 0.01): at 1e-4 and no
+#: critic warm-up its validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
+ALGO_SETTINGS: dict[str, dict[str, Any]] = {
+    "ppo": {},
+    "dqn": {
+        "warm_start": None,
+        "critic_warm_up": 0,
+        "timesteps": 3_000_000,
+        "learning_rate": 1e-4,
+        "buffer_size": 1_000_000,
+        "learning_starts": 50_000,
+    },
+}
 
 
 class SB3VecEnv(VecEnv):
-    """A stable-baselines3 ``VecEnv`` over ``num_envs`` engines of the native vector env."""
+    """A stable-baselines3 ``VecEnv`` over ``num_envs`` engines of the native vector env.
 
-    def __init__(self, num_envs: int, **env_kwargs: Any):
+    One step of this env is ``action_repeat`` samples of the engines: the action, then
+    watching; the rewards of a row's episode are summed, and a row whose episode ended starts
+    the next one (in the same step). ``episodes``, a pair of seed and option lists, feeds
+    every row's next episode in turn (cycling); without it the env draws its own. In
+    ``innovations`` mode, declarations while the start-up reference is learned are taken as
+    watching (:meth:`action_masks` says so to MaskablePPO).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        action_repeat: int = 1,
+        episodes: tuple[list[int], list[dict]] | None = None,
+        **env_kwargs: Any,
+    ):
         self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
         super().__init__(
             num_envs, self.venv.single_observation_space, self.venv.single_action_space
         )
+        self.action_repeat = int(action_repeat)
+        self.episodes = episodes
+        self._next = 0
         self._actions = np.zeros(num_envs, dtype=np.int64)
+        self._samples = np.zeros(num_envs, dtype=np.int64)
+        config = self.venv.config
+        self._warm_up = (
+            StartupReference.steps_for(REFERENCE_TIME, config.dt)
+            if config.obs_mode == "innovations"
+            else 0
+        )
+
+    def set_episodes(self, episodes: tuple[list[int], list[dict]]) -> None:
+        """Feed rows from ``episodes`` from their next episode on (the curriculum's stages)."""
+        self.episodes, self._next = episodes, 0
+
+    def _take(self, k: int) -> tuple[list[int], list[dict]]:
+        seeds, options = self.episodes  # type: ignore[misc]
+        idx = [(self._next + j) % len(seeds) for j in range(k)]
+        self._next = (self._next + k) % len(seeds)
+        return [seeds[j] for j in idx], [options[j] for j in idx]
 
     def reset(self) -> np.ndarray:
-        seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
-        obs, _ = self.venv.reset(seed=seed)
+        if self.episodes is not None:
+            seeds, options = self._take(self.num_envs)
+            obs, _ = self.venv.reset(seed=seeds, options={"per_env": options})
+        else:
+            seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
+            obs, _ = self.venv.reset(seed=seed)
         self._reset_seeds()
+        self._samples[:] = 0
         return obs
 
+    def action_masks(self) -> np.ndarray:
+        """``(num_envs, 7)``: watching is always allowed, declaring once the row's start-up
+        reference is learned."""
+        masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
+        masks[:, 1:] = (self._samples >= self._warm_up)[:, None]
+        return masks
+
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        self._actions = np.where(self._samples >= self._warm_up, actions, KEEP_WATCHING)
 
     def step_wait(self):
-        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
-        dones = terminated | truncated
-        infos: list[dict] = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(dones):
-            infos[i] = {
-                "terminal_observation": info["final_obs"][i],
-                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
-                "outcome": info["outcome"][i],
-            }
+        n = self.num_envs
+        rewards = np.zeros(n)
+        dones = np.zeros(n, dtype=bool)
+        infos: list[dict] = [{} for _ in range(n)]
+        actions = self._actions
+        for _ in range(self.action_repeat):
+            obs, reward, terminated, truncated, info = self.venv.step(actions)
+            actions = np.zeros(n, dtype=np.int64)
+            self._samples += 1
+            live = ~dones
+            rewards[live] += reward[live]
+            ended = np.flatnonzero((terminated | truncated) & live)
+            for i in ended:
+                infos[i] = {
+                    "terminal_observation": info["final_obs"][i],
+                    # The horizon is part of the risk (a miss pays its exposure): terminal.
+                    "TimeLimit.truncated": False,
+                    "outcome": info["outcome"][i],
+                }
+            if len(ended):
+                dones[ended] = True
+                self._samples[ended] = 0
+                if self.episodes is not None:
+                    obs = self.venv.reset_rows(ended, *self._take(len(ended)))
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
         self.venv.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list:
+        if attr_name == "action_masks":
+            return [self.action_masks] * len(self._get_indices(indices))
         return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
+        rows = list(self._get_indices(indices))
+        if method_name == "action_masks":
+            return list(self.action_masks()[rows])
         result = getattr(self.venv, method_name)(*args, **kwargs)
-        return [result] * len(self._get_indices(indices))
+        return [result] * len(rows)
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False] * len(self._get_indices(indices))
 
 
-def _algorithm(name: str):
-    from stable_baselines3 import DQN, PPO
+class AsinhExtractor(BaseFeaturesExtractor):
+    """``asinh`` of the innovation features: the identity over the fault-free range of a
+    z-score, logarithmic beyond, so a large fault does not saturate the network."""
 
-    if name not in ALGORITHMS:
-        raise ValueError(f"algorithm {name!r} is not one of {list(ALGORITHMS)}")
-    return {"ppo": PPO, "dqn": DQN}[name]
+    def __init__(self, observation_space: spaces.Box):
+        super().__init__(observation_space, int(np.prod(observation_space.shape)))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return torch.asinh(observations.flatten(1))
 
 
-def _build(algo: str, env: VecEnv, seed: int, tensorboard_log: str | None = None):
-    cls = _algorithm(algo)
+def _loss_dqn_policy() -> type:
+    """SB3's DQN policy with action values ``-softplus(q)``: never above 0, the largest return
+    of the Bayes-risk reward (an unconstrained network overestimated them by up to 1.85)."""
+    from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
+
+    class LossQNetwork(QNetwork):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return -torch.nn.functional.softplus(super().forward(obs))
+
+    class LossDQNPolicy(DQNPolicy):
+        def make_q_net(self) -> QNetwork:
+            net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+            return LossQNetwork(**net_args).to(self.device)
+
+    return LossDQNPolicy
+
+
+def _build(settings: RLSettings, env: VecEnv, tensorboard_log: str | None = None):
+    """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint)."""
+    c = settings
+    policy_kwargs: dict[str, Any] = {
+        "features_extractor_class": AsinhExtractor,
+        "activation_fn": torch.nn.ReLU,
+    }
     common = {
-        "policy": "MlpPolicy",
         "env": env,
-        "seed": seed,
+        "seed": c.seed,
         "device": "cpu",
         "verbose": 0,
         "tensorboard_log": tensorboard_log,
+        "learning_rate": c.learning_rate,
+        "gamma": c.gamma,
     }
-    if algo == "ppo":
-        return cls(
-            n_steps=128,
-            batch_size=1024,
-            n_epochs=4,
-            learning_rate=3e-4,
-            gamma=0.99,
-            ent_coef=0.01,
+    if c.algo == "ppo":
+        from sb3_contrib import MaskablePPO
+
+        policy_kwargs["net_arch"] = {"pi": [c.hidden, c.hidden], "vf": [c.hidden, c.hidden]}
+        return MaskablePPO(
+            "MlpPolicy",
+            n_steps=c.n_steps,
+            batch_size=c.batch_size,
+            n_epochs=c.n_epochs,
+            clip_range=c.clip_range,
+            ent_coef=c.ent_coef,
+            target_kl=c.target_kl,
+            policy_kwargs=policy_kwargs,
             **common,
         )
-    # One vector step brings num_envs transitions: train 8 batches per vector step.
-    return cls(
-        learning_rate=5e-4,
-        buffer_size=200_000,
-        learning_starts=5_000,
+    from stable_baselines3 import DQN
+
+    policy_kwargs["net_arch"] = [c.hidden, c.hidden]
+    return DQN(
+        _loss_dqn_policy(),
+        buffer_size=c.buffer_size,
+        learning_starts=c.learning_starts,
         batch_size=256,
         train_freq=1,
-        gradient_steps=8,
-        target_update_interval=2_000,
-        exploration_fraction=0.3,
-        exploration_final_eps=0.02,
-        gamma=0.99,
+        gradient_steps=c.gradient_steps,
+        n_steps=c.n_step_returns,
+        target_update_interval=c.target_update_interval,
+        exploration_fraction=c.exploration_fraction,
+        exploration_final_eps=c.exploration_final_eps,
+        policy_kwargs=policy_kwargs,
         **common,
     )
 
 
-@dataclass(frozen=True)
-class RLSettings:
-    """Training settings of an RL agent (one home for their defaults; recorded on the model
-    card): environment steps, parallel envs, stacked frames, seed, validation episodes."""
+def training_mix(
+    episodes: int, fault_free: int, settings: RLSettings
+) -> tuple[list[int], list[dict]]:
+    """``episodes`` standard/train episodes (ages drawn over ``settings.deterioration``) and
+    ``fault_free`` fault-free engines over the whole envelope, interleaved in a fixed order."""
+    from fdigym.agents.train import CALIBRATION_SEED
 
-    timesteps: int = 300_000
-    num_envs: int = 64
-    n_stack: int = 8
-    seed: int = 0
-    validation_episodes: int = 210
+    seeds, options = training_episodes(episodes, first=0, deterioration=settings.deterioration)
+    quiet = fault_free_envelope_episodes(fault_free, CALIBRATION_SEED)
+    seeds, options = seeds + quiet[0], options + quiet[1]
+    order = np.random.default_rng(settings.seed).permutation(len(seeds))
+    return [seeds[k] for k in order], [options[k] for k in order]
+
+
+def curriculum_episodes(
+    episodes: tuple[list[int], list[dict]], magnitude: float
+) -> tuple[list[int], list[dict]]:
+    """The episodes whose faults are all at least ``magnitude`` large (fault-free kept)."""
+    keep = [
+        k
+        for k, o in enumerate(episodes[1])
+        if all(fault_size(f) >= magnitude for f in o.get("faults", []))
+    ]
+    return [episodes[0][k] for k in keep], [episodes[1][k] for k in keep]
+
+
+def teacher_decisions(
+    teacher: Any, settings: RLSettings, *, progress: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Behaviour-cloning data: the innovation features at every decision sample of watched
+    ``standard/train`` episodes and what the classifier ``teacher``'s stopping rule does there
+    (watch, or the component it would declare), ``(samples, features)`` and ``(samples,)``.
+    Episodes are watched to their end, so the states after the teacher's declaration (which
+    a hesitant student reaches) are labelled too. (Carrying the first declaration forward
+    instead was measured worse: balanced accuracy 0.881 against 0.914 after cloning, on 210
+    validation episodes, with false alarms where the evidence had faded.)"""
+    seeds, options = training_mix(settings.bc_episodes, settings.bc_fault_free, settings)
+    chunk = 500
+    xs, ys = [], []
+    for start in tqdm(range(0, len(seeds), chunk), desc="teacher", disable=not progress):
+        rows = slice(start, start + chunk)
+        venv = GE21VectorEnv(num_envs=len(seeds[rows]), **settings.env_kwargs)
+        obs, _ = venv.reset(seed=seeds[rows], options={"per_env": options[rows]})
+        warm_up = StartupReference.steps_for(REFERENCE_TIME, venv.config.dt)
+        teacher.reset(venv.num_envs)
+        watch = np.zeros(venv.num_envs, dtype=np.int64)
+        for k in range(venv.config.max_steps):
+            ready = np.full(venv.num_envs, k >= warm_up)
+            actions = teacher.stop(teacher.input_log_odds(obs[:, None, :], ready))
+            if k >= warm_up and k % settings.action_repeat == 0:
+                xs.append(obs.copy())
+                ys.append(actions)
+            obs = venv.step(watch)[0]
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def behaviour_cloning(model: Any, x: np.ndarray, y: np.ndarray, settings: RLSettings) -> float:
+    """Fit the policy's action distribution to the teacher's actions (cross-entropy, Adam);
+    the final epoch's mean loss."""
+    policy = model.policy
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    generator = torch.Generator().manual_seed(settings.seed)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    loss_sum = 0.0
+    for _ in range(settings.bc_epochs):
+        order = torch.randperm(len(xt), generator=generator)
+        loss_sum, batches = 0.0, 0
+        for idx in order.split(4096):
+            loss = -policy.get_distribution(xt[idx]).log_prob(yt[idx]).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            loss_sum, batches = loss_sum + float(loss.detach()), batches + 1
+        loss_sum /= batches
+    return loss_sum
+
+
+class LearningCurve(BaseCallback):
+    """Every ``timesteps / points`` decisions: the mean training return of the last episodes
+    and the balanced accuracy and mean Bayes risk on validation episodes, into TensorBoard and
+    :attr:`points`; keeps the policy of least validation risk (:attr:`best_state`, early
+    stopping); switches the curriculum's stage at ``switch_at``."""
+
+    def __init__(
+        self,
+        settings: RLSettings,
+        validation: tuple[list[int], list[dict]],
+        env: SB3VecEnv,
+        full: tuple[list[int], list[dict]],
+        switch_at: int,
+    ):
+        super().__init__()
+        self.settings, self.validation = settings, validation
+        self.every = max(settings.timesteps // settings.curve_points, 1)
+        self.env, self.full, self.switch_at = env, full, switch_at
+        self.points: list[dict] = []
+        self.best_state: dict | None = None
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        from stable_baselines3.common.logger import HParam
+
+        hp = {
+            k: v if isinstance(v, (int, float, str)) else str(v)
+            for k, v in asdict(self.settings).items()
+        }
+        self.logger.record(
+            "hparams",
+            HParam(hp, {"validation/balanced_accuracy": 0.0}),
+            exclude=("stdout", "log", "json", "csv"),
+        )
+
+    def _on_step(self) -> bool:
+        steps = self.num_timesteps
+        if self.switch_at and steps >= self.switch_at and self.env.episodes is not self.full:
+            self.env.set_episodes(self.full)
+        if steps >= self._next:
+            self._next += self.every
+            self.points.append(self.measure(steps))
+        return True
+
+    def measure(self, steps: int) -> dict:
+        """One point of the curve at ``steps`` decisions."""
+        from fdigym.agents.train import validation_metrics
+
+        isolator = RLIsolator(self.model.policy, self.settings, name=self.settings.algo)
+        seeds, options = self.validation
+        risk = BayesRisk(**self.settings.bayes_risk)
+        metrics = validation_metrics(isolator, options, seed=seeds, risk=risk)
+        returns = [e["r"] for e in self.model.ep_info_buffer]
+        point = {
+            "timesteps": int(steps),
+            "mean_return": float(np.mean(returns)) if returns else None,
+            **{k: metrics[k] for k in ("bayes_risk", "balanced_accuracy", "false_alarm_rate")},
+        }
+        if all(point["bayes_risk"] < p["bayes_risk"] for p in self.points):
+            self.best_state = copy.deepcopy(self.model.policy.state_dict())
+            self.best_timesteps = int(steps)
+        for name in ("bayes_risk", "balanced_accuracy", "false_alarm_rate"):
+            self.logger.record(f"validation/{name}", point[name])
+        return point
 
 
 def train_rl(
@@ -145,66 +517,119 @@ def train_rl(
     progress: bool = True,
     command: str = "",
 ) -> dict:
-    """Train PPO or DQN on ``fdigym/GE21-v0`` (frame-stacked, normalized), save a checkpoint
-    and a model card, and return the card."""
-    from fdigym.agents.train import validation_metrics, write_model_card
+    """Train an agent (``ppo``: MaskablePPO warm-started from a classifier; ``dqn``) on the
+    Bayes-risk reward over ``standard/train`` episodes, save a checkpoint and a model card
+    with the learning curve, and return the card."""
+    c = settings if settings is not None else RLSettings.for_algo(algo)
+    if c.algo != algo:
+        c = replace(c, algo=algo)
+    with torch_threads(c.threads):
+        return _train(c, Path(out), progress=progress, command=command)
 
-    c = settings or RLSettings()
-    timesteps, num_envs, n_stack, seed = c.timesteps, c.num_envs, c.n_stack, c.seed
-    out = Path(out)
+
+def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
+    from fdigym.agents.train import CALIBRATION_SEED, validation_metrics, write_model_card
+
+    algo = c.algo
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    base = SB3VecEnv(num_envs)
-    base.seed(seed)
-    env = VecNormalize(VecFrameStack(base, n_stack=n_stack), norm_obs=True, norm_reward=False)
-    model = _build(algo, env, seed, tensorboard_log=str(Path("runs") / "tensorboard" / out.stem))
-    model.learn(total_timesteps=timesteps, progress_bar=progress)
-    rms = env.obs_rms
-    isolator = RLIsolator(
-        model.policy,
-        algo=algo,
-        n_stack=n_stack,
-        mean=rms.mean,
-        var=rms.var,
-        clip=env.clip_obs,
-        epsilon=env.epsilon,
+    full = training_mix(c.episodes, c.fault_free_episodes, c)
+    first = curriculum_episodes(full, c.curriculum_magnitude) if c.curriculum_fraction else full
+    base = SB3VecEnv(c.num_envs, action_repeat=c.action_repeat, episodes=first, **c.env_kwargs)
+    env = VecMonitor(base)
+    model = _build(c, env, tensorboard_log=str(Path("runs") / "tensorboard" / out.stem))
+    card: dict[str, Any] = {}
+    if algo == "ppo" and c.warm_start:
+        from fdigym.agents.pretrained import load
+
+        x, y = teacher_decisions(load(c.warm_start), c, progress=progress)
+        card["behaviour_cloning"] = {
+            "teacher": c.warm_start,
+            "samples": int(len(y)),
+            "declaring_share": round(float(np.mean(y > 0)), 4),
+            "final_loss": round(behaviour_cloning(model, x, y, c), 4),
+            "seconds": round(time.perf_counter() - started, 1),
+        }
+        del x, y
+    val_seeds, val_options = training_episodes(
+        c.validation_episodes, first=VALIDATION_FIRST, deterioration=c.deterioration
     )
-    val_seeds, val_options = training_episodes(c.validation_episodes, first=100_000)
-    metrics = validation_metrics(isolator, val_options, seed=int(val_seeds[0]))
-    card = {
-        "kind": algo,
-        "obs_mode": "raw",
-        "command": command,
-        "seed": seed,
-        "settings": asdict(c),
-        "fdigym_version": __version__,
-        "training_seconds": round(time.perf_counter() - started, 1),
-        "optimisation_seconds": round(time.perf_counter() - started, 1),
-        "epochs": 1,
-        "timesteps": timesteps,
-        "num_envs": num_envs,
-        "n_stack": n_stack,
-        "validation_episodes": c.validation_episodes,
-        "validation_seeds": [val_seeds[0], val_seeds[-1]],
-        "validation": metrics,
-    }
-    _save(out, algo, n_stack, env, model, card)
+    # The curve (and the early stopping it drives) has episodes of its own, after the
+    # validation ones, so that the card's validation is not the selection's.
+    curve_episodes = training_episodes(
+        c.curve_episodes,
+        first=VALIDATION_FIRST + c.validation_episodes,
+        deterioration=c.deterioration,
+    )
+    curve = LearningCurve(
+        c, curve_episodes, base, full, switch_at=int(c.curriculum_fraction * c.timesteps)
+    )
+    learn_started = time.perf_counter()
+    if algo == "ppo" and c.critic_warm_up:
+        _warm_up_critic(model, c.critic_warm_up, curve, progress)
+    model.learn(
+        total_timesteps=c.timesteps,
+        progress_bar=progress,
+        callback=curve,
+        reset_num_timesteps=not c.critic_warm_up or algo != "ppo",
+    )
+    curve.points.append(curve.measure(model.num_timesteps))
+    model.policy.load_state_dict(curve.best_state)
+    card["selected_timesteps"] = curve.best_timesteps
+    isolator = RLIsolator(model.policy, c, name=algo)
+    card.update(
+        {
+            "kind": algo,
+            "obs_mode": "innovations",
+            "command": command,
+            "seed": c.seed,
+            "settings": asdict(c),
+            "fdigym_version": __version__,
+            "training_seconds": round(time.perf_counter() - started, 1),
+            "optimisation_seconds": round(time.perf_counter() - learn_started, 1),
+            "epochs": 1,
+            "timesteps": c.timesteps,
+            "engine_steps": int(model.num_timesteps * c.action_repeat),
+            "train_episodes": c.episodes,
+            "train_seeds": [min(s for s in full[0] if s < CALIBRATION_SEED)]
+            + [max(s for s in full[0] if s < CALIBRATION_SEED)],
+            "fault_free_seeds": [CALIBRATION_SEED, CALIBRATION_SEED + c.fault_free_episodes - 1],
+            "validation_episodes": c.validation_episodes,
+            "validation_seeds": [val_seeds[0], val_seeds[-1]],
+            "curve_seeds": [curve_episodes[0][0], curve_episodes[0][-1]],
+            "validation": validation_metrics(
+                isolator, val_options, seed=val_seeds, risk=BayesRisk(**c.bayes_risk)
+            ),
+            "learning_curve": curve.points,
+        }
+    )
+    _save(out, c, model, card)
     write_model_card(out.with_suffix(".md"), card)
     return card
 
 
-def _save(out: Path, algo: str, n_stack: int, env: VecNormalize, model: Any, card: dict) -> None:
-    """The checkpoint of a trained agent: policy weights, frame stack, normalization, card."""
+def _warm_up_critic(model: Any, decisions: int, callback: BaseCallback, progress: bool) -> None:
+    """Train PPO's value function alone for ``decisions`` (the cloned actor frozen: only the
+    critic's parameters are in the optimizer), so that fine-tuning starts from advantages
+    of the cloned policy rather than of a random critic."""
+    policy = model.policy
+    actor_optimizer = policy.optimizer
+    critic = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+    policy.optimizer = torch.optim.Adam(critic, lr=model.learning_rate)
+    try:
+        model.learn(total_timesteps=decisions, progress_bar=progress, callback=callback)
+    finally:
+        policy.optimizer = actor_optimizer
+
+
+def _save(out: Path, settings: RLSettings, model: Any, card: dict) -> None:
+    """The checkpoint of a trained agent: policy weights, settings, card."""
     write_checkpoint(
         out,
         {
             "format": RL_FORMAT,
-            "algo": algo,
-            "n_stack": n_stack,
-            "mean": torch.as_tensor(env.obs_rms.mean),
-            "var": torch.as_tensor(env.obs_rms.var),
-            "clip": float(env.clip_obs),
-            "epsilon": float(env.epsilon),
+            "algo": settings.algo,
+            "settings": asdict(settings),
             "state_dict": model.policy.state_dict(),
             "info": card,
         },
@@ -212,60 +637,59 @@ def _save(out: Path, algo: str, n_stack: int, env: VecNormalize, model: Any, car
 
 
 class RLIsolator:
-    """A trained SB3 policy as a batch-first isolator, with its own frame stack and the
-    normalization statistics of training (as ``VecFrameStack`` and ``VecNormalize`` did)."""
+    """A trained SB3 policy as a batch-first isolator: it reads the ``innovations``
+    observations, decides every ``action_repeat`` samples of a row's episode once the
+    start-up reference is learned (as in training) and watches in between; inference on
+    ``threads`` torch threads."""
 
-    obs_mode = "raw"
+    obs_mode = "innovations"
 
-    def __init__(self, policy, *, algo: str, n_stack: int, mean, var, clip: float, epsilon: float):
-        self.policy = policy
-        self.name = algo
-        self.n_stack = int(n_stack)
-        self.mean, self.var = np.asarray(mean), np.asarray(var)
-        self.clip, self.epsilon = float(clip), float(epsilon)
+    def __init__(self, policy: Any, settings: RLSettings, *, name: str, threads: int = 1):
+        if int(threads) < 1:
+            raise ValueError(f"threads={threads!r} must be >= 1")
+        self.policy, self.settings, self.name = policy, settings, name
+        self.threads = int(threads)
+        self.action_repeat = int(settings.action_repeat)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, name: str | None = None) -> RLIsolator:
         """Rebuild the policy of a checkpoint saved by :func:`train_rl`."""
         path = Path(path)
         data = read_checkpoint(path, RL_FORMAT, "RL")
-        if not isinstance(data.get("n_stack"), int) or data["n_stack"] < 1:
-            raise ValueError(
-                f"{path}: checkpoint field 'n_stack'={data.get('n_stack')!r} must "
-                "be an integer >= 1"
-            )
-        n_stack = int(data["n_stack"])
-        env = VecFrameStack(SB3VecEnv(8), n_stack=n_stack)  # 8 x 128 steps = one PPO batch
-        model = _build(data["algo"], env, seed=0)
+        try:
+            raw = dict(data["settings"])
+            raw["deterioration"] = tuple(raw["deterioration"])
+            settings = RLSettings(**raw)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: checkpoint field 'settings' is not valid ({err})") from None
+        model = _build(settings, SB3VecEnv(1, **settings.env_kwargs))
         try:
             model.policy.load_state_dict(data["state_dict"])
         except RuntimeError as err:
             raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
-        isolator = cls(
-            model.policy,
-            algo=data["algo"],
-            n_stack=n_stack,
-            mean=data["mean"].numpy(),
-            var=data["var"].numpy(),
-            clip=data["clip"],
-            epsilon=data["epsilon"],
-        )
-        isolator.name = name or data["algo"]
-        return isolator
+        return cls(model.policy, settings, name=name or settings.algo)
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         self.n = int(n_envs)
-        self._stack = np.zeros((self.n, 6 * self.n_stack), dtype=np.float32)
-        self._fresh = np.ones(self.n, dtype=bool)
+        self._since_ready = np.full(self.n, -1, dtype=np.int64)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        restart = np.asarray(done, dtype=bool) | self._fresh
-        self._fresh[:] = False
-        self._stack[:, :-6] = self._stack[:, 6:]
-        self._stack[restart] = 0.0
-        self._stack[:, -6:] = obs
-        x = np.clip(
-            (self._stack - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip, self.clip
-        ).astype(np.float32)
-        actions, _ = self.policy.predict(x, deterministic=True)
-        return np.asarray(actions, dtype=np.int64)
+        obs = np.asarray(obs)
+        self._since_ready[np.asarray(done, dtype=bool)] = -1
+        # The features are zero, but the power setting, until the reference is learned.
+        ready = (self._since_ready >= 0) | np.any(obs[:, :-1] != 0, axis=1)
+        self._since_ready = np.where(ready, self._since_ready + 1, -1)
+        decide = ready & (self._since_ready % self.action_repeat == 0)
+        actions = np.zeros(self.n, dtype=np.int64)
+        if decide.any():
+            with torch_threads(self.threads):
+                chosen, _ = self.policy.predict(
+                    np.asarray(obs[decide], dtype=np.float32), deterministic=True
+                )
+            actions[decide] = chosen
+        return actions
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """DQN's action values ``(n, 7)`` of observations (the expected returns)."""
+        with torch_threads(self.threads), torch.no_grad():
+            return self.policy.q_net(torch.as_tensor(obs, dtype=torch.float32)).numpy()

@@ -25,6 +25,7 @@ from fdigym.agents.classifiers import (
     save_checkpoint,
 )
 from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
+from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
 from fdigym.isolation import calibration_kwargs, persistent_level, tail_threshold
@@ -149,9 +150,13 @@ def validation_episodes(c: ClassifierSettings) -> tuple[list[int], list[dict]]:
 
 
 def validation_metrics(
-    isolator: LearnedIsolator, options: list[dict], seed: int | list[int]
+    isolator: LearnedIsolator,
+    options: list[dict],
+    seed: int | list[int],
+    risk: BayesRisk | None = None,
 ) -> dict:
-    """Metrics of an isolator on validation episodes (training seeds, never test seeds)."""
+    """Metrics of an isolator on validation episodes (training seeds, never test seeds); with
+    ``risk``, also its mean Bayes risk per episode (``bayes_risk``)."""
     records = run_episodes(isolator, options, seed=seed)
     metrics = metrics_of_episodes(
         options,
@@ -170,7 +175,12 @@ def validation_metrics(
         "recall",
         "us_per_engine_step",
     )
-    return {k: metrics[k] for k in keep}
+    kept = {k: metrics[k] for k in keep}
+    if risk is not None:
+        onset = [min((f["onset"] for f in o.get("faults") or []), default=np.inf) for o in options]
+        risks = risk.episode_risks(records.outcome, records.delay, onset, records.t_end)
+        kept["bayes_risk"] = float(risks.mean())
+    return kept
 
 
 def fit(

@@ -176,7 +176,7 @@ def _train(args: TrainArgs) -> int:
     command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     progress = not args.no_progress
     if args.what == "pretrained":
-        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE, PRETRAINED_TIMESTEPS
+        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE
         from fdigym.agents.rl import RLSettings
         from fdigym.agents.train import ClassifierSettings
 
@@ -184,9 +184,7 @@ def _train(args: TrainArgs) -> int:
         jobs = [
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]
-        jobs += [  # the budgets on the shipped model cards
-            ("rl", a, RLSettings(timesteps=PRETRAINED_TIMESTEPS[a], seed=args.seed)) for a in AGENTS
-        ]
+        jobs += [("rl", a, RLSettings.for_algo(a, seed=args.seed)) for a in AGENTS]
         rows = [
             summary(train_model(w, n, out / f"{n}.pt", c, progress=progress, command=command))
             for w, n, c in jobs

@@ -169,7 +169,11 @@ class TrainArgs:
     time_limit: float | None = option(
         None, "seconds of optimisation at most (classifiers; default: the family's)", type=float
     )
-    timesteps: int = option(RLSettings.timesteps, "RL environment steps")
+    timesteps: int | None = option(
+        None,
+        "RL decisions (each action_repeat samples; default: the algorithm's settings)",
+        type=positive_int,
+    )
     seed: int = option(0, "training seed")
     seeds: list[int] | None = option(
         None,
@@ -198,7 +202,9 @@ class TrainArgs:
 
     def rl_settings(self, seed: int | None = None) -> RLSettings:
         """The RL agent's training settings from these arguments."""
-        return RLSettings(timesteps=self.timesteps, seed=self.seed if seed is None else seed)
+        return RLSettings.for_algo(
+            self.algo, timesteps=self.timesteps, seed=self.seed if seed is None else seed
+        )
 
 
 @dataclass

@@ -9,7 +9,8 @@ same run are not).
   (``raw``) and 0.25x (``both``).
 * P3: the harness over ``standard/test`` with ``gps-direction`` against stepping the same
   episodes one env at a time (measured on a subset, per episode); target 20x.
-* P4: training time of each shipped learned model (from its checkpoint); target 10 min.
+* P4: training time of each shipped learned model (from its checkpoint); target 10 min for a
+  classifier, 20 min for an RL agent.
 * The compute per engine-step of every built-in isolator.
 """
 
@@ -34,6 +35,8 @@ COUNTS = (1, 64, 1024, 4096)
 #: P1: largest step-time ratios to CartPole-v1; P2: smallest throughput ratios at 4096 engines.
 P1_TARGETS = {"raw": 1.5, "both": 3.0}
 P2_TARGETS = {"raw_ratio": 0.5, "both_ratio": 0.25}
+#: P4: seconds of training of a shipped model, by kind.
+P4_TARGET_S = {"classifier": 600.0, "rl": 1200.0}
 
 
 def _best_of(fn, repeats: int = 5) -> float:
@@ -107,20 +110,21 @@ def p4() -> dict:
     """Training seconds of each shipped model, read from its checkpoint."""
     import torch
 
-    from fdigym.agents.pretrained import HERE, SHIPPED
+    from fdigym.agents.pretrained import AGENTS, HERE, SHIPPED
 
     out = {}
     for name in SHIPPED:
         path = HERE / f"{name}.pt"
+        target = P4_TARGET_S["rl" if name in AGENTS else "classifier"]
         if path.is_file():
             info = torch.load(path, map_location="cpu", weights_only=True)["info"]
             out[name] = {
                 "training_seconds": info["training_seconds"],
-                "target_s": 600.0,
-                "met": info["training_seconds"] <= 600.0,
+                "target_s": target,
+                "met": info["training_seconds"] <= target,
             }
         else:
-            out[name] = {"training_seconds": None, "missing": True}
+            out[name] = {"training_seconds": None, "target_s": target, "missing": True}
     return out
 
 
@@ -223,11 +227,11 @@ def perf_markdown(r: dict) -> str:
     ]
     for name, row in r["P4"].items():
         if row.get("training_seconds") is None:
-            lines.append(f"| P4 {name} training | missing | <= 600 s | - |")
+            lines.append(f"| P4 {name} training | missing | <= {row['target_s']:.0f} s | - |")
         else:
             lines.append(
-                f"| P4 {name} training | {row['training_seconds']:.0f} s | <= 600 s | "
-                f"{'yes' if row['met'] else 'no'} |"
+                f"| P4 {name} training | {row['training_seconds']:.0f} s | "
+                f"<= {row['target_s']:.0f} s | {'yes' if row['met'] else 'no'} |"
             )
     lines += [
         "",

@@ -21,7 +21,8 @@ def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
     return fig, FigureCanvasAgg(fig)
 
 
-def _render(fig: Figure, fmt: str) -> bytes:
+def render(fig: Figure, fmt: str) -> bytes:
+    """A figure as ``fmt`` (png or svg) bytes."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format=fmt, bbox_inches="tight")
     return buffer.getvalue()
@@ -125,7 +126,7 @@ def make_plots(
         "ba_vs_deadline": deadline_figure(results, ok, names, styles),
         "recall_vs_snr": snr_figure(results, ok, names, styles),
     }
-    return {f"{name}.{fmt}": _render(fig, fmt) for name, fig in figures.items() if fig is not None}
+    return {f"{name}.{fmt}": render(fig, fmt) for name, fig in figures.items() if fig is not None}
 
 
 def confusion_figure(ok: dict[str, dict], names: list[str]) -> Figure:
@@ -320,3 +321,28 @@ def entry_styles(names: list[str]) -> dict[str, dict]:
         }
         for k, n in enumerate(names)
     }
+
+
+def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
+    """RL training curves, one line per agent: the mean training return (minus the Bayes
+    risk, with exploration) and the validation balanced accuracy against decisions."""
+    curves = {name: points for name, points in curves.items() if points}
+    if not curves:
+        return None
+    fig, _ = _figure(9.0, 3.4)
+    ret, ba = fig.subplots(1, 2)
+    for name, points in curves.items():
+        steps = [p["timesteps"] for p in points]
+        returns = [np.nan if p["mean_return"] is None else p["mean_return"] for p in points]
+        ret.plot(steps, returns, marker="o", ms=3, label=name)
+        ba.plot(steps, [p["balanced_accuracy"] for p in points], marker="o", ms=3, label=name)
+    ret.set_xlabel("decisions")
+    ret.set_ylabel("mean training return")
+    ba.set_xlabel("decisions")
+    ba.set_ylabel("validation balanced accuracy")
+    ba.set_ylim(0, 1.02)
+    for ax in (ret, ba):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
-from fdigym.benchmarks.plots import CAPTIONS, make_plots
+from fdigym.benchmarks.plots import CAPTIONS, learning_curve_figure, make_plots, render
 from fdigym.metrics import CLASSES
 
 RANKING_RULE = (
@@ -29,6 +30,11 @@ RANKING_RULE = (
 BOARD_RULE = (
     "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
     "ties broken by the mean of its per-suite scores."
+)
+CURVES_CAPTION = (
+    "Training curves of the shipped RL agents (from their model cards): the mean return of "
+    "the last training episodes (minus the Bayes risk, exploration included) and the balanced "
+    "accuracy on validation episodes of standard/train seeds, against decisions."
 )
 COLUMNS = (
     ("rank", "rank"),
@@ -327,10 +333,16 @@ def write_board(
     heads = ["rank", "isolator", "worst score", *(f"{s} score" for s in suites)]
     genie = [per_suite[s].get("bounds", {}).get("genie") for s in suites]
     bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
-    (out / "leaderboard.md").write_text(
-        _board_markdown(rows, suites, heads, deadlines, bound, pages)
-    )
-    (out / "leaderboard.html").write_text(_board_html(rows, suites, heads, bound, pages))
+    figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
+    curves = ""
+    if figure is not None:
+        (out / "learning_curves.png").write_bytes(render(figure, "png"))
+        curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
+    md = _board_markdown(rows, suites, heads, deadlines, bound, pages)
+    if figure is not None:
+        md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
+    (out / "leaderboard.md").write_text(md)
+    (out / "leaderboard.html").write_text(_board_html(rows, suites, heads, bound, pages, curves))
     board = {
         "rule": BOARD_RULE,
         "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
@@ -381,6 +393,7 @@ def _board_html(
     heads: list[str],
     bound: list[float] | None,
     pages: dict[str, str],
+    curves: str = "",
 ) -> str:
     table_rows = []
     for r in rows:
@@ -404,5 +417,6 @@ def _board_html(
         "fdigym board",
         f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
         + html_page.sortable_table("board", heads, table_rows, foot)
-        + f"<p>Per-suite pages: {links}</p>",
+        + f"<p>Per-suite pages: {links}</p>"
+        + curves,
     )

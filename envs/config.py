@@ -4,7 +4,7 @@ distribution episodes draw from (:class:`FaultDistribution`), the Bayes-risk rew
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -208,6 +208,26 @@ class BayesRisk:
         if unknown:
             raise ValueError(f"bayes_risk key(s) {unknown} unknown; allowed: {allowed}")
         return cls(**spec)
+
+    def episode_risks(
+        self,
+        outcome: Sequence[str],
+        delay: Sequence[float],
+        onset: Sequence[float],
+        t_end: Sequence[float],
+    ) -> np.ndarray:
+        """The loss of each episode from its outcome, delay (declarations after onset),
+        onset (inf: fault-free) and end time: what the Bayes-risk return charges."""
+        exposure = np.where(
+            np.isin(outcome, ("correct", "wrong")),
+            np.nan_to_num(np.asarray(delay, dtype=float)),
+            np.where(
+                np.asarray(outcome) == "missed",
+                np.asarray(t_end, dtype=float) - np.asarray(onset, dtype=float),
+                0.0,
+            ),
+        )
+        return np.array([self.risk(o, e) for o, e in zip(outcome, exposure, strict=True)])
 
     def risk(self, outcome: str, exposure_s: float) -> float:
         """The loss of one episode: ``outcome`` (an outcome label) after ``exposure_s``

@@ -356,6 +356,25 @@ class GE21VectorEnv(VectorEnv):
         self._autoreset[:] = False
         return self._batch.observations().copy(), self._infos()
 
+    def reset_rows(
+        self, rows: Sequence[int], seeds: Sequence[int], options: Sequence[Mapping | None]
+    ) -> np.ndarray:
+        """Start new episodes in ``rows`` only, with these seeds and options (row ``i`` then
+        equals a single env reset with them; the other rows go on); all rows' observations.
+        For trainers that feed every row the episodes of a split in turn."""
+        if not self._started:
+            raise RuntimeError("call reset() before reset_rows()")
+        rows = np.asarray(rows, dtype=np.intp)
+        if len(seeds) != len(rows) or len(options) != len(rows):
+            raise ValueError(
+                f"reset_rows got {len(rows)} rows, {len(seeds)} seeds, {len(options)} options"
+            )
+        if len(rows) and not (0 <= rows.min() and rows.max() < self.num_envs):
+            raise ValueError(f"rows {rows.tolist()} must lie in 0..{self.num_envs - 1}")
+        self._batch.start(rows, [validate_seed(s) for s in seeds], options)
+        self._autoreset[rows] = False
+        return self._batch.observations().copy()
+
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")

@@ -4,7 +4,7 @@ shipped models."""
 import numpy as np
 import pytest
 import torch
-from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from fdigym.agents.classifiers import (
     ARCHITECTURES,
@@ -186,7 +186,7 @@ def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
     from fdigym.agents.pretrained import CLASSIFIERS, checkpoint
 
     fmt, what = (
-        ("fdigym.classifier/1", "classifier") if name in CLASSIFIERS else ("fdigym.rl/1", "RL")
+        ("fdigym.classifier/1", "classifier") if name in CLASSIFIERS else ("fdigym.rl/2", "RL")
     )
     data = read_checkpoint(checkpoint(name), fmt, what)
     assert data["sha256"] == weights_digest(data["state_dict"])
@@ -258,41 +258,8 @@ def test_sb3_adapter_matches_dummy_vec_env():
                 np.testing.assert_allclose(
                     info_a["terminal_observation"], info_b["terminal_observation"], atol=1e-7
                 )
-                assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"]
-
-
-def test_rl_isolator_sees_what_vecframestack_and_vecnormalize_give():
-    env = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False)
-    obs = env.reset()
-    for _ in range(5):
-        obs, *_ = env.step(np.zeros(4, dtype=int))
-    env.training = False
-    rms = env.obs_rms
-
-    class Echo:
-        def predict(self, x, deterministic):
-            self.x = x
-            return np.zeros(len(x), dtype=np.int64), None
-
-    policy = Echo()
-    isolator = RLIsolator(
-        policy,
-        algo="ppo",
-        n_stack=3,
-        mean=rms.mean,
-        var=rms.var,
-        clip=env.clip_obs,
-        epsilon=env.epsilon,
-    )
-    raw = SB3VecEnv(4)
-    raw.seed(1)
-    venv = VecNormalize(VecFrameStack(SB3VecEnv(4), n_stack=3), norm_reward=False, training=False)
-    venv.obs_rms = rms
-    venv.venv.venv.seed(1)
-    expected = venv.reset()
-    isolator.reset(4)
-    isolator.act(raw.reset(), np.zeros(4, bool))
-    np.testing.assert_allclose(policy.x, expected, atol=1e-5)
+                # The horizon is part of the Bayes risk: our episode ends are terminal.
+                assert info_a["TimeLimit.truncated"] is False
 
 
 @pytest.mark.parametrize("name", SHIPPED)

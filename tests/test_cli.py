@@ -183,7 +183,7 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
 
 def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
     import fdigym.agents.sweep as sweep
-    from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, PRETRAINED_TIMESTEPS
+    from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
     from fdigym.agents.rl import RLSettings
     from fdigym.agents.train import ClassifierSettings
 
@@ -193,7 +193,7 @@ def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
     for kind, out, settings, _ in calls:
         assert out == tmp_path / f"{kind}.pt"
         if kind in AGENTS:
-            assert settings == RLSettings(timesteps=PRETRAINED_TIMESTEPS[kind])
+            assert settings == RLSettings.for_algo(kind)
         else:
             assert settings == ClassifierSettings.for_kind(kind)
     assert ClassifierSettings.for_kind("mlp-innov").window == 1
@@ -239,7 +239,11 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
         ClassifierSettings.for_kind("cnn-raw", episodes=50, epochs=2, time_limit_s=9.0, seed=3),
     )
     assert main(["train", "rl", "--algo", "dqn", "--timesteps", "1234", "--no-progress"]) == 0
-    assert calls[-1][:3] == ("dqn", "runs/models/dqn.pt", RLSettings(timesteps=1234))
+    assert calls[-1][:3] == (
+        "dqn",
+        "runs/models/dqn.pt",
+        RLSettings.for_algo("dqn", timesteps=1234),
+    )
     assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"]}
     calls.clear()
     assert main(["train", "classifier", "--seeds", "0-2", "--out", str(out)]) == 0

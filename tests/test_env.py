@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from stable_baselines3.common.vec_env import VecFrameStack
 
 import fdigym  # noqa: F401
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv, simulate_observations
@@ -126,10 +125,10 @@ def test_bayes_risk_return_is_minus_the_risk_of_the_outcomes():
             total, step = total + reward, step + 1
             if terminated or truncated:
                 break
-        exposure = info["delay"] if info["delay"] is not None else 0.0
-        if info["outcome"] == "missed":
-            exposure = 6.0 - onset
-        expected = risk.risk(info["outcome"], exposure)
+        delay = np.nan if info["delay"] is None else info["delay"]
+        expected = risk.episode_risks(
+            [info["outcome"]], [delay], [np.inf if onset is None else onset], [info["t"]]
+        )[0]
         # The loss is charged per sample: within one sample's delay cost of the exposure.
         assert -total == pytest.approx(expected, abs=costs["delay_cost"] * dt + 1e-9)
     assert [risk.risk(o, 0.0) for o in ("correct", "wrong", "false_alarm")] == [0.0, 2.0, 7.0]
@@ -290,30 +289,6 @@ def test_module_colon_id_works_in_a_fresh_process():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "(6,)"
-
-
-def test_ppo_training_improves_the_return_over_the_initial_policy():
-    """A near-uniform initial policy declares within a step or two, before onset (-2). With
-    the miss and step penalties off, waiting is worth 2 more, and 16k PPO steps learn it (with
-    the default rewards the gain of waiting one more step is 0.02: the reward problem of the
-    RL issue)."""
-    from stable_baselines3.common.evaluation import evaluate_policy
-
-    from fdigym.agents.rl import SB3VecEnv, _build
-
-    kwargs = {
-        "episode_seconds": 3.0,
-        "reward_missed": 0.0,
-        "step_penalty": 0.0,
-        "fault_distribution": {"probability": 1.0, "magnitude": [0.1], "onset": 1.0},
-    }
-    env = VecFrameStack(SB3VecEnv(8, **kwargs), n_stack=4)
-    env.seed(0)
-    model = _build("ppo", env, seed=0)
-    before, _ = evaluate_policy(model, env, n_eval_episodes=32)
-    model.learn(total_timesteps=16_384)
-    after, _ = evaluate_policy(model, env, n_eval_episodes=32)
-    assert before < -1.5 and after > before + 1.0
 
 
 def test_operating_point_is_observed_as_a_last_entry_when_asked():

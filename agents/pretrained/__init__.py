@@ -13,8 +13,6 @@ HERE = Path(__file__).parent
 CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov")
 AGENTS = ("ppo", "dqn")
 SHIPPED = CLASSIFIERS + AGENTS
-#: Environment steps of the shipped RL agents (each trains within P4's 10 minutes).
-PRETRAINED_TIMESTEPS = {"ppo": 1_000_000, "dqn": 500_000}
 
 
 def checkpoint(name: str) -> Path:
@@ -27,6 +25,19 @@ def checkpoint(name: str) -> Path:
             f"shipped model {path} is missing; regenerate with `fdigym train pretrained`"
         )
     return path
+
+
+def learning_curves(names: list[str]) -> dict[str, list[dict]]:
+    """The training curves on the model cards of the shipped RL agents among ``names``."""
+    from fdigym.agents.common import read_checkpoint
+    from fdigym.agents.rl import RL_FORMAT
+
+    curves = {}
+    for name in names:
+        if name in AGENTS and (HERE / f"{name}.pt").is_file():
+            card = read_checkpoint(HERE / f"{name}.pt", RL_FORMAT, "RL")["info"]
+            curves[name] = card.get("learning_curve", [])
+    return curves
 
 
 def load(name: str, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsolator:

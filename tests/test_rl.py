@@ -1,0 +1,193 @@
+"""The RL agents: the SB3 adapter (action repeat, warm-up masks, the episodes of a split),
+the isolator's decision schedule, behaviour cloning, PPO learning on the Bayes-risk reward,
+and the shipped agents (their validation, DQN's bounded action values)."""
+
+import numpy as np
+import pytest
+
+from fdigym.agents.rl import (
+    RLIsolator,
+    RLSettings,
+    SB3VecEnv,
+    _build,
+    behaviour_cloning,
+    curriculum_episodes,
+    fault_size,
+)
+from fdigym.envs.config import BayesRisk
+from fdigym.envs.ge21_env import GE21VectorEnv
+
+RISK = {"obs_mode": "innovations", "bayes_risk": True}
+BIAS = {"component": "N2", "shape": "bias", "magnitude": 0.05, "onset": 1.5}
+
+
+def test_action_repeat_sums_the_rewards_of_its_samples_and_masks_the_warm_up():
+    kwargs = {**RISK, "episode_seconds": 3.0}
+    episodes = ([7, 8], [{"operating_point": 6.0, "faults": [BIAS]}] * 2)
+    ours = SB3VecEnv(2, action_repeat=5, episodes=episodes, **kwargs)
+    plain = GE21VectorEnv(num_envs=2, **kwargs)
+    ours.reset()
+    plain.reset(seed=episodes[0], options={"per_env": episodes[1]})
+    masks = []
+    total, expected = 0.0, 0.0
+    for _ in range(30):  # 150 samples = 3 s: one episode
+        masks.append(ours.action_masks()[0].copy())
+        ours.step_async(np.array([2, 0]))  # row 0 would declare STP48 as soon as allowed
+        obs, reward, done, info = ours.step_wait()
+        total += reward[1]
+        for _ in range(5):
+            expected += plain.step(np.zeros(2, dtype=np.int64))[1][1]
+        if done[0]:
+            break
+    # No declaration before the start-up reference (40 samples = 8 decisions).
+    assert [m[1:].any() for m in masks[:9]] == [False] * 8 + [True]
+    assert info[0]["outcome"] == "false_alarm"  # declared at 0.82 s, before the 1.5 s onset
+    assert reward[0] == pytest.approx(-BayesRisk().false_alarm_cost)
+    assert total == pytest.approx(expected)  # row 1 watched: the same rewards, summed
+
+
+def test_the_isolator_decides_where_training_decided():
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def predict(self, x, deterministic):
+            self.calls.append(len(x))
+            return np.zeros(len(x), dtype=np.int64), None
+
+    policy = Recorder()
+    isolator = RLIsolator(policy, RLSettings(action_repeat=5), name="t")
+    venv = GE21VectorEnv(num_envs=3, obs_mode="innovations", episode_seconds=2.0)
+    obs, _ = venv.reset(seed=1)
+    isolator.reset(3)
+    decided = []
+    done = np.zeros(3, dtype=bool)
+    for _k in range(60):
+        before = len(policy.calls)
+        isolator.act(obs, done)
+        decided.append(len(policy.calls) > before)
+        obs, _, terminated, truncated, _ = venv.step(np.zeros(3, dtype=np.int64))
+        done = terminated | truncated
+    # As the adapter's masks: the first decision at sample 40 (0.8 s), then every 5.
+    assert [k for k, d in enumerate(decided) if d] == [40, 45, 50, 55]
+    assert policy.calls == [3] * 4
+
+
+def test_curriculum_keeps_large_faults_and_fault_free_episodes():
+    options = [
+        {"faults": []},
+        {"faults": [{**BIAS, "magnitude": -0.01}]},
+        {"faults": [{**BIAS, "magnitude": 0.03}]},
+        {"faults": [{"component": "A8", "shape": "stuck", "onset": 2.0}]},
+        {"faults": [{"component": "A8", "shape": "drift", "rate": 0.001, "onset": 2.0}]},
+    ]
+    seeds, kept = curriculum_episodes((list(range(5)), options), 0.02)
+    assert seeds == [0, 2, 3]
+    assert fault_size(options[4]["faults"][0]) == pytest.approx(0.01)
+
+
+def test_behaviour_cloning_makes_the_policy_follow_its_teacher():
+    settings = RLSettings(bc_epochs=40, hidden=64)
+    env = SB3VecEnv(2, **settings.env_kwargs)
+    model = _build(settings, env)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(40_000, env.observation_space.shape[0])).astype(np.float32)
+    # The teacher declares the component of the largest of six features above 2, else waits.
+    top = np.argmax(x[:, :6], axis=1)
+    y = np.where(x[:, :6].max(axis=1) > 2.0, top + 1, 0)
+    loss = behaviour_cloning(model, x, y, settings)
+    predicted, _ = model.policy.predict(x, deterministic=True)
+    assert loss < 0.5 and np.mean(predicted == y) > 0.9
+
+
+def test_ppo_training_improves_the_bayes_risk_over_the_initial_policy():
+    """From scratch, no warm start: a near-uniform initial policy declares as soon as the
+    warm-up allows, before onset (-10). A short MaskablePPO run learns to wait."""
+    from sb3_contrib.common.maskable.evaluation import evaluate_policy
+
+    kwargs = {
+        **RISK,
+        "episode_seconds": 3.0,
+        "fault_distribution": {"probability": 1.0, "magnitude": [0.1], "onset": 1.5},
+    }
+    settings = RLSettings(num_envs=16, n_steps=32, batch_size=256, learning_rate=3e-4, hidden=64)
+    env = SB3VecEnv(16, action_repeat=5, **kwargs)
+    env.seed(0)
+    model = _build(settings, env)
+    before, _ = evaluate_policy(model, env, n_eval_episodes=32)
+    model.learn(total_timesteps=12_288)
+    after, _ = evaluate_policy(model, env, n_eval_episodes=32)
+    # Measured: -10.0 before (a false alarm in every episode), -0.15 after.
+    assert before < -5.0 and after > before + 3.0
+
+
+def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
+    from fdigym.agents.datasets import training_episodes
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl import VALIDATION_FIRST
+
+    agent = load("dqn")
+    risk = BayesRisk(**agent.settings.bayes_risk)
+    seeds, options = training_episodes(64, first=VALIDATION_FIRST + 5000, deterioration=(0, 1))
+    venv = GE21VectorEnv(num_envs=64, obs_mode="innovations")
+    obs, _ = venv.reset(seed=seeds, options={"per_env": options})
+    q = []
+    for k in range(venv.config.max_steps):
+        if k >= 40 and k % 25 == 0:
+            q.append(agent.q_values(obs))
+        obs = venv.step(np.zeros(64, dtype=np.int64))[0]
+    q = np.concatenate(q)
+    # A return lies in [-(delay cost of the whole episode + the largest one-off cost), 0].
+    low = -(risk.delay_cost * venv.config.episode_seconds + risk.false_alarm_cost)
+    assert q.min() >= low - 1.0 and q.max() <= 0.5, (q.min(), q.max())
+
+
+@pytest.mark.parametrize("name", ["ppo", "dqn"])
+def test_shipped_agent_reproduces_its_recorded_validation(name):
+    from fdigym.agents.common import read_checkpoint
+    from fdigym.agents.datasets import training_episodes
+    from fdigym.agents.pretrained import checkpoint, load
+    from fdigym.agents.rl import RL_FORMAT, VALIDATION_FIRST
+    from fdigym.agents.train import validation_metrics
+
+    card = read_checkpoint(checkpoint(name), RL_FORMAT, "RL")["info"]
+    settings = card["settings"]
+    seeds, options = training_episodes(
+        settings["validation_episodes"],
+        first=VALIDATION_FIRST,
+        deterioration=tuple(settings["deterioration"]),
+    )
+    assert [seeds[0], seeds[-1]] == card["validation_seeds"]
+    metrics = validation_metrics(load(name), options, seed=seeds)
+    # The same episodes and weights; float summation order may differ by thread count and
+    # batch size: three changed declarations of 700 move these by at most 0.005 and 0.031.
+    recorded = card["validation"]
+    assert metrics["balanced_accuracy"] == pytest.approx(recorded["balanced_accuracy"], abs=0.005)
+    assert metrics["false_alarm_rate"] == pytest.approx(recorded["false_alarm_rate"], abs=0.031)
+
+
+def test_settings_refuse_bad_values_and_know_each_algorithm():
+    with pytest.raises(ValueError, match="algo='sac'"):
+        RLSettings(algo="sac")
+    with pytest.raises(ValueError, match="validation seeds"):
+        RLSettings(episodes=200_000)
+    with pytest.raises(ValueError, match="delay_cost"):
+        RLSettings(bayes_risk={"delay_cost": -1})
+    assert RLSettings.for_algo("dqn").warm_start is None
+    assert RLSettings.for_algo("ppo", timesteps=None).timesteps == RLSettings().timesteps
+
+
+def test_training_mix_adds_fault_free_engines_over_the_whole_envelope():
+    from fdigym.agents.rl import training_mix
+    from fdigym.agents.train import CALIBRATION_SEED
+    from fdigym.splits import SEED_RANGES
+
+    seeds, options = training_mix(300, 100, RLSettings())
+    quiet = [o for s, o in zip(seeds, options, strict=True) if s >= CALIBRATION_SEED]
+    assert len(seeds) == 400 and len(quiet) == 100
+    assert all(o["faults"] == [] for o in quiet)
+    ops = [o["operating_point"] for o in quiet]
+    assert min(ops) < 2.0 and max(ops) > 8.0  # below the standard suites' OP 3 too
+    low, high = SEED_RANGES["standard/train"]
+    assert all(low <= s < high for s in seeds)
+    assert seeds[:300] != sorted(seeds[:300])  # interleaved, not appended
