@@ -1,7 +1,7 @@
 """Reinforcement-learning isolators with stable-baselines3 and sb3-contrib on
-``fdigym/GE21-v0``: the SB3 ``VecEnv`` adapter over the native vector env, training of
-MaskablePPO (warm-started by behaviour cloning of a classifier) and DQN on the Bayes-risk
-reward, and the trained policy as a batch-first isolator.
+``fdigym/GE21-v0``: their settings, training of MaskablePPO (warm-started by behaviour
+cloning of a classifier) and DQN on the Bayes-risk reward, and the trained policy as a
+batch-first isolator.
 
 What the agents see and optimise (one readable path, as CleanRL's scripts):
 
@@ -15,17 +15,15 @@ What the agents see and optimise (one readable path, as CleanRL's scripts):
 * decisions every :attr:`RLSettings.action_repeat` samples (the persistence of the
   classifiers' stopping rule), none during the innovations' start-up reference (MaskablePPO's
   masks; a declaration there is taken as watching, for DQN too);
-* episodes: ``standard/train`` seeds and options only, engine ages drawn over [0, 1], fed to
-  the rows in turn; a curriculum from large to small faults (the first
-  :attr:`RLSettings.curriculum_fraction` of the steps sees faults of size at least
-  :attr:`RLSettings.curriculum_magnitude` only);
+* episodes: ``standard/train`` seeds and options only, engine ages drawn over [0, 1], mixed
+  with fault-free engines over the whole envelope, fed to the rows in turn; a curriculum from
+  large to small faults (the first :attr:`RLSettings.curriculum_fraction` of the steps sees
+  faults of size at least :attr:`RLSettings.curriculum_magnitude` only);
 * PPO's warm start: the policy first imitates a shipped classifier's declarations (its
   stopping rule applied to every sample of watched episodes), then fine-tunes on the reward.
 
-stable-baselines3 does not take a Gymnasium ``VectorEnv``: :class:`SB3VecEnv` runs
-:class:`~fdigym.envs.ge21_env.GE21VectorEnv` in same-step autoreset mode and returns what SB3
-expects (``reset()`` gives observations only; ``step_wait()`` gives ``obs, rewards, dones,
-infos`` with ``infos[i]["terminal_observation"]``), so agents train at vector speed.
+The env adapter is :mod:`fdigym.agents.rl_env`, the episodes and the cloning
+:mod:`fdigym.agents.rl_data`, the policies' pieces :mod:`fdigym.agents.rl_policies`.
 Checkpoints hold the policy's ``state_dict`` and the training settings, loaded with
 ``torch.load(..., weights_only=True)``; SB3's own zip is not used because loading it can run
 code.
@@ -41,35 +39,27 @@ from typing import Any
 
 import numpy as np
 import torch
-from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
-from tqdm.auto import tqdm
 
 from fdigym import __version__
 from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
-from fdigym.agents.datasets import fault_free_envelope_episodes, training_episodes
-from fdigym.agents.features import REFERENCE_TIME
-from fdigym.baselines.common import StartupReference
+from fdigym.agents.datasets import training_episodes
+from fdigym.agents.rl_data import (
+    behaviour_cloning,
+    curriculum_episodes,
+    teacher_decisions,
+    training_mix,
+)
+from fdigym.agents.rl_env import SB3VecEnv
+from fdigym.agents.rl_policies import AsinhExtractor, loss_dqn_policy
 from fdigym.envs.config import BayesRisk
-from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import KEEP_WATCHING
+from fdigym.splits import SEED_RANGES
 
 RL_FORMAT = "fdigym.rl/2"
 ALGORITHMS = ("ppo", "dqn")
 #: First seed index (in ``standard/train``) of the agents' validation episodes.
 VALIDATION_FIRST = 100_000
-
-
-def fault_size(fault: dict) -> float:
-    """How large a fault gets: ``|magnitude|``, a drift's rate times 10 s, inf for stuck and
-    dead readings (the curriculum's measure)."""
-    if "magnitude" in fault:
-        return abs(float(fault["magnitude"]))
-    if "rate" in fault:
-        return abs(float(fault["rate"])) * 10.0
-    return float("inf")
 
 
 @dataclass(frozen=True)
@@ -172,150 +162,6 @@ ALGO_SETTINGS: dict[str, dict[str, Any]] = {
 }
 
 
-class SB3VecEnv(VecEnv):
-    """A stable-baselines3 ``VecEnv`` over ``num_envs`` engines of the native vector env.
-
-    One step of this env is ``action_repeat`` samples of the engines: the action, then
-    watching; the rewards of a row's episode are summed, and a row whose episode ended starts
-    the next one (in the same step). ``episodes``, a pair of seed and option lists, feeds
-    every row's next episode in turn (cycling); without it the env draws its own. In
-    ``innovations`` mode, declarations while the start-up reference is learned are taken as
-    watching (:meth:`action_masks` says so to MaskablePPO).
-    """
-
-    def __init__(
-        self,
-        num_envs: int,
-        *,
-        action_repeat: int = 1,
-        episodes: tuple[list[int], list[dict]] | None = None,
-        **env_kwargs: Any,
-    ):
-        self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
-        super().__init__(
-            num_envs, self.venv.single_observation_space, self.venv.single_action_space
-        )
-        self.action_repeat = int(action_repeat)
-        self.episodes = episodes
-        self._next = 0
-        self._actions = np.zeros(num_envs, dtype=np.int64)
-        self._samples = np.zeros(num_envs, dtype=np.int64)
-        config = self.venv.config
-        self._warm_up = (
-            StartupReference.steps_for(REFERENCE_TIME, config.dt)
-            if config.obs_mode == "innovations"
-            else 0
-        )
-
-    def set_episodes(self, episodes: tuple[list[int], list[dict]]) -> None:
-        """Feed rows from ``episodes`` from their next episode on (the curriculum's stages)."""
-        self.episodes, self._next = episodes, 0
-
-    def _take(self, k: int) -> tuple[list[int], list[dict]]:
-        seeds, options = self.episodes  # type: ignore[misc]
-        idx = [(self._next + j) % len(seeds) for j in range(k)]
-        self._next = (self._next + k) % len(seeds)
-        return [seeds[j] for j in idx], [options[j] for j in idx]
-
-    def reset(self) -> np.ndarray:
-        if self.episodes is not None:
-            seeds, options = self._take(self.num_envs)
-            obs, _ = self.venv.reset(seed=seeds, options={"per_env": options})
-        else:
-            seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
-            obs, _ = self.venv.reset(seed=seed)
-        self._reset_seeds()
-        self._samples[:] = 0
-        return obs
-
-    def action_masks(self) -> np.ndarray:
-        """``(num_envs, 7)``: watching is always allowed, declaring once the row's start-up
-        reference is learned."""
-        masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
-        masks[:, 1:] = (self._samples >= self._warm_up)[:, None]
-        return masks
-
-    def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        self._actions = np.where(self._samples >= self._warm_up, actions, KEEP_WATCHING)
-
-    def step_wait(self):
-        n = self.num_envs
-        rewards = np.zeros(n)
-        dones = np.zeros(n, dtype=bool)
-        infos: list[dict] = [{} for _ in range(n)]
-        actions = self._actions
-        for _ in range(self.action_repeat):
-            obs, reward, terminated, truncated, info = self.venv.step(actions)
-            actions = np.zeros(n, dtype=np.int64)
-            self._samples += 1
-            live = ~dones
-            rewards[live] += reward[live]
-            ended = np.flatnonzero((terminated | truncated) & live)
-            for i in ended:
-                infos[i] = {
-                    "terminal_observation": info["final_obs"][i],
-                    # The horizon is part of the risk (a miss pays its exposure): terminal.
-                    "TimeLimit.truncated": False,
-                    "outcome": info["outcome"][i],
-                }
-            if len(ended):
-                dones[ended] = True
-                self._samples[ended] = 0
-                if self.episodes is not None:
-                    obs = self.venv.reset_rows(ended, *self._take(len(ended)))
-        return obs, rewards.astype(np.float32), dones, infos
-
-    def close(self) -> None:
-        self.venv.close()
-
-    def get_attr(self, attr_name: str, indices=None) -> list:
-        if attr_name == "action_masks":
-            return [self.action_masks] * len(self._get_indices(indices))
-        return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
-        rows = list(self._get_indices(indices))
-        if method_name == "action_masks":
-            return list(self.action_masks()[rows])
-        result = getattr(self.venv, method_name)(*args, **kwargs)
-        return [result] * len(rows)
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))
-
-
-class AsinhExtractor(BaseFeaturesExtractor):
-    """``asinh`` of the innovation features: the identity over the fault-free range of a
-    z-score, logarithmic beyond, so a large fault does not saturate the network."""
-
-    def __init__(self, observation_space: spaces.Box):
-        super().__init__(observation_space, int(np.prod(observation_space.shape)))
-
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return torch.asinh(observations.flatten(1))
-
-
-def _loss_dqn_policy() -> type:
-    """SB3's DQN policy with action values ``-softplus(q)``: never above 0, the largest return
-    of the Bayes-risk reward (an unconstrained network overestimated them by up to 1.85)."""
-    from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
-
-    class LossQNetwork(QNetwork):
-        def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            return -torch.nn.functional.softplus(super().forward(obs))
-
-    class LossDQNPolicy(DQNPolicy):
-        def make_q_net(self) -> QNetwork:
-            net_args = self._update_features_extractor(self.net_args, features_extractor=None)
-            return LossQNetwork(**net_args).to(self.device)
-
-    return LossDQNPolicy
-
-
 def _build(settings: RLSettings, env: VecEnv, tensorboard_log: str | None = None):
     """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint)."""
     c = settings
@@ -351,7 +197,7 @@ def _build(settings: RLSettings, env: VecEnv, tensorboard_log: str | None = None
 
     policy_kwargs["net_arch"] = [c.hidden, c.hidden]
     return DQN(
-        _loss_dqn_policy(),
+        loss_dqn_policy(),
         buffer_size=c.buffer_size,
         learning_starts=c.learning_starts,
         batch_size=256,
@@ -364,83 +210,6 @@ def _build(settings: RLSettings, env: VecEnv, tensorboard_log: str | None = None
         policy_kwargs=policy_kwargs,
         **common,
     )
-
-
-def training_mix(
-    episodes: int, fault_free: int, settings: RLSettings
-) -> tuple[list[int], list[dict]]:
-    """``episodes`` standard/train episodes (ages drawn over ``settings.deterioration``) and
-    ``fault_free`` fault-free engines over the whole envelope, interleaved in a fixed order."""
-    from fdigym.agents.train import CALIBRATION_SEED
-
-    seeds, options = training_episodes(episodes, first=0, deterioration=settings.deterioration)
-    quiet = fault_free_envelope_episodes(fault_free, CALIBRATION_SEED)
-    seeds, options = seeds + quiet[0], options + quiet[1]
-    order = np.random.default_rng(settings.seed).permutation(len(seeds))
-    return [seeds[k] for k in order], [options[k] for k in order]
-
-
-def curriculum_episodes(
-    episodes: tuple[list[int], list[dict]], magnitude: float
-) -> tuple[list[int], list[dict]]:
-    """The episodes whose faults are all at least ``magnitude`` large (fault-free kept)."""
-    keep = [
-        k
-        for k, o in enumerate(episodes[1])
-        if all(fault_size(f) >= magnitude for f in o.get("faults", []))
-    ]
-    return [episodes[0][k] for k in keep], [episodes[1][k] for k in keep]
-
-
-def teacher_decisions(
-    teacher: Any, settings: RLSettings, *, progress: bool = True
-) -> tuple[np.ndarray, np.ndarray]:
-    """Behaviour-cloning data: the innovation features at every decision sample of watched
-    ``standard/train`` episodes and what the classifier ``teacher``'s stopping rule does there
-    (watch, or the component it would declare), ``(samples, features)`` and ``(samples,)``.
-    Episodes are watched to their end, so the states after the teacher's declaration (which
-    a hesitant student reaches) are labelled too. (Carrying the first declaration forward
-    instead was measured worse: balanced accuracy 0.881 against 0.914 after cloning, on 210
-    validation episodes, with false alarms where the evidence had faded.)"""
-    seeds, options = training_mix(settings.bc_episodes, settings.bc_fault_free, settings)
-    chunk = 500
-    xs, ys = [], []
-    for start in tqdm(range(0, len(seeds), chunk), desc="teacher", disable=not progress):
-        rows = slice(start, start + chunk)
-        venv = GE21VectorEnv(num_envs=len(seeds[rows]), **settings.env_kwargs)
-        obs, _ = venv.reset(seed=seeds[rows], options={"per_env": options[rows]})
-        warm_up = StartupReference.steps_for(REFERENCE_TIME, venv.config.dt)
-        teacher.reset(venv.num_envs)
-        watch = np.zeros(venv.num_envs, dtype=np.int64)
-        for k in range(venv.config.max_steps):
-            ready = np.full(venv.num_envs, k >= warm_up)
-            actions = teacher.stop(teacher.input_log_odds(obs[:, None, :], ready))
-            if k >= warm_up and k % settings.action_repeat == 0:
-                xs.append(obs.copy())
-                ys.append(actions)
-            obs = venv.step(watch)[0]
-    return np.concatenate(xs), np.concatenate(ys)
-
-
-def behaviour_cloning(model: Any, x: np.ndarray, y: np.ndarray, settings: RLSettings) -> float:
-    """Fit the policy's action distribution to the teacher's actions (cross-entropy, Adam);
-    the final epoch's mean loss."""
-    policy = model.policy
-    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
-    generator = torch.Generator().manual_seed(settings.seed)
-    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    loss_sum = 0.0
-    for _ in range(settings.bc_epochs):
-        order = torch.randperm(len(xt), generator=generator)
-        loss_sum, batches = 0.0, 0
-        for idx in order.split(4096):
-            loss = -policy.get_distribution(xt[idx]).log_prob(yt[idx]).mean()
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            loss_sum, batches = loss_sum + float(loss.detach()), batches + 1
-        loss_sum /= batches
-    return loss_sum
 
 
 class LearningCurve(BaseCallback):
@@ -530,27 +299,15 @@ def train_rl(
 def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     from fdigym.agents.train import CALIBRATION_SEED, validation_metrics, write_model_card
 
-    algo = c.algo
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     full = training_mix(c.episodes, c.fault_free_episodes, c)
     first = curriculum_episodes(full, c.curriculum_magnitude) if c.curriculum_fraction else full
     base = SB3VecEnv(c.num_envs, action_repeat=c.action_repeat, episodes=first, **c.env_kwargs)
-    env = VecMonitor(base)
-    model = _build(c, env, tensorboard_log=str(Path("runs") / "tensorboard" / out.stem))
+    model = _build(c, VecMonitor(base), tensorboard_log=str(Path("runs/tensorboard") / out.stem))
     card: dict[str, Any] = {}
-    if algo == "ppo" and c.warm_start:
-        from fdigym.agents.pretrained import load
-
-        x, y = teacher_decisions(load(c.warm_start), c, progress=progress)
-        card["behaviour_cloning"] = {
-            "teacher": c.warm_start,
-            "samples": int(len(y)),
-            "declaring_share": round(float(np.mean(y > 0)), 4),
-            "final_loss": round(behaviour_cloning(model, x, y, c), 4),
-            "seconds": round(time.perf_counter() - started, 1),
-        }
-        del x, y
+    if c.algo == "ppo" and c.warm_start:
+        card["behaviour_cloning"] = _clone(model, c, progress)
     val_seeds, val_options = training_episodes(
         c.validation_episodes, first=VALIDATION_FIRST, deterioration=c.deterioration
     )
@@ -565,21 +322,11 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
         c, curve_episodes, base, full, switch_at=int(c.curriculum_fraction * c.timesteps)
     )
     learn_started = time.perf_counter()
-    if algo == "ppo" and c.critic_warm_up:
-        _warm_up_critic(model, c.critic_warm_up, curve, progress)
-    model.learn(
-        total_timesteps=c.timesteps,
-        progress_bar=progress,
-        callback=curve,
-        reset_num_timesteps=not c.critic_warm_up or algo != "ppo",
-    )
-    curve.points.append(curve.measure(model.num_timesteps))
-    model.policy.load_state_dict(curve.best_state)
-    card["selected_timesteps"] = curve.best_timesteps
-    isolator = RLIsolator(model.policy, c, name=algo)
+    _learn(model, c, curve, progress)
+    train0 = SEED_RANGES["standard/train"][0]
     card.update(
         {
-            "kind": algo,
+            "kind": c.algo,
             "obs_mode": "innovations",
             "command": command,
             "seed": c.seed,
@@ -590,15 +337,18 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
             "epochs": 1,
             "timesteps": c.timesteps,
             "engine_steps": int(model.num_timesteps * c.action_repeat),
+            "selected_timesteps": curve.best_timesteps,
             "train_episodes": c.episodes,
-            "train_seeds": [min(s for s in full[0] if s < CALIBRATION_SEED)]
-            + [max(s for s in full[0] if s < CALIBRATION_SEED)],
+            "train_seeds": [train0, train0 + c.episodes - 1],
             "fault_free_seeds": [CALIBRATION_SEED, CALIBRATION_SEED + c.fault_free_episodes - 1],
             "validation_episodes": c.validation_episodes,
             "validation_seeds": [val_seeds[0], val_seeds[-1]],
             "curve_seeds": [curve_episodes[0][0], curve_episodes[0][-1]],
             "validation": validation_metrics(
-                isolator, val_options, seed=val_seeds, risk=BayesRisk(**c.bayes_risk)
+                RLIsolator(model.policy, c, name=c.algo),
+                val_options,
+                seed=val_seeds,
+                risk=BayesRisk(**c.bayes_risk),
             ),
             "learning_curve": curve.points,
         }
@@ -606,6 +356,38 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     _save(out, c, model, card)
     write_model_card(out.with_suffix(".md"), card)
     return card
+
+
+def _clone(model: Any, c: RLSettings, progress: bool) -> dict:
+    """PPO's warm start: the policy imitates the shipped classifier ``c.warm_start``; what
+    the card records of it."""
+    from fdigym.agents.pretrained import load
+
+    started = time.perf_counter()
+    x, y = teacher_decisions(load(c.warm_start), c, progress=progress)
+    return {
+        "teacher": c.warm_start,
+        "samples": int(len(y)),
+        "declaring_share": round(float(np.mean(y > 0)), 4),
+        "final_loss": round(behaviour_cloning(model, x, y, c), 4),
+        "seconds": round(time.perf_counter() - started, 1),
+    }
+
+
+def _learn(model: Any, c: RLSettings, curve: LearningCurve, progress: bool) -> None:
+    """The reward phase: PPO's critic warm-up, then ``c.timesteps`` decisions; the policy of
+    least validation risk along the curve is kept."""
+    warm_up = c.algo == "ppo" and c.critic_warm_up > 0
+    if warm_up:
+        _warm_up_critic(model, c.critic_warm_up, curve, progress)
+    model.learn(
+        total_timesteps=c.timesteps,
+        progress_bar=progress,
+        callback=curve,
+        reset_num_timesteps=not warm_up,
+    )
+    curve.points.append(curve.measure(model.num_timesteps))
+    model.policy.load_state_dict(curve.best_state)
 
 
 def _warm_up_critic(model: Any, decisions: int, callback: BaseCallback, progress: bool) -> None:

@@ -23,7 +23,8 @@ from fdigym.agents.datasets import (
 )
 from fdigym.agents.features import INNOVATION_FEATURES
 from fdigym.agents.pretrained import SHIPPED
-from fdigym.agents.rl import RLIsolator, SB3VecEnv
+from fdigym.agents.rl import RLIsolator
+from fdigym.agents.rl_env import SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.envs.ge21_env import GE21Env
 from fdigym.envs.rollout import run_episodes

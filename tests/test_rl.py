@@ -5,15 +5,9 @@ and the shipped agents (their validation, DQN's bounded action values)."""
 import numpy as np
 import pytest
 
-from fdigym.agents.rl import (
-    RLIsolator,
-    RLSettings,
-    SB3VecEnv,
-    _build,
-    behaviour_cloning,
-    curriculum_episodes,
-    fault_size,
-)
+from fdigym.agents.rl import RLIsolator, RLSettings, _build
+from fdigym.agents.rl_data import behaviour_cloning, curriculum_episodes, fault_size
+from fdigym.agents.rl_env import SB3VecEnv
 from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import GE21VectorEnv
 
@@ -178,7 +172,7 @@ def test_settings_refuse_bad_values_and_know_each_algorithm():
 
 
 def test_training_mix_adds_fault_free_engines_over_the_whole_envelope():
-    from fdigym.agents.rl import training_mix
+    from fdigym.agents.rl_data import training_mix
     from fdigym.agents.train import CALIBRATION_SEED
     from fdigym.splits import SEED_RANGES
 

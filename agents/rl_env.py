@@ -1,0 +1,136 @@
+"""The stable-baselines3 ``VecEnv`` adapter of the RL agents over the native vector env:
+action repeat, warm-up masks for MaskablePPO, and the episodes of a split fed row by row.
+
+stable-baselines3 does not take a Gymnasium ``VectorEnv``: :class:`SB3VecEnv` runs
+:class:`~fdigym.envs.ge21_env.GE21VectorEnv` in same-step autoreset mode and returns what SB3
+expects (``reset()`` gives observations only; ``step_wait()`` gives ``obs, rewards, dones,
+infos`` with ``infos[i]["terminal_observation"]``), so agents train at vector speed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from fdigym.agents.features import REFERENCE_TIME
+from fdigym.baselines.common import StartupReference
+from fdigym.envs.ge21_env import GE21VectorEnv
+from fdigym.isolation import KEEP_WATCHING
+
+
+class SB3VecEnv(VecEnv):
+    """A stable-baselines3 ``VecEnv`` over ``num_envs`` engines of the native vector env.
+
+    One step of this env is ``action_repeat`` samples of the engines: the action, then
+    watching; the rewards of a row's episode are summed, and a row whose episode ended starts
+    the next one (in the same step). ``episodes``, a pair of seed and option lists, feeds
+    every row's next episode in turn (cycling); without it the env draws its own. In
+    ``innovations`` mode, declarations while the start-up reference is learned are taken as
+    watching (:meth:`action_masks` says so to MaskablePPO).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        action_repeat: int = 1,
+        episodes: tuple[list[int], list[dict]] | None = None,
+        **env_kwargs: Any,
+    ):
+        self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
+        super().__init__(
+            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
+        self.action_repeat = int(action_repeat)
+        self.episodes = episodes
+        self._next = 0
+        self._actions = np.zeros(num_envs, dtype=np.int64)
+        self._samples = np.zeros(num_envs, dtype=np.int64)
+        config = self.venv.config
+        self._warm_up = (
+            StartupReference.steps_for(REFERENCE_TIME, config.dt)
+            if config.obs_mode == "innovations"
+            else 0
+        )
+
+    def set_episodes(self, episodes: tuple[list[int], list[dict]]) -> None:
+        """Feed rows from ``episodes`` from their next episode on (the curriculum's stages)."""
+        self.episodes, self._next = episodes, 0
+
+    def _take(self, k: int) -> tuple[list[int], list[dict]]:
+        seeds, options = self.episodes  # type: ignore[misc]
+        idx = [(self._next + j) % len(seeds) for j in range(k)]
+        self._next = (self._next + k) % len(seeds)
+        return [seeds[j] for j in idx], [options[j] for j in idx]
+
+    def reset(self) -> np.ndarray:
+        if self.episodes is not None:
+            seeds, options = self._take(self.num_envs)
+            obs, _ = self.venv.reset(seed=seeds, options={"per_env": options})
+        else:
+            seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
+            obs, _ = self.venv.reset(seed=seed)
+        self._reset_seeds()
+        self._samples[:] = 0
+        return obs
+
+    def action_masks(self) -> np.ndarray:
+        """``(num_envs, 7)``: watching is always allowed, declaring once the row's start-up
+        reference is learned."""
+        masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
+        masks[:, 1:] = (self._samples >= self._warm_up)[:, None]
+        return masks
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        self._actions = np.where(self._samples >= self._warm_up, actions, KEEP_WATCHING)
+
+    def step_wait(self):
+        n = self.num_envs
+        rewards = np.zeros(n)
+        dones = np.zeros(n, dtype=bool)
+        infos: list[dict] = [{} for _ in range(n)]
+        actions = self._actions
+        for _ in range(self.action_repeat):
+            obs, reward, terminated, truncated, info = self.venv.step(actions)
+            actions = np.zeros(n, dtype=np.int64)
+            self._samples += 1
+            live = ~dones
+            rewards[live] += reward[live]
+            ended = np.flatnonzero((terminated | truncated) & live)
+            for i in ended:
+                infos[i] = {
+                    "terminal_observation": info["final_obs"][i],
+                    # The horizon is part of the risk (a miss pays its exposure): terminal.
+                    "TimeLimit.truncated": False,
+                    "outcome": info["outcome"][i],
+                }
+            if len(ended):
+                dones[ended] = True
+                self._samples[ended] = 0
+                if self.episodes is not None:
+                    obs = self.venv.reset_rows(ended, *self._take(len(ended)))
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        if attr_name == "action_masks":
+            return [self.action_masks] * len(self._get_indices(indices))
+        return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
+        rows = list(self._get_indices(indices))
+        if method_name == "action_masks":
+            return list(self.action_masks()[rows])
+        result = getattr(self.venv, method_name)(*args, **kwargs)
+        return [result] * len(rows)
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
