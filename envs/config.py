@@ -70,6 +70,20 @@ def _range(name: str, value: object, low: float, high: float) -> tuple[float, fl
     return lo, hi
 
 
+def _dataclass_from(cls: type, name: str, spec: Any) -> Any:
+    """The kwarg ``name``: an instance of the dataclass ``cls`` or a dict of its fields;
+    anything else, or an unknown key, raises naming it and what is allowed."""
+    if isinstance(spec, cls):
+        return spec
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"{name}={spec!r} must be a dict of {[f.name for f in fields(cls)]}")
+    allowed = [f.name for f in fields(cls)]
+    unknown = sorted(set(spec) - set(allowed))
+    if unknown:
+        raise ValueError(f"{name} key(s) {unknown} unknown; allowed: {allowed}")
+    return cls(**spec)
+
+
 @dataclass(frozen=True)
 class FaultDistribution:
     """How episodes draw their fault (one per faulty episode).
@@ -100,17 +114,7 @@ class FaultDistribution:
     @classmethod
     def from_kwargs(cls, spec: Mapping | FaultDistribution | None) -> FaultDistribution:
         """Build from a dict of the fields above; unknown keys and bad values raise."""
-        if spec is None:
-            return cls()
-        if isinstance(spec, FaultDistribution):
-            return spec
-        if not isinstance(spec, Mapping):
-            raise ValueError(f"fault_distribution={spec!r} must be a dict")
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(spec) - set(allowed))
-        if unknown:
-            raise ValueError(f"fault_distribution key(s) {unknown} unknown; allowed: {allowed}")
-        return cls(**spec)
+        return cls() if spec is None else _dataclass_from(cls, "fault_distribution", spec)
 
     def __post_init__(self) -> None:
         p = self.probability
@@ -197,17 +201,7 @@ class BayesRisk:
         fields above."""
         if spec is None or spec is False:
             return None
-        if spec is True:
-            return cls()
-        if isinstance(spec, BayesRisk):
-            return spec
-        if not isinstance(spec, Mapping):
-            raise ValueError(f"bayes_risk={spec!r} must be True, a dict of costs or None")
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(spec) - set(allowed))
-        if unknown:
-            raise ValueError(f"bayes_risk key(s) {unknown} unknown; allowed: {allowed}")
-        return cls(**spec)
+        return cls() if spec is True else _dataclass_from(cls, "bayes_risk", spec)
 
     def episode_risks(
         self,
