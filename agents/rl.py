@@ -54,6 +54,7 @@ from fdigym.agents.rl_data import (
 from fdigym.agents.rl_env import SB3VecEnv
 from fdigym.agents.rl_policies import AsinhExtractor, loss_dqn_policy
 from fdigym.envs.config import BayesRisk
+from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 from fdigym.splits import SEED_RANGES
 
 RL_FORMAT = "fdigym.rl/2"
@@ -368,7 +369,7 @@ def _clone(model: Any, c: RLSettings, progress: bool) -> dict:
     return {
         "teacher": c.warm_start,
         "samples": int(len(y)),
-        "declaring_share": round(float(np.mean(y > 0)), 4),
+        "declaring_share": round(float(np.mean(y >= FIRST_DECLARATION)), 4),
         "final_loss": round(behaviour_cloning(model, x, y, c), 4),
         "seconds": round(time.perf_counter() - started, 1),
     }
@@ -462,7 +463,7 @@ class RLIsolator:
         ready = (self._since_ready >= 0) | np.any(obs[:, :-1] != 0, axis=1)
         self._since_ready = np.where(ready, self._since_ready + 1, -1)
         decide = ready & (self._since_ready % self.action_repeat == 0)
-        actions = np.zeros(self.n, dtype=np.int64)
+        actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
         if decide.any():
             with torch_threads(self.threads):
                 chosen, _ = self.policy.predict(

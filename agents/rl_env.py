@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from fdigym.agents.features import REFERENCE_TIME
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import KEEP_WATCHING
+from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 
 
 class SB3VecEnv(VecEnv):
@@ -80,7 +80,7 @@ class SB3VecEnv(VecEnv):
         """``(num_envs, 7)``: watching is always allowed, declaring once the row's start-up
         reference is learned."""
         masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
-        masks[:, 1:] = (self._samples >= self._warm_up)[:, None]
+        masks[:, FIRST_DECLARATION:] = (self._samples >= self._warm_up)[:, None]
         return masks
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -95,7 +95,7 @@ class SB3VecEnv(VecEnv):
         actions = self._actions
         for _ in range(self.action_repeat):
             obs, reward, terminated, truncated, info = self.venv.step(actions)
-            actions = np.zeros(n, dtype=np.int64)
+            actions = np.full(n, KEEP_WATCHING, dtype=np.int64)
             self._samples += 1
             live = ~dones
             rewards[live] += reward[live]
