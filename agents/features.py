@@ -232,11 +232,11 @@ class InnovationStream:
                 f"got {obs.shape}: make the env with observe_operating_point=True"
             )
         if restart.any():
-            rows = np.flatnonzero(restart)
-            self._node[rows] = nearest_node(obs[rows, 6])
+            restarted = np.flatnonzero(restart)
+            self._node[restarted] = nearest_node(obs[restarted, 6])
             for state in (self._count, self._ref, self._q, self._means, self._moments,
                           self._demodulated, self._run):  # fmt: skip
-                state[rows] = 0
+                state[restarted] = 0
         innovation_features_step(
             self._all if rows is None else np.asarray(rows, dtype=np.int64),
             np.ascontiguousarray(obs),

@@ -100,3 +100,19 @@ def test_noise_gain_brings_a_noisier_env_to_the_training_noise_only():
     stream.reset(1)
     x, _ = stream.update(np.ones((1, 6)), np.ones(1, bool))
     np.testing.assert_allclose(x[0, -1], [0.25, 0.25, 0.25, 1, 1, 1])
+
+
+def test_a_restarting_row_does_not_hold_back_the_others():
+    from fdigym.agents.features import InnovationStream
+
+    rng = np.random.default_rng(0)
+    obs = np.c_[rng.normal(scale=0.002, size=(3, 6)), np.full(3, 6.0)]
+    together, alone = InnovationStream(), InnovationStream()
+    together.reset(3)
+    alone.reset(1)
+    for k in range(60):
+        x = obs + rng.normal(scale=0.002, size=obs.shape) * np.r_[np.ones(6), 0.0]
+        restart = np.array([k == 0, k == 0, k in (0, 45)])  # row 2 restarts at sample 45
+        mixed, _ = together.update(x, restart)
+        single, _ = alone.update(x[:1], restart[:1])
+        np.testing.assert_array_equal(mixed[0], single[0])
