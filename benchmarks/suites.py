@@ -14,7 +14,9 @@ A suite is the JSON shape ``{"name": ..., "env": {"id": "fdigym/GE21-v0", "kwarg
   the noise-limited and the nonlinearity-limited regime are covered. Train and test seeds
   are disjoint ranges.
 * ``shift``: what ``standard/train`` never shows: open loop, twice the noise, ops in [1, 3),
-  deteriorated engines (0.3-1), stuck and dead components, 10-20 % biases and fast sines.
+  deteriorated engines (0.3-1), stuck and dead components (a stuck actuator seizes 5-15 %
+  away from its trim: held at its constant open-loop command it would have no effect),
+  10-20 % biases and fast sines.
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ fixed list of fully specified reset options.
 * ``nominal_options``: fault-free engines over the whole envelope (operating points 1-9),
   new to fully aged (deterioration 0-1), under the default closed loop and noise: the
   false-alarm rate of the board.
-* ``shift_options``: ops in [1, 3), deterioration 0.3-1, stuck and dead components, 10-20 %
+* ``shift_options``: ops in [1, 3), deterioration 0.3-1, stuck and dead components (stuck
+  sensors hold their reading, stuck actuators seize 5-15 % away from their trim), 10-20 %
   biases and fast sines; the suite runs open loop with twice the noise
   (:data:`SHIFT_ENV_KWARGS`).
 """
@@ -20,12 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
+from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, linear_model_op9
 from fdigym.envs.ge21_env import DEFAULT_NOISE
 
 STANDARD_SHAPES = ("bias", "ramp", "sine", "drift")
 #: Env kwargs of the ``shift`` suite: open loop, twice the default noise.
 SHIFT_ENV_KWARGS = {"loop": "open", "noise": {k: 2 * v for k, v in DEFAULT_NOISE.items()}}
+#: Range of the position (per-unit deviation from the trim, either sign) at which a stuck
+#: actuator of ``shift`` seizes.
+SHIFT_STUCK_ACTUATOR_OFFSET = (0.05, 0.15)
 
 
 @lru_cache(maxsize=1)
@@ -103,6 +107,11 @@ def shift_options(seed: int, k: int) -> dict:
     kind = int(rng.integers(4))
     if kind == 0:
         fault = {"component": component, "shape": "stuck", "onset": onset}
+        if component in ACTUATORS:
+            # Held where it was, an actuator would keep its (constant, open-loop) command:
+            # a fault without any observable effect. It seizes away from its trim instead.
+            held = rng.choice([-1, 1]) * rng.uniform(*SHIFT_STUCK_ACTUATOR_OFFSET)
+            fault["value"] = round(float(held), 6)
     elif kind == 1:
         fault = {"component": component, "shape": "dead", "onset": onset}
     elif kind == 2:

@@ -3,7 +3,10 @@
 import numpy as np
 import pytest
 
-from fdigym.envs.ge21 import COMPONENTS
+from fdigym.benchmarks.suites import builtin_suite
+from fdigym.envs.episodes import SHIFT_STUCK_ACTUATOR_OFFSET
+from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
+from fdigym.envs.ge21_env import simulate_observations
 from fdigym.faults import DEAD_VALUE, Fault, FaultSchedule, parse_faults
 
 T = np.array([0.0, 0.5, 1.0, 1.25, 1.5, 2.0, 3.0])
@@ -116,3 +119,29 @@ def test_schedule_applies_several_faults_per_engine_and_resets_rows():
     schedule.set([0], [[]])
     np.testing.assert_allclose(schedule.apply(t, np.zeros((3, 3)))[0], 0.0)
     np.testing.assert_array_equal(schedule.active(np.array([0.1, 0.1, 0.1])), np.zeros((3, 3)))
+
+
+def test_shift_stuck_actuators_seize_away_from_their_trim():
+    # Held at its constant open-loop command a stuck actuator changes nothing: shift's seize
+    # 5-15 % away from the trim, so that each one moves the engine from its onset on.
+    suite = builtin_suite("shift")
+    stuck = [
+        e
+        for e in suite.episodes
+        for f in e["options"]["faults"]
+        if f["shape"] == "stuck" and f["component"] in ACTUATORS
+    ]
+    assert len(stuck) > 100
+    values = np.array([abs(e["options"]["faults"][0]["value"]) for e in stuck])
+    assert values.min() >= SHIFT_STUCK_ACTUATOR_OFFSET[0]
+    assert values.max() <= SHIFT_STUCK_ACTUATOR_OFFSET[1]
+    e = stuck[0]
+    fault_free = {**e["options"], "faults": []}
+    faulty, healthy = (
+        simulate_observations(1, seed=e["seed"], options=[o], **suite.env_kwargs)[0]
+        for o in (e["options"], fault_free)
+    )
+    onset = int(np.ceil(e["options"]["faults"][0]["onset"] / 0.02))
+    # The same seed draws the same noise: before onset the runs agree to the bit.
+    np.testing.assert_array_equal(faulty[:onset], healthy[:onset])
+    assert np.abs(faulty[onset + 50 :, :3] - healthy[onset + 50 :, :3]).max() > 0.01
