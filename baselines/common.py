@@ -17,7 +17,12 @@ import numpy as np
 
 from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.isolation import KEEP_WATCHING, declare, threshold_for_false_alarm_rate
+from fdigym.isolation import (
+    KEEP_WATCHING,
+    declare,
+    observation_kwargs,
+    threshold_for_false_alarm_rate,
+)
 from fdigym.residuals import DiscreteFilterBank
 
 #: Seed of the fault-free calibration episodes (outside every suite's seed range).
@@ -175,7 +180,11 @@ class ResidualIsolator:
 
     def calibrate(self) -> np.ndarray | float:
         """Threshold for the false-alarm target on fault-free episodes of ``env_kwargs``."""
-        kwargs = {**self.env_kwargs, "obs_mode": "raw", "fault_distribution": {"probability": 0.0}}
+        kwargs = {
+            **self.env_kwargs,
+            **observation_kwargs(self),
+            "fault_distribution": {"probability": 0.0},
+        }
         key = json.dumps(
             [
                 type(self).__name__,

@@ -3,20 +3,23 @@
 * ``fica``: FICA-style range checks on normalized Kalman innovations (Corley and Spang, 1977);
 * ``kalman-bank``: a bank of Kalman filters, one nominal and one per fault hypothesis, with
   weighted sums of squared residuals (WSSR) in the style of NASA's engine diagnostics;
+* ``kalman-bank-scheduled``: the same bank designed at the engine's power setting (gain
+  scheduling over a grid of operating points) instead of at OP9;
 * ``cusum-gpv``: Page's CUSUM on the whitened GPV, detection then isolation by direction.
 
-The filters are designed with filterpy on the OP9 model of Table 3.2, discretized at the env's
-sample time, with noise covariances from the env configuration (:func:`noise_covariances`).
-filterpy's filters are one object per engine, too slow for thousands of engines, so
-filterpy designs them (:func:`steady_state_kalman` iterates its predict/update to the
-steady-state gain and covariance) and a vectorized NumPy run applies that gain to every engine:
-the innovation of a steady-state Kalman filter is a discrete LTI system of ``[y; u_d]``
+The filters are designed with filterpy on the OP9 model of Table 3.2 (the scheduled bank: on
+the linearization at each grid node), discretized at the env's sample time, with noise
+covariances from the env configuration (:func:`noise_covariances`, :func:`plant_noise`).
+filterpy's filters are one object per engine, too slow for thousands of engines, so filterpy
+designs them (:func:`steady_state_kalman` iterates its predict/update to the steady-state gain
+and covariance) and a vectorized NumPy run applies that gain to every engine: the innovation
+of a steady-state Kalman filter is a discrete LTI system of ``[y; u_d]``
 (:func:`innovation_system`). The tests check both paths give the same estimates.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import control
 import numpy as np
@@ -32,8 +35,9 @@ from fdigym.baselines.common import (
 from fdigym.envs import gps_design
 from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
+from fdigym.innovations import grid_nodes, linear_model, nearest_node
 from fdigym.isolation import FIRST_SENSOR_DECLARATION, KEEP_WATCHING, declare
-from fdigym.residuals import residual_covariance
+from fdigym.residuals import ScheduledFilterBank, residual_covariance
 
 #: Seconds of the start-up health reference (:class:`~fdigym.baselines.common.StartupReference`).
 DEFAULT_REFERENCE_TIME = 0.8
@@ -48,20 +52,24 @@ def discrete_op9(dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def noise_covariances(env_kwargs: dict | None) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(Q, R, dt)`` of the OP9 filter model for an env configuration.
+    """``(Q, R, dt)`` of the OP9 filter model for an env configuration
+    (:func:`plant_noise` with Table 3.2's ``B_d`` and ``E``)."""
+    config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
+    Q, R = plant_noise(config, discrete_op9(config.dt)[1], E_OP9)
+    return Q, R, config.dt
 
+
+def plant_noise(config: EnvConfig, Bd: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, R)`` of a discrete plant model ``(B_d, E)`` under the noise of ``config``:
     ``Q = q^2 dt I + B_d diag(servo^2) B_d'`` (rotor disturbance increments and servo-sensor
     noise passed through the plant), ``R = diag(sensor^2) + E diag(servo^2) E'``, with floors.
     """
-    config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
-    dt = config.dt
-    _, Bd = discrete_op9(dt)
     sensor = np.maximum(np.asarray(config.noise.sensor), SENSOR_FLOOR)
     servo = np.asarray(config.noise.servo)
     process = np.maximum(np.asarray(config.noise.process), PROCESS_FLOOR)
-    Q = np.diag(process**2 * dt) + Bd @ np.diag(servo**2) @ Bd.T
-    R = np.diag(sensor**2) + E_OP9 @ np.diag(servo**2) @ E_OP9.T
-    return Q, R, dt
+    Q = np.diag(process**2 * config.dt) + Bd @ np.diag(servo**2) @ Bd.T
+    R = np.diag(sensor**2) + E @ np.diag(servo**2) @ E.T
+    return Q, R
 
 
 def steady_state_kalman(
@@ -119,27 +127,67 @@ def nominal_filter(env_kwargs: dict | None) -> _Filter:
 
 
 def hypothesis_filters(env_kwargs: dict | None) -> list[_Filter]:
-    """The bank's hypothesis filters, in component order WF36, STP48, A8, N2, N25, PS3.
+    """The bank's OP9 hypothesis filters, in component order WF36, STP48, A8, N2, N25, PS3
+    (:func:`plant_hypothesis_filters` of Table 3.2's model)."""
+    Q, R, dt = noise_covariances(env_kwargs)
+    Ad, Bd = discrete_op9(dt)
+    return plant_hypothesis_filters(Ad, Bd, C_OP9, E_OP9, Q, R, dt)
+
+
+def plant_hypothesis_filters(
+    F: np.ndarray,
+    G: np.ndarray,
+    H: np.ndarray,
+    D: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    dt: float,
+) -> list[_Filter]:
+    """The hypothesis filters of a discrete plant ``(F, G, H, D)`` with noise ``(Q, R)``, in
+    component order WF36, STP48, A8, N2, N25, PS3.
 
     Actuator ``i``: the state is augmented with a random-walk bias of that actuator, so the
     filter explains its bias. Sensor ``j``: the filter ignores that sensor.
     """
-    Q, R, dt = noise_covariances(env_kwargs)
-    Ad, Bd = discrete_op9(dt)
+    n = F.shape[0]
     filters = []
     for i in range(3):
-        F = np.block([[Ad, Bd[:, i : i + 1]], [np.zeros((1, 2)), np.ones((1, 1))]])
-        G = np.vstack([Bd, np.zeros((1, 3))])
-        H = np.hstack([C_OP9, E_OP9[:, i : i + 1]])
+        Fa = np.block([[F, G[:, i : i + 1]], [np.zeros((1, n)), np.ones((1, 1))]])
+        Ga = np.vstack([G, np.zeros((1, 3))])
+        Ha = np.hstack([H, D[:, i : i + 1]])
         Qa = scipy.linalg.block_diag(Q, [[BIAS_WALK**2 * dt]])
-        filters.append(_Filter(F, G, H, E_OP9, Qa, R, np.eye(3), dt))
+        filters.append(_Filter(Fa, Ga, Ha, D, Qa, R, np.eye(3), dt))
     for j in range(3):
         keep = [k for k in range(3) if k != j]
         select = np.eye(3)[keep]
-        filters.append(
-            _Filter(Ad, Bd, C_OP9[keep], E_OP9[keep], Q, R[np.ix_(keep, keep)], select, dt)
-        )
+        filters.append(_Filter(F, G, H[keep], D[keep], Q, R[np.ix_(keep, keep)], select, dt))
     return filters
+
+
+def scheduled_banks(config: EnvConfig) -> tuple[list[_Filter], ...]:
+    """Per node of :func:`fdigym.innovations.grid_nodes`, the nominal and hypothesis filters
+    of the new engine linearized there (:func:`fdigym.innovations.linear_model`, in the loop
+    of ``config``), at its sample time and noise; the node at OP9 is the OP9 bank."""
+    noise = config.noise
+    key = (
+        config.loop,
+        config.dt,
+        *(tuple(np.atleast_1d(v)) for v in (noise.sensor, noise.servo, noise.process)),
+    )
+    if key not in _SCHEDULED_BANKS:
+        banks = []
+        for op in grid_nodes():
+            A, B, H, D = linear_model(float(op), 0.0, config.loop)
+            sysd = control.ss(A, B, H, D).sample(config.dt, method="zoh")
+            F, G = np.asarray(sysd.A), np.asarray(sysd.B)
+            Q, R = plant_noise(config, G, D)
+            nominal = _Filter(F, G, H, D, Q, R, np.eye(3), config.dt)
+            banks.append([nominal, *plant_hypothesis_filters(F, G, H, D, Q, R, config.dt)])
+        _SCHEDULED_BANKS[key] = tuple(banks)
+    return _SCHEDULED_BANKS[key]
+
+
+_SCHEDULED_BANKS: dict[tuple, tuple[list[_Filter], ...]] = {}
 
 
 def _stack(systems: list[control.StateSpace], dt: float) -> control.StateSpace:
@@ -256,6 +304,49 @@ class KalmanBank(ResidualIsolator):
         consistent = (ratio[np.arange(len(best)), best] < 1.0) | long_detected
         stable = self._stable.update(best, detected & consistent)
         return np.where(stable, declare(best), KEEP_WATCHING)
+
+
+class ScheduledKalmanBank(KalmanBank):
+    """``kalman-bank-scheduled``: ``kalman-bank`` with its seven filters designed at the
+    engine's power setting instead of at OP9: the nearest node of a grid every 0.25 over
+    OP 1-9 (:func:`scheduled_banks`, a new engine's linearization in the watched loop, as
+    ``glr-bank``); thresholds, smoothing and isolation logic as ``kalman-bank``'s. The power
+    setting is a known controller input: the isolator asks the env for
+    ``observe_operating_point`` and reads it from the observation's last entry.
+    """
+
+    name = "kalman-bank-scheduled"
+    observe_operating_point: ClassVar[bool] = True
+
+    def __init__(self, **kwargs: Any):
+        config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
+        # Whitened outputs (W e, W' W = S^-1): each node has its own innovation covariance.
+        self._node_systems = [
+            _stack([_whitened(f) for f in bank], config.dt) for bank in scheduled_banks(config)
+        ]
+        super().__init__(**kwargs)
+        self._whiten = np.eye(self._whiten.shape[0])
+
+    def _start(self, n: int) -> None:
+        super()._start(n)
+        self._bank = ScheduledFilterBank(self._node_systems, self.dt, n)
+
+    def _observe(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim != 2 or obs.shape[1] != 7:
+            raise ValueError(
+                f"{self.name} needs raw observations with the operating point (n, 7), got "
+                f"{obs.shape}: make the env with observe_operating_point=True"
+            )
+        if restart.any():
+            rows = np.flatnonzero(restart)
+            self._bank.set_nodes(rows, nearest_node(obs[rows, 6]))
+        return super()._observe(obs[:, :6], restart)
+
+
+def _whitened(f: _Filter) -> control.StateSpace:
+    s = f.system
+    return control.ss(s.A, s.B, f.whiten @ np.asarray(s.C), f.whiten @ np.asarray(s.D), s.dt)
 
 
 class CusumGPV(GPVMagnitudeIsolator):

@@ -19,6 +19,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "gps-voting": "fdigym.baselines.gps:GPSVoting",
     "fica": "fdigym.baselines.kalman:FICA",
     "kalman-bank": "fdigym.baselines.kalman:KalmanBank",
+    "kalman-bank-scheduled": "fdigym.baselines.kalman:ScheduledKalmanBank",
     "cusum-gpv": "fdigym.baselines.kalman:CusumGPV",
     "glr-bank": "fdigym.baselines.glr:GLRBank",
     "mlp-gpv": "fdigym.agents.pretrained:mlp_gpv",

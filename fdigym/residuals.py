@@ -12,7 +12,8 @@ extended measurement ``v = [y; u_d]`` (5.3) and whose outputs are residuals:
 * :func:`decoupled_actuator_relations`: the single-actuator relations (5.10) of a plant whose
   weighted ``J Nbar`` is diagonal (5.17), e.g. the GE-21 design.
 
-:class:`DiscreteFilterBank` runs one discretized generator on a batch of engines. The analysis
+:class:`DiscreteFilterBank` runs one discretized generator on a batch of engines,
+:class:`ScheduledFilterBank` one of a schedule of generators per engine. The analysis
 functions follow the FDI toolboxes of the control literature (Varga's FDITOOLS): the fault
 transfer of a generator, its structure (signature) matrix at steady state and over frequency,
 its fault sensitivity condition and its fault-to-noise gap, from which the smallest detectable
@@ -20,6 +21,8 @@ fault of each component follows.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import control
 import numpy as np
@@ -237,4 +240,61 @@ class DiscreteFilterBank:
         """Outputs for this sample's inputs ``v``, then advance the state one sample."""
         out = self.z @ self.Cd_T + v @ self.Dd_T
         self.z = self.z @ self.Ad_T + v @ self.Bd_T
+        return out
+
+
+class ScheduledFilterBank:
+    """Residual generators of one shape, one per node of a schedule, on a batch of engines:
+    each row runs the generator of the node it is set to (:meth:`set_nodes`, at the start of
+    its episode), with :class:`DiscreteFilterBank`'s discretization, rest state and timing.
+
+    Parameters
+    ----------
+    systems : sequence of control.StateSpace
+        One generator per node (equal numbers of states, inputs and outputs).
+    dt : float
+        Sample time in seconds.
+    n_engines : int
+        Rows of the batch (all at node 0 until set).
+    """
+
+    def __init__(self, systems: Sequence[control.StateSpace], dt: float, n_engines: int):
+        banks = [DiscreteFilterBank(s, dt, 0) for s in systems]
+        shapes = {(b.Ad_T.shape, b.Bd_T.shape, b.Cd_T.shape) for b in banks}
+        if len(shapes) != 1:
+            raise ValueError(f"scheduled generators differ in shape: {sorted(shapes)}")
+        self._nodes = {
+            name: np.stack([getattr(b, name) for b in banks])
+            for name in ("Ad_T", "Bd_T", "Cd_T", "Dd_T", "_rest")
+        }
+        n = int(n_engines)
+        self.node = np.zeros(n, dtype=np.int64)
+        self._rows = {name: np.repeat(m[:1], n, axis=0) for name, m in self._nodes.items()}
+        self.z = np.zeros((n, banks[0].Ad_T.shape[0]))
+
+    def set_nodes(self, rows: np.ndarray, nodes: np.ndarray) -> None:
+        """Run ``rows`` on the generators of ``nodes`` from now on."""
+        self.node[rows] = nodes
+        for name, m in self._nodes.items():
+            self._rows[name][rows] = m[nodes]
+
+    @staticmethod
+    def _apply(x: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+        return np.matmul(x[:, None, :], matrices)[:, 0]
+
+    def reset(self, v0: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Start ``rows`` (all by default) at rest for the constant inputs ``v0``."""
+        rows = slice(None) if rows is None else rows
+        self.z[rows] = self._apply(np.asarray(v0, dtype=float), self._rows["_rest"][rows])
+
+    def output(self, v: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Outputs of ``rows`` for inputs ``v`` at the current state, without advancing."""
+        r = self._rows
+        return self._apply(self.z[rows], r["Cd_T"][rows]) + self._apply(v, r["Dd_T"][rows])
+
+    def step(self, v: np.ndarray) -> np.ndarray:
+        """Outputs for this sample's inputs ``v``, then advance the state one sample."""
+        r = self._rows
+        out = self._apply(self.z, r["Cd_T"]) + self._apply(v, r["Dd_T"])
+        self.z = self._apply(self.z, r["Ad_T"]) + self._apply(v, r["Bd_T"])
         return out

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fdigym.baselines.glr import THRESHOLD_FLOOR, GLRBank
-from fdigym.baselines.kalman import CusumGPV, KalmanBank
+from fdigym.baselines.kalman import CusumGPV, KalmanBank, ScheduledKalmanBank
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
 from fdigym.envs.ge21_env import simulate_observations
@@ -105,7 +105,7 @@ def test_tail_threshold_extrapolates_an_exponential_tail():
     assert tail_threshold(np.zeros(100), 1e-3, THRESHOLD_FLOOR) == 25.0  # the floor
 
 
-@pytest.mark.parametrize("cls", [KalmanBank, CusumGPV])
+@pytest.mark.parametrize("cls", [KalmanBank, ScheduledKalmanBank, CusumGPV])
 def test_kalman_family_does_not_alarm_on_aged_engines(cls):
     kwargs = {"episode_seconds": 10.0}
     iso = cls(env_kwargs=kwargs, calibration_episodes=200)

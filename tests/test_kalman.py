@@ -9,14 +9,18 @@ from fdigym.baselines.kalman import (
     FICA,
     CusumGPV,
     KalmanBank,
+    ScheduledKalmanBank,
     hypothesis_filters,
     noise_covariances,
     nominal_filter,
+    scheduled_banks,
     steady_state_kalman,
 )
+from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
-from fdigym.residuals import DiscreteFilterBank
+from fdigym.innovations import grid_nodes
+from fdigym.residuals import DiscreteFilterBank, ScheduledFilterBank
 
 SENSORS, ACTUATORS = ["N2", "N25", "PS3"], ["WF36", "STP48"]
 # Open loop with the default noise: in closed loop a -10 % N2 bias makes the regulator drive
@@ -96,7 +100,7 @@ def test_fica_misses_a_small_sensor_bias_the_state_absorbs():
     assert np.mean(result.outcome == "missed") > 0.5
 
 
-@pytest.mark.parametrize("cls", [FICA, KalmanBank, CusumGPV])
+@pytest.mark.parametrize("cls", [FICA, KalmanBank, ScheduledKalmanBank, CusumGPV])
 def test_no_declarations_on_fault_free_defaults_at_the_target(cls):
     result = run_episodes(cls(false_alarm_rate=0.01), [{"faults": []}] * 300, seed=321)
     # 300 fresh episodes at a 1 % target: more than 9 alarms has p < 0.002.
@@ -113,3 +117,45 @@ def test_noise_covariances_follow_the_env_configuration():
         np.array([[0.9]]), np.array([[1.0]]), np.array([[0.01]]), np.array([[0.04]])
     )
     assert 0 < K[0, 0] < 1 and S[0, 0] > 0.04
+
+
+def test_scheduled_bank_at_op9_is_the_op9_bank():
+    nodes = grid_nodes()
+    op9 = [nominal_filter({}), *hypothesis_filters({})]
+    for f, g in zip(
+        scheduled_banks(EnvConfig.from_kwargs())[int(np.flatnonzero(nodes == 9.0)[0])],
+        op9,
+        strict=True,
+    ):
+        for name in ("K", "S", "F", "G", "H", "D"):
+            np.testing.assert_allclose(getattr(f, name), getattr(g, name), rtol=1e-12, atol=1e-15)
+    # Same thresholds, same episodes at OP9: the same declarations at the same samples.
+    options = biases(SENSORS + ACTUATORS, seeds=2, magnitude=-0.03) + [{"faults": []}] * 4
+    op9_bank = KalmanBank(env_kwargs=OPEN)
+    scheduled = ScheduledKalmanBank(env_kwargs=OPEN, threshold=op9_bank.calibrate())
+    a, b = (run_episodes(iso, options, seed=11, env_kwargs=OPEN) for iso in (op9_bank, scheduled))
+    assert list(a.declared) == list(b.declared)
+    np.testing.assert_array_equal(a.delay, b.delay)
+
+
+def test_scheduled_filter_bank_runs_each_row_on_its_node():
+    banks = scheduled_banks(EnvConfig.from_kwargs())
+    systems = [bank[1].system for bank in banks]  # the WF36 hypothesis filter at each node
+    nodes = np.array([0, 12, 32, 12])
+    obs = simulate_observations(4, seed=4, steps=50).astype(float)
+    scheduled = ScheduledFilterBank(systems, 0.02, 4)
+    scheduled.set_nodes(np.arange(4), nodes)
+    scheduled.reset(obs[:, 0])
+    out = np.stack([scheduled.step(obs[:, k]) for k in range(obs.shape[1])], 1)
+    for i, node in enumerate(nodes):
+        alone = DiscreteFilterBank(systems[node], 0.02, 1)
+        alone.reset(obs[i : i + 1, 0])
+        expected = np.stack([alone.step(obs[i : i + 1, k])[0] for k in range(obs.shape[1])])
+        np.testing.assert_allclose(out[i], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_scheduled_bank_needs_the_operating_point_and_names_the_kwarg():
+    iso = ScheduledKalmanBank(threshold=np.ones(7))
+    iso.reset(2)
+    with pytest.raises(ValueError, match="observe_operating_point=True"):
+        iso.act(np.zeros((2, 6)), np.ones(2, dtype=bool))
