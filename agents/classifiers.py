@@ -51,14 +51,24 @@ N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
 
 
+#: Deviation recorded for a feature that never varied in training (its floor in ``fit``).
+CONSTANT_FEATURE_STD = 1e-6
+
+
 class _Standardize(nn.Module):
+    """``(x - mean) / std`` per feature; a feature that was constant in training (``std`` at
+    :data:`CONSTANT_FEATURE_STD`) reads 0: its weights were never trained, so any other
+    value would be read by untrained weights (stale-reading counts on stuck and dead sensors,
+    which ``standard/train`` does not have, at a million standard deviations)."""
+
     def __init__(self, features: int):
         super().__init__()
         self.register_buffer("mean", torch.zeros(features))
         self.register_buffer("std", torch.ones(features))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.mean) / self.std
+        varied = self.std > CONSTANT_FEATURE_STD
+        return torch.where(varied, (x - self.mean) / self.std, torch.zeros_like(x))
 
 
 class _WindowModel(nn.Module):

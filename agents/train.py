@@ -20,6 +20,7 @@ from torch import nn
 from fdigym import __version__
 from fdigym.agents.classifiers import (
     ARCHITECTURES,
+    CONSTANT_FEATURE_STD,
     LearnedIsolator,
     build_model,
     save_checkpoint,
@@ -196,7 +197,7 @@ def fit(
     X, y = torch.from_numpy(data.X), torch.from_numpy(data.y)
     flat = X.reshape(-1, X.shape[-1])
     model.standardize.mean.copy_(flat.mean(0))
-    model.standardize.std.copy_(flat.std(0).clamp_min(1e-6))
+    model.standardize.std.copy_(flat.std(0).clamp_min(CONSTANT_FEATURE_STD))
     counts = torch.bincount(y, minlength=7).float()
     loss_fn = nn.CrossEntropyLoss(weight=counts.sum() / (7 * counts.clamp_min(1)))
     optimiser = torch.optim.Adam(model.parameters(), lr=c.learning_rate)

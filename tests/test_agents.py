@@ -8,6 +8,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from fdigym.agents.classifiers import (
     ARCHITECTURES,
+    CONSTANT_FEATURE_STD,
     LearnedIsolator,
     build_model,
     load_checkpoint,
@@ -26,6 +27,7 @@ from fdigym.agents.pretrained import SHIPPED
 from fdigym.agents.rl import RLIsolator
 from fdigym.agents.rl_env import SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
+from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21_env import GE21Env
 from fdigym.envs.rollout import run_episodes
 from fdigym.splits import SEED_RANGES
@@ -295,6 +297,30 @@ def test_shipped_classifier_reproduces_its_recorded_validation(name):
     recorded = card["validation"]
     assert metrics["balanced_accuracy"] == pytest.approx(recorded["balanced_accuracy"], abs=0.005)
     assert metrics["false_alarm_rate"] == pytest.approx(recorded["false_alarm_rate"], abs=0.031)
+
+
+def test_a_feature_constant_in_training_is_ignored():
+    model = build_model("mlp-innov", 1, 3)
+    model.standardize.std.copy_(torch.tensor([CONSTANT_FEATURE_STD, 1.0, 1.0]))
+    x = torch.tensor([[[0.0, 0.5, -0.2]]])
+    moved = x.clone()
+    moved[0, 0, 0] = 1.0  # one stale-reading count: 1e6 deviations if it were standardized
+    torch.testing.assert_close(model(moved), model(x), rtol=0, atol=0)
+    moved[0, 0, 1] = 1.0
+    assert not torch.equal(model(moved), model(x))
+
+
+def test_mlp_innov_isolates_dead_sensors_it_never_saw_in_training():
+    # Dead readings repeat exactly: their stale-reading counts, constant in standard/train,
+    # once named the wrong sensor in every such shift episode (N2 <-> N25, PS3 -> STP48).
+    options = [
+        {"operating_point": 2.0, "deterioration": 0.5,
+         "faults": [{"component": c, "shape": "dead", "onset": 3.0}]}
+        for c in ("N2", "N25", "PS3")
+    ]  # fmt: skip
+    kwargs = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
+    records = run_episodes(make_isolator("mlp-innov", kwargs), options, seed=5, env_kwargs=kwargs)
+    assert list(records.declared) == ["N2", "N25", "PS3"]
 
 
 def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family():
