@@ -47,6 +47,7 @@ from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoin
 from fdigym.agents.datasets import training_episodes
 from fdigym.agents.rl_data import (
     behaviour_cloning,
+    constant_features,
     curriculum_episodes,
     teacher_decisions,
     training_mix,
@@ -163,11 +164,18 @@ ALGO_SETTINGS: dict[str, dict[str, Any]] = {
 }
 
 
-def _build(settings: RLSettings, env: VecEnv, tensorboard_log: str | None = None):
-    """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint)."""
+def _build(
+    settings: RLSettings,
+    env: VecEnv,
+    tensorboard_log: str | None = None,
+    constant: tuple[int, ...] = (),
+):
+    """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint), its
+    features extractor ignoring the observation entries ``constant`` in training."""
     c = settings
     policy_kwargs: dict[str, Any] = {
         "features_extractor_class": AsinhExtractor,
+        "features_extractor_kwargs": {"constant": tuple(constant)},
         "activation_fn": torch.nn.ReLU,
     }
     common = {
@@ -305,8 +313,9 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     full = training_mix(c.episodes, c.fault_free_episodes, c)
     first = curriculum_episodes(full, c.curriculum_magnitude) if c.curriculum_fraction else full
     base = SB3VecEnv(c.num_envs, action_repeat=c.action_repeat, episodes=first, **c.env_kwargs)
-    model = _build(c, VecMonitor(base), tensorboard_log=str(Path("runs/tensorboard") / out.stem))
-    card: dict[str, Any] = {}
+    constant = constant_features(full, c)
+    model = _build(c, VecMonitor(base), str(Path("runs/tensorboard") / out.stem), constant=constant)
+    card: dict[str, Any] = {"constant_features": list(constant)}
     if c.algo == "ppo" and c.warm_start:
         card["behaviour_cloning"] = _clone(model, c, progress)
     val_seeds, val_options = training_episodes(

@@ -1,6 +1,7 @@
 """What the RL agents learn from: the ``standard/train`` episodes mixed with fault-free
-engines over the envelope, the curriculum's large faults, and behaviour cloning of a
-classifier's stopping rule (the PPO agent's warm start)."""
+engines over the envelope, the curriculum's large faults, the observation entries that never
+change in training, and behaviour cloning of a classifier's stopping rule (the PPO agent's
+warm start)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from tqdm.auto import tqdm
 from fdigym.agents.datasets import fault_free_envelope_episodes, training_episodes
 from fdigym.agents.features import REFERENCE_TIME
 from fdigym.baselines.common import StartupReference
-from fdigym.envs.ge21_env import GE21VectorEnv
+from fdigym.envs.ge21_env import GE21VectorEnv, simulate_observations
 
 if TYPE_CHECKING:
     from fdigym.agents.rl import RLSettings
@@ -41,6 +42,27 @@ def training_mix(
     seeds, options = seeds + quiet[0], options + quiet[1]
     order = np.random.default_rng(settings.seed).permutation(len(seeds))
     return [seeds[k] for k in order], [options[k] for k in order]
+
+
+def constant_features(
+    episodes: tuple[list[int], list[dict]], settings: RLSettings, *, n: int = 1000
+) -> tuple[int, ...]:
+    """Observation entries that never change over the first ``n`` training ``episodes``
+    (whole episodes in the training env, 250 at a time): the ones the policy must ignore."""
+    seeds, options = episodes[0][:n], episodes[1][:n]
+    low = high = None
+    for start in range(0, len(seeds), 250):
+        obs = simulate_observations(
+            len(seeds[start : start + 250]),
+            seed=seeds[start : start + 250],
+            options=options[start : start + 250],
+            **settings.env_kwargs,
+        )
+        flat = obs.reshape(-1, obs.shape[-1])
+        lo, hi = flat.min(0), flat.max(0)
+        low = lo if low is None else np.minimum(low, lo)
+        high = hi if high is None else np.maximum(high, hi)
+    return tuple(int(k) for k in np.flatnonzero(high == low))
 
 
 def curriculum_episodes(

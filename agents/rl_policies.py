@@ -12,13 +12,20 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 class AsinhExtractor(BaseFeaturesExtractor):
     """``asinh`` of the innovation features: the identity over the fault-free range of a
-    z-score, logarithmic beyond, so a large fault does not saturate the network."""
+    z-score, logarithmic beyond, so a large fault does not saturate the network. Features
+    ``constant`` in training read 0 (their weights were never trained: stale-reading counts,
+    which only stuck and dead sensors raise, once named the wrong sensor); the mask is a
+    buffer of the policy, saved with its weights."""
 
-    def __init__(self, observation_space: spaces.Box):
-        super().__init__(observation_space, int(np.prod(observation_space.shape)))
+    def __init__(self, observation_space: spaces.Box, constant: tuple[int, ...] = ()):
+        features = int(np.prod(observation_space.shape))
+        super().__init__(observation_space, features)
+        keep = torch.ones(features)
+        keep[list(constant)] = 0.0
+        self.register_buffer("keep", keep)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return torch.asinh(observations.flatten(1))
+        return torch.asinh(observations.flatten(1)) * self.keep
 
 
 def loss_dqn_policy() -> type:

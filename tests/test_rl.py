@@ -185,3 +185,25 @@ def test_training_mix_adds_fault_free_engines_over_the_whole_envelope():
     low, high = SEED_RANGES["standard/train"]
     assert all(low <= s < high for s in seeds)
     assert seeds[:300] != sorted(seeds[:300])  # interleaved, not appended
+
+
+def test_the_policy_ignores_entries_constant_in_training():
+    import torch
+    from gymnasium import spaces
+
+    from fdigym.agents.features import INNOVATION_FEATURES
+    from fdigym.agents.rl_data import constant_features, training_mix
+    from fdigym.agents.rl_policies import AsinhExtractor
+
+    c = RLSettings()
+    constant = constant_features(training_mix(40, 10, c), c, n=50)
+    # The sensors' stale-reading counts (noisy readings never repeat): 78-80 of the layout.
+    stale = INNOVATION_FEATURES - 7
+    assert {stale, stale + 1, stale + 2} <= set(constant)
+    assert not set(constant) & set(range(stale))  # innovations and their means all move
+    extractor = AsinhExtractor(spaces.Box(-np.inf, np.inf, (INNOVATION_FEATURES,)), constant)
+    x = torch.ones(2, INNOVATION_FEATURES)
+    moved = x.clone()
+    moved[:, list(constant)] = 1e6
+    assert torch.equal(extractor(moved), extractor(x))
+    assert extractor(x)[0, 0] == pytest.approx(np.arcsinh(1.0))
