@@ -1,6 +1,6 @@
 """Torch classifiers of observation windows and their batch-first isolator wrapper.
 
-Four families, each mapping an input ``(batch, window, features)`` from its stream
+Five families, each mapping an input ``(batch, window, features)`` from its stream
 (:mod:`fdigym.agents.features`) to 7 class logits (none and the six components):
 
 * :class:`GPVMLP` (``mlp-gpv``): a multilayer perceptron on the flattened window of ``gpv``
@@ -12,14 +12,17 @@ Four families, each mapping an input ``(batch, window, features)`` from its stre
   parameters (receptive field 31 samples with dilations 1, 2, 4, 8 and kernel 3), is causal
   (a declaration uses only the past, as an online isolator must), trains in parallel over
   time unlike a recurrent network, and has matched or beaten LSTMs on sequence
-  classification benchmarks; a random-convolution model would need a feature bank far larger
-  than the 2 MB shipped-weights budget;
+  classification benchmarks;
 * :class:`InnovationMLP` (``mlp-innov``): a multilayer perceptron on the innovation features
   of one sample (:class:`fdigym.agents.features.InnovationStream`: multi-scale weighted means
   of the whitened innovations of the scheduled Kalman filter, the readings less their start-up
   reference, stale-reading counts and the power setting): learned isolation logic on the
   statistics the model-based isolators use; it needs the env's loop, sample time and noise
-  (``env_kwargs``) for its filter, as ``glr-bank`` does.
+  (``env_kwargs``) for its filter, as ``glr-bank`` does;
+* :class:`MiniRocketLinear` (``minirocket-raw``): aeon's MiniRocket transform of ``raw``
+  windows (random-but-fixed dilated convolutions, 840 pooled features) with each channel's
+  window mean, and a linear classifier: the strong, cheap baseline of time-series
+  classification.
 
 Inputs are standardized with the training set's per-feature mean and deviation, stored in the
 model. :class:`LearnedIsolator` turns posteriors into declarations with a stopping rule: a
@@ -72,10 +75,25 @@ class _Standardize(nn.Module):
 
 
 class _WindowModel(nn.Module):
-    """A classifier of observation windows (:class:`fdigym.agents.features.WindowStream`)."""
+    """A classifier of observation windows (:class:`fdigym.agents.features.WindowStream`).
+
+    Training (:func:`fdigym.agents.train.fit`) sets ``standardize`` from the training inputs,
+    turns them once into what the trained part reads (:meth:`prepare`) and optimises
+    :meth:`trained_part` on that; inference runs :meth:`forward` on windows.
+    """
 
     obs_mode = "raw"
     observe_operating_point = False
+    #: Samples between evaluations of the model (its log-odds held in between).
+    evaluation_stride = 1
+
+    def prepare(self, X: torch.Tensor, progress: bool = False) -> torch.Tensor:
+        """The training windows ``X`` as the trained part reads them (here: unchanged)."""
+        return X
+
+    def trained_part(self, z: torch.Tensor) -> torch.Tensor:
+        """Logits of prepared inputs ``z``: the part of the model the optimiser trains."""
+        return self(z)
 
     @classmethod
     def stream(
@@ -170,11 +188,88 @@ class InnovationMLP(GPVMLP):
         return InnovationStream(env_kwargs)
 
 
+class MiniRocketLinear(_WindowModel):
+    """MiniRocket features of ``raw`` windows (aeon's :class:`MiniRocket`, Dempster, Schmidt
+    and Webb 2021: fixed convolution kernels of length 9 over dilations, one proportion of
+    positive values per kernel and bias) and each channel's window mean, and a linear
+    classifier on them (multinomial logistic regression of the standardized features, whose
+    logits the shared stopping rule reads as log-odds). Without the means it reached
+    validation balanced accuracy 0.519: the kernels' weights sum to zero, so a bias is seen
+    only at its onset.
+
+    The transform is fitted (dilations, channel combinations, biases from quantiles of its
+    convolutions) on ``fit_windows`` training windows kept as a buffer, so a loaded model
+    refits the same transform from its checkpoint (``random_state`` fixed); ``n_kernels``
+    (rounded down to a multiple of 84) sets the feature count, the weights and the cost per
+    sample.
+    """
+
+    obs_mode = "raw"
+    # aeon's transform costs about 260 us per window on one thread: evaluated every 0.1 s.
+    evaluation_stride = 5
+
+    def __init__(self, window: int, features: int, n_kernels: int = 840, fit_windows: int = 512):
+        super().__init__()
+        # The kernels' weights sum to zero, so they are blind to a level shift (a bias after
+        # its onset): each channel's window mean joins the features.
+        self.n_features = 84 * max(int(n_kernels) // 84, 1) + features
+        self.standardize = _Standardize(features)
+        self.register_buffer("fit_sample", torch.zeros(fit_windows, features, window))
+        self.feature_scale = _Standardize(self.n_features)
+        self.head = nn.Linear(self.n_features, N_CLASSES)
+        self._transform: Any = None
+
+    def _transformer(self) -> Any:
+        if self._transform is None:
+            from aeon.transformations.collection.convolution_based import MiniRocket
+
+            kernels = self.n_features - self.fit_sample.shape[1]
+            self._transform = MiniRocket(n_kernels=kernels, n_jobs=1, random_state=0)
+            self._transform.fit(self.fit_sample.numpy())
+        return self._transform
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """MiniRocket features and channel means ``(batch, n_features)`` of windows
+        ``(batch, window, 6)``."""
+        standardized = self.standardize(x)
+        windows = standardized.transpose(1, 2).detach().numpy()
+        rocket = np.asarray(self._transformer().transform(windows), np.float32)
+        return torch.cat([torch.from_numpy(rocket), standardized.mean(1)], dim=1)
+
+    def prepare(self, X: torch.Tensor, progress: bool = False) -> torch.Tensor:
+        from tqdm.auto import tqdm
+
+        pick = torch.randperm(len(X))[: len(self.fit_sample)].sort().values
+        self.fit_sample.copy_(self.standardize(X[pick]).transpose(1, 2))
+        self._transform = None
+        chunks = range(0, len(X), 8192)
+        Z = torch.cat(
+            [
+                self.features(X[k : k + 8192])
+                for k in tqdm(chunks, desc="MiniRocket features", disable=not progress)
+            ]
+        )
+        self.feature_scale.mean.copy_(Z.mean(0))
+        self.feature_scale.std.copy_(Z.std(0).clamp_min(CONSTANT_FEATURE_STD))
+        return Z
+
+    def trained_part(self, z: torch.Tensor) -> torch.Tensor:
+        return self.head(self.feature_scale(z))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.trained_part(self.features(x))
+
+    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
+        super()._load_from_state_dict(*args, **kwargs)
+        self._transform = None  # refitted from the loaded fit sample
+
+
 ARCHITECTURES: dict[str, type[_WindowModel]] = {
     "mlp-gpv": GPVMLP,
     "cnn-raw": RawCNN,
     "tcn-both": BothTCN,
     "mlp-innov": InnovationMLP,
+    "minirocket-raw": MiniRocketLinear,
 }
 
 
@@ -249,9 +344,11 @@ class LearnedIsolator:
     """A trained classifier as a batch-first isolator.
 
     Feeds each row's observations to the model's stream, computes the class logits every
-    sample, and declares the most likely component when its log-odds against ``none`` has
-    exceeded ``threshold`` for ``persistence`` consecutive samples (the same component
-    throughout), beating its best rival by ``margin`` in log-odds, while the stream is ready.
+    sample (a model with an ``evaluation_stride`` above 1: from the first ready sample on,
+    every ``evaluation_stride`` samples, held in between), and declares the most likely
+    component when its log-odds against ``none`` has exceeded ``threshold`` for
+    ``persistence`` consecutive samples (the same component throughout), beating its best
+    rival by ``margin`` in log-odds, while the stream is ready.
 
     Parameters
     ----------
@@ -293,6 +390,7 @@ class LearnedIsolator:
         self.threads = int(threads)
         self.margin = float(margin)
         self.stream = model.stream(self.window, int(model.standardize.mean.numel()), env_kwargs)
+        self.stride = int(model.evaluation_stride)
 
     @classmethod
     def from_checkpoint(
@@ -323,6 +421,8 @@ class LearnedIsolator:
         self._run = np.zeros(self.n, dtype=np.int64)
         self._last = np.zeros(self.n, dtype=np.int64)
         self._fresh = np.ones(self.n, dtype=bool)
+        self._ready_for = np.zeros(self.n, dtype=np.int64)
+        self._held = np.full((self.n, N_CLASSES - 1), -np.inf)
 
     def log_odds(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Log-odds ``(n, 6)`` of each component against ``none`` after this sample; ``-inf``
@@ -331,7 +431,14 @@ class LearnedIsolator:
         self._fresh[:] = False
         x, ready = self.stream.update(obs, restart)
         self._run[restart] = 0
-        return self.input_log_odds(x, ready)
+        if self.stride == 1:
+            return self.input_log_odds(x, ready)
+        self._ready_for = np.where(ready, np.where(restart, 1, self._ready_for + 1), 0)
+        due = np.flatnonzero(ready & ((self._ready_for - 1) % self.stride == 0))
+        self._held[~ready] = -np.inf
+        if due.size:
+            self._held[due] = self.input_log_odds(x[due], np.ones(due.size, dtype=bool))
+        return self._held.copy()
 
     def input_log_odds(self, x: np.ndarray, ready: np.ndarray) -> np.ndarray:
         """Log-odds ``(n, 6)`` of the stream's inputs ``x`` (``-inf`` where not ``ready``)."""

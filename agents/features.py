@@ -48,6 +48,7 @@ from fdigym._jit import compiled
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.config import DEFAULT_NOISE, EnvConfig
 from fdigym.innovations import nearest_node, scheduled_filters, stacked_design, whiten_sample
+from fdigym.isolation import readings_with_operating_point
 
 #: Time constants (s) of the weighted means of the innovation features.
 TIME_CONSTANTS = (0.1, 0.3, 1.0, 3.0, 10.0)
@@ -225,12 +226,7 @@ class InnovationStream:
         """Add a sample to every row, or to ``rows`` only (``restart`` rows begin a new
         episode with it; the other rows' ``obs`` are not read); the features and which rows
         are ready."""
-        obs = np.asarray(obs, dtype=float)
-        if obs.ndim != 2 or obs.shape[1] != 7:
-            raise ValueError(
-                f"innovation features need raw observations with the operating point (n, 7), "
-                f"got {obs.shape}: make the env with observe_operating_point=True"
-            )
+        obs = readings_with_operating_point(obs, "innovation features")
         if restart.any():
             restarted = np.flatnonzero(restart)
             self._node[restarted] = nearest_node(obs[restarted, 6])

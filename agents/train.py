@@ -96,6 +96,7 @@ class ClassifierSettings:
 KIND_SETTINGS: dict[str, dict[str, Any]] = {
     "mlp-innov": {"window": 1},
     "cnn-raw": {"samples_per_episode": 8, "time_limit_s": 240.0},
+    "minirocket-raw": {"samples_per_episode": 8, "time_limit_s": 240.0},
     "tcn-both": {"samples_per_episode": 8, "time_limit_s": 120.0},
     "mlp-gpv": {"samples_per_episode": 12, "time_limit_s": 240.0},
 }
@@ -198,6 +199,8 @@ def fit(
     flat = X.reshape(-1, X.shape[-1])
     model.standardize.mean.copy_(flat.mean(0))
     model.standardize.std.copy_(flat.std(0).clamp_min(CONSTANT_FEATURE_STD))
+    with torch.no_grad():
+        X = model.prepare(X, progress)
     counts = torch.bincount(y, minlength=7).float()
     loss_fn = nn.CrossEntropyLoss(weight=counts.sum() / (7 * counts.clamp_min(1)))
     optimiser = torch.optim.Adam(model.parameters(), lr=c.learning_rate)
@@ -213,7 +216,7 @@ def fit(
         total = 0.0
         for start in range(0, len(y), c.batch_size):
             batch = order[start : start + c.batch_size]
-            loss = loss_fn(model(X[batch]), y[batch])
+            loss = loss_fn(model.trained_part(X[batch]), y[batch])
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -71,6 +71,7 @@ from fdigym.isolation import (
     FIRST_SENSOR_DECLARATION,
     calibration_kwargs,
     persistent_level,
+    readings_with_operating_point,
     tail_threshold,
 )
 from fdigym.splits import SEED_RANGES
@@ -338,12 +339,7 @@ class GLRBank:
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)`` for raw observations with the operating point ``(n, 7)``; ``done``
         rows restart."""
-        obs = np.asarray(obs, dtype=float)
-        if obs.ndim != 2 or obs.shape[1] != 7:
-            raise ValueError(
-                f"glr-bank needs raw observations with the operating point (n, 7), got "
-                f"{obs.shape}: make the env with observe_operating_point=True"
-            )
+        obs = readings_with_operating_point(obs, "glr-bank")
         restart = np.asarray(done, dtype=bool) | self._fresh
         self._fresh[:] = False
         if restart.any():

@@ -36,7 +36,12 @@ from fdigym.envs import gps_design
 from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.innovations import grid_nodes, linear_model, nearest_node
-from fdigym.isolation import FIRST_SENSOR_DECLARATION, KEEP_WATCHING, declare
+from fdigym.isolation import (
+    FIRST_SENSOR_DECLARATION,
+    KEEP_WATCHING,
+    declare,
+    readings_with_operating_point,
+)
 from fdigym.residuals import ScheduledFilterBank, residual_covariance
 
 #: Seconds of the start-up health reference (:class:`~fdigym.baselines.common.StartupReference`).
@@ -332,12 +337,7 @@ class ScheduledKalmanBank(KalmanBank):
         self._bank = ScheduledFilterBank(self._node_systems, self.dt, n)
 
     def _observe(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        obs = np.asarray(obs, dtype=float)
-        if obs.ndim != 2 or obs.shape[1] != 7:
-            raise ValueError(
-                f"{self.name} needs raw observations with the operating point (n, 7), got "
-                f"{obs.shape}: make the env with observe_operating_point=True"
-            )
+        obs = readings_with_operating_point(obs, self.name)
         if restart.any():
             rows = np.flatnonzero(restart)
             self._bank.set_nodes(rows, nearest_node(obs[rows, 6]))

@@ -26,6 +26,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "cnn-raw": "fdigym.agents.pretrained:cnn_raw",
     "tcn-both": "fdigym.agents.pretrained:tcn_both",
     "mlp-innov": "fdigym.agents.pretrained:mlp_innov",
+    "minirocket-raw": "fdigym.agents.pretrained:minirocket_raw",
     "ppo": "fdigym.agents.pretrained:ppo",
     "dqn": "fdigym.agents.pretrained:dqn",
 }

@@ -57,6 +57,18 @@ def observation_kwargs(isolator: Isolator) -> dict:
     }
 
 
+def readings_with_operating_point(obs: np.ndarray, who: str) -> np.ndarray:
+    """``obs`` as a float array ``(n, 7)``: raw readings and the operating point (the env's
+    ``observe_operating_point``); a clear error naming ``who`` needs it otherwise."""
+    obs = np.asarray(obs, dtype=float)
+    if obs.ndim != 2 or obs.shape[1] != 7:
+        raise ValueError(
+            f"{who} needs raw observations with the operating point (n, 7), got "
+            f"{obs.shape}: make the env with observe_operating_point=True"
+        )
+    return obs
+
+
 def calibration_kwargs(isolator: Isolator, env_kwargs: dict | None = None) -> dict:
     """Env kwargs of the fault-free episodes that calibrate ``isolator`` for the configuration
     ``env_kwargs``: its observations, no fault, engines of every age (deterioration 0-1) over

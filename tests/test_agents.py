@@ -117,10 +117,12 @@ def test_each_classifier_trains_and_its_loss_falls(kind):
     model = build_model(kind, window, X.shape[-1])
     model.standardize.mean.copy_(X.reshape(-1, X.shape[-1]).mean(0))
     model.standardize.std.copy_(X.reshape(-1, X.shape[-1]).std(0).clamp_min(1e-6))
+    with torch.no_grad():
+        Z = model.prepare(torch.cat([X] * 4))[: len(X)]  # MiniRocket fits on 512 windows
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
     for _ in range(25):
-        loss = torch.nn.functional.cross_entropy(model(X), y)
+        loss = torch.nn.functional.cross_entropy(model.trained_part(Z), y)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
@@ -134,6 +136,8 @@ def test_checkpoint_round_trip_gives_identical_outputs(kind, tmp_path):
     window = 1 if kind == "mlp-innov" else 25
     features = INNOVATION_FEATURES if kind == "mlp-innov" else features
     model = build_model(kind, window, features).eval()
+    with torch.no_grad():
+        model.prepare(torch.randn(600, window, features))  # MiniRocket: its fitted transform
     save_checkpoint(tmp_path / "m.pt", model, kind, window, 0.7, 4, {"note": "test"})
     again, data = load_checkpoint(tmp_path / "m.pt")
     x = torch.randn(8, window, features)
@@ -183,7 +187,7 @@ def test_tampered_checkpoints_and_bad_headers_are_refused(tmp_path):
             load_checkpoint(tmp_path / "bad.pt")
 
 
-@pytest.mark.parametrize("name", ["mlp-gpv", "cnn-raw", "tcn-both", "ppo", "dqn"])
+@pytest.mark.parametrize("name", ["mlp-gpv", "cnn-raw", "tcn-both", "minirocket-raw", "ppo", "dqn"])
 def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
     from fdigym.agents.common import read_checkpoint, weights_digest
     from fdigym.agents.pretrained import CLASSIFIERS, checkpoint
@@ -281,7 +285,7 @@ def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
     assert len(records.outcome) == 4
 
 
-@pytest.mark.parametrize("name", ["mlp-innov", "cnn-raw", "mlp-gpv", "tcn-both"])
+@pytest.mark.parametrize("name", ["mlp-innov", "cnn-raw", "mlp-gpv", "tcn-both", "minirocket-raw"])
 def test_shipped_classifier_reproduces_its_recorded_validation(name):
     from fdigym.agents.pretrained import checkpoint
     from fdigym.agents.train import ClassifierSettings, validation_episodes, validation_metrics
@@ -297,6 +301,45 @@ def test_shipped_classifier_reproduces_its_recorded_validation(name):
     recorded = card["validation"]
     assert metrics["balanced_accuracy"] == pytest.approx(recorded["balanced_accuracy"], abs=0.005)
     assert metrics["false_alarm_rate"] == pytest.approx(recorded["false_alarm_rate"], abs=0.031)
+
+
+def test_a_strided_model_is_evaluated_every_stride_samples_from_its_first_ready_one():
+    class Echo(torch.nn.Module):
+        """Logits of class 1 = the window's last first-channel value; counts its rows."""
+
+        obs_mode, observe_operating_point, evaluation_stride = "raw", False, 3
+
+        def __init__(self):
+            super().__init__()
+            self.standardize = torch.nn.Module()
+            self.standardize.mean = torch.zeros(6)
+            self.rows = 0
+
+        def stream(self, window, features, env_kwargs=None):
+            return ARCHITECTURES["cnn-raw"].stream(window, features, env_kwargs)
+
+        def forward(self, x):
+            self.rows += len(x)
+            logits = torch.zeros(len(x), 7)
+            logits[:, 1] = x[:, -1, 0]
+            return logits
+
+    model = Echo()
+    iso = LearnedIsolator(model, name="echo", window=4, threshold=1e9, persistence=1)
+    iso.reset(2)
+    seen = []
+    for k in range(12):
+        obs = np.zeros((2, 6), np.float32)
+        obs[:, 0] = k
+        seen.append(iso.log_odds(obs, np.array([k == 0, k in (0, 6)]))[:, 0])
+    seen = np.array(seen)
+    # Row 0: ready from sample 3 (a full window of 4), evaluated at 3, 6, 9 and held.
+    np.testing.assert_array_equal(seen[:3, 0], -np.inf)
+    np.testing.assert_array_equal(seen[3:, 0], [3, 3, 3, 6, 6, 6, 9, 9, 9])
+    # Row 1 restarts at sample 6: ready again at 9, evaluated there.
+    np.testing.assert_array_equal(seen[6:9, 1], -np.inf)
+    np.testing.assert_array_equal(seen[9:, 1], [9, 9, 9])
+    assert model.rows == 3 + 2  # row 0 at 3, 6 and 9; row 1 at 3 and 9
 
 
 def test_a_feature_constant_in_training_is_ignored():

@@ -10,7 +10,7 @@ from fdigym.agents.classifiers import LearnedIsolator
 from fdigym.agents.rl import RLIsolator
 
 HERE = Path(__file__).parent
-CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov")
+CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw")
 AGENTS = ("ppo", "dqn")
 SHIPPED = CLASSIFIERS + AGENTS
 
@@ -67,6 +67,11 @@ def tcn_both(env_kwargs: dict | None = None) -> LearnedIsolator:
 def mlp_innov(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``mlp-innov``."""
     return load("mlp-innov", env_kwargs)
+
+
+def minirocket_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
+    """Shipped ``minirocket-raw``."""
+    return load("minirocket-raw", env_kwargs)
 
 
 def ppo() -> RLIsolator:
