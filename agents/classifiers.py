@@ -20,7 +20,7 @@ Five families, each mapping an input ``(batch, window, features)`` from its stre
   statistics the model-based isolators use; it needs the env's loop, sample time and noise
   (``env_kwargs``) for its filter, as ``glr-bank`` does;
 * :class:`MiniRocketLinear` (``minirocket-raw``): aeon's MiniRocket transform of ``raw``
-  windows (random-but-fixed dilated convolutions, 840 pooled features) with each channel's
+  windows (84 fixed kernels over dilations, 840 pooled features) with each channel's
   window mean, and a linear classifier: the strong, cheap baseline of time-series
   classification.
 
