@@ -1,6 +1,6 @@
 """Torch classifiers of observation windows and their batch-first isolator wrapper.
 
-Five families, each mapping an input ``(batch, window, features)`` from its stream
+Six families, each mapping an input ``(batch, window, features)`` from its stream
 (:mod:`fdigym.agents.features`) to 7 class logits (none and the six components):
 
 * :class:`GPVMLP` (``mlp-gpv``): a multilayer perceptron on the flattened window of ``gpv``
@@ -19,6 +19,12 @@ Five families, each mapping an input ``(batch, window, features)`` from its stre
   reference, stale-reading counts and the power setting): learned isolation logic on the
   statistics the model-based isolators use; it needs the env's loop, sample time and noise
   (``env_kwargs``) for its filter, as ``glr-bank`` does;
+* :class:`GLRMLP` (``mlp-glr``): the likelihood-ratio statistics of the GLR test per
+  component and fault profile (:class:`fdigym.agents.features.GLRStream`), read as log-odds
+  (half of ``Lambda_c``, the log-likelihood ratio with the amplitude and onset maximized out)
+  through a learned per-component scale and offset, plus a bounded correction learned by an
+  MLP from all the statistics and the power setting: learned isolation logic that keeps the
+  likelihood ratio's reading of faults larger than any it was trained on;
 * :class:`MiniRocketLinear` (``minirocket-raw``): aeon's MiniRocket transform of ``raw``
   windows (84 fixed kernels over dilations, 840 pooled features) with each channel's
   window mean, and a linear classifier: the strong, cheap baseline of time-series
@@ -47,7 +53,13 @@ import torch
 from torch import nn
 
 from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
-from fdigym.agents.features import InnovationStream, WindowStream, noise_gain
+from fdigym.agents.features import (
+    GLR_PROFILES,
+    GLRStream,
+    InnovationStream,
+    WindowStream,
+    noise_gain,
+)
 from fdigym.isolation import KEEP_WATCHING, declare
 
 N_CLASSES = 7
@@ -86,6 +98,8 @@ class _WindowModel(nn.Module):
     observe_operating_point = False
     #: Samples between evaluations of the model (its log-odds held in between).
     evaluation_stride = 1
+    #: Largest loss (nats) a training sample contributes; beyond it, none (no gradient).
+    loss_cap: float | None = None
 
     def prepare(self, X: torch.Tensor, progress: bool = False) -> torch.Tensor:
         """The training windows ``X`` as the trained part reads them (here: unchanged)."""
@@ -98,7 +112,7 @@ class _WindowModel(nn.Module):
     @classmethod
     def stream(
         cls, window: int, features: int, env_kwargs: dict | None = None
-    ) -> WindowStream | InnovationStream:
+    ) -> WindowStream | InnovationStream | GLRStream:
         return WindowStream(window, features, noise_gain(cls.obs_mode, env_kwargs))
 
 
@@ -184,8 +198,97 @@ class InnovationMLP(GPVMLP):
     @classmethod
     def stream(
         cls, window: int, features: int, env_kwargs: dict | None = None
-    ) -> WindowStream | InnovationStream:
+    ) -> WindowStream | InnovationStream | GLRStream:
         return InnovationStream(env_kwargs)
+
+
+#: Log-odds added to a sensor whose reading the GLR stream flags as stale (repeated exactly):
+#: ``standard/train`` has no stuck sensor to learn it from, so the bank's stale-data check
+#: declares it, as ``glr-bank``'s does.
+STALE_LOG_ODDS = 1e4
+
+
+class GLRMLP(_WindowModel):
+    """Log-odds of one sample of GLR features (window 1): ``s Lambda_c / 2 + o_c`` (a
+    positive scale shared by the components and an offset per component, learned;
+    ``Lambda_c`` the largest statistic over the component's profiles), plus a learned
+    correction from an MLP ``g`` of all the standardized features, each clamped to its
+    training range (not extrapolated: an operating point below the trained envelope reads as
+    its lowest trained one): a detection term common to the components, bounded by ``bound``
+    (``bound tanh(g_0 / bound)``: how much a statistic of this size means a fault, which moves
+    no component ahead of another), and an isolation term per component bounded by
+    ``isolation_bound``; :data:`STALE_LOG_ODDS` for a sensor flagged stale.
+
+    The bounds keep a fault far larger than the training ones, or in a loop never trained on,
+    read by its likelihood ratio: a correction per component of up to 8 re-ranked near-tied
+    statistics the closed-loop way, and in open loop a dead WF36 (whose signature there is
+    nearly PS3's) was declared PS3. Measured with 10,000 training episodes (validation / shift
+    / paper balanced accuracy): per-component scales and correction +-8: 0.980 / 0.872 /
+    0.952; one scale, +-8: 0.973 / 0.920 / 0.976; detection +-8 and isolation +-2: 0.971 /
+    0.938 / 1.000; no correction: 0.961 (median delay 1.42 s against 1.31) / 0.939 / 1.000.
+    """
+
+    obs_mode = "raw"
+    observe_operating_point = True
+    # A sample where a rival's statistic is far above the true component's (a fault whose
+    # onset left the candidate windows, long after the decision) cannot be fitted by the
+    # bounded correction; uncapped, its loss (up to 1e5 nats) shrank every scale instead
+    # (0.3-0.4 after 10 epochs; validation median delay 1.35 s, capped 1.24 s).
+    loss_cap = 10.0
+
+    def __init__(
+        self,
+        window: int,
+        features: int,
+        hidden: int = 64,
+        bound: float = 8.0,
+        isolation_bound: float = 2.0,
+    ):
+        super().__init__()
+        self.bound = float(bound)
+        self.isolation_bound = float(isolation_bound)
+        self.standardize = _Standardize(features)
+        self.register_buffer("low", torch.full((features,), -torch.inf))
+        self.register_buffer("high", torch.full((features,), torch.inf))
+        # One scale: per-component scales re-rank the components' likelihood ratios, which
+        # fitted the closed loop and failed off it (10,000 training episodes: validation
+        # balanced accuracy 0.980 against 0.973 shared, but shift 0.872 against 0.920 and
+        # paper 0.952 against 0.976).
+        self.log_scale = nn.Parameter(torch.zeros(1))
+        self.offset = nn.Parameter(torch.zeros(N_CLASSES - 1))
+        self.net = nn.Sequential(
+            nn.Linear(features, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, N_CLASSES),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x[:, -1]
+        n_stats = 6 * GLR_PROFILES
+        statistic = torch.expm1(x[:, :n_stats]).reshape(len(x), 6, GLR_PROFILES).amax(-1)
+        odds = self.log_scale.exp() * statistic / 2 + self.offset
+        inside = torch.minimum(torch.maximum(x, self.low), self.high)
+        g = self.net(self.standardize(inside))
+        detection = self.bound * torch.tanh(g[:, :1] / self.bound)
+        isolation = self.isolation_bound * torch.tanh(g[:, 1:] / self.isolation_bound)
+        odds = odds + detection + isolation
+        stale = x[:, n_stats : n_stats + 3]
+        odds = odds + nn.functional.pad(stale, (3, 0)) * STALE_LOG_ODDS
+        return torch.cat([torch.zeros_like(odds[:, :1]), odds], dim=1)
+
+    def prepare(self, X: torch.Tensor, progress: bool = False) -> torch.Tensor:
+        flat = X.reshape(-1, X.shape[-1])
+        self.low.copy_(flat.min(0).values)
+        self.high.copy_(flat.max(0).values)
+        return X
+
+    @classmethod
+    def stream(
+        cls, window: int, features: int, env_kwargs: dict | None = None
+    ) -> WindowStream | InnovationStream | GLRStream:
+        return GLRStream(env_kwargs)
 
 
 class MiniRocketLinear(_WindowModel):
@@ -270,6 +373,7 @@ ARCHITECTURES: dict[str, type[_WindowModel]] = {
     "tcn-both": BothTCN,
     "mlp-innov": InnovationMLP,
     "minirocket-raw": MiniRocketLinear,
+    "mlp-glr": GLRMLP,
 }
 
 

@@ -27,7 +27,11 @@ engine's age over a range (domain randomization), drawn from each episode's seed
 from __future__ import annotations
 
 import json
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
+from functools import partial
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +40,7 @@ from tqdm.auto import tqdm
 
 from fdigym import __version__
 from fdigym.agents.classifiers import ARCHITECTURES
+from fdigym.agents.features import WindowStream
 from fdigym.envs.episodes import standard_options
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
@@ -133,37 +138,42 @@ def generate_dataset(
     samples_per_episode: int | None = None,
     env_kwargs: dict | None = None,
     chunk: int = 1024,
+    workers: int = 2,
     progress: bool = True,
 ) -> Dataset:
     """Watch the episodes ``options`` (one per training seed) through the stream of classifier
-    ``kind`` and keep labelled samples (module docstring), ``chunk`` episodes per vector env."""
+    ``kind`` and keep labelled samples (module docstring), ``chunk`` episodes per vector env,
+    chunks shared among ``workers`` processes (the samples do not depend on either: each
+    episode runs from its own seed, each row of a stream on its own)."""
     _check_request(seeds, options, kind, window, stride, samples_per_episode)
     arch = ARCHITECTURES[kind]
-    kwargs = {
-        **dict(env_kwargs or {}),
-        "obs_mode": arch.obs_mode,
-        "observe_operating_point": arch.observe_operating_point,
-    }
-    config = EnvConfig.from_kwargs(**kwargs)
+    task = partial(
+        _chunk_samples,
+        kind=kind,
+        window=window,
+        stride=stride,
+        samples=samples_per_episode,
+        env_kwargs=env_kwargs,
+    )
+    starts = range(0, len(options), chunk)
+    parts = [(seeds[k : k + chunk], options[k : k + chunk]) for k in starts]
+    workers = min(max(int(workers), 1), len(parts))
     Xs, ys, episodes = [], [], []
     bar = tqdm(total=len(options), desc=f"dataset {kind}", unit="episode", disable=not progress)
-    for start in range(0, len(options), chunk):
-        part, part_seeds = options[start : start + chunk], seeds[start : start + chunk]
-        obs = simulate_observations(
-            len(part), seed=[int(x) for x in part_seeds], options=part, **kwargs
-        )
-        take = sample_mask(
-            part_seeds, part, config.max_steps, config.dt, stride, samples_per_episode
-        )
-        labels = labels_over_time(
-            [o.get("faults") or [] for o in part], config.max_steps, config.dt
-        )
-        X, y, episode = _watch(arch.stream(window, obs.shape[-1], env_kwargs), obs, take, labels)
-        Xs += X
-        ys += y
-        episodes += [e + start for e in episode]
-        bar.update(len(part))
+    with (
+        ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+        if workers > 1
+        else nullcontext()
+    ) as pool:
+        for start, part, (X, y, episode) in zip(
+            starts, parts, map(task, parts) if pool is None else pool.map(task, parts), strict=True
+        ):
+            Xs.append(X)
+            ys.append(y)
+            episodes.append(episode + start)
+            bar.update(len(part[1]))
     bar.close()
+    config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
     meta = {
         "format": FORMAT,
         "kind": kind,
@@ -176,12 +186,39 @@ def generate_dataset(
         "seeds": [int(s) for s in seeds],
         "fdigym_version": __version__,
     }
-    if not Xs:
+    if not sum(len(y) for y in ys):
         raise ValueError(f"no sample of a ready stream: is window={window} longer than episodes?")
     episode = np.concatenate(episodes)
     order = np.argsort(episode, kind="stable")  # by episode, in time within each
     X = np.concatenate(Xs).astype(np.float32)[order]
     return Dataset(X, np.concatenate(ys)[order], episode[order], meta)
+
+
+def _chunk_samples(
+    part: tuple[list[int], list[dict]],
+    *,
+    kind: str,
+    window: int,
+    stride: int,
+    samples: int | None,
+    env_kwargs: dict | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The labelled samples of one chunk of episodes ``(seeds, options)``: inputs, labels and
+    episode indices within the chunk (a task of :func:`generate_dataset`'s workers)."""
+    part_seeds, part = part
+    arch = ARCHITECTURES[kind]
+    kwargs = {
+        **dict(env_kwargs or {}),
+        "obs_mode": arch.obs_mode,
+        "observe_operating_point": arch.observe_operating_point,
+    }
+    config = EnvConfig.from_kwargs(**kwargs)
+    obs = simulate_observations(
+        len(part), seed=[int(x) for x in part_seeds], options=part, **kwargs
+    )
+    take = sample_mask(part_seeds, part, config.max_steps, config.dt, stride, samples)
+    labels = labels_over_time([o.get("faults") or [] for o in part], config.max_steps, config.dt)
+    return _watch(arch.stream(window, obs.shape[-1], env_kwargs), obs, take, labels)
 
 
 def _check_request(
@@ -206,9 +243,9 @@ def _check_request(
 
 def _watch(
     stream: Any, obs: np.ndarray, take: np.ndarray, labels: np.ndarray
-) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the episodes' observations ``(n, T, d)`` through ``stream`` and keep its input at
-    the samples ``take`` where it is ready: lists of inputs, labels and episode indices."""
+    the samples ``take`` where it is ready: inputs, labels and episode indices."""
     stream.reset(len(obs))
     restart = np.ones(len(obs), dtype=bool)
     Xs, ys, episodes = [], [], []
@@ -220,7 +257,10 @@ def _watch(
             Xs.append(x[rows])
             ys.append(labels[rows, k])
             episodes.append(rows)
-    return Xs, ys, episodes
+    if not ys:
+        width = stream.window if isinstance(stream, WindowStream) else 1
+        return np.zeros((0, width, stream.features), np.float32), *np.zeros((2, 0), np.int64)
+    return np.concatenate(Xs), np.concatenate(ys), np.concatenate(episodes)
 
 
 def save_dataset(dataset: Dataset, path: str | Path) -> None:

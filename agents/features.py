@@ -28,6 +28,13 @@ the stopping rule).
     make noisy, which repeat at rest);
   - the operating point (1), also while the reference is being learned (the rest is 0).
 
+* :class:`GLRStream`: the log-likelihood-ratio statistics of ``glr-bank``'s test (a bank of
+  :data:`GLR_FEATURE_BANK`'s sparser onsets, about half its cost),
+  per component and fault profile: ``log(1 + Lambda_cf)`` (:data:`GLR_PROFILES` per
+  component), then the bank's stale-data flag of each sensor (its reading repeated exactly for
+  ``flatline_samples`` samples; 3) and the operating point (1); ready once the bank's reference
+  is learned.
+
 Every feature is free of physical units, and its fault-free law is the same in every
 configuration where the linear model holds (whitened by the env's noise), so that a loop or
 noise level the classifier was not trained on does not read as a fault by itself. The filter
@@ -46,9 +53,10 @@ import numpy as np
 
 from fdigym._jit import compiled
 from fdigym.baselines.common import StartupReference
+from fdigym.baselines.glr import GLRBank
 from fdigym.envs.config import DEFAULT_NOISE, EnvConfig
 from fdigym.innovations import nearest_node, scheduled_filters, stacked_design, whiten_sample
-from fdigym.isolation import readings_with_operating_point
+from fdigym.isolation import FIRST_SENSOR_DECLARATION, readings_with_operating_point
 
 #: Time constants (s) of the weighted means of the innovation features.
 TIME_CONSTANTS = (0.1, 0.3, 1.0, 3.0, 10.0)
@@ -61,6 +69,13 @@ STALE_CAP = 10
 #: Start-up reference (s) of the innovation stream: suites keep fault onsets at 1 s or later.
 REFERENCE_TIME = 0.8
 INNOVATION_FEATURES = 3 + 9 * len(TIME_CONSTANTS) + 6 * len(SINE_PERIODS) + 6 + 1
+#: The GLR bank behind :class:`GLRStream`: ``glr-bank``'s 5 s candidate windows with onsets
+#: every 0.2 s instead of 0.1 s (half the cost; on 700 validation episodes its own decisions
+#: reached balanced accuracy 0.974 against 0.976; 3 s windows: 0.966); its step, 2 s ramp,
+#: drift and three sine profiles.
+GLR_FEATURE_BANK = {"window": 5.0, "onset_stride": 0.2}
+GLR_PROFILES = 6
+GLR_FEATURES = 6 * GLR_PROFILES + 3 + 1
 
 
 def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
@@ -258,3 +273,30 @@ class InnovationStream:
             self._ready,
         )
         return self._out[:, None, :].astype(np.float32), self._ready.copy()
+
+
+class GLRStream:
+    """GLR features ``(n, 1, GLR_FEATURES)`` of raw observations with the operating point
+    ``(n, 7)`` (module docstring), for the loop, sample time and noise of ``env_kwargs``: the
+    statistics of a :class:`~fdigym.baselines.glr.GLRBank` that never declares by itself
+    (threshold infinite), designed for that configuration."""
+
+    features = GLR_FEATURES
+
+    def __init__(self, env_kwargs: dict | None = None):
+        self.bank = GLRBank(threshold=np.inf, env_kwargs=env_kwargs, **GLR_FEATURE_BANK)
+
+    def reset(self, n: int) -> None:
+        self.bank.reset(n)
+        self._out = np.zeros((n, GLR_FEATURES), dtype=np.float32)
+
+    def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add a sample to every row (``restart`` rows begin a new episode with it); the
+        features and which rows are ready."""
+        action = self.bank.act(obs, restart)
+        n = len(action)
+        self._out[:, : 6 * GLR_PROFILES] = np.log1p(self.bank.profile_statistics.reshape(n, -1))
+        stale = action[:, None] == FIRST_SENSOR_DECLARATION + np.arange(3)
+        self._out[:, 6 * GLR_PROFILES : 6 * GLR_PROFILES + 3] = stale
+        self._out[:, -1] = obs[:, 6]
+        return self._out[:, None, :].copy(), self.bank.referenced

@@ -95,6 +95,7 @@ class ClassifierSettings:
 #: episode so that data, training, calibration and validation fit in 10 minutes on 2 cores.
 KIND_SETTINGS: dict[str, dict[str, Any]] = {
     "mlp-innov": {"window": 1},
+    "mlp-glr": {"window": 1, "time_limit_s": 150.0},
     "cnn-raw": {"samples_per_episode": 8, "time_limit_s": 240.0},
     "minirocket-raw": {"samples_per_episode": 8, "time_limit_s": 240.0},
     "tcn-both": {"samples_per_episode": 8, "time_limit_s": 120.0},
@@ -188,7 +189,8 @@ def validation_metrics(
 def fit(
     model: nn.Module, kind: str, data: Dataset, c: ClassifierSettings, out: Path, progress: bool
 ) -> tuple[list[float], float]:
-    """Cross-entropy training (class-balanced) for ``c.epochs`` or ``c.time_limit_s`` seconds
+    """Cross-entropy training (class-balanced; each sample's loss capped at the model's
+    ``loss_cap`` where it has one) for ``c.epochs`` or ``c.time_limit_s`` seconds
     of optimisation; a checkpoint after every epoch, so an interrupted run keeps the last one;
     TensorBoard logs in ``runs/tensorboard/<out stem>/``. The loss per epoch and the seconds
     spent optimising."""
@@ -202,7 +204,16 @@ def fit(
     with torch.no_grad():
         X = model.prepare(X, progress)
     counts = torch.bincount(y, minlength=7).float()
-    loss_fn = nn.CrossEntropyLoss(weight=counts.sum() / (7 * counts.clamp_min(1)))
+    weight = counts.sum() / (7 * counts.clamp_min(1))
+    cap = model.loss_cap
+
+    def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        w = weight[target]
+        loss = nn.functional.cross_entropy(logits, target, reduction="none")
+        if cap is not None:
+            loss = loss.clamp(max=cap)
+        return (w * loss).sum() / w.sum()
+
     optimiser = torch.optim.Adam(model.parameters(), lr=c.learning_rate)
     writer = SummaryWriter(log_dir=str(Path("runs") / "tensorboard" / out.stem))
     writer.add_text("settings", json.dumps(asdict(c)))

@@ -139,14 +139,17 @@ def signature_tables(
 
 
 @compiled(inline="always")
-def _correlate(i, nd, eps, acc, age, sig, ginv, best):
+def _correlate(i, nd, eps, acc, age, sig, ginv, best, profile_best):
     """Add the whitened innovation ``eps`` to row ``i``'s correlations ``b`` of every
     candidate onset, component and profile (signatures of node ``nd``), age the candidates
-    and write ``best[i] = Lambda_c``."""
+    and write ``best[i] = Lambda_c`` and ``profile_best[i] = Lambda_cf`` (the largest over
+    onsets, per profile)."""
     n_cand, n_comp, n_prof = acc.shape[1], acc.shape[2], acc.shape[3]
     length = sig.shape[1]
     for c in range(n_comp):
         best[i, c] = 0.0
+        for p in range(n_prof):
+            profile_best[i, c, p] = 0.0
     for j in range(n_cand):
         a = age[i, j]
         if a < 0:
@@ -165,6 +168,8 @@ def _correlate(i, nd, eps, acc, age, sig, ginv, best):
                     + 2.0 * ginv[nd, a, c, p, 1] * b1 * b2
                     + ginv[nd, a, c, p, 2] * b2 * b2
                 )
+                if lam > profile_best[i, c, p]:
+                    profile_best[i, c, p] = lam
                 if lam > best[i, c]:
                     best[i, c] = lam
         age[i, j] = a + 1 if a + 1 < length else -1
@@ -175,12 +180,12 @@ def glr_step(
     v, node, count, ref, q, acc, age, slot, above, leader, last, run,
     Aq, By, Bu, Cq, Du, W, sig, ginv,
     referenced, flatline, reference_steps, stride, threshold, margin, persistence,
-    best, stat, action,
+    best, profile_best, stat, action,
 ):  # fmt: skip
     """One sample of every row: the reference while ``count < reference_steps``, then the
     innovation filter, the candidate onsets' correlations and the decision (see the module
-    docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``stat`` (``max_c Lambda_c``; both
-    0 during the reference) and ``action``."""
+    docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``profile_best`` (``Lambda_cf``,
+    ``(n, 6, P)``), ``stat`` (``max_c Lambda_c``; all 0 during the reference) and ``action``."""
     n_rows, n_cand = age.shape
     n_comp = acc.shape[2]
     eps = np.empty(3)
@@ -198,6 +203,7 @@ def glr_step(
             i, k, v, node[i], ref, q, Aq, By, Bu, Cq, Du, W, referenced, reference_steps, eps
         ):
             best[i] = 0.0
+            profile_best[i] = 0.0
             stat[i] = 0.0
             continue
         nd = node[i]
@@ -206,7 +212,7 @@ def glr_step(
             acc[i, s] = 0.0
             age[i, s] = 0
             slot[i] = (s + 1) % n_cand
-        _correlate(i, nd, eps, acc, age, sig, ginv, best)
+        _correlate(i, nd, eps, acc, age, sig, ginv, best, profile_best)
         top, second, arg = -1.0, -1.0, 0
         for c in range(n_comp):
             if best[i, c] > top:
@@ -310,6 +316,8 @@ class GLRBank:
             for f, op in zip(filters, grid_nodes(), strict=True)
         ]
         self._sig = np.ascontiguousarray(np.stack([t[0] for t in tables]))
+        #: Fault profiles of the test (a step, the ramps, a drift, the sines).
+        self.n_profiles = len(profiles)
         self._ginv = np.ascontiguousarray(np.stack([t[1] for t in tables]))
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
@@ -335,6 +343,12 @@ class GLRBank:
         self._fresh = np.ones(n, dtype=bool)
         self.statistic = np.zeros(n)
         self.component_statistics = np.zeros((n, len(COMPONENTS)))
+        self.profile_statistics = np.zeros((n, len(COMPONENTS), n_prof))
+
+    @property
+    def referenced(self) -> np.ndarray:
+        """Rows ``(n,)`` whose start-up reference is learned (their statistics are live)."""
+        return self._count > self.reference_steps
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)`` for raw observations with the operating point ``(n, 7)``; ``done``
@@ -377,6 +391,7 @@ class GLRBank:
             self.margin,
             self.persistence,
             self.component_statistics,
+            self.profile_statistics,
             self.statistic,
             action,
         )

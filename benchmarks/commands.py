@@ -169,6 +169,14 @@ class TrainArgs:
     time_limit: float | None = option(
         None, "seconds of optimisation at most (classifiers; default: the family's)", type=float
     )
+    validation_episodes: int | None = option(
+        None, "validation episodes (classifiers; default: the family's)", type=positive_int
+    )
+    calibration_episodes: int | None = option(
+        None,
+        "fault-free episodes that set the threshold (classifiers; default: the family's)",
+        type=positive_int,
+    )
     timesteps: int | None = option(
         None,
         "RL decisions (each action_repeat samples; default: the algorithm's settings)",
@@ -197,6 +205,8 @@ class TrainArgs:
             episodes=self.episodes,
             epochs=self.epochs,
             time_limit_s=self.time_limit,
+            validation_episodes=self.validation_episodes,
+            calibration_episodes=self.calibration_episodes,
             seed=self.seed if seed is None else seed,
         )
 

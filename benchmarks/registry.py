@@ -27,6 +27,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "tcn-both": "fdigym.agents.pretrained:tcn_both",
     "mlp-innov": "fdigym.agents.pretrained:mlp_innov",
     "minirocket-raw": "fdigym.agents.pretrained:minirocket_raw",
+    "mlp-glr": "fdigym.agents.pretrained:mlp_glr",
     "ppo": "fdigym.agents.pretrained:ppo",
     "dqn": "fdigym.agents.pretrained:dqn",
 }

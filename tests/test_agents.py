@@ -22,8 +22,14 @@ from fdigym.agents.datasets import (
     save_dataset,
     training_episodes,
 )
-from fdigym.agents.features import INNOVATION_FEATURES
-from fdigym.agents.pretrained import SHIPPED
+from fdigym.agents.features import (
+    GLR_FEATURE_BANK,
+    GLR_FEATURES,
+    GLR_PROFILES,
+    INNOVATION_FEATURES,
+    GLRStream,
+)
+from fdigym.agents.pretrained import CLASSIFIERS, SHIPPED
 from fdigym.agents.rl import RLIsolator
 from fdigym.agents.rl_env import SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
@@ -33,6 +39,8 @@ from fdigym.envs.rollout import run_episodes
 from fdigym.splits import SEED_RANGES
 
 TRAIN0 = SEED_RANGES["standard/train"][0]
+#: Families that classify one sample of their stream, and the stream's width.
+ONE_SAMPLE = {"mlp-innov": INNOVATION_FEATURES, "mlp-glr": GLR_FEATURES}
 A8_AT_2S = {
     "operating_point": 9.0,
     "faults": [{"component": "A8", "shape": "bias", "magnitude": -0.05, "onset": 2.0}],
@@ -96,6 +104,17 @@ def test_drawn_samples_fall_half_in_the_decision_horizon():
     assert np.nonzero(fault_free)[1].max() > 350
 
 
+def test_dataset_samples_do_not_depend_on_chunks_or_workers():
+    seeds, options = training_episodes(6, deterioration=(0.0, 1.0))
+    kwargs = {"kind": "mlp-innov", "window": 1, "samples_per_episode": 6, "progress": False}
+    one = generate_dataset(seeds, options, chunk=6, workers=1, **kwargs)
+    shared = generate_dataset(seeds, options, chunk=2, workers=2, **kwargs)
+    np.testing.assert_array_equal(one.X, shared.X)
+    np.testing.assert_array_equal(one.y, shared.y)
+    np.testing.assert_array_equal(one.episode, shared.episode)
+    assert set(one.episode) == set(range(6))
+
+
 def test_dataset_round_trip_and_bad_files(tmp_path):
     data = small_dataset(n=1)
     save_dataset(data, tmp_path / "d.npz")
@@ -110,7 +129,7 @@ def test_dataset_round_trip_and_bad_files(tmp_path):
 @pytest.mark.parametrize("kind", list(ARCHITECTURES))
 def test_each_classifier_trains_and_its_loss_falls(kind):
     torch.manual_seed(0)
-    window = 1 if kind == "mlp-innov" else 25
+    window = 1 if kind in ONE_SAMPLE else 25
     data = small_dataset(kind, n=2, window=window)
     keep = np.r_[0:64, len(data.y) - 64 : len(data.y)]  # fault-free and faulty windows
     X, y = torch.from_numpy(data.X[keep]), torch.from_numpy(data.y[keep])
@@ -133,8 +152,8 @@ def test_each_classifier_trains_and_its_loss_falls(kind):
 @pytest.mark.parametrize("kind", list(ARCHITECTURES))
 def test_checkpoint_round_trip_gives_identical_outputs(kind, tmp_path):
     features = {"raw": 6, "gpv": 12, "both": 18}[ARCHITECTURES[kind].obs_mode]
-    window = 1 if kind == "mlp-innov" else 25
-    features = INNOVATION_FEATURES if kind == "mlp-innov" else features
+    window = 1 if kind in ONE_SAMPLE else 25
+    features = ONE_SAMPLE.get(kind, features)
     model = build_model(kind, window, features).eval()
     with torch.no_grad():
         model.prepare(torch.randn(600, window, features))  # MiniRocket: its fitted transform
@@ -187,7 +206,7 @@ def test_tampered_checkpoints_and_bad_headers_are_refused(tmp_path):
             load_checkpoint(tmp_path / "bad.pt")
 
 
-@pytest.mark.parametrize("name", ["mlp-gpv", "cnn-raw", "tcn-both", "minirocket-raw", "ppo", "dqn"])
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
     from fdigym.agents.common import read_checkpoint, weights_digest
     from fdigym.agents.pretrained import CLASSIFIERS, checkpoint
@@ -285,7 +304,7 @@ def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
     assert len(records.outcome) == 4
 
 
-@pytest.mark.parametrize("name", ["mlp-innov", "cnn-raw", "mlp-gpv", "tcn-both", "minirocket-raw"])
+@pytest.mark.parametrize("name", CLASSIFIERS)
 def test_shipped_classifier_reproduces_its_recorded_validation(name):
     from fdigym.agents.pretrained import checkpoint
     from fdigym.agents.train import ClassifierSettings, validation_episodes, validation_metrics
@@ -364,6 +383,87 @@ def test_mlp_innov_isolates_dead_sensors_it_never_saw_in_training():
     kwargs = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     records = run_episodes(make_isolator("mlp-innov", kwargs), options, seed=5, env_kwargs=kwargs)
     assert list(records.declared) == ["N2", "N25", "PS3"]
+
+
+def test_glr_features_are_the_banks_statistics_and_stale_flags():
+    from fdigym.baselines.glr import GLRBank
+    from fdigym.envs.ge21_env import simulate_observations
+
+    options = [
+        {"operating_point": 6.0, "faults": [{"component": "PS3", "shape": "stuck", "onset": 3.0}]},
+        {"operating_point": 4.0, "faults": [{"component": "A8", "shape": "bias", "onset": 2.0,
+                                             "magnitude": 0.03}]},
+    ]  # fmt: skip
+    obs = simulate_observations(
+        2, seed=[4, 5], options=options, observe_operating_point=True, episode_seconds=5.0
+    )
+    stream, bank = GLRStream(), GLRBank(threshold=np.inf, **GLR_FEATURE_BANK)
+    stream.reset(2)
+    bank.reset(2)
+    restart = np.ones(2, dtype=bool)
+    stale, ready = [], []
+    for k in range(obs.shape[1]):
+        x, r = stream.update(obs[:, k], restart)
+        bank.act(obs[:, k], restart)
+        restart[:] = False
+        profiles = bank.profile_statistics
+        assert profiles.shape == (2, 6, GLR_PROFILES)
+        # The kernel's per-profile statistics: their largest is the component's statistic.
+        np.testing.assert_allclose(profiles.max(-1), bank.component_statistics, rtol=1e-12)
+        np.testing.assert_allclose(
+            x[:, 0, : 6 * GLR_PROFILES], np.log1p(profiles.reshape(2, -1)), rtol=1e-6
+        )
+        assert np.all(x[:, 0, -1] == obs[:, k, 6])
+        stale.append(x[:, 0, 6 * GLR_PROFILES : 6 * GLR_PROFILES + 3])
+        ready.append(r)
+    stale, ready = np.array(stale), np.array(ready)
+    assert not ready[: bank.reference_steps].any() and ready[bank.reference_steps :].all()
+    # PS3 (third sensor) repeats from 3 s: flagged after 5 repeats; never the A8 episode's.
+    assert not stale[:150].any() and stale[160:, 0, 2].all() and not stale[:, 0, :2].any()
+    assert not stale[:, 1].any()
+
+
+def test_mlp_glr_correction_is_bounded_ranks_by_isolation_only_and_is_not_extrapolated():
+    torch.manual_seed(1)
+    model = build_model("mlp-glr", 1, GLR_FEATURES)
+    x = torch.rand(256, 1, GLR_FEATURES) * 4
+    x[:, :, 6 * GLR_PROFILES : 6 * GLR_PROFILES + 3] = 0.0  # no stale flag
+    model.prepare(x)
+    for p in model.net.parameters():
+        torch.nn.init.normal_(p, std=3.0)  # a correction far beyond its bound before tanh
+    with torch.no_grad():
+        big = x.clone()
+        big[:, :, : 6 * GLR_PROFILES] += 10.0  # statistics e^10 times the training ones
+        for inputs in (x, big):
+            statistic = torch.expm1(inputs[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
+            base = model.log_scale.exp() * statistic / 2 + model.offset
+            correction = model(inputs)[:, 1:] - base
+            assert torch.all(correction.abs() <= model.bound + model.isolation_bound + 1e-3)
+            # Only the isolation term moves a component ahead of another.
+            spread = correction.amax(1) - correction.amin(1)
+            assert torch.all(spread <= 2 * model.isolation_bound + 1e-3)
+            assert spread.max() > model.isolation_bound  # the weights do reach the bound
+        # Beyond the training range the correction is the one at its edge.
+        edge = big.clamp(max=model.high)
+        torch.testing.assert_close(
+            model(big)[:, 1:] - model(edge)[:, 1:],
+            model.log_scale.exp() * (
+                torch.expm1(big[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
+                - torch.expm1(edge[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
+            ) / 2,
+            rtol=1e-4, atol=1e-2,
+        )  # fmt: skip
+
+
+def test_mlp_glr_isolates_stuck_and_dead_sensors_it_never_saw_in_training():
+    options = [
+        {"operating_point": 2.0, "deterioration": 0.5,
+         "faults": [{"component": c, "shape": shape, "onset": 3.0}]}
+        for shape in ("stuck", "dead") for c in ("N2", "N25", "PS3")
+    ]  # fmt: skip
+    kwargs = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
+    records = run_episodes(make_isolator("mlp-glr", kwargs), options, seed=5, env_kwargs=kwargs)
+    assert list(records.declared) == ["N2", "N25", "PS3"] * 2
 
 
 def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family():

@@ -231,12 +231,20 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
     calls = record_training(monkeypatch, sweep)
     out = tmp_path / "m.pt"
     args = "train classifier --kind cnn-raw --episodes 50 --epochs 2 --time-limit 9 --seed 3"
-    args += f" --out {out}"
+    args += f" --validation-episodes 21 --calibration-episodes 300 --out {out}"
     assert main(args.split()) == 0
     assert calls[-1][:3] == (
         "cnn-raw",
         str(out),
-        ClassifierSettings.for_kind("cnn-raw", episodes=50, epochs=2, time_limit_s=9.0, seed=3),
+        ClassifierSettings.for_kind(
+            "cnn-raw",
+            episodes=50,
+            epochs=2,
+            time_limit_s=9.0,
+            validation_episodes=21,
+            calibration_episodes=300,
+            seed=3,
+        ),
     )
     assert main(["train", "rl", "--algo", "dqn", "--timesteps", "1234", "--no-progress"]) == 0
     assert calls[-1][:3] == (

@@ -83,7 +83,10 @@ def test_bench_command_runs_on_ray(executor, tmp_path, capsys):
 
 def test_a_seed_sweep_runs_as_ray_tune_trials_each_writing_its_card(executor, tmp_path, capsys):
     out = tmp_path / "mlp.pt"
-    args = f"train classifier --kind mlp-gpv --episodes 28 --epochs 1 --seeds 0-1 --out {out}"
+    args = (
+        "train classifier --kind mlp-gpv --episodes 28 --epochs 1 --validation-episodes 14 "
+        f"--calibration-episodes 50 --seeds 0-1 --out {out}"
+    )
     assert main([*args.split(), "--executor", "ray", "--no-progress"]) == 0
     for seed in (0, 1):
         card = (tmp_path / f"mlp-seed{seed}.md").read_text()

@@ -10,7 +10,7 @@ from fdigym.agents.classifiers import LearnedIsolator
 from fdigym.agents.rl import RLIsolator
 
 HERE = Path(__file__).parent
-CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw")
+CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 AGENTS = ("ppo", "dqn")
 SHIPPED = CLASSIFIERS + AGENTS
 
@@ -72,6 +72,11 @@ def mlp_innov(env_kwargs: dict | None = None) -> LearnedIsolator:
 def minirocket_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``minirocket-raw``."""
     return load("minirocket-raw", env_kwargs)
+
+
+def mlp_glr(env_kwargs: dict | None = None) -> LearnedIsolator:
+    """Shipped ``mlp-glr``."""
+    return load("mlp-glr", env_kwargs)
 
 
 def ppo() -> RLIsolator:
