@@ -144,7 +144,9 @@ def generate_dataset(
     """Watch the episodes ``options`` (one per training seed) through the stream of classifier
     ``kind`` and keep labelled samples (module docstring), ``chunk`` episodes per vector env,
     chunks shared among ``workers`` processes (the samples do not depend on either: each
-    episode runs from its own seed, each row of a stream on its own)."""
+    episode runs from its own seed, each row of a stream on its own). The workers are spawned:
+    a script that calls this with more than one chunk and worker needs the usual
+    ``if __name__ == "__main__":`` guard."""
     _check_request(seeds, options, kind, window, stride, samples_per_episode)
     arch = ARCHITECTURES[kind]
     task = partial(

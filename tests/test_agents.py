@@ -389,11 +389,12 @@ def test_glr_features_are_the_banks_statistics_and_stale_flags():
     from fdigym.baselines.glr import GLRBank
     from fdigym.envs.ge21_env import simulate_observations
 
+    stuck = {"component": "PS3", "shape": "stuck", "onset": 3.0}
+    bias = {"component": "A8", "shape": "bias", "onset": 2.0, "magnitude": 0.03}
     options = [
-        {"operating_point": 6.0, "faults": [{"component": "PS3", "shape": "stuck", "onset": 3.0}]},
-        {"operating_point": 4.0, "faults": [{"component": "A8", "shape": "bias", "onset": 2.0,
-                                             "magnitude": 0.03}]},
-    ]  # fmt: skip
+        {"operating_point": 6.0, "faults": [stuck]},
+        {"operating_point": 4.0, "faults": [bias]},
+    ]
     obs = simulate_observations(
         2, seed=[4, 5], options=options, observe_operating_point=True, episode_seconds=5.0
     )
@@ -445,22 +446,22 @@ def test_mlp_glr_correction_is_bounded_ranks_by_isolation_only_and_is_not_extrap
             assert spread.max() > model.isolation_bound  # the weights do reach the bound
         # Beyond the training range the correction is the one at its edge.
         edge = big.clamp(max=model.high)
-        torch.testing.assert_close(
-            model(big)[:, 1:] - model(edge)[:, 1:],
-            model.log_scale.exp() * (
-                torch.expm1(big[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
-                - torch.expm1(edge[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
-            ) / 2,
-            rtol=1e-4, atol=1e-2,
-        )  # fmt: skip
+
+        def statistic(inputs):
+            return torch.expm1(inputs[:, 0, : 6 * GLR_PROFILES]).reshape(-1, 6, 6).amax(-1)
+
+        grown = model.log_scale.exp() * (statistic(big) - statistic(edge)) / 2
+        moved = model(big)[:, 1:] - model(edge)[:, 1:]
+        torch.testing.assert_close(moved, grown, rtol=1e-4, atol=1e-2)
 
 
 def test_mlp_glr_isolates_stuck_and_dead_sensors_it_never_saw_in_training():
-    options = [
-        {"operating_point": 2.0, "deterioration": 0.5,
-         "faults": [{"component": c, "shape": shape, "onset": 3.0}]}
-        for shape in ("stuck", "dead") for c in ("N2", "N25", "PS3")
-    ]  # fmt: skip
+    faults = [
+        {"component": c, "shape": shape, "onset": 3.0}
+        for shape in ("stuck", "dead")
+        for c in ("N2", "N25", "PS3")
+    ]
+    options = [{"operating_point": 2.0, "deterioration": 0.5, "faults": [f]} for f in faults]
     kwargs = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     records = run_episodes(make_isolator("mlp-glr", kwargs), options, seed=5, env_kwargs=kwargs)
     assert list(records.declared) == ["N2", "N25", "PS3"] * 2
