@@ -22,9 +22,10 @@ Six families, each mapping an input ``(batch, window, features)`` from its strea
 * :class:`GLRMLP` (``mlp-glr``): the likelihood-ratio statistics of the GLR test per
   component and fault profile (:class:`fdigym.agents.features.GLRStream`), read as log-odds
   (half of ``Lambda_c``, the log-likelihood ratio with the amplitude and onset maximized out)
-  through a learned per-component scale and offset, plus a bounded correction learned by an
-  MLP from all the statistics and the power setting: learned isolation logic that keeps the
-  likelihood ratio's reading of faults larger than any it was trained on;
+  through a learned scale and per-component offsets, plus bounded detection and isolation
+  corrections learned by an MLP from all the statistics and the power setting: learned
+  isolation logic that keeps the likelihood ratio's reading of faults larger than any it was
+  trained on;
 * :class:`MiniRocketLinear` (``minirocket-raw``): aeon's MiniRocket transform of ``raw``
   windows (84 fixed kernels over dilations, 840 pooled features) with each channel's
   window mean, and a linear classifier: the strong, cheap baseline of time-series

@@ -29,7 +29,8 @@ the stopping rule).
   - the operating point (1), also while the reference is being learned (the rest is 0).
 
 * :class:`GLRStream`: the log-likelihood-ratio statistics of ``glr-bank``'s test (a bank of
-  :data:`GLR_FEATURE_BANK`'s sparser onsets, about half its cost),
+  :data:`GLR_FEATURE_BANK`'s sparser onsets, about half its cost: 6.8 against 13.0 us per
+  engine-step at 256 rows, one run),
   per component and fault profile: ``log(1 + Lambda_cf)`` (:data:`GLR_PROFILES` per
   component), then the bank's stale-data flag of each sensor (its reading repeated exactly for
   ``flatline_samples`` samples; 3) and the operating point (1); ready once the bank's reference
@@ -285,6 +286,11 @@ class GLRStream:
 
     def __init__(self, env_kwargs: dict | None = None):
         self.bank = GLRBank(threshold=np.inf, env_kwargs=env_kwargs, **GLR_FEATURE_BANK)
+        if self.bank.n_profiles != GLR_PROFILES:
+            raise ValueError(
+                f"the GLR feature bank has {self.bank.n_profiles} fault profiles; the "
+                f"features' layout (GLR_PROFILES) has {GLR_PROFILES}"
+            )
 
     def reset(self, n: int) -> None:
         self.bank.reset(n)
