@@ -5,11 +5,16 @@ batch-first isolator.
 
 What the agents see and optimise (one readable path, as CleanRL's scripts):
 
-* observations: the env's ``innovations`` mode (whitened innovations of the scheduled Kalman
-  filter and their multi-scale statistics, z-scores by construction: no running
-  normalization, which set its scale by dead and stuck faults and normalized the small-fault
-  signatures away), through ``asinh`` in the policy (linear over the fault-free range,
-  logarithmic beyond);
+* observations (:attr:`RLSettings.observations`): ``glr`` (PPO), the statistics of the GLR
+  test at a decision's sample and those that persisted since the previous decision
+  (:class:`~fdigym.agents.rl_env.GLRObservations`), read by a frozen copy of the ``mlp-glr``
+  classifier into its log-odds (:class:`~fdigym.agents.rl_policies.PosteriorExtractor`): the
+  agent learns when to stop and what to declare from the classifier's evidence; or
+  ``innovations`` (DQN), the env's mode (whitened innovations of the scheduled Kalman filter
+  and their multi-scale statistics, z-scores by construction: no running normalization,
+  which set its scale by dead and stuck faults and normalized the small-fault signatures
+  away), through ``asinh`` in the policy (linear over the fault-free range, logarithmic
+  beyond);
 * reward: the env's ``bayes_risk`` option, undiscounted (``gamma = 1``): the return of an
   episode is minus the risk of the agent's stopping rule;
 * decisions every :attr:`RLSettings.action_repeat` samples (the persistence of the
@@ -52,8 +57,8 @@ from fdigym.agents.rl_data import (
     teacher_decisions,
     training_mix,
 )
-from fdigym.agents.rl_env import SB3VecEnv
-from fdigym.agents.rl_policies import AsinhExtractor, loss_dqn_policy
+from fdigym.agents.rl_env import OBSERVATIONS, GLRObservations, SB3VecEnv
+from fdigym.agents.rl_policies import AsinhExtractor, PosteriorExtractor, loss_dqn_policy
 from fdigym.envs.config import BayesRisk
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 from fdigym.splits import SEED_RANGES
@@ -70,6 +75,7 @@ class RLSettings:
     card and in TensorBoard (``for_algo`` gives each algorithm's own)."""
 
     algo: str = "ppo"
+    observations: str = "innovations"  # one of OBSERVATIONS
     timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
     num_envs: int = 128
     action_repeat: int = 5
@@ -84,7 +90,9 @@ class RLSettings:
     bayes_risk: dict = field(default_factory=lambda: asdict(BayesRisk()))
     curriculum_fraction: float = 0.25
     curriculum_magnitude: float = 0.02
-    warm_start: str | None = "mlp-innov"  # PPO: the shipped classifier it first imitates
+    # PPO: the shipped classifier it first imitates (with ``glr`` observations, also the
+    # one whose log-odds the policy reads)
+    warm_start: str | None = "mlp-innov"
     bc_episodes: int = 8000
     bc_epochs: int = 8
     critic_warm_up: int = 100_000  # PPO: decisions that train the critic alone, actor frozen
@@ -121,6 +129,12 @@ class RLSettings:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo={self.algo!r} is not one of {list(ALGORITHMS)}")
+        if self.observations not in OBSERVATIONS:
+            raise ValueError(
+                f"observations={self.observations!r} is not one of {list(OBSERVATIONS)}"
+            )
+        if self.observations == "glr" and not self.warm_start:
+            raise ValueError("observations='glr' needs warm_start: the GLR classifier it reads")
         for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -144,15 +158,35 @@ class RLSettings:
     @property
     def env_kwargs(self) -> dict:
         """The env kwargs of training (and of the checkpoint's policy spaces)."""
+        if self.observations == "glr":
+            return {
+                "obs_mode": "raw",
+                "observe_operating_point": True,
+                "bayes_risk": dict(self.bayes_risk),
+            }
         return {"obs_mode": "innovations", "bayes_risk": dict(self.bayes_risk)}
 
+    def make_observations(self, env_kwargs: dict | None = None) -> GLRObservations | None:
+        """The agent's observations of the env configuration ``env_kwargs`` (training's by
+        default) where it computes them itself (``glr``); ``None`` where the env does."""
+        if self.observations != "glr":
+            return None
+        return GLRObservations(self.env_kwargs if env_kwargs is None else env_kwargs)
 
-#: Each algorithm's own settings (the shipped agents'): DQN learns from scratch, without
-#: the warm start, and bootstraps from a target network updated every 10k transitions.
-#: PPO fine-tunes its cloned policy with a small step (3e-5, KL target 0.01): at 1e-4 and no
-#: critic warm-up its validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
+    def training_env(self, num_envs: int, **kwargs: Any) -> SB3VecEnv:
+        """The SB3 env of training with ``num_envs`` rows (``kwargs``: the adapter's)."""
+        return SB3VecEnv(
+            num_envs, observations=self.make_observations(), **kwargs, **self.env_kwargs
+        )
+
+
+#: Each algorithm's own settings (the shipped agents'): DQN learns from scratch on the
+#: innovations, without the warm start, and bootstraps from a target network updated every
+#: 10k transitions. PPO reads ``mlp-glr``'s log-odds and fine-tunes its cloned policy with a
+#: small step (3e-5, KL target 0.01): at 1e-4 and no critic warm-up (innovations, cloned from
+#: ``mlp-innov``) its validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
 ALGO_SETTINGS: dict[str, dict[str, Any]] = {
-    "ppo": {},
+    "ppo": {"observations": "glr", "warm_start": "mlp-glr"},
     "dqn": {
         "warm_start": None,
         "critic_warm_up": 0,
@@ -169,15 +203,25 @@ def _build(
     env: VecEnv,
     tensorboard_log: str | None = None,
     constant: tuple[int, ...] = (),
+    *,
+    teacher_weights: bool = True,
 ):
     """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint), its
-    features extractor ignoring the observation entries ``constant`` in training."""
+    features extractor ignoring the observation entries ``constant`` in training (``glr``
+    observations: reading them with the shipped teacher's weights, or, without
+    ``teacher_weights``, with empty ones a checkpoint fills)."""
     c = settings
-    policy_kwargs: dict[str, Any] = {
-        "features_extractor_class": AsinhExtractor,
-        "features_extractor_kwargs": {"constant": tuple(constant)},
-        "activation_fn": torch.nn.ReLU,
-    }
+    if c.observations == "glr":
+        extractor: dict[str, Any] = {
+            "features_extractor_class": PosteriorExtractor,
+            "features_extractor_kwargs": {},
+        }
+    else:
+        extractor = {
+            "features_extractor_class": AsinhExtractor,
+            "features_extractor_kwargs": {"constant": tuple(constant)},
+        }
+    policy_kwargs: dict[str, Any] = {**extractor, "activation_fn": torch.nn.ReLU}
     common = {
         "env": env,
         "seed": c.seed,
@@ -191,7 +235,7 @@ def _build(
         from sb3_contrib import MaskablePPO
 
         policy_kwargs["net_arch"] = {"pi": [c.hidden, c.hidden], "vf": [c.hidden, c.hidden]}
-        return MaskablePPO(
+        model = MaskablePPO(
             "MlpPolicy",
             n_steps=c.n_steps,
             batch_size=c.batch_size,
@@ -202,23 +246,29 @@ def _build(
             policy_kwargs=policy_kwargs,
             **common,
         )
-    from stable_baselines3 import DQN
+    else:
+        from stable_baselines3 import DQN
 
-    policy_kwargs["net_arch"] = [c.hidden, c.hidden]
-    return DQN(
-        loss_dqn_policy(),
-        buffer_size=c.buffer_size,
-        learning_starts=c.learning_starts,
-        batch_size=256,
-        train_freq=1,
-        gradient_steps=c.gradient_steps,
-        n_steps=c.n_step_returns,
-        target_update_interval=c.target_update_interval,
-        exploration_fraction=c.exploration_fraction,
-        exploration_final_eps=c.exploration_final_eps,
-        policy_kwargs=policy_kwargs,
-        **common,
-    )
+        policy_kwargs["net_arch"] = [c.hidden, c.hidden]
+        model = DQN(
+            loss_dqn_policy(),
+            buffer_size=c.buffer_size,
+            learning_starts=c.learning_starts,
+            batch_size=256,
+            train_freq=1,
+            gradient_steps=c.gradient_steps,
+            n_steps=c.n_step_returns,
+            target_update_interval=c.target_update_interval,
+            exploration_fraction=c.exploration_fraction,
+            exploration_final_eps=c.exploration_final_eps,
+            policy_kwargs=policy_kwargs,
+            **common,
+        )
+    if c.observations == "glr" and teacher_weights:
+        for module in model.policy.modules():
+            if isinstance(module, PosteriorExtractor):
+                module.load_teacher(c.warm_start)
+    return model
 
 
 class LearningCurve(BaseCallback):
@@ -312,8 +362,8 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     started = time.perf_counter()
     full = training_mix(c.episodes, c.fault_free_episodes, c)
     first = curriculum_episodes(full, c.curriculum_magnitude) if c.curriculum_fraction else full
-    base = SB3VecEnv(c.num_envs, action_repeat=c.action_repeat, episodes=first, **c.env_kwargs)
-    constant = constant_features(full, c)
+    base = c.training_env(c.num_envs, action_repeat=c.action_repeat, episodes=first)
+    constant = constant_features(full, c) if c.observations == "innovations" else ()
     model = _build(c, VecMonitor(base), str(Path("runs/tensorboard") / out.stem), constant=constant)
     card: dict[str, Any] = {"constant_features": list(constant)}
     if c.algo == "ppo" and c.warm_start:
@@ -337,7 +387,7 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     card.update(
         {
             "kind": c.algo,
-            "obs_mode": "innovations",
+            "observations": c.observations,
             "command": command,
             "seed": c.seed,
             "settings": asdict(c),
@@ -429,23 +479,36 @@ def _save(out: Path, settings: RLSettings, model: Any, card: dict) -> None:
 
 
 class RLIsolator:
-    """A trained SB3 policy as a batch-first isolator: it reads the ``innovations``
-    observations, decides every ``action_repeat`` samples of a row's episode once the
-    start-up reference is learned (as in training) and watches in between; inference on
-    ``threads`` torch threads."""
+    """A trained SB3 policy as a batch-first isolator: it reads the observations it was
+    trained on (the env's ``innovations``, or ``glr`` observations it computes from the raw
+    readings and operating point for the env configuration ``env_kwargs``), decides every
+    ``action_repeat`` samples of a row's episode once the start-up reference is learned (as in
+    training) and watches in between; inference on ``threads`` torch threads."""
 
-    obs_mode = "innovations"
-
-    def __init__(self, policy: Any, settings: RLSettings, *, name: str, threads: int = 1):
+    def __init__(
+        self,
+        policy: Any,
+        settings: RLSettings,
+        *,
+        name: str,
+        threads: int = 1,
+        env_kwargs: dict | None = None,
+    ):
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r} must be >= 1")
         self.policy, self.settings, self.name = policy, settings, name
         self.threads = int(threads)
         self.action_repeat = int(settings.action_repeat)
+        self.observations = settings.make_observations(dict(env_kwargs or {}))
+        self.obs_mode = "innovations" if self.observations is None else "raw"
+        self.observe_operating_point = self.observations is not None
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, name: str | None = None) -> RLIsolator:
-        """Rebuild the policy of a checkpoint saved by :func:`train_rl`."""
+    def from_checkpoint(
+        cls, path: str | Path, name: str | None = None, env_kwargs: dict | None = None
+    ) -> RLIsolator:
+        """Rebuild the policy of a checkpoint saved by :func:`train_rl`, for the env
+        configuration ``env_kwargs``."""
         path = Path(path)
         data = read_checkpoint(path, RL_FORMAT, "RL")
         try:
@@ -454,31 +517,44 @@ class RLIsolator:
             settings = RLSettings(**raw)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: checkpoint field 'settings' is not valid ({err})") from None
-        model = _build(settings, SB3VecEnv(1, **settings.env_kwargs))
+        model = _build(settings, settings.training_env(1), teacher_weights=False)
         try:
             model.policy.load_state_dict(data["state_dict"])
         except RuntimeError as err:
             raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
-        return cls(model.policy, settings, name=name or settings.algo)
+        return cls(model.policy, settings, name=name or settings.algo, env_kwargs=env_kwargs)
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         self.n = int(n_envs)
         self._since_ready = np.full(self.n, -1, dtype=np.int64)
+        self._samples = np.zeros(self.n, dtype=np.int64)
+        if self.observations is not None:
+            self.observations.reset(self.n)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
-        self._since_ready[np.asarray(done, dtype=bool)] = -1
-        # The features are zero, but the power setting, until the reference is learned.
-        ready = (self._since_ready >= 0) | np.any(obs[:, :-1] != 0, axis=1)
-        self._since_ready = np.where(ready, self._since_ready + 1, -1)
-        decide = ready & (self._since_ready % self.action_repeat == 0)
+        done = np.asarray(done, dtype=bool)
+        if self.observations is None:
+            self._since_ready[done] = -1
+            # The features are zero, but the power setting, until the reference is learned.
+            ready = (self._since_ready >= 0) | np.any(obs[:, :-1] != 0, axis=1)
+            self._since_ready = np.where(ready, self._since_ready + 1, -1)
+            decide = ready & (self._since_ready % self.action_repeat == 0)
+        else:
+            # As in training: decisions every action_repeat samples from the episode's start.
+            self._samples = np.where(done, 0, self._samples)
+            self.observations.update(obs, done | (self._samples == 0))
+            decide = self.observations.ready & (self._samples % self.action_repeat == 0)
+            self._samples += 1
         actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
         if decide.any():
+            rows = np.flatnonzero(decide)
+            seen = obs[rows] if self.observations is None else self.observations.observe(rows)
             with torch_threads(self.threads):
                 chosen, _ = self.policy.predict(
-                    np.asarray(obs[decide], dtype=np.float32), deterministic=True
+                    np.asarray(seen, dtype=np.float32), deterministic=True
                 )
-            actions[decide] = chosen
+            actions[rows] = chosen
         return actions
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:

@@ -80,13 +80,15 @@ def curriculum_episodes(
 def teacher_decisions(
     teacher: Any, settings: RLSettings, *, progress: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Behaviour-cloning data: the innovation features at every decision sample of watched
+    """Behaviour-cloning data: the agent's observations at every decision sample of watched
     ``standard/train`` episodes and what the classifier ``teacher``'s stopping rule does there
-    (watch, or the component it would declare), ``(samples, features)`` and ``(samples,)``.
-    Episodes are watched to their end, so the states after the teacher's declaration (which
-    a hesitant student reaches) are labelled too. (Carrying the first declaration forward
-    instead was measured worse: balanced accuracy 0.881 against 0.914 after cloning, on 210
-    validation episodes, with false alarms where the evidence had faded.)"""
+    (watch, or the component it would declare), ``(samples, features)`` and ``(samples,)``;
+    the teacher reads its own stream's features (the env's innovations, or the GLR features
+    of the agent's ``glr`` observations). Episodes are watched to their end, so the states
+    after the teacher's declaration (which a hesitant student reaches) are labelled too.
+    (Carrying the first declaration forward instead was measured worse: balanced accuracy
+    0.881 against 0.914 after cloning, on 210 validation episodes, with false alarms where
+    the evidence had faded.)"""
     seeds, options = training_mix(settings.bc_episodes, settings.bc_fault_free, settings)
     chunk = 500
     xs, ys = [], []
@@ -95,13 +97,20 @@ def teacher_decisions(
         venv = GE21VectorEnv(num_envs=len(seeds[rows]), **settings.env_kwargs)
         obs, _ = venv.reset(seed=seeds[rows], options={"per_env": options[rows]})
         warm_up = StartupReference.steps_for(REFERENCE_TIME, venv.config.dt)
+        observations = settings.make_observations()
+        if observations is not None:
+            observations.reset(venv.num_envs)
         teacher.reset(venv.num_envs)
         watch = np.zeros(venv.num_envs, dtype=np.int64)
         for k in range(venv.config.max_steps):
-            ready = np.full(venv.num_envs, k >= warm_up)
-            actions = teacher.stop(teacher.input_log_odds(obs[:, None, :], ready))
+            if observations is None:
+                features, ready = obs, np.full(venv.num_envs, k >= warm_up)
+            else:
+                observations.update(obs, np.full(venv.num_envs, k == 0))
+                features, ready = observations.last, observations.ready
+            actions = teacher.stop(teacher.input_log_odds(features[:, None, :], ready))
             if k >= warm_up and k % settings.action_repeat == 0:
-                xs.append(obs.copy())
+                xs.append(obs.copy() if observations is None else observations.observe())
                 ys.append(actions)
             obs = venv.step(watch)[0]
     return np.concatenate(xs), np.concatenate(ys)

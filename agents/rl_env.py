@@ -1,5 +1,6 @@
 """The stable-baselines3 ``VecEnv`` adapter of the RL agents over the native vector env:
-action repeat, warm-up masks for MaskablePPO, and the episodes of a split fed row by row.
+action repeat, warm-up masks for MaskablePPO, the episodes of a split fed row by row, and the
+agents' ``glr`` observations (:class:`GLRObservations`).
 
 stable-baselines3 does not take a Gymnasium ``VectorEnv``: :class:`SB3VecEnv` runs
 :class:`~fdigym.envs.ge21_env.GE21VectorEnv` in same-step autoreset mode and returns what SB3
@@ -12,12 +13,59 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from fdigym.agents.features import REFERENCE_TIME
+from fdigym.agents.features import GLR_FEATURES, GLR_PROFILES, REFERENCE_TIME, GLRStream
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.ge21_env import GE21VectorEnv
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
+
+#: Observation kinds of the RL agents: the env's ``innovations`` mode, or
+#: :class:`GLRObservations` of its raw readings.
+OBSERVATIONS = ("innovations", "glr")
+
+
+class GLRObservations:
+    """The ``glr`` observations of an RL agent, ``(n, GLR_FEATURES + 6 GLR_PROFILES)``: the
+    GLR features (:class:`~fdigym.agents.features.GLRStream`, for the loop, sample time and
+    noise of ``env_kwargs``) of a decision's sample, then each GLR statistic's smallest value
+    since the row's previous decision: the evidence that persisted over the samples the
+    decision covers (the classifiers' stopping rule asks the same of consecutive samples).
+
+    :meth:`update` takes every raw sample (the statistics need all of them), :meth:`observe`
+    the decision's observations (and starts the rows' next persistence window).
+    """
+
+    size = GLR_FEATURES + 6 * GLR_PROFILES
+    #: Bound of the observation space (``log(1 + Lambda)`` of any reachable statistic is far
+    #: below it).
+    bound = 1e4
+
+    def __init__(self, env_kwargs: dict | None = None):
+        self.stream = GLRStream(env_kwargs)
+        self.space = spaces.Box(0.0, self.bound, (self.size,), dtype=np.float32)
+
+    def reset(self, n: int) -> None:
+        self.stream.reset(int(n))
+        self.last = np.zeros((int(n), GLR_FEATURES), dtype=np.float32)
+        self.ready = np.zeros(int(n), dtype=bool)
+        self._persisted = np.full((int(n), 6 * GLR_PROFILES), np.inf, dtype=np.float32)
+
+    def update(self, obs: np.ndarray, restart: np.ndarray) -> None:
+        """Add a raw sample with the operating point ``(n, 7)`` to every row (``restart`` rows
+        begin a new episode with it)."""
+        x, self.ready = self.stream.update(obs, np.asarray(restart, dtype=bool))
+        self.last = x[:, 0]
+        self._persisted[restart] = np.inf
+        np.minimum(self._persisted, self.last[:, : 6 * GLR_PROFILES], out=self._persisted)
+
+    def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """The observations of ``rows`` (all by default), whose persistence windows restart."""
+        rows = np.arange(len(self.last)) if rows is None else np.asarray(rows)
+        out = np.hstack([self.last[rows], self._persisted[rows]])
+        self._persisted[rows] = np.inf
+        return np.minimum(out, self.bound)
 
 
 class SB3VecEnv(VecEnv):
@@ -26,8 +74,10 @@ class SB3VecEnv(VecEnv):
     One step of this env is ``action_repeat`` samples of the engines: the action, then
     watching; the rewards of a row's episode are summed, and a row whose episode ended starts
     the next one (in the same step). ``episodes``, a pair of seed and option lists, feeds
-    every row's next episode in turn (cycling); without it the env draws its own. In
-    ``innovations`` mode, declarations while the start-up reference is learned are taken as
+    every row's next episode in turn (cycling); without it the env draws its own. With
+    ``observations`` (:class:`GLRObservations` of the env's raw readings with the operating
+    point) the agent sees those instead of the env's. In ``innovations`` mode and with
+    ``observations``, declarations while the start-up reference is learned are taken as
     watching (:meth:`action_masks` says so to MaskablePPO).
     """
 
@@ -37,12 +87,13 @@ class SB3VecEnv(VecEnv):
         *,
         action_repeat: int = 1,
         episodes: tuple[list[int], list[dict]] | None = None,
+        observations: GLRObservations | None = None,
         **env_kwargs: Any,
     ):
         self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
-        super().__init__(
-            num_envs, self.venv.single_observation_space, self.venv.single_action_space
-        )
+        self.observations = observations
+        space = self.venv.single_observation_space if observations is None else observations.space
+        super().__init__(num_envs, space, self.venv.single_action_space)
         self.action_repeat = int(action_repeat)
         self.episodes = episodes
         self._next = 0
@@ -51,9 +102,10 @@ class SB3VecEnv(VecEnv):
         config = self.venv.config
         self._warm_up = (
             StartupReference.steps_for(REFERENCE_TIME, config.dt)
-            if config.obs_mode == "innovations"
+            if config.obs_mode == "innovations" or observations is not None
             else 0
         )
+        self._handed_out = np.zeros((num_envs, *space.shape), dtype=np.float32)
 
     def set_episodes(self, episodes: tuple[list[int], list[dict]]) -> None:
         """Feed rows from ``episodes`` from their next episode on (the curriculum's stages)."""
@@ -74,6 +126,16 @@ class SB3VecEnv(VecEnv):
             obs, _ = self.venv.reset(seed=seed)
         self._reset_seeds()
         self._samples[:] = 0
+        if self.observations is None:
+            return obs
+        self.observations.reset(self.num_envs)
+        self.observations.update(obs, np.ones(self.num_envs, dtype=bool))
+        return self._hand_out(self.observations.observe())
+
+    def _hand_out(self, obs: np.ndarray) -> np.ndarray:
+        """Keep the rows' observations (a row's last one is its episode's terminal
+        observation: the raw final reading is not one the agent can read)."""
+        self._handed_out = obs.copy()
         return obs
 
     def action_masks(self) -> np.ndarray:
@@ -102,7 +164,9 @@ class SB3VecEnv(VecEnv):
             ended = np.flatnonzero((terminated | truncated) & live)
             for i in ended:
                 infos[i] = {
-                    "terminal_observation": info["final_obs"][i],
+                    "terminal_observation": (
+                        info["final_obs"][i] if self.observations is None else self._handed_out[i]
+                    ),
                     # The horizon is part of the risk (a miss pays its exposure): terminal.
                     "TimeLimit.truncated": False,
                     "outcome": info["outcome"][i],
@@ -112,6 +176,12 @@ class SB3VecEnv(VecEnv):
                 self._samples[ended] = 0
                 if self.episodes is not None:
                     obs = self.venv.reset_rows(ended, *self._take(len(ended)))
+            if self.observations is not None:
+                restart = np.zeros(n, dtype=bool)
+                restart[ended] = True
+                self.observations.update(obs, restart)
+        if self.observations is not None:
+            obs = self._hand_out(self.observations.observe())
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -1,6 +1,6 @@
-"""The pieces the RL agents' SB3 policies are built from: the features extractor of the
-innovation observations and DQN's policy whose action values never exceed the largest
-return of the Bayes-risk reward."""
+"""The pieces the RL agents' SB3 policies are built from: the features extractors of the
+innovation and of the GLR observations, and DQN's policy whose action values never exceed
+the largest return of the Bayes-risk reward."""
 
 from __future__ import annotations
 
@@ -26,6 +26,50 @@ class AsinhExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return torch.asinh(observations.flatten(1)) * self.keep
+
+
+class PosteriorExtractor(BaseFeaturesExtractor):
+    """The log-odds of each component against ``none`` that a frozen copy of a GLR classifier
+    (``teacher``, a shipped :class:`~fdigym.agents.classifiers.GLRMLP`) gives the ``glr``
+    observations (:class:`fdigym.agents.rl_env.GLRObservations`): of the decision's sample and
+    of the statistics that persisted since the previous decision, and each component's lead
+    over its best rival in both (the classifiers' stopping rule is a threshold on the first
+    and a margin on the second, which the policy then reads along one axis), through
+    ``asinh`` (24 features: order kept, a large fault's log-odds of thousands do not saturate
+    the network; clipped at 30 they hid which component led). The policy learns when to stop and
+    what to declare from the classifier's evidence; the teacher's weights are part of the
+    policy's (a checkpoint needs no other file): built empty, filled by :meth:`load_teacher`
+    or a checkpoint."""
+
+    def __init__(self, observation_space: spaces.Box):
+        from fdigym.agents.classifiers import GLRMLP
+        from fdigym.agents.features import GLR_FEATURES
+
+        super().__init__(observation_space, 24)
+        self.features = GLR_FEATURES
+        self.teacher = GLRMLP(1, GLR_FEATURES).requires_grad_(False)
+
+    def load_teacher(self, name: str) -> None:
+        """Take the shipped classifier ``name``'s weights (after SB3's initialisation of the
+        policy, which would overwrite them)."""
+        from fdigym.agents.classifiers import GLRMLP
+        from fdigym.agents.pretrained import load
+
+        model = load(name).model
+        if not isinstance(model, GLRMLP):
+            raise ValueError(f"teacher {name!r} is not a GLR classifier (mlp-glr)")
+        self.teacher.load_state_dict(model.state_dict())
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        now = observations[:, : self.features]
+        n_stats = observations.shape[1] - self.features
+        persisted = torch.cat([observations[:, self.features :], now[:, n_stats:]], dim=1)
+        both = torch.stack([now, persisted], dim=1).reshape(-1, 1, self.features)
+        logits = self.teacher(both).reshape(len(observations), 2, -1)
+        odds = logits[..., 1:] - logits[..., :1]
+        top2 = odds.topk(2, dim=-1).values
+        rival = torch.where(odds >= top2[..., :1], top2[..., 1:], top2[..., :1])
+        return torch.asinh(torch.cat([odds, odds - rival], dim=-1).flatten(1))
 
 
 def loss_dqn_policy() -> type:

@@ -85,11 +85,8 @@ def checkpoint_factory(path: str) -> Any:
             f"--model {path!r}: not a checkpoint of fdigym train (format {fmt!r}; "
             f"allowed: {sorted(loaders)})"
         )
-    if fmt == CHECKPOINT_FORMAT:
-        return lambda env_kwargs=None: LearnedIsolator.from_checkpoint(
-            file, name=file.stem, env_kwargs=env_kwargs
-        )
-    return lambda: loaders[fmt](file, name=file.stem)
+    loader = loaders[fmt]
+    return lambda env_kwargs=None: loader(file, name=file.stem, env_kwargs=env_kwargs)
 
 
 def isolator_factory(spec: str) -> Any:

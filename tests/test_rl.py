@@ -207,3 +207,107 @@ def test_the_policy_ignores_entries_constant_in_training():
     moved[:, list(constant)] = 1e6
     assert torch.equal(extractor(moved), extractor(x))
     assert extractor(x)[0, 0] == pytest.approx(np.arcsinh(1.0))
+
+
+GLR = RLSettings(observations="glr", warm_start="mlp-glr", action_repeat=5)
+
+
+def _raw_episodes(n: int, seconds: float = 3.0, seed: int = 3) -> np.ndarray:
+    """Raw readings with the operating point of ``n`` episodes with an N2 bias at 1.5 s."""
+    from fdigym.envs.ge21_env import simulate_observations
+
+    options = [{"operating_point": 6.0, "faults": [BIAS]}] * n
+    return simulate_observations(
+        n, seed=seed, options=options, episode_seconds=seconds, **GLR.env_kwargs
+    )
+
+
+def test_glr_observations_hold_the_decision_sample_and_the_persisted_statistics():
+    from fdigym.agents.features import GLR_FEATURES, GLRStream
+    from fdigym.agents.rl_env import GLRObservations
+
+    obs = _raw_episodes(2)
+    ours, plain = GLRObservations(), GLRStream()
+    ours.reset(2)
+    plain.reset(2)
+    window = []
+    for k in range(obs.shape[1]):
+        restart = np.full(2, k == 0)
+        ours.update(obs[:, k], restart)
+        window.append(plain.update(obs[:, k], restart)[0][:, 0])
+        if k % 5 == 0:
+            seen = ours.observe()
+            assert np.array_equal(seen[:, :GLR_FEATURES], window[-1])
+            persisted = np.min(window, axis=0)[:, : seen.shape[1] - GLR_FEATURES]
+            assert np.array_equal(seen[:, GLR_FEATURES:], persisted)
+            window = []
+    assert seen[:, 6 * 6 :].max() > 1.0  # the N2 bias raised a statistic
+
+
+def test_posterior_extractor_reads_the_teachers_log_odds_and_leads():
+    import torch
+
+    from fdigym.agents.features import GLR_FEATURES
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl_env import GLRObservations
+
+    obs = _raw_episodes(4)
+    observations = GLRObservations()
+    observations.reset(4)
+    for k in range(obs.shape[1]):
+        observations.update(obs[:, k], np.full(4, k == 0))
+    seen = observations.observe()
+    env = GLR.training_env(1)
+    extractor = _build(GLR, env).policy.features_extractor
+    with torch.no_grad():
+        features = extractor(torch.from_numpy(seen)).numpy()
+    teacher = load("mlp-glr")
+    odds = teacher.input_log_odds(seen[:, None, :GLR_FEATURES], np.ones(4, dtype=bool))
+    assert np.allclose(np.sinh(features[:, :6]), odds, rtol=1e-5, atol=1e-4)
+    lead = np.sinh(features[:, 6:12])
+    order = np.sort(odds, axis=1)
+    top = np.argmax(odds, axis=1)
+    assert np.allclose(lead[np.arange(4), top], order[:, -1] - order[:, -2], atol=1e-3)
+    assert (top == 3).all()  # N2, the fault of the episodes
+    assert (np.delete(lead, 3, axis=1) <= 0).all()  # the others trail the leader
+    assert not any(p.requires_grad for p in extractor.teacher.parameters())
+
+
+def test_glr_isolator_decides_every_repeat_from_the_start_for_its_env():
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def predict(self, x, deterministic):
+            self.calls.append(x.shape)
+            return np.zeros(len(x), dtype=np.int64), None
+
+    policy = Recorder()
+    isolator = RLIsolator(policy, GLR, name="t", env_kwargs={"loop": "open"})
+    assert (isolator.obs_mode, isolator.observe_operating_point) == ("raw", True)
+    assert isolator.observations.stream.bank.config.loop == "open"
+    obs = _raw_episodes(3, seconds=1.2)
+    isolator.reset(3)
+    decided = []
+    for k in range(obs.shape[1]):
+        before = len(policy.calls)
+        isolator.act(obs[:, k], np.full(3, k == 0))
+        decided.append(len(policy.calls) > before)
+    # Once the GLR bank's reference is learned (0.8 s), every 5 samples from the start.
+    assert [k for k, d in enumerate(decided) if d] == [40, 45, 50, 55, 60]
+    assert policy.calls[0] == (3, isolator.observations.size)
+
+
+def test_behaviour_cloning_follows_the_glr_teacher_closely():
+    from dataclasses import replace
+
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl_data import teacher_decisions
+
+    settings = replace(GLR, bc_episodes=60, bc_fault_free=20, bc_epochs=30, hidden=64)
+    x, y = teacher_decisions(load("mlp-glr"), settings, progress=False)
+    model = _build(settings, settings.training_env(1))
+    behaviour_cloning(model, x, y, settings)
+    predicted, _ = model.policy.predict(x, deterministic=True)
+    # The log-odds and leads make the teacher's rule a threshold per axis (measured: 0.99).
+    assert 0.2 < np.mean(y > 0) < 0.8 and np.mean(predicted == y) > 0.97

@@ -46,7 +46,7 @@ def load(name: str, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsola
     path = checkpoint(name)
     if name in CLASSIFIERS:
         return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
-    return RLIsolator.from_checkpoint(path, name=name)
+    return RLIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
 
 
 def mlp_gpv(env_kwargs: dict | None = None) -> LearnedIsolator:
@@ -79,11 +79,11 @@ def mlp_glr(env_kwargs: dict | None = None) -> LearnedIsolator:
     return load("mlp-glr", env_kwargs)
 
 
-def ppo() -> RLIsolator:
+def ppo(env_kwargs: dict | None = None) -> RLIsolator:
     """Shipped ``ppo``."""
-    return load("ppo")
+    return load("ppo", env_kwargs)
 
 
-def dqn() -> RLIsolator:
+def dqn(env_kwargs: dict | None = None) -> RLIsolator:
     """Shipped ``dqn``."""
-    return load("dqn")
+    return load("dqn", env_kwargs)
