@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,10 @@ class RLSettings:
 
     algo: str = "ppo"
     observations: str = "innovations"  # one of OBSERVATIONS
+    # ``glr``: declarations only where the persisted evidence passes the teacher's calibrated
+    # threshold (PosteriorExtractor.confident); without it the fine-tuned PPO false-alarmed in
+    # 7 of nominal's 3000 engines (its teacher in 1) and in 4.1 % of shift's fault-free ones
+    shield: bool = False
     timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
     num_envs: int = 128
     action_repeat: int = 5
@@ -135,6 +140,8 @@ class RLSettings:
             )
         if self.observations == "glr" and not self.warm_start:
             raise ValueError("observations='glr' needs warm_start: the GLR classifier it reads")
+        if self.shield and self.observations != "glr":
+            raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
         for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -186,7 +193,7 @@ class RLSettings:
 #: small step (3e-5, KL target 0.01): at 1e-4 and no critic warm-up (innovations, cloned from
 #: ``mlp-innov``) its validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
 ALGO_SETTINGS: dict[str, dict[str, Any]] = {
-    "ppo": {"observations": "glr", "warm_start": "mlp-glr"},
+    "ppo": {"observations": "glr", "warm_start": "mlp-glr", "shield": True},
     "dqn": {
         "warm_start": None,
         "critic_warm_up": 0,
@@ -365,6 +372,7 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     base = c.training_env(c.num_envs, action_repeat=c.action_repeat, episodes=first)
     constant = constant_features(full, c) if c.observations == "innovations" else ()
     model = _build(c, VecMonitor(base), str(Path("runs/tensorboard") / out.stem), constant=constant)
+    base.shield = shield_of(model.policy, c)
     card: dict[str, Any] = {"constant_features": list(constant)}
     if c.algo == "ppo" and c.warm_start:
         card["behaviour_cloning"] = _clone(model, c, progress)
@@ -478,6 +486,13 @@ def _save(out: Path, settings: RLSettings, model: Any, card: dict) -> None:
     )
 
 
+def shield_of(policy: Any, settings: RLSettings) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Where the agent of ``settings`` may declare, as a function of its observations (its
+    extractor's :meth:`~fdigym.agents.rl_policies.PosteriorExtractor.confident`), or ``None``
+    without a shield."""
+    return policy.features_extractor.confident if settings.shield else None
+
+
 class RLIsolator:
     """A trained SB3 policy as a batch-first isolator: it reads the observations it was
     trained on (the env's ``innovations``, or ``glr`` observations it computes from the raw
@@ -502,6 +517,7 @@ class RLIsolator:
         self.observations = settings.make_observations(dict(env_kwargs or {}))
         self.obs_mode = "innovations" if self.observations is None else "raw"
         self.observe_operating_point = self.observations is not None
+        self.shield = shield_of(policy, settings)
 
     @classmethod
     def from_checkpoint(
@@ -554,6 +570,8 @@ class RLIsolator:
                 chosen, _ = self.policy.predict(
                     np.asarray(seen, dtype=np.float32), deterministic=True
                 )
+                if self.shield is not None:
+                    chosen = np.where(self.shield(seen), chosen, KEEP_WATCHING)
             actions[rows] = chosen
         return actions
 

@@ -10,6 +10,7 @@ infos`` with ``infos[i]["terminal_observation"]``), so agents train at vector sp
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -78,7 +79,8 @@ class SB3VecEnv(VecEnv):
     ``observations`` (:class:`GLRObservations` of the env's raw readings with the operating
     point) the agent sees those instead of the env's. In ``innovations`` mode and with
     ``observations``, declarations while the start-up reference is learned are taken as
-    watching (:meth:`action_masks` says so to MaskablePPO).
+    watching, and so are those :attr:`shield` (a function of the observations handed out,
+    set by the trainer) does not allow (:meth:`action_masks` says so to MaskablePPO).
     """
 
     def __init__(
@@ -92,6 +94,7 @@ class SB3VecEnv(VecEnv):
     ):
         self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
         self.observations = observations
+        self.shield: Callable[[np.ndarray], np.ndarray] | None = None
         space = self.venv.single_observation_space if observations is None else observations.space
         super().__init__(num_envs, space, self.venv.single_action_space)
         self.action_repeat = int(action_repeat)
@@ -106,6 +109,7 @@ class SB3VecEnv(VecEnv):
             else 0
         )
         self._handed_out = np.zeros((num_envs, *space.shape), dtype=np.float32)
+        self._allowed = np.ones(num_envs, dtype=bool)
 
     def set_episodes(self, episodes: tuple[list[int], list[dict]]) -> None:
         """Feed rows from ``episodes`` from their next episode on (the curriculum's stages)."""
@@ -127,27 +131,35 @@ class SB3VecEnv(VecEnv):
         self._reset_seeds()
         self._samples[:] = 0
         if self.observations is None:
-            return obs
+            return self._hand_out(obs)
         self.observations.reset(self.num_envs)
         self.observations.update(obs, np.ones(self.num_envs, dtype=bool))
         return self._hand_out(self.observations.observe())
 
     def _hand_out(self, obs: np.ndarray) -> np.ndarray:
         """Keep the rows' observations (a row's last one is its episode's terminal
-        observation: the raw final reading is not one the agent can read)."""
+        observation: the raw final reading is not one the agent can read) and where the
+        shield allows a declaration on them."""
         self._handed_out = obs.copy()
+        if self.shield is not None:
+            self._allowed = np.asarray(self.shield(obs), dtype=bool)
         return obs
 
     def action_masks(self) -> np.ndarray:
         """``(num_envs, 7)``: watching is always allowed, declaring once the row's start-up
         reference is learned."""
         masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
-        masks[:, FIRST_DECLARATION:] = (self._samples >= self._warm_up)[:, None]
+        masks[:, FIRST_DECLARATION:] = self._declaring()[:, None]
         return masks
+
+    def _declaring(self) -> np.ndarray:
+        """Rows where a declaration is taken: the start-up reference learned, the shield
+        allowing it."""
+        return (self._samples >= self._warm_up) & self._allowed
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        self._actions = np.where(self._samples >= self._warm_up, actions, KEEP_WATCHING)
+        self._actions = np.where(self._declaring(), actions, KEEP_WATCHING)
 
     def step_wait(self):
         n = self.num_envs
@@ -181,8 +193,8 @@ class SB3VecEnv(VecEnv):
                 restart[ended] = True
                 self.observations.update(obs, restart)
         if self.observations is not None:
-            obs = self._hand_out(self.observations.observe())
-        return obs, rewards.astype(np.float32), dones, infos
+            obs = self.observations.observe()
+        return self._hand_out(obs), rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
         self.venv.close()

@@ -36,10 +36,15 @@ class PosteriorExtractor(BaseFeaturesExtractor):
     over its best rival in both (the classifiers' stopping rule is a threshold on the first
     and a margin on the second, which the policy then reads along one axis), through
     ``asinh`` (24 features: order kept, a large fault's log-odds of thousands do not saturate
-    the network; clipped at 30 they hid which component led). The policy learns when to stop and
-    what to declare from the classifier's evidence; the teacher's weights are part of the
-    policy's (a checkpoint needs no other file): built empty, filled by :meth:`load_teacher`
-    or a checkpoint."""
+    the network; clipped at 30 they hid which component led). The policy learns when to stop
+    and what to declare from the classifier's evidence; the teacher's weights and calibrated
+    threshold are part of the policy's (a checkpoint needs no other file): built empty, filled
+    by :meth:`load_teacher` or a checkpoint.
+
+    :meth:`confident` is the agent's shield: a declaration needs the persisted evidence above
+    the teacher's threshold, which was calibrated for a false alarm in 1000 fault-free
+    engines; the policy chooses when, beyond it, to stop and what to declare.
+    """
 
     def __init__(self, observation_space: spaces.Box):
         from fdigym.agents.classifiers import GLRMLP
@@ -48,28 +53,41 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, 24)
         self.features = GLR_FEATURES
         self.teacher = GLRMLP(1, GLR_FEATURES).requires_grad_(False)
+        self.register_buffer("threshold", torch.full((1,), float("inf")))
 
     def load_teacher(self, name: str) -> None:
-        """Take the shipped classifier ``name``'s weights (after SB3's initialisation of the
-        policy, which would overwrite them)."""
+        """Take the shipped classifier ``name``'s weights and threshold (after SB3's
+        initialisation of the policy, which would overwrite the weights)."""
         from fdigym.agents.classifiers import GLRMLP
         from fdigym.agents.pretrained import load
 
-        model = load(name).model
-        if not isinstance(model, GLRMLP):
+        isolator = load(name)
+        if not isinstance(isolator.model, GLRMLP):
             raise ValueError(f"teacher {name!r} is not a GLR classifier (mlp-glr)")
-        self.teacher.load_state_dict(model.state_dict())
+        self.teacher.load_state_dict(isolator.model.state_dict())
+        self.threshold.fill_(float(isolator.threshold))
 
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+    def log_odds(self, observations: torch.Tensor) -> torch.Tensor:
+        """The teacher's log-odds ``(n, 2, 6)`` of the decision's sample and of the persisted
+        statistics."""
         now = observations[:, : self.features]
         n_stats = observations.shape[1] - self.features
         persisted = torch.cat([observations[:, self.features :], now[:, n_stats:]], dim=1)
         both = torch.stack([now, persisted], dim=1).reshape(-1, 1, self.features)
         logits = self.teacher(both).reshape(len(observations), 2, -1)
-        odds = logits[..., 1:] - logits[..., :1]
+        return logits[..., 1:] - logits[..., :1]
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        odds = self.log_odds(observations)
         top2 = odds.topk(2, dim=-1).values
         rival = torch.where(odds >= top2[..., :1], top2[..., 1:], top2[..., :1])
         return torch.asinh(torch.cat([odds, odds - rival], dim=-1).flatten(1))
+
+    def confident(self, observations: np.ndarray) -> np.ndarray:
+        """Rows ``(n,)`` whose persisted log-odds of some component pass the threshold."""
+        with torch.no_grad():
+            odds = self.log_odds(torch.as_tensor(observations, dtype=torch.float32))
+        return (odds[:, 1].amax(dim=1) > self.threshold).numpy()
 
 
 def loss_dqn_policy() -> type:

@@ -311,3 +311,63 @@ def test_behaviour_cloning_follows_the_glr_teacher_closely():
     predicted, _ = model.policy.predict(x, deterministic=True)
     # The log-odds and leads make the teacher's rule a threshold per axis (measured: 0.99).
     assert 0.2 < np.mean(y > 0) < 0.8 and np.mean(predicted == y) > 0.97
+
+
+def test_a_shield_turns_the_declarations_it_refuses_into_watching():
+    kwargs = {**RISK, "episode_seconds": 3.0}
+    episodes = ([7, 8], [{"operating_point": 6.0, "faults": [BIAS]}] * 2)
+    env = SB3VecEnv(2, action_repeat=5, episodes=episodes, **kwargs)
+    env.shield = lambda obs: np.array([False, True])  # row 0 may never declare
+    env.reset()
+    outcomes = {}
+    for _ in range(30):
+        masks = env.action_masks()
+        env.step_async(np.array([2, 2]))
+        _, _, done, info = env.step_wait()
+        outcomes.update({i: info[i]["outcome"] for i in np.flatnonzero(done) if i not in outcomes})
+        if len(outcomes) == 2:
+            break
+    assert not masks[0, 1:].any() and masks[0, 0]
+    assert outcomes == {0: "missed", 1: "false_alarm"}  # row 0 watched to the end
+
+
+def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
+    from fdigym.agents.features import GLR_FEATURES
+    from fdigym.agents.pretrained import load
+
+    agent, teacher = load("ppo"), load("mlp-glr")
+    extractor = agent.policy.features_extractor
+    threshold = float(extractor.threshold[0])  # float32 of the teacher's
+    assert agent.settings.shield and threshold == pytest.approx(teacher.threshold, rel=1e-7)
+
+    class AlwaysN2:
+        features_extractor = extractor
+
+        def predict(self, x, deterministic):
+            self.seen = x
+            return np.full(len(x), 4), None
+
+    policy = AlwaysN2()
+    isolator = RLIsolator(policy, agent.settings, name="t")
+    obs = _raw_episodes(8, seconds=4.0)
+    isolator.reset(8)
+    declared, confident = [], []
+    for k in range(obs.shape[1]):
+        actions = isolator.act(obs[:, k], np.full(8, k == 0))
+        if k >= 40 and k % 5 == 0:
+            persisted = np.hstack([policy.seen[:, GLR_FEATURES:], policy.seen[:, 36:GLR_FEATURES]])
+            odds = teacher.input_log_odds(persisted[:, None, :], np.ones(8, dtype=bool))
+            confident.append(odds.max(axis=1) > threshold)
+            declared.append(actions == 4)
+    declared, confident = np.array(declared), np.array(confident)
+    assert np.array_equal(declared, confident)
+    assert 0 < confident.sum() < confident.size  # before and after the bias's evidence
+
+
+def test_a_shield_needs_the_glr_observations():
+    with pytest.raises(ValueError, match="shield=True needs observations='glr'"):
+        RLSettings(shield=True)
+    with pytest.raises(ValueError, match="observations='glr' needs warm_start"):
+        RLSettings(observations="glr", warm_start=None)
+    with pytest.raises(ValueError, match="observations='pixels'"):
+        RLSettings(observations="pixels")
