@@ -5,21 +5,22 @@ batch-first isolator.
 
 What the agents see and optimise (one readable path, as CleanRL's scripts):
 
-* observations (:attr:`RLSettings.observations`): ``glr`` (PPO), the statistics of the GLR
-  test at a decision's sample and those that persisted since the previous decision
-  (:class:`~fdigym.agents.rl_env.GLRObservations`), read by a frozen copy of the ``mlp-glr``
-  classifier into its log-odds (:class:`~fdigym.agents.rl_policies.PosteriorExtractor`): the
-  agent learns when to stop and what to declare from the classifier's evidence; or
-  ``innovations`` (DQN), the env's mode (whitened innovations of the scheduled Kalman filter
-  and their multi-scale statistics, z-scores by construction: no running normalization,
-  which set its scale by dead and stuck faults and normalized the small-fault signatures
-  away), through ``asinh`` in the policy (linear over the fault-free range, logarithmic
-  beyond);
+* observations (:attr:`RLSettings.observations`): ``glr`` (the shipped agents), the
+  statistics of the GLR test at a decision's sample and those that persisted since the
+  previous decision (:class:`~fdigym.agents.rl_env.GLRObservations`), read by a frozen copy
+  of the ``mlp-glr`` classifier into its log-odds
+  (:class:`~fdigym.agents.rl_policies.PosteriorExtractor`), declarations allowed only where
+  those pass ``mlp-glr``'s calibrated threshold (the shield): the agent learns when to stop
+  and what to declare from the classifier's evidence; or ``innovations``, the env's mode
+  (whitened innovations of the scheduled Kalman filter and their multi-scale statistics,
+  z-scores by construction: no running normalization, which set its scale by dead and stuck
+  faults and normalized the small-fault signatures away), through ``asinh`` in the policy
+  (linear over the fault-free range, logarithmic beyond);
 * reward: the env's ``bayes_risk`` option, undiscounted (``gamma = 1``): the return of an
   episode is minus the risk of the agent's stopping rule;
 * decisions every :attr:`RLSettings.action_repeat` samples (the persistence of the
-  classifiers' stopping rule), none during the innovations' start-up reference (MaskablePPO's
-  masks; a declaration there is taken as watching, for DQN too);
+  classifiers' stopping rule), none during the start-up reference (MaskablePPO's masks; a
+  declaration there, or one the shield refuses, is taken as watching, for DQN too);
 * episodes: ``standard/train`` seeds and options only, engine ages drawn over [0, 1], mixed
   with fault-free engines over the whole envelope, fed to the rows in turn; a curriculum from
   large to small faults (the first :attr:`RLSettings.curriculum_fraction` of the steps sees
@@ -95,8 +96,8 @@ class RLSettings:
     bayes_risk: dict = field(default_factory=lambda: asdict(BayesRisk()))
     curriculum_fraction: float = 0.25
     curriculum_magnitude: float = 0.02
-    # PPO: the shipped classifier it first imitates (with ``glr`` observations, also the
-    # one whose log-odds the policy reads)
+    # PPO: the shipped classifier it first imitates; with ``glr`` observations (PPO and DQN)
+    # the one whose log-odds the policy reads
     warm_start: str | None = "mlp-innov"
     bc_episodes: int = 8000
     bc_epochs: int = 8
@@ -187,15 +188,19 @@ class RLSettings:
         )
 
 
-#: Each algorithm's own settings (the shipped agents'): DQN learns from scratch on the
-#: innovations, without the warm start, and bootstraps from a target network updated every
-#: 10k transitions. PPO reads ``mlp-glr``'s log-odds and fine-tunes its cloned policy with a
-#: small step (3e-5, KL target 0.01): at 1e-4 and no critic warm-up (innovations, cloned from
-#: ``mlp-innov``) its validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
+#: Each algorithm's own settings (the shipped agents'): both read ``mlp-glr``'s log-odds
+#: behind its shield. DQN learns from scratch, without imitation (``_train`` clones for PPO
+#: only), and bootstraps from a target network updated every 10k transitions (on the
+#: innovations it reached validation balanced accuracy 0.674 in 3 M decisions, on the
+#: log-odds 0.957). PPO fine-tunes its cloned policy with a small step (3e-5, KL target
+#: 0.01): at 1e-4 and no critic warm-up (innovations, cloned from ``mlp-innov``) its
+#: validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
 ALGO_SETTINGS: dict[str, dict[str, Any]] = {
     "ppo": {"observations": "glr", "warm_start": "mlp-glr", "shield": True},
     "dqn": {
-        "warm_start": None,
+        "observations": "glr",
+        "warm_start": "mlp-glr",
+        "shield": True,
         "critic_warm_up": 0,
         "timesteps": 3_000_000,
         "learning_rate": 1e-4,
@@ -490,7 +495,9 @@ def shield_of(policy: Any, settings: RLSettings) -> Callable[[np.ndarray], np.nd
     """Where the agent of ``settings`` may declare, as a function of its observations (its
     extractor's :meth:`~fdigym.agents.rl_policies.PosteriorExtractor.confident`), or ``None``
     without a shield."""
-    return policy.features_extractor.confident if settings.shield else None
+    if not settings.shield:
+        return None
+    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor)).confident
 
 
 class RLIsolator:
@@ -576,6 +583,6 @@ class RLIsolator:
         return actions
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """DQN's action values ``(n, 7)`` of observations (the expected returns)."""
+        """DQN's action values ``(n, 7)`` of the agent's observations (the expected returns)."""
         with torch_threads(self.threads), torch.no_grad():
             return self.policy.q_net(torch.as_tensor(obs, dtype=torch.float32)).numpy()

@@ -123,12 +123,17 @@ def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
     agent = load("dqn")
     risk = BayesRisk(**agent.settings.bayes_risk)
     seeds, options = training_episodes(64, first=VALIDATION_FIRST + 5000, deterioration=(0, 1))
-    venv = GE21VectorEnv(num_envs=64, obs_mode="innovations")
+    venv = GE21VectorEnv(num_envs=64, **agent.settings.env_kwargs)
+    observations = agent.settings.make_observations()
+    observations.reset(64)
     obs, _ = venv.reset(seed=seeds, options={"per_env": options})
     q = []
     for k in range(venv.config.max_steps):
-        if k >= 40 and k % 25 == 0:
-            q.append(agent.q_values(obs))
+        observations.update(obs, np.full(64, k == 0))
+        if k >= 40 and k % 5 == 0:  # the agent's decision samples
+            seen = observations.observe()
+            if k % 25 == 0:
+                q.append(agent.q_values(seen))
         obs = venv.step(np.zeros(64, dtype=np.int64))[0]
     q = np.concatenate(q)
     # A return lies in [-(delay cost of the whole episode + the largest one-off cost), 0].
@@ -167,7 +172,13 @@ def test_settings_refuse_bad_values_and_know_each_algorithm():
         RLSettings(episodes=200_000)
     with pytest.raises(ValueError, match="delay_cost"):
         RLSettings(bayes_risk={"delay_cost": -1})
-    assert RLSettings.for_algo("dqn").warm_start is None
+    for algo in ("ppo", "dqn"):  # both read mlp-glr's log-odds behind its shield
+        shipped = RLSettings.for_algo(algo)
+        assert (shipped.observations, shipped.warm_start, shipped.shield) == (
+            "glr",
+            "mlp-glr",
+            True,
+        )
     assert RLSettings.for_algo("ppo", timesteps=None).timesteps == RLSettings().timesteps
 
 
@@ -332,6 +343,8 @@ def test_a_shield_turns_the_declarations_it_refuses_into_watching():
 
 
 def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
+    import torch
+
     from fdigym.agents.features import GLR_FEATURES
     from fdigym.agents.pretrained import load
 
@@ -340,8 +353,10 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
     threshold = float(extractor.threshold[0])  # float32 of the teacher's
     assert agent.settings.shield and threshold == pytest.approx(teacher.threshold, rel=1e-7)
 
-    class AlwaysN2:
-        features_extractor = extractor
+    class AlwaysN2(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.features_extractor = extractor
 
         def predict(self, x, deterministic):
             self.seen = x
