@@ -36,7 +36,8 @@ model. :class:`LearnedIsolator` turns posteriors into declarations with a stoppi
 component is declared when its log-odds against ``none`` (``logit_c - logit_none``, which
 does not saturate as a float32 posterior does) stays above ``threshold`` for
 ``persistence`` samples, ahead of its best rival by an isolation margin, once the stream is
-ready (a full window; the innovations' start-up reference learned), the threshold
+ready (a full window; the start-up reference learned: the raw families read the readings
+whose trim is unknown against it, the innovation and GLR streams their residuals), the threshold
 calibrated on fault-free episodes for a false-alarm target. Inference runs on ``threads``
 torch threads (1 by default: on a busy 2-core machine more threads made small batches up to
 80x slower).
@@ -56,11 +57,15 @@ from torch import nn
 from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
 from fdigym.agents.features import (
     GLR_PROFILES,
+    REFERENCE_TIME,
     GLRStream,
     InnovationStream,
     WindowStream,
     noise_gain,
+    referenced_readings,
 )
+from fdigym.baselines.common import StartupReference
+from fdigym.envs.config import EnvConfig
 from fdigym.isolation import KEEP_WATCHING, declare
 
 N_CLASSES = 7
@@ -101,6 +106,9 @@ class _WindowModel(nn.Module):
     evaluation_stride = 1
     #: Largest loss (nats) a training sample contributes; beyond it, none (no gradient).
     loss_cap: float | None = None
+    #: Seconds of the start-up reference of the window's readings whose trim is unknown
+    #: (:func:`~fdigym.agents.features.referenced_readings`); ``None``: read as they are.
+    window_reference_time: float | None = None
 
     def prepare(self, X: torch.Tensor, progress: bool = False) -> torch.Tensor:
         """The training windows ``X`` as the trained part reads them (here: unchanged)."""
@@ -114,7 +122,16 @@ class _WindowModel(nn.Module):
     def stream(
         cls, window: int, features: int, env_kwargs: dict | None = None
     ) -> WindowStream | InnovationStream | GLRStream:
-        return WindowStream(window, features, noise_gain(cls.obs_mode, env_kwargs))
+        if cls.window_reference_time is None:
+            return WindowStream(window, features, noise_gain(cls.obs_mode, env_kwargs))
+        dt = EnvConfig.from_kwargs(**dict(env_kwargs or {})).dt
+        return WindowStream(
+            window,
+            features,
+            noise_gain(cls.obs_mode, env_kwargs),
+            referenced_readings(cls.obs_mode, env_kwargs),
+            StartupReference.steps_for(cls.window_reference_time, dt),
+        )
 
 
 class GPVMLP(_WindowModel):
@@ -139,9 +156,11 @@ class GPVMLP(_WindowModel):
 
 
 class RawCNN(_WindowModel):
-    """1-D CNN over time on ``raw`` windows: two convolutions, global average pooling."""
+    """1-D CNN over time on ``raw`` windows (read against the start-up reference): two
+    convolutions, global average pooling."""
 
     obs_mode = "raw"
+    window_reference_time = REFERENCE_TIME
 
     def __init__(self, window: int, features: int, channels: int = 32):
         super().__init__()
@@ -174,9 +193,11 @@ class _CausalBlock(nn.Module):
 
 
 class BothTCN(_WindowModel):
-    """Temporal convolutional network on ``both`` windows; classifies from the last sample."""
+    """Temporal convolutional network on ``both`` windows (the readings against the start-up
+    reference); classifies from the last sample."""
 
     obs_mode = "both"
+    window_reference_time = REFERENCE_TIME
 
     def __init__(self, window: int, features: int, channels: int = 32):
         super().__init__()
@@ -309,6 +330,7 @@ class MiniRocketLinear(_WindowModel):
     """
 
     obs_mode = "raw"
+    window_reference_time = REFERENCE_TIME
     # aeon's transform costs about 260 us per window on one thread: evaluated every 0.1 s.
     evaluation_stride = 5
 
@@ -407,6 +429,7 @@ def save_checkpoint(
             "threshold": float(threshold),
             "persistence": int(persistence),
             "margin": float(margin),
+            "window_reference_time": model.window_reference_time,
             "state_dict": model.state_dict(),
             "info": info,
         },
@@ -441,6 +464,14 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
         model.load_state_dict(data["state_dict"])
     except (KeyError, RuntimeError, ValueError) as err:
         raise ValueError(f"{path}: checkpoint does not match its architecture ({err})") from None
+    # Checkpoints before the window reference recorded none; their windows were unreferenced.
+    watched = data.get("window_reference_time")
+    if watched != model.window_reference_time:
+        raise ValueError(
+            f"{path}: checkpoint field 'window_reference_time'={watched!r}, but {data['kind']} "
+            f"now reads its windows with a start-up reference of {model.window_reference_time!r}"
+            " s: retrain it (`fdigym train classifier`)"
+        )
     model.eval()
     return model, data
 

@@ -5,6 +5,12 @@ the stopping rule).
 * :class:`WindowStream`: the last ``window`` observations of the row; ready once ``window``
   samples of the episode have arrived, so that no declaration comes from a window padded with
   copies of the first observation (such windows carried the threshold in the first wave).
+  The readings whose trim is unknown (:func:`referenced_readings`) can be read against the
+  row's start-up reference (ready once it is learned too): an aged engine in open loop reads
+  off its trim from the first sample, which closed-loop training never shows (before the
+  reference, ``cnn-raw``, ``tcn-both`` and ``minirocket-raw`` declared at the first full
+  window in every fault-free open-loop episode of an engine aged 0.3-1, and in none of a new
+  engine's).
   Entries that grow with the noise (readings, the GPV and its norm) are scaled by
   :func:`noise_gain`, so that a noisier env than the training one reads at the training noise
   (the same signal-to-noise ratio); at the training noise the gain is 1.
@@ -99,21 +105,56 @@ def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
     return {"raw": raw, "gpv": gpv, "both": np.r_[raw, gpv]}[obs_mode].astype(np.float32)
 
 
+def referenced_readings(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
+    """Which entries of an ``obs_mode`` observation a :class:`WindowStream` reads against its
+    start-up reference: the readings whose trim is unknown in the env's loop
+    (:meth:`~fdigym.baselines.common.StartupReference.unknown_trims`), never the GPV's
+    entries (a residual, zero at any trim)."""
+    loop = EnvConfig.from_kwargs(**dict(env_kwargs or {})).loop
+    raw = StartupReference.unknown_trims(loop)
+    return {"raw": raw, "gpv": np.zeros(12, bool), "both": np.r_[raw, np.zeros(12, bool)]}[obs_mode]
+
+
 class WindowStream:
     """Rolling windows ``(n, window, obs_dim)`` of each row's observations times ``gain``
     (a new episode's window starts filled with its first observation and is not ready until
-    full)."""
+    full).
 
-    def __init__(self, window: int, features: int, gain: np.ndarray | None = None):
+    With ``referenced`` entries (a mask over the observation) and ``reference_steps`` above
+    0, those entries are read as deviations from the row's start-up reference
+    (:class:`~fdigym.baselines.common.StartupReference`: their mean over the episode's first
+    ``reference_steps`` samples, frozen afterwards) and the window is not ready until the
+    reference is learned: an aged engine's readings whose trim is unknown (in open loop its
+    sensed outputs, which closed loop regulates to their set points) then carry no offset
+    the training loop never showed.
+    """
+
+    def __init__(
+        self,
+        window: int,
+        features: int,
+        gain: np.ndarray | None = None,
+        referenced: np.ndarray | None = None,
+        reference_steps: int = 0,
+    ):
         self.window = int(window)
         self.features = int(features)
         self.gain = (
             np.ones(self.features, np.float32) if gain is None else np.asarray(gain, np.float32)
         )
+        self.referenced = (
+            np.zeros(self.features, bool) if referenced is None else np.asarray(referenced, bool)
+        )
+        if self.referenced.shape != (self.features,):
+            raise ValueError(
+                f"referenced has shape {self.referenced.shape}; expected ({self.features},)"
+            )
+        self.reference_steps = int(reference_steps) if self.referenced.any() else 0
 
     def reset(self, n: int) -> None:
         self._buffer = np.zeros((n, self.window, self.features), dtype=np.float32)
         self._count = np.zeros(n, dtype=np.int64)
+        self._reference = StartupReference(n, self.reference_steps, self.referenced)
 
     def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add a sample to every row (``restart`` rows begin a new episode with it); the
@@ -125,7 +166,11 @@ class WindowStream:
             self._buffer[restart] = obs[restart, None, :]
             self._count[restart] = 0
         self._count += 1
-        return self._buffer, self._count >= self.window
+        ready = self._count >= max(self.window, self.reference_steps)
+        if not self.reference_steps:
+            return self._buffer, ready
+        self._reference.update(obs, restart)
+        return self._buffer - self._reference.reference[:, None, :].astype(np.float32), ready
 
 
 @compiled(allocates=True)

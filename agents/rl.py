@@ -10,7 +10,8 @@ What the agents see and optimise (one readable path, as CleanRL's scripts):
   previous decision (:class:`~fdigym.agents.rl_env.GLRObservations`), read by a frozen copy
   of the ``mlp-glr`` classifier into its log-odds
   (:class:`~fdigym.agents.rl_policies.PosteriorExtractor`), declarations allowed only where
-  those pass ``mlp-glr``'s calibrated threshold (the shield): the agent learns when to stop
+  those pass ``mlp-glr``'s calibrated threshold with the leading component ahead of its best
+  rival by :attr:`RLSettings.shield_margin` (the shield): the agent learns when to stop
   and what to declare from the classifier's evidence; or ``innovations``, the env's mode
   (whitened innovations of the scheduled Kalman filter and their multi-scale statistics,
   z-scores by construction: no running normalization, which set its scale by dead and stuck
@@ -41,6 +42,7 @@ import copy
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +63,7 @@ from fdigym.agents.rl_data import (
 )
 from fdigym.agents.rl_env import OBSERVATIONS, GLRObservations, SB3VecEnv
 from fdigym.agents.rl_policies import AsinhExtractor, PosteriorExtractor, loss_dqn_policy
+from fdigym.agents.train import ClassifierSettings
 from fdigym.envs.config import BayesRisk
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 from fdigym.splits import SEED_RANGES
@@ -82,6 +85,10 @@ class RLSettings:
     # threshold (PosteriorExtractor.confident); without it the fine-tuned PPO false-alarmed in
     # 7 of nominal's 3000 engines (its teacher in 1) and in 4.1 % of shift's fault-free ones
     shield: bool = False
+    # Log-odds by which the shield's persisted leader must beat its best rival: at 0 the
+    # shipped agents false-alarmed on open-loop engines below OP 3 (outside training) where
+    # their teacher, whose stopping rule asks ln 100, did not
+    shield_margin: float = 0.0
     timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
     num_envs: int = 128
     action_repeat: int = 5
@@ -143,6 +150,8 @@ class RLSettings:
             raise ValueError("observations='glr' needs warm_start: the GLR classifier it reads")
         if self.shield and self.observations != "glr":
             raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
+        if not self.shield_margin >= 0.0:
+            raise ValueError(f"shield_margin={self.shield_margin!r} must be a number >= 0")
         for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -188,6 +197,12 @@ class RLSettings:
         )
 
 
+#: The shipped agents' shield margin: the isolation odds of the classifiers' stopping rule
+#: (ln 100, their teacher's). On 700 shift-like development episodes (open loop, twice the
+#: noise, OP 1-3, standard/train seeds 1,900,000 up) the shipped agents of margin 0 declared in
+#: 2 (ppo) and 8 (dqn) of the 100 fault-free ones, and at ln 100 (same policies) in none;
+#: ln 10 and 3.4 left ppo's 2.
+ISOLATION_MARGIN = ClassifierSettings().margin
 #: Each algorithm's own settings (the shipped agents'): both read ``mlp-glr``'s log-odds
 #: behind its shield. DQN learns from scratch, without imitation (``_train`` clones for PPO
 #: only), and bootstraps from a target network updated every 10k transitions (on the
@@ -196,11 +211,17 @@ class RLSettings:
 #: 0.01): at 1e-4 and no critic warm-up (innovations, cloned from ``mlp-innov``) its
 #: validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
 ALGO_SETTINGS: dict[str, dict[str, Any]] = {
-    "ppo": {"observations": "glr", "warm_start": "mlp-glr", "shield": True},
+    "ppo": {
+        "observations": "glr",
+        "warm_start": "mlp-glr",
+        "shield": True,
+        "shield_margin": ISOLATION_MARGIN,
+    },
     "dqn": {
         "observations": "glr",
         "warm_start": "mlp-glr",
         "shield": True,
+        "shield_margin": ISOLATION_MARGIN,
         "critic_warm_up": 0,
         "timesteps": 3_000_000,
         "learning_rate": 1e-4,
@@ -497,7 +518,8 @@ def shield_of(policy: Any, settings: RLSettings) -> Callable[[np.ndarray], np.nd
     without a shield."""
     if not settings.shield:
         return None
-    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor)).confident
+    extractor = next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
+    return partial(extractor.confident, margin=settings.shield_margin)
 
 
 class RLIsolator:

@@ -43,7 +43,8 @@ class PosteriorExtractor(BaseFeaturesExtractor):
 
     :meth:`confident` is the agent's shield: a declaration needs the persisted evidence above
     the teacher's threshold, which was calibrated for a false alarm in 1000 fault-free
-    engines; the policy chooses when, beyond it, to stop and what to declare.
+    engines, and its leading component ahead of the rest by a margin; the policy chooses when,
+    beyond it, to stop and what to declare.
     """
 
     def __init__(self, observation_space: spaces.Box):
@@ -83,11 +84,13 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         rival = torch.where(odds >= top2[..., :1], top2[..., 1:], top2[..., :1])
         return torch.asinh(torch.cat([odds, odds - rival], dim=-1).flatten(1))
 
-    def confident(self, observations: np.ndarray) -> np.ndarray:
-        """Rows ``(n,)`` whose persisted log-odds of some component pass the threshold."""
+    def confident(self, observations: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Rows ``(n,)`` whose persisted log-odds of their leading component pass the
+        threshold, ahead of its best rival's by at least ``margin``."""
         with torch.no_grad():
-            odds = self.log_odds(torch.as_tensor(observations, dtype=torch.float32))
-        return (odds[:, 1].amax(dim=1) > self.threshold).numpy()
+            odds = self.log_odds(torch.as_tensor(observations, dtype=torch.float32))[:, 1]
+        top2 = odds.topk(2, dim=1).values
+        return ((top2[:, 0] > self.threshold) & (top2[:, 0] - top2[:, 1] >= margin)).numpy()
 
 
 def loss_dqn_policy() -> type:

@@ -268,7 +268,13 @@ class StartupReference:
         self.total[learning] += v[learning] * self.mask
         starting = self.count == self.steps
         self.count += 1
-        return v - self.total / self.steps, learning, starting
+        return v - self.reference, learning, starting
+
+    @property
+    def reference(self) -> np.ndarray:
+        """Each row's reference ``(n, d)`` (partial while it is being learned; 0 for readings
+        that are not learned)."""
+        return self.total / max(self.steps, 1)
 
 
 class SteadyDirection:

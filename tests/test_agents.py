@@ -27,7 +27,9 @@ from fdigym.agents.features import (
     GLR_FEATURES,
     GLR_PROFILES,
     INNOVATION_FEATURES,
+    REFERENCE_TIME,
     GLRStream,
+    WindowStream,
 )
 from fdigym.agents.pretrained import CLASSIFIERS, SHIPPED
 from fdigym.agents.rl import RLIsolator
@@ -61,7 +63,9 @@ def small_dataset(kind="cnn-raw", n=3, window=10, stride=5, samples=None):
 
 def test_dataset_labels_match_the_forced_faults():
     data = small_dataset()
-    ends = np.arange(10, 1001, 5)  # every 5th sample once the 10-sample window is full
+    # Every 5th sample once the 10-sample window is full and cnn-raw's start-up reference
+    # (40 samples) learned.
+    ends = np.arange(round(REFERENCE_TIME / 0.02), 1001, 5)
     assert data.X.shape == (3 * len(ends), 10, 6) and data.X.dtype == np.float32
     t_end = np.tile(ends * 0.02, 3)
     np.testing.assert_array_equal(data.y, np.where(t_end >= 2.0 - 1e-9, 3, 0))
@@ -200,7 +204,12 @@ def test_tampered_checkpoints_and_bad_headers_are_refused(tmp_path):
     torch.save({k: v for k, v in data.items() if k != "sha256"}, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="no SHA-256"):
         load_checkpoint(tmp_path / "old.pt")
-    for field, bad in (("threshold", float("nan")), ("persistence", 0), ("window", 2.5)):
+    for field, bad in (
+        ("threshold", float("nan")),
+        ("persistence", 0),
+        ("window", 2.5),
+        ("window_reference_time", None),  # trained on unreferenced windows
+    ):
         torch.save({**data, field: bad}, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match=f"field '{field}'"):
             load_checkpoint(tmp_path / "bad.pt")
@@ -230,9 +239,13 @@ def always_n2(window=5):
 def test_learned_isolator_declares_after_warm_up_and_persistence_and_restarts():
     isolator = LearnedIsolator(always_n2(), name="t", window=5, threshold=5.0, persistence=3)
     isolator.reset(2)
-    actions = [isolator.act(np.zeros((2, 6)), np.zeros(2, bool)).tolist() for _ in range(7)]
-    # The window is full at the 5th sample; 3 samples above threshold from there.
-    assert actions == [[0, 0]] * 6 + [[4, 4]]
+    warm_up = round(REFERENCE_TIME / 0.02)
+    actions = [
+        isolator.act(np.zeros((2, 6)), np.zeros(2, bool)).tolist() for _ in range(warm_up + 2)
+    ]
+    # The window is full at the 5th sample, the start-up reference learned at the 40th; then
+    # 3 samples above threshold.
+    assert actions == [[0, 0]] * (warm_up + 1) + [[4, 4]]
     assert isolator.act(np.zeros((2, 6)), np.array([False, True])).tolist() == [4, 0]
 
 
@@ -335,7 +348,7 @@ def test_a_strided_model_is_evaluated_every_stride_samples_from_its_first_ready_
             self.rows = 0
 
         def stream(self, window, features, env_kwargs=None):
-            return ARCHITECTURES["cnn-raw"].stream(window, features, env_kwargs)
+            return WindowStream(window, features)
 
         def forward(self, x):
             self.rows += len(x)

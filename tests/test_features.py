@@ -12,6 +12,7 @@ from fdigym.agents.features import (
     InnovationStream,
     WindowStream,
     noise_gain,
+    referenced_readings,
 )
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21_env import simulate_observations
@@ -40,6 +41,38 @@ def test_window_stream_is_ready_once_its_window_is_full():
     assert [r.tolist() for r in ready] == [[False, False]] * 3 + [[True, True]] * 2 + [
         [True, False]
     ] * 3
+
+
+def test_referenced_windows_read_an_aged_open_loop_engine_as_a_new_one():
+    # Before the reference, cnn-raw declared at its first full window in every fault-free
+    # open-loop episode of an aged engine: the sensed outputs read off their trim from the start.
+    bias = {"component": "N2", "shape": "bias", "magnitude": 0.02, "onset": 3.0}
+    options = [
+        {"operating_point": 6.0, "deterioration": age, "faults": faults}
+        for age, faults in ((0.0, []), (0.9, []), (0.9, [bias]))
+    ]
+    obs = simulate_observations(3, seed=1_000_011, options=options, loop="open", obs_mode="raw")
+    reference = int(round(REFERENCE_TIME / 0.02))
+    referenced = referenced_readings("raw", {"loop": "open"})
+    assert referenced.tolist() == [True] * 3 + [False] * 3  # open loop: the outputs' trims
+    assert referenced_readings("both").tolist() == [False] * 3 + [True] * 3 + [False] * 12
+    stream = WindowStream(25, 6, referenced=referenced, reference_steps=reference)
+    stream.reset(3)
+    windows, ready = [], []
+    for k in range(obs.shape[1]):
+        x, r = stream.update(obs[:, k], np.full(3, k == 0))
+        windows.append(x[:, -1].copy())
+        ready.append(r.copy())
+    x, ready = np.stack(windows, 1), np.stack(ready, 1)
+    assert not ready[:, : reference - 1].any() and ready[:, reference - 1 :].all()
+    # The aged engine's N2 sits far off its trim (in noise deviations) and its referenced
+    # reading does not; the reference stays frozen, so the bias after onset stays in view.
+    raw_offset = np.abs(obs[1, 40:140, 0].mean() - obs[0, 40:140, 0].mean())
+    assert raw_offset > 3 * obs[0, 40:140, 0].std()
+    sigma = x[0, 40:140, 0].std()
+    assert np.abs(x[:2, 40:140, 0].mean(axis=1)).max() < 0.5 * sigma
+    assert x[2, 200:, 0].mean() - x[1, 200:, 0].mean() > 10 * sigma
+    np.testing.assert_array_equal(x[:, :, 3:], obs[:, :, 3:])  # actuators at their trim
 
 
 def test_fault_free_innovation_features_have_one_law_in_either_configuration():

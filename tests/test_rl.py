@@ -342,7 +342,7 @@ def test_a_shield_turns_the_declarations_it_refuses_into_watching():
     assert outcomes == {0: "missed", 1: "false_alarm"}  # row 0 watched to the end
 
 
-def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
+def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_passed():
     import torch
 
     from fdigym.agents.features import GLR_FEATURES
@@ -352,6 +352,7 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
     extractor = agent.policy.features_extractor
     threshold = float(extractor.threshold[0])  # float32 of the teacher's
     assert agent.settings.shield and threshold == pytest.approx(teacher.threshold, rel=1e-7)
+    assert agent.settings.shield_margin == pytest.approx(teacher.margin)  # ln 100
 
     class AlwaysN2(torch.nn.Module):
         def __init__(self):
@@ -364,19 +365,28 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_is_passed():
 
     policy = AlwaysN2()
     isolator = RLIsolator(policy, agent.settings, name="t")
-    obs = _raw_episodes(8, seconds=4.0)
+    from fdigym.envs.ge21_env import simulate_observations
+
+    # An N2 bias and a 1 % WF36 bias, whose evidence passes the threshold long before its lead
+    # passes the margin.
+    wf36 = {"component": "WF36", "shape": "bias", "magnitude": 0.01, "onset": 1.5}
+    options = [{"operating_point": 6.0, "faults": [f]} for f in [BIAS] * 4 + [wf36] * 4]
+    obs = simulate_observations(8, seed=3, options=options, episode_seconds=4.0, **GLR.env_kwargs)
     isolator.reset(8)
-    declared, confident = [], []
+    declared, confident, passed = [], [], []
     for k in range(obs.shape[1]):
         actions = isolator.act(obs[:, k], np.full(8, k == 0))
         if k >= 40 and k % 5 == 0:
             persisted = np.hstack([policy.seen[:, GLR_FEATURES:], policy.seen[:, 36:GLR_FEATURES]])
             odds = teacher.input_log_odds(persisted[:, None, :], np.ones(8, dtype=bool))
-            confident.append(odds.max(axis=1) > threshold)
+            top2 = np.sort(odds, axis=1)[:, -2:]
+            passed.append(top2[:, 1] > threshold)
+            confident.append(passed[-1] & (top2[:, 1] - top2[:, 0] >= teacher.margin))
             declared.append(actions == 4)
-    declared, confident = np.array(declared), np.array(confident)
+    declared, confident, passed = np.array(declared), np.array(confident), np.array(passed)
     assert np.array_equal(declared, confident)
     assert 0 < confident.sum() < confident.size  # before and after the bias's evidence
+    assert (passed & ~confident).any()  # the margin refused some that passed the threshold
 
 
 def test_a_shield_needs_the_glr_observations():
@@ -386,3 +396,5 @@ def test_a_shield_needs_the_glr_observations():
         RLSettings(observations="glr", warm_start=None)
     with pytest.raises(ValueError, match="observations='pixels'"):
         RLSettings(observations="pixels")
+    with pytest.raises(ValueError, match="shield_margin=-1"):
+        RLSettings(observations="glr", warm_start="mlp-glr", shield=True, shield_margin=-1)
