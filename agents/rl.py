@@ -201,7 +201,9 @@ class RLSettings:
 #: (ln 100, their teacher's). On 700 shift-like development episodes (open loop, twice the
 #: noise, OP 1-3, standard/train seeds 1,900,000 up) the shipped agents of margin 0 declared in
 #: 2 (ppo) and 8 (dqn) of the 100 fault-free ones, and at ln 100 (same policies) in none;
-#: ln 10 and 3.4 left ppo's 2.
+#: ln 10 and 3.4 left ppo's 2. Tried and not kept: glr-bank's rule instead (the leader's
+#: persisted GLR statistic 2 ln 100 above every rival's): PPO retrained behind it reached
+#: standard/test 0.985 (score 0.896) but shift 0.881 with 5 of 171 fault-free false alarms.
 ISOLATION_MARGIN = ClassifierSettings().margin
 #: Each algorithm's own settings (the shipped agents'): both read ``mlp-glr``'s log-odds
 #: behind its shield. DQN learns from scratch, without imitation (``_train`` clones for PPO
