@@ -240,11 +240,13 @@ def _build(
     constant: tuple[int, ...] = (),
     *,
     teacher_weights: bool = True,
+    teachers: Path | None = None,
 ):
     """The SB3 model of ``settings.algo`` on ``env`` (also the shape of a checkpoint), its
     features extractor ignoring the observation entries ``constant`` in training (``glr``
-    observations: reading them with the shipped teacher's weights, or, without
-    ``teacher_weights``, with empty ones a checkpoint fills)."""
+    observations: reading them with the teacher's weights from the folder ``teachers``, the
+    shipped one by default, or, without ``teacher_weights``, with empty ones a checkpoint
+    fills)."""
     c = settings
     if c.observations == "glr":
         extractor: dict[str, Any] = {
@@ -302,7 +304,7 @@ def _build(
     if c.observations == "glr" and teacher_weights:
         for module in model.policy.modules():
             if isinstance(module, PosteriorExtractor):
-                module.load_teacher(c.warm_start)
+                module.load_teacher(c.warm_start, teachers)
     return model
 
 
@@ -379,18 +381,26 @@ def train_rl(
     *,
     progress: bool = True,
     command: str = "",
+    teachers: str | Path | None = None,
 ) -> dict:
     """Train an agent (``ppo``: MaskablePPO warm-started from a classifier; ``dqn``) on the
     Bayes-risk reward over ``standard/train`` episodes, save a checkpoint and a model card
-    with the learning curve, and return the card."""
+    with the learning curve, and return the card. The classifier it imitates or reads
+    (``settings.warm_start``) is the one in the folder ``teachers`` (the shipped one by
+    default; ``fdigym train pretrained --out DIR`` passes DIR, where it trained them)."""
     c = settings if settings is not None else RLSettings.for_algo(algo)
     if c.algo != algo:
         c = replace(c, algo=algo)
+    folder = None if teachers is None else Path(teachers)
     with torch_threads(c.threads):
-        return _train(c, Path(out), progress=progress, command=command)
+        return _train(c, Path(out), progress=progress, command=command, teachers=folder)
 
 
-def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
+def _train(
+    c: RLSettings, out: Path, *, progress: bool, command: str, teachers: Path | None
+) -> dict:
+    from fdigym.agents.classifiers import CHECKPOINT_FORMAT
+    from fdigym.agents.pretrained import checkpoint
     from fdigym.agents.train import CALIBRATION_SEED, validation_metrics, write_model_card
 
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -399,11 +409,21 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     first = curriculum_episodes(full, c.curriculum_magnitude) if c.curriculum_fraction else full
     base = c.training_env(c.num_envs, action_repeat=c.action_repeat, episodes=first)
     constant = constant_features(full, c) if c.observations == "innovations" else ()
-    model = _build(c, VecMonitor(base), str(Path("runs/tensorboard") / out.stem), constant=constant)
+    model = _build(
+        c,
+        VecMonitor(base),
+        str(Path("runs/tensorboard") / out.stem),
+        constant=constant,
+        teachers=teachers,
+    )
     base.shield = shield_of(model.policy, c)
     card: dict[str, Any] = {"constant_features": list(constant)}
+    if c.warm_start:
+        path = checkpoint(c.warm_start, teachers)
+        digest = read_checkpoint(path, CHECKPOINT_FORMAT, "classifier")["sha256"]
+        card["teacher_checkpoint"] = {"path": str(path), "sha256": digest}
     if c.algo == "ppo" and c.warm_start:
-        card["behaviour_cloning"] = _clone(model, c, progress)
+        card["behaviour_cloning"] = _clone(model, c, progress, teachers)
     val_seeds, val_options = training_episodes(
         c.validation_episodes, first=VALIDATION_FIRST, deterioration=c.deterioration
     )
@@ -454,13 +474,13 @@ def _train(c: RLSettings, out: Path, *, progress: bool, command: str) -> dict:
     return card
 
 
-def _clone(model: Any, c: RLSettings, progress: bool) -> dict:
-    """PPO's warm start: the policy imitates the shipped classifier ``c.warm_start``; what
-    the card records of it."""
+def _clone(model: Any, c: RLSettings, progress: bool, teachers: Path | None) -> dict:
+    """PPO's warm start: the policy imitates the shipped classifier ``c.warm_start`` (from
+    the folder ``teachers``); what the card records of it."""
     from fdigym.agents.pretrained import load
 
     started = time.perf_counter()
-    x, y = teacher_decisions(load(c.warm_start), c, progress=progress)
+    x, y = teacher_decisions(load(c.warm_start, folder=teachers), c, progress=progress)
     return {
         "teacher": c.warm_start,
         "samples": int(len(y)),

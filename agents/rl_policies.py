@@ -4,6 +4,8 @@ the largest return of the Bayes-risk reward."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -56,13 +58,14 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         self.teacher = GLRMLP(1, GLR_FEATURES).requires_grad_(False)
         self.register_buffer("threshold", torch.full((1,), float("inf")))
 
-    def load_teacher(self, name: str) -> None:
-        """Take the shipped classifier ``name``'s weights and threshold (after SB3's
-        initialisation of the policy, which would overwrite the weights)."""
+    def load_teacher(self, name: str, folder: str | Path | None = None) -> None:
+        """Take the shipped classifier ``name``'s weights and threshold (from ``folder``, the
+        shipped one by default; after SB3's initialisation of the policy, which would
+        overwrite the weights)."""
         from fdigym.agents.classifiers import GLRMLP
         from fdigym.agents.pretrained import load
 
-        isolator = load(name)
+        isolator = load(name, folder=folder)
         if not isinstance(isolator.model, GLRMLP):
             raise ValueError(f"teacher {name!r} is not a GLR classifier (mlp-glr)")
         self.teacher.load_state_dict(isolator.model.state_dict())

@@ -31,11 +31,13 @@ def train_model(
     *,
     progress: bool = True,
     command: str = "",
+    teachers: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Train classifier or RL agent ``name`` with ``settings``; its model card."""
+    """Train classifier or RL agent ``name`` with ``settings`` (an agent reads its teacher
+    from the folder ``teachers``, the shipped one by default); its model card."""
     if what == "classifier":
         return train_classifier(name, out, settings, progress=progress, command=command)
-    return train_rl(name, out, settings, progress=progress, command=command)
+    return train_rl(name, out, settings, progress=progress, command=command, teachers=teachers)
 
 
 #: The figures of a model card that a sweep reports per trial (:func:`summary`).

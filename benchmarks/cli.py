@@ -185,8 +185,13 @@ def _train(args: TrainArgs) -> int:
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]
         jobs += [("rl", a, RLSettings.for_algo(a, seed=args.seed)) for a in AGENTS]
+        # The agents read the classifiers just trained into ``out`` (their teacher).
         rows = [
-            summary(train_model(w, n, out / f"{n}.pt", c, progress=progress, command=command))
+            summary(
+                train_model(
+                    w, n, out / f"{n}.pt", c, progress=progress, command=command, teachers=out
+                )
+            )
             for w, n, c in jobs
         ]
     else:

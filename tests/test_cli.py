@@ -190,10 +190,11 @@ def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
     calls = record_training(monkeypatch, sweep)
     assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
     assert [c[0] for c in calls] == [*CLASSIFIERS, *AGENTS]
-    for kind, out, settings, _ in calls:
+    for kind, out, settings, kwargs in calls:
         assert out == tmp_path / f"{kind}.pt"
         if kind in AGENTS:
             assert settings == RLSettings.for_algo(kind)
+            assert kwargs["teachers"] == tmp_path  # the mlp-glr just trained there
         else:
             assert settings == ClassifierSettings.for_kind(kind)
     assert ClassifierSettings.for_kind("mlp-innov").window == 1

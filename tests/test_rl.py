@@ -398,3 +398,21 @@ def test_a_shield_needs_the_glr_observations():
         RLSettings(observations="pixels")
     with pytest.raises(ValueError, match="shield_margin=-1"):
         RLSettings(observations="glr", warm_start="mlp-glr", shield=True, shield_margin=-1)
+
+
+def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
+    import torch
+
+    from fdigym.agents.pretrained import checkpoint, load
+    from fdigym.agents.rl import _build
+
+    # `fdigym train pretrained --out DIR` trains mlp-glr into DIR: the agents must read that one.
+    data = torch.load(checkpoint("mlp-glr"), weights_only=True)
+    torch.save({**data, "threshold": 123.5}, tmp_path / "mlp-glr.pt")
+    settings = RLSettings.for_algo("ppo")
+    for folder, expected in ((None, load("mlp-glr").threshold), (tmp_path, 123.5)):
+        model = _build(settings, settings.training_env(1), teachers=folder)
+        threshold = float(model.policy.features_extractor.threshold[0])
+        assert threshold == pytest.approx(expected, rel=1e-6)
+    with pytest.raises(ValueError, match="missing"):
+        _build(settings, settings.training_env(1), teachers=tmp_path / "elsewhere")

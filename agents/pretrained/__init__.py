@@ -15,11 +15,12 @@ AGENTS = ("ppo", "dqn")
 SHIPPED = CLASSIFIERS + AGENTS
 
 
-def checkpoint(name: str) -> Path:
-    """Path of a shipped checkpoint; ``ValueError`` when it is not there."""
+def checkpoint(name: str, folder: str | Path | None = None) -> Path:
+    """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
+    wrote it; the shipped folder by default); ``ValueError`` when it is not there."""
     if name not in SHIPPED:
         raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
-    path = HERE / f"{name}.pt"
+    path = (HERE if folder is None else Path(folder)) / f"{name}.pt"
     if not path.is_file():
         raise ValueError(
             f"shipped model {path} is missing; regenerate with `fdigym train pretrained`"
@@ -40,10 +41,13 @@ def learning_curves(names: list[str]) -> dict[str, list[dict]]:
     return curves
 
 
-def load(name: str, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsolator:
+def load(
+    name: str, env_kwargs: dict | None = None, folder: str | Path | None = None
+) -> LearnedIsolator | RLIsolator:
     """The shipped isolator ``name`` (one of :data:`SHIPPED`) for the env configuration
-    ``env_kwargs`` (the classifiers' streams design their filters for it)."""
-    path = checkpoint(name)
+    ``env_kwargs`` (the classifiers' streams design their filters for it), from ``folder``
+    (see :func:`checkpoint`)."""
+    path = checkpoint(name, folder)
     if name in CLASSIFIERS:
         return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
     return RLIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
