@@ -253,7 +253,8 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
         "runs/models/dqn.pt",
         RLSettings.for_algo("dqn", timesteps=1234),
     )
-    assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"]}
+    # The agent reads its teacher from the shipped folder (None) unless trained by `pretrained`.
+    assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"], "teachers": None}
     calls.clear()
     assert main(["train", "classifier", "--seeds", "0-2", "--out", str(out)]) == 0
     assert [(c[1], c[2].seed) for c in calls] == [(tmp_path / f"m-seed{k}.pt", k) for k in range(3)]
