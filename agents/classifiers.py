@@ -122,8 +122,6 @@ class _WindowModel(nn.Module):
     def stream(
         cls, window: int, features: int, env_kwargs: dict | None = None
     ) -> WindowStream | InnovationStream | GLRStream:
-        if cls.window_reference_time is None:
-            return WindowStream(window, features, noise_gain(cls.obs_mode, env_kwargs))
         dt = EnvConfig.from_kwargs(**dict(env_kwargs or {})).dt
         return WindowStream(
             window,
