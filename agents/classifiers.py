@@ -54,7 +54,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
+from fdigym.agents.common import (
+    read_checkpoint,
+    torch_threads,
+    weights_digest,
+    write_checkpoint,
+)
 from fdigym.agents.features import (
     GLR_PROFILES,
     REFERENCE_TIME,
@@ -66,7 +71,7 @@ from fdigym.agents.features import (
 )
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.config import EnvConfig
-from fdigym.isolation import KEEP_WATCHING, declare
+from fdigym.isolation import KEEP_WATCHING, declare, tail_threshold
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -474,6 +479,19 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
     return model, data
 
 
+#: Fault-free episodes that calibrate a learned isolator for a watched configuration other
+#: than training's (``glr-bank``'s number).
+WATCHED_CALIBRATION_EPISODES = 2000
+_WATCHED_THRESHOLDS: dict[str, float] = {}
+
+
+def _physics(env_kwargs: dict) -> tuple:
+    """What of an env configuration the fault-free statistics depend on, beyond the
+    episode's options: loop, sample time, noise."""
+    config = EnvConfig.from_kwargs(**env_kwargs)
+    return config.loop, config.dt, config.noise
+
+
 class LearnedIsolator:
     """A trained classifier as a batch-first isolator.
 
@@ -498,6 +516,15 @@ class LearnedIsolator:
         Torch threads for inference (set around each call, restored after).
     env_kwargs : dict or None
         The watched env configuration (used by streams that design a filter for it).
+    false_alarm_target : float or None
+        The false-alarm rate per fault-free episode ``threshold`` was set for. Given, and the
+        watched configuration's loop, sample time or noise differ from training's, the first
+        :meth:`reset` raises ``threshold`` to that rate's level on ``calibration_episodes``
+        fault-free engines of the watched configuration (every age, its whole envelope;
+        never lowered), as ``glr-bank`` calibrates for the configuration it watches: healthy
+        data of a configuration is what a deployment has, faults are what it lacks.
+    calibration_episodes : int
+        Fault-free episodes of that calibration.
     """
 
     def __init__(
@@ -511,9 +538,15 @@ class LearnedIsolator:
         threads: int = 1,
         env_kwargs: dict | None = None,
         margin: float = 0.0,
+        false_alarm_target: float | None = None,
+        calibration_episodes: int = WATCHED_CALIBRATION_EPISODES,
     ):
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r} must be an integer >= 1")
+        if false_alarm_target is not None and not 0.0 < false_alarm_target < 1.0:
+            raise ValueError(f"false_alarm_target={false_alarm_target!r} must be in (0, 1)")
+        if int(calibration_episodes) < 1:
+            raise ValueError(f"calibration_episodes={calibration_episodes!r} must be >= 1")
         self.model = model.eval()
         self.name = name
         self.obs_mode = model.obs_mode
@@ -525,6 +558,12 @@ class LearnedIsolator:
         self.margin = float(margin)
         self.stream = model.stream(self.window, int(model.standardize.mean.numel()), env_kwargs)
         self.stride = int(model.evaluation_stride)
+        self.env_kwargs = dict(env_kwargs or {})
+        self.false_alarm_target = false_alarm_target
+        self.calibration_episodes = int(calibration_episodes)
+        self._watched_calibration = false_alarm_target is not None and _physics(
+            self.env_kwargs
+        ) != _physics({})
 
     @classmethod
     def from_checkpoint(
@@ -546,10 +585,30 @@ class LearnedIsolator:
             threads=threads,
             env_kwargs=env_kwargs,
             margin=data["margin"],
+            false_alarm_target=data["info"].get("false_alarm_target"),
         )
 
+    def watched_threshold(self) -> float:
+        """``threshold`` raised to the false-alarm target's level on fault-free engines of the
+        watched configuration (cached per weights, configuration and episodes)."""
+        from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
+
+        key = repr((weights_digest(self.model.state_dict()), self.threshold,
+                    self.false_alarm_target, self.persistence, self.calibration_episodes,
+                    _physics(self.env_kwargs), self.env_kwargs))  # fmt: skip
+        if key not in _WATCHED_THRESHOLDS:
+            seeds = [CALIBRATION_SEED + k for k in range(self.calibration_episodes)]
+            peaks = fault_free_peaks(self, seeds, self.env_kwargs)
+            _WATCHED_THRESHOLDS[key] = tail_threshold(
+                peaks, float(self.false_alarm_target), floor=self.threshold
+            )
+        return _WATCHED_THRESHOLDS[key]
+
     def reset(self, n_envs: int, seed: int | None = None) -> None:
-        """Start ``n_envs`` rows."""
+        """Start ``n_envs`` rows (after the watched configuration's calibration, once)."""
+        if self._watched_calibration:
+            self._watched_calibration = False
+            self.threshold = self.watched_threshold()
         self.n = int(n_envs)
         self.stream.reset(self.n)
         self._run = np.zeros(self.n, dtype=np.int64)

@@ -64,7 +64,7 @@ from fdigym.agents.rl_data import (
 from fdigym.agents.rl_env import OBSERVATIONS, GLRObservations, SB3VecEnv
 from fdigym.agents.rl_policies import AsinhExtractor, PosteriorExtractor, loss_dqn_policy
 from fdigym.agents.train import ClassifierSettings
-from fdigym.envs.config import BayesRisk
+from fdigym.envs.config import BayesRisk, EnvConfig
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 from fdigym.splits import SEED_RANGES
 
@@ -89,6 +89,11 @@ class RLSettings:
     # shipped agents false-alarmed on open-loop engines below OP 3 (outside training) where
     # their teacher, whose stopping rule asks ln 100, did not
     shield_margin: float = 0.0
+    # The margin outside the teacher's training envelope (a loop other than training's, or
+    # an operating point outside the teacher's trained range), None: ``shield_margin``.
+    # Inside, a declaration on a smaller lead is one the Bayes risk was trained on; outside,
+    # the teacher's evidence on an ambiguous lead is what open-loop wander reads as a fault
+    shield_margin_off_envelope: float | None = None
     timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
     num_envs: int = 128
     action_repeat: int = 5
@@ -150,8 +155,10 @@ class RLSettings:
             raise ValueError("observations='glr' needs warm_start: the GLR classifier it reads")
         if self.shield and self.observations != "glr":
             raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
-        if not self.shield_margin >= 0.0:
-            raise ValueError(f"shield_margin={self.shield_margin!r} must be a number >= 0")
+        for name in ("shield_margin", "shield_margin_off_envelope"):
+            value = getattr(self, name)
+            if not (value is None and name == "shield_margin_off_envelope") and not value >= 0:
+                raise ValueError(f"{name}={value!r} must be a number >= 0")
         for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -217,7 +224,8 @@ ALGO_SETTINGS: dict[str, dict[str, Any]] = {
         "observations": "glr",
         "warm_start": "mlp-glr",
         "shield": True,
-        "shield_margin": ISOLATION_MARGIN,
+        "shield_margin": 0.0,
+        "shield_margin_off_envelope": ISOLATION_MARGIN,
     },
     "dqn": {
         "observations": "glr",
@@ -534,14 +542,29 @@ def _save(out: Path, settings: RLSettings, model: Any, card: dict) -> None:
     )
 
 
-def shield_of(policy: Any, settings: RLSettings) -> Callable[[np.ndarray], np.ndarray] | None:
-    """Where the agent of ``settings`` may declare, as a function of its observations (its
-    extractor's :meth:`~fdigym.agents.rl_policies.PosteriorExtractor.confident`), or ``None``
-    without a shield."""
+def shield_of(
+    policy: Any, settings: RLSettings, env_kwargs: dict | None = None
+) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Where the agent of ``settings`` may declare on the env configuration ``env_kwargs``
+    (training's by default), as a function of its observations (its extractor's
+    :meth:`~fdigym.agents.rl_policies.PosteriorExtractor.confident`, with
+    :attr:`RLSettings.shield_margin` inside the teacher's training envelope and
+    :attr:`RLSettings.shield_margin_off_envelope` outside it), or ``None`` without a shield."""
     if not settings.shield:
         return None
     extractor = next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
-    return partial(extractor.confident, margin=settings.shield_margin)
+    inside, outside = settings.shield_margin, settings.shield_margin_off_envelope
+    if outside is None or outside == inside:
+        return partial(extractor.confident, margin=inside)
+    watched = settings.env_kwargs if env_kwargs is None else env_kwargs
+    if EnvConfig.from_kwargs(**watched).loop != EnvConfig.from_kwargs(**settings.env_kwargs).loop:
+        return partial(extractor.confident, margin=outside)
+
+    def shield(observations: np.ndarray) -> np.ndarray:
+        trained = extractor.trained_operating_points(observations)
+        return extractor.confident(observations, margin=np.where(trained, inside, outside))
+
+    return shield
 
 
 class RLIsolator:
@@ -568,7 +591,7 @@ class RLIsolator:
         self.observations = settings.make_observations(dict(env_kwargs or {}))
         self.obs_mode = "innovations" if self.observations is None else "raw"
         self.observe_operating_point = self.observations is not None
-        self.shield = shield_of(policy, settings)
+        self.shield = shield_of(policy, settings, env_kwargs)
 
     @classmethod
     def from_checkpoint(

@@ -87,13 +87,21 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         rival = torch.where(odds >= top2[..., :1], top2[..., 1:], top2[..., :1])
         return torch.asinh(torch.cat([odds, odds - rival], dim=-1).flatten(1))
 
-    def confident(self, observations: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    def confident(self, observations: np.ndarray, margin: float | np.ndarray = 0.0) -> np.ndarray:
         """Rows ``(n,)`` whose persisted log-odds of their leading component pass the
-        threshold, ahead of its best rival's by at least ``margin``."""
+        threshold, ahead of its best rival's by at least ``margin`` (one, or one per row)."""
         with torch.no_grad():
             odds = self.log_odds(torch.as_tensor(observations, dtype=torch.float32))[:, 1]
-        top2 = odds.topk(2, dim=1).values
-        return ((top2[:, 0] > self.threshold) & (top2[:, 0] - top2[:, 1] >= margin)).numpy()
+        top2 = odds.topk(2, dim=1).values.numpy()
+        threshold = float(self.threshold)
+        return (top2[:, 0] > threshold) & (top2[:, 0] - top2[:, 1] >= np.asarray(margin))
+
+    def trained_operating_points(self, observations: np.ndarray) -> np.ndarray:
+        """Rows ``(n,)`` whose operating point (the features' last entry) lies in the range
+        the teacher was trained on (``standard/train``'s OP 3-9), where its features are
+        not clamped."""
+        op = np.asarray(observations)[:, self.features - 1]
+        return (op >= float(self.teacher.low[-1])) & (op <= float(self.teacher.high[-1]))
 
 
 def loss_dqn_policy() -> type:

@@ -490,3 +490,40 @@ def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family()
     assert ClassifierSettings.for_kind("mlp-innov", seed=3) == ClassifierSettings(window=1, seed=3)
     with pytest.raises(ValueError, match="not one of"):
         ClassifierSettings.for_kind("rocket")
+
+
+def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_trained_on():
+    from fdigym.agents.pretrained import checkpoint
+    from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
+    from fdigym.isolation import tail_threshold
+
+    path = checkpoint("mlp-innov")
+    trained = LearnedIsolator.from_checkpoint(path)
+
+    def reset(env_kwargs, episodes=300):
+        isolator = LearnedIsolator.from_checkpoint(path, env_kwargs=env_kwargs)
+        isolator.calibration_episodes = episodes
+        isolator.reset(2)
+        return isolator
+
+    # Training's loop, sample time and noise: the card's threshold, whatever the horizon.
+    assert reset({"episode_seconds": 4.0}).threshold == trained.threshold
+    # Open loop with twice the noise: fault-free engines of it pass the card's threshold far
+    # more often than the target; the threshold rises to the target's level on them.
+    shift = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
+    watched = reset(shift)
+    fresh = LearnedIsolator.from_checkpoint(path, env_kwargs=shift)
+    seeds = [CALIBRATION_SEED + k for k in range(300)]
+    peaks = fault_free_peaks(fresh, seeds, shift)
+    assert np.mean(peaks > trained.threshold) > 10 * trained.false_alarm_target
+    assert watched.threshold == tail_threshold(
+        peaks, trained.false_alarm_target, floor=trained.threshold
+    )
+    assert watched.threshold > trained.threshold
+    # A quieter configuration never lowers it (noise-free open loop: the paper's).
+    assert reset({"loop": "open", "noise": None, "episode_seconds": 8.0}).threshold == (
+        trained.threshold
+    )
+    with pytest.raises(ValueError, match="false_alarm_target=1.5"):
+        LearnedIsolator(trained.model, name="t", window=1, threshold=1.0, persistence=5,
+                        false_alarm_target=1.5)  # fmt: skip

@@ -2,6 +2,8 @@
 the isolator's decision schedule, behaviour cloning, PPO learning on the Bayes-risk reward,
 and the shipped agents (their validation, DQN's bounded action values)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -342,17 +344,29 @@ def test_a_shield_turns_the_declarations_it_refuses_into_watching():
     assert outcomes == {0: "missed", 1: "false_alarm"}  # row 0 watched to the end
 
 
-def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_passed():
+#: (loop, operating point, inside the teacher's training envelope)
+ENVELOPE_CASES = [("closed", 6.0, True), ("closed", 2.0, False), ("open", 6.0, False)]
+
+
+@pytest.mark.parametrize(("loop", "op", "inside"), ENVELOPE_CASES)
+def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_passed(
+    loop, op, inside
+):
     import torch
 
     from fdigym.agents.features import GLR_FEATURES
     from fdigym.agents.pretrained import load
+    from fdigym.envs.ge21_env import simulate_observations
 
-    agent, teacher = load("ppo"), load("mlp-glr")
+    env_kwargs = {"loop": loop, "episode_seconds": 4.0}
+    agent, teacher = load("ppo", env_kwargs), load("mlp-glr")
     extractor = agent.policy.features_extractor
     threshold = float(extractor.threshold[0])  # float32 of the teacher's
     assert agent.settings.shield and threshold == pytest.approx(teacher.threshold, rel=1e-7)
-    assert agent.settings.shield_margin == pytest.approx(teacher.margin)  # ln 100
+    # Inside training's envelope the lead is the policy's to weigh; outside, the teacher's ln 100.
+    assert agent.settings.shield_margin == 0.0
+    assert agent.settings.shield_margin_off_envelope == pytest.approx(teacher.margin)
+    margin = 0.0 if inside else teacher.margin
 
     class AlwaysN2(torch.nn.Module):
         def __init__(self):
@@ -364,14 +378,12 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_p
             return np.full(len(x), 4), None
 
     policy = AlwaysN2()
-    isolator = RLIsolator(policy, agent.settings, name="t")
-    from fdigym.envs.ge21_env import simulate_observations
-
+    isolator = RLIsolator(policy, agent.settings, name="t", env_kwargs=env_kwargs)
     # An N2 bias and a 1 % WF36 bias, whose evidence passes the threshold long before its lead
     # passes the margin.
     wf36 = {"component": "WF36", "shape": "bias", "magnitude": 0.01, "onset": 1.5}
-    options = [{"operating_point": 6.0, "faults": [f]} for f in [BIAS] * 4 + [wf36] * 4]
-    obs = simulate_observations(8, seed=3, options=options, episode_seconds=4.0, **GLR.env_kwargs)
+    options = [{"operating_point": op, "faults": [f]} for f in [BIAS] * 4 + [wf36] * 4]
+    obs = simulate_observations(8, seed=3, options=options, **{**GLR.env_kwargs, **env_kwargs})
     isolator.reset(8)
     declared, confident, passed = [], [], []
     for k in range(obs.shape[1]):
@@ -381,12 +393,38 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_p
             odds = teacher.input_log_odds(persisted[:, None, :], np.ones(8, dtype=bool))
             top2 = np.sort(odds, axis=1)[:, -2:]
             passed.append(top2[:, 1] > threshold)
-            confident.append(passed[-1] & (top2[:, 1] - top2[:, 0] >= teacher.margin))
+            confident.append(passed[-1] & (top2[:, 1] - top2[:, 0] >= margin))
             declared.append(actions == 4)
     declared, confident, passed = np.array(declared), np.array(confident), np.array(passed)
     assert np.array_equal(declared, confident)
     assert 0 < confident.sum() < confident.size  # before and after the bias's evidence
-    assert (passed & ~confident).any()  # the margin refused some that passed the threshold
+    # Outside, the margin refused some that passed the threshold.
+    assert (passed & ~confident).any() == (not inside)
+
+
+def test_the_shield_takes_the_off_envelope_margin_outside_the_teachers_envelope():
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl import shield_of
+
+    agent = load("ppo")
+    extractor = agent.policy.features_extractor
+    rng = np.random.default_rng(0)
+    obs = rng.exponential(3.0, size=(400, extractor.features + 36)).astype(np.float32)
+    obs[:, extractor.features - 1] = rng.uniform(1.0, 9.0, 400)  # the operating point
+    inside = extractor.trained_operating_points(obs)
+    assert 0 < inside.sum() < len(obs)  # OP 3-9 inside, below 3 outside
+    loose, strict = (extractor.confident(obs, margin=m) for m in (0.0, 4.0))
+    assert (loose & ~strict).any()
+    settings = replace(agent.settings, shield_margin=0.0, shield_margin_off_envelope=4.0)
+    closed, opened = (
+        shield_of(agent.policy, settings),
+        shield_of(agent.policy, settings, {"loop": "open"}),
+    )
+    assert np.array_equal(closed(obs), np.where(inside, loose, strict))
+    assert np.array_equal(opened(obs), strict)  # another loop: outside everywhere
+    # Without an off-envelope margin the one margin holds everywhere.
+    same = replace(settings, shield_margin=4.0, shield_margin_off_envelope=None)
+    assert np.array_equal(shield_of(agent.policy, same)(obs), strict)
 
 
 def test_a_shield_needs_the_glr_observations():
@@ -398,6 +436,8 @@ def test_a_shield_needs_the_glr_observations():
         RLSettings(observations="pixels")
     with pytest.raises(ValueError, match="shield_margin=-1"):
         RLSettings(observations="glr", warm_start="mlp-glr", shield=True, shield_margin=-1)
+    with pytest.raises(ValueError, match="shield_margin_off_envelope=-0.5"):
+        RLSettings(observations="glr", warm_start="mlp-glr", shield_margin_off_envelope=-0.5)
 
 
 def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
