@@ -216,9 +216,13 @@ ISOLATION_MARGIN = ClassifierSettings().margin
 #: behind its shield. DQN learns from scratch, without imitation (``_train`` clones for PPO
 #: only), and bootstraps from a target network updated every 10k transitions (on the
 #: innovations it reached validation balanced accuracy 0.674 in 3 M decisions, on the
-#: log-odds 0.957). PPO fine-tunes its cloned policy with a small step (3e-5, KL target
-#: 0.01): at 1e-4 and no critic warm-up (innovations, cloned from ``mlp-innov``) its
-#: validation balanced accuracy fell from 0.981 to 0.929 in 600k decisions.
+#: log-odds 0.957); 1.5 M decisions behind the margin (validation 0.971, 410 s) did as well as
+#: 3 M (0.970, 774 s: over the 10 minutes of a shipped model's budget). PPO's shield asks the
+#: margin only outside its teacher's envelope (validation 0.976 against 0.971 behind it
+#: everywhere); DQN's everywhere (0.970 against 0.957 at margin 0). PPO fine-tunes its cloned
+#: policy with a small step (3e-5, KL target 0.01): at 1e-4 and no critic warm-up (innovations,
+#: cloned from ``mlp-innov``) its validation balanced accuracy fell from 0.981 to 0.929 in 600k
+#: decisions.
 ALGO_SETTINGS: dict[str, dict[str, Any]] = {
     "ppo": {
         "observations": "glr",
@@ -233,7 +237,7 @@ ALGO_SETTINGS: dict[str, dict[str, Any]] = {
         "shield": True,
         "shield_margin": ISOLATION_MARGIN,
         "critic_warm_up": 0,
-        "timesteps": 3_000_000,
+        "timesteps": 1_500_000,
         "learning_rate": 1e-4,
         "buffer_size": 1_000_000,
         "learning_starts": 50_000,
