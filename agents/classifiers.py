@@ -593,9 +593,9 @@ class LearnedIsolator:
         watched configuration (cached per weights, configuration and episodes)."""
         from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
 
-        key = repr((weights_digest(self.model.state_dict()), self.threshold,
-                    self.false_alarm_target, self.persistence, self.calibration_episodes,
-                    _physics(self.env_kwargs), self.env_kwargs))  # fmt: skip
+        rule = (self.threshold, self.false_alarm_target, self.persistence)
+        key = repr((weights_digest(self.model.state_dict()), rule, self.calibration_episodes))
+        key += repr(sorted(self.env_kwargs.items()))
         if key not in _WATCHED_THRESHOLDS:
             seeds = [CALIBRATION_SEED + k for k in range(self.calibration_episodes)]
             peaks = fault_free_peaks(self, seeds, self.env_kwargs)

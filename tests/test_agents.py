@@ -525,5 +525,6 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
         trained.threshold
     )
     with pytest.raises(ValueError, match="false_alarm_target=1.5"):
-        LearnedIsolator(trained.model, name="t", window=1, threshold=1.0, persistence=5,
-                        false_alarm_target=1.5)  # fmt: skip
+        LearnedIsolator(
+            trained.model, name="t", window=1, threshold=1.0, persistence=5, false_alarm_target=1.5
+        )
