@@ -71,7 +71,13 @@ from fdigym.agents.features import (
 )
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.config import EnvConfig
-from fdigym.isolation import KEEP_WATCHING, declare, tail_threshold
+from fdigym.isolation import (
+    KEEP_WATCHING,
+    WATCHED_CALIBRATION_EPISODES,
+    calibrated,
+    declare,
+    tail_threshold,
+)
 
 N_CLASSES = 7
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
@@ -479,12 +485,6 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
     return model, data
 
 
-#: Fault-free episodes that calibrate a learned isolator for a watched configuration other
-#: than training's (``glr-bank``'s number).
-WATCHED_CALIBRATION_EPISODES = 2000
-_WATCHED_THRESHOLDS: dict[str, float] = {}
-
-
 def _physics(env_kwargs: dict) -> tuple:
     """What of an env configuration the fault-free statistics depend on, beyond the
     episode's options: loop, sample time, noise."""
@@ -593,16 +593,23 @@ class LearnedIsolator:
         watched configuration (cached per weights, configuration and episodes)."""
         from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
 
+        seeds = [CALIBRATION_SEED + k for k in range(self.calibration_episodes)]
         rule = (self.threshold, self.false_alarm_target, self.persistence)
-        key = repr((weights_digest(self.model.state_dict()), rule, self.calibration_episodes))
-        key += repr(sorted(self.env_kwargs.items()))
-        if key not in _WATCHED_THRESHOLDS:
-            seeds = [CALIBRATION_SEED + k for k in range(self.calibration_episodes)]
-            peaks = fault_free_peaks(self, seeds, self.env_kwargs)
-            _WATCHED_THRESHOLDS[key] = tail_threshold(
-                peaks, float(self.false_alarm_target), floor=self.threshold
-            )
-        return _WATCHED_THRESHOLDS[key]
+        key = [
+            self.name,
+            weights_digest(self.model.state_dict()),
+            rule,
+            self.env_kwargs,
+            self.calibration_episodes,
+        ]
+        return calibrated(
+            key,
+            lambda: tail_threshold(
+                fault_free_peaks(self, seeds, self.env_kwargs),
+                float(self.false_alarm_target),
+                floor=self.threshold,
+            ),
+        )
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows (after the watched configuration's calibration, once)."""

@@ -9,8 +9,7 @@ episodes of ``env_kwargs`` for the stated ``false_alarm_rate`` per fault-free ep
 
 from __future__ import annotations
 
-import json
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import control
 import numpy as np
@@ -19,6 +18,7 @@ from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
 from fdigym.isolation import (
     KEEP_WATCHING,
+    calibrated,
     declare,
     observation_kwargs,
     threshold_for_false_alarm_rate,
@@ -29,8 +29,6 @@ from fdigym.residuals import DiscreteFilterBank
 CALIBRATION_SEED = 2_000_000_007
 #: Smallest threshold: the paper's fault-free GPV is of order 1e-5 (Tables 6.2/6.3).
 THRESHOLD_FLOOR = 1e-4
-
-_THRESHOLD_CACHE: dict[str, Any] = {}
 
 
 class ResidualIsolator:
@@ -185,20 +183,17 @@ class ResidualIsolator:
             **observation_kwargs(self),
             "fault_distribution": {"probability": 0.0},
         }
-        key = json.dumps(
-            [
-                type(self).__name__,
-                self.alpha,
-                self.persistence,
-                self.false_alarm_rate,
-                self.calibration_episodes,
-                self.reference_steps,
-                kwargs,
-            ],
-            sort_keys=True,
-            default=str,
-        )
-        if key not in _THRESHOLD_CACHE:
+        key = [
+            type(self).__name__,
+            self.alpha,
+            self.persistence,
+            self.false_alarm_rate,
+            self.calibration_episodes,
+            self.reference_steps,
+            kwargs,
+        ]
+
+        def peaks_threshold() -> np.ndarray | float:
             obs = simulate_observations(self.calibration_episodes, seed=CALIBRATION_SEED, **kwargs)
             n, steps = obs.shape[:2]
             self._start(n)
@@ -207,13 +202,14 @@ class ResidualIsolator:
             for k in range(steps):
                 stats.append(self._observe(obs[:, k], restart)[1])
                 restart = np.zeros(n, dtype=bool)
-            _THRESHOLD_CACHE[key] = threshold_for_false_alarm_rate(
+            return threshold_for_false_alarm_rate(
                 np.stack(stats, axis=1),
                 self.false_alarm_rate / self._alarm_tests,
                 self.persistence,
                 floor=THRESHOLD_FLOOR,
             )
-        return np.asarray(_THRESHOLD_CACHE[key])
+
+        return np.asarray(calibrated(key, peaks_threshold))
 
     #: Number of statistics whose alarms add up (a union bound splits the target).
     _alarm_tests = 1

@@ -69,6 +69,8 @@ from fdigym.innovations import (
 from fdigym.isolation import (
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
+    WATCHED_CALIBRATION_EPISODES,
+    calibrated,
     calibration_kwargs,
     persistent_level,
     readings_with_operating_point,
@@ -85,8 +87,6 @@ THRESHOLD_FLOOR = 25.0
 #: Smallest energy of A8's quadratic signature, relative to its linear one, that is kept.
 QUADRATIC_FLOOR = 1e-3
 A8 = COMPONENTS.index("A8")
-
-_THRESHOLD_CACHE: dict[str, float] = {}
 
 
 def profile_columns(
@@ -277,7 +277,7 @@ class GLRBank:
         sine_periods: tuple[float, ...] = (0.5, 1.5, 3.5),
         flatline_samples: int = 5,
         env_kwargs: dict | None = None,
-        calibration_episodes: int = 2000,
+        calibration_episodes: int = WATCHED_CALIBRATION_EPISODES,
     ):
         self.env_kwargs = dict(env_kwargs or {})
         self.config = EnvConfig.from_kwargs(**self.env_kwargs)
@@ -422,10 +422,20 @@ class GLRBank:
     def calibrate(self) -> float:
         """Threshold for the false-alarm target (module docstring: exponential tail of the
         fault-free peaks above their 90 % quantile)."""
-        key = repr((self.env_kwargs, self.calibration_episodes, self.false_alarm_rate,
-                    self.persistence, self.length, self.stride, self.reference_steps,
-                    self._sig.shape))  # fmt: skip
-        if key not in _THRESHOLD_CACHE:
-            peaks = self.fault_free_peaks(self.calibration_episodes)
-            _THRESHOLD_CACHE[key] = tail_threshold(peaks, self.false_alarm_rate, THRESHOLD_FLOOR)
-        return _THRESHOLD_CACHE[key]
+        rule = (self.false_alarm_rate, self.persistence, self.length, self.stride)
+        key = [
+            self.name,
+            self.env_kwargs,
+            self.calibration_episodes,
+            rule,
+            self.reference_steps,
+            self._sig.shape,
+        ]
+        return calibrated(
+            key,
+            lambda: tail_threshold(
+                self.fault_free_peaks(self.calibration_episodes),
+                self.false_alarm_rate,
+                THRESHOLD_FLOOR,
+            ),
+        )

@@ -3,13 +3,21 @@ decision thresholds from fault-free statistics for a stated false-alarm target."
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+import json
+from collections.abc import Callable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 #: Fraction of fault-free peaks above which :func:`tail_threshold` fits the exponential tail.
 TAIL_QUANTILE = 0.9
+#: Fault-free episodes that calibrate a threshold for the configuration an isolator watches
+#: (``glr-bank``'s, and a learned classifier's off its training configuration).
+WATCHED_CALIBRATION_EPISODES = 2000
+
+_CALIBRATED: dict[str, Any] = {}
+_T = TypeVar("_T")
 
 #: The action that declares nothing (keep watching); ``k >= 1`` declares component ``k - 1``.
 KEEP_WATCHING = 0
@@ -138,3 +146,14 @@ def tail_threshold(
         scale = float(excess.mean()) if excess.size else 0.0
         level = u + scale * float(np.log((1.0 - quantile) / rate))
     return max(level, floor)
+
+
+def calibrated(key: object, calibrate: Callable[[], _T]) -> _T:
+    """``calibrate()``, computed once per ``key`` in this process: ``key`` describes everything
+    the threshold depends on (JSON, names first), so that isolators built again for the same
+    configuration (every suite's worker, every chunk) do not simulate its fault-free engines
+    again."""
+    text = json.dumps(key, sort_keys=True, default=str)
+    if text not in _CALIBRATED:
+        _CALIBRATED[text] = calibrate()
+    return _CALIBRATED[text]

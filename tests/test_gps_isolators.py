@@ -8,7 +8,12 @@ from fdigym import PAPER_KWARGS
 from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
 from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import Isolator, persistent_level, threshold_for_false_alarm_rate
+from fdigym.isolation import (
+    Isolator,
+    calibrated,
+    persistent_level,
+    threshold_for_false_alarm_rate,
+)
 
 PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
 WELL_ISOLATED = ["WF36", "STP48", "N2", "N25", "PS3"]
@@ -140,3 +145,19 @@ def test_threshold_for_a_false_alarm_rate():
     assert levels.tolist() == [5]
     with pytest.raises(ValueError, match="false_alarm_rate"):
         threshold_for_false_alarm_rate(stat, 0.0)
+
+
+def test_a_calibration_runs_once_per_description_of_what_it_depends_on():
+    runs = []
+
+    def calibrate(level):
+        runs.append(level)
+        return level
+
+    key = ["test-isolator", {"loop": "open", "noise": {"sensor": 0.002}}, 2000]
+    assert calibrated(key, lambda: calibrate(3.0)) == 3.0
+    # The same description, its dict keys in another order: the stored threshold.
+    same = ["test-isolator", {"noise": {"sensor": 0.002}, "loop": "open"}, 2000]
+    assert calibrated(same, lambda: calibrate(4.0)) == 3.0
+    assert calibrated(["test-isolator", {"loop": "closed"}, 2000], lambda: calibrate(5.0)) == 5.0
+    assert runs == [3.0, 5.0]
