@@ -128,6 +128,7 @@ def _bench(args: BenchArgs) -> int:
             progress_bar=not args.no_progress,
             time_limit_s=args.time_limit,
             chunk=args.chunk,  # None: the harness's default
+            bounds=not args.no_bounds,
             executor=executor,
         )
         written += write_report(results, folder, suite.episodes)

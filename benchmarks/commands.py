@@ -8,23 +8,44 @@ come from the trainers' own settings (:class:`fdigym.agents.train.ClassifierSett
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
 from fdigym.agents.classifiers import ARCHITECTURES
 from fdigym.agents.rl import RLSettings
 from fdigym.agents.train import ClassifierSettings
+from fdigym.checks import integer, positive_seconds, real
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be a positive integer")
-    return value
+def _argument(parse: Callable[[str], Any], check: Callable[..., Any], **bounds: Any) -> Any:
+    """An argparse type: ``text`` parsed, then checked by the one validator of its kind
+    (:mod:`fdigym.checks`), its error shown as argparse shows bad arguments."""
+
+    def convert(text: str) -> Any:
+        try:
+            value = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        try:
+            return check("value", value, **bounds)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err).replace("value=", "", 1)) from None
+
+    return convert
+
+
+def _integral(text: str) -> int | float:
+    number = float(text)
+    return int(number) if number.is_integer() else number
+
+
+#: argparse types, one per kind of number: a positive integer, a non-negative integer
+#: (seeds), a positive finite number of seconds, a finite number >= 0.
+positive_int = _argument(_integral, integer, low=1)
+seed_argument = _argument(_integral, integer, low=0)
+seconds_argument = _argument(float, positive_seconds)
+non_negative_argument = _argument(float, real, low=0.0)
 
 
 def seed_list(text: str) -> list[int]:
@@ -79,11 +100,13 @@ def from_namespace(ns: argparse.Namespace) -> Any:
 class SimulateArgs:
     """``fdigym simulate``."""
 
-    operating_point: float = option(9.0, "1..9 (9 = take-off)")
-    duration: float = option(10.0, "seconds (default 10)")
-    dt: float = option(0.02, "sample time in seconds")
-    noise: float = option(0.0, "sensor and servo noise std")
-    seed: int = option(0, "noise seed")
+    operating_point: float = option(
+        9.0, "1..9 (9 = take-off)", type=_argument(float, real, low=1.0, high=9.0)
+    )
+    duration: float = option(10.0, "seconds (default 10)", type=seconds_argument)
+    dt: float = option(0.02, "sample time in seconds", type=seconds_argument)
+    noise: float = option(0.0, "sensor and servo noise std", type=non_negative_argument)
+    seed: int = option(0, "noise seed", type=seed_argument)
     fault: str | None = option(
         None,
         'JSON list of fault dicts, e.g. \'[{"component": "A8", "shape": "bias", '
@@ -122,7 +145,12 @@ class BenchArgs:
     out: str = option("runs/bench", "report folder (default runs/bench)")
     force: bool = option(False, "rerun isolators done earlier")
     no_progress: bool = option(False, "no progress bars")
-    time_limit: float = option(1800.0, "seconds per isolator before it is recorded as failed")
+    time_limit: float = option(
+        1800.0,
+        "seconds per isolator (and per bound) before it is recorded as failed",
+        type=seconds_argument,
+    )
+    no_bounds: bool = option(False, "skip the genie bound (it is computed once per suite)")
     chunk: int | None = option(
         None,
         "episodes per vector env (default 4096); the outcomes do not depend on it",
@@ -167,7 +195,9 @@ class TrainArgs:
         None, "epochs at most (classifiers; default: the family's)", type=positive_int
     )
     time_limit: float | None = option(
-        None, "seconds of optimisation at most (classifiers; default: the family's)", type=float
+        None,
+        "seconds of optimisation at most (classifiers; default: the family's)",
+        type=seconds_argument,
     )
     validation_episodes: int | None = option(
         None, "validation episodes (classifiers; default: the family's)", type=positive_int
@@ -182,7 +212,7 @@ class TrainArgs:
         "RL decisions (each action_repeat samples; default: the algorithm's settings)",
         type=positive_int,
     )
-    seed: int = option(0, "training seed")
+    seed: int = option(0, "training seed", type=seed_argument)
     seeds: list[int] | None = option(
         None,
         "a sweep over seeds, 0-4 or 0,3,7: one model and card per seed (<out stem>-seed<k>)",

@@ -32,7 +32,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fdigym.benchmarks.harness import suite_metrics
+from fdigym.benchmarks.scoring import suite_metrics
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
@@ -45,8 +45,14 @@ from fdigym.innovations import (
 )
 from fdigym.metrics import Outcome, balanced_accuracy, deadline_grid
 
-#: Episodes simulated per batch (memory stays bounded for any suite size).
+#: Episodes simulated per batch at most (memory stays bounded for any suite size).
 CHUNK = 512
+#: Memory the bound may use, in bytes: the batch size is chosen to fit, and an episode too
+#: long to fit alone is refused.
+MEMORY_BYTES = 2 * 2**30
+#: Bytes per sample of a batch's stored readings, and of the one episode being decided
+#: (innovations, both signature sets and the likelihood ratios).
+READING_BYTES, DECISION_BYTES = 32, 1024
 
 
 def fault_profile(fault: dict, t: np.ndarray, unit: bool) -> np.ndarray:
@@ -113,9 +119,10 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
     t = np.arange(config.max_steps + 1) * config.dt
     deadlines = deadline_grid(config.dt, config.episode_seconds, suite.deadline_s)
     episodes = suite.episodes
+    batch = _batch_size(len(t))
     records: list[dict] = []
-    for start in range(0, len(episodes), CHUNK):
-        part = episodes[start : start + CHUNK]
+    for start in range(0, len(episodes), batch):
+        part = episodes[start : start + batch]
         faulty = [k for k, e in enumerate(part) if (e.get("options") or {}).get("faults")]
         obs = (
             simulate_observations(
@@ -164,6 +171,20 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
         key: [r[key] for r in records] for key in ("outcome", "declared", "delay", "t_end", "snr")
     }
     return {"status": "bound", "name": "genie", "metrics": metrics, "episodes": columns}
+
+
+def _batch_size(samples: int) -> int:
+    """Episodes per batch of ``samples`` samples each within :data:`MEMORY_BYTES`, or
+    ``ValueError`` when one episode alone does not fit."""
+    free = MEMORY_BYTES - samples * DECISION_BYTES
+    if free < samples * READING_BYTES:
+        need = samples * (DECISION_BYTES + READING_BYTES) / 2**30
+        raise ValueError(
+            f"the genie bound needs about {need:.1f} GiB for one episode of {samples} samples, "
+            f"more than its {MEMORY_BYTES / 2**30:g} GiB: use shorter episodes, or skip the "
+            "bound (fdigym bench --no-bounds)"
+        )
+    return max(1, min(CHUNK, free // (samples * READING_BYTES)))
 
 
 def _decide(

@@ -18,7 +18,8 @@ import signal
 import subprocess
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -26,84 +27,25 @@ import numpy as np
 
 from fdigym import __version__
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
+from fdigym.benchmarks.genie import genie_bound
 from fdigym.benchmarks.registry import make_isolator
-from fdigym.benchmarks.storage import jsonable, load_results, locked, write_json_atomic
+from fdigym.benchmarks.scoring import (
+    EPISODE_COLUMNS,
+    bound_checksum,
+    column_metrics,
+    episode_columns,
+    stored_metrics_hold,
+)
+from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
-from fdigym.metrics import metrics_of_episodes
 
-#: The per-episode columns of an entry's ``episodes``.
-EPISODE_COLUMNS = ("outcome", "declared", "delay", "t_end")
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
 #: runs with its own seed, so the outcomes do not depend on the chunk size.
 CHUNK = 4096
-
-
-def episode_columns(
-    outcome: Sequence, declared: Sequence, delay: Sequence[float], t_end: Sequence[float]
-) -> dict[str, list]:
-    """Per-episode records as columns (:data:`EPISODE_COLUMNS`, one list each, in suite
-    order): a million episodes stay a few tens of MB and load in a second."""
-    return {
-        "outcome": [str(o) for o in outcome],
-        "declared": [None if d is None else str(d) for d in declared],
-        "delay": [None if x is None or np.isnan(x) else float(x) for x in delay],
-        "t_end": [float(t) for t in t_end],
-    }
-
-
-def suite_metrics(
-    suite: Suite,
-    outcome: Sequence,
-    declared: Sequence,
-    delay: Sequence[float],
-    t_end: Sequence[float],
-    us_per_engine_step: float,
-) -> dict:
-    """The metrics of per-episode records on ``suite`` (its faults, deadline and timing)."""
-    config = EnvConfig.from_kwargs(**suite.env_kwargs)
-    return metrics_of_episodes(
-        [e.get("options", {}) for e in suite.episodes],
-        outcome,
-        declared,
-        delay,
-        t_end,
-        us_per_engine_step,
-        deadline_s=suite.deadline_s,
-        sample_s=config.dt,
-        horizon_s=config.episode_seconds,
-    )
-
-
-def column_metrics(
-    suite: Suite, columns: Mapping[str, Sequence], us_per_engine_step: float
-) -> dict:
-    """:func:`suite_metrics` of per-episode records stored as :func:`episode_columns`."""
-    return suite_metrics(
-        suite,
-        columns["outcome"],
-        columns["declared"],
-        [np.nan if x is None else x for x in columns["delay"]],
-        columns["t_end"],
-        us_per_engine_step,
-    )
-
-
-def stored_metrics_hold(suite: Suite, entry: dict) -> bool:
-    """Whether an ``ok`` entry's stored metrics are those of its stored episodes (an edited
-    results file, or one whose episodes were lost, fails)."""
-    try:
-        episodes = entry["episodes"]
-        if any(len(episodes[c]) != len(suite.episodes) for c in EPISODE_COLUMNS):
-            return False
-        metrics = entry["metrics"]
-        again = column_metrics(suite, episodes, metrics["us_per_engine_step"])
-    except (KeyError, TypeError, ValueError):
-        return False
-    return json.dumps(jsonable(again), sort_keys=True) == json.dumps(
-        jsonable(metrics), sort_keys=True
-    )
+#: Characters of an error message kept in results (a longer one is cut, saying by how much).
+MAX_ERROR_CHARS = 2000
 
 
 def run_part(
@@ -212,28 +154,39 @@ def git_commit() -> str | None:
 
 
 def describe_error(err: BaseException) -> str:
-    """``Type: message`` of an exception, even one whose ``__str__`` raises."""
+    """``Type: message`` of an exception, even one whose ``__str__`` raises; a message past
+    :data:`MAX_ERROR_CHARS` is cut, saying how much was left out."""
     try:
         text = str(err)
     except Exception:  # a hostile __str__ must not kill the harness's own handler
         text = f"<unprintable {type(err).__name__}>"
-    return f"{type(err).__name__}: {text}"
+    return shorten(f"{type(err).__name__}: {text}")
 
 
-def _worker(spec: str, suite: Suite, chunk: int, counter: Any, pipe: Any) -> None:
-    """The isolator's process: evaluate, then send the entry (or the failure) to the parent."""
+def shorten(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how many were left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
+
+
+def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
+    """A watched job's process: run ``task``, then send its entry (or the failure) to the
+    parent. It leads a process group of its own, so that whatever it starts ends with it."""
+    os.setsid()
 
     def progress(n: int) -> None:
         with counter.get_lock():
             counter.value += n
 
     try:
-        entry = evaluate(spec, suite, progress=progress, chunk=chunk)
+        entry = task(progress=progress)
     except BaseException as err:  # everything the isolator does wrong is a result
         entry = {
             "status": "failed",
             "error": describe_error(err),
-            "traceback": traceback.format_exc(limit=8),
+            # The frames only: the message is stored once, in ``error``.
+            "traceback": "".join(traceback.format_tb(err.__traceback__, limit=8)),
         }
     pipe.send(entry)
     pipe.close()
@@ -248,22 +201,33 @@ def _worker_context() -> Any:
     return context
 
 
-def evaluate_isolated(
-    spec: str,
-    suite: Suite,
+def _end_group(worker: Any) -> None:
+    """Kill the worker and every process of its group (what a plugin started and left)."""
+    if worker.pid is None:
+        return
+    try:
+        os.killpg(worker.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    worker.join(5.0)
+
+
+def run_isolated(
+    task: Callable[..., dict],
     *,
-    chunk: int = CHUNK,
     time_limit_s: float | None = None,
     progress: Callable[[int], None] | None = None,
+    what: str = "the isolator",
 ) -> dict:
-    """:func:`evaluate` in a worker process, watched from here: a time limit enforced by
-    killing the worker, and exits, crashes, signals and hangs recorded as ``failed`` with the
-    reason, whatever the isolator does to its own process (``sys.exit``, ``os._exit``,
-    ignoring signals, changing directory)."""
+    """``task(progress=...)`` (an isolator's or a bound's evaluation) in a worker process,
+    watched from here: a time limit enforced by killing the worker's process group, and
+    exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the
+    task does to its own process (``sys.exit``, ``os._exit``, ignoring signals, changing
+    directory, starting children)."""
     context = _worker_context()
     counter = context.Value("q", 0)
     receive, send = context.Pipe(duplex=False)
-    worker = context.Process(target=_worker, args=(spec, suite, chunk, counter, send), daemon=True)
+    worker = context.Process(target=_worker, args=(task, counter, send), daemon=True)
     worker.start()
     send.close()
     start, reported, entry = time.monotonic(), 0, None
@@ -280,30 +244,37 @@ def evaluate_isolated(
                 progress(counter.value - reported)
                 reported = counter.value
             if time_limit_s is not None and time.monotonic() - start > time_limit_s:
-                worker.kill()
-                worker.join()
                 return {
                     "status": "failed",
                     "error": f"ran past its time limit of {time_limit_s:g} s (killed)",
                 }
+        worker.join(5.0)
+        code = worker.exitcode
     finally:
         receive.close()
-    worker.join(5.0)
+        _end_group(worker)
     if entry is not None:
         return entry
-    if worker.exitcode is None:
-        worker.kill()
-        worker.join()
-    code = worker.exitcode
     reason = (
         f"killed by signal {signal.Signals(-code).name}"
         if code is not None and code < 0
         else f"exited with status {code}"
     )
-    return {
-        "status": "failed",
-        "error": f"the isolator's process {reason} before returning a result",
-    }
+    return {"status": "failed", "error": f"{what}'s process {reason} before returning a result"}
+
+
+def evaluate_isolated(
+    spec: str,
+    suite: Suite,
+    *,
+    chunk: int = CHUNK,
+    time_limit_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """:func:`evaluate` in a watched worker process (:func:`run_isolated`)."""
+    return run_isolated(
+        partial(evaluate, spec, suite, chunk=chunk), time_limit_s=time_limit_s, progress=progress
+    )
 
 
 def run_suite(
@@ -327,16 +298,29 @@ def run_suite(
     others go on. ``executor`` (default :func:`evaluate_isolated`) runs one isolator on the
     suite and returns its entry (:mod:`fdigym.benchmarks.executors`: ``ray``).
     With ``bounds``, the suite's ``genie`` bound (:mod:`fdigym.benchmarks.genie`) is computed
-    once and kept under ``results["bounds"]``: never ranked.
+    once, in a watched worker under the same time limit, and kept under
+    ``results["bounds"]``: never ranked.
+
+    Entries kept from an earlier run into ``out_dir`` are shown only verified: their metrics
+    are recomputed from their stored episodes (``"origin": "kept"``, or ``"corrected"``
+    where the stored metrics did not match), a bound only while its checksum holds. Results
+    of another suite or another fdigym version are refused unless ``force``.
     """
     out_dir = Path(out_dir).resolve()  # before any isolator code runs (it may chdir)
     path = out_dir / "results.json"
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not a results file; remove it or use another --out")
     with locked(out_dir):
         previous = None if force else load_results(path)
         if previous is not None and previous["suite"]["digest"] != suite.digest:
             raise ValueError(
                 f"{path} holds results of suite {previous['suite']['name']!r} (another "
                 f"digest); use another --out for suite {suite.name!r}, or --force to replace them"
+            )
+        if previous is not None and previous["fdigym_version"] != __version__:
+            raise ValueError(
+                f"{path} holds results of fdigym {previous['fdigym_version']}, not "
+                f"{__version__}; use --force to recompute them, or another --out"
             )
         return _run_suite(
             suite,
@@ -364,11 +348,11 @@ def _run_suite(
     bounds: bool,
     executor: Callable[..., dict],
 ) -> dict:
-    results = _results_header(suite, previous)
+    results = _results_header(suite, previous, log)
     steps_per_episode = _max_steps(suite)
     for spec in specs:
         done = results["isolators"].get(spec, {})
-        if done.get("status") == "ok" and not stored_metrics_hold(suite, done):
+        if done.get("origin") == "corrected":
             log(
                 f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
                 "results file); rerunning it"
@@ -389,23 +373,23 @@ def _run_suite(
         finally:
             if bar:
                 bar.close()
+        entry["origin"] = "computed"
         results["isolators"][spec] = entry
         results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         write_json_atomic(path, results)
-        log(f"{spec}: {entry['status']}" + (f" ({entry['error']})" if "error" in entry else ""))
-    if bounds and "genie" not in results["bounds"]:
-        _add_genie(suite, results, path, progress_bar, log)
-    return json.loads(path.read_text()) if path.exists() else results
+        log(
+            f"{spec}: {entry['status']}"
+            + (f" ({shorten(entry['error'], 300)})" if "error" in entry else "")
+        )
+    write_json_atomic(path, results)  # the verified kept entries, even when nothing ran
+    if bounds and results["bounds"].get("genie", {}).get("status") != "bound":
+        _add_genie(suite, results, path, progress_bar, time_limit_s, log)
+    return json.loads(path.read_text())
 
 
-def _results_header(suite: Suite, previous: dict | None) -> dict:
-    """A results file for ``suite``, keeping the entries and bounds of ``previous`` when it
-    holds the same suite and fdigym version."""
-    same = (
-        previous is not None
-        and previous["suite"]["digest"] == suite.digest
-        and previous.get("fdigym_version") == __version__
-    )
+def _results_header(suite: Suite, previous: dict | None, log: Callable[[str], None]) -> dict:
+    """A results file for ``suite``, keeping the verified entries and bounds of ``previous``
+    (same suite and fdigym version: :func:`run_suite` refuses others)."""
     return {
         "schema": RESULTS_SCHEMA,
         "fdigym_version": __version__,
@@ -418,23 +402,76 @@ def _results_header(suite: Suite, previous: dict | None) -> dict:
             "deadline_s": suite.deadline_s,
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
         },
-        "isolators": dict(previous["isolators"]) if same else {},
-        "bounds": dict(previous.get("bounds", {})) if same else {},
+        "isolators": {
+            spec: _verified(suite, entry)
+            for spec, entry in (previous or {}).get("isolators", {}).items()
+        },
+        "bounds": {
+            name: entry
+            for name, entry in (previous or {}).get("bounds", {}).items()
+            if _bound_holds(suite, name, entry, log)
+        },
     }
 
 
-def _add_genie(
-    suite: Suite, results: dict, path: Path, progress_bar: bool, log: Callable[[str], None]
-) -> None:
-    """Compute the genie bound of ``suite`` into ``results`` and write them."""
-    from fdigym.benchmarks.genie import genie_bound
+def _verified(suite: Suite, entry: dict) -> dict:
+    """A kept entry with its metrics recomputed from its stored episodes: ``origin``
+    ``kept`` where they equal the stored ones, ``corrected`` where they did not (the
+    recomputed ones replace them)."""
+    if entry.get("status") != "ok":
+        return {**entry, "origin": "kept"}
+    if stored_metrics_hold(suite, entry):
+        return {**entry, "origin": "kept"}
+    try:
+        metrics = column_metrics(suite, entry["episodes"], entry["metrics"]["us_per_engine_step"])
+    except (KeyError, TypeError, ValueError):
+        return {
+            "status": "failed",
+            "origin": "corrected",
+            "error": "its stored episodes do not fit the suite (damaged results file)",
+        }
+    return {**entry, "metrics": metrics, "origin": "corrected"}
 
+
+def _bound_holds(suite: Suite, name: str, entry: dict, log: Callable[[str], None]) -> bool:
+    if entry.get("status") != "bound":
+        return False  # a failed bound is tried again
+    if entry.get("checksum") == bound_checksum(entry, suite, __version__):
+        return True
+    log(
+        f"{name} bound: stored records do not match their checksum (edited or damaged); recomputing"
+    )
+    return False
+
+
+def _add_genie(
+    suite: Suite,
+    results: dict,
+    path: Path,
+    progress_bar: bool,
+    time_limit_s: float | None,
+    log: Callable[[str], None],
+) -> None:
+    """Compute the genie bound of ``suite`` in a watched worker into ``results`` and write
+    them; a failure (time limit, memory, crash) is recorded, as for an isolator."""
     bar = _progress(progress_bar, len(suite.episodes), "genie bound", unit="episode")
-    results["bounds"]["genie"] = genie_bound(suite, progress=bar.update if bar else None)
-    if bar:
-        bar.close()
+    try:
+        entry = run_isolated(
+            partial(genie_bound, suite),
+            time_limit_s=time_limit_s,
+            progress=bar.update if bar else None,
+            what="the genie bound",
+        )
+    finally:
+        if bar:
+            bar.close()
+    if entry["status"] == "bound":
+        entry["checksum"] = bound_checksum(entry, suite, __version__)
+        log(f"genie bound: score {entry['metrics']['score']:.3f}")
+    else:
+        log(f"genie bound: failed ({shorten(entry['error'], 300)})")
+    results["bounds"]["genie"] = entry
     write_json_atomic(path, results)
-    log(f"genie bound: score {results['bounds']['genie']['metrics']['score']:.3f}")
 
 
 def _max_steps(suite: Suite) -> int:

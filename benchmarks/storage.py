@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from fdigym.benchmarks.formats import ResultsFile, validate
+from fdigym.checks import parse_json
 
 
 def jsonable(value: Any) -> Any:
@@ -65,9 +66,12 @@ def load_results(path: Path) -> dict | None:
     if not path.exists():
         return None
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: not a results file ({err}); remove it or use --force") from None
+        data = parse_json(path.read_text(), str(path))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else err
+        raise ValueError(
+            f"{path}: not a results file ({reason}); remove it or use --force"
+        ) from None
     try:
         validate(ResultsFile, data, str(path))
     except ValueError as err:

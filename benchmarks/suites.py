@@ -29,6 +29,9 @@ from typing import Any
 
 from fdigym import PAPER_KWARGS
 from fdigym.benchmarks.formats import ENV_ID, SuiteFile, validate
+from fdigym.checks import parse_json
+from fdigym.envs.config import EnvConfig
+from fdigym.envs.core import resolve_options
 from fdigym.envs.episodes import (
     SHIFT_ENV_KWARGS,
     nominal_options,
@@ -56,6 +59,11 @@ class Suite:
     #: Seconds from onset within which a correct declaration counts for ``score``.
     deadline_s: float = DEFAULT_DEADLINE_S
 
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "episodes", resolve_episodes(self.name, self.env_kwargs, self.episodes)
+        )
+
     def to_dict(self) -> dict:
         """The suite's JSON shape."""
         return {
@@ -70,6 +78,28 @@ class Suite:
         """SHA-256 of the canonical JSON: results of another suite never resume this one."""
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def resolve_episodes(name: str, env_kwargs: dict, episodes: list[dict]) -> list[dict]:
+    """A suite's episodes fully specified: what each leaves open (operating point,
+    deterioration, faults) is what its seed draws in the suite's env, so what runs, what is
+    scored and what the limit bounds are one episode. A fault whose onset is not inside the
+    episode is refused: it would be a fault that never acts, scored as one that does."""
+    config = EnvConfig.from_kwargs(**env_kwargs)
+    resolved = []
+    for k, episode in enumerate(episodes):
+        try:
+            options = resolve_options(config, episode["seed"], episode.get("options"))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"suite {name!r}: episode {k}: {err}") from None
+        late = [f["onset"] for f in options["faults"] if f["onset"] >= config.episode_seconds]
+        if late:
+            raise ValueError(
+                f"suite {name!r}: episode {k}: fault onset={late[0]!r} s is not inside the "
+                f"episode (0 <= onset < episode_seconds={config.episode_seconds:g})"
+            )
+        resolved.append({**episode, "options": options})
+    return resolved
 
 
 def _paper_suite() -> Suite:
@@ -148,10 +178,10 @@ def load_suite(name_or_path: str | Path) -> Suite:
             f"({', '.join(BUILTIN_SUITES)}) nor a file"
         )
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
-    return suite_from_dict(data, str(path))
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not a readable suite file ({err})") from None
+    return suite_from_dict(parse_json(text, str(path)), str(path))
 
 
 def save_suite(suite: Suite, path: str | Path) -> None:

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from fdigym.checks import positive_seconds, real
 from fdigym.envs import gps_design, kernel
 from fdigym.envs.ge21 import (
     COMPONENTS,
@@ -60,12 +61,13 @@ INNOVATION_BOUND = 1e6
 
 def _range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
     """A scalar or a (low, high) pair inside [low, high], as a pair."""
-    pair = (value, value) if np.isscalar(value) else tuple(value)  # type: ignore[arg-type]
-    try:
-        lo, hi = (float(v) for v in pair)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r} must be a number or a (low, high) pair") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo <= hi <= high):
+    if isinstance(value, (list, tuple, np.ndarray)):
+        if len(value) != 2:
+            raise ValueError(f"{name}={value!r} must be a number or a (low, high) pair")
+        lo, hi = (real(name, v, low=low, high=high) for v in value)
+    else:
+        lo = hi = real(name, value, low=low, high=high)
+    if lo > hi:
         raise ValueError(f"{name}={value!r} must satisfy {low} <= low <= high <= {high}")
     return lo, hi
 
@@ -132,9 +134,15 @@ class FaultDistribution:
             object.__setattr__(self, name, values)
         magnitude = self.magnitude
         if isinstance(magnitude, list):
-            if not magnitude or not all(np.isfinite(float(m)) for m in magnitude):
-                raise ValueError(f"fault_distribution magnitude={magnitude!r}: finite values")
-            object.__setattr__(self, "magnitude", [float(m) for m in magnitude])
+            values = [
+                real("fault_distribution magnitude", m, low=-10.0, high=10.0) for m in magnitude
+            ]
+            if not values or 0.0 in values:
+                raise ValueError(
+                    f"fault_distribution magnitude={magnitude!r}: a non-empty list of non-zero "
+                    "values in [-10, 10] (a zero-size fault is no fault)"
+                )
+            object.__setattr__(self, "magnitude", values)
         else:
             object.__setattr__(self, "magnitude", _range("magnitude", magnitude, 1e-6, 10.0))
         for name in ("onset", "ramp_time", "period", "drift_time"):
@@ -324,17 +332,8 @@ def _choice(allowed: tuple[str, ...]) -> Callable[[str, Any], str]:
     return check
 
 
-def _seconds(name: str, value: Any) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if not ok or not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name}={value!r} must be a positive number of seconds")
-    return float(value)
-
-
 def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise ValueError(f"{name}={value!r} must be a finite number")
-    return float(value)
+    return real(name, value)
 
 
 def _flag(name: str, value: Any) -> bool:
@@ -360,8 +359,8 @@ def _noise(name: str, noise: Any) -> NoiseConfig:
 _KWARG_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "obs_mode": _choice(OBS_MODES),
     "loop": _choice(LOOPS),
-    "dt": _seconds,
-    "episode_seconds": _seconds,
+    "dt": positive_seconds,
+    "episode_seconds": positive_seconds,
     "operating_point": lambda name, v: _range(name, v, OP_MIN, OP_MAX),
     "deterioration": lambda name, v: _range(name, v, 0.0, 1.0),
     "noise": _noise,

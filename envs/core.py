@@ -15,6 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from fdigym.checks import real
 from fdigym.envs import gps_design, kernel
 from fdigym.envs.config import (
     GPV_NAMES,
@@ -26,11 +27,11 @@ from fdigym.envs.config import (
 from fdigym.envs.ge21 import (
     ACTUATORS,
     COMPONENTS,
+    OP_MAX,
+    OP_MIN,
     SurrogateParameters,
     closed_loop_trim,
     steady_state,
-    validate_deterioration,
-    validate_operating_point,
 )
 from fdigym.envs.noise import noise_key
 from fdigym.envs.regulator import regulator_gains
@@ -116,9 +117,9 @@ def _draw_episodes(
         det = float(rng.uniform(*cfg.deterioration))
         faults = cfg.fault_distribution.sample(rng)
         if opt.get("operating_point") is not None:
-            op = float(validate_operating_point(opt["operating_point"]))
+            op = real("operating_point", opt["operating_point"], low=OP_MIN, high=OP_MAX)
         if opt.get("deterioration") is not None:
-            det = float(validate_deterioration(opt["deterioration"]))
+            det = real("deterioration", opt["deterioration"], low=0.0, high=1.0)
         if opt.get("faults") is not None:
             faults = opt["faults"]
         ops.append(op)
@@ -139,6 +140,15 @@ def _onsets(faults: Sequence) -> tuple[float, float, float, int]:
         min((t for t, c in onsets if c >= n_actuators), default=np.inf),
         sum({1 << c for _, c in onsets}),
     )
+
+
+def resolve_options(config: EnvConfig, seed: int, options: Mapping | None) -> dict:
+    """The fully specified reset options of the episode ``(seed, options)``: what ``options``
+    gives, as given, and what it leaves open (operating point, deterioration, faults) as the
+    seed draws it. Resetting with the result runs the same episode bit for bit."""
+    (op,), (det,), (faults,) = _draw_episodes(config, [validate_seed(seed)], [options])
+    drawn = {"operating_point": op, "deterioration": det, "faults": [f.to_dict() for f in faults]}
+    return {**drawn, **{k: v for k, v in (options or {}).items() if v is not None}}
 
 
 class EngineBatch:

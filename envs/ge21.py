@@ -157,7 +157,7 @@ def dc_gain_op9() -> np.ndarray:
 
 def validate_operating_point(op: object) -> np.ndarray:
     """Operating point(s) as a float array, or ``ValueError`` naming the bad value."""
-    arr = np.asarray(op, dtype=float)
+    arr = np.asarray(op, dtype=float) if np.asarray(op).dtype.kind in "iuf" else np.array(np.nan)
     if not np.all(np.isfinite(arr)) or np.any(arr < OP_MIN) or np.any(arr > OP_MAX):
         raise ValueError(f"operating_point={op!r} must lie in [{OP_MIN}, {OP_MAX}]")
     return arr
@@ -165,7 +165,8 @@ def validate_operating_point(op: object) -> np.ndarray:
 
 def validate_deterioration(level: object) -> np.ndarray:
     """Deterioration level(s) as a float array in [0, 1], or ``ValueError``."""
-    arr = np.asarray(level, dtype=float)
+    given = np.asarray(level)
+    arr = given.astype(float) if given.dtype.kind in "iuf" else np.array(np.nan)
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or np.any(arr > 1.0):
         raise ValueError(f"deterioration={level!r} must lie in [0, 1] (0 = new engine)")
     return arr

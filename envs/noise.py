@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fdigym.checks import real
 from fdigym.envs import kernel
 
 
@@ -33,10 +34,12 @@ class NoiseConfig:
 
     def __post_init__(self) -> None:
         for name, size in (("sensor", 3), ("servo", 3), ("process", 2)):
-            value = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (size,))
-            if not np.all(np.isfinite(value)) or np.any(value < 0.0):
-                raise ValueError(f"noise {name}={getattr(self, name)!r} must be >= 0 and finite")
-            object.__setattr__(self, name, tuple(float(v) for v in value))
+            given = getattr(self, name)
+            values = list(given) if isinstance(given, (list, tuple, np.ndarray)) else [given]
+            if len(values) not in (1, size):
+                raise ValueError(f"noise {name}={given!r} must be one number or {size} numbers")
+            stds = [real(f"noise {name}", v, low=0.0) for v in values]
+            object.__setattr__(self, name, tuple(stds * (size // len(stds))))
 
     def kernel_config(self, dt: float, substeps: int) -> np.ndarray:
         """The float configuration vector of the kernel (:mod:`fdigym.envs.kernel`, ``C_*``)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdigym._jit import compiled
+from fdigym.checks import real
 
 #: Parameters each shape requires (beyond ``component``, ``shape`` and ``onset``).
 SHAPE_PARAMETERS: dict[str, tuple[str, ...]] = {
@@ -45,16 +46,21 @@ DEAD_VALUE = -1.0
 _SHAPE_CODE = {name: code for code, name in enumerate(SHAPES)}
 
 
-def _number(d: Mapping, key: str, *, positive: bool = False) -> float:
-    value = d[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"fault {key}={value!r} is not a number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"fault {key}={value!r} must be finite")
-    if positive and value <= 0.0:
-        raise ValueError(f"fault {key}={value!r} must be > 0")
-    return value
+#: Bounds of each numeric fault parameter (per unit, seconds, per unit per second): inside
+#: them every signal the shapes produce is finite, so the readings stay inside their range.
+PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
+    "onset": (0.0, 1e9),
+    "magnitude": (-10.0, 10.0),
+    "value": (-10.0, 10.0),
+    "rate": (-100.0, 100.0),
+    "ramp_time": (1e-6, 1e9),
+    "period": (1e-3, 1e9),
+}
+
+
+def _number(d: Mapping, key: str) -> float:
+    low, high = PARAMETER_BOUNDS[key]
+    return real(f"fault {key}", d[key], low=low, high=high)
 
 
 @dataclass(frozen=True)
@@ -99,9 +105,9 @@ class Fault:
             if key not in d:
                 raise ValueError(f"fault {dict(d)!r} is missing {key!r}")
         component, shape = d["component"], d["shape"]
-        if component not in components:
+        if not isinstance(component, str) or component not in components:
             raise ValueError(f"fault component {component!r} is not one of {list(components)}")
-        if shape not in SHAPE_PARAMETERS:
+        if not isinstance(shape, str) or shape not in SHAPE_PARAMETERS:
             raise ValueError(f"fault shape {shape!r} is not one of {list(SHAPES)}")
         required = SHAPE_PARAMETERS[shape]
         allowed = {"component", "shape", "onset", *required, *SHAPE_OPTIONAL.get(shape, ())}
@@ -115,12 +121,8 @@ class Fault:
         if missing:
             raise ValueError(f"fault shape {shape!r} needs {missing}, got {dict(d)!r}")
         onset = _number(d, "onset")
-        if onset < 0.0:
-            raise ValueError(f"fault onset={onset!r} must be >= 0")
         params = {
-            key: _number(d, key, positive=key in ("ramp_time", "period"))
-            for key in (*required, *SHAPE_OPTIONAL.get(shape, ()))
-            if key in d
+            key: _number(d, key) for key in (*required, *SHAPE_OPTIONAL.get(shape, ())) if key in d
         }
         return cls(component=str(component), shape=str(shape), onset=onset, **params)
 

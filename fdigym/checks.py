@@ -1,0 +1,108 @@
+"""The checks of numbers and JSON at every boundary (env kwargs and reset options, fault dicts,
+suite and results files, the command line): one validator per kind of number, each raising
+``ValueError`` with the name, the bad value and what is allowed.
+
+A boolean is never a number here (``True`` is not 1.0), a number is a scalar (``[[5]]`` is
+not 5), NaN and infinities are refused wherever a finite value is meant, and an integer must
+be integral (``1.5`` is not a seed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from typing import Any
+
+import numpy as np
+
+#: Nesting depth allowed in JSON read from files (deeper: refused, never a RecursionError).
+JSON_MAX_DEPTH = 64
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def real(
+    name: str,
+    value: object,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+) -> float:
+    """``value`` as a finite float in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+    bounds = _bounds_text(low, high, low_open)
+    if not _is_real(value) or not math.isfinite(float(value)):
+        raise ValueError(f"{name}={value!r} must be a finite number{bounds}")
+    x = float(value)
+    if low is not None and (x <= low if low_open else x < low):
+        raise ValueError(f"{name}={value!r} must be a finite number{bounds}")
+    if high is not None and x > high:
+        raise ValueError(f"{name}={value!r} must be a finite number{bounds}")
+    return x
+
+
+def _bounds_text(low: float | None, high: float | None, low_open: bool) -> str:
+    if low is not None and high is not None:
+        return f" in {'(' if low_open else '['}{low:g}, {high:g}]"
+    if low is not None:
+        return f" {'>' if low_open else '>='} {low:g}"
+    if high is not None:
+        return f" <= {high:g}"
+    return ""
+
+
+def positive_seconds(name: str, value: object) -> float:
+    """A duration: a finite number of seconds > 0."""
+    if not _is_real(value) or not math.isfinite(float(value)) or float(value) <= 0:
+        raise ValueError(f"{name}={value!r} must be a positive, finite number of seconds")
+    return float(value)
+
+
+def integer(name: str, value: object, *, low: int | None = None) -> int:
+    """An integral number (an int, or a float with an integral value) ``>= low``."""
+    ok = _is_real(value) and math.isfinite(float(value)) and float(value) == int(value)
+    if not ok or (low is not None and int(value) < low):
+        allowed = "an integer" + (f" >= {low}" if low is not None else "")
+        raise ValueError(f"{name}={value!r} must be {allowed}")
+    return int(value)
+
+
+def parse_json(text: str, source: str) -> Any:
+    """JSON text as Python values; invalid JSON, a duplicate key, NaN or Infinity, or nesting
+    deeper than :data:`JSON_MAX_DEPTH` raise ``ValueError`` naming ``source``."""
+
+    def unique(pairs: list[tuple[str, Any]]) -> dict:
+        keys = [k for k, _ in pairs]
+        duplicated = sorted({k for k in keys if keys.count(k) > 1})
+        if duplicated:
+            raise ValueError(f"{source}: duplicate key(s) {duplicated} in one JSON object")
+        return dict(pairs)
+
+    def constant(word: str) -> float:
+        raise ValueError(f"{source}: {word} is not a JSON number (use a finite value)")
+
+    if _depth(text) > JSON_MAX_DEPTH:
+        raise ValueError(f"{source}: JSON nested deeper than {JSON_MAX_DEPTH} levels")
+    try:
+        return json.loads(text, object_pairs_hook=unique, parse_constant=constant)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{source}: not valid JSON ({err})") from None
+
+
+def _depth(text: str) -> int:
+    """The deepest nesting of brackets outside strings (vectorized: no recursion, no loop
+    per character)."""
+    bare = _STRINGS.sub("", text).encode()
+    codes = np.frombuffer(bare, dtype=np.uint8)
+    steps = np.isin(codes, _OPEN).astype(np.int64) - np.isin(codes, _CLOSE)
+    return int(np.cumsum(steps).max(initial=0))
+
+
+_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
+_OPEN = np.frombuffer(b"[{", dtype=np.uint8)
+_CLOSE = np.frombuffer(b"]}", dtype=np.uint8)
