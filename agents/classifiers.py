@@ -55,6 +55,7 @@ import torch
 from torch import nn
 
 from fdigym.agents.common import (
+    check_family,
     read_checkpoint,
     torch_threads,
     weights_digest,
@@ -576,6 +577,7 @@ class LearnedIsolator:
     ) -> LearnedIsolator:
         """The isolator stored in a checkpoint file."""
         model, data = load_checkpoint(path)
+        check_family(path, name, data["kind"])
         return cls(
             model,
             name=name or data["kind"],

@@ -1,11 +1,12 @@
 """Glue shared by the classifiers and the RL agents: checkpoint files (one way to write them,
-with a SHA-256 of the weights, and one way to read them: ``weights_only=True``, format and
-checksum checked, errors naming the file and the reason) and torch's thread count for
-inference."""
+with a SHA-256 of the weights and one of the whole checkpoint, header included, and one way to
+read them: ``weights_only=True``, format and both checksums checked, errors naming the file and
+the reason) and torch's thread count for inference."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,10 +27,50 @@ def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
     return digest.hexdigest()
 
 
+#: The families of the shipped models, by the names they are loaded under.
+SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
+SHIPPED_AGENTS = ("ppo", "dqn")
+
+
+def check_family(path: str | Path, name: str | None, family: str) -> None:
+    """``ValueError`` when a checkpoint of ``family`` is loaded under another family's name
+    (``cnn-raw`` weights saved as ``mlp-innov.pt`` would be scored as mlp-innov)."""
+    if name in (*SHIPPED_CLASSIFIERS, *SHIPPED_AGENTS) and name != family:
+        raise ValueError(
+            f"{path}: a {family} checkpoint cannot be loaded under the name {name!r} (the name "
+            f"of another family); load it as {family!r} or under a name of its own"
+        )
+
+
+#: The checksums a checkpoint carries: of its weights (a model's identity, quoted by the
+#: cards of the models that read it) and of everything in it, header and weights.
+DIGEST_FIELDS = ("sha256", "checkpoint_sha256")
+
+
+def checkpoint_digest(data: dict[str, Any]) -> str:
+    """SHA-256 over a checkpoint's every field but its checksums: the header (threshold,
+    persistence, settings, card...) as canonical JSON and the weights' digest. An edited
+    header value is as detectable as a flipped weight bit."""
+    header = {k: v for k, v in data.items() if k not in (*DIGEST_FIELDS, "state_dict")}
+
+    def tensor(value: object) -> str:
+        if isinstance(value, torch.Tensor):
+            return weights_digest({"tensor": value})
+        raise TypeError(f"a checkpoint header holds a {type(value).__name__}")
+
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), default=tensor)
+    digest = hashlib.sha256(text.encode())
+    digest.update(weights_digest(data["state_dict"]).encode())
+    return digest.hexdigest()
+
+
 def write_checkpoint(path: str | Path, data: dict[str, Any]) -> None:
-    """Save ``data`` (plain values and tensors, with a ``state_dict``) and the SHA-256 of its
-    weights."""
-    torch.save({**data, "sha256": weights_digest(data["state_dict"])}, Path(path))
+    """Save ``data`` (plain values and tensors, with a ``state_dict``), the SHA-256 of its
+    weights and that of the whole checkpoint."""
+    body = {k: v for k, v in data.items() if k not in DIGEST_FIELDS}
+    sealed = {**body, "sha256": weights_digest(data["state_dict"])}
+    sealed["checkpoint_sha256"] = checkpoint_digest(sealed)
+    torch.save(sealed, Path(path))
 
 
 def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
@@ -68,6 +109,22 @@ def read_checkpoint(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
         raise ValueError(
             f"{path}: weights do not match their SHA-256 (file damaged or "
             f"edited): {actual[:12]}... != {expected[:12]}..."
+        )
+    sealed = data.get("checkpoint_sha256")
+    if not isinstance(sealed, str):
+        raise ValueError(
+            f"{path}: checkpoint has no SHA-256 of its header (written by an earlier fdigym, "
+            "whose checksum covered only the weights); regenerate it with `fdigym train`"
+        )
+    try:
+        whole = checkpoint_digest(data)
+    except TypeError as err:
+        raise ValueError(f"{path}: checkpoint header is not plain data ({err})") from None
+    if whole != sealed:
+        raise ValueError(
+            f"{path}: checkpoint header does not match its SHA-256 (a field such as the "
+            f"threshold or the settings was edited, or the file is damaged): "
+            f"{whole[:12]}... != {sealed[:12]}..."
         )
     return data
 

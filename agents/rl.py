@@ -52,7 +52,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
 from fdigym import __version__
-from fdigym.agents.common import read_checkpoint, torch_threads, write_checkpoint
+from fdigym.agents.common import (
+    check_family,
+    read_checkpoint,
+    torch_threads,
+    write_checkpoint,
+)
 from fdigym.agents.datasets import training_episodes
 from fdigym.agents.rl_data import (
     behaviour_cloning,
@@ -64,6 +69,7 @@ from fdigym.agents.rl_data import (
 from fdigym.agents.rl_env import OBSERVATIONS, GLRObservations, SB3VecEnv
 from fdigym.agents.rl_policies import AsinhExtractor, PosteriorExtractor, loss_dqn_policy
 from fdigym.agents.train import ClassifierSettings
+from fdigym.checks import numeric_fields
 from fdigym.envs.config import BayesRisk, EnvConfig
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 from fdigym.splits import SEED_RANGES
@@ -145,6 +151,7 @@ class RLSettings:
     curve_episodes: int = 420
 
     def __post_init__(self) -> None:
+        numeric_fields(self)
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo={self.algo!r} is not one of {list(ALGORITHMS)}")
         if self.observations not in OBSERVATIONS:
@@ -611,6 +618,7 @@ class RLIsolator:
             settings = RLSettings(**raw)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: checkpoint field 'settings' is not valid ({err})") from None
+        check_family(path, name, settings.algo)
         model = _build(settings, settings.training_env(1), teacher_weights=False)
         try:
             model.policy.load_state_dict(data["state_dict"])

@@ -26,6 +26,7 @@ from fdigym.agents.classifiers import (
     save_checkpoint,
 )
 from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
+from fdigym.checks import integer, numeric_fields, positive_seconds, real
 from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
@@ -81,6 +82,22 @@ class ClassifierSettings:
         return cls(**{**KIND_SETTINGS.get(kind, {}), **given})
 
     def __post_init__(self) -> None:
+        numeric_fields(self)
+        positive_seconds("time_limit_s", self.time_limit_s)
+        for name in (
+            "episodes",
+            "samples_per_episode",
+            "validation_episodes",
+            "calibration_episodes",
+            "window",
+            "epochs",
+            "batch_size",
+            "persistence",
+        ):
+            integer(name, getattr(self, name), low=1)
+        real("learning_rate", self.learning_rate, low=0.0, low_open=True)
+        real("isolation_odds", self.isolation_odds, low=1.0)
+        real("false_alarm_rate", self.false_alarm_rate, low=0.0, high=1.0, low_open=True)
         used = self.episodes + self.validation_episodes
         room = CALIBRATION_SEED - SEED_RANGES["standard/train"][0]
         if used > room:

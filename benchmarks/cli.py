@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,8 @@ from fdigym.benchmarks.commands import (
     add_arguments,
     from_namespace,
 )
+from fdigym.benchmarks.storage import check_writable, checkpoint_path
+from fdigym.checks import parse_json
 
 
 def _simulate(args: SimulateArgs) -> int:
@@ -30,7 +31,7 @@ def _simulate(args: SimulateArgs) -> int:
     from fdigym.faults import parse_faults
     from fdigym.parity import line_angles
 
-    faults = json.loads(args.fault) if args.fault else None
+    faults = parse_json(args.fault, "--fault") if args.fault else None
     cases = [("fault-free", [])]
     cases.append(
         (
@@ -101,7 +102,6 @@ def _bench(args: BenchArgs) -> int:
         isolator_factory,
     )
     from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
-    from fdigym.benchmarks.storage import check_writable
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
@@ -112,6 +112,8 @@ def _bench(args: BenchArgs) -> int:
         isolator_factory(spec)  # unknown names fail before any work
     executor = make_executor(args.executor, args.address, args.workers)
     out = check_writable(args.out)  # resolved before any plugin code runs
+    if hasattr(executor, "start"):
+        executor.start()  # a cluster that cannot be joined fails before any work
     board = len(suites) > 1
     print(
         f"fdigym bench: {', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
@@ -164,7 +166,7 @@ def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
 def _reproduce(args: ReproduceArgs) -> int:
     from fdigym.benchmarks.reproduce import write_reproduction
 
-    written = write_reproduction(args.out, args.what)
+    written = write_reproduction(check_writable(args.out), args.what)
     print(f"fdigym reproduce {args.what}: wrote {', '.join(str(p) for p in written)}")
     return 0
 
@@ -181,7 +183,7 @@ def _train(args: TrainArgs) -> int:
         from fdigym.agents.rl import RLSettings
         from fdigym.agents.train import ClassifierSettings
 
-        out = Path(args.out) if args.out else HERE
+        out = check_writable(args.out) if args.out else HERE
         jobs = [
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]
@@ -198,7 +200,7 @@ def _train(args: TrainArgs) -> int:
     else:
         name = args.kind if args.what == "classifier" else args.algo
         settings = args.classifier_settings() if args.what == "classifier" else args.rl_settings()
-        out = args.out or f"runs/models/{name}.pt"
+        out = checkpoint_path(args.out or f"runs/models/{name}.pt")
         if args.seeds is None:
             if args.executor != "local":
                 raise ValueError("--executor ray trains a sweep: give --seeds too")
@@ -227,7 +229,7 @@ def _train(args: TrainArgs) -> int:
 def _perf(args: PerfArgs) -> int:
     from fdigym.benchmarks.perf import perf_markdown, run_perf
 
-    results = run_perf(args.out, quick=args.quick)
+    results = run_perf(check_writable(args.out), quick=args.quick)
     print(perf_markdown(results))
     print(f"written: {args.out}/perf.json, {args.out}/perf.md")
     return 0
@@ -260,6 +262,14 @@ COMMANDS = {
 }
 
 
+#: What an interrupted command keeps, and how to go on.
+INTERRUPTED = {
+    "bench": "Entries that finished are kept in the report folder; run the same command "
+    "again to resume (--force starts over).",
+    "train": "Checkpoints are written only when training ends: nothing of this run was saved.",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fdigym`` command, from the commands' settings."""
     parser = argparse.ArgumentParser(
@@ -287,6 +297,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"fdigym {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            f"\nfdigym {args.command}: interrupted. {INTERRUPTED.get(args.command, '')}".rstrip(),
+            file=sys.stderr,
+        )
+        return 130
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ the project folders on the driver's path, passed to local workers as ``PYTHONPAT
 from __future__ import annotations
 
 import os
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -63,14 +64,21 @@ class RayExecutor:
 
         if ray.is_initialized():
             return
-        ray.init(
-            address=self.address,
-            num_cpus=self.workers if self.address is None else None,
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-            runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(project_paths())}},
-        )
+        _check_reachable(self.address)
+        try:
+            ray.init(
+                address=self.address,
+                num_cpus=self.workers if self.address is None else None,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(project_paths())}},
+            )
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            first = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ValueError(
+                f"--address {self.address!r}: cannot join a Ray cluster ({first})"
+            ) from None
 
     def __call__(
         self,
@@ -116,6 +124,24 @@ class RayExecutor:
                 a, b = ranges[k]
                 progress((b - a) * steps)
         return entry_from_parts(suite, parts, time.monotonic() - started)
+
+
+def _check_reachable(address: str | None) -> None:
+    """``ValueError`` when ``host:port`` has nothing listening (Ray itself would report a
+    misleading authentication error); other forms (``auto``, ``ray://``) are left to Ray."""
+    if address is None or address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--address {address!r} must be host:port, auto or ray://host:port")
+    try:
+        socket.create_connection((host, int(port)), timeout=5.0).close()
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise ValueError(
+            f"--address {address!r}: no Ray cluster answers there ({reason}); start one with "
+            "`ray start --head`, or leave --address out to run a local instance"
+        ) from None
 
 
 def _steps_per_episode(suite: Suite) -> int:

@@ -36,7 +36,7 @@ from fdigym.benchmarks.scoring import (
     episode_columns,
     stored_metrics_hold,
 )
-from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
+from fdigym.benchmarks.storage import load_results, locked, shorten, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.rollout import run_episodes
@@ -44,8 +44,6 @@ from fdigym.envs.rollout import run_episodes
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
 #: runs with its own seed, so the outcomes do not depend on the chunk size.
 CHUNK = 4096
-#: Characters of an error message kept in results (a longer one is cut, saying by how much).
-MAX_ERROR_CHARS = 2000
 
 
 def run_part(
@@ -155,19 +153,12 @@ def git_commit() -> str | None:
 
 def describe_error(err: BaseException) -> str:
     """``Type: message`` of an exception, even one whose ``__str__`` raises; a message past
-    :data:`MAX_ERROR_CHARS` is cut, saying how much was left out."""
+    :data:`fdigym.benchmarks.storage.MAX_ERROR_CHARS` is cut, saying how much was left out."""
     try:
         text = str(err)
     except Exception:  # a hostile __str__ must not kill the harness's own handler
         text = f"<unprintable {type(err).__name__}>"
     return shorten(f"{type(err).__name__}: {text}")
-
-
-def shorten(text: str, limit: int = MAX_ERROR_CHARS) -> str:
-    """``text`` cut to ``limit`` characters, saying how many were left out."""
-    if len(text) <= limit:
-        return text
-    return f"{text[:limit]}... ({len(text) - limit} more characters)"
 
 
 def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:

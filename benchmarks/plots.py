@@ -11,6 +11,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fdigym.benchmarks.genie import episode_snr
+from fdigym.benchmarks.scoring import usable_bound
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.metrics import CLASSES
@@ -238,7 +239,7 @@ def deadline_figure(
     results: dict, ok: dict[str, dict], names: list[str], styles: dict[str, dict]
 ) -> Figure:
     """Balanced accuracy within a deadline against the deadline, with the genie's curve."""
-    genie = results.get("bounds", {}).get("genie")
+    genie = usable_bound(results)
     fig, _ = _figure(8, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     for spec in names:
@@ -259,7 +260,7 @@ def snr_figure(
 ) -> Figure | None:
     """Recall against the episode's isolation SNR in octiles, with the genie's; None without
     a genie bound or with fewer than 10 faulty episodes."""
-    genie = results.get("bounds", {}).get("genie")
+    genie = usable_bound(results)
     if not genie:
         return None
     snr = episode_snr(genie["episodes"])

@@ -10,6 +10,7 @@ import sys
 from importlib.metadata import entry_points
 from typing import Any
 
+from fdigym.benchmarks.storage import shorten
 from fdigym.isolation import Isolator
 
 #: Built-in isolators: name -> "module:Class".
@@ -48,6 +49,11 @@ def _load(target: str) -> Any:
         obj = importlib.import_module(module)
     except ImportError as err:
         raise ValueError(f"isolator {target!r}: cannot import {module!r} ({err})") from None
+    except Exception as err:  # a plugin's module may raise anything while it is imported
+        raise ValueError(
+            f"isolator {target!r}: importing {module!r} raised {type(err).__name__}: "
+            f"{shorten(str(err), 300)}"
+        ) from None
     for part in attr.split("."):
         if not hasattr(obj, part):
             raise ValueError(f"isolator {target!r}: {module!r} has no {attr!r}")
@@ -97,7 +103,13 @@ def isolator_factory(spec: str) -> Any:
         return _load(BUILTIN_ISOLATORS[spec])
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == spec:
-            return ep.load()
+            try:
+                return ep.load()
+            except Exception as err:  # as for a module:Class, whatever the plugin raises
+                raise ValueError(
+                    f"isolator {spec!r}: loading entry point {ep.value!r} raised "
+                    f"{type(err).__name__}: {shorten(str(err), 300)}"
+                ) from None
     if ":" in spec:
         return _load(spec)
     plugins = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))

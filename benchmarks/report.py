@@ -19,6 +19,8 @@ import numpy as np
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
 from fdigym.benchmarks.plots import CAPTIONS, learning_curve_figure, make_plots, render
+from fdigym.benchmarks.scoring import usable_bound
+from fdigym.benchmarks.storage import shorten
 from fdigym.metrics import CLASSES
 
 RANKING_RULE = (
@@ -143,17 +145,40 @@ def leaderboard_text(results: dict) -> str:
     )
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"FAILED {r['isolator']}: {r['error']}")
+            lines.append(f"FAILED {r['isolator']}: {shorten(str(r['error']), 300)}")
     line = genie_line(results)
     if line:
         lines.append(line)
+    lines.append(origin_line(results))
     return "\n".join(lines)
+
+
+#: What each ``origin`` of an entry means, in the order the reports list them.
+ORIGINS = {
+    "computed": "computed in this run",
+    "kept": "kept from an earlier run into this folder, metrics recomputed from its stored "
+    "episodes (equal)",
+    "corrected": "kept from an earlier run, its stored metrics did not match its stored "
+    "episodes: shown with the recomputed ones",
+}
+
+
+def origin_line(results: dict) -> str:
+    """Which entries were computed in this run and which were kept (and verified)."""
+    groups: dict[str, list[str]] = {}
+    for spec, entry in results["isolators"].items():
+        groups.setdefault(entry.get("origin", "computed"), []).append(spec)
+    parts = [f"{ORIGINS[o]}: {', '.join(groups[o])}" for o in ORIGINS if o in groups]
+    return "Entries " + "; ".join(parts) + "." if parts else "No entries."
 
 
 def genie_line(results: dict) -> str | None:
     """One sentence on the suite's genie bound (not ranked), or None without one."""
-    genie = results.get("bounds", {}).get("genie")
-    if not genie:
+    stored = results.get("bounds", {}).get("genie")
+    genie = usable_bound(results)
+    if stored is not None and genie is None:
+        return f"bound (not ranked): genie failed: {shorten(str(stored.get('error')), 300)}"
+    if genie is None:
         return None
     m = genie["metrics"]
     return (
@@ -169,7 +194,8 @@ def _markdown_table(rows: list[dict]) -> str:
         if r["status"] == "ok":
             lines.append("| " + " | ".join(_fmt(r.get(k)) for k, _ in COLUMNS) + " |")
         else:
-            lines.append(f"| failed | {r['isolator']} | {r['error']} |" + " |" * (len(heads) - 3))
+            error = shorten(str(r["error"]), 300).replace("|", "\\|").replace("\n", " ")
+            lines.append(f"| failed | {r['isolator']} | {error} |" + " |" * (len(heads) - 3))
     return "\n".join(lines)
 
 
@@ -186,16 +212,18 @@ def write_report(
         (out / name).write_bytes(data)
         written.append(out / name)
     suite = results["suite"]
+    machine = results.get("machine") or {}
     intro = (
         f"Suite **{suite['name']}**: {suite['episodes']} episodes, env "
         f"`{suite['env']['id']}` with kwargs `{suite['env']['kwargs']}`. fdigym "
         f"{results['fdigym_version']}, commit {results.get('commit') or 'unknown'}, "
-        f"machine {results['machine']['cpu']} ({results['machine']['cores']} cores)."
+        f"machine {machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores)."
     )
     md = ["# fdigym leaderboard", "", intro, "", RANKING_RULE, "", _markdown_table(rows), ""]
     line = genie_line(results)
     if line:
         md += [line[0].upper() + line[1:] + ".", ""]
+    md += [origin_line(results), ""]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
@@ -205,6 +233,7 @@ def write_report(
         f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
         f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
         _html_table(rows, genie_line(results)),
+        f"<p>{html.escape(origin_line(results))}</p>",
     ]
     body += [
         html_page.svg_figure(name.rsplit(".", 1)[0], data, CAPTIONS[name.rsplit(".", 1)[0]])
@@ -223,7 +252,7 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
     body, foot = [], []
     for r in rows:
         if r["status"] != "ok":
-            error = html.escape(str(r["error"]))
+            error = html.escape(shorten(str(r["error"]), 2000))
             foot.append(
                 f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
                 f"<td colspan='{len(COLUMNS) - 2}'>{error}</td></tr>"
@@ -331,7 +360,7 @@ def write_board(
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
     heads = ["rank", "isolator", "worst score", *(f"{s} score" for s in suites)]
-    genie = [per_suite[s].get("bounds", {}).get("genie") for s in suites]
+    genie = [usable_bound(per_suite[s]) for s in suites]
     bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
     figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
     curves = ""

@@ -17,6 +17,16 @@ import numpy as np
 from fdigym.benchmarks.formats import ResultsFile, validate
 from fdigym.checks import parse_json
 
+#: Characters of an error message kept in results (a longer one is cut, saying by how much).
+MAX_ERROR_CHARS = 2000
+
+
+def shorten(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how many were left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
+
 
 def jsonable(value: Any) -> Any:
     if isinstance(value, dict):
@@ -61,6 +71,19 @@ def check_writable(out_dir: str | Path) -> Path:
     return out
 
 
+def checkpoint_path(path: str | Path) -> Path:
+    """A checkpoint file to write, checked before any training (so that no trained model is
+    lost at the end): not a folder, in a writable folder."""
+    file = Path(path)
+    if file.is_dir():
+        raise ValueError(
+            f"--out {str(path)!r} is a folder: give the checkpoint's file, such as "
+            f"{str(file / 'model.pt')!r}"
+        )
+    check_writable(file.parent)
+    return file
+
+
 def load_results(path: Path) -> dict | None:
     """Previous results at ``path``, or None if absent; a corrupt or foreign file raises."""
     if not path.exists():
@@ -84,7 +107,13 @@ def locked(out_dir: Path):
     """Hold ``out_dir/.lock`` for the block; a second run on the same folder is refused
     (``ValueError``) instead of silently losing one run's results."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    handle = open(out_dir / ".lock", "w")  # noqa: SIM115 (held for the block)
+    try:
+        handle = open(out_dir / ".lock", "w")  # noqa: SIM115 (held for the block)
+    except OSError as err:
+        raise ValueError(
+            f"{out_dir / '.lock'} cannot be opened as the folder's lock file "
+            f"({err.strerror or type(err).__name__}); remove it or use another --out"
+        ) from None
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

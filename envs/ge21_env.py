@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -30,6 +31,7 @@ from fdigym.envs.config import (
 )
 from fdigym.envs.core import SEED_BOUND, EngineBatch, validate_actions, validate_seed
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.faults import parse_faults
 from fdigym.isolation import declared_component
 from fdigym.metrics import Outcome
 
@@ -187,7 +189,7 @@ class GE21Env(gym.Env):
         self._history: list[np.ndarray] = []
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=None if seed is None else validate_seed(seed))
         batch = self._batch
         if seed is not None or self._first_seed is None:
             first = (
@@ -253,6 +255,8 @@ class GE21Env(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
+        if not self._history:
+            raise ResetNeeded("call reset() before render(): there is no episode to draw")
         from fdigym.envs.rendering import render_history
 
         return render_history(np.array(self._history), self._batch.fault_lists[0])
@@ -335,7 +339,7 @@ class GE21VectorEnv(VectorEnv):
     def _seeds(self, seed: int | Sequence[int] | None) -> list[int]:
         if seed is None:
             return [int(s) for s in self.np_random.integers(SEED_BOUND, size=self.num_envs)]
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if not isinstance(seed, (list, tuple, np.ndarray)):
             return [validate_seed(seed) + i for i in range(self.num_envs)]
         seeds = [validate_seed(s) for s in seed]
         if len(seeds) != self.num_envs:
@@ -343,18 +347,40 @@ class GE21VectorEnv(VectorEnv):
         return seeds
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)
-        per_env = [options] * self.num_envs
-        if options is not None and "per_env" in options:
-            per_env = list(options["per_env"])
-            if len(per_env) != self.num_envs:
-                raise ValueError(
-                    f"options['per_env'] has {len(per_env)} entries for {self.num_envs} envs"
-                )
-        self._batch.start(self._all, self._seeds(seed), per_env)
+        seeds = self._seeds(seed)
+        super().reset(seed=seeds[0] if isinstance(seed, (int, np.integer)) else None)
+        per_env = self._per_env(options)
+        self._batch.start(self._all, seeds, per_env)
         self._started = True
         self._autoreset[:] = False
         return self._batch.observations().copy(), self._infos()
+
+    def _per_env(self, options: dict | None) -> list[Mapping | None]:
+        """Each row's reset options: ``options`` shared (its faults read once, so every row
+        gets them), or ``options["per_env"]``, one entry per row and nothing beside it."""
+        if options is None:
+            return [None] * self.num_envs
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options={options!r} must be a dict")
+        if "per_env" not in options:
+            shared = dict(options)
+            if shared.get("faults") is not None:
+                shared["faults"] = parse_faults(shared["faults"], COMPONENTS)
+            return [shared] * self.num_envs
+        beside = sorted(set(options) - {"per_env"})
+        if beside:
+            raise ValueError(
+                f"options with 'per_env' take nothing beside it, got {beside}: put them in "
+                "each row's entry of per_env"
+            )
+        per_env = options["per_env"]
+        if not isinstance(per_env, (list, tuple)):
+            raise ValueError(f"options['per_env']={per_env!r} must be a list of option dicts")
+        if len(per_env) != self.num_envs:
+            raise ValueError(
+                f"options['per_env'] has {len(per_env)} entries for {self.num_envs} envs"
+            )
+        return list(per_env)
 
     def reset_rows(
         self, rows: Sequence[int], seeds: Sequence[int], options: Sequence[Mapping | None]

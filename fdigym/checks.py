@@ -9,6 +9,7 @@ be integral (``1.5`` is not a seed).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -106,3 +107,19 @@ def _depth(text: str) -> int:
 _STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
 _OPEN = np.frombuffer(b"[{", dtype=np.uint8)
 _CLOSE = np.frombuffer(b"]}", dtype=np.uint8)
+
+
+def numeric_fields(settings: object) -> None:
+    """Check every ``int`` and ``float`` field of a dataclass of settings (annotated as
+    ``int``, ``float``, ``float | None`` or ``int | None``) with :func:`integer` and
+    :func:`real`: ``clip_range="big"`` or ``epochs=True`` is refused by name, before it
+    reaches a trainer's own assertions."""
+    for f in dataclasses.fields(settings):  # type: ignore[arg-type]
+        kind = str(f.type).replace(" ", "")
+        value = getattr(settings, f.name)
+        if value is None and kind.endswith("|None"):
+            continue
+        if kind.removesuffix("|None") == "int":
+            integer(f.name, value)
+        elif kind.removesuffix("|None") == "float":
+            real(f.name, value)

@@ -14,6 +14,7 @@ from fdigym.agents.classifiers import (
     load_checkpoint,
     save_checkpoint,
 )
+from fdigym.agents.common import checkpoint_digest
 from fdigym.agents.datasets import (
     generate_dataset,
     labels_over_time,
@@ -204,15 +205,45 @@ def test_tampered_checkpoints_and_bad_headers_are_refused(tmp_path):
     torch.save({k: v for k, v in data.items() if k != "sha256"}, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="no SHA-256"):
         load_checkpoint(tmp_path / "old.pt")
+    unsealed = {k: v for k, v in data.items() if k != "checkpoint_sha256"}
+    torch.save(unsealed, tmp_path / "unsealed.pt")
+    with pytest.raises(ValueError, match="no SHA-256 of its header"):
+        load_checkpoint(tmp_path / "unsealed.pt")
     for field, bad in (
         ("threshold", float("nan")),
+        ("threshold", 1e9),
         ("persistence", 0),
+        ("persistence", 1_000_000),
         ("window", 2.5),
         ("window_reference_time", None),  # trained on unreferenced windows
     ):
+        # An edited header value is refused by the checksum; resealed, by the field's check.
         torch.save({**data, field: bad}, tmp_path / "bad.pt")
+        with pytest.raises(ValueError, match="header does not match its SHA-256"):
+            load_checkpoint(tmp_path / "bad.pt")
+        edited = {**data, field: bad}
+        torch.save({**edited, "checkpoint_sha256": checkpoint_digest(edited)}, tmp_path / "bad.pt")
+        if field in ("threshold", "persistence") and bad in (1e9, 1_000_000):
+            load_checkpoint(tmp_path / "bad.pt")  # in range: only the checksum guards it
+            continue
         with pytest.raises(ValueError, match=f"field '{field}'"):
             load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_a_checkpoint_loads_only_under_its_own_family_name(tmp_path):
+    from fdigym.agents.classifiers import LearnedIsolator
+    from fdigym.benchmarks.registry import checkpoint_factory
+
+    save_checkpoint(
+        tmp_path / "mlp-innov.pt", build_model("cnn-raw", 25, 6), "cnn-raw", 25, 0.7, 4, {}
+    )
+    with pytest.raises(ValueError, match="a cnn-raw checkpoint cannot be loaded under the name"):
+        LearnedIsolator.from_checkpoint(tmp_path / "mlp-innov.pt", name="mlp-innov")
+    with pytest.raises(ValueError, match="cannot be loaded under the name 'mlp-innov'"):
+        checkpoint_factory(str(tmp_path / "mlp-innov.pt"))()
+    (tmp_path / "mlp-innov.pt").rename(tmp_path / "mine.pt")
+    assert checkpoint_factory(str(tmp_path / "mine.pt"))().name == "mine"
+    assert LearnedIsolator.from_checkpoint(tmp_path / "mine.pt").name == "cnn-raw"
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -528,3 +559,18 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
         LearnedIsolator(
             trained.model, name="t", window=1, threshold=1.0, persistence=5, false_alarm_target=1.5
         )
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("action_repeat", 1), ("shield", False), ("shield_margin", 50.0)],
+)
+def test_an_rl_checkpoint_with_an_edited_setting_is_refused(tmp_path, field, value):
+    from fdigym.agents.pretrained import checkpoint
+    from fdigym.agents.rl import RLIsolator
+
+    data = torch.load(checkpoint("ppo"), weights_only=True)
+    assert data["settings"][field] != value
+    torch.save({**data, "settings": {**data["settings"], field: value}}, tmp_path / "ppo.pt")
+    with pytest.raises(ValueError, match="header does not match its SHA-256"):
+        RLIsolator.from_checkpoint(tmp_path / "ppo.pt")

@@ -7,11 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from fdigym.agents.classifiers import LearnedIsolator
+from fdigym.agents.common import SHIPPED_AGENTS, SHIPPED_CLASSIFIERS
 from fdigym.agents.rl import RLIsolator
 
 HERE = Path(__file__).parent
-CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
-AGENTS = ("ppo", "dqn")
+CLASSIFIERS = SHIPPED_CLASSIFIERS
+AGENTS = SHIPPED_AGENTS
 SHIPPED = CLASSIFIERS + AGENTS
 
 
