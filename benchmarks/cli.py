@@ -153,8 +153,14 @@ def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
         for name, entry in results["isolators"].items()
         if name in specs and entry.get("status") != "ok"
     )
+    failed += sorted(
+        f"the {name} bound on {suite}"
+        for suite, results in per_suite.items()
+        for name, entry in results.get("bounds", {}).items()
+        if entry.get("status") != "bound"
+    )
     if failed:
-        total = len(specs) * len(per_suite)
+        total = sum(len(specs) + len(r.get("bounds", {})) for r in per_suite.values())
         print(
             f"fdigym bench: {len(failed)} of {total} entries failed: {', '.join(failed)}",
             file=sys.stderr,

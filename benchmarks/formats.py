@@ -81,7 +81,7 @@ class SuiteFile(_Strict):
 
     name: str = Field(min_length=1)
     env: EnvSpec
-    deadline_s: PositiveFloat = DEFAULT_DEADLINE_S
+    deadline_s: float = Field(DEFAULT_DEADLINE_S, gt=0, allow_inf_nan=False)
     episodes: list[EpisodeSpec] = Field(min_length=1)
 
 
@@ -132,6 +132,9 @@ class Entry(BaseModel):
     metrics: Metrics | None = None
     episodes: EpisodeColumns | None = None
     error: str | None = None
+    #: ``computed`` in the run that wrote the file, ``kept`` from an earlier one (metrics
+    #: recomputed from its episodes, equal), ``corrected`` (recomputed, they differed).
+    origin: Literal["computed", "kept", "corrected"] | None = None
 
     @model_validator(mode="after")
     def _complete(self) -> Entry:

@@ -298,7 +298,8 @@ def _curve_axes(ax: Any, xlabel: str, ylabel: str) -> None:
     ax.set_ylim(0, 1.02)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.legend(fontsize=6, ncol=2, loc="upper left")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, ncol=2, loc="upper left")
     ax.figure.tight_layout()
 
 

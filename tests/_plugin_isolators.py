@@ -138,3 +138,33 @@ class RaisesUnprintable(AlwaysWatch):
 
     def act(self, obs, done):
         raise _Unprintable()
+
+
+#: Where :class:`SpawnsChild` writes its child's pid (the worker has no other channel).
+CHILD_PID_FILE = "fdigym-test-spawned-child.pid"
+
+
+class SpawnsChild(AlwaysWatch):
+    """Starts a long-lived child process (its pid in :data:`CHILD_PID_FILE` of the temporary
+    folder), then fails."""
+
+    name = "spawns-child"
+
+    def reset(self, n_envs, seed=None):
+        import os
+        import subprocess
+        import tempfile
+
+        child = subprocess.Popen(["sleep", "600"])
+        with open(os.path.join(tempfile.gettempdir(), CHILD_PID_FILE), "w") as f:
+            f.write(str(child.pid))
+        raise RuntimeError("left a child behind")
+
+
+class HugeError(AlwaysWatch):
+    """Raises an exception with a 5 MB message."""
+
+    name = "huge-error"
+
+    def act(self, obs, done):
+        raise RuntimeError("x" * 5_000_000)

@@ -443,7 +443,7 @@ def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
     )
     printed = capsys.readouterr()
     assert status == 1
-    assert "1 of 2 entries failed" in printed.err
+    assert "1 of 3 entries failed" in printed.err  # two isolators and the genie bound
     assert (tmp_path / "r" / "leaderboard.md").is_file()
 
 

@@ -1,0 +1,469 @@
+"""The catalogue of hostile and careless inputs: each is refused with a clear error (the bad
+value and what is allowed, a non-zero exit, no traceback) or handled correctly."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import fdigym  # noqa: F401
+from fdigym.benchmarks.cli import main
+from fdigym.benchmarks.harness import run_suite
+from fdigym.benchmarks.report import leaderboard_text
+from fdigym.benchmarks.suites import Suite, load_suite, suite_from_dict
+from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
+
+HERE = Path(__file__).parent
+BIAS = {"component": "PS3", "shape": "bias", "magnitude": -0.1, "onset": 1.0}
+
+
+def suite_file(tmp_path, episodes, kwargs=None, name="careless", **extra):
+    data = {
+        "name": name,
+        "env": {"id": "fdigym/GE21-v0", "kwargs": {"episode_seconds": 3.0, **(kwargs or {})}},
+        "episodes": episodes,
+        **extra,
+    }
+    path = tmp_path / "suite.json"
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    return path
+
+
+def bench(*args):
+    return main(["bench", "--no-progress", *map(str, args)])
+
+
+# 1. A suite episode that leaves its faults, operating point or age open.
+
+
+def test_an_omitted_fault_is_scored_as_the_fault_that_ran(tmp_path, capsys):
+    episodes = [{"seed": s} for s in range(6)]
+    path = suite_file(tmp_path, episodes, {"episode_seconds": 12.0})
+    suite = load_suite(path)
+    env = gym.make("fdigym/GE21-v0", episode_seconds=12.0)
+    for episode in suite.episodes:
+        _, info = env.reset(seed=episode["seed"])
+        resolved = episode["options"]
+        assert resolved["faults"] == info["faults"]
+        assert resolved["operating_point"] == info["operating_point"]
+        assert resolved["deterioration"] == info["deterioration"]
+    faulty = sum(bool(e["options"]["faults"]) for e in suite.episodes)
+    assert 0 < faulty < 6  # both kinds, so a miscount would show
+    status = bench(
+        "--suite", path, "--isolator", "_plugin_isolators:AlwaysWatch", "--out", tmp_path / "r"
+    )
+    assert status == 0, capsys.readouterr().err
+    results = json.loads((tmp_path / "r" / "results.json").read_text())
+    confusion = np.array(
+        results["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["confusion"]
+    )
+    assert confusion[0].sum() == 6 - faulty and confusion[1:].sum() == faulty
+    genie = results["bounds"]["genie"]
+    assert sum(o == "correct_rejection" for o in genie["episodes"]["outcome"]) == 6 - faulty
+
+
+def test_a_suite_file_and_its_resolved_form_are_one_suite(tmp_path):
+    open_suite = load_suite(suite_file(tmp_path, [{"seed": 3}, {"seed": 4, "options": {}}]))
+    explicit = Suite("careless", {"episode_seconds": 3.0}, open_suite.episodes)
+    assert explicit.digest == open_suite.digest
+
+
+# 2. Onsets outside the episode.
+
+
+@pytest.mark.parametrize("onset", [3.0, 50.0])
+def test_an_onset_at_or_after_the_episode_end_is_refused(tmp_path, onset):
+    episodes = [{"seed": 1, "options": {"faults": [{**BIAS, "onset": onset}]}}]
+    with pytest.raises(ValueError, match=r"episode 0: fault onset=.* not inside the episode"):
+        load_suite(suite_file(tmp_path, episodes))
+
+
+# 3. Entries and bounds kept from an earlier run.
+
+
+def tiny(tmp_path):
+    episodes = [
+        {"seed": 1, "options": {"operating_point": 9.0, "faults": [BIAS]}},
+        {"seed": 2, "options": {"operating_point": 9.0, "faults": []}},
+    ]
+    return load_suite(suite_file(tmp_path, episodes))
+
+
+def test_a_kept_entry_with_an_edited_score_is_shown_recomputed(tmp_path):
+    suite, out = tiny(tmp_path), tmp_path / "r"
+    run_suite(suite, ["_plugin_isolators:AlwaysWatch"], out, progress_bar=False, log=lambda m: None)
+    path = out / "results.json"
+    data = json.loads(path.read_text())
+    true_score = data["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["score"]
+    data["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["score"] = 0.999
+    data["bounds"]["genie"]["metrics"]["score"] = 0.123
+    path.write_text(json.dumps(data))
+    logs = []
+    again = run_suite(suite, [], out, progress_bar=False, log=logs.append)  # not rerun
+    entry = again["isolators"]["_plugin_isolators:AlwaysWatch"]
+    assert entry["metrics"]["score"] == true_score != 0.999
+    assert entry["origin"] == "corrected"
+    assert again["bounds"]["genie"]["metrics"]["score"] != 0.123
+    assert any("genie bound: stored records do not match their checksum" in m for m in logs)
+    text = leaderboard_text(again)
+    assert "0.999" not in text and "did not match its stored episodes" in text
+    third = run_suite(suite, [], out, progress_bar=False, log=lambda m: None)
+    assert third["isolators"]["_plugin_isolators:AlwaysWatch"]["origin"] == "kept"
+
+
+def test_results_of_another_fdigym_version_are_refused_without_force(tmp_path):
+    suite, out = tiny(tmp_path), tmp_path / "r"
+    run_suite(suite, ["_plugin_isolators:AlwaysWatch"], out, progress_bar=False, bounds=False)
+    path = out / "results.json"
+    data = json.loads(path.read_text())
+    path.write_text(json.dumps({**data, "fdigym_version": "0.0.1"}))
+    with pytest.raises(ValueError, match="results of fdigym 0.0.1.*use --force"):
+        run_suite(suite, [], out, progress_bar=False, bounds=False)
+    forced = run_suite(suite, [], out, force=True, progress_bar=False, bounds=False)
+    assert forced["isolators"] == {}  # nothing kept silently from the other version
+
+
+# 5. Nonsense numbers.
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["bench", "--time-limit", "nan"], "--time-limit: nan must be a positive, finite"),
+        (["bench", "--time-limit", "0"], "--time-limit: 0.0 must be a positive"),
+        (["bench", "--time-limit", "-1"], "--time-limit: -1.0 must be a positive"),
+        (["train", "classifier", "--time-limit", "-1"], "--time-limit: -1.0 must be"),
+        (["simulate", "--duration", "-5"], "--duration: -5.0 must be a positive"),
+        (["simulate", "--dt", "0"], "--dt: 0.0 must be a positive"),
+        (["simulate", "--seed", "1.5"], "--seed: 1.5 must be an integer >= 0"),
+        (["bench", "--chunk", "2.5"], "--chunk: 2.5 must be an integer >= 1"),
+        (["bench", "--workers", "0"], "--workers: 0 must be an integer >= 1"),
+    ],
+)
+def test_nonsense_numbers_on_the_command_line_are_refused(argv, needle, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    assert needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "options, needle",
+    [
+        ({"operating_point": True}, "operating_point=True must be a finite number in"),
+        ({"deterioration": True}, "deterioration=True must be a finite number in"),
+        ({"operating_point": [[5]]}, r"operating_point=\[\[5\]\] must be a finite number"),
+        ({"operating_point": [3, 4]}, r"operating_point=\[3, 4\] must be a finite number"),
+        (
+            {"faults": [{**BIAS, "shape": "sine", "period": 1e-308}]},
+            "fault period=1e-308 must be a finite number in",
+        ),
+        ({"faults": [{**BIAS, "magnitude": 1e300}]}, "fault magnitude=1e\\+300 must be"),
+        ({"faults": [{"component": "A8", "shape": "drift", "rate": 1e9, "onset": 1.0}]}, "rate"),
+        ({"faults": [{**BIAS, "shape": ["bias"]}]}, r"fault shape \['bias'\] is not one of"),
+        ({"faults": [{**BIAS, "onset": True}]}, "fault onset=True must be a finite number"),
+    ],
+)
+def test_nonsense_reset_options_are_refused(options, needle):
+    env = gym.make("fdigym/GE21-v0")
+    with pytest.raises(ValueError, match=needle):
+        env.reset(seed=0, options=options)
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"noise": {"sensor": True}}, "noise sensor=True must be a finite number >= 0"),
+        ({"operating_point": True}, "operating_point=True must be a finite number"),
+        ({"fault_distribution": {"magnitude": [0.0]}}, "a zero-size fault is no fault"),
+        ({"episode_seconds": float("inf")}, "episode_seconds=inf must be a positive, finite"),
+        ({"dt": True}, "dt=True must be a positive, finite number of seconds"),
+    ],
+)
+def test_nonsense_env_kwargs_are_refused(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        gym.make("fdigym/GE21-v0", **kwargs)
+
+
+def test_the_fastest_allowed_sine_keeps_observations_inside_the_box():
+    env = gym.make("fdigym/GE21-v0", obs_mode="both")
+    fault = {"component": "A8", "shape": "sine", "magnitude": 10.0, "period": 1e-3, "onset": 0.1}
+    drift = {"component": "N2", "shape": "drift", "rate": 100.0, "onset": 0.1}
+    obs, _ = env.reset(seed=0, options={"faults": [fault, drift]})
+    for _ in range(200):
+        obs, *_ = env.step(0)
+        assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
+
+
+def test_duplicate_keys_and_deep_nesting_in_a_suite_file_are_refused(tmp_path):
+    path = tmp_path / "dup.json"
+    path.write_text('{"name": "a", "name": "b", "env": {"id": "fdigym/GE21-v0"}, "episodes": []}')
+    with pytest.raises(ValueError, match=r"duplicate key\(s\) \['name'\]"):
+        load_suite(path)
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match="nested deeper than 64"):
+        load_suite(path)
+    path.write_text(
+        '{"name": "a", "env": {"id": "fdigym/GE21-v0"}, "deadline_s": Infinity, '
+        '"episodes": [{"seed": 1}]}'
+    )
+    with pytest.raises(ValueError, match="Infinity is not a JSON number"):
+        load_suite(path)
+
+
+def test_an_infinite_deadline_is_refused_in_a_suite_dict():
+    data = {"name": "a", "env": {"id": "fdigym/GE21-v0"}, "deadline_s": float("inf")}
+    with pytest.raises(ValueError, match="field 'deadline_s'=inf"):
+        suite_from_dict({**data, "episodes": [{"seed": 1}]})
+
+
+# 6. Vector env options.
+
+
+def test_a_generator_of_shared_faults_reaches_every_row():
+    venv = GE21VectorEnv(num_envs=3)
+    faults = (f for f in [BIAS])
+    _, info = venv.reset(seed=0, options={"faults": faults})
+    assert [len(f) for f in info["faults"]] == [1, 1, 1]
+
+
+def test_per_env_options_beside_shared_ones_are_refused():
+    venv = GE21VectorEnv(num_envs=2)
+    with pytest.raises(ValueError, match=r"take nothing beside it, got \['faults'\]"):
+        venv.reset(seed=0, options={"per_env": [{}, {}], "faults": []})
+    with pytest.raises(ValueError, match=r"options\['per_env'\]=None must be a list"):
+        venv.reset(seed=0, options={"per_env": None})
+
+
+# 7. The limit runs like an entry.
+
+
+def test_a_limit_too_large_for_memory_is_recorded_as_failed(tmp_path, capsys):
+    episodes = [{"seed": 1, "options": {"operating_point": 9.0, "faults": [BIAS]}}]
+    path = suite_file(tmp_path, episodes, {"episode_seconds": 1e7, "dt": 0.05})
+    status = bench(
+        "--suite",
+        path,
+        "--isolator",
+        "_plugin_isolators:AlwaysWatch",
+        "--out",
+        tmp_path / "r",
+        "--time-limit",
+        5,
+    )
+    printed = capsys.readouterr()
+    results = json.loads((tmp_path / "r" / "results.json").read_text())
+    genie = results["bounds"]["genie"]
+    assert genie["status"] == "failed" and "GiB for one episode" in genie["error"]
+    assert status == 1 and "the genie bound on careless" in printed.err
+    assert "genie failed" in (tmp_path / "r" / "leaderboard.md").read_text()
+
+
+def test_the_limit_obeys_the_time_limit_and_can_be_skipped(tmp_path):
+    suite = Suite("long", {"episode_seconds": 60.0}, [{"seed": k} for k in range(400)])
+    results = run_suite(suite, [], tmp_path / "a", progress_bar=False, time_limit_s=0.5)
+    assert results["bounds"]["genie"]["status"] == "failed"
+    assert "time limit of 0.5 s" in results["bounds"]["genie"]["error"]
+    assert (
+        bench(
+            "--suite",
+            "paper",
+            "--isolator",
+            "_plugin_isolators:AlwaysWatch",
+            "--out",
+            tmp_path / "b",
+            "--no-bounds",
+        )
+        == 0
+    )
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["bounds"] == {}
+
+
+# 8. Errors, never tracebacks.
+
+
+def run_cli(*args, cwd=HERE, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "fdigym.benchmarks.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize(
+    "build, needle",
+    [
+        (lambda d: d.mkdir(), "is a folder, not a results file"),
+        (lambda d: (d.parent / ".lock").mkdir(), "cannot be opened as the folder's lock file"),
+    ],
+)
+def test_results_or_lock_as_a_folder_is_an_error(tmp_path, capsys, build, needle):
+    out = tmp_path / "r"
+    out.mkdir()
+    build(out / "results.json")
+    status = bench("--suite", "paper", "--isolator", "_plugin_isolators:AlwaysWatch", "--out", out)
+    assert status == 2 and needle in capsys.readouterr().err
+
+
+def test_a_plugin_that_raises_on_import_is_an_error(capsys):
+    status = bench("--suite", "paper", "--isolator", "_plugin_raises_on_import:X")
+    err = capsys.readouterr().err
+    assert status == 2
+    assert "importing '_plugin_raises_on_import' raised RuntimeError: this plugin is broken" in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["reproduce", "tables", "--out", "{file}"],
+        ["perf", "--quick", "--out", "{file}"],
+        ["train", "pretrained", "--out", "{file}"],
+        ["train", "classifier", "--out", "{folder}"],
+    ],
+)
+def test_an_out_that_cannot_be_written_fails_before_any_work(tmp_path, capsys, argv):
+    (tmp_path / "file").write_text("")
+    argv = [a.format(file=tmp_path / "file", folder=tmp_path) for a in argv]
+    started = time.monotonic()
+    assert main(argv) == 2
+    assert time.monotonic() - started < 5
+    err = capsys.readouterr().err
+    assert "--out" in err and ("not a writable folder" in err or "is a folder" in err)
+
+
+def test_a_results_file_without_machine_still_reports(tmp_path):
+    from fdigym.benchmarks.report import write_report
+
+    suite, out = tiny(tmp_path), tmp_path / "r"
+    results = run_suite(
+        suite, ["_plugin_isolators:AlwaysWatch"], out, progress_bar=False, bounds=False
+    )
+    results.pop("machine")
+    assert (out / "leaderboard.md") in write_report(results, out)
+
+
+@pytest.mark.parametrize(
+    "address, needle",
+    [("127.0.0.1:1", "no Ray cluster answers there"), ("auto", "cannot join a Ray cluster")],
+)
+def test_a_ray_address_without_a_cluster_is_an_error(capsys, address, needle):
+    pytest.importorskip("ray")
+    status = bench(
+        "--suite",
+        "paper",
+        "--isolator",
+        "_plugin_isolators:AlwaysWatch",
+        "--executor",
+        "ray",
+        "--address",
+        address,
+    )
+    assert status == 2 and needle in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fdigym.benchmarks.cli",
+            "bench",
+            "--suite",
+            "paper",
+            "--isolator",
+            "_plugin_isolators:AlwaysWatch",
+            "--isolator",
+            "_plugin_isolators:Hangs",
+            "--out",
+            str(tmp_path / "r"),
+            "--no-progress",
+            "--no-bounds",
+        ],
+        cwd=HERE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        path = tmp_path / "r" / "results.json"
+        if path.is_file() and "AlwaysWatch" in path.read_text():
+            break
+        time.sleep(0.2)
+    time.sleep(1.0)  # inside the hanging entry
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 130
+    assert "Traceback" not in err and "interrupted" in err and "resume" in err
+    results = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert results["isolators"]["_plugin_isolators:AlwaysWatch"]["status"] == "ok"
+
+
+def test_env_errors_are_value_errors_or_gymnasium_errors():
+    with pytest.raises(ValueError, match="seed=1.5 must be a non-negative integer"):
+        gym.make("fdigym/GE21-v0").reset(seed=1.5)
+    with pytest.raises(ValueError, match="seed=1.5 must be a non-negative integer"):
+        GE21VectorEnv(num_envs=2).reset(seed=1.5)
+    with pytest.raises(gym.error.ResetNeeded, match="call reset"):
+        GE21Env(render_mode="rgb_array").render()
+
+
+def test_sb3_settings_of_the_wrong_type_are_value_errors():
+    from fdigym.agents.rl import RLSettings
+
+    with pytest.raises(ValueError, match="clip_range='big' must be a finite number"):
+        RLSettings.for_algo("ppo", clip_range="big")
+
+
+# 9. What plugins leave behind, and what they say.
+
+
+def test_a_plugins_child_process_ends_with_its_worker(tmp_path):
+    import tempfile
+
+    from _plugin_isolators import CHILD_PID_FILE
+
+    pid_file = Path(tempfile.gettempdir()) / CHILD_PID_FILE
+    pid_file.unlink(missing_ok=True)
+    results = run_suite(
+        tiny(tmp_path),
+        ["_plugin_isolators:SpawnsChild"],
+        tmp_path / "r",
+        progress_bar=False,
+        bounds=False,
+    )
+    assert results["isolators"]["_plugin_isolators:SpawnsChild"]["status"] == "failed"
+    pid = int(pid_file.read_text())
+    for _ in range(50):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail(f"the plugin's child {pid} outlived the run")
+
+
+def test_a_huge_error_message_is_stored_once_and_cut(tmp_path):
+    results = run_suite(
+        tiny(tmp_path),
+        ["_plugin_isolators:HugeError"],
+        tmp_path / "r",
+        progress_bar=False,
+        bounds=False,
+    )
+    entry = results["isolators"]["_plugin_isolators:HugeError"]
+    assert entry["status"] == "failed" and len(entry["error"]) < 2100
+    assert "more characters)" in entry["error"]
+    assert "xxxxxxxxxx" not in entry.get("traceback", "")
+    assert (tmp_path / "r" / "results.json").stat().st_size < 100_000
+    assert len(leaderboard_text(results)) < 5_000
