@@ -206,7 +206,7 @@ def _train(args: TrainArgs) -> int:
     else:
         name = args.kind if args.what == "classifier" else args.algo
         settings = args.classifier_settings() if args.what == "classifier" else args.rl_settings()
-        out = checkpoint_path(args.out or f"runs/models/{name}.pt")
+        out = str(checkpoint_path(args.out or f"runs/models/{name}.pt"))
         if args.seeds is None:
             if args.executor != "local":
                 raise ValueError("--executor ray trains a sweep: give --seeds too")

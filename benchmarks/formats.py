@@ -33,7 +33,7 @@ from fdigym.faults import parse_faults
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
 ENV_ID = "fdigym/GE21-v0"
-RESULTS_SCHEMA = "fdigym.results/2"
+RESULTS_SCHEMA = "fdigym.results/3"
 Component = Literal[COMPONENTS]  # type: ignore[valid-type]
 OutcomeLabel = Literal[tuple(o.label for o in Outcome)]  # type: ignore[valid-type]
 
@@ -155,6 +155,17 @@ class SuiteRecord(BaseModel):
     episodes: StrictInt = Field(ge=1)
     deadline_s: PositiveFloat
     env: dict[str, Any]
+    #: Each episode's seed and resolved reset options (operating point, deterioration,
+    #: faults), in suite order: what every entry's records are scored against.
+    episode_specs: list[EpisodeSpec]
+
+    @model_validator(mode="after")
+    def _one_spec_per_episode(self) -> SuiteRecord:
+        if len(self.episode_specs) != self.episodes:
+            raise ValueError(
+                f"episode_specs has {len(self.episode_specs)} entries for {self.episodes} episodes"
+            )
+        return self
 
 
 class ResultsFile(BaseModel):
@@ -162,7 +173,7 @@ class ResultsFile(BaseModel):
 
     model_config = ConfigDict(extra="allow", populate_by_name=True)
 
-    schema_: Literal["fdigym.results/2"] = Field(alias="schema")
+    schema_: Literal["fdigym.results/3"] = Field(alias="schema")
     fdigym_version: str
     suite: SuiteRecord
     isolators: dict[str, Entry]

@@ -19,6 +19,7 @@ import numpy as np
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
 from fdigym.benchmarks.plots import CAPTIONS, learning_curve_figure, make_plots, render
+from fdigym.benchmarks.ranking import GROUP_RULE, board_ranking, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.storage import shorten
 from fdigym.metrics import CLASSES
@@ -40,8 +41,10 @@ CURVES_CAPTION = (
 )
 COLUMNS = (
     ("rank", "rank"),
+    ("group", "group"),
     ("isolator", "isolator"),
     ("score", "score"),
+    ("score_ci95", "score 95 % CI"),
     ("balanced_accuracy", "bal. acc."),
     ("early_false_alarms", "early FA"),
     ("kappa", "kappa"),
@@ -57,6 +60,8 @@ COLUMNS = (
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
+    if isinstance(value, (list, tuple)) and len(value) == 2:
+        return f"[{_fmt(value[0], digits)}, {_fmt(value[1], digits)}]"
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return "-"
     if isinstance(value, float):
@@ -69,8 +74,10 @@ def _number(value: Any) -> float:
     return float(value) if value is not None and np.isfinite(value) else 0.0
 
 
-def leaderboard_rows(results: dict) -> list[dict]:
-    """One row per isolator, ranked; failed isolators last with their error."""
+def leaderboard_rows(results: dict, intervals: bool = True) -> list[dict]:
+    """One row per isolator, ranked, with its score's interval and rank group
+    (:mod:`fdigym.benchmarks.ranking`; not computed without ``intervals``); failed isolators
+    last with their error."""
     ok, failed = [], []
     for spec, entry in results["isolators"].items():
         if entry.get("status") != "ok":
@@ -90,12 +97,34 @@ def leaderboard_rows(results: dict) -> list[dict]:
     )
     for k, row in enumerate(ok, start=1):
         row["rank"] = k
+    if intervals and ok:
+        ranking = suite_ranking(results, [r["isolator"] for r in ok])
+        for row in ok:
+            found = ranking["entries"][row["isolator"]]
+            row.update(group=found["group"], score_ci95=found["ci95"])
+            row["vs_next_ci95"] = found.get("vs_next_ci95")
     return ok + failed
 
 
 def ranked_names(results: dict) -> list[str]:
     """The entries that ran, in rank order."""
-    return [r["isolator"] for r in leaderboard_rows(results) if r["status"] == "ok"]
+    rows = leaderboard_rows(results, intervals=False)
+    return [r["isolator"] for r in rows if r["status"] == "ok"]
+
+
+def resolution_line(rows: list[dict]) -> str | None:
+    """What the suite resolves: its rank groups and the median half-width of the paired
+    intervals between neighbours."""
+    pairs = [r["vs_next_ci95"] for r in rows if r.get("vs_next_ci95")]
+    if not pairs:
+        return None
+    half = float(np.median([(b - a) / 2 for a, b in pairs]))
+    groups = max(r["group"] for r in rows if r["status"] == "ok")
+    return (
+        f"{groups} rank group(s) among {len(pairs) + 1} entries; score differences between "
+        f"neighbours are resolved to about +-{half:.3f} (median half-width of their paired "
+        f"95 % intervals). {GROUP_RULE}"
+    )
 
 
 def leaderboard_text(results: dict) -> str:
@@ -103,8 +132,10 @@ def leaderboard_text(results: dict) -> str:
     rows = leaderboard_rows(results)
     keys = [
         "rank",
+        "group",
         "isolator",
         "score",
+        "score_ci95",
         "balanced_accuracy",
         "a8_recall",
         "false_alarm_rate",
@@ -115,8 +146,10 @@ def leaderboard_text(results: dict) -> str:
     ]
     heads = [
         "#",
+        "grp",
         "isolator",
         "score",
+        "95 % CI",
         "bal.acc",
         "A8 rec",
         "FA rate",
@@ -146,10 +179,9 @@ def leaderboard_text(results: dict) -> str:
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {r['isolator']}: {shorten(str(r['error']), 300)}")
-    line = genie_line(results)
-    if line:
-        lines.append(line)
-    lines.append(origin_line(results))
+    for line in (resolution_line(rows), genie_line(results), origin_line(results)):
+        if line:
+            lines.append(line)
     return "\n".join(lines)
 
 
@@ -223,7 +255,7 @@ def write_report(
     line = genie_line(results)
     if line:
         md += [line[0].upper() + line[1:] + ".", ""]
-    md += [origin_line(results), ""]
+    md += [line for line in (resolution_line(rows), origin_line(results), "") if line is not None]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
@@ -233,6 +265,7 @@ def write_report(
         f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
         f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
         _html_table(rows, genie_line(results)),
+        f"<p>{html.escape(resolution_line(rows) or '')}</p>",
         f"<p>{html.escape(origin_line(results))}</p>",
     ]
     body += [
@@ -259,12 +292,18 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
             )
             continue
         cells = [
-            html_page.cell(_fmt(r.get(k)), _finite(r.get(k)), k in numeric) for k, _ in COLUMNS
+            html_page.cell(_fmt(r.get(k)), _finite(_first(r.get(k))), k in numeric)
+            for k, _ in COLUMNS
         ]
         body.append("<tr>" + "".join(cells) + "</tr>")
     if bound:
         foot.append(f"<tr><td colspan='{len(COLUMNS)}'>{html.escape(bound)}</td></tr>")
     return html_page.sortable_table("leaderboard", [h for _, h in COLUMNS], body, foot)
+
+
+def _first(value: Any) -> Any:
+    """An interval sorts by its lower end."""
+    return value[0] if isinstance(value, (list, tuple)) and value else value
 
 
 def _finite(value: Any) -> float | None:
@@ -327,26 +366,44 @@ def board_rows(per_suite: dict[str, dict]) -> list[dict]:
     rows.sort(key=lambda r: (-r["worst"], -r["mean"], r["isolator"]))
     for k, row in enumerate(rows, start=1):
         row["rank"] = k
+        row["group"] = row["worst_ci95"] = None
+    complete = [r for r in rows if not r["failed"]]
+    if complete:
+        ranking = board_ranking(
+            per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete]
+        )
+        for row in complete:
+            found = ranking["entries"][row["isolator"]]
+            row.update(group=found["group"], worst_ci95=found["ci95"])
+            row["vs_next_ci95"] = found.get("vs_next_ci95")
     return rows
 
 
 def board_text(per_suite: dict[str, dict]) -> str:
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
-    heads = ["#", "isolator", "worst", *suites]
+    rows = board_rows(per_suite)
+    heads = ["#", "grp", "isolator", "worst", "95 % CI", *suites]
     table = [heads] + [
         [
             str(r["rank"]),
+            _fmt(r["group"]),
             r["isolator"],
             _fmt(r["worst"]),
+            _fmt(r["worst_ci95"]),
             *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
         ]
-        for r in board_rows(per_suite)
+        for r in rows
     ]
     widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    return f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n" + "\n".join(lines)
+    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
+    return (
+        f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n"
+        + "\n".join(lines)
+        + (f"\n{tail}" if tail else "")
+    )
 
 
 def write_board(
@@ -359,7 +416,7 @@ def write_board(
     rows = board_rows(per_suite)
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
-    heads = ["rank", "isolator", "worst score", *(f"{s} score" for s in suites)]
+    heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
     genie = [usable_bound(per_suite[s]) for s in suites]
     bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
     figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
@@ -407,11 +464,15 @@ def _board_markdown(
         "|" + "---|" * len(heads),
     ]
     for r in rows:
-        cells = [str(r["rank"]), r["isolator"], _fmt(r["worst"])]
+        cells = [str(r["rank"]), _fmt(r["group"]), r["isolator"], _fmt(r["worst"])]
+        cells.append(_fmt(r["worst_ci95"]))
         md.append("| " + " | ".join(cells + [_board_score(r, s) for s in suites]) + " |")
     if bound:
-        cells = ["bound", "genie (not ranked)", _fmt(min(bound)), *(_fmt(v) for v in bound)]
-        md.append("| " + " | ".join(cells) + " |")
+        cells = ["bound", "", "genie (not ranked)", _fmt(min(bound)), ""]
+        md.append("| " + " | ".join(cells + [_fmt(v) for v in bound]) + " |")
+    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
+    if tail:
+        md += ["", tail]
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     return "\n".join(md) + "\n"
 
@@ -428,8 +489,10 @@ def _board_html(
     for r in rows:
         cells = [
             html_page.cell(str(r["rank"]), r["rank"], True),
+            html_page.cell(_fmt(r["group"]), r["group"], True),
             html_page.cell(r["isolator"]),
             html_page.cell(_fmt(r["worst"]), r["worst"], True),
+            html_page.cell(_fmt(r["worst_ci95"]), _first(r["worst_ci95"]), True),
         ]
         cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
@@ -437,7 +500,8 @@ def _board_html(
     if bound:
         values = "".join(f"<td>{_fmt(v)}</td>" for v in bound)
         foot.append(
-            f"<tr><td>bound</td><td>genie (not ranked)</td><td>{_fmt(min(bound))}</td>{values}</tr>"
+            f"<tr><td>bound</td><td></td><td>genie (not ranked)</td><td>{_fmt(min(bound))}</td>"
+            f"<td></td>{values}</tr>"
         )
     links = " ".join(
         f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites

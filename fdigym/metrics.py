@@ -259,6 +259,45 @@ def _headline(
     }
 
 
+def score_hits(
+    options: Sequence[Mapping],
+    outcome: Sequence[str],
+    declared: Sequence[str | None],
+    delay: Sequence[float],
+    deadline_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """What ``score`` averages: per episode, whether it counts as a hit (a fault isolated
+    correctly within ``deadline_s`` of onset, a fault-free episode never declared) and its
+    class (0: fault free, else its first fault's component); ``score`` is the mean over the
+    classes present of each class's hit rate."""
+    faults = [[f["component"] for f in (o.get("faults") or [])] for o in options]
+    outcome = np.asarray(outcome, dtype=object)
+    delay = np.asarray(delay, dtype=float)
+    hits = ((outcome == Outcome.CORRECT.label) & (delay <= deadline_s + 1e-9)) | (
+        outcome == Outcome.CORRECT_REJECTION.label
+    )
+    classes = np.array([CLASSES.index(c[0]) if c else 0 for c in faults], dtype=np.int64)
+    return hits, classes
+
+
+def resampled_scores(
+    hits: np.ndarray, classes: np.ndarray, n_resamples: int = 2000, seed: int = 0
+) -> np.ndarray:
+    """Scores ``(entries, n_resamples)`` of the per-episode ``hits`` ``(entries, episodes)``
+    on bootstrap resamples of the episodes, stratified by class (each class keeps its size,
+    so the score's class weights stay those of the suite) and paired (every entry is scored
+    on the same resample), as scipy's and rliable's stratified bootstraps draw them."""
+    hits = np.atleast_2d(np.asarray(hits, dtype=float))
+    rng = np.random.default_rng(seed)
+    per_class = []
+    for k in np.unique(classes):
+        rows = np.flatnonzero(classes == k)
+        # How often each episode of the class is drawn in each resample: (n_k, resamples).
+        counts = rng.multinomial(len(rows), np.full(len(rows), 1.0 / len(rows)), n_resamples)
+        per_class.append(hits[:, rows] @ counts.T / len(rows))
+    return np.mean(per_class, axis=0)
+
+
 def metrics_of_episodes(
     options: Sequence[Mapping],
     outcome: Sequence[str],

@@ -309,6 +309,6 @@ def test_reproduce_and_perf_options_reach_their_functions(tmp_path, monkeypatch)
     monkeypatch.setattr(perf, "run_perf", lambda out, quick: seen.setdefault("perf", (out, quick)))
     monkeypatch.setattr(perf, "perf_markdown", lambda results: "")
     assert main(["reproduce", "tables", "--out", str(tmp_path)]) == 0
-    assert seen["rep"] == (str(tmp_path), "tables")
+    assert seen["rep"] == (tmp_path.resolve(), "tables")
     assert main(["perf", "--quick", "--out", str(tmp_path)]) == 0
-    assert seen["perf"] == (str(tmp_path), True)
+    assert seen["perf"] == (tmp_path.resolve(), True)

@@ -443,12 +443,14 @@ def test_a_shield_needs_the_glr_observations():
 def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
     import torch
 
+    from fdigym.agents.common import checkpoint_digest
     from fdigym.agents.pretrained import checkpoint, load
     from fdigym.agents.rl import _build
 
     # `fdigym train pretrained --out DIR` trains mlp-glr into DIR: the agents must read that one.
     data = torch.load(checkpoint("mlp-glr"), weights_only=True)
-    torch.save({**data, "threshold": 123.5}, tmp_path / "mlp-glr.pt")
+    edited = {**data, "threshold": 123.5}
+    torch.save({**edited, "checkpoint_sha256": checkpoint_digest(edited)}, tmp_path / "mlp-glr.pt")
     settings = RLSettings.for_algo("ppo")
     for folder, expected in ((None, load("mlp-glr").threshold), (tmp_path, 123.5)):
         model = _build(settings, settings.training_env(1), teachers=folder)

@@ -1,0 +1,94 @@
+"""What a leaderboard resolves: a 95 % bootstrap interval for every entry's score, paired
+intervals between neighbours, and rank groups of entries whose order the suite does not
+resolve.
+
+Episodes are resampled with replacement within each class (:func:`fdigym.metrics.
+resampled_scores`: the score's class weights stay the suite's), every entry on the same
+resamples, so differences are paired: two entries that fail on the same episodes differ by
+little whatever the episodes. Entries are taken in rank order; an entry joins the group of
+the entries above it while the paired interval of its difference to the group's first entry
+contains zero, and starts the next group otherwise. The board does the same for the worst of
+an entry's per-suite scores, each suite resampled on its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from fdigym.benchmarks.scoring import suite_episode_options
+from fdigym.metrics import resampled_scores, score_hits
+
+#: Bootstrap resamples and their seed (the intervals are reproducible).
+RESAMPLES = 2000
+SEED = 0
+GROUP_RULE = (
+    "Rank groups: entries share a group while the paired 95 % bootstrap interval (episodes "
+    "resampled within each class) of their score difference to the group's first entry "
+    "contains zero, so the order inside a group is not resolved by this suite."
+)
+
+
+def _interval(samples: np.ndarray) -> list[float]:
+    low, high = np.percentile(samples, [2.5, 97.5])
+    return [float(low), float(high)]
+
+
+def resampled_suite(results: Mapping, names: Sequence[str]) -> np.ndarray:
+    """Scores ``(len(names), RESAMPLES)`` of the ``ok`` entries ``names`` of one suite's
+    results on the paired, class-stratified resamples of its episodes."""
+    options = suite_episode_options(results)
+    deadline = float(results["suite"]["deadline_s"])
+    hits, classes = [], None
+    for name in names:
+        columns = results["isolators"][name]["episodes"]
+        delay = [np.nan if d is None else d for d in columns["delay"]]
+        hit, classes = score_hits(options, columns["outcome"], columns["declared"], delay, deadline)
+        hits.append(hit)
+    if not hits:
+        return np.zeros((0, RESAMPLES))
+    return resampled_scores(np.array(hits), classes, RESAMPLES, SEED)
+
+
+def rank_groups(names: Sequence[str], point: Sequence[float], samples: np.ndarray) -> dict:
+    """Intervals and rank groups of entries already in rank order: per entry its score's
+    interval, its group (1, 2, ...) and the paired interval of its difference to the next
+    entry; and the suite's ``resolution``, the median half-width of those neighbour
+    intervals (differences smaller than it are rarely resolved)."""
+    rows: dict[str, dict] = {}
+    group, leader = 0, None
+    widths = []
+    for k, name in enumerate(names):
+        if leader is None or _interval(samples[leader] - samples[k])[0] > 0:
+            group, leader = group + 1, k
+        row = {"score": float(point[k]), "ci95": _interval(samples[k]), "group": group}
+        if k + 1 < len(names):
+            diff = _interval(samples[k] - samples[k + 1])
+            row["vs_next_ci95"] = diff
+            widths.append((diff[1] - diff[0]) / 2)
+        rows[name] = row
+    return {
+        "entries": rows,
+        "groups": group,
+        "resolution": float(np.median(widths)) if widths else None,
+        "resamples": RESAMPLES,
+        "rule": GROUP_RULE,
+    }
+
+
+def suite_ranking(results: Mapping, names: Sequence[str]) -> dict:
+    """:func:`rank_groups` of one suite's ``ok`` entries ``names`` (in rank order)."""
+    samples = resampled_suite(results, names)
+    point = [results["isolators"][n]["metrics"]["score"] for n in names]
+    return rank_groups(names, point, samples)
+
+
+def board_ranking(
+    per_suite: Mapping[str, Mapping], names: Sequence[str], worst: Sequence[float]
+) -> dict:
+    """:func:`rank_groups` of the worst per-suite score of entries ``names`` (in board order,
+    each ``ok`` on every suite): each suite resampled on its own, the worst taken per
+    resample."""
+    samples = np.min([resampled_suite(r, names) for r in per_suite.values()], axis=0)
+    return rank_groups(names, worst, samples)

@@ -1,0 +1,60 @@
+"""Bootstrap intervals and rank groups of the leaderboards."""
+
+import json
+
+import numpy as np
+
+from fdigym.benchmarks.harness import run_suite
+from fdigym.benchmarks.ranking import rank_groups, suite_ranking
+from fdigym.benchmarks.report import board_rows, leaderboard_rows, leaderboard_text
+from fdigym.benchmarks.suites import builtin_suite
+from fdigym.metrics import resampled_scores, score_hits
+
+
+def test_stratified_resamples_keep_each_class_and_pair_the_entries():
+    classes = np.repeat(np.arange(4), [50, 10, 10, 30])
+    perfect = np.ones(100, dtype=bool)
+    half = np.arange(100) % 2 == 0
+    samples = resampled_scores(np.array([perfect, half, half]), classes, 500, seed=1)
+    assert samples.shape == (3, 500)
+    assert np.all(samples[0] == 1.0)  # every class is in every resample
+    assert np.array_equal(samples[1], samples[2])  # the same resamples for every entry
+    assert abs(samples[1].mean() - 0.5) < 0.02
+
+
+def test_rank_groups_join_unresolved_neighbours_and_split_resolved_ones():
+    rng = np.random.default_rng(0)
+    classes = np.repeat(np.arange(7), 300)
+    base = rng.random(2100)
+    hits = np.array([base < 0.9, base < 0.899, base < 0.7])  # two nearly equal, one far
+    samples = resampled_scores(hits, classes, 1000)
+    point = [np.mean([h[classes == k].mean() for k in range(7)]) for h in hits]
+    ranking = rank_groups(["a", "b", "c"], point, samples)
+    groups = [ranking["entries"][n]["group"] for n in "abc"]
+    assert groups == [1, 1, 2]
+    low, high = ranking["entries"]["a"]["ci95"]
+    assert low < point[0] < high
+    assert ranking["resolution"] > 0
+
+
+def test_leaderboards_carry_the_intervals_and_groups_of_their_scores(tmp_path):
+    suite = builtin_suite("paper")
+    specs = ["gps-direction", "gps-subspace", "fica"]
+    results = run_suite(suite, specs, tmp_path, progress_bar=False, bounds=False)
+    rows = [r for r in leaderboard_rows(results) if r["status"] == "ok"]
+    for row in rows:
+        entry = results["isolators"][row["isolator"]]
+        columns = entry["episodes"]
+        delay = [np.nan if d is None else d for d in columns["delay"]]
+        options = [e["options"] for e in results["suite"]["episode_specs"]]
+        hits, classes = score_hits(options, columns["outcome"], columns["declared"], delay, 5.0)
+        score = np.mean([hits[classes == k].mean() for k in np.unique(classes)])
+        assert abs(score - entry["metrics"]["score"]) < 1e-12  # one definition of the score
+        low, high = row["score_ci95"]
+        assert low <= row["score"] <= high
+    assert [r["group"] for r in rows] == sorted(r["group"] for r in rows)
+    assert "rank group(s)" in leaderboard_text(results)
+    again = suite_ranking(results, [r["isolator"] for r in rows])
+    assert again == suite_ranking(json.loads(json.dumps(results)), [r["isolator"] for r in rows])
+    board = board_rows({"paper": results, "paper again": results})
+    assert all(r["group"] is not None and r["worst_ci95"] is not None for r in board)
