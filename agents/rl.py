@@ -553,6 +553,11 @@ def _save(out: Path, settings: RLSettings, model: Any, card: dict) -> None:
     )
 
 
+def posterior_extractor(policy: Any) -> PosteriorExtractor:
+    """The teacher's extractor inside a ``glr`` agent's policy (PPO's or DQN's)."""
+    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
+
+
 def shield_of(
     policy: Any, settings: RLSettings, env_kwargs: dict | None = None
 ) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -563,7 +568,7 @@ def shield_of(
     :attr:`RLSettings.shield_margin_off_envelope` outside it), or ``None`` without a shield."""
     if not settings.shield:
         return None
-    extractor = next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
+    extractor = posterior_extractor(policy)
     inside, outside = settings.shield_margin, settings.shield_margin_off_envelope
     if outside is None or outside == inside:
         return partial(extractor.confident, margin=inside)
@@ -583,7 +588,11 @@ class RLIsolator:
     trained on (the env's ``innovations``, or ``glr`` observations it computes from the raw
     readings and operating point for the env configuration ``env_kwargs``), decides every
     ``action_repeat`` samples of a row's episode once the start-up reference is learned (as in
-    training) and watches in between; inference on ``threads`` torch threads."""
+    training) and watches in between; inference on ``threads`` torch threads.
+
+    With ``without_policy`` (a shielded agent only), the policy is not asked: the teacher's
+    leading component is declared wherever the shield passes. It is the agent's ablation,
+    what its shield and teacher achieve without reinforcement learning."""
 
     def __init__(
         self,
@@ -593,10 +602,14 @@ class RLIsolator:
         name: str,
         threads: int = 1,
         env_kwargs: dict | None = None,
+        without_policy: bool = False,
     ):
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r} must be >= 1")
+        if without_policy and not settings.shield:
+            raise ValueError("without_policy needs a shielded agent (its shield decides when)")
         self.policy, self.settings, self.name = policy, settings, name
+        self.without_policy = bool(without_policy)
         self.threads = int(threads)
         self.action_repeat = int(settings.action_repeat)
         self.observations = settings.make_observations(dict(env_kwargs or {}))
@@ -606,10 +619,14 @@ class RLIsolator:
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, name: str | None = None, env_kwargs: dict | None = None
+        cls,
+        path: str | Path,
+        name: str | None = None,
+        env_kwargs: dict | None = None,
+        without_policy: bool = False,
     ) -> RLIsolator:
         """Rebuild the policy of a checkpoint saved by :func:`train_rl`, for the env
-        configuration ``env_kwargs``."""
+        configuration ``env_kwargs`` (``without_policy``: its ablation)."""
         path = Path(path)
         data = read_checkpoint(path, RL_FORMAT, "RL")
         try:
@@ -624,7 +641,13 @@ class RLIsolator:
             model.policy.load_state_dict(data["state_dict"])
         except RuntimeError as err:
             raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
-        return cls(model.policy, settings, name=name or settings.algo, env_kwargs=env_kwargs)
+        return cls(
+            model.policy,
+            settings,
+            name=name or settings.algo,
+            env_kwargs=env_kwargs,
+            without_policy=without_policy,
+        )
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         self.n = int(n_envs)
@@ -653,9 +676,12 @@ class RLIsolator:
             rows = np.flatnonzero(decide)
             seen = obs[rows] if self.observations is None else self.observations.observe(rows)
             with torch_threads(self.threads):
-                chosen, _ = self.policy.predict(
-                    np.asarray(seen, dtype=np.float32), deterministic=True
-                )
+                if self.without_policy:
+                    chosen = posterior_extractor(self.policy).leading_actions(seen)
+                else:
+                    chosen, _ = self.policy.predict(
+                        np.asarray(seen, dtype=np.float32), deterministic=True
+                    )
                 if self.shield is not None:
                     chosen = np.where(self.shield(seen), chosen, KEEP_WATCHING)
             actions[rows] = chosen

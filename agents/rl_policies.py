@@ -11,6 +11,8 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+from fdigym.isolation import declare
+
 
 class AsinhExtractor(BaseFeaturesExtractor):
     """``asinh`` of the innovation features: the identity over the fault-free range of a
@@ -95,6 +97,13 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         top2 = odds.topk(2, dim=1).values.numpy()
         threshold = float(self.threshold)
         return (top2[:, 0] > threshold) & (top2[:, 0] - top2[:, 1] >= np.asarray(margin))
+
+    def leading_actions(self, observations: np.ndarray) -> np.ndarray:
+        """Rows' declarations ``(n,)`` of the component whose persisted log-odds lead (what
+        the shield passes, declared with no policy: the agents' ablation)."""
+        with torch.no_grad():
+            odds = self.log_odds(torch.as_tensor(observations, dtype=torch.float32))[:, 1]
+        return declare(odds.argmax(dim=1).numpy().astype(np.int64))
 
     def trained_operating_points(self, observations: np.ndarray) -> np.ndarray:
         """Rows ``(n,)`` whose operating point (the features' last entry) lies in the range

@@ -125,7 +125,8 @@ class BenchArgs:
 
     suite: str | None = option(
         None,
-        "run one suite: paper, standard/train, standard/test, shift, nominal, or a suite JSON "
+        "run one suite: paper, standard/train, standard/test, shift, nominal, standard/dev, "
+        "shift/dev (the development suites for design choices), or a suite JSON "
         "path (default: the board of standard/test, shift, paper and nominal)",
     )
     isolator: list[str] | None = option(

@@ -213,10 +213,36 @@ def genie_line(results: dict) -> str | None:
     if genie is None:
         return None
     m = genie["metrics"]
-    return (
+    line = (
         f"bound (not ranked): genie, the GLR that knows the fault's time profile, score "
         f"{_fmt(m['score'])}, balanced accuracy {_fmt(m['balanced_accuracy'])}"
     )
+    beaten = bound_violations(results)
+    if beaten:
+        worst = sorted(beaten.items(), key=lambda kv: -len(kv[1]))[:3]
+        episodes = sorted({k for v in beaten.values() for k in v})
+        line += (
+            f"; NOT a bound on this suite: entries isolate {len(episodes)} episode(s) it gets "
+            "wrong (" + ", ".join(f"{n} {len(v)}" for n, v in worst) + ")"
+        )
+    return line
+
+
+def bound_violations(results: dict, name: str = "genie") -> dict[str, list[int]]:
+    """Per entry, the faulty episodes it isolates correctly while the bound ``name`` does not:
+    where these exist the bound does not bound."""
+    bound = usable_bound(results, name)
+    if bound is None:
+        return {}
+    missed = np.array([o != "correct" for o in bound["episodes"]["outcome"]])
+    found = {}
+    for spec, entry in results["isolators"].items():
+        if entry.get("status") != "ok":
+            continue
+        correct = np.array([o == "correct" for o in entry["episodes"]["outcome"]])
+        if len(correct) == len(missed) and np.any(correct & missed):
+            found[spec] = np.flatnonzero(correct & missed).tolist()
+    return found
 
 
 def _markdown_table(rows: list[dict]) -> str:
@@ -419,20 +445,34 @@ def write_board(
     heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
     genie = [usable_bound(per_suite[s]) for s in suites]
     bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
+    beaten = {
+        s: len({k for v in bound_violations(per_suite[s]).values() for k in v}) for s in suites
+    }
+    label = "genie (not ranked)"
+    if any(beaten.values()):
+        label = f"genie (not ranked; NOT a bound: beaten on {sum(beaten.values())} episodes)"
     figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
     curves = ""
     if figure is not None:
         (out / "learning_curves.png").write_bytes(render(figure, "png"))
         curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
-    md = _board_markdown(rows, suites, heads, deadlines, bound, pages)
+    md = _board_markdown(rows, suites, heads, deadlines, bound, pages).replace(
+        "genie (not ranked)", label
+    )
     if figure is not None:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
-    (out / "leaderboard.html").write_text(_board_html(rows, suites, heads, bound, pages, curves))
+    page = _board_html(rows, suites, heads, bound, pages, curves)
+    (out / "leaderboard.html").write_text(page.replace("genie (not ranked)", html.escape(label)))
     board = {
         "rule": BOARD_RULE,
         "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
         "rows": rows,
+        "bound": {
+            "name": "genie",
+            "scores": dict(zip(suites, bound, strict=True)) if bound else None,
+            "beaten_episodes": beaten,
+        },
     }
     (out / "board.json").write_text(json.dumps(board, indent=1))
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]

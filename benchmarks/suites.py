@@ -13,6 +13,8 @@ A suite is the JSON shape ``{"name": ..., "env": {"id": "fdigym/GE21-v0", "kwarg
   default noise, :func:`fdigym.envs.episodes.noise_limited_magnitudes`) up to 10 %, so both
   the noise-limited and the nonlinearity-limited regime are covered. Train and test seeds
   are disjoint ranges.
+* ``standard/dev`` and ``shift/dev``: the generators of ``standard/test`` and ``shift`` on
+  seeds of their own, for design choices; the board's suites only report.
 * ``shift``: what ``standard/train`` never shows: open loop, twice the noise, ops in [1, 3),
   deteriorated engines (0.3-1), stuck and dead components (a stuck actuator seizes 5-15 %
   away from its trim: held at its constant open-loop command it would have no effect),
@@ -42,8 +44,23 @@ from fdigym.envs.ge21 import COMPONENTS
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
-SUITE_SIZES = {"standard/train": 2400, "standard/test": 2400, "shift": 1200, "nominal": 3000}
-BUILTIN_SUITES = ("paper", "standard/train", "standard/test", "shift", "nominal")
+SUITE_SIZES = {
+    "standard/train": 2400,
+    "standard/test": 2400,
+    "shift": 1200,
+    "nominal": 3000,
+    "standard/dev": 1400,
+    "shift/dev": 700,
+}
+BUILTIN_SUITES = (
+    "paper",
+    "standard/train",
+    "standard/test",
+    "shift",
+    "nominal",
+    "standard/dev",
+    "shift/dev",
+)
 #: The suites of the board that ``fdigym bench`` runs by default.
 BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 
@@ -150,9 +167,10 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
     start = SEED_RANGES[name][0]
-    make = {"shift": shift_options, "nominal": nominal_options}.get(name, standard_options)
+    family = name.removesuffix("/dev")
+    make = {"shift": shift_options, "nominal": nominal_options}.get(family, standard_options)
     episodes = [{"seed": start + k, "options": make(start + k, k)} for k in range(n)]
-    return Suite(name, dict(SHIFT_ENV_KWARGS) if name == "shift" else {}, episodes)
+    return Suite(name, dict(SHIFT_ENV_KWARGS) if family == "shift" else {}, episodes)
 
 
 def suite_from_dict(d: object, source: str = "suite") -> Suite:

@@ -9,12 +9,16 @@ SEED_RANGES: dict[str, tuple[int, int]] = {
     "standard/test": (2_000_000, 3_000_000),
     "shift": (3_000_000, 4_000_000),
     "nominal": (4_000_000, 5_000_000),
+    # Development suites: the board's generators on seeds of their own, for design choices
+    # (thresholds, margins, which variant ships), so the board's suites only ever report.
+    "standard/dev": (5_000_000, 6_000_000),
+    "shift/dev": (6_000_000, 7_000_000),
 }
 
 
 def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
     """Refuse every seed outside ``standard/train``, naming the held-out suite it belongs to."""
-    for name in ("standard/test", "shift", "nominal"):
+    for name in ("standard/test", "shift", "nominal", "standard/dev", "shift/dev"):
         low, high = SEED_RANGES[name]
         if low <= seed < high:
             raise ValueError(

@@ -458,3 +458,42 @@ def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
         assert threshold == pytest.approx(expected, rel=1e-6)
     with pytest.raises(ValueError, match="missing"):
         _build(settings, settings.training_env(1), teachers=tmp_path / "elsewhere")
+
+
+def test_an_agents_ablation_declares_its_teachers_leader_wherever_the_shield_passes():
+    from fdigym.agents.features import GLR_FEATURES
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl import posterior_extractor
+    from fdigym.benchmarks.registry import make_isolator
+    from fdigym.envs.ge21_env import simulate_observations
+
+    env_kwargs = {"episode_seconds": 4.0}
+    ablation, teacher = make_isolator("dqn-no-policy", env_kwargs), load("mlp-glr")
+    assert ablation.name == "dqn-no-policy" and ablation.without_policy
+    extractor = posterior_extractor(ablation.policy)
+    seen = []
+    leading = extractor.leading_actions
+    extractor.leading_actions = lambda x: seen.append(x) or leading(x)
+    wf36 = {"component": "WF36", "shape": "bias", "magnitude": 0.01, "onset": 1.5}
+    options = [{"operating_point": 6.0, "faults": [f]} for f in [BIAS] * 3 + [wf36] * 3]
+    obs = simulate_observations(6, seed=5, options=options, **{**GLR.env_kwargs, **env_kwargs})
+    ablation.reset(6)
+    declared, expected = [], []
+    for k in range(obs.shape[1]):
+        before = len(seen)
+        actions = ablation.act(obs[:, k], np.full(6, k == 0))
+        if len(seen) == before:
+            assert not actions.any()  # no decision, no declaration
+            continue
+        x = seen[-1]
+        persisted = np.hstack([x[:, GLR_FEATURES:], x[:, 36:GLR_FEATURES]])
+        odds = teacher.input_log_odds(persisted[:, None, :], np.ones(len(x), dtype=bool))
+        allowed = extractor.confident(x, margin=ablation.settings.shield_margin)
+        assert len(x) == 6  # every row decides on the same samples of its episode
+        expected.append(np.where(allowed, 1 + np.argmax(odds, axis=1), 0))
+        declared.append(actions)
+    assert np.array_equal(np.concatenate(declared), np.concatenate(expected))
+    flat = np.concatenate(expected)
+    assert (flat > 0).any() and (flat == 0).any()  # before and after the evidence
+    with pytest.raises(ValueError, match="without_policy needs a shielded agent"):
+        RLIsolator(None, RLSettings(), name="x", without_policy=True)

@@ -43,15 +43,24 @@ def learning_curves(names: list[str]) -> dict[str, list[dict]]:
 
 
 def load(
-    name: str, env_kwargs: dict | None = None, folder: str | Path | None = None
+    name: str,
+    env_kwargs: dict | None = None,
+    folder: str | Path | None = None,
+    without_policy: bool = False,
 ) -> LearnedIsolator | RLIsolator:
     """The shipped isolator ``name`` (one of :data:`SHIPPED`) for the env configuration
     ``env_kwargs`` (the classifiers' streams design their filters for it), from ``folder``
-    (see :func:`checkpoint`)."""
+    (see :func:`checkpoint`); ``without_policy``: an RL agent's ablation (its shield and
+    teacher, no policy)."""
     path = checkpoint(name, folder)
     if name in CLASSIFIERS:
         return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
-    return RLIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
+    return RLIsolator.from_checkpoint(
+        path,
+        name=f"{name}-no-policy" if without_policy else name,
+        env_kwargs=env_kwargs,
+        without_policy=without_policy,
+    )
 
 
 def mlp_gpv(env_kwargs: dict | None = None) -> LearnedIsolator:
@@ -92,3 +101,13 @@ def ppo(env_kwargs: dict | None = None) -> RLIsolator:
 def dqn(env_kwargs: dict | None = None) -> RLIsolator:
     """Shipped ``dqn``."""
     return load("dqn", env_kwargs)
+
+
+def ppo_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
+    """``ppo``'s ablation: its shield declaring its teacher's leading component."""
+    return load("ppo", env_kwargs, without_policy=True)
+
+
+def dqn_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
+    """``dqn``'s ablation: its shield declaring its teacher's leading component."""
+    return load("dqn", env_kwargs, without_policy=True)
