@@ -96,6 +96,11 @@ def tiny(tmp_path):
     return load_suite(suite_file(tmp_path, episodes))
 
 
+def run_tiny(tmp_path, *specs):
+    """``specs`` on :func:`tiny` into ``tmp_path / "r"``, without the bound."""
+    return run_suite(tiny(tmp_path), list(specs), tmp_path / "r", progress_bar=False, bounds=False)
+
+
 def test_a_kept_entry_with_an_edited_score_is_shown_recomputed(tmp_path):
     suite, out = tiny(tmp_path), tmp_path / "r"
     run_suite(suite, ["_plugin_isolators:AlwaysWatch"], out, progress_bar=False, log=lambda m: None)
@@ -434,13 +439,7 @@ def test_a_plugins_child_process_ends_with_its_worker(tmp_path):
 
     pid_file = Path(tempfile.gettempdir()) / CHILD_PID_FILE
     pid_file.unlink(missing_ok=True)
-    results = run_suite(
-        tiny(tmp_path),
-        ["_plugin_isolators:SpawnsChild"],
-        tmp_path / "r",
-        progress_bar=False,
-        bounds=False,
-    )
+    results = run_tiny(tmp_path, "_plugin_isolators:SpawnsChild")
     assert results["isolators"]["_plugin_isolators:SpawnsChild"]["status"] == "failed"
     pid = int(pid_file.read_text())
     for _ in range(50):
@@ -454,13 +453,7 @@ def test_a_plugins_child_process_ends_with_its_worker(tmp_path):
 
 
 def test_a_huge_error_message_is_stored_once_and_cut(tmp_path):
-    results = run_suite(
-        tiny(tmp_path),
-        ["_plugin_isolators:HugeError"],
-        tmp_path / "r",
-        progress_bar=False,
-        bounds=False,
-    )
+    results = run_tiny(tmp_path, "_plugin_isolators:HugeError")
     entry = results["isolators"]["_plugin_isolators:HugeError"]
     assert entry["status"] == "failed" and len(entry["error"]) < 2100
     assert "more characters)" in entry["error"]
