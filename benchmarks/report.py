@@ -365,7 +365,10 @@ def _entry_details(results: dict, rows: list[dict]) -> str:
 
 def board_rows(per_suite: dict[str, dict]) -> list[dict]:
     """The board over several suites' results: per entry its ``score`` on each suite and the
-    worst of them (a suite where the entry failed counts as 0), ranked by that worst score."""
+    worst of them (a suite where the entry failed counts as 0), ranked by that worst score;
+    for the entries that ran on every suite, the interval of the worst score and its rank
+    group (:func:`fdigym.benchmarks.ranking.board_ranking`, from the episodes the results
+    record)."""
     names: list[str] = []
     for results in per_suite.values():
         names += [n for n in results["isolators"] if n not in names]
@@ -394,7 +397,7 @@ def board_rows(per_suite: dict[str, dict]) -> list[dict]:
         row["rank"] = k
         row["group"] = row["worst_ci95"] = None
     complete = [r for r in rows if not r["failed"]]
-    if complete:
+    if complete and all("episode_specs" in r["suite"] for r in per_suite.values()):
         ranking = board_ranking(
             per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete]
         )
