@@ -164,7 +164,10 @@ def describe_error(err: BaseException) -> str:
 def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
     """A watched job's process: run ``task``, then send its entry (or the failure) to the
     parent. It leads a process group of its own, so that whatever it starts ends with it."""
-    os.setsid()
+    try:
+        os.setsid()
+    except OSError:  # already a group leader: its group is still its own
+        pass
 
     def progress(n: int) -> None:
         with counter.get_lock():
