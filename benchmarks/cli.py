@@ -136,11 +136,12 @@ def _bench(args: BenchArgs) -> int:
         written += write_report(results, folder, suite.episodes)
         per_suite[suite.name], pages[suite.name] = results, folder.name
         print()
-        print(leaderboard_text(results))
+        print(leaderboard_text(results, suite.episodes))
     if board:
-        written += write_board(per_suite, out, pages)
+        episodes = {s.name: s.episodes for s in suites}
+        written += write_board(per_suite, out, pages, episodes)
         print()
-        print(board_text(per_suite))
+        print(board_text(per_suite, episodes))
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
     return _report_failures(per_suite, specs)
 

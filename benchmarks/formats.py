@@ -155,17 +155,6 @@ class SuiteRecord(BaseModel):
     episodes: StrictInt = Field(ge=1)
     deadline_s: PositiveFloat
     env: dict[str, Any]
-    #: Each episode's seed and resolved reset options (operating point, deterioration,
-    #: faults), in suite order: what every entry's records are scored against.
-    episode_specs: list[EpisodeSpec]
-
-    @model_validator(mode="after")
-    def _one_spec_per_episode(self) -> SuiteRecord:
-        if len(self.episode_specs) != self.episodes:
-            raise ValueError(
-                f"episode_specs has {len(self.episode_specs)} entries for {self.episodes} episodes"
-            )
-        return self
 
 
 class ResultsFile(BaseModel):

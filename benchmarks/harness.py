@@ -395,7 +395,6 @@ def _results_header(suite: Suite, previous: dict | None, log: Callable[[str], No
             "episodes": len(suite.episodes),
             "deadline_s": suite.deadline_s,
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
-            "episode_specs": suite.episodes,
         },
         "isolators": {
             spec: _verified(suite, entry)

@@ -17,7 +17,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from fdigym.benchmarks.scoring import suite_episode_options
 from fdigym.metrics import resampled_scores, score_hits
 
 #: Bootstrap resamples and their seed (the intervals are reproducible).
@@ -35,10 +34,13 @@ def _interval(samples: np.ndarray) -> list[float]:
     return [float(low), float(high)]
 
 
-def resampled_suite(results: Mapping, names: Sequence[str]) -> np.ndarray:
+def resampled_suite(
+    results: Mapping, names: Sequence[str], episodes: Sequence[Mapping]
+) -> np.ndarray:
     """Scores ``(len(names), RESAMPLES)`` of the ``ok`` entries ``names`` of one suite's
-    results on the paired, class-stratified resamples of its episodes."""
-    options = suite_episode_options(results)
+    results on the paired, class-stratified resamples of its ``episodes`` (the suite's,
+    resolved)."""
+    options = [e["options"] for e in episodes]
     deadline = float(results["suite"]["deadline_s"])
     hits, classes = [], None
     for name in names:
@@ -77,18 +79,22 @@ def rank_groups(names: Sequence[str], point: Sequence[float], samples: np.ndarra
     }
 
 
-def suite_ranking(results: Mapping, names: Sequence[str]) -> dict:
-    """:func:`rank_groups` of one suite's ``ok`` entries ``names`` (in rank order)."""
-    samples = resampled_suite(results, names)
+def suite_ranking(results: Mapping, names: Sequence[str], episodes: Sequence[Mapping]) -> dict:
+    """:func:`rank_groups` of one suite's ``ok`` entries ``names`` (in rank order) on the
+    suite's ``episodes``."""
+    samples = resampled_suite(results, names, episodes)
     point = [results["isolators"][n]["metrics"]["score"] for n in names]
     return rank_groups(names, point, samples)
 
 
 def board_ranking(
-    per_suite: Mapping[str, Mapping], names: Sequence[str], worst: Sequence[float]
+    per_suite: Mapping[str, Mapping],
+    names: Sequence[str],
+    worst: Sequence[float],
+    episodes: Mapping[str, Sequence[Mapping]],
 ) -> dict:
     """:func:`rank_groups` of the worst per-suite score of entries ``names`` (in board order,
     each ``ok`` on every suite): each suite resampled on its own, the worst taken per
     resample."""
-    samples = np.min([resampled_suite(r, names) for r in per_suite.values()], axis=0)
+    samples = np.min([resampled_suite(r, names, episodes[s]) for s, r in per_suite.items()], axis=0)
     return rank_groups(names, worst, samples)

@@ -74,10 +74,10 @@ def _number(value: Any) -> float:
     return float(value) if value is not None and np.isfinite(value) else 0.0
 
 
-def leaderboard_rows(results: dict, intervals: bool = True) -> list[dict]:
-    """One row per isolator, ranked, with its score's interval and rank group
-    (:mod:`fdigym.benchmarks.ranking`; not computed without ``intervals``); failed isolators
-    last with their error."""
+def leaderboard_rows(results: dict, episodes: list[dict] | None = None) -> list[dict]:
+    """One row per isolator, ranked, with its score's interval and rank group on the suite's
+    resolved ``episodes`` (:mod:`fdigym.benchmarks.ranking`; without them, none); failed
+    isolators last with their error."""
     ok, failed = [], []
     for spec, entry in results["isolators"].items():
         if entry.get("status") != "ok":
@@ -97,8 +97,8 @@ def leaderboard_rows(results: dict, intervals: bool = True) -> list[dict]:
     )
     for k, row in enumerate(ok, start=1):
         row["rank"] = k
-    if intervals and ok:
-        ranking = suite_ranking(results, [r["isolator"] for r in ok])
+    if episodes is not None and ok:
+        ranking = suite_ranking(results, [r["isolator"] for r in ok], episodes)
         for row in ok:
             found = ranking["entries"][row["isolator"]]
             row.update(group=found["group"], score_ci95=found["ci95"])
@@ -108,7 +108,7 @@ def leaderboard_rows(results: dict, intervals: bool = True) -> list[dict]:
 
 def ranked_names(results: dict) -> list[str]:
     """The entries that ran, in rank order."""
-    rows = leaderboard_rows(results, intervals=False)
+    rows = leaderboard_rows(results)
     return [r["isolator"] for r in rows if r["status"] == "ok"]
 
 
@@ -127,9 +127,10 @@ def resolution_line(rows: list[dict]) -> str | None:
     )
 
 
-def leaderboard_text(results: dict) -> str:
-    """The leaderboard as a plain-text table for the terminal."""
-    rows = leaderboard_rows(results)
+def leaderboard_text(results: dict, episodes: list[dict] | None = None) -> str:
+    """The leaderboard as a plain-text table for the terminal (intervals and rank groups on
+    the suite's resolved ``episodes``, where given)."""
+    rows = leaderboard_rows(results, episodes)
     keys = [
         "rank",
         "group",
@@ -263,7 +264,7 @@ def write_report(
     """Write ``leaderboard.md``, ``leaderboard.html`` and the plots into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = leaderboard_rows(results)
+    rows = leaderboard_rows(results, suite_episodes)
     plots = make_plots(results, ranked_names(results), suite_episodes)
     written = []
     for name, data in plots.items():
@@ -363,12 +364,14 @@ def _entry_details(results: dict, rows: list[dict]) -> str:
     return "".join(parts)
 
 
-def board_rows(per_suite: dict[str, dict]) -> list[dict]:
+def board_rows(
+    per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None
+) -> list[dict]:
     """The board over several suites' results: per entry its ``score`` on each suite and the
     worst of them (a suite where the entry failed counts as 0), ranked by that worst score;
     for the entries that ran on every suite, the interval of the worst score and its rank
     group (:func:`fdigym.benchmarks.ranking.board_ranking`, from the episodes the results
-    record)."""
+    ``episodes`` of each suite, resolved; without them, none)."""
     names: list[str] = []
     for results in per_suite.values():
         names += [n for n in results["isolators"] if n not in names]
@@ -397,9 +400,9 @@ def board_rows(per_suite: dict[str, dict]) -> list[dict]:
         row["rank"] = k
         row["group"] = row["worst_ci95"] = None
     complete = [r for r in rows if not r["failed"]]
-    if complete and all("episode_specs" in r["suite"] for r in per_suite.values()):
+    if complete and episodes is not None:
         ranking = board_ranking(
-            per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete]
+            per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete], episodes
         )
         for row in complete:
             found = ranking["entries"][row["isolator"]]
@@ -408,10 +411,10 @@ def board_rows(per_suite: dict[str, dict]) -> list[dict]:
     return rows
 
 
-def board_text(per_suite: dict[str, dict]) -> str:
+def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None) -> str:
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
-    rows = board_rows(per_suite)
+    rows = board_rows(per_suite, episodes)
     heads = ["#", "grp", "isolator", "worst", "95 % CI", *suites]
     table = [heads] + [
         [
@@ -436,13 +439,17 @@ def board_text(per_suite: dict[str, dict]) -> str:
 
 
 def write_board(
-    per_suite: dict[str, dict], out_dir: str | Path, pages: dict[str, str]
+    per_suite: dict[str, dict],
+    out_dir: str | Path,
+    pages: dict[str, str],
+    episodes: dict[str, list[dict]] | None = None,
 ) -> list[Path]:
     """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page
-    (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json``."""
+    (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json`` (intervals and
+    rank groups on each suite's resolved ``episodes``, where given)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = board_rows(per_suite)
+    rows = board_rows(per_suite, episodes)
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
     heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]

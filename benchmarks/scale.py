@@ -26,10 +26,10 @@ SHORT_EPISODE_S = 0.2
 
 def large_fault_free_suite(n: int) -> Suite:
     """``n`` fault-free episodes of ``SHORT_EPISODE_S`` seconds on ``nominal`` seeds' range
-    neighbours (``standard/train`` seeds, so no held-out seed is spent), sharing one options
-    object so that the suite itself stays small in memory."""
+    neighbours (``standard/train`` seeds, so no held-out seed is spent), sharing one fully
+    specified options object so that the suite itself stays small in memory."""
     first = SEED_RANGES["standard/train"][0]
-    options: dict = {"faults": []}
+    options: dict = {"operating_point": 9.0, "deterioration": 0.0, "faults": []}
     episodes = [{"seed": first + k, "options": options} for k in range(n)]
     return Suite("fault-free-large", {"episode_seconds": SHORT_EPISODE_S}, episodes)
 

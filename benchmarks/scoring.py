@@ -101,8 +101,3 @@ def usable_bound(results: Mapping, name: str = "genie") -> dict | None:
     """The suite's bound ``name`` when it was computed (not failed, not skipped), else None."""
     entry = results.get("bounds", {}).get(name)
     return entry if entry is not None and entry.get("status") == "bound" else None
-
-
-def suite_episode_options(results: Mapping) -> list[dict]:
-    """Each episode's resolved reset options, as the results file records them."""
-    return [e["options"] for e in results["suite"]["episode_specs"]]

@@ -32,7 +32,7 @@ from typing import Any
 from fdigym import PAPER_KWARGS
 from fdigym.benchmarks.formats import ENV_ID, SuiteFile, validate
 from fdigym.checks import parse_json
-from fdigym.envs.config import EnvConfig
+from fdigym.envs.config import RESET_OPTION_KEYS, EnvConfig
 from fdigym.envs.core import resolve_options
 from fdigym.envs.episodes import (
     SHIFT_ENV_KWARGS,
@@ -105,8 +105,12 @@ def resolve_episodes(name: str, env_kwargs: dict, episodes: list[dict]) -> list[
     config = EnvConfig.from_kwargs(**env_kwargs)
     resolved = []
     for k, episode in enumerate(episodes):
+        given = episode.get("options") or {}
         try:
-            options = resolve_options(config, episode["seed"], episode.get("options"))
+            if all(given.get(key) is not None for key in RESET_OPTION_KEYS):
+                options = given  # fully specified: kept as given (and shared where it was)
+            else:
+                options = resolve_options(config, episode["seed"], given)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"suite {name!r}: episode {k}: {err}") from None
         late = [f["onset"] for f in options["faults"] if f["onset"] >= config.episode_seconds]
@@ -115,7 +119,7 @@ def resolve_episodes(name: str, env_kwargs: dict, episodes: list[dict]) -> list[
                 f"suite {name!r}: episode {k}: fault onset={late[0]!r} s is not inside the "
                 f"episode (0 <= onset < episode_seconds={config.episode_seconds:g})"
             )
-        resolved.append({**episode, "options": options})
+        resolved.append(episode if options is given else {**episode, "options": options})
     return resolved
 
 

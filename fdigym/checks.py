@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 from typing import Any
 
 import numpy as np
@@ -87,26 +86,34 @@ def parse_json(text: str, source: str) -> Any:
     def constant(word: str) -> float:
         raise ValueError(f"{source}: {word} is not a JSON number (use a finite value)")
 
-    if _depth(text) > JSON_MAX_DEPTH:
-        raise ValueError(f"{source}: JSON nested deeper than {JSON_MAX_DEPTH} levels")
+    too_deep = f"{source}: JSON nested deeper than {JSON_MAX_DEPTH} levels"
     try:
-        return json.loads(text, object_pairs_hook=unique, parse_constant=constant)
+        data = json.loads(text, object_pairs_hook=unique, parse_constant=constant)
     except json.JSONDecodeError as err:
         raise ValueError(f"{source}: not valid JSON ({err})") from None
+    except RecursionError:  # the decoder's own limit, far deeper than ours
+        raise ValueError(too_deep) from None
+    if _depth(data) > JSON_MAX_DEPTH:
+        raise ValueError(too_deep)
+    return data
 
 
-def _depth(text: str) -> int:
-    """The deepest nesting of brackets outside strings (vectorized: no recursion, no loop
-    per character)."""
-    bare = _STRINGS.sub("", text).encode()
-    codes = np.frombuffer(bare, dtype=np.uint8)
-    steps = np.isin(codes, _OPEN).astype(np.int64) - np.isin(codes, _CLOSE)
-    return int(np.cumsum(steps).max(initial=0))
+_CONTAINERS = {dict, list}
 
 
-_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
-_OPEN = np.frombuffer(b"[{", dtype=np.uint8)
-_CLOSE = np.frombuffer(b"]}", dtype=np.uint8)
+def _depth(value: Any) -> int:
+    """The deepest nesting of lists and objects in decoded JSON (a walk with a stack: no
+    recursion; a list of numbers or strings costs one pass over it)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if not isinstance(item, (dict, list)):
+            continue
+        deepest = max(deepest, depth)
+        children = item.values() if isinstance(item, dict) else item
+        if _CONTAINERS & set(map(type, children)):  # one C-level pass over plain columns
+            stack += [(c, depth + 1) for c in children if isinstance(c, (dict, list))]
+    return deepest
 
 
 def numeric_fields(settings: object) -> None:

@@ -41,20 +41,22 @@ def test_leaderboards_carry_the_intervals_and_groups_of_their_scores(tmp_path):
     suite = builtin_suite("paper")
     specs = ["gps-direction", "gps-subspace", "fica"]
     results = run_suite(suite, specs, tmp_path, progress_bar=False, bounds=False)
-    rows = [r for r in leaderboard_rows(results) if r["status"] == "ok"]
+    rows = [r for r in leaderboard_rows(results, suite.episodes) if r["status"] == "ok"]
     for row in rows:
         entry = results["isolators"][row["isolator"]]
         columns = entry["episodes"]
         delay = [np.nan if d is None else d for d in columns["delay"]]
-        options = [e["options"] for e in results["suite"]["episode_specs"]]
+        options = [e["options"] for e in suite.episodes]
         hits, classes = score_hits(options, columns["outcome"], columns["declared"], delay, 5.0)
         score = np.mean([hits[classes == k].mean() for k in np.unique(classes)])
         assert abs(score - entry["metrics"]["score"]) < 1e-12  # one definition of the score
         low, high = row["score_ci95"]
         assert low <= row["score"] <= high
     assert [r["group"] for r in rows] == sorted(r["group"] for r in rows)
-    assert "rank group(s)" in leaderboard_text(results)
-    again = suite_ranking(results, [r["isolator"] for r in rows])
-    assert again == suite_ranking(json.loads(json.dumps(results)), [r["isolator"] for r in rows])
-    board = board_rows({"paper": results, "paper again": results})
+    assert "rank group(s)" in leaderboard_text(results, suite.episodes)
+    names = [r["isolator"] for r in rows]
+    again = suite_ranking(results, names, suite.episodes)
+    assert again == suite_ranking(json.loads(json.dumps(results)), names, suite.episodes)
+    both = {"paper": results, "paper again": results}
+    board = board_rows(both, {"paper": suite.episodes, "paper again": suite.episodes})
     assert all(r["group"] is not None and r["worst_ci95"] is not None for r in board)
