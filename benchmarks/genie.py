@@ -116,10 +116,10 @@ def genie_bound(suite: Suite, progress: Callable[[int], None] | None = None) -> 
     isolator (``score`` and ``ba_vs_deadline`` from its decisions at each deadline), and per
     episode the outcome, declaration, delay and isolation SNR."""
     config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    batch = _batch_size(config.max_steps + 1)  # refused before any array is made
     t = np.arange(config.max_steps + 1) * config.dt
     deadlines = deadline_grid(config.dt, config.episode_seconds, suite.deadline_s)
     episodes = suite.episodes
-    batch = _batch_size(len(t))
     records: list[dict] = []
     for start in range(0, len(episodes), batch):
         part = episodes[start : start + batch]

@@ -253,22 +253,15 @@ def test_per_env_options_beside_shared_ones_are_refused():
 def test_a_limit_too_large_for_memory_is_recorded_as_failed(tmp_path, capsys):
     episodes = [{"seed": 1, "options": {"operating_point": 9.0, "faults": [BIAS]}}]
     path = suite_file(tmp_path, episodes, {"episode_seconds": 1e7, "dt": 0.05})
-    status = bench(
-        "--suite",
-        path,
-        "--isolator",
-        "_plugin_isolators:AlwaysWatch",
-        "--out",
-        tmp_path / "r",
-        "--time-limit",
-        5,
-    )
-    printed = capsys.readouterr()
-    results = json.loads((tmp_path / "r" / "results.json").read_text())
+    results = run_suite(load_suite(path), [], tmp_path / "a", progress_bar=False, log=print)
     genie = results["bounds"]["genie"]
     assert genie["status"] == "failed" and "GiB for one episode" in genie["error"]
-    assert status == 1 and "the genie bound on careless" in printed.err
-    assert "genie failed" in (tmp_path / "r" / "leaderboard.md").read_text()
+    # Through the command line: the failed bound is reported and counted in the exit status
+    # (the entry, 2e8 samples long, runs out of its time too).
+    args = ["--isolator", "_plugin_isolators:AlwaysWatch", "--out", tmp_path / "b"]
+    status = bench("--suite", path, *args, "--time-limit", 10)
+    assert status == 1 and "the genie bound on careless" in capsys.readouterr().err
+    assert "genie failed" in (tmp_path / "b" / "leaderboard.md").read_text()
 
 
 def test_the_limit_obeys_the_time_limit_and_can_be_skipped(tmp_path):

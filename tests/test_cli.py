@@ -286,7 +286,7 @@ def test_bench_options_reach_the_harness(tmp_path, monkeypatch):
 
     monkeypatch.setattr(harness, "run_suite", fake_run_suite)
     monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
-    monkeypatch.setattr(report, "leaderboard_text", lambda results: "")
+    monkeypatch.setattr(report, "leaderboard_text", lambda results, episodes=None: "")
     args = f"bench --suite paper --isolator fica --out {tmp_path} --time-limit 7 --chunk 9 --force"
     assert main([*args.split(), "--no-progress"]) == 0
     ((suite, specs, kwargs),) = seen
