@@ -94,6 +94,7 @@ def _calibration(args: CalibrationArgs) -> int:
 
 
 def _bench(args: BenchArgs) -> int:
+    from fdigym.benchmarks.board import board_text, write_board
     from fdigym.benchmarks.executors import make_executor
     from fdigym.benchmarks.harness import run_suite
     from fdigym.benchmarks.registry import (
@@ -101,7 +102,7 @@ def _bench(args: BenchArgs) -> int:
         CHECKPOINT_PREFIX,
         isolator_factory,
     )
-    from fdigym.benchmarks.report import board_text, leaderboard_text, write_board, write_report
+    from fdigym.benchmarks.report import leaderboard_text, write_report
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)

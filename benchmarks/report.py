@@ -4,22 +4,20 @@ self-contained ``leaderboard.html`` (images embedded, no external requests) and 
 Ranking rule of a suite: ``score`` (balanced accuracy at the suite's deadline, higher first),
 then balanced accuracy without a deadline, then median delay of correct isolations (shorter
 first; none counts as infinitely long), then name. The board over several suites ranks by the
-worst of an entry's per-suite scores (:func:`board_rows`).
+worst of an entry's per-suite scores (:mod:`fdigym.benchmarks.board`).
 """
 
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
-from fdigym.benchmarks.plots import CAPTIONS, learning_curve_figure, make_plots, render
-from fdigym.benchmarks.ranking import GROUP_RULE, board_ranking, suite_ranking
+from fdigym.benchmarks.plots import CAPTIONS, make_plots
+from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.storage import shorten
 from fdigym.metrics import CLASSES
@@ -29,15 +27,6 @@ RANKING_RULE = (
     "a correct declaration counted only within the suite's deadline of onset, higher first; "
     "ties broken by balanced accuracy without a deadline, then by the median delay of correct "
     "isolations, shorter first."
-)
-BOARD_RULE = (
-    "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
-    "ties broken by the mean of its per-suite scores."
-)
-CURVES_CAPTION = (
-    "Training curves of the shipped RL agents (from their model cards): the mean return of "
-    "the last training episodes (minus the Bayes risk, exploration included) and the balanced "
-    "accuracy on validation episodes of standard/train seeds, against decisions."
 )
 COLUMNS = (
     ("rank", "rank"),
@@ -59,9 +48,10 @@ COLUMNS = (
 )
 
 
-def _fmt(value: Any, digits: int = 3) -> str:
+def fmt(value: Any, digits: int = 3) -> str:
+    """A cell: ``digits`` decimals, ``-`` for missing or NaN, ``[low, high]`` for an interval."""
     if isinstance(value, (list, tuple)) and len(value) == 2:
-        return f"[{_fmt(value[0], digits)}, {_fmt(value[1], digits)}]"
+        return f"[{fmt(value[0], digits)}, {fmt(value[1], digits)}]"
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return "-"
     if isinstance(value, float):
@@ -69,7 +59,7 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
-def _number(value: Any) -> float:
+def number_or_zero(value: Any) -> float:
     """A metric for sorting: missing or NaN sorts as 0."""
     return float(value) if value is not None and np.isfinite(value) else 0.0
 
@@ -89,8 +79,8 @@ def leaderboard_rows(results: dict, episodes: list[dict] | None = None) -> list[
         ok.append(row)
     ok.sort(
         key=lambda r: (
-            -_number(r.get("score")),
-            -_number(r["balanced_accuracy"]),
+            -number_or_zero(r.get("score")),
+            -number_or_zero(r["balanced_accuracy"]),
             r["median_delay_s"] if r["median_delay_s"] is not None else np.inf,
             r["isolator"],
         )
@@ -161,7 +151,7 @@ def leaderboard_text(results: dict, episodes: list[dict] | None = None) -> str:
     ]
     table = [heads] + [
         [
-            _fmt(r.get(k))
+            fmt(r.get(k))
             if r["status"] == "ok"
             else (r["isolator"] if k == "isolator" else ("FAILED" if k == "rank" else ""))
             for k in keys
@@ -216,7 +206,7 @@ def genie_line(results: dict) -> str | None:
     m = genie["metrics"]
     line = (
         f"bound (not ranked): genie, the GLR that knows the fault's time profile, score "
-        f"{_fmt(m['score'])}, balanced accuracy {_fmt(m['balanced_accuracy'])}"
+        f"{fmt(m['score'])}, balanced accuracy {fmt(m['balanced_accuracy'])}"
     )
     beaten = bound_violations(results)
     if beaten:
@@ -251,7 +241,7 @@ def _markdown_table(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for r in rows:
         if r["status"] == "ok":
-            lines.append("| " + " | ".join(_fmt(r.get(k)) for k, _ in COLUMNS) + " |")
+            lines.append("| " + " | ".join(fmt(r.get(k)) for k, _ in COLUMNS) + " |")
         else:
             error = shorten(str(r["error"]), 300).replace("|", "\\|").replace("\n", " ")
             lines.append(f"| failed | {r['isolator']} | {error} |" + " |" * (len(heads) - 3))
@@ -319,7 +309,7 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
             )
             continue
         cells = [
-            html_page.cell(_fmt(r.get(k)), _finite(_first(r.get(k))), k in numeric)
+            html_page.cell(fmt(r.get(k)), _finite(lower_end(r.get(k))), k in numeric)
             for k, _ in COLUMNS
         ]
         body.append("<tr>" + "".join(cells) + "</tr>")
@@ -328,7 +318,7 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
     return html_page.sortable_table("leaderboard", [h for _, h in COLUMNS], body, foot)
 
 
-def _first(value: Any) -> Any:
+def lower_end(value: Any) -> Any:
     """An interval sorts by its lower end."""
     return value[0] if isinstance(value, (list, tuple)) and value else value
 
@@ -353,213 +343,12 @@ def _entry_details(results: dict, rows: list[dict]) -> str:
             + "</tr>"
             for i, c in enumerate(CLASSES)
         )
-        recall = "".join(f"<td>{html.escape(_fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
+        recall = "".join(f"<td>{html.escape(fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
         parts.append(
             f"<details><summary>{r['rank']}. {html.escape(r['isolator'])}: score "
-            f"{_fmt(m.get('score'))}, balanced accuracy {_fmt(m['balanced_accuracy'])}</summary>"
+            f"{fmt(m.get('score'))}, balanced accuracy {fmt(m['balanced_accuracy'])}</summary>"
             f"<table><tr>{head}</tr>{grid}</table><table><tr><th>recall</th>"
             + "".join(f"<th>{html.escape(c)}</th>" for c in CLASSES)
             + f"</tr><tr><th></th>{recall}</tr></table></details>"
         )
     return "".join(parts)
-
-
-def board_rows(
-    per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None
-) -> list[dict]:
-    """The board over several suites' results: per entry its ``score`` on each suite and the
-    worst of them (a suite where the entry failed counts as 0), ranked by that worst score;
-    for the entries that ran on every suite, the interval of the worst score and its rank
-    group (:func:`fdigym.benchmarks.ranking.board_ranking`, from the episodes the results
-    ``episodes`` of each suite, resolved; without them, none)."""
-    names: list[str] = []
-    for results in per_suite.values():
-        names += [n for n in results["isolators"] if n not in names]
-    rows = []
-    for name in names:
-        scores, failed = {}, []
-        for suite, results in per_suite.items():
-            entry = results["isolators"].get(name, {})
-            if entry.get("status") == "ok":
-                scores[suite] = entry["metrics"].get("score")
-            else:
-                scores[suite] = None
-                failed.append(suite)
-        values = [_number(v) for v in scores.values()]
-        rows.append(
-            {
-                "isolator": name,
-                "scores": scores,
-                "worst": min(values),
-                "mean": float(np.mean(values)),
-                "failed": failed,
-            }
-        )
-    rows.sort(key=lambda r: (-r["worst"], -r["mean"], r["isolator"]))
-    for k, row in enumerate(rows, start=1):
-        row["rank"] = k
-        row["group"] = row["worst_ci95"] = None
-    complete = [r for r in rows if not r["failed"]]
-    if complete and episodes is not None:
-        ranking = board_ranking(
-            per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete], episodes
-        )
-        for row in complete:
-            found = ranking["entries"][row["isolator"]]
-            row.update(group=found["group"], worst_ci95=found["ci95"])
-            row["vs_next_ci95"] = found.get("vs_next_ci95")
-    return rows
-
-
-def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None) -> str:
-    """The board as a plain-text table for the terminal."""
-    suites = list(per_suite)
-    rows = board_rows(per_suite, episodes)
-    heads = ["#", "grp", "isolator", "worst", "95 % CI", *suites]
-    table = [heads] + [
-        [
-            str(r["rank"]),
-            _fmt(r["group"]),
-            r["isolator"],
-            _fmt(r["worst"]),
-            _fmt(r["worst_ci95"]),
-            *(_fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
-        ]
-        for r in rows
-    ]
-    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
-    return (
-        f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n"
-        + "\n".join(lines)
-        + (f"\n{tail}" if tail else "")
-    )
-
-
-def write_board(
-    per_suite: dict[str, dict],
-    out_dir: str | Path,
-    pages: dict[str, str],
-    episodes: dict[str, list[dict]] | None = None,
-) -> list[Path]:
-    """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page
-    (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json`` (intervals and
-    rank groups on each suite's resolved ``episodes``, where given)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = board_rows(per_suite, episodes)
-    suites = list(per_suite)
-    deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
-    heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
-    genie = [usable_bound(per_suite[s]) for s in suites]
-    bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
-    beaten = {
-        s: len({k for v in bound_violations(per_suite[s]).values() for k in v}) for s in suites
-    }
-    label = "genie (not ranked)"
-    if any(beaten.values()):
-        label = f"genie (not ranked; NOT a bound: beaten on {sum(beaten.values())} episodes)"
-    figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
-    curves = ""
-    if figure is not None:
-        (out / "learning_curves.png").write_bytes(render(figure, "png"))
-        curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
-    md = _board_markdown(rows, suites, heads, deadlines, bound, pages).replace(
-        "genie (not ranked)", label
-    )
-    if figure is not None:
-        md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
-    (out / "leaderboard.md").write_text(md)
-    page = _board_html(rows, suites, heads, bound, pages, curves)
-    (out / "leaderboard.html").write_text(page.replace("genie (not ranked)", html.escape(label)))
-    board = {
-        "rule": BOARD_RULE,
-        "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
-        "rows": rows,
-        "bound": {
-            "name": "genie",
-            "scores": dict(zip(suites, bound, strict=True)) if bound else None,
-            "beaten_episodes": beaten,
-        },
-    }
-    (out / "board.json").write_text(json.dumps(board, indent=1))
-    return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
-
-
-def _board_score(row: dict, suite: str) -> str:
-    return _fmt(row["scores"][suite]) if row["scores"][suite] is not None else "failed"
-
-
-def _board_markdown(
-    rows: list[dict],
-    suites: list[str],
-    heads: list[str],
-    deadlines: dict[str, float],
-    bound: list[float] | None,
-    pages: dict[str, str],
-) -> str:
-    md = [
-        "# fdigym board",
-        "",
-        BOARD_RULE,
-        "",
-        "Score: balanced accuracy with a correct declaration counted only within the "
-        "suite's deadline of onset ("
-        + ", ".join(f"{s}: {d:g} s" for s, d in deadlines.items())
-        + ").",
-        "",
-        "| " + " | ".join(heads) + " |",
-        "|" + "---|" * len(heads),
-    ]
-    for r in rows:
-        cells = [str(r["rank"]), _fmt(r["group"]), r["isolator"], _fmt(r["worst"])]
-        cells.append(_fmt(r["worst_ci95"]))
-        md.append("| " + " | ".join(cells + [_board_score(r, s) for s in suites]) + " |")
-    if bound:
-        cells = ["bound", "", "genie (not ranked)", _fmt(min(bound)), ""]
-        md.append("| " + " | ".join(cells + [_fmt(v) for v in bound]) + " |")
-    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
-    if tail:
-        md += ["", tail]
-    md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
-    return "\n".join(md) + "\n"
-
-
-def _board_html(
-    rows: list[dict],
-    suites: list[str],
-    heads: list[str],
-    bound: list[float] | None,
-    pages: dict[str, str],
-    curves: str = "",
-) -> str:
-    table_rows = []
-    for r in rows:
-        cells = [
-            html_page.cell(str(r["rank"]), r["rank"], True),
-            html_page.cell(_fmt(r["group"]), r["group"], True),
-            html_page.cell(r["isolator"]),
-            html_page.cell(_fmt(r["worst"]), r["worst"], True),
-            html_page.cell(_fmt(r["worst_ci95"]), _first(r["worst_ci95"]), True),
-        ]
-        cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
-        table_rows.append("<tr>" + "".join(cells) + "</tr>")
-    foot = []
-    if bound:
-        values = "".join(f"<td>{_fmt(v)}</td>" for v in bound)
-        foot.append(
-            f"<tr><td>bound</td><td></td><td>genie (not ranked)</td><td>{_fmt(min(bound))}</td>"
-            f"<td></td>{values}</tr>"
-        )
-    links = " ".join(
-        f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
-    )
-    return html_page.page(
-        "fdigym board",
-        f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
-        + html_page.sortable_table("board", heads, table_rows, foot)
-        + f"<p>Per-suite pages: {links}</p>"
-        + curves,
-    )

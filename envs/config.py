@@ -332,10 +332,6 @@ def _choice(allowed: tuple[str, ...]) -> Callable[[str, Any], str]:
     return check
 
 
-def _finite(name: str, value: Any) -> float:
-    return real(name, value)
-
-
 def _flag(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
         raise ValueError(f"{name}={value!r} must be True or False")
@@ -365,11 +361,11 @@ _KWARG_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "deterioration": lambda name, v: _range(name, v, 0.0, 1.0),
     "noise": _noise,
     "fault_distribution": lambda name, v: FaultDistribution.from_kwargs(v),
-    "reward_correct": _finite,
-    "reward_wrong": _finite,
-    "reward_false_alarm": _finite,
-    "reward_missed": _finite,
-    "step_penalty": _finite,
+    "reward_correct": real,
+    "reward_wrong": real,
+    "reward_false_alarm": real,
+    "reward_missed": real,
+    "step_penalty": real,
     "observe_operating_point": _flag,
     "bayes_risk": lambda name, v: BayesRisk.from_kwargs(v),
 }

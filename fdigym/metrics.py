@@ -272,9 +272,11 @@ def score_hits(
     classes present of each class's hit rate."""
     faults = [[f["component"] for f in (o.get("faults") or [])] for o in options]
     outcome = np.asarray(outcome, dtype=object)
-    delay = np.asarray(delay, dtype=float)
-    hits = ((outcome == Outcome.CORRECT.label) & (delay <= deadline_s + 1e-9)) | (
-        outcome == Outcome.CORRECT_REJECTION.label
+    hits = _hits_within(
+        deadline_s,
+        outcome == Outcome.CORRECT.label,
+        outcome == Outcome.CORRECT_REJECTION.label,
+        np.asarray(delay, dtype=float),
     )
     classes = np.array([CLASSES.index(c[0]) if c else 0 for c in faults], dtype=np.int64)
     return hits, classes
@@ -394,8 +396,14 @@ def _balanced_accuracy_within(
     members: list[np.ndarray],
 ) -> float:
     """Balanced accuracy counting a correct declaration only within ``deadline`` of onset."""
-    hit = correct & (delay <= deadline + 1e-9)
-    recalls = [
-        np.mean((hit if k else rejected)[rows]) for k, rows in enumerate(members) if rows.any()
-    ]
+    hit = _hits_within(deadline, correct, rejected, delay)
+    recalls = [np.mean(hit[rows]) for rows in members if rows.any()]
     return float(np.mean(recalls)) if recalls else float("nan")
+
+
+def _hits_within(
+    deadline: float, correct: np.ndarray, rejected: np.ndarray, delay: np.ndarray
+) -> np.ndarray:
+    """Per episode, what ``score`` counts: a correct declaration within ``deadline`` of onset,
+    or a fault-free episode never declared (the two never both apply to one episode)."""
+    return (correct & (delay <= deadline + 1e-9)) | rejected

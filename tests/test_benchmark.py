@@ -288,7 +288,7 @@ def test_a_suite_episode_replays_alone_with_gym_make():
 
 
 def test_the_board_ranks_by_the_worst_per_suite_score(tmp_path):
-    from fdigym.benchmarks.report import board_rows, write_board
+    from fdigym.benchmarks.board import board_rows, write_board
 
     def results(scores):
         return {

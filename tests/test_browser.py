@@ -2,9 +2,10 @@
 
 import pytest
 
+from fdigym.benchmarks.board import write_board
 from fdigym.benchmarks.browser import chromium_path, open_page, screenshot
 from fdigym.benchmarks.harness import run_suite
-from fdigym.benchmarks.report import write_board, write_report
+from fdigym.benchmarks.report import write_report
 from fdigym.benchmarks.suites import Suite
 
 pytest.importorskip("playwright")

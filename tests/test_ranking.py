@@ -4,9 +4,10 @@ import json
 
 import numpy as np
 
+from fdigym.benchmarks.board import board_rows
 from fdigym.benchmarks.harness import run_suite
 from fdigym.benchmarks.ranking import rank_groups, suite_ranking
-from fdigym.benchmarks.report import board_rows, leaderboard_rows, leaderboard_text
+from fdigym.benchmarks.report import leaderboard_rows, leaderboard_text
 from fdigym.benchmarks.suites import builtin_suite
 from fdigym.metrics import resampled_scores, score_hits
 

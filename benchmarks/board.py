@@ -1,0 +1,236 @@
+"""The board over several suites: per entry its score on each suite, ranked by the worst of
+them (robustness first), with the interval and rank group of that worst score; the terminal
+table, ``leaderboard.md``, a self-contained ``leaderboard.html`` linking each suite's page,
+and ``board.json``."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fdigym.agents.pretrained import learning_curves
+from fdigym.benchmarks import html_page
+from fdigym.benchmarks.plots import learning_curve_figure, render
+from fdigym.benchmarks.ranking import board_ranking
+from fdigym.benchmarks.report import (
+    bound_violations,
+    fmt,
+    lower_end,
+    number_or_zero,
+    resolution_line,
+)
+from fdigym.benchmarks.scoring import usable_bound
+
+BOARD_RULE = (
+    "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
+    "ties broken by the mean of its per-suite scores."
+)
+CURVES_CAPTION = (
+    "Training curves of the shipped RL agents (from their model cards): the mean return of "
+    "the last training episodes (minus the Bayes risk, exploration included) and the balanced "
+    "accuracy on validation episodes of standard/train seeds, against decisions."
+)
+
+
+def board_rows(
+    per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None
+) -> list[dict]:
+    """The board over several suites' results: per entry its ``score`` on each suite and the
+    worst of them (a suite where the entry failed counts as 0), ranked by that worst score;
+    for the entries that ran on every suite, the interval of the worst score and its rank
+    group (:func:`fdigym.benchmarks.ranking.board_ranking`, from the episodes the results
+    ``episodes`` of each suite, resolved; without them, none)."""
+    names: list[str] = []
+    for results in per_suite.values():
+        names += [n for n in results["isolators"] if n not in names]
+    rows = []
+    for name in names:
+        scores, failed = {}, []
+        for suite, results in per_suite.items():
+            entry = results["isolators"].get(name, {})
+            if entry.get("status") == "ok":
+                scores[suite] = entry["metrics"].get("score")
+            else:
+                scores[suite] = None
+                failed.append(suite)
+        values = [number_or_zero(v) for v in scores.values()]
+        rows.append(
+            {
+                "isolator": name,
+                "scores": scores,
+                "worst": min(values),
+                "mean": float(np.mean(values)),
+                "failed": failed,
+            }
+        )
+    rows.sort(key=lambda r: (-r["worst"], -r["mean"], r["isolator"]))
+    for k, row in enumerate(rows, start=1):
+        row["rank"] = k
+        row["group"] = row["worst_ci95"] = None
+    complete = [r for r in rows if not r["failed"]]
+    if complete and episodes is not None:
+        ranking = board_ranking(
+            per_suite, [r["isolator"] for r in complete], [r["worst"] for r in complete], episodes
+        )
+        for row in complete:
+            found = ranking["entries"][row["isolator"]]
+            row.update(group=found["group"], worst_ci95=found["ci95"])
+            row["vs_next_ci95"] = found.get("vs_next_ci95")
+    return rows
+
+
+def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None) -> str:
+    """The board as a plain-text table for the terminal."""
+    suites = list(per_suite)
+    rows = board_rows(per_suite, episodes)
+    heads = ["#", "grp", "isolator", "worst", "95 % CI", *suites]
+    table = [heads] + [
+        [
+            str(r["rank"]),
+            fmt(r["group"]),
+            r["isolator"],
+            fmt(r["worst"]),
+            fmt(r["worst_ci95"]),
+            *(fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
+        ]
+        for r in rows
+    ]
+    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
+    return (
+        f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n"
+        + "\n".join(lines)
+        + (f"\n{tail}" if tail else "")
+    )
+
+
+def write_board(
+    per_suite: dict[str, dict],
+    out_dir: str | Path,
+    pages: dict[str, str],
+    episodes: dict[str, list[dict]] | None = None,
+) -> list[Path]:
+    """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page
+    (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json`` (intervals and
+    rank groups on each suite's resolved ``episodes``, where given)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = board_rows(per_suite, episodes)
+    suites = list(per_suite)
+    deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
+    heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
+    genie = [usable_bound(per_suite[s]) for s in suites]
+    bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
+    beaten = {
+        s: len({k for v in bound_violations(per_suite[s]).values() for k in v}) for s in suites
+    }
+    label = "genie (not ranked)"
+    if any(beaten.values()):
+        label = f"genie (not ranked; NOT a bound: beaten on {sum(beaten.values())} episodes)"
+    figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
+    curves = ""
+    if figure is not None:
+        (out / "learning_curves.png").write_bytes(render(figure, "png"))
+        curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
+    md = _board_markdown(rows, suites, heads, deadlines, bound, pages).replace(
+        "genie (not ranked)", label
+    )
+    if figure is not None:
+        md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
+    (out / "leaderboard.md").write_text(md)
+    page = _board_html(rows, suites, heads, bound, pages, curves)
+    (out / "leaderboard.html").write_text(page.replace("genie (not ranked)", html.escape(label)))
+    board = {
+        "rule": BOARD_RULE,
+        "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
+        "rows": rows,
+        "bound": {
+            "name": "genie",
+            "scores": dict(zip(suites, bound, strict=True)) if bound else None,
+            "beaten_episodes": beaten,
+        },
+    }
+    (out / "board.json").write_text(json.dumps(board, indent=1))
+    return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
+
+
+def _board_score(row: dict, suite: str) -> str:
+    return fmt(row["scores"][suite]) if row["scores"][suite] is not None else "failed"
+
+
+def _board_markdown(
+    rows: list[dict],
+    suites: list[str],
+    heads: list[str],
+    deadlines: dict[str, float],
+    bound: list[float] | None,
+    pages: dict[str, str],
+) -> str:
+    md = [
+        "# fdigym board",
+        "",
+        BOARD_RULE,
+        "",
+        "Score: balanced accuracy with a correct declaration counted only within the "
+        "suite's deadline of onset ("
+        + ", ".join(f"{s}: {d:g} s" for s, d in deadlines.items())
+        + ").",
+        "",
+        "| " + " | ".join(heads) + " |",
+        "|" + "---|" * len(heads),
+    ]
+    for r in rows:
+        cells = [str(r["rank"]), fmt(r["group"]), r["isolator"], fmt(r["worst"])]
+        cells.append(fmt(r["worst_ci95"]))
+        md.append("| " + " | ".join(cells + [_board_score(r, s) for s in suites]) + " |")
+    if bound:
+        cells = ["bound", "", "genie (not ranked)", fmt(min(bound)), ""]
+        md.append("| " + " | ".join(cells + [fmt(v) for v in bound]) + " |")
+    tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
+    if tail:
+        md += ["", tail]
+    md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
+    return "\n".join(md) + "\n"
+
+
+def _board_html(
+    rows: list[dict],
+    suites: list[str],
+    heads: list[str],
+    bound: list[float] | None,
+    pages: dict[str, str],
+    curves: str = "",
+) -> str:
+    table_rows = []
+    for r in rows:
+        cells = [
+            html_page.cell(str(r["rank"]), r["rank"], True),
+            html_page.cell(fmt(r["group"]), r["group"], True),
+            html_page.cell(r["isolator"]),
+            html_page.cell(fmt(r["worst"]), r["worst"], True),
+            html_page.cell(fmt(r["worst_ci95"]), lower_end(r["worst_ci95"]), True),
+        ]
+        cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
+        table_rows.append("<tr>" + "".join(cells) + "</tr>")
+    foot = []
+    if bound:
+        values = "".join(f"<td>{fmt(v)}</td>" for v in bound)
+        foot.append(
+            f"<tr><td>bound</td><td></td><td>genie (not ranked)</td><td>{fmt(min(bound))}</td>"
+            f"<td></td>{values}</tr>"
+        )
+    links = " ".join(
+        f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
+    )
+    return html_page.page(
+        "fdigym board",
+        f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
+        + html_page.sortable_table("board", heads, table_rows, foot)
+        + f"<p>Per-suite pages: {links}</p>"
+        + curves,
+    )
