@@ -47,6 +47,7 @@ Checkpoints load with ``torch.load(..., weights_only=True)`` only.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -73,11 +74,10 @@ from fdigym.agents.features import (
 from fdigym.baselines.common import StartupReference
 from fdigym.envs.config import EnvConfig
 from fdigym.isolation import (
+    FALSE_ALARMS,
     KEEP_WATCHING,
-    WATCHED_CALIBRATION_EPISODES,
     calibrated,
     declare,
-    tail_threshold,
 )
 
 N_CLASSES = 7
@@ -540,7 +540,7 @@ class LearnedIsolator:
         env_kwargs: dict | None = None,
         margin: float = 0.0,
         false_alarm_target: float | None = None,
-        calibration_episodes: int = WATCHED_CALIBRATION_EPISODES,
+        calibration_episodes: int = FALSE_ALARMS.episodes,
     ):
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r} must be an integer >= 1")
@@ -593,22 +593,25 @@ class LearnedIsolator:
     def watched_threshold(self) -> float:
         """``threshold`` raised to the false-alarm target's level on fault-free engines of the
         watched configuration (cached per weights, configuration and episodes)."""
-        from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
+        from fdigym.agents.train import fault_free_peaks
 
-        seeds = [CALIBRATION_SEED + k for k in range(self.calibration_episodes)]
+        spec = replace(
+            FALSE_ALARMS,
+            rate=float(self.false_alarm_target),
+            episodes=self.calibration_episodes,
+        )
         rule = (self.threshold, self.false_alarm_target, self.persistence)
         key = [
             self.name,
             weights_digest(self.model.state_dict()),
             rule,
             self.env_kwargs,
-            self.calibration_episodes,
+            spec.key(),
         ]
         return calibrated(
             key,
-            lambda: tail_threshold(
-                fault_free_peaks(self, seeds, self.env_kwargs),
-                float(self.false_alarm_target),
+            lambda: spec.threshold(
+                fault_free_peaks(self, spec.seeds().tolist(), self.env_kwargs),
                 floor=self.threshold,
             ),
         )

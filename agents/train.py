@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +30,13 @@ from fdigym.checks import integer, numeric_fields, positive_seconds, real
 from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import calibration_kwargs, persistent_level, tail_threshold
+from fdigym.isolation import FALSE_ALARMS, calibration_kwargs, persistent_level
 from fdigym.metrics import metrics_of_episodes, wilson_interval
 from fdigym.splits import SEED_RANGES
 
-#: First seed of the fault-free episodes that set a classifier's threshold: 800,000 above the
-#: training and validation episodes (which count up from the range's start), below
-#: ``glr-bank``'s calibration seeds.
+#: First seed of the fault-free episodes of training (the RL entries' quiet episodes): 800,000
+#: above the training and validation episodes (which count up from the range's start), below
+#: the calibration seeds of :data:`fdigym.isolation.FALSE_ALARMS`.
 CALIBRATION_SEED = SEED_RANGES["standard/train"][0] + 800_000
 
 
@@ -56,7 +56,7 @@ class ClassifierSettings:
     samples_per_episode: int = 24
     deterioration: tuple[float, float] = (0.0, 1.0)
     validation_episodes: int = 700
-    calibration_episodes: int = 5000
+    calibration_episodes: int = FALSE_ALARMS.episodes
     window: int = 25
     epochs: int = 30
     time_limit_s: float = 300.0
@@ -64,7 +64,7 @@ class ClassifierSettings:
     learning_rate: float = 2e-3
     persistence: int = 5
     isolation_odds: float = 100.0
-    false_alarm_rate: float = 1e-3
+    false_alarm_rate: float = FALSE_ALARMS.rate
     seed: int = 0
 
     @property
@@ -146,12 +146,13 @@ def fault_free_peaks(
 
 def calibrate(isolator: LearnedIsolator, c: ClassifierSettings) -> dict[str, Any]:
     """Set the isolator's threshold for ``c.false_alarm_rate`` on ``c.calibration_episodes``
-    fault-free episodes (:func:`fdigym.isolation.tail_threshold`, at least 0: a component
+    fault-free episodes (:data:`fdigym.isolation.FALSE_ALARMS`, at least 0: a component
     more likely than ``none``); the achieved rate on them and its Wilson interval. The peaks
     ignore the isolation margin, which only makes alarms rarer."""
-    seeds = [CALIBRATION_SEED + k for k in range(c.calibration_episodes)]
+    spec = replace(FALSE_ALARMS, rate=c.false_alarm_rate, episodes=c.calibration_episodes)
+    seeds = spec.seeds().tolist()
     peaks = fault_free_peaks(isolator, seeds)
-    isolator.threshold = tail_threshold(peaks, c.false_alarm_rate, floor=0.0)
+    isolator.threshold = spec.threshold(peaks, floor=0.0)
     alarms = int(np.sum(peaks > isolator.threshold))
     low, high = wilson_interval(alarms, len(peaks))
     return {

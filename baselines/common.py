@@ -2,13 +2,15 @@
 persistence-based detection, restarts of finished rows, and threshold calibration on fault-free
 episodes of the env configuration the isolator watches.
 
-Thresholds come from :func:`fdigym.isolation.threshold_for_false_alarm_rate` on fault-free
-episodes of ``env_kwargs`` for the stated ``false_alarm_rate`` per fault-free episode, unless
-``threshold`` is given.
+Thresholds are calibrated by the benchmark's one false-alarm specification
+(:data:`fdigym.isolation.FALSE_ALARMS`: its rate per fault-free episode, episodes, seeds,
+engine ages and estimator) on fault-free episodes of ``env_kwargs``, unless ``threshold`` is
+given.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import ClassVar
 
 import control
@@ -17,16 +19,15 @@ import numpy as np
 from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
 from fdigym.isolation import (
+    FALSE_ALARMS,
     KEEP_WATCHING,
     calibrated,
+    calibration_kwargs,
     declare,
-    observation_kwargs,
-    threshold_for_false_alarm_rate,
+    persistent_level,
 )
 from fdigym.residuals import DiscreteFilterBank
 
-#: Seed of the fault-free calibration episodes (outside every suite's seed range).
-CALIBRATION_SEED = 2_000_000_007
 #: Smallest threshold: the paper's fault-free GPV is of order 1e-5 (Tables 6.2/6.3).
 THRESHOLD_FLOOR = 1e-4
 
@@ -41,7 +42,8 @@ class ResidualIsolator:
         Detection threshold(s) on the statistic; ``None`` calibrates on fault-free episodes
         of ``env_kwargs`` at the first :meth:`reset`.
     false_alarm_rate : float
-        Target fraction of fault-free episodes with a declaration (calibration).
+        Target fraction of fault-free episodes with a declaration (calibration; the
+        benchmark's :data:`fdigym.isolation.FALSE_ALARMS` rate by default).
     smoothing_time : float
         Time constant (s) of the low-pass on the residual.
     persistence : int
@@ -52,7 +54,7 @@ class ResidualIsolator:
         The env configuration the isolator watches (``fdigym/GE21-v0`` kwargs): its ``dt``
         sets the filter's sample time, and calibration runs on it.
     calibration_episodes : int
-        Fault-free episodes used for calibration.
+        Fault-free episodes used for calibration (the specification's by default).
     reference_time : float or None
         Seconds of each episode's start-up reference (:class:`StartupReference`), during
         which nothing is declared; ``None`` runs on the readings as they come (the paper).
@@ -65,12 +67,12 @@ class ResidualIsolator:
         self,
         *,
         threshold: float | np.ndarray | None = None,
-        false_alarm_rate: float = 0.01,
+        false_alarm_rate: float = FALSE_ALARMS.rate,
         smoothing_time: float = 0.1,
         persistence: int = 5,
         settle_time: float = 0.2,
         env_kwargs: dict | None = None,
-        calibration_episodes: int = 300,
+        calibration_episodes: int = FALSE_ALARMS.episodes,
         reference_time: float | None = None,
     ):
         self.env_kwargs = dict(env_kwargs or {})
@@ -178,23 +180,19 @@ class ResidualIsolator:
 
     def calibrate(self) -> np.ndarray | float:
         """Threshold for the false-alarm target on fault-free episodes of ``env_kwargs``."""
-        kwargs = {
-            **self.env_kwargs,
-            **observation_kwargs(self),
-            "fault_distribution": {"probability": 0.0},
-        }
+        kwargs = calibration_kwargs(self, self.env_kwargs)
+        spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
         key = [
             type(self).__name__,
             self.alpha,
             self.persistence,
-            self.false_alarm_rate,
-            self.calibration_episodes,
             self.reference_steps,
             kwargs,
+            spec.key(),
         ]
 
         def peaks_threshold() -> np.ndarray | float:
-            obs = simulate_observations(self.calibration_episodes, seed=CALIBRATION_SEED, **kwargs)
+            obs = simulate_observations(spec.episodes, seed=spec.seeds().tolist(), **kwargs)
             n, steps = obs.shape[:2]
             self._start(n)
             stats = []
@@ -202,12 +200,8 @@ class ResidualIsolator:
             for k in range(steps):
                 stats.append(self._observe(obs[:, k], restart)[1])
                 restart = np.zeros(n, dtype=bool)
-            return threshold_for_false_alarm_rate(
-                np.stack(stats, axis=1),
-                self.false_alarm_rate / self._alarm_tests,
-                self.persistence,
-                floor=THRESHOLD_FLOOR,
-            )
+            peaks = persistent_level(np.stack(stats, axis=1), self.persistence)
+            return spec.threshold(peaks, floor=THRESHOLD_FLOOR, tests=self._alarm_tests)
 
         return np.asarray(calibrated(key, peaks_threshold))
 

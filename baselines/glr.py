@@ -48,6 +48,7 @@ actuator in open loop, whose command is constant anyway, changes nothing that ca
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import ClassVar
 
 import numpy as np
@@ -67,20 +68,15 @@ from fdigym.innovations import (
     whiten_sample,
 )
 from fdigym.isolation import (
+    FALSE_ALARMS,
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
-    WATCHED_CALIBRATION_EPISODES,
     calibrated,
     calibration_kwargs,
     persistent_level,
     readings_with_operating_point,
-    tail_threshold,
 )
-from fdigym.splits import SEED_RANGES
 
-#: First seed of the calibration episodes: the top of the ``standard/train`` range, away from
-#: the suite's own episodes and the training datasets' first seeds.
-CALIBRATION_SEED = SEED_RANGES["standard/train"][1] - 100_000
 #: Smallest threshold: in noise-free configurations the statistic is of rounding size.
 THRESHOLD_FLOOR = 25.0
 
@@ -267,7 +263,7 @@ class GLRBank:
         self,
         *,
         threshold: float | None = None,
-        false_alarm_rate: float = 1e-3,
+        false_alarm_rate: float = FALSE_ALARMS.rate,
         isolation_odds: float = 100.0,
         persistence: int = 5,
         window: float = 5.0,
@@ -277,7 +273,7 @@ class GLRBank:
         sine_periods: tuple[float, ...] = (0.5, 1.5, 3.5),
         flatline_samples: int = 5,
         env_kwargs: dict | None = None,
-        calibration_episodes: int = WATCHED_CALIBRATION_EPISODES,
+        calibration_episodes: int = FALSE_ALARMS.episodes,
     ):
         self.env_kwargs = dict(env_kwargs or {})
         self.config = EnvConfig.from_kwargs(**self.env_kwargs)
@@ -402,7 +398,7 @@ class GLRBank:
         engines of every age."""
         return calibration_kwargs(self, self.env_kwargs)
 
-    def fault_free_peaks(self, n_episodes: int, seed: int = CALIBRATION_SEED) -> np.ndarray:
+    def fault_free_peaks(self, n_episodes: int, seed: int = FALSE_ALARMS.first_seed) -> np.ndarray:
         """Per fault-free episode, the highest level ``max_c Lambda_c`` exceeds for
         ``persistence`` samples (:func:`fdigym.isolation.persistent_level`)."""
         kwargs = self.calibration_kwargs()
@@ -431,11 +427,8 @@ class GLRBank:
             self.reference_steps,
             self._sig.shape,
         ]
+        spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
         return calibrated(
-            key,
-            lambda: tail_threshold(
-                self.fault_free_peaks(self.calibration_episodes),
-                self.false_alarm_rate,
-                THRESHOLD_FLOOR,
-            ),
+            [*key, spec.key()],
+            lambda: spec.threshold(self.fault_free_peaks(spec.episodes), THRESHOLD_FLOOR),
         )

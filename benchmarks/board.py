@@ -13,10 +13,14 @@ import numpy as np
 
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import learning_curve_figure, render
 from fdigym.benchmarks.ranking import board_ranking
 from fdigym.benchmarks.report import (
-    bound_violations,
+    LIMIT_TEXT,
+    TIE_ODDS,
+    beaten_episodes,
+    confidently_beaten,
     fmt,
     lower_end,
     number_or_zero,
@@ -124,39 +128,59 @@ def write_board(
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
     heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
-    genie = [usable_bound(per_suite[s]) for s in suites]
-    bound = [g["metrics"]["score"] for g in genie] if all(genie) else None
+    bounds = {}
+    for name in LIMITS:
+        found = [usable_bound(per_suite[s], name) for s in suites]
+        if all(found):
+            bounds[name] = [b["metrics"]["score"] for b in found]
     beaten = {
-        s: len({k for v in bound_violations(per_suite[s]).values() for k in v}) for s in suites
+        s: len({k for v in beaten_episodes(per_suite[s]).values() for k in v}) for s in suites
     }
-    label = "genie (not ranked)"
-    if any(beaten.values()):
-        label = f"genie (not ranked; NOT a bound: beaten on {sum(beaten.values())} episodes)"
+    confident = {s: len(confidently_beaten(per_suite[s])) for s in suites}
     figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
     curves = ""
     if figure is not None:
         (out / "learning_curves.png").write_bytes(render(figure, "png"))
         curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
-    md = _board_markdown(rows, suites, heads, deadlines, bound, pages).replace(
-        "genie (not ranked)", label
-    )
+    notes = _limit_notes(beaten, confident)
+    md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes)
     if figure is not None:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
-    page = _board_html(rows, suites, heads, bound, pages, curves)
-    (out / "leaderboard.html").write_text(page.replace("genie (not ranked)", html.escape(label)))
+    page = _board_html(rows, suites, heads, bounds, pages, curves, notes)
+    (out / "leaderboard.html").write_text(page)
     board = {
         "rule": BOARD_RULE,
         "suites": {s: {"deadline_s": deadlines[s], "page": pages[s]} for s in suites},
         "rows": rows,
-        "bound": {
-            "name": "genie",
-            "scores": dict(zip(suites, bound, strict=True)) if bound else None,
-            "beaten_episodes": beaten,
-        },
+        "limits": {name: dict(zip(suites, scores, strict=True)) for name, scores in bounds.items()},
+        "limit_beaten_episodes": beaten,
+        "limit_beaten_confidently": confident,
     }
     (out / "board.json").write_text(json.dumps(board, indent=1))
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
+
+
+def _limit_notes(beaten: dict[str, int], confident: dict[str, int]) -> list[str]:
+    """What the limits know, and where entries beat ``limit``."""
+    notes = [f"{name}: {text}." for name, text in LIMIT_TEXT.items()]
+    if any(confident.values()):
+        notes.append(
+            "limit is NOT a bound: entries isolate episodes it gets wrong at posterior odds of "
+            f"{TIE_ODDS:g} to 1 or more ("
+            + ", ".join(f"{s} {n}" for s, n in confident.items() if n)
+            + ")."
+        )
+    elif any(beaten.values()):
+        notes.append(
+            "Entries are right on "
+            + ", ".join(f"{n} {s}" for s, n in beaten.items() if n)
+            + " episode(s) that limit gets wrong, all near ties (its posterior odds below "
+            f"{TIE_ODDS:g} to 1): chance, not a better model."
+        )
+    else:
+        notes.append("No entry is right on an episode that limit gets wrong.")
+    return notes
 
 
 def _board_score(row: dict, suite: str) -> str:
@@ -168,8 +192,9 @@ def _board_markdown(
     suites: list[str],
     heads: list[str],
     deadlines: dict[str, float],
-    bound: list[float] | None,
+    bounds: dict[str, list[float]],
     pages: dict[str, str],
+    notes: list[str],
 ) -> str:
     md = [
         "# fdigym board",
@@ -188,12 +213,13 @@ def _board_markdown(
         cells = [str(r["rank"]), fmt(r["group"]), r["isolator"], fmt(r["worst"])]
         cells.append(fmt(r["worst_ci95"]))
         md.append("| " + " | ".join(cells + [_board_score(r, s) for s in suites]) + " |")
-    if bound:
-        cells = ["bound", "", "genie (not ranked)", fmt(min(bound)), ""]
-        md.append("| " + " | ".join(cells + [fmt(v) for v in bound]) + " |")
+    for name, scores in bounds.items():
+        cells = ["limit", "", f"{name} (not ranked)", fmt(min(scores)), ""]
+        md.append("| " + " | ".join(cells + [fmt(v) for v in scores]) + " |")
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
     if tail:
         md += ["", tail]
+    md += ["", *notes]
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     return "\n".join(md) + "\n"
 
@@ -202,9 +228,10 @@ def _board_html(
     rows: list[dict],
     suites: list[str],
     heads: list[str],
-    bound: list[float] | None,
+    bounds: dict[str, list[float]],
     pages: dict[str, str],
-    curves: str = "",
+    curves: str,
+    notes: list[str],
 ) -> str:
     table_rows = []
     for r in rows:
@@ -218,11 +245,11 @@ def _board_html(
         cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
     foot = []
-    if bound:
-        values = "".join(f"<td>{fmt(v)}</td>" for v in bound)
+    for name, scores in bounds.items():
+        values = "".join(f"<td>{fmt(v)}</td>" for v in scores)
         foot.append(
-            f"<tr><td>bound</td><td></td><td>genie (not ranked)</td><td>{fmt(min(bound))}</td>"
-            f"<td></td>{values}</tr>"
+            f"<tr><td>limit</td><td></td><td>{html.escape(name)} (not ranked)</td>"
+            f"<td>{fmt(min(scores))}</td><td></td>{values}</tr>"
         )
     links = " ".join(
         f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
@@ -231,6 +258,7 @@ def _board_html(
         "fdigym board",
         f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
         + html_page.sortable_table("board", heads, table_rows, foot)
+        + "".join(f"<p>{html.escape(n)}</p>" for n in notes)
         + f"<p>Per-suite pages: {links}</p>"
         + curves,
     )

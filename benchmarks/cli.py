@@ -149,6 +149,8 @@ def _bench(args: BenchArgs) -> int:
 
 def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
     """Exit status of ``fdigym bench``: 1, naming them, when entries failed; else 0."""
+    from fdigym.benchmarks.report import TIE_ODDS, confidently_beaten
+
     failed = sorted(
         f"{name} on {suite}"
         for suite, results in per_suite.items()
@@ -160,6 +162,13 @@ def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
         for suite, results in per_suite.items()
         for name, entry in results.get("bounds", {}).items()
         if entry.get("status") != "bound"
+    )
+    # A bound that entries beat where it was confident does not bound: the board is wrong.
+    failed += sorted(
+        f"the limit on {suite} (entries right on {len(beaten)} episode(s) it got wrong at odds "
+        f"of {TIE_ODDS:g} to 1 or more: not a bound)"
+        for suite, results in per_suite.items()
+        if (beaten := confidently_beaten(results))
     )
     if failed:
         total = sum(len(specs) + len(r.get("bounds", {})) for r in per_suite.values())

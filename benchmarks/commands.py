@@ -151,7 +151,7 @@ class BenchArgs:
         "seconds per isolator (and per bound) before it is recorded as failed",
         type=seconds_argument,
     )
-    no_bounds: bool = option(False, "skip the genie bound (it is computed once per suite)")
+    no_bounds: bool = option(False, "skip the limits (computed once per suite)")
     chunk: int | None = option(
         None,
         "episodes per vector env (default 4096); the outcomes do not depend on it",

@@ -33,7 +33,7 @@ from fdigym.faults import parse_faults
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
 ENV_ID = "fdigym/GE21-v0"
-RESULTS_SCHEMA = "fdigym.results/3"
+RESULTS_SCHEMA = "fdigym.results/4"
 Component = Literal[COMPONENTS]  # type: ignore[valid-type]
 OutcomeLabel = Literal[tuple(o.label for o in Outcome)]  # type: ignore[valid-type]
 
@@ -92,6 +92,10 @@ class EpisodeColumns(_Strict):
     declared: list[Component | None]
     delay: list[NonNegativeFloat | None]
     t_end: list[NonNegativeFloat]
+    #: The limits' own columns: the likelihood ratio against no fault, the log posterior odds
+    #: of the chosen component against the true one (None where fault free), the isolation SNR.
+    statistic: list[float] | None = None
+    log_odds: list[NonNegativeFloat | None] | None = None
     snr: list[NonNegativeFloat | None] | None = None
 
     @model_validator(mode="after")
@@ -162,7 +166,7 @@ class ResultsFile(BaseModel):
 
     model_config = ConfigDict(extra="allow", populate_by_name=True)
 
-    schema_: Literal["fdigym.results/3"] = Field(alias="schema")
+    schema_: Literal["fdigym.results/4"] = Field(alias="schema")
     fdigym_version: str
     suite: SuiteRecord
     isolators: dict[str, Entry]

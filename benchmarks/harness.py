@@ -27,7 +27,7 @@ import numpy as np
 
 from fdigym import __version__
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
-from fdigym.benchmarks.genie import genie_bound
+from fdigym.benchmarks.limit import LIMITS, limit_bounds
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
@@ -291,9 +291,9 @@ def run_suite(
     returns bad actions, exits, crashes or runs out of time is recorded as failed, and the
     others go on. ``executor`` (default :func:`evaluate_isolated`) runs one isolator on the
     suite and returns its entry (:mod:`fdigym.benchmarks.executors`: ``ray``).
-    With ``bounds``, the suite's ``genie`` bound (:mod:`fdigym.benchmarks.genie`) is computed
-    once, in a watched worker under the same time limit, and kept under
-    ``results["bounds"]``: never ranked.
+    With ``bounds``, the suite's limits ``limit`` and ``limit@FA``
+    (:mod:`fdigym.benchmarks.limit`) are computed once, in a watched worker under the same
+    time limit, and kept under ``results["bounds"]``: never ranked.
 
     Entries kept from an earlier run into ``out_dir`` are shown only verified: their metrics
     are recomputed from their stored episodes (``"origin": "kept"``, or ``"corrected"``
@@ -376,8 +376,8 @@ def _run_suite(
             + (f" ({shorten(entry['error'], 300)})" if "error" in entry else "")
         )
     write_json_atomic(path, results)  # the verified kept entries, even when nothing ran
-    if bounds and results["bounds"].get("genie", {}).get("status") != "bound":
-        _add_genie(suite, results, path, progress_bar, time_limit_s, log)
+    if bounds and any(results["bounds"].get(n, {}).get("status") != "bound" for n in LIMITS):
+        _add_limits(suite, results, path, progress_bar, time_limit_s, log)
     return json.loads(path.read_text())
 
 
@@ -438,7 +438,7 @@ def _bound_holds(suite: Suite, name: str, entry: dict, log: Callable[[str], None
     return False
 
 
-def _add_genie(
+def _add_limits(
     suite: Suite,
     results: dict,
     path: Path,
@@ -446,26 +446,32 @@ def _add_genie(
     time_limit_s: float | None,
     log: Callable[[str], None],
 ) -> None:
-    """Compute the genie bound of ``suite`` in a watched worker into ``results`` and write
-    them; a failure (time limit, memory, crash) is recorded, as for an isolator."""
-    bar = _progress(progress_bar, len(suite.episodes), "genie bound", unit="episode")
+    """Compute the limits of ``suite`` in a watched worker into ``results`` and write them; a
+    failure (time limit, memory, crash) is recorded for both, as for an isolator."""
+    bar = _progress(progress_bar, len(suite.episodes), "limits", unit="episode")
     try:
-        entry = run_isolated(
-            partial(genie_bound, suite),
+        found = run_isolated(
+            partial(_limits_task, suite),
             time_limit_s=time_limit_s,
             progress=bar.update if bar else None,
-            what="the genie bound",
+            what="the limits",
         )
     finally:
         if bar:
             bar.close()
-    if entry["status"] == "bound":
-        entry["checksum"] = bound_checksum(entry, suite, __version__)
-        log(f"genie bound: score {entry['metrics']['score']:.3f}")
-    else:
-        log(f"genie bound: failed ({shorten(entry['error'], 300)})")
-    results["bounds"]["genie"] = entry
+    for name in LIMITS:
+        entry = found["bounds"][name] if found["status"] == "bound" else dict(found)
+        if entry["status"] == "bound":
+            entry["checksum"] = bound_checksum(entry, suite, __version__)
+            log(f"{name}: score {entry['metrics']['score']:.3f}")
+        else:
+            log(f"{name}: failed ({shorten(entry['error'], 300)})")
+        results["bounds"][name] = entry
     write_json_atomic(path, results)
+
+
+def _limits_task(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
+    return {"status": "bound", "bounds": limit_bounds(suite, progress)}
 
 
 def _max_steps(suite: Suite) -> int:

@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fdigym.benchmarks.genie import episode_snr
+from fdigym.benchmarks.limit import LIMITS, episode_snr
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
@@ -99,11 +99,11 @@ CAPTIONS = {
     "detection, dotted: isolation): no entry can sit left of its component's bound at its "
     "false-alarm rate.",
     "ba_vs_deadline": "Balanced accuracy counting only declarations within the deadline after "
-    "onset, against the deadline; black dashes: the genie bound; the vertical line is the "
-    "suite's deadline, where the score is read.",
+    "onset, against the deadline; the vertical line is the suite's deadline, where the score "
+    "is read, and where the limits decide (black: limit, grey: limit@FA).",
     "recall_vs_snr": "Recall against the episode's isolation SNR (its true component's "
     "distance from the nearest rival, in noise standard deviations, within the deadline); "
-    "the genie shows what was possible at each SNR.",
+    "black dashes: the limit, what was possible at each SNR.",
 }
 
 
@@ -238,19 +238,21 @@ def false_alarm_figure(
 def deadline_figure(
     results: dict, ok: dict[str, dict], names: list[str], styles: dict[str, dict]
 ) -> Figure:
-    """Balanced accuracy within a deadline against the deadline, with the genie's curve."""
-    genie = usable_bound(results)
+    """Balanced accuracy within a deadline against the deadline, with the limits at the
+    suite's deadline (where they decide)."""
     fig, _ = _figure(8, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     for spec in names:
         curve = np.array(ok[spec]["metrics"].get("ba_vs_deadline") or [[np.nan, np.nan]])
         ax.plot(curve[:, 0], curve[:, 1], label=spec, **styles[spec])
-    if genie:
-        curve = np.array(genie["metrics"]["ba_vs_deadline"])
-        ax.plot(curve[:, 0], curve[:, 1], color="black", lw=2.0, ls="--", label="genie (bound)")
     deadline = results["suite"].get("deadline_s")
     if deadline:
         ax.axvline(deadline, color="grey", lw=0.8, ls=":")
+        for name, color in zip(LIMITS, ("black", "grey"), strict=True):
+            bound = usable_bound(results, name)
+            if bound:
+                score = bound["metrics"]["score"]
+                ax.plot([deadline], [score], marker="*", ms=12, color=color, ls="", label=name)
     _curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     return fig
 
@@ -258,12 +260,12 @@ def deadline_figure(
 def snr_figure(
     results: dict, ok: dict[str, dict], names: list[str], styles: dict[str, dict]
 ) -> Figure | None:
-    """Recall against the episode's isolation SNR in octiles, with the genie's; None without
-    a genie bound or with fewer than 10 faulty episodes."""
-    genie = usable_bound(results)
-    if not genie:
+    """Recall against the episode's isolation SNR in octiles, with the limit's; None without
+    the limit or with fewer than 10 faulty episodes."""
+    limit = usable_bound(results, "limit")
+    if not limit:
         return None
-    snr = episode_snr(genie["episodes"])
+    snr = episode_snr(limit["episodes"])
     faulty = np.isfinite(snr)
     if faulty.sum() < 10:
         return None
@@ -272,9 +274,9 @@ def snr_figure(
     bins = np.clip(np.digitize(snr, edges[1:-1]), 0, len(centres) - 1)
     fig, _ = _figure(8, 4.5)
     ax = fig.add_subplot(1, 1, 1)
-    genie_style = {"color": "black", "lw": 2.0, "ls": "--"}
-    for spec in [*names, "genie"]:
-        episodes = genie["episodes"] if spec == "genie" else ok[spec]["episodes"]
+    limit_style = {"color": "black", "lw": 2.0, "ls": "--"}
+    for spec in [*names, "limit"]:
+        episodes = limit["episodes"] if spec == "limit" else ok[spec]["episodes"]
         if len(episodes["outcome"]) != len(snr):
             continue
         correct = np.array(episodes["outcome"]) == "correct"
@@ -282,7 +284,7 @@ def snr_figure(
             correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan
             for b in range(len(centres))
         ]
-        label, style = ("genie (bound)", genie_style) if spec == "genie" else (spec, styles[spec])
+        label, style = ("limit", limit_style) if spec == "limit" else (spec, styles[spec])
         ax.plot(centres, recall, label=label, **style)
     _curve_axes(
         ax,

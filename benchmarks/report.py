@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
@@ -170,7 +171,7 @@ def leaderboard_text(results: dict, episodes: list[dict] | None = None) -> str:
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {r['isolator']}: {shorten(str(r['error']), 300)}")
-    for line in (resolution_line(rows), genie_line(results), origin_line(results)):
+    for line in (resolution_line(rows), *limit_lines(results), origin_line(results)):
         if line:
             lines.append(line)
     return "\n".join(lines)
@@ -195,45 +196,87 @@ def origin_line(results: dict) -> str:
     return "Entries " + "; ".join(parts) + "." if parts else "No entries."
 
 
-def genie_line(results: dict) -> str | None:
-    """One sentence on the suite's genie bound (not ranked), or None without one."""
-    stored = results.get("bounds", {}).get("genie")
-    genie = usable_bound(results)
-    if stored is not None and genie is None:
-        return f"bound (not ranked): genie failed: {shorten(str(stored.get('error')), 300)}"
-    if genie is None:
-        return None
-    m = genie["metrics"]
-    line = (
-        f"bound (not ranked): genie, the GLR that knows the fault's time profile, score "
-        f"{fmt(m['score'])}, balanced accuracy {fmt(m['balanced_accuracy'])}"
-    )
-    beaten = bound_violations(results)
+#: What each limit knows and must do, for the reports.
+LIMIT_TEXT = {
+    "limit": "knows the operating point, the engine's age and the fault's time profile and "
+    "onset; declares the most probable component at the deadline, never a fault-free episode",
+    "limit@FA": "the same, but declares only past the false-alarm threshold, a decoy profile "
+    "tested in fault-free episodes",
+}
+#: Posterior odds of a limit's wrong choice against the true component below which the
+#: episode is a near tie: there an isolator may be right by chance, and no model error shows.
+TIE_ODDS = 100.0
+
+
+def limit_lines(results: dict) -> list[str]:
+    """Sentences on the suite's limits (not ranked), and on the episodes where entries beat
+    ``limit``: near ties, or a limit that does not bound."""
+    lines = []
+    for name in LIMITS:
+        stored = results.get("bounds", {}).get(name)
+        bound = usable_bound(results, name)
+        if stored is not None and bound is None:
+            lines.append(f"{name} (not ranked) failed: {shorten(str(stored.get('error')), 300)}")
+        elif bound is not None:
+            m = bound["metrics"]
+            lines.append(
+                f"{name} (not ranked; {LIMIT_TEXT[name]}): score {fmt(m['score'])}, "
+                f"false-alarm rate {fmt(m['false_alarm_rate'])}"
+            )
+    beaten = beaten_episodes(results)
     if beaten:
-        worst = sorted(beaten.items(), key=lambda kv: -len(kv[1]))[:3]
         episodes = sorted({k for v in beaten.values() for k in v})
-        line += (
-            f"; NOT a bound on this suite: entries isolate {len(episodes)} episode(s) it gets "
-            "wrong (" + ", ".join(f"{n} {len(v)}" for n, v in worst) + ")"
-        )
-    return line
+        confident = confidently_beaten(results)
+        worst = sorted(beaten.items(), key=lambda kv: -len(kv[1]))[:3]
+        who = ", ".join(f"{n} {len(v)}" for n, v in worst)
+        if confident:
+            lines.append(
+                f"limit is NOT a bound on this suite: entries isolate {len(confident)} "
+                f"episode(s) it gets wrong at posterior odds of {TIE_ODDS:g} to 1 or more "
+                f"({who})"
+            )
+        else:
+            lines.append(
+                f"entries are right on {len(episodes)} episode(s) that limit gets wrong ({who}), "
+                f"all near ties (its posterior odds below {TIE_ODDS:g} to 1): chance, not a "
+                "better model"
+            )
+    return lines
 
 
-def bound_violations(results: dict, name: str = "genie") -> dict[str, list[int]]:
-    """Per entry, the faulty episodes it isolates correctly while the bound ``name`` does not:
-    where these exist the bound does not bound."""
-    bound = usable_bound(results, name)
+def beaten_episodes(results: dict) -> dict[str, list[int]]:
+    """Per entry, the episodes it counts as hits (a fault isolated within the deadline)
+    while ``limit`` does not."""
+    bound = usable_bound(results, "limit")
     if bound is None:
         return {}
-    missed = np.array([o != "correct" for o in bound["episodes"]["outcome"]])
+    deadline = float(results["suite"].get("deadline_s", 5.0))
+    missed = ~_hits(bound["episodes"], deadline)
     found = {}
     for spec, entry in results["isolators"].items():
         if entry.get("status") != "ok":
             continue
-        correct = np.array([o == "correct" for o in entry["episodes"]["outcome"]])
-        if len(correct) == len(missed) and np.any(correct & missed):
-            found[spec] = np.flatnonzero(correct & missed).tolist()
+        hit = _hits(entry["episodes"], deadline)
+        if len(hit) == len(missed) and np.any(hit & missed):
+            found[spec] = np.flatnonzero(hit & missed).tolist()
     return found
+
+
+def confidently_beaten(results: dict) -> list[int]:
+    """The episodes of :func:`beaten_episodes` where ``limit`` chose another component at
+    posterior odds of :data:`TIE_ODDS` to 1 or more: these would show a limit that is wrong."""
+    bound = usable_bound(results, "limit")
+    episodes = sorted({k for v in beaten_episodes(results).values() for k in v})
+    if bound is None:
+        return []
+    odds = bound["episodes"]["log_odds"]
+    return [k for k in episodes if (odds[k] or 0.0) >= np.log(TIE_ODDS)]
+
+
+def _hits(columns: dict, deadline: float) -> np.ndarray:
+    correct = np.array([o == "correct" for o in columns["outcome"]])
+    delay = np.array([np.inf if d is None else d for d in columns["delay"]], dtype=float)
+    return correct & (delay <= deadline + 1e-9)
 
 
 def _markdown_table(rows: list[dict]) -> str:
@@ -269,8 +312,7 @@ def write_report(
         f"machine {machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores)."
     )
     md = ["# fdigym leaderboard", "", intro, "", RANKING_RULE, "", _markdown_table(rows), ""]
-    line = genie_line(results)
-    if line:
+    for line in limit_lines(results):
         md += [line[0].upper() + line[1:] + ".", ""]
     md += [line for line in (resolution_line(rows), origin_line(results), "") if line is not None]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
@@ -281,7 +323,7 @@ def write_report(
     body = [
         f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
         f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
-        _html_table(rows, genie_line(results)),
+        _html_table(rows, "; ".join(limit_lines(results)) or None),
         f"<p>{html.escape(resolution_line(rows) or '')}</p>",
         f"<p>{html.escape(origin_line(results))}</p>",
     ]

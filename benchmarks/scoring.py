@@ -97,7 +97,7 @@ def bound_checksum(entry: Mapping, suite: Suite, version: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def usable_bound(results: Mapping, name: str = "genie") -> dict | None:
+def usable_bound(results: Mapping, name: str = "limit") -> dict | None:
     """The suite's bound ``name`` when it was computed (not failed, not skipped), else None."""
     entry = results.get("bounds", {}).get(name)
     return entry if entry is not None and entry.get("status") == "bound" else None

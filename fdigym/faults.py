@@ -142,12 +142,16 @@ class Fault:
         """
         t = np.asarray(t, dtype=float)
         true_value = np.broadcast_to(np.asarray(true_value, dtype=float), t.shape).ravel()
-        schedule = FaultSchedule(t.size, [self.component])
-        schedule.set(np.arange(t.size), [[self]] * t.size)
+        one = FaultSchedule(1, [self.component])
+        one.set([0], [[self]])
         if self.shape == "stuck" and self.value is None:
             on = np.flatnonzero(t.ravel() >= self.onset)
             if on.size:
-                schedule.values[:, :, F_HELD] = true_value[on[np.argmin(t.ravel()[on])]]
+                one.values[:, :, F_HELD] = true_value[on[np.argmin(t.ravel()[on])]]
+        # One engine's fault at every time: its slot repeated, one row per time.
+        schedule = FaultSchedule(t.size, [self.component])
+        schedule.codes = np.repeat(one.codes, t.size, axis=0)
+        schedule.values = np.repeat(one.values, t.size, axis=0)
         return schedule.apply(t.ravel(), true_value.reshape(-1, 1)).reshape(t.shape)
 
 

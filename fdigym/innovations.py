@@ -3,7 +3,7 @@ operating point, age and loop, the steady-state Kalman filter of that model as a
 of the readings, its whitened fault signatures, and a grid of such designs over the envelope
 (gain scheduling on the power setting).
 
-Used by the ``genie`` bound (which knows the engine's age) and by the scheduled model-based
+Used by the limits (which know the engine's age) and by the scheduled model-based
 isolators (which know only the power setting, and design for a new engine).
 """
 

@@ -5,16 +5,79 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from fdigym.splits import SEED_RANGES
+
 #: Fraction of fault-free peaks above which :func:`tail_threshold` fits the exponential tail.
 TAIL_QUANTILE = 0.9
-#: Fault-free episodes that calibrate a threshold for the configuration an isolator watches
-#: (``glr-bank``'s, and a learned classifier's off its training configuration).
-WATCHED_CALIBRATION_EPISODES = 2000
+
+
+@dataclass(frozen=True)
+class FalseAlarmSpec:
+    """The false-alarm target every entry's threshold is calibrated for, and how.
+
+    Parameters
+    ----------
+    rate : float
+        Fraction of fault-free episodes with a declaration that the threshold admits.
+    episodes : int
+        Fault-free episodes of the watched configuration that calibrate it.
+    first_seed : int
+        Their seeds are ``first_seed, first_seed + 1, ...``: the top of ``standard/train``,
+        away from every suite and from the training datasets' first seeds.
+    deterioration : (low, high)
+        Engine ages of those episodes (their operating points span the configuration's
+        envelope): an entry is calibrated for engines of every age.
+    tail_quantile : float
+        The estimator, :func:`tail_threshold`: the per-episode peaks' exponential tail above
+        this quantile, extrapolated to ``rate``.
+    """
+
+    rate: float = 1e-3
+    episodes: int = 2000
+    first_seed: int = SEED_RANGES["standard/train"][1] - 100_000
+    deterioration: tuple[float, float] = (0.0, 1.0)
+    tail_quantile: float = TAIL_QUANTILE
+
+    def seeds(self) -> np.ndarray:
+        """The calibration episodes' seeds."""
+        return self.first_seed + np.arange(self.episodes, dtype=np.int64)
+
+    def fault_free_kwargs(self, env_kwargs: dict | None = None) -> dict:
+        """Env kwargs of the calibration episodes for the configuration ``env_kwargs``: no
+        fault, engines of :attr:`deterioration`, the configuration's envelope."""
+        return {
+            **dict(env_kwargs or {}),
+            "deterioration": self.deterioration,
+            "fault_distribution": {"probability": 0.0},
+        }
+
+    def threshold(
+        self, peaks: np.ndarray, floor: float = 0.0, tests: int = 1
+    ) -> float | np.ndarray:
+        """The calibrated level from the fault-free episodes' peaks (:func:`persistent_level`,
+        ``(episodes,)`` or one column per statistic). ``tests`` statistics whose alarms add
+        up share the rate equally (a union bound), each column getting its own level."""
+        peaks = np.asarray(peaks, dtype=float)
+        rate = self.rate / tests
+        if peaks.ndim == 1:
+            return tail_threshold(peaks, rate, floor=floor, quantile=self.tail_quantile)
+        return np.array(
+            [tail_threshold(p, rate, floor=floor, quantile=self.tail_quantile) for p in peaks.T]
+        )
+
+    def key(self) -> dict:
+        """What a threshold calibrated by this spec depends on, for :func:`calibrated`."""
+        return asdict(self)
+
+
+#: The one false-alarm specification of the benchmark.
+FALSE_ALARMS = FalseAlarmSpec()
 
 _CALIBRATED: dict[str, Any] = {}
 _T = TypeVar("_T")
@@ -81,12 +144,7 @@ def calibration_kwargs(isolator: Isolator, env_kwargs: dict | None = None) -> di
     """Env kwargs of the fault-free episodes that calibrate ``isolator`` for the configuration
     ``env_kwargs``: its observations, no fault, engines of every age (deterioration 0-1) over
     the configuration's envelope."""
-    return {
-        **dict(env_kwargs or {}),
-        **observation_kwargs(isolator),
-        "deterioration": (0.0, 1.0),
-        "fault_distribution": {"probability": 0.0},
-    }
+    return {**FALSE_ALARMS.fault_free_kwargs(env_kwargs), **observation_kwargs(isolator)}
 
 
 def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:
@@ -108,25 +166,6 @@ def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:
         raise ValueError(f"persistence={persistence!r} must be in 1..{statistic.shape[1]}")
     windows = sliding_window_view(statistic, persistence, axis=1)
     return windows.min(axis=-1).max(axis=1)
-
-
-def threshold_for_false_alarm_rate(
-    statistic: np.ndarray, false_alarm_rate: float, persistence: int = 1, floor: float = 0.0
-) -> np.ndarray | float:
-    """The smallest threshold whose alarm fires in at most ``false_alarm_rate`` of fault-free
-    episodes (per statistic column), never below ``floor``.
-
-    The threshold is the empirical ``1 - false_alarm_rate`` quantile (the next order statistic
-    up) of :func:`persistent_level` over the fault-free episodes: on those episodes the rule
-    "statistic > threshold for ``persistence`` samples" alarms in at most that fraction.
-    """
-    if not 0.0 < false_alarm_rate < 1.0:
-        raise ValueError(f"false_alarm_rate={false_alarm_rate!r} must be in (0, 1)")
-    levels = persistent_level(statistic, persistence)
-    threshold = np.maximum(
-        np.quantile(levels, 1.0 - false_alarm_rate, axis=0, method="higher"), floor
-    )
-    return float(threshold) if np.ndim(threshold) == 0 else threshold
 
 
 def tail_threshold(

@@ -525,8 +525,8 @@ def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family()
 
 def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_trained_on():
     from fdigym.agents.pretrained import checkpoint
-    from fdigym.agents.train import CALIBRATION_SEED, fault_free_peaks
-    from fdigym.isolation import tail_threshold
+    from fdigym.agents.train import fault_free_peaks
+    from fdigym.isolation import FALSE_ALARMS, tail_threshold
 
     path = checkpoint("mlp-innov")
     trained = LearnedIsolator.from_checkpoint(path)
@@ -544,7 +544,7 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
     shift = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     watched = reset(shift)
     fresh = LearnedIsolator.from_checkpoint(path, env_kwargs=shift)
-    seeds = [CALIBRATION_SEED + k for k in range(300)]
+    seeds = FALSE_ALARMS.seeds()[:300].tolist()  # the one calibration specification's
     peaks = fault_free_peaks(fresh, seeds, shift)
     assert np.mean(peaks > trained.threshold) > 10 * trained.false_alarm_target
     assert watched.threshold == tail_threshold(

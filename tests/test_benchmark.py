@@ -128,10 +128,10 @@ def test_harness_records_failures_and_resumes(tmp_path):
     assert rows[0]["isolator"] == specs[0] and rows[-1]["status"] == "failed"
     logs.clear()
     run_suite(tiny_suite(), specs[:1], tmp_path, progress_bar=False, log=logs.append)
-    assert "skipped" in logs[0] and len(logs) == 1  # the genie bound is kept too
+    assert "skipped" in logs[0] and len(logs) == 1  # the limits are kept too
     logs.clear()
     run_suite(tiny_suite(), specs[:1], tmp_path, force=True, progress_bar=False, log=logs.append)
-    assert logs[0] == f"{specs[0]}: ok" and logs[1].startswith("genie bound: score")
+    assert logs[0] == f"{specs[0]}: ok" and logs[1].startswith("limit: score")
 
 
 def test_results_file_is_validated(tmp_path):
@@ -267,8 +267,8 @@ def test_a_suite_episode_replays_alone_with_gym_make():
 
     from fdigym.benchmarks.harness import evaluate
 
-    suite = builtin_suite("standard/test", size=14)
-    result = evaluate("gps-direction", suite, chunk=14)["episodes"]
+    suite = builtin_suite("standard/test", size=42)
+    result = evaluate("gps-direction", suite, chunk=42)["episodes"]
     isolator = make_isolator("gps-direction", suite.env_kwargs)
     k = next(i for i, d in enumerate(result["declared"]) if d)
     episode = suite.episodes[k]
@@ -443,7 +443,7 @@ def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
     )
     printed = capsys.readouterr()
     assert status == 1
-    assert "1 of 3 entries failed" in printed.err  # two isolators and the genie bound
+    assert "1 of 4 entries failed" in printed.err  # two isolators and the two limits
     assert (tmp_path / "r" / "leaderboard.md").is_file()
 
 

@@ -65,8 +65,9 @@ def test_an_omitted_fault_is_scored_as_the_fault_that_ran(tmp_path, capsys):
         results["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["confusion"]
     )
     assert confusion[0].sum() == 6 - faulty and confusion[1:].sum() == faulty
-    genie = results["bounds"]["genie"]
-    assert sum(o == "correct_rejection" for o in genie["episodes"]["outcome"]) == 6 - faulty
+    for name in ("limit", "limit@FA"):
+        bound = results["bounds"][name]["episodes"]["outcome"]
+        assert sum(o in ("correct_rejection", "false_alarm") for o in bound) == 6 - faulty
 
 
 def test_a_suite_file_and_its_resolved_form_are_one_suite(tmp_path):
@@ -108,15 +109,15 @@ def test_a_kept_entry_with_an_edited_score_is_shown_recomputed(tmp_path):
     data = json.loads(path.read_text())
     true_score = data["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["score"]
     data["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["score"] = 0.999
-    data["bounds"]["genie"]["metrics"]["score"] = 0.123
+    data["bounds"]["limit"]["metrics"]["score"] = 0.123
     path.write_text(json.dumps(data))
     logs = []
     again = run_suite(suite, [], out, progress_bar=False, log=logs.append)  # not rerun
     entry = again["isolators"]["_plugin_isolators:AlwaysWatch"]
     assert entry["metrics"]["score"] == true_score != 0.999
     assert entry["origin"] == "corrected"
-    assert again["bounds"]["genie"]["metrics"]["score"] != 0.123
-    assert any("genie bound: stored records do not match their checksum" in m for m in logs)
+    assert again["bounds"]["limit"]["metrics"]["score"] != 0.123
+    assert any("limit bound: stored records do not match their checksum" in m for m in logs)
     text = leaderboard_text(again)
     assert "0.999" not in text and "did not match its stored episodes" in text
     third = run_suite(suite, [], out, progress_bar=False, log=lambda m: None)
@@ -254,21 +255,22 @@ def test_a_limit_too_large_for_memory_is_recorded_as_failed(tmp_path, capsys):
     episodes = [{"seed": 1, "options": {"operating_point": 9.0, "faults": [BIAS]}}]
     path = suite_file(tmp_path, episodes, {"episode_seconds": 1e7, "dt": 0.05})
     results = run_suite(load_suite(path), [], tmp_path / "a", progress_bar=False, log=print)
-    genie = results["bounds"]["genie"]
-    assert genie["status"] == "failed" and "GiB for one episode" in genie["error"]
+    for name in ("limit", "limit@FA"):
+        bound = results["bounds"][name]
+        assert bound["status"] == "failed" and "GiB for one episode" in bound["error"]
     # Through the command line: the failed bound is reported and counted in the exit status
     # (the entry, 2e8 samples long, runs out of its time too).
     args = ["--isolator", "_plugin_isolators:AlwaysWatch", "--out", tmp_path / "b"]
     status = bench("--suite", path, *args, "--time-limit", 10)
-    assert status == 1 and "the genie bound on careless" in capsys.readouterr().err
-    assert "genie failed" in (tmp_path / "b" / "leaderboard.md").read_text()
+    assert status == 1 and "the limit bound on careless" in capsys.readouterr().err
+    assert "Limit (not ranked) failed" in (tmp_path / "b" / "leaderboard.md").read_text()
 
 
 def test_the_limit_obeys_the_time_limit_and_can_be_skipped(tmp_path):
     suite = Suite("long", {"episode_seconds": 60.0}, [{"seed": k} for k in range(400)])
     results = run_suite(suite, [], tmp_path / "a", progress_bar=False, time_limit_s=0.5)
-    assert results["bounds"]["genie"]["status"] == "failed"
-    assert "time limit of 0.5 s" in results["bounds"]["genie"]["error"]
+    assert results["bounds"]["limit"]["status"] == "failed"
+    assert "time limit of 0.5 s" in results["bounds"]["limit@FA"]["error"]
     assert (
         bench(
             "--suite",

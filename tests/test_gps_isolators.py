@@ -1,6 +1,8 @@
 """The three GPS isolators in the paper's conditions and on the noisy GE21-v0 defaults, and the
 calibration of thresholds for a false-alarm target."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,10 +11,10 @@ from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
 from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.rollout import run_episodes
 from fdigym.isolation import (
+    FALSE_ALARMS,
     Isolator,
     calibrated,
     persistent_level,
-    threshold_for_false_alarm_rate,
 )
 
 PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
@@ -133,18 +135,21 @@ def test_bad_isolator_arguments_are_refused():
         GPSSubspace(line_tolerance=95)
 
 
-def test_threshold_for_a_false_alarm_rate():
+def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
     rng = np.random.default_rng(0)
-    stat = np.abs(rng.normal(size=(2000, 200)))
-    h = threshold_for_false_alarm_rate(stat, 0.05, persistence=3)
-    fresh = np.abs(rng.normal(size=(2000, 200)))
+    stat = np.abs(rng.normal(size=(4000, 200)))
+    spec = replace(FALSE_ALARMS, rate=0.01)
+    h = spec.threshold(persistent_level(stat, 3))
+    fresh = np.abs(rng.normal(size=(20000, 200)))
     rate = np.mean(persistent_level(fresh, 3) > h)
-    assert 0.03 < rate < 0.07
-    assert threshold_for_false_alarm_rate(np.zeros((10, 5)), 0.1, floor=1e-4) == 1e-4
+    assert 0.006 < rate < 0.015
+    # Several statistics share the rate, each column its own level.
+    both = spec.threshold(persistent_level(np.stack([stat, 2 * stat], axis=2), 3), tests=2)
+    assert both.shape == (2,) and both[1] == pytest.approx(2 * both[0])
+    assert both[0] > h
+    assert spec.threshold(np.zeros(10), floor=1e-4) == 1e-4
     levels = persistent_level(np.array([[0, 5, 5, 1, 9]]), 2)
     assert levels.tolist() == [5]
-    with pytest.raises(ValueError, match="false_alarm_rate"):
-        threshold_for_false_alarm_rate(stat, 0.0)
 
 
 def test_a_calibration_runs_once_per_description_of_what_it_depends_on():

@@ -1,0 +1,519 @@
+"""The limits on the board: ``limit`` and ``limit@FA``, two decision rules that know more than
+any isolator, scored with the entries' rule, and each episode's isolation SNR.
+
+Both know the episode's operating point and engine age, and the time profile of its fault:
+shape, onset, ramp time, period (of the first fault where an episode has several). Neither
+knows the faulty component or the amplitude (magnitude, drift rate, a stuck actuator's
+position). Each declares once, at the last sample within the suite's deadline of onset
+(the entries' last chance), from the readings up to that sample:
+
+* For every component ``c``, the hypothesis "the fault of this profile acts on ``c``" is
+  simulated on the nonlinear engine the suite runs (its loop, regulator, saturations and
+  the episode's age; noise free) and compared with the episode's readings through the
+  whitened innovations of a steady-state Kalman filter at the episode's operating point and
+  age (:mod:`fdigym.innovations`): ``J_c(a) = sum |eps(readings) - eps(simulated(c, a))|^2``
+  over the samples from onset. The amplitude is maximized out: a Gauss-Newton search on the
+  simulations, started at the linear least-squares amplitude. ``J_c`` is twice the negative
+  log-likelihood of ``c`` up to a constant, so ``argmin_c J_c`` is the maximum-likelihood
+  component (equal priors).
+* A stuck or dead sensor is what it is: its reading is replaced and loses its noise. Where
+  the configuration's noise on that sensor is not zero, the hypothesis holds exactly when the
+  reading stays constant from onset (at the dead value, for a dead sensor), and it then
+  outweighs every hypothesis under which the reading is noisy; otherwise it is excluded.
+
+``limit`` never declares in a fault-free episode (it knows there is no fault), so it is
+correct on every fault-free episode and on every faulty one whose maximum-likelihood
+component is right. ``limit@FA`` also has to pass the false-alarm target: it declares only
+when ``G = J_none - min_c J_c`` (the generalized likelihood ratio against no fault) exceeds
+the threshold that fault-free engines pass at the rate of :data:`fdigym.isolation.FALSE_ALARMS`
+(calibrated as every entry is), and in a fault-free episode it tests a decoy profile drawn
+from the suite's faults by the episode's seed, since a profile to test is all it knows.
+
+The isolation SNR of an episode, from the linearized signatures: ``sqrt(min_{c' != c}
+|w_c a|^2 - (w_c a . w_c')^2 / |w_c'|^2)`` over the deadline window, for the true
+component ``c`` and amplitude ``a``: the distance, in noise standard deviations, between the
+true hypothesis and its nearest rival's best fit (the x axis of the recall-by-SNR figure).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fdigym.benchmarks.scoring import column_metrics, episode_columns
+from fdigym.benchmarks.suites import Suite
+from fdigym.envs.config import EnvConfig
+from fdigym.envs.core import resolve_options
+from fdigym.envs.episodes import standard_options
+from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.faults import DEAD_VALUE, Fault
+from fdigym.innovations import (
+    InnovationFilter,
+    fault_free_readings,
+    innovation_filter,
+    signatures,
+    whitened_innovations,
+)
+from fdigym.isolation import FALSE_ALARMS, calibrated
+from fdigym.metrics import Outcome
+
+#: The two lines a suite's limits add to its board.
+LIMITS = ("limit", "limit@FA")
+#: Episodes decided per batch at most (memory stays bounded for any suite size).
+CHUNK = 128
+#: Memory the limits may use, in bytes: the batch size is chosen to fit, and an episode too
+#: long to fit alone is refused.
+MEMORY_BYTES = 2 * 2**30
+#: Bytes per sample of an episode of a batch (its readings, its six components' simulations
+#: and their innovations).
+SAMPLE_BYTES = 1024
+#: Gauss-Newton steps of the amplitude search, and the relative finite-difference step.
+NEWTON_STEPS, DIFFERENCE = 4, 0.05
+#: A search stops where its step is below this fraction of the amplitude (the linear
+#: regime, where the linear least-squares amplitude is the answer already).
+TOLERANCE = 1e-3
+#: Largest amplitude searched, per unit (readings saturate at 1 per unit).
+AMPLITUDE_LIMIT = 2.0
+#: The amplitude parameter of each shape with one (stuck: the held position, actuators only).
+AMPLITUDE = {"bias": "magnitude", "ramp": "magnitude", "sine": "magnitude", "drift": "rate"}
+REPLACING = ("stuck", "dead")
+_NO_NOISE = {"sensor": 0.0, "servo": 0.0, "process": 0.0}
+
+
+@dataclass
+class _Episode:
+    """One episode as the limits see it: its profile, window, design and innovations."""
+
+    options: dict
+    fault: dict  # the profile: the first fault, or a decoy in a fault-free episode
+    faulty: bool
+    first: int  # first sample at or after onset
+    last: int  # last sample within the deadline (the declaration's)
+    design: InnovationFilter
+    trim: np.ndarray
+    eps: np.ndarray  # whitened innovations of the readings, samples first..last
+    readings: np.ndarray
+    unit: np.ndarray  # linearized signatures (6, samples first..last, 3) of the unit profile
+
+
+def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
+    """The suite's ``limit`` and ``limit@FA`` entries of ``results.json`` (``"status":
+    "bound"``): metrics from per-episode records scored as an isolator's, and per episode the
+    likelihood ratio ``statistic`` and the isolation ``snr``; ``limit@FA`` with the
+    ``threshold`` it calibrated."""
+    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    batch = _batch_size(config.max_steps + 1)  # refused before any array is made
+    threshold = false_alarm_threshold(suite.env_kwargs, suite)
+    prior = AmplitudePrior.of(suite)
+    component, statistic, log_odds, snr, last = [], [], [], [], []
+    for start in range(0, len(suite.episodes), batch):
+        part = list(range(start, min(start + batch, len(suite.episodes))))
+        episodes = _observe(suite, config, [suite.episodes[k] for k in part])
+        best, g, odds = _decide(episodes, config, suite.env_kwargs, prior)
+        component += best
+        statistic += g
+        log_odds += odds
+        snr += [_snr(e, config) if e.faulty else None for e in episodes]
+        last += [e.last for e in episodes]
+        if progress is not None:
+            progress(len(part))
+    faulty = [bool(e["options"]["faults"]) for e in suite.episodes]
+    entries = {}
+    for name in LIMITS:
+        declares = [
+            f if name == "limit" else g > threshold for f, g in zip(faulty, statistic, strict=True)
+        ]
+        columns = _records(suite, config, declares, component, last)
+        entry = {
+            "status": "bound",
+            "name": name,
+            "metrics": column_metrics(suite, columns, float("nan")),
+            "episodes": {
+                **columns,
+                "statistic": [_finite(g) for g in statistic],
+                "log_odds": [
+                    _finite(x) if f else None for x, f in zip(log_odds, faulty, strict=True)
+                ],
+                "snr": snr,
+            },
+        }
+        if name == "limit@FA":
+            entry["threshold"] = float(threshold)
+        entries[name] = entry
+    return entries
+
+
+def _finite(x: float) -> float:
+    """``x`` within JSON's numbers (a decisive hypothesis's infinite ratio as 1e300)."""
+    return float(np.nan_to_num(x, nan=0.0, posinf=1e300, neginf=-1e300))
+
+
+def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
+    """The level of ``G`` that fault-free engines of the configuration ``env_kwargs`` pass at
+    the rate :data:`fdigym.isolation.FALSE_ALARMS` states, on its episodes, ages and
+    estimator, each engine tested on a decoy profile of ``suite``'s faults."""
+
+    def calibrate() -> float:
+        config = EnvConfig.from_kwargs(**{**env_kwargs, "obs_mode": "raw"})
+        quiet = EnvConfig.from_kwargs(**FALSE_ALARMS.fault_free_kwargs(env_kwargs))
+        prior = AmplitudePrior({})  # the likelihood ratio does not depend on it
+        peaks = []
+        for start in range(0, FALSE_ALARMS.episodes, CHUNK):
+            seeds = FALSE_ALARMS.seeds()[start : start + CHUNK]
+            options = [resolve_options(quiet, int(s), None) for s in seeds]
+            episodes = [{"seed": int(s), "options": o} for s, o in zip(seeds, options, strict=True)]
+            found = _decide(_observe(suite, config, episodes), config, env_kwargs, prior)
+            peaks += found[1]
+        finite = np.array([_finite(g) for g in peaks])
+        return FALSE_ALARMS.threshold(finite)
+
+    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), _decoy_pool(suite)]
+    return calibrated(key, calibrate)
+
+
+def decoy_fault(suite: Suite, seed: int) -> dict:
+    """The profile ``limit@FA`` tests in a fault-free episode of seed ``seed``: the first
+    fault of one of ``suite``'s faulty episodes, drawn by the seed (a fault of the standard
+    generator for a suite without faults)."""
+    pool = _decoy_pool(suite)
+    rng = np.random.default_rng([int(seed), 7])
+    if pool:
+        return dict(pool[int(rng.integers(len(pool)))])
+    return standard_options(int(seed), int(rng.integers(6)))["faults"][0]
+
+
+def _decoy_pool(suite: Suite) -> list[dict]:
+    return [e["options"]["faults"][0] for e in suite.episodes if e["options"]["faults"]]
+
+
+def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[dict]) -> list[_Episode]:
+    """The episodes' readings (as the entries see them) and what the limits know of each."""
+    dt = config.dt
+    profiles = []
+    for e in episodes:
+        faults = e["options"]["faults"]
+        fault = faults[0] if faults else decoy_fault(suite, int(e["seed"]))
+        onset = min(float(fault["onset"]), config.episode_seconds - dt)
+        first = int(np.ceil(onset / dt - 1e-9))
+        last = min(int(np.floor((onset + suite.deadline_s) / dt + 1e-9)), config.max_steps)
+        profiles.append(({**fault, "onset": onset}, first, last))
+    steps = max(p[2] for p in profiles)
+    obs = simulate_observations(
+        len(episodes),
+        seed=[int(e["seed"]) for e in episodes],
+        steps=steps,
+        options=[e["options"] for e in episodes],
+        **{**suite.env_kwargs, "obs_mode": "raw"},
+    ).astype(float)
+    out = []
+    for e, (fault, first, last), readings in zip(episodes, profiles, obs, strict=True):
+        op = float(e["options"]["operating_point"])
+        age = float(e["options"].get("deterioration") or 0.0)
+        design = _design(op, age, config)
+        trim = fault_free_readings(op, age, config.loop)
+        eps = whitened_innovations(design, readings[: last + 1] - trim)[first:]
+        unit = signatures(design, _unit_profile(fault, last + 1, dt))[:, first:]
+        out.append(
+            _Episode(
+                e["options"], fault, bool(e["options"]["faults"]), first, last, design, trim,
+                eps, readings[: last + 1], unit,
+            )
+        )  # fmt: skip
+    return out
+
+
+_DESIGNS: dict[tuple, InnovationFilter] = {}
+
+
+def _design(op: float, age: float, config: EnvConfig) -> InnovationFilter:
+    noise = config.noise
+    key = (op, age, config.loop, config.dt, noise.sensor, noise.servo, noise.process)
+    if key not in _DESIGNS:
+        if len(_DESIGNS) > 4096:
+            _DESIGNS.clear()
+        _DESIGNS[key] = innovation_filter(op, age, config)
+    return _DESIGNS[key]
+
+
+def _decide(
+    episodes: Sequence[_Episode],
+    config: EnvConfig,
+    env_kwargs: dict,
+    prior: AmplitudePrior,
+) -> tuple[list[str], list[float], list[float]]:
+    """Per episode, the most probable component, the likelihood ratio ``G`` and the log
+    posterior odds of that component against the true one (0 where it is the true one)."""
+    n, m = len(episodes), len(COMPONENTS)
+    cost = np.full((n, m), np.inf)  # J_c at the best amplitude
+    log_posterior = np.full((n, m), -np.inf)
+    searched = []  # (episode, component) whose amplitude is searched
+    fixed = []  # (episode, component, hypothesis fault) without a free parameter
+    for i, e in enumerate(episodes):
+        shape = e.fault["shape"]
+        for c, name in enumerate(COMPONENTS):
+            if shape in REPLACING and name not in ACTUATORS:
+                j = c - len(ACTUATORS)
+                held = e.readings[e.first :, j]
+                if config.noise.sensor[j] > 0.0:
+                    constant = bool(np.all(held == held[0]))
+                    if shape == "dead":
+                        constant = constant and held[0] == DEAD_VALUE
+                    cost[i, c] = -np.inf if constant else np.inf
+                    log_posterior[i, c] = np.inf if constant else -np.inf
+                    continue
+                value = DEAD_VALUE if shape == "dead" else float(held[0])
+                fixed.append((i, c, _hypothesis(e.fault, name, value)))
+            elif shape == "dead":
+                fixed.append((i, c, _hypothesis(e.fault, name, None)))
+            else:
+                searched.append((i, c))
+    if fixed:
+        sims = _innovations(episodes, [(i, f) for i, _, f in fixed], config, env_kwargs)
+        for (i, c, _), eps in zip(fixed, sims, strict=True):
+            cost[i, c] = float(np.sum((episodes[i].eps - eps) ** 2))
+            log_posterior[i, c] = -0.5 * cost[i, c]
+    if searched:
+        least, amplitude, curvature = _search(episodes, searched, config, env_kwargs)
+        for (i, c), j, a, k in zip(searched, least, amplitude, curvature, strict=True):
+            cost[i, c] = j
+            # Laplace's approximation of the likelihood integrated over the amplitude prior.
+            log_posterior[i, c] = (
+                -0.5 * j
+                + prior.log_density(COMPONENTS[c], episodes[i].fault["shape"], a)
+                - 0.5 * np.log(max(k, 1e-300))
+            )
+    none = np.array([float(np.sum(e.eps**2)) for e in episodes])
+    best = np.argmax(log_posterior, axis=1)
+    g = none - np.min(cost, axis=1)
+    odds = []
+    for i, e in enumerate(episodes):
+        true = COMPONENTS.index(e.fault["component"]) if e.faulty else best[i]
+        with np.errstate(invalid="ignore"):
+            gap = log_posterior[i, best[i]] - log_posterior[i, true]
+        odds.append(0.0 if true == best[i] else float(gap))
+    return [COMPONENTS[b] for b in best], [float(x) for x in g], odds
+
+
+@dataclass(frozen=True)
+class AmplitudePrior:
+    """The amplitudes of a suite's faults per ``(component, shape)`` (a stuck actuator's
+    held position), as a density: a Gaussian kernel density of ``log |a|`` (bandwidth by
+    Silverman's rule), times the frequency of the sign. Where a suite has no fault of that
+    component and shape, its faults of that shape on any component; where it has none of the
+    shape, a flat prior (the amplitude maximized out)."""
+
+    samples: dict[tuple[str, str], np.ndarray]
+
+    @classmethod
+    def of(cls, suite: Suite) -> AmplitudePrior:
+        found: dict[tuple[str, str], list[float]] = {}
+        for e in suite.episodes:
+            for f in e["options"]["faults"]:
+                key = AMPLITUDE.get(f["shape"], "value" if f["shape"] == "stuck" else None)
+                if f.get(key) is not None and f[key] != 0:
+                    for where in ((f["component"], f["shape"]), ("*", f["shape"])):
+                        found.setdefault(where, []).append(float(f[key]))
+        return cls({k: np.array(v) for k, v in found.items()})
+
+    def log_density(self, component: str, shape: str, a: float) -> float:
+        """``log p(a)`` of an amplitude of ``shape`` on ``component``."""
+        values = self.samples.get((component, shape), self.samples.get(("*", shape)))
+        if values is None:
+            return 0.0
+        if a == 0.0:
+            return -np.inf
+        logs = np.log(np.abs(values))
+        width = max(1.06 * float(np.std(logs)) * len(logs) ** -0.2, 0.05)
+        same = float(np.sum(np.sign(values) == np.sign(a)))
+        sign = (same + 1.0) / (len(values) + 2.0)
+        z = (np.log(abs(a)) - logs) / width
+        kernel = float(np.mean(np.exp(-0.5 * z * z))) / (width * np.sqrt(2 * np.pi))
+        return float(np.log(max(sign * kernel / abs(a), 1e-300)))
+
+
+def _hypothesis(fault: dict, component: str, amplitude: float | None) -> dict:
+    """The fault of ``fault``'s profile on ``component`` with ``amplitude`` (its shape's
+    parameter; a stuck actuator's held position)."""
+    out = {"component": component, "shape": fault["shape"], "onset": fault["onset"]}
+    for key in ("ramp_time", "period"):
+        if key in fault:
+            out[key] = fault[key]
+    if fault["shape"] in AMPLITUDE:
+        out[AMPLITUDE[fault["shape"]]] = amplitude
+    elif fault["shape"] == "stuck" and amplitude is not None:
+        out["value"] = amplitude
+    return out
+
+
+def _search(
+    episodes: Sequence[_Episode],
+    rows: Sequence[tuple[int, int]],
+    config: EnvConfig,
+    env_kwargs: dict,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least ``J_c(a)`` over the amplitude of each ``(episode, component)`` row, with the
+    amplitude and the Gauss-Newton curvature ``|dE/da|^2`` where it is reached: Gauss-Newton
+    on the simulated innovations from the linear least-squares amplitude, the best amplitude
+    evaluated kept (so a step that does not improve is never taken)."""
+    a = np.array([_linear_amplitude(episodes[i], c) for i, c in rows])
+    best = np.full(len(rows), np.inf)
+    best_a, best_gain = a.copy(), np.ones(len(rows))
+    going = np.arange(len(rows))  # rows whose search has not converged
+    for step in range(NEWTON_STEPS):
+        x = a[going]
+        h = DIFFERENCE * np.maximum(np.abs(x), 1e-4)
+        # The first step's slope is the linearized signature; later ones are differences.
+        points = (x,) if step == 0 else (x, x + h)
+        hyps = [
+            (rows[r][0], _hypothesis(episodes[rows[r][0]].fault, COMPONENTS[rows[r][1]], float(v)))
+            for p in points
+            for r, v in zip(going, p, strict=True)
+        ]
+        sims = _innovations(episodes, hyps, config, env_kwargs)
+        at = sims[: len(going)]
+        residual = [episodes[rows[r][0]].eps - s for r, s in zip(going, at, strict=True)]
+        cost = np.array([float(np.sum(r * r)) for r in residual])
+        if step == 0:
+            slope = [episodes[rows[r][0]].unit[rows[r][1]] for r in going]
+        else:
+            slope = [(s1 - s0) / d for s0, s1, d in zip(at, sims[len(going) :], h, strict=True)]
+        gain = np.array([float(np.sum(d * d)) for d in slope])
+        move = np.array([float(np.sum(d * r)) for d, r in zip(slope, residual, strict=True)])
+        better = cost < best[going]
+        best[going] = np.where(better, cost, best[going])
+        best_a[going] = np.where(better, x, best_a[going])
+        best_gain[going] = np.where(better, gain, best_gain[going])
+        change = np.where(gain > 0, move / np.where(gain > 0, gain, 1.0), 0.0)
+        a[going] = np.clip(x + change, -AMPLITUDE_LIMIT, AMPLITUDE_LIMIT)
+        # Converged where the step is below the finite difference's resolution.
+        going = going[np.abs(change) > TOLERANCE * h / DIFFERENCE]
+        if going.size == 0:
+            break
+    return best, best_a, best_gain
+
+
+def _linear_amplitude(e: _Episode, c: int) -> float:
+    """The amplitude of the linearized model's least-squares fit of ``c`` to the innovations
+    (a stuck actuator: its trim position plus the fitted step)."""
+    w = e.unit[c]
+    energy = float(np.sum(w * w))
+    a = float(np.sum(w * e.eps)) / energy if energy > 0 else 0.0
+    if e.fault["shape"] == "stuck":
+        a += float(e.trim[len(ACTUATORS) + c])  # readings: sensors, then actuator commands
+    return float(np.clip(a, -AMPLITUDE_LIMIT, AMPLITUDE_LIMIT))
+
+
+def _unit_profile(fault: dict, samples: int, dt: float) -> np.ndarray:
+    """The fault's signal of amplitude 1 at each sample (a unit step for stuck and dead)."""
+    t = np.arange(samples) * dt
+    if fault["shape"] in REPLACING:
+        return (t >= fault["onset"]).astype(float)
+    unit = Fault.from_dict(_hypothesis(fault, fault["component"], 1.0), COMPONENTS)
+    return unit.apply(t, np.zeros(samples))
+
+
+def _innovations(
+    episodes: Sequence[_Episode],
+    hypotheses: Sequence[tuple[int, dict]],
+    config: EnvConfig,
+    env_kwargs: dict,
+) -> list[np.ndarray]:
+    """Whitened innovations, samples first..last of its episode, of each noise-free simulated
+    ``(episode, fault)``."""
+    steps = max(episodes[i].last for i, _ in hypotheses)
+    sims = simulate_observations(
+        len(hypotheses),
+        seed=0,
+        steps=steps,
+        options=[
+            {
+                "operating_point": episodes[i].options["operating_point"],
+                "deterioration": episodes[i].options.get("deterioration") or 0.0,
+                "faults": [fault],
+            }
+            for i, fault in hypotheses
+        ],
+        **{**env_kwargs, "obs_mode": "raw", "noise": _NO_NOISE},
+    )
+    out = []
+    for (i, _), sim in zip(hypotheses, sims, strict=True):
+        e = episodes[i]
+        readings = sim[: e.last + 1].astype(float) - e.trim
+        out.append(whitened_innovations(e.design, readings)[e.first :])
+    return out
+
+
+def _records(
+    suite: Suite,
+    config: EnvConfig,
+    declares: Sequence[bool],
+    component: Sequence[str],
+    last: Sequence[int],
+) -> dict[str, list]:
+    """Per-episode records of a limit that declares ``component`` at sample ``last`` where
+    ``declares``, else watches to the end."""
+    outcome, declared, delay, t_end = [], [], [], []
+    for e, yes, c, k in zip(suite.episodes, declares, component, last, strict=True):
+        faults = e["options"]["faults"]
+        if not yes:
+            outcome.append((Outcome.MISSED if faults else Outcome.CORRECT_REJECTION).label)
+            declared.append(None)
+            delay.append(np.nan)
+            t_end.append(config.episode_seconds)
+            continue
+        t = k * config.dt
+        onset = min(f["onset"] for f in faults) if faults else np.inf
+        if t < onset:
+            outcome.append(Outcome.FALSE_ALARM.label)
+            delay.append(np.nan)
+        else:
+            right = c in {f["component"] for f in faults}
+            outcome.append((Outcome.CORRECT if right else Outcome.WRONG).label)
+            delay.append(t - onset)
+        declared.append(c)
+        t_end.append(t)
+    return episode_columns(outcome, declared, delay, t_end)
+
+
+def _snr(e: _Episode, config: EnvConfig) -> float:
+    """The isolation SNR of a faulty episode (module docstring), on its window."""
+    fault = e.options["faults"][0]
+    true = COMPONENTS.index(fault["component"])
+    t = np.arange(e.last + 1) * config.dt
+    if fault["shape"] in REPLACING:
+        held = DEAD_VALUE if fault["shape"] == "dead" else float(fault.get("value") or 0.0)
+        effect = held * (t >= fault["onset"])
+    else:
+        effect = Fault.from_dict(fault, COMPONENTS).apply(t, np.zeros(len(t)))
+    w_true = signatures(e.design, effect)[true, e.first :]
+    unit = e.unit
+    e_true = float(np.sum(w_true * w_true))
+    gaps = []
+    for c in range(len(COMPONENTS)):
+        if c == true:
+            continue
+        energy = float(np.sum(unit[c] * unit[c]))
+        cross = float(np.sum(w_true * unit[c]))
+        gaps.append(e_true - (cross * cross / energy if energy > 0 else 0.0))
+    return float(np.sqrt(max(min(gaps), 0.0)))
+
+
+def _batch_size(samples: int) -> int:
+    """Episodes per batch of ``samples`` samples each within :data:`MEMORY_BYTES`, or
+    ``ValueError`` when one episode alone does not fit."""
+    per_episode = samples * SAMPLE_BYTES * len(COMPONENTS) * 2
+    if per_episode > MEMORY_BYTES:
+        raise ValueError(
+            f"the limits need about {per_episode / 2**30:.1f} GiB for one episode of {samples} "
+            f"samples, more than their {MEMORY_BYTES / 2**30:g} GiB: use shorter episodes, or "
+            "skip the limits (fdigym bench --no-bounds)"
+        )
+    return max(1, min(CHUNK, MEMORY_BYTES // per_episode))
+
+
+def episode_snr(columns: dict) -> np.ndarray:
+    """The isolation SNR of each episode of a limit entry (NaN for fault-free episodes)."""
+    return np.array([np.nan if x is None else x for x in columns["snr"]], dtype=float)
