@@ -37,12 +37,17 @@ true hypothesis and its nearest rival's best fit (the x axis of the recall-by-SN
 
 from __future__ import annotations
 
+import hashlib
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from fdigym import __version__
 from fdigym.benchmarks.scoring import column_metrics, episode_columns
+from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.core import resolve_options
@@ -170,8 +175,22 @@ def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
         finite = np.array([_finite(g) for g in peaks])
         return FALSE_ALARMS.threshold(finite)
 
-    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), _decoy_pool(suite)]
-    return calibrated(key, calibrate)
+    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), _decoy_pool(suite), _code_digest()]
+    return calibrated(key, lambda: cached_number(key, calibrate))
+
+
+def _code_digest() -> str:
+    """SHA-256 of the code a limit's calibration runs (the engine, its faults, the filter and
+    this module), so that a cached threshold is never one of other code."""
+    names = (
+        __name__,
+        "fdigym.innovations",
+        "fdigym.faults",
+        "fdigym.envs.kernel",
+        "fdigym.envs.ge21",
+    )
+    text = "".join(Path(sys.modules[n].__file__).read_text() for n in names)
+    return hashlib.sha256((__version__ + text).encode()).hexdigest()
 
 
 def decoy_fault(suite: Suite, seed: int) -> dict:

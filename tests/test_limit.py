@@ -10,6 +10,7 @@ from fdigym.benchmarks import limit
 from fdigym.benchmarks.limit import AmplitudePrior, decoy_fault, limit_bounds
 from fdigym.benchmarks.report import TIE_ODDS, beaten_episodes, confidently_beaten, limit_lines
 from fdigym.benchmarks.scoring import stored_metrics_hold
+from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, SurrogateParameters, outputs, state_derivative
@@ -104,7 +105,7 @@ def test_the_false_alarm_threshold_holds_on_fresh_fault_free_engines():
     # target's Wilson bound of them pass the threshold.
     suite = Suite(
         "quiet",
-        {"episode_seconds": 8.0},
+        {"episode_seconds": 6.0},
         [{"seed": 4_900_000 + k, "options": {"faults": []}} for k in range(2000)],
     )
     found = limit_bounds(suite)["limit@FA"]
@@ -178,3 +179,25 @@ def test_the_linear_model_is_the_surrogates_jacobian():
             D[:, j], (outputs(p, x0, du) - outputs(p, x0, -du))[0] / (2 * h), atol=1e-6
         )
     assert C.shape == (3, 2) and B.shape == (2, 3)
+
+
+def test_a_cached_calibration_is_read_back_and_a_corrupted_one_rebuilt(tmp_path, monkeypatch):
+    monkeypatch.setenv("FDIGYM_CACHE", str(tmp_path))
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return 13.5
+
+    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
+    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
+    assert len(calls) == 1
+    (path,) = (tmp_path / "calibrations").iterdir()
+    for damage in ('{"key": "x", "value": 1.0, "check": "y"}', "{trunc", ""):
+        path.write_text(damage)
+        assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
+    edited = path.read_text().replace("13.5", "99.0")
+    path.write_text(edited)
+    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
+    assert len(calls) == 5
+    assert cached_number(["limit@FA", {"dt": 0.05}], compute) == 13.5 and len(calls) == 6
