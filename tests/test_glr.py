@@ -115,9 +115,8 @@ def test_kalman_family_does_not_alarm_on_aged_engines(cls):
     ]
     records = run_episodes(iso, options, seed=list(range(1_600_000, 1_600_100)), env_kwargs=kwargs)
     assert np.mean(records.outcome == "false_alarm") <= 0.01
-    # Without the start-up reference the aged engines' trim reads as a fault.
+    # Without the start-up reference the aged engines' trim reads as a fault: calibrated for
+    # engines of every age, the threshold rises to absorb it, and sensitivity is lost.
     paper_like = cls(env_kwargs=kwargs, calibration_episodes=200, reference_time=None)
-    again = run_episodes(
-        paper_like, options, seed=list(range(1_600_000, 1_600_100)), env_kwargs=kwargs
-    )
-    assert np.mean(again.outcome == "false_alarm") > 0.2
+    paper_like.reset(1)
+    assert np.median(paper_like.threshold) > 3 * np.median(iso.threshold)

@@ -52,28 +52,40 @@ def outcomes(isolator, options, env_kwargs=PAPER_ENV, seed=0):
     return list(run_episodes(isolator, options, seed=seed, env_kwargs=env_kwargs).outcome)
 
 
+#: The paper's conditions (a noise-free new engine at OP9): its fault-free GPV is of rounding
+#: size, so the threshold is the floor (the board's calibration, for engines of every age,
+#: also absorbs an aged engine's offsets).
+PAPER_THRESHOLD = 1e-4
+
+
 @pytest.mark.parametrize("cls", [GPSDirection, GPSSubspace, GPSVoting])
 def test_paper_ramp_biases_of_five_components_are_isolated(cls):
     options = [paper_ramp(c, m) for c in WELL_ISOLATED for m in (-0.05, -0.10)]
-    assert outcomes(cls(env_kwargs=PAPER_ENV), options) == ["correct"] * len(options)
+    relations = 6 if cls is GPSVoting else 1  # the voting test has one threshold per relation
+    isolator = cls(env_kwargs=PAPER_ENV, threshold=np.full(relations, PAPER_THRESHOLD))
+    assert outcomes(isolator, options) == ["correct"] * len(options)
 
 
 def test_direction_method_does_not_isolate_a8_near_take_off():
     """Tables 6.2/6.3: the A8 GPV turns 40-60 deg away from its reference direction."""
     result = outcomes(
-        GPSDirection(env_kwargs=PAPER_ENV), [paper_ramp("A8", -0.05), paper_ramp("A8", -0.10)]
+        GPSDirection(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
+        [paper_ramp("A8", -0.05), paper_ramp("A8", -0.10)],
     )
     assert "correct" not in result
 
 
 def test_c7_sine_faults_direction_versus_subspace():
     direction = outcomes(
-        GPSDirection(env_kwargs=PAPER_ENV),
+        GPSDirection(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
         [paper_sine(c) for c in ("WF36", "STP48", "PS3", "N2", "N25")],
     )
     assert direction[:3] == ["correct"] * 3
     assert "correct" not in direction[3:]
-    subspace = outcomes(GPSSubspace(env_kwargs=PAPER_ENV), [paper_sine("N2"), paper_sine("N25")])
+    subspace = outcomes(
+        GPSSubspace(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
+        [paper_sine("N2"), paper_sine("N25")],
+    )
     assert subspace == ["correct", "correct"]
 
 
@@ -104,7 +116,8 @@ def test_noisy_five_percent_biases_are_isolated_by_direction():
         for c in WELL_ISOLATED
         for _ in range(10)
     ]
-    result = np.array(outcomes(GPSDirection(), options, env_kwargs={}, seed=9))
+    # With a start-up reference, the calibration for engines of every age stays tight.
+    result = np.array(outcomes(GPSDirection(reference_time=0.8), options, env_kwargs={}, seed=9))
     assert np.mean(result == "correct") >= 0.95
 
 
