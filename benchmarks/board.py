@@ -27,6 +27,7 @@ from fdigym.benchmarks.report import (
     resolution_line,
 )
 from fdigym.benchmarks.scoring import usable_bound
+from fdigym.benchmarks.seeds import replica_of, seed_rows
 
 BOARD_RULE = (
     "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
@@ -49,7 +50,8 @@ def board_rows(
     ``episodes`` of each suite, resolved; without them, none)."""
     names: list[str] = []
     for results in per_suite.values():
-        names += [n for n in results["isolators"] if n not in names]
+        # Replicas of other training seeds are the spread of their entry, not entries.
+        names += [n for n in results["isolators"] if n not in names and replica_of(n) is None]
     rows = []
     for name in names:
         scores, failed = {}, []
@@ -106,11 +108,40 @@ def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | Non
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
+    seeds = seed_table(seed_rows(per_suite), suites)
     return (
         f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n"
         + "\n".join(lines)
         + (f"\n{tail}" if tail else "")
+        + ("\n" + SEEDS_CAPTION + "\n" + "\n".join(seeds) if seeds else "")
     )
+
+
+SEEDS_CAPTION = (
+    "Training seeds: each learned entry's shipped model (seed 0) and its replicas trained with "
+    "other seeds, per suite the mean score over seeds with the 95 % Student-t interval of the "
+    "mean, and the per-seed scores."
+)
+
+
+def _mean_cell(found: dict) -> str:
+    interval = f" [{fmt(found['ci95'][0])}, {fmt(found['ci95'][1])}]" if found["ci95"] else ""
+    return f"{fmt(found['mean'])}{interval} ({', '.join(fmt(v) for v in found['scores'])})"
+
+
+def seed_table(rows: list[dict], suites: list[str]) -> list[str]:
+    """The training-seed rows as a markdown table (empty without replicas)."""
+    if not rows:
+        return []
+    lines = [
+        "| isolator | seeds | worst score | " + " | ".join(suites) + " |",
+        "|" + "---|" * (3 + len(suites)),
+    ]
+    for r in rows:
+        cells = [r["isolator"], ", ".join(map(str, r["seeds"])), _mean_cell(r["worst"])]
+        cells += [_mean_cell(r["suites"][s]) for s in suites]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def write_board(
@@ -143,11 +174,16 @@ def write_board(
         (out / "learning_curves.png").write_bytes(render(figure, "png"))
         curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
     notes = _limit_notes(beaten, confident)
+    seeds = seed_rows(per_suite)
     md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes)
+    if seeds:
+        md += "\n" + SEEDS_CAPTION + "\n\n" + "\n".join(seed_table(seeds, suites)) + "\n"
     if figure is not None:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
-    page = _board_html(rows, suites, heads, bounds, pages, curves, notes)
+    page = _board_html(
+        rows, suites, heads, bounds, pages, curves + _seeds_html(seeds, suites), notes
+    )
     (out / "leaderboard.html").write_text(page)
     board = {
         "rule": BOARD_RULE,
@@ -155,6 +191,7 @@ def write_board(
         "rows": rows,
         "limits": {name: dict(zip(suites, scores, strict=True)) for name, scores in bounds.items()},
         "limit_beaten_episodes": beaten,
+        "training_seeds": seeds,
         "limit_beaten_confidently": confident,
     }
     (out / "board.json").write_text(json.dumps(board, indent=1))
@@ -181,6 +218,32 @@ def _limit_notes(beaten: dict[str, int], confident: dict[str, int]) -> list[str]
     else:
         notes.append("No entry is right on an episode that limit gets wrong.")
     return notes
+
+
+def _seeds_html(rows: list[dict], suites: list[str]) -> str:
+    if not rows:
+        return ""
+    head = "".join(
+        f"<th>{html.escape(h)}</th>" for h in ["isolator", "seeds", "worst score", *suites]
+    )
+    body = "".join(
+        "<tr>"
+        + "".join(
+            f"<td>{html.escape(c)}</td>"
+            for c in [
+                r["isolator"],
+                ", ".join(map(str, r["seeds"])),
+                _mean_cell(r["worst"]),
+                *(_mean_cell(r["suites"][s]) for s in suites),
+            ]
+        )
+        + "</tr>"
+        for r in rows
+    )
+    return (
+        f"<p>{html.escape(SEEDS_CAPTION)}</p><table><thead><tr>{head}</tr></thead>"
+        f"<tbody>{body}</tbody></table>"
+    )
 
 
 def _board_score(row: dict, suite: str) -> str:

@@ -109,6 +109,10 @@ def _bench(args: BenchArgs) -> int:
     suites = [load_suite(name) for name in names]
     models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
     specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
+    if args.training_seeds:
+        from fdigym.agents.pretrained import replicas
+
+        specs += [r for r, (name, _) in replicas().items() if name in specs and r not in specs]
     for spec in specs:
         isolator_factory(spec)  # unknown names fail before any work
     executor = make_executor(args.executor, args.address, args.workers)

@@ -143,6 +143,11 @@ class BenchArgs:
         action="append",
         metavar="PATH",
     )
+    training_seeds: bool = option(
+        False,
+        "also run the shipped replicas of the learned entries trained with other seeds "
+        "(the board shows each learned entry's spread over its training seeds)",
+    )
     out: str = option("runs/bench", "report folder (default runs/bench)")
     force: bool = option(False, "rerun isolators done earlier")
     no_progress: bool = option(False, "no progress bars")

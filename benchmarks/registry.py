@@ -7,6 +7,7 @@ import importlib
 import inspect
 import os
 import sys
+from functools import partial
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -64,6 +65,8 @@ def _load(target: str) -> Any:
     return obj
 
 
+#: What marks a shipped model's replica of another training seed (``mlp-glr@seed1``).
+REPLICA_MARK = "@seed"
 #: Prefix of a spec naming a checkpoint written by ``fdigym train`` (``fdigym bench --model``).
 CHECKPOINT_PREFIX = "checkpoint:"
 
@@ -102,6 +105,12 @@ def isolator_factory(spec: str) -> Any:
     """The class (or factory) named by ``spec``."""
     if spec.startswith(CHECKPOINT_PREFIX):
         return checkpoint_factory(spec[len(CHECKPOINT_PREFIX) :])
+    if REPLICA_MARK in spec:
+        from fdigym.agents.pretrained import replica, replicas
+
+        if spec not in replicas():
+            raise ValueError(f"unknown replica {spec!r}; shipped: {sorted(replicas())}")
+        return partial(replica, *replicas()[spec])
     if spec in BUILTIN_ISOLATORS:
         return _load(BUILTIN_ISOLATORS[spec])
     for ep in entry_points(group=ENTRY_POINT_GROUP):

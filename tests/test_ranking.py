@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from fdigym.benchmarks.board import board_rows
 from fdigym.benchmarks.harness import run_suite
@@ -61,3 +62,38 @@ def test_leaderboards_carry_the_intervals_and_groups_of_their_scores(tmp_path):
     both = {"paper": results, "paper again": results}
     board = board_rows(both, {"paper": suite.episodes, "paper again": suite.episodes})
     assert all(r["group"] is not None and r["worst_ci95"] is not None for r in board)
+
+
+def test_training_seed_replicas_are_their_entrys_spread_not_entries():
+    from fdigym.benchmarks.board import board_rows, seed_table
+    from fdigym.benchmarks.seeds import replica_of, seed_rows
+
+    def entry(score):
+        return {"status": "ok", "metrics": {"score": score}}
+
+    per_suite = {
+        "a": {"isolators": {"m": entry(0.80), "m@seed1": entry(0.84), "m@seed2": entry(0.82)}},
+        "b": {"isolators": {"m": entry(0.90), "m@seed1": entry(0.70), "m@seed2": entry(0.86)}},
+    }
+    assert replica_of("m@seed1") == ("m", 1) and replica_of("m") is None
+    assert replica_of("@seed1") is None and replica_of("m@seedx") is None
+    assert [r["isolator"] for r in board_rows(per_suite)] == ["m"]
+    (row,) = seed_rows(per_suite)
+    assert row["seeds"] == [0, 1, 2]
+    assert row["suites"]["b"]["scores"] == [0.90, 0.70, 0.86]
+    assert row["worst"]["scores"] == [0.80, 0.70, 0.82]
+    assert row["worst"]["mean"] == pytest.approx(0.77333, abs=1e-4)
+    # Student-t with 2 degrees of freedom: mean +- 4.303 standard errors.
+    sem = np.std([0.80, 0.70, 0.82], ddof=1) / np.sqrt(3)
+    assert row["worst"]["ci95"][1] - row["worst"]["mean"] == pytest.approx(4.3027 * sem, rel=1e-3)
+    assert "0.773" in seed_table([row], ["a", "b"])[2]
+    # A replica that failed on a suite leaves its entry without a spread.
+    per_suite["b"]["isolators"]["m@seed2"] = {"status": "failed", "error": "x"}
+    assert seed_rows(per_suite) == []
+
+
+def test_an_unknown_replica_is_refused_naming_the_shipped_ones():
+    from fdigym.benchmarks.registry import isolator_factory
+
+    with pytest.raises(ValueError, match="unknown replica 'mlp-glr@seed9'"):
+        isolator_factory("mlp-glr@seed9")

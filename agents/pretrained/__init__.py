@@ -14,6 +14,34 @@ HERE = Path(__file__).parent
 CLASSIFIERS = SHIPPED_CLASSIFIERS
 AGENTS = SHIPPED_AGENTS
 SHIPPED = CLASSIFIERS + AGENTS
+#: Replicas of the shipped models trained with other seeds (the shipped ones are seed 0), in
+#: ``seeds/<name>-seed<k>.pt`` with their cards: the board's training-seed spread.
+REPLICA_FOLDER = HERE / "seeds"
+REPLICA_SEEDS = (1, 2)
+
+
+def replica_name(name: str, seed: int) -> str:
+    """The board name of shipped model ``name``'s replica of training seed ``seed``."""
+    return f"{name}@seed{seed}"
+
+
+def replicas() -> dict[str, tuple[str, int]]:
+    """The shipped replicas present: board name -> (model name, training seed)."""
+    return {
+        replica_name(name, seed): (name, seed)
+        for name in SHIPPED
+        for seed in REPLICA_SEEDS
+        if (REPLICA_FOLDER / f"{name}-seed{seed}.pt").is_file()
+    }
+
+
+def replica(name: str, seed: int, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsolator:
+    """Shipped model ``name``'s replica trained with ``seed`` (see :data:`REPLICA_FOLDER`)."""
+    path = REPLICA_FOLDER / f"{name}-seed{seed}.pt"
+    if not path.is_file():
+        raise ValueError(f"no replica {path}; replicas: {sorted(replicas())}")
+    loader = LearnedIsolator if name in CLASSIFIERS else RLIsolator
+    return loader.from_checkpoint(path, name=replica_name(name, seed), env_kwargs=env_kwargs)
 
 
 def checkpoint(name: str, folder: str | Path | None = None) -> Path:
