@@ -153,7 +153,7 @@ def _bench(args: BenchArgs) -> int:
 
 def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
     """Exit status of ``fdigym bench``: 1, naming them, when entries failed; else 0."""
-    from fdigym.benchmarks.report import TIE_ODDS, confidently_beaten
+    from fdigym.benchmarks.report import TIE_ODDS, confidently_beaten, scored_above_limit
 
     failed = sorted(
         f"{name} on {suite}"
@@ -173,6 +173,11 @@ def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:
         f"of {TIE_ODDS:g} to 1 or more: not a bound)"
         for suite, results in per_suite.items()
         if (beaten := confidently_beaten(results))
+    )
+    failed += sorted(
+        f"the limit on {suite} ({', '.join(above)} score above it: not a bound)"
+        for suite, results in per_suite.items()
+        if (above := scored_above_limit(results))
     )
     if failed:
         total = sum(len(specs) + len(r.get("bounds", {})) for r in per_suite.values())

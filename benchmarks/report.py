@@ -223,6 +223,9 @@ def limit_lines(results: dict) -> list[str]:
                 f"{name} (not ranked; {LIMIT_TEXT[name]}): score {fmt(m['score'])}, "
                 f"false-alarm rate {fmt(m['false_alarm_rate'])}"
             )
+    above = scored_above_limit(results)
+    if above:
+        lines.append(f"limit is NOT a bound on this suite: {', '.join(above)} score above it")
     beaten = beaten_episodes(results)
     if beaten:
         episodes = sorted({k for v in beaten.values() for k in v})
@@ -260,6 +263,19 @@ def beaten_episodes(results: dict) -> dict[str, list[int]]:
         if len(hit) == len(missed) and np.any(hit & missed):
             found[spec] = np.flatnonzero(hit & missed).tolist()
     return found
+
+
+def scored_above_limit(results: dict) -> list[str]:
+    """The entries whose suite score exceeds ``limit``'s: there the limit does not bound."""
+    bound = usable_bound(results, "limit")
+    if bound is None:
+        return []
+    top = bound["metrics"]["score"]
+    return [
+        spec
+        for spec, entry in results["isolators"].items()
+        if entry.get("status") == "ok" and entry["metrics"]["score"] > top + 1e-12
+    ]
 
 
 def confidently_beaten(results: dict) -> list[int]:

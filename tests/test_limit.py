@@ -8,7 +8,13 @@ import pytest
 
 from fdigym.benchmarks import limit
 from fdigym.benchmarks.limit import AmplitudePrior, decoy_fault, limit_bounds
-from fdigym.benchmarks.report import TIE_ODDS, beaten_episodes, confidently_beaten, limit_lines
+from fdigym.benchmarks.report import (
+    TIE_ODDS,
+    beaten_episodes,
+    confidently_beaten,
+    limit_lines,
+    scored_above_limit,
+)
 from fdigym.benchmarks.scoring import stored_metrics_hold
 from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite, builtin_suite
@@ -144,7 +150,13 @@ def fabricated(limit_outcomes, entry_outcomes, log_odds):
     return {
         "suite": {"deadline_s": 5.0},
         "bounds": {"limit": bound, "limit@FA": bound},
-        "isolators": {"x": {"status": "ok", "episodes": {**columns, "outcome": entry_outcomes}}},
+        "isolators": {
+            "x": {
+                "status": "ok",
+                "metrics": {"score": 0.4},
+                "episodes": {**columns, "outcome": entry_outcomes},
+            }
+        },
     }
 
 
@@ -155,6 +167,10 @@ def test_entries_beating_the_limit_are_told_apart_as_ties_or_a_broken_bound():
     broken = fabricated(["wrong", "correct"], ["correct", "correct"], [np.log(TIE_ODDS) + 1, 0])
     assert confidently_beaten(broken) == [0]
     assert "NOT a bound" in " ".join(limit_lines(broken))
+    assert scored_above_limit(tie) == []
+    tie["isolators"]["x"]["metrics"] = {"score": 0.6}  # the limit's is 0.5
+    assert scored_above_limit(tie) == ["x"]
+    assert "x score above it" in " ".join(limit_lines(tie))
 
 
 def test_the_linear_model_is_the_surrogates_jacobian():
