@@ -312,3 +312,38 @@ def test_reproduce_and_perf_options_reach_their_functions(tmp_path, monkeypatch)
     assert seen["rep"] == (tmp_path.resolve(), "tables")
     assert main(["perf", "--quick", "--out", str(tmp_path)]) == 0
     assert seen["perf"] == (tmp_path.resolve(), True)
+
+
+def test_training_seeds_add_the_shipped_replicas_beside_their_entry(tmp_path, monkeypatch):
+    import shutil
+
+    import torch
+
+    import fdigym.benchmarks.harness as harness
+    import fdigym.benchmarks.report as report
+    from fdigym.agents import pretrained
+    from fdigym.benchmarks.registry import make_isolator
+
+    folder = tmp_path / "seeds"
+    folder.mkdir()
+    shutil.copy(pretrained.checkpoint("mlp-innov"), folder / "mlp-innov-seed1.pt")
+    monkeypatch.setattr(pretrained, "REPLICA_FOLDER", folder)
+    assert pretrained.replicas() == {"mlp-innov@seed1": ("mlp-innov", 1)}
+    replica, source = make_isolator("mlp-innov@seed1"), make_isolator("mlp-innov")
+    assert replica.name == "mlp-innov@seed1"
+    weights = zip(
+        replica.model.state_dict().values(), source.model.state_dict().values(), strict=True
+    )
+    assert all(torch.equal(a, b) for a, b in weights)
+    seen = []
+
+    def fake_run_suite(suite, specs, out_dir, **kwargs):
+        seen.append(list(specs))
+        return {"suite": {"name": suite.name}, "isolators": {s: {"status": "ok"} for s in specs}}
+
+    monkeypatch.setattr(harness, "run_suite", fake_run_suite)
+    monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
+    monkeypatch.setattr(report, "leaderboard_text", lambda results, episodes=None: "")
+    args = ["bench", "--suite", "paper", "--isolator", "mlp-innov", "--isolator", "fica"]
+    assert main([*args, "--training-seeds", "--out", str(tmp_path / "r"), "--no-progress"]) == 0
+    assert seen == [["mlp-innov", "fica", "mlp-innov@seed1"]]
