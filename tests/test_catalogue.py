@@ -392,16 +392,21 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # As at a terminal: a run started in the background inherits SIGINT ignored.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        path = tmp_path / "r" / "results.json"
-        if path.is_file() and "AlwaysWatch" in path.read_text():
-            break
-        time.sleep(0.2)
-    time.sleep(1.0)  # inside the hanging entry
-    process.send_signal(signal.SIGINT)
-    out, err = process.communicate(timeout=60)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            path = tmp_path / "r" / "results.json"
+            if path.is_file() and "AlwaysWatch" in path.read_text():
+                break
+            time.sleep(0.2)
+        time.sleep(1.0)  # inside the hanging entry
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
     assert process.returncode == 130
     assert "Traceback" not in err and "interrupted" in err and "resume" in err
     results = json.loads((tmp_path / "r" / "results.json").read_text())
