@@ -11,7 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from fdigym.agents.rl import RLSettings, train_rl
-from fdigym.agents.train import ClassifierSettings, train_classifier
+from fdigym.agents.train import (
+    ClassifierSettings,
+    TrainingData,
+    train_classifier,
+    training_data,
+)
 
 #: Where Ray Tune keeps its experiment records.
 TUNE_STORAGE = Path("runs") / "tune"
@@ -32,11 +37,13 @@ def train_model(
     progress: bool = True,
     command: str = "",
     teachers: str | Path | None = None,
+    data: TrainingData | None = None,
 ) -> dict[str, Any]:
     """Train classifier or RL agent ``name`` with ``settings`` (an agent reads its teacher
-    from the folder ``teachers``, the shipped one by default); its model card."""
+    from the folder ``teachers``, the shipped one by default; a classifier trains on ``data``,
+    :func:`~fdigym.agents.train.training_data`, when given); its model card."""
     if what == "classifier":
-        return train_classifier(name, out, settings, progress=progress, command=command)
+        return train_classifier(name, out, settings, progress=progress, command=command, data=data)
     return train_rl(name, out, settings, progress=progress, command=command, teachers=teachers)
 
 
@@ -99,6 +106,13 @@ def run_sweep(
     """Train one model per seed in ``seeds`` (``settings`` otherwise); the per-seed
     :func:`summary` rows, in seed order."""
     if executor == "local":
+        # The seeds of a classifier sweep share their training data (it does not depend on
+        # the seed): generated once, not once per seed.
+        shared = (
+            {"data": training_data(name, settings, progress=progress)}
+            if what == "classifier" and len(seeds) > 1
+            else {}
+        )
         return [
             summary(
                 train_model(
@@ -108,6 +122,7 @@ def run_sweep(
                     replace(settings, seed=s),
                     progress=progress,
                     command=command,
+                    **shared,
                 )
             )
             for s in seeds

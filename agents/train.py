@@ -264,6 +264,26 @@ def fit(
     return history, optimising
 
 
+@dataclass(frozen=True)
+class TrainingData:
+    """The samples a classifier trains on, the episode seeds they come from and the seconds
+    generating them took (counted in the training time of every model trained on them)."""
+
+    seeds: list[int]
+    dataset: Dataset
+    seconds: float
+
+
+def training_data(kind: str, c: ClassifierSettings, *, progress: bool = True) -> TrainingData:
+    """The training samples of classifier ``kind`` under ``c``: they depend on the episodes
+    and the sampling, not on ``c.seed``, so the seeds of a sweep share them."""
+    started = time.perf_counter()
+    seeds, options = training_episodes(c.episodes, deterioration=c.deterioration)
+    sampling = {"window": c.window, "samples_per_episode": c.samples_per_episode}
+    dataset = generate_dataset(seeds, options, kind=kind, progress=progress, **sampling)
+    return TrainingData(seeds, dataset, time.perf_counter() - started)
+
+
 def train_classifier(
     kind: str,
     out: str | Path,
@@ -271,18 +291,21 @@ def train_classifier(
     *,
     progress: bool = True,
     command: str = "",
+    data: TrainingData | None = None,
 ) -> dict[str, Any]:
-    """Train classifier ``kind`` and write ``out`` (checkpoint) and ``out`` + ``.md`` (card)."""
+    """Train classifier ``kind`` and write ``out`` (checkpoint) and ``out`` + ``.md`` (card);
+    ``data`` is :func:`training_data` of the same kind and settings, generated when not given."""
     c = settings or ClassifierSettings.for_kind(kind)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(c.seed)
+    given = data is not None
     started = time.perf_counter()
-    seeds, options = training_episodes(c.episodes, deterioration=c.deterioration)
-    sampling = {"window": c.window, "samples_per_episode": c.samples_per_episode}
-    data = generate_dataset(seeds, options, kind=kind, progress=progress, **sampling)
-    model = build_model(kind, c.window, data.X.shape[-1])
-    history, optimising = fit(model, kind, data, c, out, progress)
+    data = data or training_data(kind, c, progress=progress)
+    seeds = data.seeds
+    started -= data.seconds if given else 0.0
+    torch.manual_seed(c.seed)
+    model = build_model(kind, c.window, data.dataset.X.shape[-1])
+    history, optimising = fit(model, kind, data.dataset, c, out, progress)
     # Calibration and validation run thousands of rows: all of torch's threads.
     rule = {"threshold": 0.0, "persistence": c.persistence, "margin": c.margin}
     isolator = LearnedIsolator(
@@ -305,7 +328,7 @@ def train_classifier(
         "train_seeds": [seeds[0], seeds[-1]],
         "validation_episodes": c.validation_episodes,
         "validation_seeds": [val_seeds[0], val_seeds[-1]],
-        "windows": len(data.y),
+        "windows": len(data.dataset.y),
         "window": c.window,
         "threshold": isolator.threshold,
         "persistence": c.persistence,

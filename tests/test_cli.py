@@ -219,8 +219,13 @@ def record_training(monkeypatch, sweep):
             "training_seconds": 1.0,
         }
 
+    def data(kind, settings, **kwargs):
+        calls.append(("data", kind, settings.seed))
+        return f"samples of {kind}"
+
     monkeypatch.setattr(sweep, "train_classifier", record)
     monkeypatch.setattr(sweep, "train_rl", record)
+    monkeypatch.setattr(sweep, "training_data", data)
     return calls
 
 
@@ -257,7 +262,13 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
     assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"], "teachers": None}
     calls.clear()
     assert main(["train", "classifier", "--seeds", "0-2", "--out", str(out)]) == 0
-    assert [(c[1], c[2].seed) for c in calls] == [(tmp_path / f"m-seed{k}.pt", k) for k in range(3)]
+    # The seeds share one training set, generated once before the first seed trains.
+    assert calls[0] == ("data", "mlp-gpv", 0)
+    trained = calls[1:]
+    assert [(c[1], c[2].seed) for c in trained] == [
+        (tmp_path / f"m-seed{k}.pt", k) for k in range(3)
+    ]
+    assert all(c[3]["data"] == "samples of mlp-gpv" for c in trained)
     assert "(seed 2)" in capsys.readouterr().out
     assert main(["train", "rl", "--executor", "ray"]) == 2  # a sweep needs --seeds
     assert "give --seeds" in capsys.readouterr().err
