@@ -30,6 +30,22 @@ def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
 #: The families of the shipped models, by the names they are loaded under.
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 SHIPPED_AGENTS = ("ppo", "dqn")
+#: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
+PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
+
+
+def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:
+    """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
+    wrote it; :data:`PRETRAINED_FOLDER` by default); ``ValueError`` when it is not there."""
+    shipped = (*SHIPPED_CLASSIFIERS, *SHIPPED_AGENTS)
+    if name not in shipped:
+        raise ValueError(f"no shipped model {name!r}; shipped: {list(shipped)}")
+    path = (PRETRAINED_FOLDER if folder is None else Path(folder)) / f"{name}.pt"
+    if not path.is_file():
+        raise ValueError(
+            f"shipped model {path} is missing; regenerate with `fdigym train pretrained`"
+        )
+    return path
 
 
 def check_family(path: str | Path, name: str | None, family: str) -> None:

@@ -39,7 +39,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from fdigym import __version__
-from fdigym.agents.classifiers import ARCHITECTURES
+from fdigym.agents.architectures import ARCHITECTURES
 from fdigym.agents.features import WindowStream
 from fdigym.envs.episodes import standard_options
 from fdigym.envs.ge21 import COMPONENTS
@@ -148,7 +148,6 @@ def generate_dataset(
     a script that calls this with more than one chunk and worker needs the usual
     ``if __name__ == "__main__":`` guard."""
     _check_request(seeds, options, kind, window, stride, samples_per_episode)
-    arch = ARCHITECTURES[kind]
     task = partial(
         _chunk_samples,
         kind=kind,
@@ -175,25 +174,36 @@ def generate_dataset(
             episodes.append(episode + start)
             bar.update(len(part[1]))
     bar.close()
-    config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
-    meta = {
-        "format": FORMAT,
-        "kind": kind,
-        "obs_mode": arch.obs_mode,
-        "window": window,
-        "stride": stride,
-        "samples_per_episode": samples_per_episode,
-        "dt": config.dt,
-        "env_kwargs": dict(env_kwargs or {}),
-        "seeds": [int(s) for s in seeds],
-        "fdigym_version": __version__,
-    }
     if not sum(len(y) for y in ys):
         raise ValueError(f"no sample of a ready stream: is window={window} longer than episodes?")
     episode = np.concatenate(episodes)
     order = np.argsort(episode, kind="stable")  # by episode, in time within each
     X = np.concatenate(Xs).astype(np.float32)[order]
+    meta = _metadata(seeds, kind, window, stride, samples_per_episode, env_kwargs)
     return Dataset(X, np.concatenate(ys)[order], episode[order], meta)
+
+
+def _metadata(
+    seeds: list[int],
+    kind: str,
+    window: int,
+    stride: int,
+    samples_per_episode: int | None,
+    env_kwargs: dict | None,
+) -> dict:
+    """What a dataset records of how it was made."""
+    return {
+        "format": FORMAT,
+        "kind": kind,
+        "obs_mode": ARCHITECTURES[kind].obs_mode,
+        "window": window,
+        "stride": stride,
+        "samples_per_episode": samples_per_episode,
+        "dt": EnvConfig.from_kwargs(**dict(env_kwargs or {})).dt,
+        "env_kwargs": dict(env_kwargs or {}),
+        "seeds": [int(s) for s in seeds],
+        "fdigym_version": __version__,
+    }
 
 
 def _chunk_samples(

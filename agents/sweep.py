@@ -105,6 +105,8 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Train one model per seed in ``seeds`` (``settings`` otherwise); the per-seed
     :func:`summary` rows, in seed order."""
+    if executor not in ("local", "ray"):
+        raise ValueError(f"--executor {executor!r} is not one of ['local', 'ray']")
     if executor == "local":
         # The seeds of a classifier sweep share their training data (it does not depend on
         # the seed): generated once, not once per seed.
@@ -127,8 +129,18 @@ def run_sweep(
             )
             for s in seeds
         ]
-    if executor != "ray":
-        raise ValueError(f"--executor {executor!r} is not one of ['local', 'ray']")
+    return _ray_sweep(what, name, out, settings, seeds, command)
+
+
+def _ray_sweep(
+    what: str,
+    name: str,
+    out: str | Path,
+    settings: ClassifierSettings | RLSettings,
+    seeds: Sequence[int],
+    command: str,
+) -> list[dict[str, Any]]:
+    """:func:`run_sweep` as Ray Tune trials, one per seed."""
     try:
         from ray import tune
     except ImportError:

@@ -18,19 +18,13 @@ import torch
 from torch import nn
 
 from fdigym import __version__
-from fdigym.agents.classifiers import (
-    ARCHITECTURES,
-    CONSTANT_FEATURE_STD,
-    LearnedIsolator,
-    build_model,
-    save_checkpoint,
-)
+from fdigym.agents.architectures import ARCHITECTURES, CONSTANT_FEATURE_STD, build_model
+from fdigym.agents.classifiers import LearnedIsolator, fault_free_peaks, save_checkpoint
 from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
 from fdigym.checks import integer, numeric_fields, positive_seconds, real
 from fdigym.envs.config import BayesRisk
-from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import FALSE_ALARMS, calibration_kwargs, persistent_level
+from fdigym.isolation import FALSE_ALARMS
 from fdigym.metrics import metrics_of_episodes, wilson_interval
 from fdigym.splits import SEED_RANGES
 
@@ -118,30 +112,6 @@ KIND_SETTINGS: dict[str, dict[str, Any]] = {
     "tcn-both": {"samples_per_episode": 8, "time_limit_s": 120.0},
     "mlp-gpv": {"samples_per_episode": 12, "time_limit_s": 240.0},
 }
-
-
-def fault_free_peaks(
-    isolator: LearnedIsolator,
-    seeds: list[int],
-    env_kwargs: dict | None = None,
-    chunk: int = 1000,
-) -> np.ndarray:
-    """Per fault-free episode (engines of every age over the env's envelope), the highest
-    log-odds of a component against ``none`` that persists for the isolator's persistence
-    (:func:`fdigym.isolation.persistent_level`): the rule fires in an episode exactly when
-    its threshold is below the peak."""
-    kwargs = calibration_kwargs(isolator, env_kwargs)
-    peaks = []
-    for start in range(0, len(seeds), chunk):
-        part = [int(s) for s in seeds[start : start + chunk]]
-        obs = simulate_observations(len(part), seed=part, **kwargs)
-        isolator.reset(len(part))
-        done = np.zeros(len(part), dtype=bool)
-        stats = np.stack(
-            [isolator.log_odds(obs[:, k], done).max(axis=1) for k in range(obs.shape[1])], axis=1
-        )
-        peaks.append(persistent_level(stats, isolator.persistence))
-    return np.concatenate(peaks)
 
 
 def calibrate(isolator: LearnedIsolator, c: ClassifierSettings) -> dict[str, Any]:

@@ -1,7 +1,7 @@
 """``glr-bank``: a sequential generalized-likelihood-ratio isolator over the six component
 hypotheses, on the whitened innovations of a scheduled steady-state Kalman filter.
 
-The model (:mod:`fdigym.innovations`): the surrogate linearized for a new engine at the node
+The model (:mod:`fdigym.envs.innovations`): the surrogate linearized for a new engine at the node
 of a grid of operating points nearest the episode's power setting (a known input: the
 isolator asks the env for ``observe_operating_point``; the node at OP9 is the OP9 design of
 Table 3.2), its steady-state Kalman filter designed from the env's noise and run as an LTI
@@ -17,7 +17,7 @@ error is a constant offset that the GLR's long windows would accumulate.)
 The test (Willsky and Jones' window-limited GLR): a fault on component ``c`` with time
 profile ``f`` and unknown amplitude, starting at onset ``theta``, adds ``a w_cf(t - theta)``
 to the whitened innovations ``eps``, where ``w_cf`` is the filter's whitened response to a
-unit fault of that profile (:func:`fdigym.innovations.signatures`). With the amplitude
+unit fault of that profile (:func:`fdigym.envs.innovations.signatures`). With the amplitude
 maximized out, the log-likelihood ratio against no fault is
 
     ``lambda_cf(theta, t) = b' M^-1 b``, ``b = sum_{s = theta}^t w_cf(s - theta)' eps(s)``,
@@ -54,10 +54,9 @@ from typing import ClassVar
 import numpy as np
 
 from fdigym._jit import compiled
-from fdigym.baselines.common import StartupReference
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
-from fdigym.innovations import (
+from fdigym.envs.innovations import (
     InnovationFilter,
     grid_nodes,
     nearest_node,
@@ -67,6 +66,7 @@ from fdigym.innovations import (
     stacked_design,
     whiten_sample,
 )
+from fdigym.envs.reference import StartupReference
 from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
@@ -107,7 +107,7 @@ def signature_tables(
     and the inverse Gram matrices ``(steps, 6, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``)
     of each pair summed from onset to each age (a column of zeros gets a zero inverse).
 
-    With a ``quadratic`` design (:func:`fdigym.innovations.quadratic_input_design`), A8's
+    With a ``quadratic`` design (:func:`fdigym.envs.innovations.quadratic_input_design`), A8's
     single-column profiles get a second column: the signature of the squared profile through
     A8's quadratic terms, with its own free amplitude, where it is not negligible (near OP9
     the direction of an A8 fault turns with its size)."""

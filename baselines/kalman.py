@@ -35,7 +35,8 @@ from fdigym.baselines.common import (
 from fdigym.envs import gps_design
 from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
-from fdigym.innovations import grid_nodes, linear_model, nearest_node
+from fdigym.envs.innovations import grid_nodes, linear_model, nearest_node
+from fdigym.envs.reference import REFERENCE_TIME
 from fdigym.isolation import (
     FIRST_SENSOR_DECLARATION,
     KEEP_WATCHING,
@@ -44,8 +45,6 @@ from fdigym.isolation import (
 )
 from fdigym.residuals import ScheduledFilterBank, residual_covariance
 
-#: Seconds of the start-up health reference (:class:`~fdigym.baselines.common.StartupReference`).
-DEFAULT_REFERENCE_TIME = 0.8
 #: Noise floors (per unit) so the filters stay well posed in noise-free configurations.
 SENSOR_FLOOR, PROCESS_FLOOR, BIAS_WALK = 1e-4, 1e-4, 0.05
 
@@ -170,8 +169,8 @@ def plant_hypothesis_filters(
 
 
 def scheduled_banks(config: EnvConfig) -> tuple[list[_Filter], ...]:
-    """Per node of :func:`fdigym.innovations.grid_nodes`, the nominal and hypothesis filters
-    of the new engine linearized there (:func:`fdigym.innovations.linear_model`, in the loop
+    """Per node of :func:`fdigym.envs.innovations.grid_nodes`, the nominal and hypothesis filters
+    of the new engine linearized there (:func:`fdigym.envs.innovations.linear_model`, in the loop
     of ``config``), at its sample time and noise; the node at OP9 is the OP9 bank."""
     noise = config.noise
     key = (
@@ -219,7 +218,7 @@ class FICA(ResidualIsolator):
 
     def __init__(self, **kwargs: Any):
         kwargs.setdefault("smoothing_time", 0.0)
-        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
+        kwargs.setdefault("reference_time", REFERENCE_TIME)
         self.filter = nominal_filter(kwargs.get("env_kwargs"))
         self._scale = 1.0 / np.sqrt(np.diag(self.filter.S))
         super().__init__(**kwargs)
@@ -255,7 +254,7 @@ class KalmanBank(ResidualIsolator):
     def __init__(self, *, fallback_time: float = 2.0, **kwargs: Any):
         kwargs.setdefault("smoothing_time", 0.3)
         kwargs.setdefault("settle_time", 0.6)
-        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
+        kwargs.setdefault("reference_time", REFERENCE_TIME)
         env_kwargs = kwargs.get("env_kwargs")
         self.filters = [nominal_filter(env_kwargs), *hypothesis_filters(env_kwargs)]
         self._sizes = [f.system.noutputs for f in self.filters]
@@ -374,7 +373,7 @@ class CusumGPV(GPVMagnitudeIsolator):
         self.shift = float(shift)
         self.settle_tolerance = float(settle_tolerance)
         kwargs.setdefault("persistence", 1)
-        kwargs.setdefault("reference_time", DEFAULT_REFERENCE_TIME)
+        kwargs.setdefault("reference_time", REFERENCE_TIME)
         config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
         noise = config.noise
         std = np.maximum(np.r_[noise.sensor, noise.servo], SENSOR_FLOOR)

@@ -205,11 +205,12 @@ def _train(args: TrainArgs) -> int:
     command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     progress = not args.no_progress
     if args.what == "pretrained":
-        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS, HERE
+        from fdigym.agents.common import PRETRAINED_FOLDER
+        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
         from fdigym.agents.rl import RLSettings
         from fdigym.agents.train import ClassifierSettings
 
-        out = check_writable(args.out) if args.out else HERE
+        out = check_writable(args.out) if args.out else PRETRAINED_FOLDER
         jobs = [
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]

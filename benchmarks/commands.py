@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
-from fdigym.agents.classifiers import ARCHITECTURES
+from fdigym.agents.architectures import ARCHITECTURES
 from fdigym.agents.rl import RLSettings
 from fdigym.agents.train import ClassifierSettings
 from fdigym.checks import integer, positive_seconds, real

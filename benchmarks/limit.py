@@ -11,7 +11,7 @@ position). Each declares once, at the last sample within the suite's deadline of
   simulated on the nonlinear engine the suite runs (its loop, regulator, saturations and
   the episode's age; noise free) and compared with the episode's readings through the
   whitened innovations of a steady-state Kalman filter at the episode's operating point and
-  age (:mod:`fdigym.innovations`): ``J_c(a) = sum |eps(readings) - eps(simulated(c, a))|^2``
+  age (:mod:`fdigym.envs.innovations`): ``J_c(a) = sum |eps(readings) - eps(simulated(c, a))|^2``
   over the samples from onset. The amplitude is maximized out: a Gauss-Newton search on the
   simulations, started at the linear least-squares amplitude. ``J_c`` is twice the negative
   log-likelihood of ``c`` up to a constant, so ``argmin_c J_c`` is the maximum-likelihood
@@ -54,14 +54,14 @@ from fdigym.envs.core import resolve_options
 from fdigym.envs.episodes import standard_options
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
-from fdigym.faults import DEAD_VALUE, Fault
-from fdigym.innovations import (
+from fdigym.envs.innovations import (
     InnovationFilter,
     fault_free_readings,
     innovation_filter,
     signatures,
     whitened_innovations,
 )
+from fdigym.faults import DEAD_VALUE, Fault
 from fdigym.isolation import FALSE_ALARMS, calibrated
 from fdigym.metrics import Outcome
 
@@ -184,7 +184,7 @@ def _code_digest() -> str:
     this module), so that a cached threshold is never one of other code."""
     names = (
         __name__,
-        "fdigym.innovations",
+        "fdigym.envs.innovations",
         "fdigym.faults",
         "fdigym.envs.kernel",
         "fdigym.envs.ge21",

@@ -110,11 +110,12 @@ def p4() -> dict:
     """Training seconds of each shipped model, read from its checkpoint."""
     import torch
 
-    from fdigym.agents.pretrained import AGENTS, HERE, SHIPPED
+    from fdigym.agents.common import PRETRAINED_FOLDER
+    from fdigym.agents.pretrained import AGENTS, SHIPPED
 
     out = {}
     for name in SHIPPED:
-        path = HERE / f"{name}.pt"
+        path = PRETRAINED_FOLDER / f"{name}.pt"
         target = P4_TARGET_S["rl" if name in AGENTS else "classifier"]
         if path.is_file():
             info = torch.load(path, map_location="cpu", weights_only=True)["info"]

@@ -1,6 +1,6 @@
 """The GE-21 env's configuration: validated kwargs (:class:`EnvConfig`), the fault
 distribution episodes draw from (:class:`FaultDistribution`), the Bayes-risk reward
-(:class:`BayesRisk`) and the observation spaces."""
+(:class:`BayesRisk`)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,13 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 
 from fdigym.checks import positive_seconds, real
-from fdigym.envs import gps_design, kernel
+from fdigym.envs import kernel
 from fdigym.envs.ge21 import (
     COMPONENTS,
     OP_MAX,
     OP_MIN,
-    SIGNAL_RANGE,
     default_substeps,
 )
 from fdigym.envs.noise import NoiseConfig
@@ -55,8 +53,6 @@ OUTCOME_REWARD_KWARGS = (
     "reward_missed",
     "step_penalty",
 )
-#: Finite bound of the ``innovations`` observation entries (z-scores, clipped to it).
-INNOVATION_BOUND = 1e6
 
 
 def _range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
@@ -369,40 +365,3 @@ _KWARG_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "observe_operating_point": _flag,
     "bayes_risk": lambda name, v: BayesRisk.from_kwargs(v),
 }
-
-
-def _gpv_bounds() -> np.ndarray:
-    """Finite bounds of ``|p_i|`` for readings in the signal range: the L1 gain of the GPV
-    filter (the feedthrough plus ``1/sigma`` times the filter's input matrix), with margin."""
-    feedthrough = np.abs(gps_design.E_D).sum(axis=1)
-    filtered = np.abs(gps_design.B_D).sum(axis=1) + np.abs(gps_design.B_N).sum(axis=1)
-    return (
-        1.05
-        * max(abs(SIGNAL_RANGE[0]), abs(SIGNAL_RANGE[1]))
-        * (feedthrough + filtered / gps_design.SIGMA)
-    )
-
-
-def observation_space(obs_mode: str, observe_operating_point: bool = False) -> spaces.Box:
-    """The single-engine observation space of an obs mode (float32, finite bounds), with the
-    operating point as a last entry when ``observe_operating_point``."""
-    if obs_mode == "innovations":
-        from fdigym.agents.features import INNOVATION_FEATURES
-
-        low = np.r_[np.full(INNOVATION_FEATURES - 1, -INNOVATION_BOUND), OP_MIN]
-        high = np.r_[np.full(INNOVATION_FEATURES - 1, INNOVATION_BOUND), OP_MAX]
-        if observe_operating_point:
-            low, high = np.r_[low, OP_MIN], np.r_[high, OP_MAX]
-        return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-    raw_low, raw_high = np.full(6, SIGNAL_RANGE[0]), np.full(6, SIGNAL_RANGE[1])
-    p = _gpv_bounds()
-    gpv_low = np.r_[-p, 0.0, np.zeros(8)]
-    gpv_high = np.r_[p, np.linalg.norm(p), np.full(8, np.pi / 2)]
-    low, high = {
-        "raw": (raw_low, raw_high),
-        "gpv": (gpv_low, gpv_high),
-        "both": (np.r_[raw_low, gpv_low], np.r_[raw_high, gpv_high]),
-    }[obs_mode]
-    if observe_operating_point:
-        low, high = np.r_[low, OP_MIN], np.r_[high, OP_MAX]
-    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)

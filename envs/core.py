@@ -17,13 +17,7 @@ import numpy as np
 
 from fdigym.checks import real
 from fdigym.envs import gps_design, kernel
-from fdigym.envs.config import (
-    GPV_NAMES,
-    INNOVATION_BOUND,
-    RESET_OPTION_KEYS,
-    EnvConfig,
-    observation_space,
-)
+from fdigym.envs.config import GPV_NAMES, RESET_OPTION_KEYS, EnvConfig
 from fdigym.envs.ge21 import (
     ACTUATORS,
     COMPONENTS,
@@ -33,8 +27,10 @@ from fdigym.envs.ge21 import (
     closed_loop_trim,
     steady_state,
 )
+from fdigym.envs.innovation_features import InnovationStream
 from fdigym.envs.noise import noise_key
 from fdigym.envs.regulator import regulator_gains
+from fdigym.envs.spaces import INNOVATION_BOUND, observation_space
 from fdigym.faults import FaultSchedule, parse_faults
 
 _AUTORESET_STREAM = 0x6175746F  # "auto": keeps derived seeds apart from other uses of a seed
@@ -189,9 +185,6 @@ class EngineBatch:
         self._power_column = config.observe_operating_point
         self._innovations = None
         if config.obs_mode == "innovations":
-            # One home for the innovation features: the learned isolators' stream.
-            from fdigym.agents.features import InnovationStream
-
             self._innovations = InnovationStream(config)
             self._innovations.reset(n)
             self._innovation_obs = np.zeros((n, InnovationStream.features), dtype=np.float32)

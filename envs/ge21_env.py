@@ -27,10 +27,10 @@ from fdigym.envs.config import (
     RAW_NAMES,
     EnvConfig,
     FaultDistribution,
-    observation_space,
 )
 from fdigym.envs.core import SEED_BOUND, EngineBatch, validate_actions, validate_seed
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.spaces import observation_space
 from fdigym.faults import parse_faults
 from fdigym.isolation import declared_component
 from fdigym.metrics import Outcome
@@ -82,7 +82,7 @@ class GE21Env(gym.Env):
       episode's power setting), normalized by their fault-free statistics: the innovations,
       their weighted means over 0.1-10 s and second moments as z-scores, their demodulation
       at periods of 1-4 s, stale-reading counts and the power setting (the layout of
-      :class:`fdigym.agents.features.InnovationStream`), clipped to ``+-1e6``. All zero
+      :class:`fdigym.envs.innovation_features.InnovationStream`), clipped to ``+-1e6``. All zero
       but the power setting until a start-up reference of 0.8 s is learned (suites keep
       onsets at 1 s or later).
       Under the linear model the innovations are a sufficient statistic, so any learner

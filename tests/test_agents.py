@@ -6,14 +6,8 @@ import pytest
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from fdigym.agents.classifiers import (
-    ARCHITECTURES,
-    CONSTANT_FEATURE_STD,
-    LearnedIsolator,
-    build_model,
-    load_checkpoint,
-    save_checkpoint,
-)
+from fdigym.agents.architectures import ARCHITECTURES, CONSTANT_FEATURE_STD, build_model
+from fdigym.agents.classifiers import LearnedIsolator, load_checkpoint, save_checkpoint
 from fdigym.agents.common import checkpoint_digest
 from fdigym.agents.datasets import (
     generate_dataset,
@@ -27,17 +21,17 @@ from fdigym.agents.features import (
     GLR_FEATURE_BANK,
     GLR_FEATURES,
     GLR_PROFILES,
-    INNOVATION_FEATURES,
-    REFERENCE_TIME,
     GLRStream,
     WindowStream,
 )
 from fdigym.agents.pretrained import CLASSIFIERS, SHIPPED
 from fdigym.agents.rl import RLIsolator
-from fdigym.agents.rl_env import SB3VecEnv
+from fdigym.agents.rl.env import SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21_env import GE21Env
+from fdigym.envs.innovation_features import INNOVATION_FEATURES
+from fdigym.envs.reference import REFERENCE_TIME
 from fdigym.envs.rollout import run_episodes
 from fdigym.splits import SEED_RANGES
 
@@ -170,6 +164,28 @@ def test_checkpoint_round_trip_gives_identical_outputs(kind, tmp_path):
     assert data["threshold"] == 0.7 and data["persistence"] == 4
 
 
+def test_a_loaded_minirocket_transforms_with_the_kernels_it_was_trained_on(tmp_path):
+    from fdigym.agents.architectures import ROCKET_PARAMETERS
+
+    torch.manual_seed(0)
+    model = build_model("minirocket-raw", 25, 6).eval()
+    with torch.no_grad():
+        model.prepare(torch.randn(600, 25, 6))
+    fitted = [getattr(model, name).clone() for name, _ in ROCKET_PARAMETERS]
+    assert all(p.numel() for p in fitted)
+    save_checkpoint(tmp_path / "m.pt", model, "minirocket-raw", 25, 0.7, 4, {})
+    state = torch.load(tmp_path / "m.pt", weights_only=True)["state_dict"]
+    # Windows a refit would draw other biases from: the stored ones are used, not a refit.
+    state["fit_sample"] = 3.0 * torch.randn_like(state["fit_sample"])
+    again = build_model("minirocket-raw", 25, 6).eval()
+    again.load_state_dict(state)
+    x = torch.randn(8, 25, 6)
+    with torch.no_grad():
+        torch.testing.assert_close(model(x), again(x), rtol=0, atol=0)
+    for (name, _), value in zip(ROCKET_PARAMETERS, fitted, strict=True):
+        assert torch.equal(getattr(again, name), value)
+
+
 class Payload:
     """Pickling this class would run code on load; weights_only refuses it."""
 
@@ -249,7 +265,8 @@ def test_a_checkpoint_loads_only_under_its_own_family_name(tmp_path):
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoints_carry_the_sha256_of_their_weights(name):
     from fdigym.agents.common import read_checkpoint, weights_digest
-    from fdigym.agents.pretrained import CLASSIFIERS, checkpoint
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
+    from fdigym.agents.pretrained import CLASSIFIERS
 
     fmt, what = (
         ("fdigym.classifier/1", "classifier") if name in CLASSIFIERS else ("fdigym.rl/2", "RL")
@@ -350,7 +367,7 @@ def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
 
 @pytest.mark.parametrize("name", CLASSIFIERS)
 def test_shipped_classifier_reproduces_its_recorded_validation(name):
-    from fdigym.agents.pretrained import checkpoint
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
     from fdigym.agents.train import ClassifierSettings, validation_episodes, validation_metrics
 
     card = load_checkpoint(checkpoint(name))[1]["info"]
@@ -524,8 +541,8 @@ def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family()
 
 
 def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_trained_on():
-    from fdigym.agents.pretrained import checkpoint
-    from fdigym.agents.train import fault_free_peaks
+    from fdigym.agents.classifiers import fault_free_peaks
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
     from fdigym.isolation import FALSE_ALARMS, tail_threshold
 
     path = checkpoint("mlp-innov")
@@ -566,7 +583,7 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
     [("action_repeat", 1), ("shield", False), ("shield_margin", 50.0)],
 )
 def test_an_rl_checkpoint_with_an_edited_setting_is_refused(tmp_path, field, value):
-    from fdigym.agents.pretrained import checkpoint
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
     from fdigym.agents.rl import RLIsolator
 
     data = torch.load(checkpoint("ppo"), weights_only=True)

@@ -333,11 +333,12 @@ def test_training_seeds_add_the_shipped_replicas_beside_their_entry(tmp_path, mo
     import fdigym.benchmarks.harness as harness
     import fdigym.benchmarks.report as report
     from fdigym.agents import pretrained
+    from fdigym.agents.common import shipped_checkpoint
     from fdigym.benchmarks.registry import make_isolator
 
     folder = tmp_path / "seeds"
     folder.mkdir()
-    shutil.copy(pretrained.checkpoint("mlp-innov"), folder / "mlp-innov-seed1.pt")
+    shutil.copy(shipped_checkpoint("mlp-innov"), folder / "mlp-innov-seed1.pt")
     monkeypatch.setattr(pretrained, "REPLICA_FOLDER", folder)
     assert pretrained.replicas() == {"mlp-innov@seed1": ("mlp-innov", 1)}
     replica, source = make_isolator("mlp-innov@seed1"), make_isolator("mlp-innov")

@@ -135,7 +135,7 @@ def test_bayes_risk_return_is_minus_the_risk_of_the_outcomes():
 
 
 def test_innovations_mode_is_the_innovation_stream_of_raw_readings():
-    from fdigym.agents.features import InnovationStream
+    from fdigym.envs.innovation_features import InnovationStream
 
     kwargs = {"deterioration": (0, 1), "episode_seconds": 4.0}
     venv = GE21VectorEnv(num_envs=6, obs_mode="innovations", **kwargs)

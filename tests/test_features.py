@@ -4,18 +4,16 @@ not depend on the configuration."""
 import numpy as np
 import pytest
 
-from fdigym.agents.features import (
+from fdigym.agents.features import WindowStream, noise_gain, referenced_readings
+from fdigym.envs.episodes import SHIFT_ENV_KWARGS
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.innovation_features import (
     INNOVATION_FEATURES,
-    REFERENCE_TIME,
     SINE_PERIODS,
     TIME_CONSTANTS,
     InnovationStream,
-    WindowStream,
-    noise_gain,
-    referenced_readings,
 )
-from fdigym.envs.episodes import SHIFT_ENV_KWARGS
-from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.reference import REFERENCE_TIME
 
 SCALES = len(TIME_CONSTANTS)
 STALE = slice(3 + 9 * SCALES + 6 * len(SINE_PERIODS), INNOVATION_FEATURES - 1)
@@ -136,7 +134,6 @@ def test_noise_gain_brings_a_noisier_env_to_the_training_noise_only():
 
 
 def test_a_restarting_row_does_not_hold_back_the_others():
-    from fdigym.agents.features import InnovationStream
 
     rng = np.random.default_rng(0)
     obs = np.c_[rng.normal(scale=0.002, size=(3, 6)), np.full(3, 6.0)]

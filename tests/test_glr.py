@@ -9,8 +9,8 @@ from fdigym.baselines.kalman import CusumGPV, KalmanBank, ScheduledKalmanBank
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.innovations import grid_nodes, innovation_filter, nearest_node, scheduled_filters
 from fdigym.envs.rollout import run_episodes
-from fdigym.innovations import grid_nodes, innovation_filter, nearest_node, scheduled_filters
 from fdigym.isolation import tail_threshold
 
 SHAPES = {

@@ -18,8 +18,8 @@ from fdigym.baselines.kalman import (
 )
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.innovations import grid_nodes
 from fdigym.envs.rollout import run_episodes
-from fdigym.innovations import grid_nodes
 from fdigym.residuals import DiscreteFilterBank, ScheduledFilterBank
 
 SENSORS, ACTUATORS = ["N2", "N25", "PS3"], ["WF36", "STP48"]

@@ -20,7 +20,7 @@ from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, SurrogateParameters, outputs, state_derivative
-from fdigym.innovations import linear_model
+from fdigym.envs.innovations import linear_model
 from fdigym.isolation import FALSE_ALARMS
 
 

@@ -7,9 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdigym.agents.rl import RLIsolator, RLSettings, _build
-from fdigym.agents.rl_data import behaviour_cloning, curriculum_episodes, fault_size
-from fdigym.agents.rl_env import SB3VecEnv
+from fdigym.agents.rl import RLIsolator, RLSettings
+from fdigym.agents.rl.data import behaviour_cloning, curriculum_episodes, fault_size
+from fdigym.agents.rl.env import SB3VecEnv
+from fdigym.agents.rl.models import build_model
 from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import GE21VectorEnv
 
@@ -85,7 +86,7 @@ def test_curriculum_keeps_large_faults_and_fault_free_episodes():
 def test_behaviour_cloning_makes_the_policy_follow_its_teacher():
     settings = RLSettings(bc_epochs=40, hidden=64)
     env = SB3VecEnv(2, **settings.env_kwargs)
-    model = _build(settings, env)
+    model = build_model(settings, env)
     rng = np.random.default_rng(0)
     x = rng.normal(size=(40_000, env.observation_space.shape[0])).astype(np.float32)
     # The teacher declares the component of the largest of six features above 2, else waits.
@@ -109,7 +110,7 @@ def test_ppo_training_improves_the_bayes_risk_over_the_initial_policy():
     settings = RLSettings(num_envs=16, n_steps=32, batch_size=256, learning_rate=3e-4, hidden=64)
     env = SB3VecEnv(16, action_repeat=5, **kwargs)
     env.seed(0)
-    model = _build(settings, env)
+    model = build_model(settings, env)
     before, _ = evaluate_policy(model, env, n_eval_episodes=32)
     model.learn(total_timesteps=12_288)
     after, _ = evaluate_policy(model, env, n_eval_episodes=32)
@@ -120,7 +121,7 @@ def test_ppo_training_improves_the_bayes_risk_over_the_initial_policy():
 def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
     from fdigym.agents.datasets import training_episodes
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl import VALIDATION_FIRST
+    from fdigym.agents.rl.settings import VALIDATION_FIRST
 
     agent = load("dqn")
     risk = BayesRisk(**agent.settings.bayes_risk)
@@ -146,9 +147,10 @@ def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
 @pytest.mark.parametrize("name", ["ppo", "dqn"])
 def test_shipped_agent_reproduces_its_recorded_validation(name):
     from fdigym.agents.common import read_checkpoint
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
     from fdigym.agents.datasets import training_episodes
-    from fdigym.agents.pretrained import checkpoint, load
-    from fdigym.agents.rl import RL_FORMAT, VALIDATION_FIRST
+    from fdigym.agents.pretrained import load
+    from fdigym.agents.rl.settings import RL_FORMAT, VALIDATION_FIRST
     from fdigym.agents.train import validation_metrics
 
     card = read_checkpoint(checkpoint(name), RL_FORMAT, "RL")["info"]
@@ -185,7 +187,7 @@ def test_settings_refuse_bad_values_and_know_each_algorithm():
 
 
 def test_training_mix_adds_fault_free_engines_over_the_whole_envelope():
-    from fdigym.agents.rl_data import training_mix
+    from fdigym.agents.rl.data import training_mix
     from fdigym.agents.train import CALIBRATION_SEED
     from fdigym.splits import SEED_RANGES
 
@@ -204,9 +206,9 @@ def test_the_policy_ignores_entries_constant_in_training():
     import torch
     from gymnasium import spaces
 
-    from fdigym.agents.features import INNOVATION_FEATURES
-    from fdigym.agents.rl_data import constant_features, training_mix
-    from fdigym.agents.rl_policies import AsinhExtractor
+    from fdigym.agents.rl.data import constant_features, training_mix
+    from fdigym.agents.rl.policies import AsinhExtractor
+    from fdigym.envs.innovation_features import INNOVATION_FEATURES
 
     c = RLSettings()
     constant = constant_features(training_mix(40, 10, c), c, n=50)
@@ -237,7 +239,7 @@ def _raw_episodes(n: int, seconds: float = 3.0, seed: int = 3) -> np.ndarray:
 
 def test_glr_observations_hold_the_decision_sample_and_the_persisted_statistics():
     from fdigym.agents.features import GLR_FEATURES, GLRStream
-    from fdigym.agents.rl_env import GLRObservations
+    from fdigym.agents.rl.env import GLRObservations
 
     obs = _raw_episodes(2)
     ours, plain = GLRObservations(), GLRStream()
@@ -262,7 +264,7 @@ def test_posterior_extractor_reads_the_teachers_log_odds_and_leads():
 
     from fdigym.agents.features import GLR_FEATURES
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl_env import GLRObservations
+    from fdigym.agents.rl.env import GLRObservations
 
     obs = _raw_episodes(4)
     observations = GLRObservations()
@@ -271,7 +273,7 @@ def test_posterior_extractor_reads_the_teachers_log_odds_and_leads():
         observations.update(obs[:, k], np.full(4, k == 0))
     seen = observations.observe()
     env = GLR.training_env(1)
-    extractor = _build(GLR, env).policy.features_extractor
+    extractor = build_model(GLR, env).policy.features_extractor
     with torch.no_grad():
         features = extractor(torch.from_numpy(seen)).numpy()
     teacher = load("mlp-glr")
@@ -315,11 +317,11 @@ def test_behaviour_cloning_follows_the_glr_teacher_closely():
     from dataclasses import replace
 
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl_data import teacher_decisions
+    from fdigym.agents.rl.data import teacher_decisions
 
     settings = replace(GLR, bc_episodes=60, bc_fault_free=20, bc_epochs=30, hidden=64)
     x, y = teacher_decisions(load("mlp-glr"), settings, progress=False)
-    model = _build(settings, settings.training_env(1))
+    model = build_model(settings, settings.training_env(1))
     behaviour_cloning(model, x, y, settings)
     predicted, _ = model.policy.predict(x, deterministic=True)
     # The log-odds and leads make the teacher's rule a threshold per axis (measured: 0.99).
@@ -404,7 +406,7 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_p
 
 def test_the_shield_takes_the_off_envelope_margin_outside_the_teachers_envelope():
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl import shield_of
+    from fdigym.agents.rl.isolator import shield_of
 
     agent = load("ppo")
     extractor = agent.policy.features_extractor
@@ -444,8 +446,8 @@ def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
     import torch
 
     from fdigym.agents.common import checkpoint_digest
-    from fdigym.agents.pretrained import checkpoint, load
-    from fdigym.agents.rl import _build
+    from fdigym.agents.common import shipped_checkpoint as checkpoint
+    from fdigym.agents.pretrained import load
 
     # `fdigym train pretrained --out DIR` trains mlp-glr into DIR: the agents must read that one.
     data = torch.load(checkpoint("mlp-glr"), weights_only=True)
@@ -453,17 +455,17 @@ def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
     torch.save({**edited, "checkpoint_sha256": checkpoint_digest(edited)}, tmp_path / "mlp-glr.pt")
     settings = RLSettings.for_algo("ppo")
     for folder, expected in ((None, load("mlp-glr").threshold), (tmp_path, 123.5)):
-        model = _build(settings, settings.training_env(1), teachers=folder)
+        model = build_model(settings, settings.training_env(1), teachers=folder)
         threshold = float(model.policy.features_extractor.threshold[0])
         assert threshold == pytest.approx(expected, rel=1e-6)
     with pytest.raises(ValueError, match="missing"):
-        _build(settings, settings.training_env(1), teachers=tmp_path / "elsewhere")
+        build_model(settings, settings.training_env(1), teachers=tmp_path / "elsewhere")
 
 
 def test_an_agents_ablation_declares_its_teachers_leader_wherever_the_shield_passes():
     from fdigym.agents.features import GLR_FEATURES
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl import posterior_extractor
+    from fdigym.agents.rl.isolator import posterior_extractor
     from fdigym.benchmarks.registry import make_isolator
     from fdigym.envs.ge21_env import simulate_observations
 

@@ -7,16 +7,21 @@ from __future__ import annotations
 from pathlib import Path
 
 from fdigym.agents.classifiers import LearnedIsolator
-from fdigym.agents.common import SHIPPED_AGENTS, SHIPPED_CLASSIFIERS
-from fdigym.agents.rl import RLIsolator
+from fdigym.agents.common import (
+    PRETRAINED_FOLDER,
+    SHIPPED_AGENTS,
+    SHIPPED_CLASSIFIERS,
+    read_checkpoint,
+    shipped_checkpoint,
+)
+from fdigym.agents.rl import RL_FORMAT, RLIsolator
 
-HERE = Path(__file__).parent
 CLASSIFIERS = SHIPPED_CLASSIFIERS
 AGENTS = SHIPPED_AGENTS
 SHIPPED = CLASSIFIERS + AGENTS
 #: Replicas of the shipped models trained with other seeds (the shipped ones are seed 0), in
 #: ``seeds/<name>-seed<k>.pt`` with their cards: the board's training-seed spread.
-REPLICA_FOLDER = HERE / "seeds"
+REPLICA_FOLDER = PRETRAINED_FOLDER / "seeds"
 REPLICA_SEEDS = (1, 2)
 
 
@@ -44,28 +49,12 @@ def replica(name: str, seed: int, env_kwargs: dict | None = None) -> LearnedIsol
     return loader.from_checkpoint(path, name=replica_name(name, seed), env_kwargs=env_kwargs)
 
 
-def checkpoint(name: str, folder: str | Path | None = None) -> Path:
-    """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
-    wrote it; the shipped folder by default); ``ValueError`` when it is not there."""
-    if name not in SHIPPED:
-        raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
-    path = (HERE if folder is None else Path(folder)) / f"{name}.pt"
-    if not path.is_file():
-        raise ValueError(
-            f"shipped model {path} is missing; regenerate with `fdigym train pretrained`"
-        )
-    return path
-
-
 def learning_curves(names: list[str]) -> dict[str, list[dict]]:
     """The training curves on the model cards of the shipped RL agents among ``names``."""
-    from fdigym.agents.common import read_checkpoint
-    from fdigym.agents.rl import RL_FORMAT
-
     curves = {}
     for name in names:
-        if name in AGENTS and (HERE / f"{name}.pt").is_file():
-            card = read_checkpoint(HERE / f"{name}.pt", RL_FORMAT, "RL")["info"]
+        if name in AGENTS and (PRETRAINED_FOLDER / f"{name}.pt").is_file():
+            card = read_checkpoint(PRETRAINED_FOLDER / f"{name}.pt", RL_FORMAT, "RL")["info"]
             curves[name] = card.get("learning_curve", [])
     return curves
 
@@ -78,9 +67,9 @@ def load(
 ) -> LearnedIsolator | RLIsolator:
     """The shipped isolator ``name`` (one of :data:`SHIPPED`) for the env configuration
     ``env_kwargs`` (the classifiers' streams design their filters for it), from ``folder``
-    (see :func:`checkpoint`); ``without_policy``: an RL agent's ablation (its shield and
-    teacher, no policy)."""
-    path = checkpoint(name, folder)
+    (see :func:`~fdigym.agents.common.shipped_checkpoint`); ``without_policy``: an RL agent's
+    ablation (its shield and teacher, no policy)."""
+    path = shipped_checkpoint(name, folder)
     if name in CLASSIFIERS:
         return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
     return RLIsolator.from_checkpoint(

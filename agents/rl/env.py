@@ -17,9 +17,9 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from fdigym.agents.features import GLR_FEATURES, GLR_PROFILES, REFERENCE_TIME, GLRStream
-from fdigym.baselines.common import StartupReference
+from fdigym.agents.features import GLR_FEATURES, GLR_PROFILES, GLRStream
 from fdigym.envs.ge21_env import GE21VectorEnv
+from fdigym.envs.reference import REFERENCE_TIME, StartupReference
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 
 #: Observation kinds of the RL agents: the env's ``innovations`` mode, or

@@ -5,19 +5,17 @@ warm start)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from fdigym.agents.datasets import fault_free_envelope_episodes, training_episodes
-from fdigym.agents.features import REFERENCE_TIME
-from fdigym.baselines.common import StartupReference
+from fdigym.agents.rl.settings import RLSettings
+from fdigym.agents.train import CALIBRATION_SEED
 from fdigym.envs.ge21_env import GE21VectorEnv, simulate_observations
-
-if TYPE_CHECKING:
-    from fdigym.agents.rl import RLSettings
+from fdigym.envs.reference import REFERENCE_TIME, StartupReference
 
 
 def fault_size(fault: dict) -> float:
@@ -35,8 +33,6 @@ def training_mix(
 ) -> tuple[list[int], list[dict]]:
     """``episodes`` standard/train episodes (ages drawn over ``settings.deterioration``) and
     ``fault_free`` fault-free engines over the whole envelope, interleaved in a fixed order."""
-    from fdigym.agents.train import CALIBRATION_SEED
-
     seeds, options = training_episodes(episodes, first=0, deterioration=settings.deterioration)
     quiet = fault_free_envelope_episodes(fault_free, CALIBRATION_SEED)
     seeds, options = seeds + quiet[0], options + quiet[1]

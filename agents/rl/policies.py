@@ -11,6 +11,10 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+from fdigym.agents.architectures import GLRMLP
+from fdigym.agents.classifiers import LearnedIsolator
+from fdigym.agents.common import shipped_checkpoint
+from fdigym.agents.features import GLR_FEATURES
 from fdigym.isolation import declare
 
 
@@ -35,7 +39,7 @@ class AsinhExtractor(BaseFeaturesExtractor):
 class PosteriorExtractor(BaseFeaturesExtractor):
     """The log-odds of each component against ``none`` that a frozen copy of a GLR classifier
     (``teacher``, a shipped :class:`~fdigym.agents.classifiers.GLRMLP`) gives the ``glr``
-    observations (:class:`fdigym.agents.rl_env.GLRObservations`): of the decision's sample and
+    observations (:class:`fdigym.agents.rl.env.GLRObservations`): of the decision's sample and
     of the statistics that persisted since the previous decision, and each component's lead
     over its best rival in both (the classifiers' stopping rule is a threshold on the first
     and a margin on the second, which the policy then reads along one axis), through
@@ -52,9 +56,6 @@ class PosteriorExtractor(BaseFeaturesExtractor):
     """
 
     def __init__(self, observation_space: spaces.Box):
-        from fdigym.agents.classifiers import GLRMLP
-        from fdigym.agents.features import GLR_FEATURES
-
         super().__init__(observation_space, 24)
         self.features = GLR_FEATURES
         self.teacher = GLRMLP(1, GLR_FEATURES).requires_grad_(False)
@@ -64,10 +65,7 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         """Take the shipped classifier ``name``'s weights and threshold (from ``folder``, the
         shipped one by default; after SB3's initialisation of the policy, which would
         overwrite the weights)."""
-        from fdigym.agents.classifiers import GLRMLP
-        from fdigym.agents.pretrained import load
-
-        isolator = load(name, folder=folder)
+        isolator = LearnedIsolator.from_checkpoint(shipped_checkpoint(name, folder), name=name)
         if not isinstance(isolator.model, GLRMLP):
             raise ValueError(f"teacher {name!r} is not a GLR classifier (mlp-glr)")
         self.teacher.load_state_dict(isolator.model.state_dict())

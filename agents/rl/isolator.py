@@ -1,0 +1,159 @@
+"""A trained RL agent as a batch-first isolator (:class:`RLIsolator`), its shield (where it
+may declare) and its checkpoint's policy."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fdigym.agents.common import check_family, read_checkpoint, torch_threads
+from fdigym.agents.rl.models import build_model
+from fdigym.agents.rl.policies import PosteriorExtractor
+from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
+from fdigym.envs.config import EnvConfig
+from fdigym.isolation import KEEP_WATCHING
+
+
+def posterior_extractor(policy: Any) -> PosteriorExtractor:
+    """The teacher's extractor inside a ``glr`` agent's policy (PPO's or DQN's)."""
+    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
+
+
+def shield_of(
+    policy: Any, settings: RLSettings, env_kwargs: dict | None = None
+) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Where the agent of ``settings`` may declare on the env configuration ``env_kwargs``
+    (training's by default), as a function of its observations (its extractor's
+    :meth:`~fdigym.agents.rl.policies.PosteriorExtractor.confident`, with
+    :attr:`RLSettings.shield_margin` inside the teacher's training envelope and
+    :attr:`RLSettings.shield_margin_off_envelope` outside it), or ``None`` without a shield."""
+    if not settings.shield:
+        return None
+    extractor = posterior_extractor(policy)
+    inside, outside = settings.shield_margin, settings.shield_margin_off_envelope
+    if outside is None or outside == inside:
+        return partial(extractor.confident, margin=inside)
+    watched = settings.env_kwargs if env_kwargs is None else env_kwargs
+    if EnvConfig.from_kwargs(**watched).loop != EnvConfig.from_kwargs(**settings.env_kwargs).loop:
+        return partial(extractor.confident, margin=outside)
+
+    def shield(observations: np.ndarray) -> np.ndarray:
+        trained = extractor.trained_operating_points(observations)
+        return extractor.confident(observations, margin=np.where(trained, inside, outside))
+
+    return shield
+
+
+class RLIsolator:
+    """A trained SB3 policy as a batch-first isolator: it reads the observations it was
+    trained on (the env's ``innovations``, or ``glr`` observations it computes from the raw
+    readings and operating point for the env configuration ``env_kwargs``), decides every
+    ``action_repeat`` samples of a row's episode once the start-up reference is learned (as in
+    training) and watches in between; inference on ``threads`` torch threads.
+
+    With ``without_policy`` (a shielded agent only), the policy is not asked: the teacher's
+    leading component is declared wherever the shield passes. It is the agent's ablation,
+    what its shield and teacher achieve without reinforcement learning."""
+
+    def __init__(
+        self,
+        policy: Any,
+        settings: RLSettings,
+        *,
+        name: str,
+        threads: int = 1,
+        env_kwargs: dict | None = None,
+        without_policy: bool = False,
+    ):
+        if int(threads) < 1:
+            raise ValueError(f"threads={threads!r} must be >= 1")
+        if without_policy and not settings.shield:
+            raise ValueError("without_policy needs a shielded agent (its shield decides when)")
+        self.policy, self.settings, self.name = policy, settings, name
+        self.without_policy = bool(without_policy)
+        self.threads = int(threads)
+        self.action_repeat = int(settings.action_repeat)
+        self.observations = settings.make_observations(dict(env_kwargs or {}))
+        self.obs_mode = "innovations" if self.observations is None else "raw"
+        self.observe_operating_point = self.observations is not None
+        self.shield = shield_of(policy, settings, env_kwargs)
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        name: str | None = None,
+        env_kwargs: dict | None = None,
+        without_policy: bool = False,
+    ) -> RLIsolator:
+        """Rebuild the policy of a checkpoint saved by :func:`train_rl`, for the env
+        configuration ``env_kwargs`` (``without_policy``: its ablation)."""
+        path = Path(path)
+        data = read_checkpoint(path, RL_FORMAT, "RL")
+        try:
+            raw = dict(data["settings"])
+            raw["deterioration"] = tuple(raw["deterioration"])
+            settings = RLSettings(**raw)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: checkpoint field 'settings' is not valid ({err})") from None
+        check_family(path, name, settings.algo)
+        model = build_model(settings, settings.training_env(1), teacher_weights=False)
+        try:
+            model.policy.load_state_dict(data["state_dict"])
+        except RuntimeError as err:
+            raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
+        return cls(
+            model.policy,
+            settings,
+            name=name or settings.algo,
+            env_kwargs=env_kwargs,
+            without_policy=without_policy,
+        )
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        self.n = int(n_envs)
+        self._since_ready = np.full(self.n, -1, dtype=np.int64)
+        self._samples = np.zeros(self.n, dtype=np.int64)
+        if self.observations is not None:
+            self.observations.reset(self.n)
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        done = np.asarray(done, dtype=bool)
+        if self.observations is None:
+            self._since_ready[done] = -1
+            # The features are zero, but the power setting, until the reference is learned.
+            ready = (self._since_ready >= 0) | np.any(obs[:, :-1] != 0, axis=1)
+            self._since_ready = np.where(ready, self._since_ready + 1, -1)
+            decide = ready & (self._since_ready % self.action_repeat == 0)
+        else:
+            # As in training: decisions every action_repeat samples from the episode's start.
+            self._samples = np.where(done, 0, self._samples)
+            self.observations.update(obs, done | (self._samples == 0))
+            decide = self.observations.ready & (self._samples % self.action_repeat == 0)
+            self._samples += 1
+        actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
+        if decide.any():
+            rows = np.flatnonzero(decide)
+            seen = obs[rows] if self.observations is None else self.observations.observe(rows)
+            with torch_threads(self.threads):
+                if self.without_policy:
+                    chosen = posterior_extractor(self.policy).leading_actions(seen)
+                else:
+                    chosen, _ = self.policy.predict(
+                        np.asarray(seen, dtype=np.float32), deterministic=True
+                    )
+                if self.shield is not None:
+                    chosen = np.where(self.shield(seen), chosen, KEEP_WATCHING)
+            actions[rows] = chosen
+        return actions
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """DQN's action values ``(n, 7)`` of the agent's observations (the expected returns)."""
+        with torch_threads(self.threads), torch.no_grad():
+            return self.policy.q_net(torch.as_tensor(obs, dtype=torch.float32)).numpy()
