@@ -245,10 +245,12 @@ def _train(args: TrainArgs) -> int:
                 command=command,
             )
     for r in rows:
+        delay = r["median_delay_s"]
         print(
             f"{r['kind']} (seed {r['seed']}): {r['training_seconds']} s; validation balanced "
-            f"accuracy {r['balanced_accuracy']:.3f}, A8 recall {r['a8_recall']}, false-alarm "
-            f"rate {r['false_alarm_rate']:.3f}, median delay {r['median_delay_s']}"
+            f"accuracy {r['balanced_accuracy']:.3f}, A8 recall {r['a8_recall']:.2f}, false-alarm "
+            f"rate {r['false_alarm_rate']:.3f}, median delay "
+            + ("none (no correct isolation)" if delay is None else f"{delay:.2f} s")
         )
     return 0
 

@@ -269,7 +269,9 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
         (tmp_path / f"m-seed{k}.pt", k) for k in range(3)
     ]
     assert all(c[3]["data"] == "samples of mlp-gpv" for c in trained)
-    assert "(seed 2)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "(seed 2)" in printed and "A8 recall 0.50" in printed
+    assert "median delay 1.00 s" in printed
     assert main(["train", "rl", "--executor", "ray"]) == 2  # a sweep needs --seeds
     assert "give --seeds" in capsys.readouterr().err
 
