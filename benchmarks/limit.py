@@ -29,10 +29,7 @@ the threshold that fault-free engines pass at the rate of :data:`fdigym.isolatio
 (calibrated as every entry is), and in a fault-free episode it tests a decoy profile drawn
 from the suite's faults by the episode's seed, since a profile to test is all it knows.
 
-The isolation SNR of an episode, from the linearized signatures: ``sqrt(min_{c' != c}
-|w_c a|^2 - (w_c a . w_c')^2 / |w_c'|^2)`` over the deadline window, for the true
-component ``c`` and amplitude ``a``: the distance, in noise standard deviations, between the
-true hypothesis and its nearest rival's best fit (the x axis of the recall-by-SNR figure).
+Each episode's isolation SNR is :func:`fdigym.benchmarks.snr.isolation_snr`.
 """
 
 from __future__ import annotations
@@ -46,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from fdigym import __version__
-from fdigym.benchmarks.scoring import column_metrics, episode_columns
+from fdigym.benchmarks.scoring import column_metrics, declaration_columns
+from fdigym.benchmarks.snr import REPLACING, isolation_snr
 from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
@@ -63,7 +61,6 @@ from fdigym.envs.innovations import (
 )
 from fdigym.faults import DEAD_VALUE, Fault
 from fdigym.isolation import FALSE_ALARMS, calibrated
-from fdigym.metrics import Outcome
 
 #: The two lines a suite's limits add to its board.
 LIMITS = ("limit", "limit@FA")
@@ -84,7 +81,6 @@ TOLERANCE = 1e-3
 AMPLITUDE_LIMIT = 2.0
 #: The amplitude parameter of each shape with one (stuck: the held position, actuators only).
 AMPLITUDE = {"bias": "magnitude", "ramp": "magnitude", "sine": "magnitude", "drift": "rate"}
-REPLACING = ("stuck", "dead")
 _NO_NOISE = {"sensor": 0.0, "servo": 0.0, "process": 0.0}
 
 
@@ -121,7 +117,12 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
         component += best
         statistic += g
         log_odds += odds
-        snr += [_snr(e, config) if e.faulty else None for e in episodes]
+        snr += [
+            isolation_snr(e.options["faults"][0], e.design, e.unit, e.first, e.last, config.dt)
+            if e.faulty
+            else None
+            for e in episodes
+        ]
         last += [e.last for e in episodes]
         if progress is not None:
             progress(len(part))
@@ -131,7 +132,7 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
         declares = [
             f if name == "limit" else g > threshold for f, g in zip(faulty, statistic, strict=True)
         ]
-        columns = _records(suite, config, declares, component, last)
+        columns = declaration_columns(suite, config, declares, component, last)
         entry = {
             "status": "bound",
             "name": name,
@@ -465,61 +466,6 @@ def _innovations(
     return out
 
 
-def _records(
-    suite: Suite,
-    config: EnvConfig,
-    declares: Sequence[bool],
-    component: Sequence[str],
-    last: Sequence[int],
-) -> dict[str, list]:
-    """Per-episode records of a limit that declares ``component`` at sample ``last`` where
-    ``declares``, else watches to the end."""
-    outcome, declared, delay, t_end = [], [], [], []
-    for e, yes, c, k in zip(suite.episodes, declares, component, last, strict=True):
-        faults = e["options"]["faults"]
-        if not yes:
-            outcome.append((Outcome.MISSED if faults else Outcome.CORRECT_REJECTION).label)
-            declared.append(None)
-            delay.append(np.nan)
-            t_end.append(config.episode_seconds)
-            continue
-        t = k * config.dt
-        onset = min(f["onset"] for f in faults) if faults else np.inf
-        if t < onset:
-            outcome.append(Outcome.FALSE_ALARM.label)
-            delay.append(np.nan)
-        else:
-            right = c in {f["component"] for f in faults}
-            outcome.append((Outcome.CORRECT if right else Outcome.WRONG).label)
-            delay.append(t - onset)
-        declared.append(c)
-        t_end.append(t)
-    return episode_columns(outcome, declared, delay, t_end)
-
-
-def _snr(e: _Episode, config: EnvConfig) -> float:
-    """The isolation SNR of a faulty episode (module docstring), on its window."""
-    fault = e.options["faults"][0]
-    true = COMPONENTS.index(fault["component"])
-    t = np.arange(e.last + 1) * config.dt
-    if fault["shape"] in REPLACING:
-        held = DEAD_VALUE if fault["shape"] == "dead" else float(fault.get("value") or 0.0)
-        effect = held * (t >= fault["onset"])
-    else:
-        effect = Fault.from_dict(fault, COMPONENTS).apply(t, np.zeros(len(t)))
-    w_true = signatures(e.design, effect)[true, e.first :]
-    unit = e.unit
-    e_true = float(np.sum(w_true * w_true))
-    gaps = []
-    for c in range(len(COMPONENTS)):
-        if c == true:
-            continue
-        energy = float(np.sum(unit[c] * unit[c]))
-        cross = float(np.sum(w_true * unit[c]))
-        gaps.append(e_true - (cross * cross / energy if energy > 0 else 0.0))
-    return float(np.sqrt(max(min(gaps), 0.0)))
-
-
 def _batch_size(samples: int) -> int:
     """Episodes per batch of ``samples`` samples each within :data:`MEMORY_BYTES`, or
     ``ValueError`` when one episode alone does not fit."""
@@ -531,8 +477,3 @@ def _batch_size(samples: int) -> int:
             "skip the limits (fdigym bench --no-bounds)"
         )
     return max(1, min(CHUNK, MEMORY_BYTES // per_episode))
-
-
-def episode_snr(columns: dict) -> np.ndarray:
-    """The isolation SNR of each episode of a limit entry (NaN for fault-free episodes)."""
-    return np.array([np.nan if x is None else x for x in columns["snr"]], dtype=float)

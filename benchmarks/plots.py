@@ -10,8 +10,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fdigym.benchmarks.limit import LIMITS, episode_snr
+from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.scoring import usable_bound
+from fdigym.benchmarks.snr import episode_snr
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.metrics import CLASSES

@@ -13,7 +13,7 @@ import numpy as np
 from fdigym.benchmarks.storage import jsonable
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
-from fdigym.metrics import metrics_of_episodes
+from fdigym.metrics import Outcome, metrics_of_episodes
 
 #: The per-episode columns of an entry's ``episodes``.
 EPISODE_COLUMNS = ("outcome", "declared", "delay", "t_end")
@@ -101,3 +101,35 @@ def usable_bound(results: Mapping, name: str = "limit") -> dict | None:
     """The suite's bound ``name`` when it was computed (not failed, not skipped), else None."""
     entry = results.get("bounds", {}).get(name)
     return entry if entry is not None and entry.get("status") == "bound" else None
+
+
+def declaration_columns(
+    suite: Suite,
+    config: EnvConfig,
+    declares: Sequence[bool],
+    component: Sequence[str],
+    last: Sequence[int],
+) -> dict[str, list]:
+    """Per-episode columns of a rule that declares ``component`` at sample ``last`` where
+    ``declares`` and watches to the end elsewhere (the limits), scored as an entry's."""
+    outcome, declared, delay, t_end = [], [], [], []
+    for e, yes, c, k in zip(suite.episodes, declares, component, last, strict=True):
+        faults = e["options"]["faults"]
+        if not yes:
+            outcome.append((Outcome.MISSED if faults else Outcome.CORRECT_REJECTION).label)
+            declared.append(None)
+            delay.append(np.nan)
+            t_end.append(config.episode_seconds)
+            continue
+        t = k * config.dt
+        onset = min(f["onset"] for f in faults) if faults else np.inf
+        if t < onset:
+            outcome.append(Outcome.FALSE_ALARM.label)
+            delay.append(np.nan)
+        else:
+            right = c in {f["component"] for f in faults}
+            outcome.append((Outcome.CORRECT if right else Outcome.WRONG).label)
+            delay.append(t - onset)
+        declared.append(c)
+        t_end.append(t)
+    return episode_columns(outcome, declared, delay, t_end)
