@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install browser bench reproduce test lint clean
+.PHONY: install browser bench reproduce test docs docs-serve lint clean
 
 $(BIN)/fdigym: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,18 @@ install: $(BIN)/fdigym
 
 bench: install
 	$(BIN)/fdigym bench
+
+# The documentation site (mkdocs-material, API pages by mkdocstrings), built with --strict:
+# a broken link or reference fails the build.
+$(BIN)/mkdocs: $(BIN)/fdigym
+	$(BIN)/pip install -e ".[docs]"
+	touch $(BIN)/mkdocs
+
+docs: $(BIN)/mkdocs
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+docs-serve: $(BIN)/mkdocs
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
 
 reproduce: install
 	$(BIN)/fdigym reproduce all --out runs/reproduce

@@ -1,0 +1,44 @@
+site_name: fdigym
+site_description: A Gymnasium benchmark for fault detection and isolation in GE-21 turbofan engine control
+docs_dir: docs
+site_dir: runs/site
+exclude_docs: |
+  hooks.py
+hooks:
+  - docs/hooks.py
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+nav:
+  - Getting started: index.md
+  - The environment: environment.md
+  - The entries: entries.md
+  - Reading the board: board.md
+  - Design for contributors: DESIGN.md
+  - The paper's errata: ERRATA.md
+  - API reference:
+      - Core: api/core.md
+      - Environment: api/envs.md
+      - Fixed isolators: api/baselines.md
+      - Learned isolators: api/agents.md
+      - Benchmarks: api/benchmarks.md
+markdown_extensions:
+  - tables
+  - admonition
+  - pymdownx.superfences
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [runs/api-src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+not_in_nav: |
+  schemas/*
