@@ -18,13 +18,14 @@ def replica_of(name: str) -> tuple[str, int] | None:
 
 
 def mean_interval(values: list[float]) -> dict:
-    """Mean of per-seed values and the 95 % Student-t interval of the mean (None for one)."""
+    """Mean of per-seed scores and the 95 % Student-t interval of the mean (None for one),
+    cut to [0, 1], where every score lies."""
     values = [float(v) for v in values]
     mean = float(np.mean(values))
     if len(values) < 2:
         return {"mean": mean, "ci95": None}
     half = float(stats.t.ppf(0.975, len(values) - 1) * stats.sem(values))
-    return {"mean": mean, "ci95": [mean - half, mean + half]}
+    return {"mean": mean, "ci95": [max(mean - half, 0.0), min(mean + half, 1.0)]}
 
 
 def seed_rows(per_suite: dict[str, dict]) -> list[dict]:

@@ -5,8 +5,9 @@ package under ``runs/api-src/fdigym`` as links to the repository's files."""
 from __future__ import annotations
 
 import shutil
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 STAGE = ROOT / "runs" / "api-src"

@@ -87,6 +87,12 @@ def test_training_seed_replicas_are_their_entrys_spread_not_entries():
     sem = np.std([0.80, 0.70, 0.82], ddof=1) / np.sqrt(3)
     assert row["worst"]["ci95"][1] - row["worst"]["mean"] == pytest.approx(4.3027 * sem, rel=1e-3)
     assert "0.773" in seed_table([row], ["a", "b"])[2]
+    # Scores lie in [0, 1], and so does their interval.
+    near_one = {
+        "a": {"isolators": {"m": entry(1.0), "m@seed1": entry(0.99), "m@seed2": entry(1.0)}}
+    }
+    (row,) = seed_rows(near_one)
+    assert row["worst"]["ci95"][1] == 1.0 and row["worst"]["ci95"][0] < row["worst"]["mean"]
     # A replica that failed on a suite leaves its entry without a spread.
     per_suite["b"]["isolators"]["m@seed2"] = {"status": "failed", "error": "x"}
     assert seed_rows(per_suite) == []
