@@ -19,48 +19,21 @@ from matplotlib.figure import Figure
 
 from fdigym import PAPER_KWARGS
 from fdigym.envs import gps_design
-from fdigym.envs.calibration import TABLE_6_2 as CAL_6_2
-from fdigym.envs.calibration import TABLE_6_3 as CAL_6_3
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import GE21Env, simulate_observations
+from fdigym.envs.paper_tables import (
+    NO_FAILURE,
+    NO_FAILURE_6_5,
+    TABLE_6_1,
+    TABLE_6_2,
+    TABLE_6_3,
+    TABLE_6_4,
+    TABLE_6_5,
+)
 from fdigym.faults import Fault
 from fdigym.parity import line_angles
 
 PAPER_ENV = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
-TABLE_6_1 = np.array(
-    [
-        [0, 75, 53, 82, 55, 28],
-        [75, 0, 78, 88, 28, 59],
-        [53, 78, 0, 30, 80, 75],
-        [82, 88, 30, 0, 75, 75],
-        [55, 28, 80, 75, 0, 32],
-        [28, 59, 75, 75, 32, 0],
-    ],
-    dtype=float,
-)
-_SENSOR_6_2 = {
-    "N2": ([82.0, 87.6, 30.5, 0.1, 74.7, 74.5], 2.3e-2),
-    "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 4.0e-2),
-    "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 2.9e-2),
-}
-_SENSOR_6_3 = {
-    "N2": ([82.0, 87.6, 30.5, 0.0, 74.7, 74.6], 4.7e-2),
-    "N25": ([54.6, 27.6, 80.5, 74.7, 0.0, 32.5], 7.9e-2),
-    "PS3": ([28.3, 59.0, 75.0, 74.6, 32.5, 0.0], 5.8e-2),
-}
-NO_FAILURE = ([34.5, 56.5, 80.3, 69.4, 29.1, 6.2], 2.7e-5)
-TABLE_6_2 = {**CAL_6_2, **_SENSOR_6_2}
-TABLE_6_3 = {**CAL_6_3, **_SENSOR_6_3}
-TABLE_6_4 = {-0.10: 63.0, -0.05: 43.0, -0.02: 13.0, -0.01: 8.0}
-TABLE_6_5 = {
-    "WF36": ([3.4, 77.8, 50.7, 79.7, 57.9, 31.7], 1.0e-2),
-    "STP48": ([70.4, 4.7, 75.7, 87.8, 23.7, 54.6], 1.4e-2),
-    "A8": ([45.4, 75.5, 7.2, 37.7, 75.0, 67.8], 7.5e-3),
-    "N2": ([81.8, 87.6, 30.3, 0.2, 74.8, 74.7], 2.3e-2),
-    "N25": ([54.7, 27.5, 80.5, 74.7, 0.1, 32.6], 3.8e-2),
-    "PS3": ([28.4, 59.0, 74.9, 74.7, 32.6, 0.1], 2.6e-2),
-}
-NO_FAILURE_6_5 = ([16.9, 87.9, 43.7, 70.1, 70.5, 45.1], 6.2e-5)
 
 
 def steady_state_gpvs(faults: list[list[dict]], operating_point: float) -> np.ndarray:

@@ -8,21 +8,8 @@ import numpy as np
 
 from fdigym.envs import ge21
 from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
+from fdigym.envs.paper_tables import ACTUATORS_6_2, ACTUATORS_6_3, TABLE_6_4, TABLE_6_5_DIAGONAL
 from fdigym.parity import line_angles
-
-#: Paper figures (degrees; columns WF36 STP48 A8 N2 N25 PS3) used by the report.
-TABLE_6_2 = {
-    "WF36": ([0.4, 75.4, 52.3, 81.7, 55.0, 28.7], 1.3e-2),
-    "STP48": ([74.5, 0.8, 77.1, 88.3, 27.6, 58.8], 1.4e-2),
-    "A8": ([89.2, 73.4, 42.9, 15.1, 59.6, 63.0], 6.3e-3),
-}
-TABLE_6_3 = {
-    "WF36": ([0.8, 75.7, 52.1, 81.5, 55.4, 29.1], 2.7e-2),
-    "STP48": ([75.7, 1.9, 77.0, 89.2, 29.2, 60.4], 2.7e-2),
-    "A8": ([71.0, 61.8, 62.8, 33.8, 42.2, 43.7], 1.4e-2),
-}
-TABLE_6_4 = {-0.01: 8.0, -0.02: 13.0, -0.05: 43.0, -0.10: 63.0}
-TABLE_6_5_DIAGONAL = {"WF36": 3.4, "STP48": 4.7, "A8": 7.2}
 
 
 def static_gpv(operating_point: float, component: str, magnitude: float) -> np.ndarray:
@@ -62,7 +49,7 @@ def _row(target: str, case: str, paper: float, value: float, tolerance: float) -
 def calibration_report() -> list[dict]:
     """One row per calibration figure: target id, case, paper value, fdigym value, tolerance."""
     rows = [_row("C1", "max |Jacobian - Table 3.2| at OP9", 0.0, jacobian_error(), 1e-6)]
-    for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
+    for table, magnitude, name in ((ACTUATORS_6_2, -0.05, "6.2"), (ACTUATORS_6_3, -0.10, "6.3")):
         for component in ("WF36", "STP48"):
             angles = np.degrees(
                 line_angles(static_gpv(9.0, component, magnitude), REFERENCE_DIRECTIONS)
@@ -79,7 +66,7 @@ def calibration_report() -> list[dict]:
         angle = np.degrees(line_angles(static_gpv(8.5, component, -0.05), REFERENCE_DIRECTIONS))
         value = angle[ge21.COMPONENTS.index(component)]
         rows.append(_row("C5", f"{component} -5 % at OP8.5, diagonal angle", paper, value, 3.0))
-    for table, magnitude, name in ((TABLE_6_2, -0.05, "6.2"), (TABLE_6_3, -0.10, "6.3")):
+    for table, magnitude, name in ((ACTUATORS_6_2, -0.05, "6.2"), (ACTUATORS_6_3, -0.10, "6.3")):
         for component in ("WF36", "STP48", "A8"):
             size = float(np.linalg.norm(static_gpv(9.0, component, magnitude)))
             case = f"Table {name} {component} |p| (factor)"

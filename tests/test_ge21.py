@@ -5,17 +5,11 @@ import numpy as np
 import pytest
 
 from fdigym.envs import ge21
-from fdigym.envs.calibration import (
-    TABLE_6_2,
-    TABLE_6_3,
-    TABLE_6_4,
-    TABLE_6_5_DIAGONAL,
-    calibration_report,
-    static_gpv,
-)
+from fdigym.envs.calibration import calibration_report, static_gpv
 from fdigym.envs.ge21 import GE21Engine, SurrogateParameters
 from fdigym.envs.gps_design import REFERENCE_DIRECTIONS, steady_state_gpv
 from fdigym.envs.noise import NoiseConfig
+from fdigym.envs.paper_tables import ACTUATORS_6_2, ACTUATORS_6_3, TABLE_6_4, TABLE_6_5_DIAGONAL
 from fdigym.faults import parse_faults
 from fdigym.parity import line_angles
 
@@ -91,7 +85,7 @@ def test_dc_gain_for_small_inputs_matches_table_3_2():
     assert p.A.shape == (1, 2, 2)
 
 
-@pytest.mark.parametrize("table,magnitude", [(TABLE_6_2, -0.05), (TABLE_6_3, -0.10)])
+@pytest.mark.parametrize("table,magnitude", [(ACTUATORS_6_2, -0.05), (ACTUATORS_6_3, -0.10)])
 @pytest.mark.parametrize("component", ["WF36", "STP48"])
 def test_c3_actuator_steady_state_angles_within_2_deg(table, magnitude, component):
     angles = degrees_to_references(static_gpv(9.0, component, magnitude))
@@ -115,7 +109,7 @@ def test_c5_diagonal_angles_halfway_between_op8_and_op9(component, expected):
     assert angles[ge21.COMPONENTS.index(component)] == pytest.approx(expected, abs=3.0)
 
 
-@pytest.mark.parametrize("table,magnitude", [(TABLE_6_2, -0.05), (TABLE_6_3, -0.10)])
+@pytest.mark.parametrize("table,magnitude", [(ACTUATORS_6_2, -0.05), (ACTUATORS_6_3, -0.10)])
 @pytest.mark.parametrize("component", ["WF36", "STP48", "A8"])
 def test_c6_gpv_magnitudes_within_factor_2_of_tables(table, magnitude, component):
     size = np.linalg.norm(static_gpv(9.0, component, magnitude))

@@ -7,8 +7,8 @@ import pytest
 
 from fdigym.benchmarks.reproduce import TABLE_6_1, paper_ramp
 from fdigym.envs import gps_design as g
-from fdigym.envs.calibration import TABLE_6_2, TABLE_6_3
 from fdigym.envs.ge21 import COMPONENTS, GE21Engine, linear_model_op9
+from fdigym.envs.paper_tables import ACTUATORS_6_2, ACTUATORS_6_3, TABLE_6_2, TABLE_6_3
 from fdigym.factorization import bezout_residual, doubly_coprime_factors, frequency_response
 from fdigym.faults import parse_faults
 from fdigym.parity import line_angles, plane_angles
@@ -26,12 +26,6 @@ from fdigym.residuals import (
 from fdigym.voting import decode, nameable_faults
 
 # Sensor rows of Tables 6.2/6.3 (identical in both tables to 0.1 deg).
-SENSOR_ROWS = {
-    "N2": [82.0, 87.6, 30.5, 0.1, 74.7, 74.5],
-    "N25": [54.6, 27.6, 80.5, 74.7, 0.0, 32.5],
-    "PS3": [28.3, 59.0, 75.0, 74.6, 32.5, 0.0],
-}
-SENSOR_MAGNITUDES = {"N2": (2.3e-2, 4.7e-2), "N25": (4.0e-2, 7.9e-2), "PS3": (2.9e-2, 5.8e-2)}
 OMEGAS = np.logspace(-3, 3, 31)
 
 
@@ -124,16 +118,12 @@ def test_c6_no_fault_gpv_magnitude_below_1e_4():
 def test_c3_c6_steady_state_angles_and_magnitudes(component, magnitude, column):
     p = simulate(paper_ramp(component, magnitude))[-1]
     angles = np.degrees(line_angles(p, g.REFERENCE_DIRECTIONS))
-    if component in SENSOR_ROWS:
-        expected, size = SENSOR_ROWS[component], SENSOR_MAGNITUDES[component][column]
-    else:
-        table = TABLE_6_2 if column == 0 else TABLE_6_3
-        expected, size = table[component]
+    expected, size = (TABLE_6_2 if column == 0 else TABLE_6_3)[component]
     np.testing.assert_allclose(angles, expected, atol=2.0)
     assert 0.5 < np.linalg.norm(p) / size < 2.0
 
 
-@pytest.mark.parametrize("magnitude,table", [(-0.05, TABLE_6_2), (-0.10, TABLE_6_3)])
+@pytest.mark.parametrize("magnitude,table", [(-0.05, ACTUATORS_6_2), (-0.10, ACTUATORS_6_3)])
 def test_c6_a8_magnitude_within_factor_2(magnitude, table):
     p = simulate(paper_ramp("A8", magnitude))[-1]
     assert 0.5 < np.linalg.norm(p) / table["A8"][1] < 2.0
