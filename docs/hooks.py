@@ -7,6 +7,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from mkdocs.plugins import event_priority
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
@@ -16,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 STAGE = ROOT / "runs" / "api-src"
 
 
+@event_priority(100)  # before mkdocstrings reads its paths
 def on_config(config, **kwargs):
     package_dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-dir"
