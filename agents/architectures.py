@@ -348,6 +348,8 @@ class MiniRocketLinear(WindowModel):
 
             kernels = self.n_features - self.fit_sample.shape[1]
             transform = MiniRocket(n_kernels=kernels, n_jobs=1, random_state=0)
+            # fit sets the fitted state aeon checks at transform; its parameters are then the
+            # stored ones where the model has them
             transform.fit(self.fit_sample.numpy())
             if self.rocket_biases.numel():
                 transform.parameters = tuple(

@@ -29,6 +29,7 @@ from fdigym.agents.architectures import N_CLASSES, WindowModel, build_model
 from fdigym.agents.common import (
     check_family,
     read_checkpoint,
+    shipped_checkpoint,
     torch_threads,
     weights_digest,
     write_checkpoint,
@@ -295,6 +296,16 @@ class LearnedIsolator:
         )
         self._last = best
         return np.where(self._run >= self.persistence, best, KEEP_WATCHING)
+
+
+def shipped_classifier(
+    name: str, folder: str | Path | None = None, env_kwargs: dict | None = None
+) -> LearnedIsolator:
+    """The shipped classifier ``name`` (from ``folder``, see
+    :func:`~fdigym.agents.common.shipped_checkpoint`) for the env configuration
+    ``env_kwargs``."""
+    path = shipped_checkpoint(name, folder)
+    return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
 
 
 def fault_free_peaks(

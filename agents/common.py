@@ -30,6 +30,7 @@ def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
 #: The families of the shipped models, by the names they are loaded under.
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 SHIPPED_AGENTS = ("ppo", "dqn")
+SHIPPED = SHIPPED_CLASSIFIERS + SHIPPED_AGENTS
 #: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
 PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
 
@@ -37,9 +38,8 @@ PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
 def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:
     """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
     wrote it; :data:`PRETRAINED_FOLDER` by default); ``ValueError`` when it is not there."""
-    shipped = (*SHIPPED_CLASSIFIERS, *SHIPPED_AGENTS)
-    if name not in shipped:
-        raise ValueError(f"no shipped model {name!r}; shipped: {list(shipped)}")
+    if name not in SHIPPED:
+        raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
     path = (PRETRAINED_FOLDER if folder is None else Path(folder)) / f"{name}.pt"
     if not path.is_file():
         raise ValueError(
@@ -51,7 +51,7 @@ def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:
 def check_family(path: str | Path, name: str | None, family: str) -> None:
     """``ValueError`` when a checkpoint of ``family`` is loaded under another family's name
     (``cnn-raw`` weights saved as ``mlp-innov.pt`` would be scored as mlp-innov)."""
-    if name in (*SHIPPED_CLASSIFIERS, *SHIPPED_AGENTS) and name != family:
+    if name in SHIPPED and name != family:
         raise ValueError(
             f"{path}: a {family} checkpoint cannot be loaded under the name {name!r} (the name "
             f"of another family); load it as {family!r} or under a name of its own"

@@ -268,11 +268,9 @@ def train_classifier(
     c = settings or ClassifierSettings.for_kind(kind)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    given = data is not None
-    started = time.perf_counter()
     data = data or training_data(kind, c, progress=progress)
+    started = time.perf_counter() - data.seconds  # the training time includes the data's
     seeds = data.seeds
-    started -= data.seconds if given else 0.0
     torch.manual_seed(c.seed)
     model = build_model(kind, c.window, data.dataset.X.shape[-1])
     history, optimising = fit(model, kind, data.dataset, c, out, progress)

@@ -465,7 +465,7 @@ def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
 def test_an_agents_ablation_declares_its_teachers_leader_wherever_the_shield_passes():
     from fdigym.agents.features import GLR_FEATURES
     from fdigym.agents.pretrained import load
-    from fdigym.agents.rl.isolator import posterior_extractor
+    from fdigym.agents.rl.policies import posterior_extractor
     from fdigym.benchmarks.registry import make_isolator
     from fdigym.envs.ge21_env import simulate_observations
 
@@ -499,3 +499,10 @@ def test_an_agents_ablation_declares_its_teachers_leader_wherever_the_shield_pas
     assert (flat > 0).any() and (flat == 0).any()  # before and after the evidence
     with pytest.raises(ValueError, match="without_policy needs a shielded agent"):
         RLIsolator(None, RLSettings(), name="x", without_policy=True)
+
+
+def test_every_algorithm_of_the_settings_has_a_model():
+    from fdigym.agents.rl.models import BUILDERS
+    from fdigym.agents.rl.settings import ALGORITHMS
+
+    assert tuple(BUILDERS) == ALGORITHMS

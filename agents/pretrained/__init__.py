@@ -6,9 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fdigym.agents.classifiers import LearnedIsolator
+from fdigym.agents.classifiers import LearnedIsolator, shipped_classifier
 from fdigym.agents.common import (
     PRETRAINED_FOLDER,
+    SHIPPED,
     SHIPPED_AGENTS,
     SHIPPED_CLASSIFIERS,
     read_checkpoint,
@@ -18,7 +19,6 @@ from fdigym.agents.rl import RL_FORMAT, RLIsolator
 
 CLASSIFIERS = SHIPPED_CLASSIFIERS
 AGENTS = SHIPPED_AGENTS
-SHIPPED = CLASSIFIERS + AGENTS
 #: Replicas of the shipped models trained with other seeds (the shipped ones are seed 0), in
 #: ``seeds/<name>-seed<k>.pt`` with their cards: the board's training-seed spread.
 REPLICA_FOLDER = PRETRAINED_FOLDER / "seeds"
@@ -69,11 +69,10 @@ def load(
     ``env_kwargs`` (the classifiers' streams design their filters for it), from ``folder``
     (see :func:`~fdigym.agents.common.shipped_checkpoint`); ``without_policy``: an RL agent's
     ablation (its shield and teacher, no policy)."""
-    path = shipped_checkpoint(name, folder)
     if name in CLASSIFIERS:
-        return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
+        return shipped_classifier(name, folder, env_kwargs)
     return RLIsolator.from_checkpoint(
-        path,
+        shipped_checkpoint(name, folder),
         name=f"{name}-no-policy" if without_policy else name,
         env_kwargs=env_kwargs,
         without_policy=without_policy,

@@ -13,15 +13,10 @@ import torch
 
 from fdigym.agents.common import check_family, read_checkpoint, torch_threads
 from fdigym.agents.rl.models import build_model
-from fdigym.agents.rl.policies import PosteriorExtractor
+from fdigym.agents.rl.policies import posterior_extractor
 from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
 from fdigym.envs.config import EnvConfig
 from fdigym.isolation import KEEP_WATCHING
-
-
-def posterior_extractor(policy: Any) -> PosteriorExtractor:
-    """The teacher's extractor inside a ``glr`` agent's policy (PPO's or DQN's)."""
-    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))
 
 
 def shield_of(

@@ -60,6 +60,7 @@ def build_model(
     }
     model = BUILDERS[c.algo](c, policy_kwargs, common)
     if c.observations == "glr" and teacher_weights:
+        # every extractor of the policy (DQN's online and target networks have one each)
         for module in model.policy.modules():
             if isinstance(module, PosteriorExtractor):
                 module.load_teacher(c.warm_start, teachers)

@@ -5,6 +5,7 @@ the largest return of the Bayes-risk reward."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -12,8 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from fdigym.agents.architectures import GLRMLP
-from fdigym.agents.classifiers import LearnedIsolator
-from fdigym.agents.common import shipped_checkpoint
+from fdigym.agents.classifiers import shipped_classifier
 from fdigym.agents.features import GLR_FEATURES
 from fdigym.isolation import declare
 
@@ -65,7 +65,7 @@ class PosteriorExtractor(BaseFeaturesExtractor):
         """Take the shipped classifier ``name``'s weights and threshold (from ``folder``, the
         shipped one by default; after SB3's initialisation of the policy, which would
         overwrite the weights)."""
-        isolator = LearnedIsolator.from_checkpoint(shipped_checkpoint(name, folder), name=name)
+        isolator = shipped_classifier(name, folder)
         if not isinstance(isolator.model, GLRMLP):
             raise ValueError(f"teacher {name!r} is not a GLR classifier (mlp-glr)")
         self.teacher.load_state_dict(isolator.model.state_dict())
@@ -126,3 +126,8 @@ def loss_dqn_policy() -> type:
             return LossQNetwork(**net_args).to(self.device)
 
     return LossDQNPolicy
+
+
+def posterior_extractor(policy: Any) -> PosteriorExtractor:
+    """The teacher's extractor inside a ``glr`` agent's policy (PPO's or DQN's)."""
+    return next(m for m in policy.modules() if isinstance(m, PosteriorExtractor))

@@ -13,8 +13,7 @@ import torch
 from sb3_contrib import MaskablePPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from fdigym.agents.classifiers import LearnedIsolator
-from fdigym.agents.common import shipped_checkpoint
+from fdigym.agents.classifiers import shipped_classifier
 from fdigym.agents.rl.data import behaviour_cloning, teacher_decisions
 from fdigym.agents.rl.settings import RLSettings
 from fdigym.isolation import FIRST_DECLARATION
@@ -40,8 +39,7 @@ def clone(model: Any, c: RLSettings, progress: bool, teachers: Path | None) -> d
     """PPO's warm start: the policy imitates the shipped classifier ``c.warm_start`` (from
     the folder ``teachers``); what the card records of it."""
     started = time.perf_counter()
-    path = shipped_checkpoint(c.warm_start, teachers)
-    teacher = LearnedIsolator.from_checkpoint(path, name=c.warm_start)
+    teacher = shipped_classifier(c.warm_start, teachers)
     x, y = teacher_decisions(teacher, c, progress=progress)
     return {
         "teacher": c.warm_start,
