@@ -27,6 +27,7 @@ from torch import nn
 
 from fdigym.agents.architectures import N_CLASSES, WindowModel, build_model
 from fdigym.agents.common import (
+    CALIBRATION_CODE,
     check_family,
     read_checkpoint,
     shipped_checkpoint,
@@ -46,6 +47,10 @@ from fdigym.isolation import (
 )
 
 CHECKPOINT_FORMAT = "fdigym.classifier/1"
+#: Rows below which the logits are computed for the whole batch: torch's kernels give a row
+#: the same logits in any batch of at least 16 rows (measured for every family), not in
+#: smaller ones, so a row's logits never depend on which other rows still count.
+EXACT_BATCH = 32
 
 
 def save_checkpoint(
@@ -237,12 +242,15 @@ class LearnedIsolator:
             self.env_kwargs,
             spec.key(),
         ]
-        return calibrated(
-            key,
-            lambda: spec.threshold(
-                fault_free_peaks(self, spec.seeds().tolist(), self.env_kwargs),
-                floor=self.threshold,
-            ),
+        return float(
+            calibrated(
+                key,
+                lambda: spec.threshold(
+                    fault_free_peaks(self, spec.seeds().tolist(), self.env_kwargs),
+                    floor=self.threshold,
+                ),
+                CALIBRATION_CODE,
+            )
         )
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
@@ -257,6 +265,12 @@ class LearnedIsolator:
         self._fresh = np.ones(self.n, dtype=bool)
         self._ready_for = np.zeros(self.n, dtype=np.int64)
         self._held = np.full((self.n, N_CLASSES - 1), -np.inf)
+        self._retired = np.zeros(self.n, dtype=bool)
+
+    def retire(self, rows: np.ndarray) -> None:
+        """Rows (mask ``(n,)``) whose actions no longer count: their logits are not computed
+        (:meth:`log_odds` gives them ``-inf``)."""
+        self._retired = np.asarray(rows, dtype=bool).copy()
 
     def log_odds(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Log-odds ``(n, 6)`` of each component against ``none`` after this sample; ``-inf``
@@ -266,9 +280,14 @@ class LearnedIsolator:
         x, ready = self.stream.update(obs, restart)
         self._run[restart] = 0
         if self.stride == 1:
-            return self.input_log_odds(x, ready)
+            counting = ready & ~self._retired
+            if counting.all() or counting.sum() < EXACT_BATCH:
+                return self.input_log_odds(x, ready & ~self._retired)
+            odds = np.full((self.n, N_CLASSES - 1), -np.inf)
+            odds[counting] = self.input_log_odds(x[counting], np.ones(counting.sum(), bool))
+            return odds
         self._ready_for = np.where(ready, np.where(restart, 1, self._ready_for + 1), 0)
-        due = np.flatnonzero(ready & ((self._ready_for - 1) % self.stride == 0))
+        due = np.flatnonzero(ready & ~self._retired & ((self._ready_for - 1) % self.stride == 0))
         self._held[~ready] = -np.inf
         if due.size:
             self._held[due] = self.input_log_odds(x[due], np.ones(due.size, dtype=bool))

@@ -27,6 +27,10 @@ def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
     return digest.hexdigest()
 
 
+#: The packages whose code a learned isolator's calibration runs
+#: (:func:`fdigym.isolation.calibrated`): the env, the GLR streams some families read, agents.
+CALIBRATION_CODE = ("fdigym.envs", "fdigym.baselines", "fdigym.agents")
+
 #: The families of the shipped models, by the names they are loaded under.
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 SHIPPED_AGENTS = ("ppo", "dqn")

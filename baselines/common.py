@@ -16,6 +16,7 @@ from typing import ClassVar
 import control
 import numpy as np
 
+from fdigym.baselines import CALIBRATION_CODE
 from fdigym.envs import gps_design
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
 from fdigym.envs.reference import StartupReference
@@ -205,7 +206,7 @@ class ResidualIsolator:
             peaks = persistent_level(np.stack(stats, axis=1), self.persistence)
             return spec.threshold(peaks, floor=THRESHOLD_FLOOR, tests=self._alarm_tests)
 
-        return np.asarray(calibrated(key, peaks_threshold))
+        return np.asarray(calibrated(key, peaks_threshold, CALIBRATION_CODE))
 
     #: Number of statistics whose alarms add up (a union bound splits the target).
     _alarm_tests = 1

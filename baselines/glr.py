@@ -54,6 +54,7 @@ from typing import ClassVar
 import numpy as np
 
 from fdigym._jit import compiled
+from fdigym.baselines import CALIBRATION_CODE
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
 from fdigym.envs.innovations import (
@@ -431,4 +432,5 @@ class GLRBank:
         return calibrated(
             [*key, spec.key()],
             lambda: spec.threshold(self.fault_free_peaks(spec.episodes), THRESHOLD_FLOOR),
+            CALIBRATION_CODE,
         )

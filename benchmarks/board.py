@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import html
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -149,10 +150,12 @@ def write_board(
     out_dir: str | Path,
     pages: dict[str, str],
     episodes: dict[str, list[dict]] | None = None,
+    stages: dict | None = None,
 ) -> list[Path]:
     """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page
     (``pages[suite]``: its folder relative to ``out_dir``), and ``board.json`` (intervals and
-    rank groups on each suite's resolved ``episodes``, where given)."""
+    rank groups on each suite's resolved ``episodes``, where given; the run's ``stages``, see
+    :func:`stages_of_run`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = board_rows(per_suite, episodes)
@@ -193,6 +196,7 @@ def write_board(
         "limit_beaten_episodes": beaten,
         "training_seeds": seeds,
         "limit_beaten_confidently": confident,
+        "stages": stages or {},
     }
     (out / "board.json").write_text(json.dumps(board, indent=1))
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
@@ -325,3 +329,60 @@ def _board_html(
         + f"<p>Per-suite pages: {links}</p>"
         + curves,
     )
+
+
+def stages_of_run(
+    per_suite: dict[str, dict], seconds: dict[str, dict[str, float]], workers: int
+) -> dict:
+    """Where a run's time went: per suite its wall seconds (``seconds[suite]``: ``run`` and
+    ``report``), the limits' and each entry computed in this run (wall, of which calibration,
+    and how its calibrations were found: shipped, cached, computed)."""
+    suites = {}
+    for suite, results in per_suite.items():
+        entries = {
+            name: {
+                "wall_s": e["timings"]["wall_s"],
+                "calibration_s": e["timings"].get("calibration_s"),
+                "calibrations": e["timings"].get("calibrations", {}),
+                "us_per_engine_step": e["metrics"]["us_per_engine_step"],
+            }
+            for name, e in results["isolators"].items()
+            if e.get("origin") == "computed" and e.get("status") == "ok"
+        }
+        limits = results.get("bounds", {}).get(LIMITS[0], {})
+        suites[suite] = {
+            **{f"{k}_s": v for k, v in seconds[suite].items()},
+            "limits_s": limits.get("timings", {}).get("wall_s")
+            if limits.get("origin") != "kept"
+            else None,
+            "entries": entries,
+        }
+    return {"workers": workers, "suites": suites}
+
+
+def stages_text(stages: dict) -> str:
+    """The terminal summary of :func:`stages_of_run`: a line per suite, the slowest entries."""
+    lines = [f"time by stage ({stages['workers']} worker(s)):"]
+    total: dict[str, float] = {}
+    for suite, stage in stages["suites"].items():
+        entries = stage["entries"]
+        compute = sum(e["wall_s"] for e in entries.values())
+        calibration = sum(e["calibration_s"] or 0.0 for e in entries.values())
+        found = sum((Counter(e["calibrations"]) for e in entries.values()), Counter())
+        limits = stage.get("limits_s")
+        lines.append(
+            f"  {suite}: {stage['run_s']:.0f} s ({len(entries)} entries computed, "
+            f"{compute:.0f} s of worker time, of which calibration {calibration:.0f} s"
+            + (f" [{', '.join(f'{n} {k}' for k, n in sorted(found.items()))}]" if found else "")
+            + (f"; limits {limits:.0f} s" if limits is not None else "")
+            + f"), report {stage['report_s']:.0f} s"
+        )
+        for name, e in entries.items():
+            total[name] = total.get(name, 0.0) + e["wall_s"]
+    slowest = sorted(total.items(), key=lambda item: -item[1])[:5]
+    if slowest:
+        lines.append(
+            "  slowest entries (all suites): "
+            + ", ".join(f"{name} {wall:.0f} s" for name, wall in slowest)
+        )
+    return "\n".join(lines)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -94,9 +96,9 @@ def _calibration(args: CalibrationArgs) -> int:
 
 
 def _bench(args: BenchArgs) -> int:
-    from fdigym.benchmarks.board import board_text, write_board
+    from fdigym.benchmarks.board import board_text, stages_of_run, stages_text, write_board
     from fdigym.benchmarks.executors import make_executor
-    from fdigym.benchmarks.harness import run_suite
+    from fdigym.benchmarks.harness import cost_per_episode, run_suite
     from fdigym.benchmarks.registry import (
         BUILTIN_ISOLATORS,
         CHECKPOINT_PREFIX,
@@ -124,9 +126,11 @@ def _bench(args: BenchArgs) -> int:
         f"fdigym bench: {', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
         f"{len(specs)} isolator(s), report in {out}"
     )
-    per_suite, pages, written = {}, {}, []
+    per_suite, pages, written, hints, seconds = {}, {}, [], {}, {}
+    started = time.perf_counter()
     for suite in suites:
         folder = out / suite.name.replace("/", "-") if board else out
+        begin = time.perf_counter()
         results = run_suite(
             suite,
             specs,
@@ -137,16 +141,24 @@ def _bench(args: BenchArgs) -> int:
             chunk=args.chunk,  # None: the harness's default
             bounds=not args.no_bounds,
             executor=executor,
+            workers=args.workers,
+            cost_hints=hints,
         )
+        hints = cost_per_episode(results)
+        ran = time.perf_counter()
         written += write_report(results, folder, suite.episodes)
+        seconds[suite.name] = {"run": ran - begin, "report": time.perf_counter() - ran}
         per_suite[suite.name], pages[suite.name] = results, folder.name
         print()
         print(leaderboard_text(results, suite.episodes))
+    stages = stages_of_run(per_suite, seconds, args.workers or os.cpu_count() or 1)
     if board:
         episodes = {s.name: s.episodes for s in suites}
-        written += write_board(per_suite, out, pages, episodes)
+        written += write_board(per_suite, out, pages, episodes, stages)
         print()
         print(board_text(per_suite, episodes))
+    print()
+    print(stages_text(stages) + f"\n  total: {time.perf_counter() - started:.0f} s")
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
     return _report_failures(per_suite, specs)
 

@@ -170,7 +170,10 @@ class BenchArgs:
     )
     address: str | None = option(None, "Ray cluster address (default: start a local instance)")
     workers: int | None = option(
-        None, "CPUs of the local Ray instance (default: all)", type=positive_int
+        None,
+        "isolators run at once (local) or CPUs of the local Ray instance (default: the "
+        "machine's cores)",
+        type=positive_int,
     )
 
 

@@ -11,6 +11,7 @@ isolators already ``ok`` for the same suite (by digest) and fdigym version are s
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 import platform
@@ -18,14 +19,16 @@ import signal
 import subprocess
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fdigym import __version__
+from fdigym import __version__, cache
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
 from fdigym.benchmarks.limit import LIMITS, limit_bounds
 from fdigym.benchmarks.registry import make_isolator
@@ -59,6 +62,7 @@ def run_part(
     isolator's name and obs mode. Every episode runs with its own seed, so a part's records
     equal those of the same episodes in a whole run."""
     isolator = make_isolator(spec, suite.env_kwargs)
+    found_before = Counter(cache.SOURCES)
     stop = len(suite.episodes) if stop is None else stop
     episodes = suite.episodes[start:stop]
     parts = []
@@ -85,6 +89,8 @@ def run_part(
         ),
         "engine_steps": steps,
         "act_seconds": sum(p.us_per_engine_step * p.engine_steps for p in parts) / 1e6,
+        "reset_seconds": sum(p.reset_seconds for p in parts),
+        "calibrations": dict(Counter(cache.SOURCES) - found_before),
     }
 
 
@@ -100,7 +106,15 @@ def entry_from_parts(suite: Suite, parts: Sequence[dict], wall_s: float) -> dict
         "obs_mode": parts[0]["obs_mode"],
         "metrics": metrics,
         "episodes": columns,
-        "timings": {"wall_s": wall_s, "engine_steps": steps},
+        "timings": {
+            "wall_s": wall_s,
+            "engine_steps": steps,
+            # the isolators' resets: their calibrations, and how those were found
+            "calibration_s": sum(p.get("reset_seconds", 0.0) for p in parts),
+            "calibrations": dict(
+                sum((Counter(p.get("calibrations", {})) for p in parts), Counter())
+            ),
+        },
     }
 
 
@@ -206,6 +220,104 @@ def _end_group(worker: Any) -> None:
     worker.join(5.0)
 
 
+@dataclass
+class _Job:
+    """One watched worker process and what the parent knows of it."""
+
+    worker: Any
+    receive: Any
+    counter: Any
+    started: float
+    reported: int = 0
+
+
+def _start(context: Any, task: Callable[..., dict]) -> _Job:
+    counter = context.Value("q", 0)
+    receive, send = context.Pipe(duplex=False)
+    worker = context.Process(target=_worker, args=(task, counter, send), daemon=True)
+    worker.start()
+    send.close()
+    return _Job(worker, receive, counter, time.monotonic())
+
+
+def _poll(job: _Job, time_limit_s: float | None, what: str) -> dict | None:
+    """The job's entry once it has one (a result, or the failure that ended it); None while
+    it runs."""
+    entry = None
+    if job.receive.poll(0):
+        try:
+            entry = job.receive.recv()
+        except (EOFError, OSError):
+            entry = _exit_failure(job, what)
+    elif not job.worker.is_alive() and not job.receive.poll(0.2):
+        entry = _exit_failure(job, what)
+    elif time_limit_s is not None and time.monotonic() - job.started > time_limit_s:
+        entry = {
+            "status": "failed",
+            "error": f"ran past its time limit of {time_limit_s:g} s (killed)",
+        }
+    return entry
+
+
+def _exit_failure(job: _Job, what: str) -> dict:
+    job.worker.join(5.0)
+    code = job.worker.exitcode
+    reason = (
+        f"killed by signal {signal.Signals(-code).name}"
+        if code is not None and code < 0
+        else f"exited with status {code}"
+    )
+    return {"status": "failed", "error": f"{what}'s process {reason} before returning a result"}
+
+
+def _finish(job: _Job) -> None:
+    job.worker.join(5.0)
+    job.receive.close()
+    _end_group(job.worker)
+
+
+def run_watched(
+    tasks: Sequence[Callable[..., dict]],
+    *,
+    workers: int = 1,
+    time_limit_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+    what: Sequence[str] | None = None,
+) -> Iterator[tuple[int, dict]]:
+    """``(k, entry)`` of each ``tasks[k](progress=...)`` (an isolator's or a bound's
+    evaluation) as it ends, at most ``workers`` at a time, each in a worker process watched
+    from here: a time limit per task enforced by killing the worker's process group, and
+    exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the
+    task does to its own process (``sys.exit``, ``os._exit``, ignoring signals, changing
+    directory, starting children). ``what[k]`` names task ``k`` in those reasons."""
+    names = list(what) if what is not None else ["the isolator"] * len(tasks)
+    context = _worker_context()
+    waiting = list(range(len(tasks)))
+    running: dict[int, _Job] = {}
+    try:
+        while waiting or running:
+            while waiting and len(running) < max(int(workers), 1):
+                k = waiting.pop(0)
+                running[k] = _start(context, tasks[k])
+            ended = None
+            for k, job in running.items():
+                if progress is not None and job.counter.value > job.reported:
+                    progress(job.counter.value - job.reported)
+                    job.reported = job.counter.value
+                entry = _poll(job, time_limit_s, names[k])
+                if entry is not None:
+                    ended = k, entry
+                    break
+            if ended is None:
+                time.sleep(0.1)
+                continue
+            _finish(running.pop(ended[0]))
+            yield ended
+    finally:
+        for job in running.values():
+            _finish(job)
+
+
 def run_isolated(
     task: Callable[..., dict],
     *,
@@ -213,48 +325,9 @@ def run_isolated(
     progress: Callable[[int], None] | None = None,
     what: str = "the isolator",
 ) -> dict:
-    """``task(progress=...)`` (an isolator's or a bound's evaluation) in a worker process,
-    watched from here: a time limit enforced by killing the worker's process group, and
-    exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the
-    task does to its own process (``sys.exit``, ``os._exit``, ignoring signals, changing
-    directory, starting children)."""
-    context = _worker_context()
-    counter = context.Value("q", 0)
-    receive, send = context.Pipe(duplex=False)
-    worker = context.Process(target=_worker, args=(task, counter, send), daemon=True)
-    worker.start()
-    send.close()
-    start, reported, entry = time.monotonic(), 0, None
-    try:
-        while entry is None:
-            if receive.poll(0.2):
-                try:
-                    entry = receive.recv()
-                except (EOFError, OSError):
-                    break
-            elif not worker.is_alive() and not receive.poll(0.2):
-                break
-            if progress is not None and counter.value > reported:
-                progress(counter.value - reported)
-                reported = counter.value
-            if time_limit_s is not None and time.monotonic() - start > time_limit_s:
-                return {
-                    "status": "failed",
-                    "error": f"ran past its time limit of {time_limit_s:g} s (killed)",
-                }
-        worker.join(5.0)
-        code = worker.exitcode
-    finally:
-        receive.close()
-        _end_group(worker)
-    if entry is not None:
-        return entry
-    reason = (
-        f"killed by signal {signal.Signals(-code).name}"
-        if code is not None and code < 0
-        else f"exited with status {code}"
-    )
-    return {"status": "failed", "error": f"{what}'s process {reason} before returning a result"}
+    """``task(progress=...)`` in a watched worker process (:func:`run_watched`): its entry."""
+    ((_, entry),) = run_watched([task], time_limit_s=time_limit_s, progress=progress, what=[what])
+    return entry
 
 
 def evaluate_isolated(
@@ -283,17 +356,21 @@ def run_suite(
     chunk: int | None = None,
     bounds: bool = True,
     executor: Callable[..., dict] | None = None,
+    workers: int | None = None,
+    cost_hints: dict[str, float] | None = None,
 ) -> dict:
     """Evaluate isolators ``specs`` on ``suite``; write and return ``out_dir/results.json``.
 
-    Each isolator runs in its own worker process (:func:`evaluate_isolated`) and gets at most
-    ``time_limit_s`` seconds (construction, calibration and the run); one that raises,
-    returns bad actions, exits, crashes or runs out of time is recorded as failed, and the
-    others go on. ``executor`` (default :func:`evaluate_isolated`) runs one isolator on the
-    suite and returns its entry (:mod:`fdigym.benchmarks.executors`: ``ray``).
-    With ``bounds``, the suite's limits ``limit`` and ``limit@FA``
-    (:mod:`fdigym.benchmarks.limit`) are computed once, in a watched worker under the same
-    time limit, and kept under ``results["bounds"]``: never ranked.
+    Each isolator runs in its own worker process, ``workers`` at a time (default: the
+    machine's cores), and gets at most ``time_limit_s`` seconds (construction, calibration
+    and the run); one that raises, returns bad actions, exits, crashes or runs out of time is
+    recorded as failed, and the others go on. ``executor`` (default: those local workers)
+    runs one isolator on the suite and returns its entry (:mod:`fdigym.benchmarks.executors`:
+    ``ray``, which spreads each isolator's episodes). With ``bounds``, the suite's limits
+    ``limit`` and ``limit@FA`` (:mod:`fdigym.benchmarks.limit`) are computed once, as a task
+    beside the isolators under the same time limit, and kept under ``results["bounds"]``:
+    never ranked. ``cost_hints`` (seconds per episode by spec, ``"the limits"`` for the
+    limits) start the costliest first.
 
     Entries kept from an earlier run into ``out_dir`` are shown only verified: their metrics
     are recomputed from their stored episodes (``"origin": "kept"``, or ``"corrected"``
@@ -326,7 +403,9 @@ def run_suite(
             log,
             chunk,
             bounds,
-            executor or evaluate_isolated,
+            None if executor in (None, evaluate_isolated) else executor,
+            workers or os.cpu_count() or 1,
+            dict(cost_hints or {}),
         )
 
 
@@ -340,45 +419,110 @@ def _run_suite(
     log: Callable[[str], None],
     chunk: int | None,
     bounds: bool,
-    executor: Callable[..., dict],
+    executor: Callable[..., dict] | None,
+    workers: int,
+    cost_hints: dict[str, float],
 ) -> dict:
     results = _results_header(suite, previous, log)
-    steps_per_episode = _max_steps(suite)
-    for spec in specs:
-        done = results["isolators"].get(spec, {})
-        if done.get("origin") == "corrected":
-            log(
-                f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
-                "results file); rerunning it"
-            )
-            done = {}
-        if done.get("status") == "ok":
-            log(f"{spec}: done earlier, skipped (use --force to rerun)")
-            continue
-        bar = _progress(progress_bar, len(suite.episodes) * (steps_per_episode + 1), spec)
-        try:
-            entry = executor(
-                spec,
-                suite,
-                chunk=chunk or CHUNK,
+    todo = [spec for spec in specs if _to_run(results["isolators"].get(spec, {}), spec, log)]
+    limits = bounds and any(results["bounds"].get(n, {}).get("status") != "bound" for n in LIMITS)
+    # The costliest first (by the hints: seconds per episode elsewhere), so that the last to
+    # end is a short one; the limits are a task like the others.
+    names = sorted(
+        [*todo, *([LIMITS_TASK] if limits else [])],
+        key=lambda name: -cost_hints.get(name, math.inf),
+    )
+    steps = len(suite.episodes) * (_max_steps(suite) + 1)
+    bar = _progress(progress_bar, steps * len(names), suite.name)
+    if bar is not None and log is print:
+        log = bar.write  # lines above the bar instead of through it
+    tasks = [
+        partial(_limits_task, suite, _max_steps(suite) + 1)
+        if name == LIMITS_TASK
+        else partial(evaluate, name, suite, chunk=chunk or CHUNK)
+        for name in names
+    ]
+    try:
+        if executor is None:  # local: watched worker processes, ``workers`` at a time
+            ended = run_watched(
+                tasks,
+                workers=workers,
                 time_limit_s=time_limit_s,
                 progress=bar.update if bar else None,
+                what=["the limits" if n == LIMITS_TASK else "the isolator" for n in names],
             )
-        finally:
-            if bar:
-                bar.close()
-        entry["origin"] = "computed"
-        results["isolators"][spec] = entry
-        results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        write_json_atomic(path, results)
-        log(
-            f"{spec}: {entry['status']}"
-            + (f" ({shorten(entry['error'], 300)})" if "error" in entry else "")
-        )
+        else:  # one isolator at a time, the executor spreading its episodes
+            ended = (
+                (
+                    k,
+                    run_isolated(
+                        tasks[k],
+                        time_limit_s=time_limit_s,
+                        progress=bar.update if bar else None,
+                        what="the limits",
+                    )
+                    if name == LIMITS_TASK
+                    else executor(
+                        name,
+                        suite,
+                        chunk=chunk or CHUNK,
+                        time_limit_s=time_limit_s,
+                        progress=bar.update if bar else None,
+                    ),
+                )
+                for k, name in enumerate(names)
+            )
+        for k, entry in ended:
+            if names[k] == LIMITS_TASK:
+                _record_limits(suite, results, entry, log)
+            else:
+                _record(results, specs, names[k], entry, log)
+            results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            write_json_atomic(path, results)
+    finally:
+        if bar:
+            bar.close()
     write_json_atomic(path, results)  # the verified kept entries, even when nothing ran
-    if bounds and any(results["bounds"].get(n, {}).get("status") != "bound" for n in LIMITS):
-        _add_limits(suite, results, path, progress_bar, time_limit_s, log)
     return json.loads(path.read_text())
+
+
+def cost_per_episode(results: dict) -> dict[str, float]:
+    """Seconds per episode of each computed entry of ``results`` (and of its limits, under
+    :data:`LIMITS_TASK`): what :func:`run_suite` orders another suite's tasks by."""
+    episodes = max(int(results["suite"]["episodes"]), 1)
+    entries = {**results["isolators"], LIMITS_TASK: results.get("bounds", {}).get(LIMITS[0], {})}
+    return {
+        name: entry["timings"]["wall_s"] / episodes
+        for name, entry in entries.items()
+        if "wall_s" in entry.get("timings", {})
+    }
+
+
+def _to_run(done: dict, spec: str, log: Callable[[str], None]) -> bool:
+    if done.get("origin") == "corrected":
+        log(
+            f"{spec}: stored metrics do not match its stored episodes (edited or damaged "
+            "results file); rerunning it"
+        )
+        return True
+    if done.get("status") == "ok":
+        log(f"{spec}: done earlier, skipped (use --force to rerun)")
+        return False
+    return True
+
+
+def _record(
+    results: dict, specs: Sequence[str], spec: str, entry: dict, log: Callable[[str], None]
+) -> None:
+    """``entry`` into ``results``, the isolators kept in the order they were asked for."""
+    entry["origin"] = "computed"
+    entries = {**results["isolators"], spec: entry}
+    order = [s for s in specs if s in entries] + [s for s in entries if s not in specs]
+    results["isolators"] = {s: entries[s] for s in order}
+    log(
+        f"{spec}: {entry['status']}"
+        + (f" ({shorten(entry['error'], 300)})" if "error" in entry else "")
+    )
 
 
 def _results_header(suite: Suite, previous: dict | None, log: Callable[[str], None]) -> dict:
@@ -438,40 +582,36 @@ def _bound_holds(suite: Suite, name: str, entry: dict, log: Callable[[str], None
     return False
 
 
-def _add_limits(
-    suite: Suite,
-    results: dict,
-    path: Path,
-    progress_bar: bool,
-    time_limit_s: float | None,
-    log: Callable[[str], None],
-) -> None:
-    """Compute the limits of ``suite`` in a watched worker into ``results`` and write them; a
-    failure (time limit, memory, crash) is recorded for both, as for an isolator."""
-    bar = _progress(progress_bar, len(suite.episodes), "limits", unit="episode")
-    try:
-        found = run_isolated(
-            partial(_limits_task, suite),
-            time_limit_s=time_limit_s,
-            progress=bar.update if bar else None,
-            what="the limits",
-        )
-    finally:
-        if bar:
-            bar.close()
+def _record_limits(suite: Suite, results: dict, found: dict, log: Callable[[str], None]) -> None:
+    """The limits' task's result into ``results``; a failure (time limit, memory, crash) is
+    recorded for both, as for an isolator."""
     for name in LIMITS:
         entry = found["bounds"][name] if found["status"] == "bound" else dict(found)
         if entry["status"] == "bound":
+            entry["timings"] = found["timings"]
             entry["checksum"] = bound_checksum(entry, suite, __version__)
             log(f"{name}: score {entry['metrics']['score']:.3f}")
         else:
             log(f"{name}: failed ({shorten(entry['error'], 300)})")
         results["bounds"][name] = entry
-    write_json_atomic(path, results)
 
 
-def _limits_task(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
-    return {"status": "bound", "bounds": limit_bounds(suite, progress)}
+#: The name of the limits' task among an isolator's (never a spec: it has a space).
+LIMITS_TASK = "the limits"
+
+
+def _limits_task(
+    suite: Suite, steps_per_episode: int, progress: Callable[[int], None] | None = None
+) -> dict:
+    start = time.perf_counter()
+    found = limit_bounds(
+        suite, None if progress is None else lambda n: progress(n * steps_per_episode)
+    )
+    return {
+        "status": "bound",
+        "bounds": found,
+        "timings": {"wall_s": time.perf_counter() - start},
+    }
 
 
 def _max_steps(suite: Suite) -> int:

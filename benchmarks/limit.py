@@ -45,7 +45,6 @@ import numpy as np
 from fdigym import __version__
 from fdigym.benchmarks.scoring import column_metrics, declaration_columns
 from fdigym.benchmarks.snr import REPLACING, isolation_snr
-from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.core import resolve_options
@@ -177,7 +176,7 @@ def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
         return FALSE_ALARMS.threshold(finite)
 
     key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), _decoy_pool(suite), _code_digest()]
-    return calibrated(key, lambda: cached_number(key, calibrate))
+    return float(calibrated(key, calibrate))
 
 
 def _code_digest() -> str:

@@ -5,11 +5,9 @@ that two runs never write one folder."""
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -56,38 +54,6 @@ def write_json_atomic(path: Path, data: dict) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-#: Environment variable naming the folder of cached calibrations (default ``~/.cache/fdigym``).
-CACHE_ENV = "FDIGYM_CACHE"
-
-
-def cached_number(key: object, compute: Callable[[], float], folder: str = "calibrations") -> float:
-    """``compute()``, kept on disk under the SHA-256 of ``key`` (JSON: everything the number
-    depends on), so that a later run, or another process of this one, reads it back. A cache
-    file that does not parse or whose checksum does not hold is recomputed and rewritten; a
-    cache folder that cannot be written only costs the recomputation."""
-    text = json.dumps(jsonable(key), sort_keys=True, separators=(",", ":"), default=str)
-    digest = hashlib.sha256(text.encode()).hexdigest()
-    root = Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "fdigym")
-    path = root / folder / f"{digest}.json"
-    try:
-        stored = json.loads(path.read_text())
-        value = float(stored["value"])
-        if stored["key"] == digest and stored["check"] == _check(digest, value):
-            return value
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
-    value = float(compute())
-    try:
-        write_json_atomic(path, {"key": digest, "value": value, "check": _check(digest, value)})
-    except OSError:
-        pass
-    return value
-
-
-def _check(digest: str, value: float) -> str:
-    return hashlib.sha256(f"{digest}:{value!r}".encode()).hexdigest()
 
 
 def check_writable(out_dir: str | Path) -> Path:

@@ -24,6 +24,7 @@ class EpisodeRecords:
     t_end: np.ndarray  # seconds at the end of the episode
     us_per_engine_step: float
     engine_steps: int
+    reset_seconds: float = 0.0  # the isolator's reset (where it calibrates), not in the above
 
 
 def run_episodes(
@@ -38,14 +39,16 @@ def run_episodes(
     has seed ``seed[i]`` (or ``seed + i``), so its engine and noise are those of
     ``gym.make(...).reset(seed=seed[i], options=options[i])`` whatever the batch.
 
-    The isolator's :meth:`reset` (where it may calibrate) is not timed; its ``act`` calls are.
+    The isolator's :meth:`reset` (where it may calibrate) and its ``act`` calls are timed apart.
     Rows keep stepping after their episode ends (the batch moves as one array) but only the
     first episode of each row counts; the run stops when every row has ended.
     """
     n = len(options)
     venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), **observation_kwargs(isolator)})
     obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
+    start = time.perf_counter()
     isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
+    reset_seconds = time.perf_counter() - start
     outcome = np.full(n, None, dtype=object)
     declared = np.full(n, None, dtype=object)
     delay = np.full(n, np.nan)
@@ -53,6 +56,7 @@ def run_episodes(
     done = np.zeros(n, dtype=bool)
     finished = np.zeros(n, dtype=bool)
     compute, steps = 0.0, 0
+    retire = getattr(isolator, "retire", None)
     while not finished.all():
         start = time.perf_counter()
         actions = np.asarray(isolator.act(obs, done))
@@ -75,8 +79,16 @@ def run_episodes(
             delay[new] = info["delay"][new]
             t_end[new] = info["t"][new]
             finished |= new
+            if retire is not None:
+                retire(finished.copy())
         if progress is not None:
             progress(n)
     return EpisodeRecords(
-        outcome, declared, delay, t_end, 1e6 * compute / max(steps * n, 1), steps * n
+        outcome,
+        declared,
+        delay,
+        t_end,
+        1e6 * compute / max(steps * n, 1),
+        steps * n,
+        reset_seconds,
     )

@@ -4,13 +4,14 @@ decision thresholds from fault-free statistics for a stated false-alarm target."
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from fdigym.cache import code_digest, disk_cached
 from fdigym.splits import SEED_RANGES
 
 #: Fraction of fault-free peaks above which :func:`tail_threshold` fits the exponential tail.
@@ -109,7 +110,10 @@ class Isolator(Protocol):
     episode ended on the previous step (their ``obs`` is the first of a new episode), so
     stateful isolators restart those rows. An isolator with a true ``observe_operating_point``
     attribute (optional, default False) gets the episode's operating point (power setting, a
-    known input) as a last observation entry.
+    known input) as a last observation entry. An isolator with a ``retire(rows)`` method
+    (optional) is told which rows no longer count (a boolean mask ``(n_envs,)``, rows whose
+    first episode ended, growing until the next ``reset``): their actions are ignored, so it
+    may skip their computation.
     """
 
     name: str
@@ -187,12 +191,16 @@ def tail_threshold(
     return max(level, floor)
 
 
-def calibrated(key: object, calibrate: Callable[[], _T]) -> _T:
-    """``calibrate()``, computed once per ``key`` in this process: ``key`` describes everything
-    the threshold depends on (JSON, names first), so that isolators built again for the same
-    configuration (every suite's worker, every chunk) do not simulate its fault-free engines
-    again."""
+def calibrated(
+    key: object, calibrate: Callable[[], _T], code: Iterable[str] = ()
+) -> float | np.ndarray:
+    """``calibrate()`` (a threshold or an array of them), computed once per ``key``: ``key``
+    describes everything the threshold depends on but the code (JSON, names first), ``code``
+    names the modules whose packages hold that code (the core's is always included). Kept in
+    this process, so that isolators built again for the same configuration (every chunk) do
+    not simulate its fault-free engines again, and on disk (:func:`fdigym.cache.disk_cached`),
+    so that other processes, later runs and the shipped calibrations serve it too."""
     text = json.dumps(key, sort_keys=True, default=str)
     if text not in _CALIBRATED:
-        _CALIBRATED[text] = calibrate()
+        _CALIBRATED[text] = disk_cached([key, code_digest(tuple(code))], calibrate)
     return _CALIBRATED[text]

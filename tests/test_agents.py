@@ -7,8 +7,14 @@ import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from fdigym.agents.architectures import ARCHITECTURES, CONSTANT_FEATURE_STD, build_model
-from fdigym.agents.classifiers import LearnedIsolator, load_checkpoint, save_checkpoint
-from fdigym.agents.common import checkpoint_digest
+from fdigym.agents.classifiers import (
+    EXACT_BATCH,
+    LearnedIsolator,
+    load_checkpoint,
+    save_checkpoint,
+    shipped_classifier,
+)
+from fdigym.agents.common import checkpoint_digest, torch_threads
 from fdigym.agents.datasets import (
     generate_dataset,
     labels_over_time,
@@ -28,6 +34,7 @@ from fdigym.agents.pretrained import CLASSIFIERS, SHIPPED
 from fdigym.agents.rl import RLIsolator
 from fdigym.agents.rl.env import SB3VecEnv
 from fdigym.benchmarks.registry import make_isolator
+from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21_env import GE21Env
 from fdigym.envs.innovation_features import INNOVATION_FEATURES
@@ -591,3 +598,42 @@ def test_an_rl_checkpoint_with_an_edited_setting_is_refused(tmp_path, field, val
     torch.save({**data, "settings": {**data["settings"], field: value}}, tmp_path / "ppo.pt")
     with pytest.raises(ValueError, match="header does not match its SHA-256"):
         RLIsolator.from_checkpoint(tmp_path / "ppo.pt")
+
+
+@pytest.mark.parametrize(
+    "kind", [k for k in CLASSIFIERS if ARCHITECTURES[k].evaluation_stride == 1]
+)
+def test_a_rows_logits_do_not_depend_on_the_batch_it_is_computed_in(kind):
+    # what lets a classifier skip retired rows: a row gives the same logits in any batch of
+    # EXACT_BATCH rows or more
+    isolator = shipped_classifier(kind)
+    model, std = isolator.model, isolator.model.standardize
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(600, isolator.window, std.mean.numel(), generator=g) * std.std + std.mean
+    with torch_threads(1), torch.inference_mode():
+        full = model(x)
+        for size in (EXACT_BATCH, EXACT_BATCH + 7, 100, 599):
+            rows = torch.randperm(600, generator=g)[:size].sort().values
+            assert torch.equal(model(x[rows]), full[rows]), size
+
+
+@pytest.mark.parametrize("name", ["tcn-both", "minirocket-raw"])
+def test_retiring_ended_rows_leaves_every_episode_as_it_was(name):
+    suite = builtin_suite("standard/test", 80)
+    records = []
+    for retire in (True, False):
+        isolator = make_isolator(name)
+        if not retire:
+            isolator.retire = lambda rows: None
+        records.append(
+            run_episodes(
+                isolator,
+                [e["options"] for e in suite.episodes],
+                seed=[e["seed"] for e in suite.episodes],
+            )
+        )
+    with_retire, without = records
+    assert list(with_retire.declared) == list(without.declared)
+    assert list(with_retire.outcome) == list(without.outcome)
+    np.testing.assert_array_equal(with_retire.t_end, without.t_end)
+    assert sum(d is not None for d in with_retire.declared) > 30  # rows did retire

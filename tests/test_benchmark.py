@@ -481,3 +481,26 @@ def test_the_published_json_schemas_are_current():
         assert json.loads((folder / name).read_text()) == schema, (
             f"docs/schemas/{name} is stale: run python -m fdigym.benchmarks.formats docs/schemas"
         )
+
+
+def test_isolators_run_at_once_record_what_one_at_a_time_records(tmp_path):
+    suite = builtin_suite("standard/test", size=24)
+    specs = ["gps-direction", "_plugin_isolators:Raises", "fica", "cusum-gpv"]
+    runs = {}
+    for workers in (1, 2):
+        runs[workers] = run_suite(
+            suite,
+            specs,
+            tmp_path / str(workers),
+            progress_bar=False,
+            bounds=False,
+            workers=workers,
+            cost_hints={"fica": 2.0, "cusum-gpv": 1.0},
+            log=lambda _: None,
+        )["isolators"]
+    assert list(runs[1]) == list(runs[2]) == specs  # in the order asked for, not of ending
+    for spec in specs:
+        assert runs[1][spec]["status"] == runs[2][spec]["status"]
+        assert runs[1][spec].get("episodes") == runs[2][spec].get("episodes")
+    assert "isolator exploded" in runs[2][specs[1]]["error"]
+    assert runs[2]["fica"]["timings"]["calibrations"]  # its threshold, found or computed

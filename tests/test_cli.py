@@ -295,15 +295,18 @@ def test_bench_options_reach_the_harness(tmp_path, monkeypatch):
 
     def fake_run_suite(suite, specs, out_dir, **kwargs):
         seen.append((suite.name, list(specs), kwargs))
-        return {"suite": {"name": suite.name}, "isolators": {s: {"status": "ok"} for s in specs}}
+        return {
+            "suite": {"name": suite.name, "episodes": len(suite.episodes)},
+            "isolators": {s: {"status": "ok"} for s in specs},
+        }
 
     monkeypatch.setattr(harness, "run_suite", fake_run_suite)
     monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
     monkeypatch.setattr(report, "leaderboard_text", lambda results, episodes=None: "")
     args = f"bench --suite paper --isolator fica --out {tmp_path} --time-limit 7 --chunk 9 --force"
-    assert main([*args.split(), "--no-progress"]) == 0
+    assert main([*args.split(), "--workers", "3", "--no-progress"]) == 0
     ((suite, specs, kwargs),) = seen
-    assert suite == "paper" and specs == ["fica"]
+    assert suite == "paper" and specs == ["fica"] and kwargs["workers"] == 3
     assert kwargs["time_limit_s"] == 7.0 and kwargs["chunk"] == 9 and kwargs["force"] is True
     assert kwargs["progress_bar"] is False and kwargs["executor"] is harness.evaluate_isolated
     assert main(["bench", "--executor", "local", "--address", "x:1", "--out", str(tmp_path)]) == 2
@@ -353,7 +356,10 @@ def test_training_seeds_add_the_shipped_replicas_beside_their_entry(tmp_path, mo
 
     def fake_run_suite(suite, specs, out_dir, **kwargs):
         seen.append(list(specs))
-        return {"suite": {"name": suite.name}, "isolators": {s: {"status": "ok"} for s in specs}}
+        return {
+            "suite": {"name": suite.name, "episodes": len(suite.episodes)},
+            "isolators": {s: {"status": "ok"} for s in specs},
+        }
 
     monkeypatch.setattr(harness, "run_suite", fake_run_suite)
     monkeypatch.setattr(report, "write_report", lambda *a, **k: [])

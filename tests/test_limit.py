@@ -16,7 +16,6 @@ from fdigym.benchmarks.report import (
     scored_above_limit,
 )
 from fdigym.benchmarks.scoring import stored_metrics_hold
-from fdigym.benchmarks.storage import cached_number
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, SurrogateParameters, outputs, state_derivative
@@ -195,25 +194,3 @@ def test_the_linear_model_is_the_surrogates_jacobian():
             D[:, j], (outputs(p, x0, du) - outputs(p, x0, -du))[0] / (2 * h), atol=1e-6
         )
     assert C.shape == (3, 2) and B.shape == (2, 3)
-
-
-def test_a_cached_calibration_is_read_back_and_a_corrupted_one_rebuilt(tmp_path, monkeypatch):
-    monkeypatch.setenv("FDIGYM_CACHE", str(tmp_path))
-    calls = []
-
-    def compute():
-        calls.append(1)
-        return 13.5
-
-    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
-    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
-    assert len(calls) == 1
-    (path,) = (tmp_path / "calibrations").iterdir()
-    for damage in ('{"key": "x", "value": 1.0, "check": "y"}', "{trunc", ""):
-        path.write_text(damage)
-        assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
-    edited = path.read_text().replace("13.5", "99.0")
-    path.write_text(edited)
-    assert cached_number(["limit@FA", {"dt": 0.02}], compute) == 13.5
-    assert len(calls) == 5
-    assert cached_number(["limit@FA", {"dt": 0.05}], compute) == 13.5 and len(calls) == 6

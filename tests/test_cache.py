@@ -1,0 +1,78 @@
+"""The disk cache of calibrations: read back, rebuilt when damaged, shipped values served,
+values of other code never read."""
+
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from fdigym import cache
+
+
+@pytest.fixture
+def folders(tmp_path, monkeypatch):
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / "user"))
+    monkeypatch.setattr(cache, "SHIPPED", tmp_path / "shipped")
+    return tmp_path / "user" / "calibrations", tmp_path / "shipped"
+
+
+def test_a_cached_calibration_is_read_back_and_a_corrupted_one_rebuilt(folders):
+    user, _ = folders
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return 13.5
+
+    key = ["limit@FA", {"dt": 0.02}]
+    assert cache.disk_cached(key, compute) == 13.5
+    assert cache.disk_cached(key, compute) == 13.5
+    assert len(calls) == 1
+    (path,) = user.iterdir()
+    for damage in ('{"key": "x", "value": 1.0, "check": "y"}', "{trunc", ""):
+        path.write_text(damage)
+        assert cache.disk_cached(key, compute) == 13.5
+    path.write_text(path.read_text().replace("13.5", "99.0"))
+    assert cache.disk_cached(key, compute) == 13.5
+    assert len(calls) == 5
+    assert cache.disk_cached(["limit@FA", {"dt": 0.05}], compute) == 13.5 and len(calls) == 6
+
+
+def test_arrays_round_trip_and_shipped_values_serve_an_empty_user_cache(folders):
+    user, shipped = folders
+    value = cache.disk_cached(["bank", 1], lambda: np.array([1.5, 2.25, 3.0]))
+    np.testing.assert_array_equal(value, [1.5, 2.25, 3.0])
+    (path,) = user.iterdir()
+    shipped.mkdir()
+    path.rename(shipped / path.name)
+    before = cache.SOURCES["shipped"]
+    value = cache.disk_cached(["bank", 1], lambda: pytest.fail("recomputed a shipped value"))
+    np.testing.assert_array_equal(value, [1.5, 2.25, 3.0])
+    assert cache.SOURCES["shipped"] == before + 1
+    # a damaged shipped value is recomputed (into the user's cache; the package is read only)
+    record = json.loads((shipped / path.name).read_text())
+    (shipped / path.name).write_text(json.dumps({**record, "value": [9.0, 9.0, 9.0]}))
+    assert cache.disk_cached(["bank", 1], lambda: 7.0) == 7.0
+    assert (user / path.name).is_file()
+
+
+def test_a_calibration_of_other_code_is_not_read_back(folders, tmp_path, monkeypatch):
+    package = tmp_path / "plugin"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "rule.py").write_text("LEVEL = 1\n")
+    module = types.ModuleType("plugin_under_test")
+    module.__file__ = str(package / "__init__.py")
+    monkeypatch.setitem(sys.modules, "plugin_under_test", module)
+    digest = cache.code_digest.__wrapped__
+    first = digest(("plugin_under_test",))
+    assert digest(("plugin_under_test",)) == first
+    (package / "rule.py").write_text("LEVEL = 2\n")
+    assert digest(("plugin_under_test",)) != first
+    calls = []
+    for level in (1, 2, 1):
+        (package / "rule.py").write_text(f"LEVEL = {level}\n")
+        cache.disk_cached(["rule", digest(("plugin_under_test",))], lambda: calls.append(1) or 4.0)
+    assert len(calls) == 2  # the first code's value is read back when that code returns
