@@ -271,6 +271,8 @@ class LearnedIsolator:
         """Rows (mask ``(n,)``) whose actions no longer count: their logits are not computed
         (:meth:`log_odds` gives them ``-inf``)."""
         self._retired = np.asarray(rows, dtype=bool).copy()
+        if hasattr(self.stream, "retire"):
+            self.stream.retire(self._retired)
 
     def log_odds(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Log-odds ``(n, 6)`` of each component against ``none`` after this sample; ``-inf``

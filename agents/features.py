@@ -160,6 +160,10 @@ class GLRStream:
         self.bank.reset(n)
         self._out = np.zeros((n, GLR_FEATURES), dtype=np.float32)
 
+    def retire(self, rows: np.ndarray) -> None:
+        """Rows (mask ``(n,)``) no longer needed: the bank stops computing them."""
+        self.bank.retire(rows)
+
     def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add a sample to every row (``restart`` rows begin a new episode with it); the
         features and which rows are ready."""

@@ -177,16 +177,20 @@ def glr_step(
     v, node, count, ref, q, acc, age, slot, above, leader, last, run,
     Aq, By, Bu, Cq, Du, W, sig, ginv,
     referenced, flatline, reference_steps, stride, threshold, margin, persistence,
-    best, profile_best, stat, action,
+    live, best, profile_best, stat, action,
 ):  # fmt: skip
-    """One sample of every row: the reference while ``count < reference_steps``, then the
-    innovation filter, the candidate onsets' correlations and the decision (see the module
-    docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``profile_best`` (``Lambda_cf``,
-    ``(n, 6, P)``), ``stat`` (``max_c Lambda_c``; all 0 during the reference) and ``action``."""
+    """One sample of every ``live`` row: the reference while ``count < reference_steps``,
+    then the innovation filter, the candidate onsets' correlations and the decision (see the
+    module docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``profile_best``
+    (``Lambda_cf``, ``(n, 6, P)``), ``stat`` (``max_c Lambda_c``; all 0 during the reference)
+    and ``action``; rows not ``live`` are left as they were, their action 0."""
     n_rows, n_cand = age.shape
     n_comp = acc.shape[2]
     eps = np.empty(3)
     for i in range(n_rows):
+        if not live[i]:
+            action[i] = 0
+            continue
         k = count[i]
         count[i] = k + 1
         action[i] = 0
@@ -338,9 +342,15 @@ class GLRBank:
         self._last = np.zeros((n, 3))
         self._run = np.zeros((n, 3), dtype=np.int64)
         self._fresh = np.ones(n, dtype=bool)
+        self._live = np.ones(n, dtype=bool)
         self.statistic = np.zeros(n)
         self.component_statistics = np.zeros((n, len(COMPONENTS)))
         self.profile_statistics = np.zeros((n, len(COMPONENTS), n_prof))
+
+    def retire(self, rows: np.ndarray) -> None:
+        """Rows (mask ``(n,)``) whose actions no longer count: they are not computed (their
+        statistics keep their last values, their actions are 0) until the next reset."""
+        self._live = ~np.asarray(rows, dtype=bool)
 
     @property
     def referenced(self) -> np.ndarray:
@@ -387,6 +397,7 @@ class GLRBank:
             np.inf if self.threshold is None else self.threshold,
             self.margin,
             self.persistence,
+            self._live,
             self.component_statistics,
             self.profile_statistics,
             self.statistic,

@@ -332,11 +332,12 @@ def _board_html(
 
 
 def stages_of_run(
-    per_suite: dict[str, dict], seconds: dict[str, dict[str, float]], workers: int
+    per_suite: dict[str, dict], run_s: float, report_s: dict[str, float], workers: int
 ) -> dict:
-    """Where a run's time went: per suite its wall seconds (``seconds[suite]``: ``run`` and
-    ``report``), the limits' and each entry computed in this run (wall, of which calibration,
-    and how its calibrations were found: shipped, cached, computed)."""
+    """Where a run's time went: the run's wall seconds (every suite's tasks share the
+    workers), and per suite its report's seconds, the limits' and each entry computed in this
+    run (wall, of which calibration, and how its calibrations were found: shipped, cached,
+    computed); entries read from shipped results are counted, with their check's episodes."""
     suites = {}
     for suite, results in per_suite.items():
         entries = {
@@ -351,18 +352,19 @@ def stages_of_run(
         }
         limits = results.get("bounds", {}).get(LIMITS[0], {})
         suites[suite] = {
-            **{f"{k}_s": v for k, v in seconds[suite].items()},
+            "report_s": report_s[suite],
             "limits_s": limits.get("timings", {}).get("wall_s")
-            if limits.get("origin") != "kept"
+            if limits.get("origin") == "computed"
             else None,
             "entries": entries,
+            "shipped": sum(e.get("origin") == "shipped" for e in results["isolators"].values()),
         }
-    return {"workers": workers, "suites": suites}
+    return {"workers": workers, "run_s": run_s, "suites": suites}
 
 
 def stages_text(stages: dict) -> str:
     """The terminal summary of :func:`stages_of_run`: a line per suite, the slowest entries."""
-    lines = [f"time by stage ({stages['workers']} worker(s)):"]
+    lines = [f"time by stage: run {stages['run_s']:.0f} s on {stages['workers']} worker(s)"]
     total: dict[str, float] = {}
     for suite, stage in stages["suites"].items():
         entries = stage["entries"]
@@ -371,11 +373,12 @@ def stages_text(stages: dict) -> str:
         found = sum((Counter(e["calibrations"]) for e in entries.values()), Counter())
         limits = stage.get("limits_s")
         lines.append(
-            f"  {suite}: {stage['run_s']:.0f} s ({len(entries)} entries computed, "
-            f"{compute:.0f} s of worker time, of which calibration {calibration:.0f} s"
+            f"  {suite}: {len(entries)} entries computed in {compute:.0f} s of worker time, of "
+            f"which calibration {calibration:.0f} s"
             + (f" [{', '.join(f'{n} {k}' for k, n in sorted(found.items()))}]" if found else "")
+            + (f"; {stage['shipped']} shipped and checked" if stage.get("shipped") else "")
             + (f"; limits {limits:.0f} s" if limits is not None else "")
-            + f"), report {stage['report_s']:.0f} s"
+            + f"; report {stage['report_s']:.0f} s"
         )
         for name, e in entries.items():
             total[name] = total.get(name, 0.0) + e["wall_s"]

@@ -18,10 +18,10 @@ from collections.abc import Callable, Sequence
 from functools import partial
 
 from fdigym import cache
-from fdigym.benchmarks.harness import run_watched
 from fdigym.benchmarks.limit import false_alarm_threshold
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, make_isolator
 from fdigym.benchmarks.suites import BOARD_SUITES, Suite, builtin_suite
+from fdigym.benchmarks.workers import run_watched
 
 
 def _calibrate(spec: str | None, suite: Suite, progress: Callable | None = None) -> dict:

@@ -98,19 +98,27 @@ def _calibration(args: CalibrationArgs) -> int:
 def _bench(args: BenchArgs) -> int:
     from fdigym.benchmarks.board import board_text, stages_of_run, stages_text, write_board
     from fdigym.benchmarks.executors import make_executor
-    from fdigym.benchmarks.harness import cost_per_episode, run_suite
+    from fdigym.benchmarks.harness import run_board
+    from fdigym.benchmarks.records import cost_per_episode
     from fdigym.benchmarks.registry import (
         BUILTIN_ISOLATORS,
         CHECKPOINT_PREFIX,
         isolator_factory,
     )
     from fdigym.benchmarks.report import leaderboard_text, write_report
+    from fdigym.benchmarks.shipped import shipped_results
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
     suites = [load_suite(name) for name in names]
     models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
     specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
+    asked = list(specs)
+    board = len(suites) > 1
+    # A new entry on the board: the built-in entries are read from the shipped results.
+    use_shipped = board and bool(args.isolator or models) and not args.recompute_all
+    if use_shipped:
+        specs += [name for name in BUILTIN_ISOLATORS if name not in specs]
     if args.training_seeds:
         from fdigym.agents.pretrained import replicas
 
@@ -121,37 +129,49 @@ def _bench(args: BenchArgs) -> int:
     out = check_writable(args.out)  # resolved before any plugin code runs
     if hasattr(executor, "start"):
         executor.start()  # a cluster that cannot be joined fails before any work
-    board = len(suites) > 1
     print(
         f"fdigym bench: {', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
         f"{len(specs)} isolator(s), report in {out}"
     )
-    per_suite, pages, written, hints, seconds = {}, {}, [], {}, {}
+    folders = [out / s.name.replace("/", "-") if board else out for s in suites]
+    found = {s.name: shipped_results(s) for s in suites}
+    if use_shipped:
+        for suite in suites:
+            if found[suite.name] is None:
+                print(
+                    f"{suite.name}: no results shipped for it with fdigym {__version__}: the "
+                    "built-in entries are computed"
+                )
     started = time.perf_counter()
-    for suite in suites:
-        folder = out / suite.name.replace("/", "-") if board else out
+    results_list = run_board(
+        suites,
+        specs,
+        folders,
+        force=args.force,
+        progress_bar=not args.no_progress,
+        time_limit_s=args.time_limit,
+        chunk=args.chunk,  # None: the harness's default
+        bounds=not args.no_bounds,
+        executor=executor,
+        workers=args.workers,
+        # the shipped run's costs order the tasks, costliest first
+        cost_hints={n: cost_per_episode(r) for n, r in found.items() if r is not None},
+        shipped={
+            n: {**r, "isolators": {k: v for k, v in r["isolators"].items() if k not in asked}}
+            for n, r in found.items()
+            if use_shipped and r is not None
+        },
+    )
+    run_s = time.perf_counter() - started
+    per_suite, pages, written, report_s = {}, {}, [], {}
+    for suite, folder, results in zip(suites, folders, results_list, strict=True):
         begin = time.perf_counter()
-        results = run_suite(
-            suite,
-            specs,
-            folder,
-            force=args.force,
-            progress_bar=not args.no_progress,
-            time_limit_s=args.time_limit,
-            chunk=args.chunk,  # None: the harness's default
-            bounds=not args.no_bounds,
-            executor=executor,
-            workers=args.workers,
-            cost_hints=hints,
-        )
-        hints = cost_per_episode(results)
-        ran = time.perf_counter()
         written += write_report(results, folder, suite.episodes)
-        seconds[suite.name] = {"run": ran - begin, "report": time.perf_counter() - ran}
+        report_s[suite.name] = time.perf_counter() - begin
         per_suite[suite.name], pages[suite.name] = results, folder.name
         print()
         print(leaderboard_text(results, suite.episodes))
-    stages = stages_of_run(per_suite, seconds, args.workers or os.cpu_count() or 1)
+    stages = stages_of_run(per_suite, run_s, report_s, args.workers or os.cpu_count() or 1)
     if board:
         episodes = {s.name: s.episodes for s in suites}
         written += write_board(per_suite, out, pages, episodes, stages)

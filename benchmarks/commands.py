@@ -148,6 +148,11 @@ class BenchArgs:
         "also run the shipped replicas of the learned entries trained with other seeds "
         "(the board shows each learned entry's spread over its training seeds)",
     )
+    recompute_all: bool = option(
+        False,
+        "with --isolator or --model on the board: compute the built-in entries too, instead "
+        "of reading the results shipped with fdigym (verified on a sample of their episodes)",
+    )
     out: str = option("runs/bench", "report folder (default runs/bench)")
     force: bool = option(False, "rerun isolators done earlier")
     no_progress: bool = option(False, "no progress bars")

@@ -21,14 +21,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from fdigym.benchmarks.harness import (
-    CHUNK,
-    describe_error,
-    entry_from_parts,
-    evaluate_isolated,
-    run_part,
-)
+from fdigym.benchmarks.harness import CHUNK, entry_from_parts, evaluate_isolated, run_part
 from fdigym.benchmarks.suites import Suite
+from fdigym.benchmarks.workers import describe_error
 
 EXECUTORS = ("local", "ray")
 

@@ -137,8 +137,10 @@ class Entry(BaseModel):
     episodes: EpisodeColumns | None = None
     error: str | None = None
     #: ``computed`` in the run that wrote the file, ``kept`` from an earlier one (metrics
-    #: recomputed from its episodes, equal), ``corrected`` (recomputed, they differed).
-    origin: Literal["computed", "kept", "corrected"] | None = None
+    #: recomputed from its episodes, equal), ``corrected`` (recomputed, they differed),
+    #: ``shipped`` with the package (a random sample of its episodes, run again, gave the
+    #: same records: ``verified_episodes``).
+    origin: Literal["computed", "kept", "corrected", "shipped"] | None = None
 
     @model_validator(mode="after")
     def _complete(self) -> Entry:

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import fdigym  # noqa: F401  (registers the envs)
-from fdigym.benchmarks.harness import machine_description
+from fdigym.benchmarks.records import machine_description
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, make_isolator
 from fdigym.benchmarks.storage import write_json_atomic
 from fdigym.benchmarks.suites import builtin_suite

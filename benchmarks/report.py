@@ -184,6 +184,8 @@ ORIGINS = {
     "episodes (equal)",
     "corrected": "kept from an earlier run, its stored metrics did not match its stored "
     "episodes: shown with the recomputed ones",
+    "shipped": "shipped with fdigym, verified by running a random sample of their episodes "
+    "again (same records)",
 }
 
 

@@ -617,7 +617,7 @@ def test_a_rows_logits_do_not_depend_on_the_batch_it_is_computed_in(kind):
             assert torch.equal(model(x[rows]), full[rows]), size
 
 
-@pytest.mark.parametrize("name", ["tcn-both", "minirocket-raw"])
+@pytest.mark.parametrize("name", ["tcn-both", "minirocket-raw", "mlp-glr", "glr-bank"])
 def test_retiring_ended_rows_leaves_every_episode_as_it_was(name):
     suite = builtin_suite("standard/test", 80)
     records = []

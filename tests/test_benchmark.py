@@ -504,3 +504,57 @@ def test_isolators_run_at_once_record_what_one_at_a_time_records(tmp_path):
         assert runs[1][spec].get("episodes") == runs[2][spec].get("episodes")
     assert "isolator exploded" in runs[2][specs[1]]["error"]
     assert runs[2]["fica"]["timings"]["calibrations"]  # its threshold, found or computed
+
+
+def test_shipped_entries_are_read_after_a_sample_reproduces_them_and_recomputed_otherwise(
+    tmp_path,
+):
+    import gzip
+
+    from fdigym.benchmarks import shipped as shipped_module
+
+    suite = builtin_suite("standard/test", size=40)
+    quiet = {"progress_bar": False, "log": lambda _: None}
+    board = run_suite(suite, ["gps-direction", "fica"], tmp_path / "board", **quiet)
+    logs = []
+    found = run_suite(
+        suite,
+        ["cusum-gpv", "gps-direction", "fica"],
+        tmp_path / "new",
+        shipped=board,
+        progress_bar=False,
+        log=logs.append,
+    )
+    entries = found["isolators"]
+    assert entries["cusum-gpv"]["origin"] == "computed"
+    for spec in ("gps-direction", "fica"):
+        assert entries[spec]["origin"] == "shipped"
+        assert entries[spec]["episodes"] == board["isolators"][spec]["episodes"]
+        assert len(entries[spec]["verified_episodes"]) == shipped_module.MIN_SAMPLE
+    assert {b["origin"] for b in found["bounds"].values()} == {"shipped"}
+    # a shipped record that this code does not reproduce: the entry is recomputed
+    tampered = json.loads(json.dumps(board))
+    columns = tampered["isolators"]["fica"]["episodes"]
+    columns["declared"] = [None] * len(columns["declared"])
+    columns["outcome"] = ["missed"] * len(columns["outcome"])
+    logs.clear()
+    found = run_suite(
+        suite, ["fica"], tmp_path / "again", shipped=tampered, progress_bar=False, log=logs.append
+    )
+    assert found["isolators"]["fica"]["origin"] == "computed"
+    assert found["isolators"]["fica"]["episodes"] == board["isolators"]["fica"]["episodes"]
+    assert any("differ" in line for line in logs)
+    # shipped results are read only for their own suite digest and fdigym version
+    folder = tmp_path / "shipped"
+    folder.mkdir()
+    for version, expected in (("0.0.0", None), (board["fdigym_version"], "standard/test")):
+        record = {**board, "fdigym_version": version}
+        (folder / "standard-test.json.gz").write_bytes(gzip.compress(json.dumps(record).encode()))
+        original = shipped_module.FOLDER
+        shipped_module.FOLDER = folder
+        try:
+            got = shipped_module.shipped_results(suite)
+            other = shipped_module.shipped_results(builtin_suite("standard/test", size=41))
+        finally:
+            shipped_module.FOLDER = original
+        assert (got and got["suite"]["name"]) == expected and other is None

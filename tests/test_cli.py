@@ -293,20 +293,20 @@ def test_bench_options_reach_the_harness(tmp_path, monkeypatch):
 
     seen = []
 
-    def fake_run_suite(suite, specs, out_dir, **kwargs):
-        seen.append((suite.name, list(specs), kwargs))
-        return {
-            "suite": {"name": suite.name, "episodes": len(suite.episodes)},
-            "isolators": {s: {"status": "ok"} for s in specs},
-        }
+    def fake_run_board(suites, specs, out_dirs, **kwargs):
+        seen.append(([s.name for s in suites], list(specs), kwargs))
+        return [
+            {"suite": {"name": s.name, "episodes": len(s.episodes)}, "isolators": {}}
+            for s in suites
+        ]
 
-    monkeypatch.setattr(harness, "run_suite", fake_run_suite)
+    monkeypatch.setattr(harness, "run_board", fake_run_board)
     monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
     monkeypatch.setattr(report, "leaderboard_text", lambda results, episodes=None: "")
     args = f"bench --suite paper --isolator fica --out {tmp_path} --time-limit 7 --chunk 9 --force"
     assert main([*args.split(), "--workers", "3", "--no-progress"]) == 0
-    ((suite, specs, kwargs),) = seen
-    assert suite == "paper" and specs == ["fica"] and kwargs["workers"] == 3
+    ((suites, specs, kwargs),) = seen
+    assert suites == ["paper"] and specs == ["fica"] and kwargs["workers"] == 3
     assert kwargs["time_limit_s"] == 7.0 and kwargs["chunk"] == 9 and kwargs["force"] is True
     assert kwargs["progress_bar"] is False and kwargs["executor"] is harness.evaluate_isolated
     assert main(["bench", "--executor", "local", "--address", "x:1", "--out", str(tmp_path)]) == 2
@@ -354,14 +354,14 @@ def test_training_seeds_add_the_shipped_replicas_beside_their_entry(tmp_path, mo
     assert all(torch.equal(a, b) for a, b in weights)
     seen = []
 
-    def fake_run_suite(suite, specs, out_dir, **kwargs):
+    def fake_run_board(suites, specs, out_dirs, **kwargs):
         seen.append(list(specs))
-        return {
-            "suite": {"name": suite.name, "episodes": len(suite.episodes)},
-            "isolators": {s: {"status": "ok"} for s in specs},
-        }
+        return [
+            {"suite": {"name": s.name, "episodes": len(s.episodes)}, "isolators": {}}
+            for s in suites
+        ]
 
-    monkeypatch.setattr(harness, "run_suite", fake_run_suite)
+    monkeypatch.setattr(harness, "run_board", fake_run_board)
     monkeypatch.setattr(report, "write_report", lambda *a, **k: [])
     monkeypatch.setattr(report, "leaderboard_text", lambda results, episodes=None: "")
     args = ["bench", "--suite", "paper", "--isolator", "mlp-innov", "--isolator", "fica"]

@@ -1,0 +1,183 @@
+"""Watched worker processes: each task (an isolator's evaluation, the limits, a check) runs in
+a process of its own, started from a fork server, at most ``workers`` at a time, and is
+watched from the parent: a time limit enforced by killing the worker's process group, and
+exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the task
+does to its own process."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import time
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from fdigym.benchmarks.storage import shorten
+
+
+def describe_error(err: BaseException) -> str:
+    """``Type: message`` of an exception, even one whose ``__str__`` raises; a message past
+    :data:`fdigym.benchmarks.storage.MAX_ERROR_CHARS` is cut, saying how much was left out."""
+    try:
+        text = str(err)
+    except Exception:  # a hostile __str__ must not kill the harness's own handler
+        text = f"<unprintable {type(err).__name__}>"
+    return shorten(f"{type(err).__name__}: {text}")
+
+
+def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
+    """A watched job's process: run ``task``, then send its entry (or the failure) to the
+    parent. It leads a process group of its own, so that whatever it starts ends with it."""
+    try:
+        os.setsid()
+    except OSError:  # already a group leader: its group is still its own
+        pass
+
+    def progress(n: int) -> None:
+        with counter.get_lock():
+            counter.value += n
+
+    try:
+        entry = task(progress=progress)
+    except BaseException as err:  # everything the isolator does wrong is a result
+        entry = {
+            "status": "failed",
+            "error": describe_error(err),
+            # The frames only: the message is stored once, in ``error``.
+            "traceback": "".join(traceback.format_tb(err.__traceback__, limit=8)),
+        }
+    pipe.send(entry)
+    pipe.close()
+
+
+def _worker_context() -> Any:
+    """Worker processes forked from a fork server that has imported the harness (and with it
+    the compiled kernel) once: fast to start, and clean of the caller's threads (a plain fork
+    after torch ran in the caller can deadlock the child in torch's thread pool)."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["fdigym.benchmarks.harness"])
+    return context
+
+
+def _end_group(worker: Any) -> None:
+    """Kill the worker and every process of its group (what a plugin started and left)."""
+    if worker.pid is None:
+        return
+    try:
+        os.killpg(worker.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    worker.join(5.0)
+
+
+@dataclass
+class _Job:
+    """One watched worker process and what the parent knows of it."""
+
+    worker: Any
+    receive: Any
+    counter: Any
+    started: float
+    reported: int = 0
+
+
+def _start(context: Any, task: Callable[..., dict]) -> _Job:
+    counter = context.Value("q", 0)
+    receive, send = context.Pipe(duplex=False)
+    worker = context.Process(target=_worker, args=(task, counter, send), daemon=True)
+    worker.start()
+    send.close()
+    return _Job(worker, receive, counter, time.monotonic())
+
+
+def _poll(job: _Job, time_limit_s: float | None, what: str) -> dict | None:
+    """The job's entry once it has one (a result, or the failure that ended it); None while
+    it runs."""
+    entry = None
+    if job.receive.poll(0):
+        try:
+            entry = job.receive.recv()
+        except (EOFError, OSError):
+            entry = _exit_failure(job, what)
+    elif not job.worker.is_alive() and not job.receive.poll(0.2):
+        entry = _exit_failure(job, what)
+    elif time_limit_s is not None and time.monotonic() - job.started > time_limit_s:
+        entry = {
+            "status": "failed",
+            "error": f"ran past its time limit of {time_limit_s:g} s (killed)",
+        }
+    return entry
+
+
+def _exit_failure(job: _Job, what: str) -> dict:
+    job.worker.join(5.0)
+    code = job.worker.exitcode
+    reason = (
+        f"killed by signal {signal.Signals(-code).name}"
+        if code is not None and code < 0
+        else f"exited with status {code}"
+    )
+    return {"status": "failed", "error": f"{what}'s process {reason} before returning a result"}
+
+
+def _finish(job: _Job) -> None:
+    job.worker.join(5.0)
+    job.receive.close()
+    _end_group(job.worker)
+
+
+def run_watched(
+    tasks: Sequence[Callable[..., dict]],
+    *,
+    workers: int = 1,
+    time_limit_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+    what: Sequence[str] | None = None,
+) -> Iterator[tuple[int, dict]]:
+    """``(k, entry)`` of each ``tasks[k](progress=...)`` (an isolator's or a bound's
+    evaluation) as it ends, at most ``workers`` at a time, each in a worker process watched
+    from here: a time limit per task enforced by killing the worker's process group, and
+    exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the
+    task does to its own process (``sys.exit``, ``os._exit``, ignoring signals, changing
+    directory, starting children). ``what[k]`` names task ``k`` in those reasons."""
+    names = list(what) if what is not None else ["the isolator"] * len(tasks)
+    context = _worker_context()
+    waiting = list(range(len(tasks)))
+    running: dict[int, _Job] = {}
+    try:
+        while waiting or running:
+            while waiting and len(running) < max(int(workers), 1):
+                k = waiting.pop(0)
+                running[k] = _start(context, tasks[k])
+            ended = None
+            for k, job in running.items():
+                if progress is not None and job.counter.value > job.reported:
+                    progress(job.counter.value - job.reported)
+                    job.reported = job.counter.value
+                entry = _poll(job, time_limit_s, names[k])
+                if entry is not None:
+                    ended = k, entry
+                    break
+            if ended is None:
+                time.sleep(0.1)
+                continue
+            _finish(running.pop(ended[0]))
+            yield ended
+    finally:
+        for job in running.values():
+            _finish(job)
+
+
+def run_isolated(
+    task: Callable[..., dict],
+    *,
+    time_limit_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+    what: str = "the isolator",
+) -> dict:
+    """``task(progress=...)`` in a watched worker process (:func:`run_watched`): its entry."""
+    ((_, entry),) = run_watched([task], time_limit_s=time_limit_s, progress=progress, what=[what])
+    return entry
