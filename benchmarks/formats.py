@@ -171,6 +171,9 @@ class ResultsFile(BaseModel):
     schema_: Literal["fdigym.results/4"] = Field(alias="schema")
     fdigym_version: str
     suite: SuiteRecord
+    #: The suite's resolved episodes (seed; operating point, age and faults), in the order of
+    #: every entry's columns (files written before they were recorded have none).
+    episodes: list[EpisodeSpec] | None = None
     isolators: dict[str, Entry]
     bounds: dict[str, Entry] = Field(default_factory=dict)
 

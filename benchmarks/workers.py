@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from fdigym.benchmarks.storage import shorten
 
 
@@ -40,6 +42,8 @@ def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
         with counter.get_lock():
             counter.value += n
 
+    # The workers share the cores: one BLAS/OpenMP thread each, or they oversubscribe them.
+    threadpool_limits(1)
     try:
         entry = task(progress=progress)
     except BaseException as err:  # everything the isolator does wrong is a result
@@ -53,12 +57,23 @@ def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
     pipe.close()
 
 
+#: What the fork server imports once for every worker: the harness (and with it the compiled
+#: kernel), the learned entries (torch, stable-baselines3) and MiniRocket's aeon, about 2-4 s
+#: a worker would otherwise spend importing (a module that fails to import is left out).
+PRELOAD = (
+    "fdigym.benchmarks.harness",
+    "fdigym.agents.pretrained",
+    "fdigym.agents.rl",
+    "aeon.transformations.collection.convolution_based",
+)
+
+
 def _worker_context() -> Any:
-    """Worker processes forked from a fork server that has imported the harness (and with it
-    the compiled kernel) once: fast to start, and clean of the caller's threads (a plain fork
-    after torch ran in the caller can deadlock the child in torch's thread pool)."""
+    """Worker processes forked from a fork server that has imported :data:`PRELOAD` once:
+    fast to start, and clean of the caller's threads (a plain fork after torch ran in the
+    caller can deadlock the child in torch's thread pool; importing it starts none)."""
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["fdigym.benchmarks.harness"])
+    context.set_forkserver_preload(list(PRELOAD))
     return context
 
 
@@ -147,11 +162,15 @@ def run_watched(
     context = _worker_context()
     waiting = list(range(len(tasks)))
     running: dict[int, _Job] = {}
+
+    def fill() -> None:
+        while waiting and len(running) < max(int(workers), 1):
+            k = waiting.pop(0)
+            running[k] = _start(context, tasks[k])
+
     try:
         while waiting or running:
-            while waiting and len(running) < max(int(workers), 1):
-                k = waiting.pop(0)
-                running[k] = _start(context, tasks[k])
+            fill()
             ended = None
             for k, job in running.items():
                 if progress is not None and job.counter.value > job.reported:
@@ -165,6 +184,7 @@ def run_watched(
                 time.sleep(0.1)
                 continue
             _finish(running.pop(ended[0]))
+            fill()  # the next task starts before the caller records this one
             yield ended
     finally:
         for job in running.values():

@@ -558,3 +558,16 @@ def test_shipped_entries_are_read_after_a_sample_reproduces_them_and_recomputed_
         finally:
             shipped_module.FOLDER = original
         assert (got and got["suite"]["name"]) == expected and other is None
+
+
+def test_results_record_each_episodes_faults(tmp_path):
+    suite = tiny_suite()
+    results = run_suite(
+        suite, ["gps-direction"], tmp_path, progress_bar=False, bounds=False, log=lambda _: None
+    )
+    assert [e["seed"] for e in results["episodes"]] == [e["seed"] for e in suite.episodes]
+    assert [e["options"]["faults"] for e in results["episodes"]] == [
+        e["options"]["faults"] for e in suite.episodes
+    ]
+    assert results["episodes"][0]["options"]["faults"][0]["component"] == "PS3"
+    load_results(tmp_path / "results.json")  # and the file passes its schema
