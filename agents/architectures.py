@@ -189,8 +189,37 @@ class BothTCN(WindowModel):
         self.out = nn.Linear(channels, N_CLASSES)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.blocks(self.inp(self.standardize(x).transpose(1, 2)))
-        return self.out(h[:, :, -1])
+        h = self.inp(self.standardize(x).transpose(1, 2))
+        if self.training:
+            return self.out(self.blocks(h)[:, :, -1])
+        return self.out(self.last_sample(h))
+
+    def last_sample(self, h: torch.Tensor) -> torch.Tensor:
+        """The blocks' output at the window's last sample, ``(batch, channels)``, computing
+        only what it depends on: after a block of dilation ``d`` only every ``2d``-th sample
+        (counted back from the last) is read again, so each block's second convolution runs
+        with stride 2 on the samples its predecessor kept, and the next block's dilation is
+        a step of one on them (the dilations double). The same products and sums as the full
+        forward pass, bit for bit, at under half its cost."""
+        *inner, last = self.blocks
+        for block in inner:
+            a = _causal(h, block.conv1)
+            skip = (h.shape[2] - 1) % 2  # keep every other sample, the last one included
+            a = nn.functional.pad(a, (2, 0))[:, :, skip:]
+            h = h[:, :, skip::2] + torch.relu(
+                nn.functional.conv1d(a, block.conv2.weight, block.conv2.bias, stride=2)
+            )
+        a = nn.functional.pad(_causal(h, last.conv1), (2, 0))[:, :, -3:]  # the last sample's
+        return (
+            h[:, :, -1]
+            + torch.relu(nn.functional.conv1d(a, last.conv2.weight, last.conv2.bias))[:, :, 0]
+        )
+
+
+def _causal(h: torch.Tensor, conv: nn.Conv1d) -> torch.Tensor:
+    """``relu`` of a kernel-3 convolution over the samples of ``h`` (a step of one), zeros
+    before the first."""
+    return torch.relu(nn.functional.conv1d(nn.functional.pad(h, (2, 0)), conv.weight, conv.bias))
 
 
 class InnovationMLP(GPVMLP):

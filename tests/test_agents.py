@@ -637,3 +637,18 @@ def test_retiring_ended_rows_leaves_every_episode_as_it_was(name):
     assert list(with_retire.outcome) == list(without.outcome)
     np.testing.assert_array_equal(with_retire.t_end, without.t_end)
     assert sum(d is not None for d in with_retire.declared) > 30  # rows did retire
+
+
+@pytest.mark.parametrize("window", [25, 20, 33, 4])
+def test_the_tcns_last_sample_pass_equals_its_full_pass_bit_for_bit(window):
+    from fdigym.agents.architectures import BothTCN
+
+    torch.manual_seed(window)
+    model = BothTCN(window, 18)
+    x = torch.randn(300, window, 18)
+    with torch.inference_mode():
+        full = model.out(model.blocks(model.inp(model.standardize(x).transpose(1, 2)))[:, :, -1])
+        model.eval()
+        assert torch.equal(model(x), full)
+        model.train()
+        assert torch.equal(model(x), full)  # training runs the full pass
