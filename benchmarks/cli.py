@@ -96,35 +96,16 @@ def _calibration(args: CalibrationArgs) -> int:
 
 
 def _bench(args: BenchArgs) -> int:
-    from fdigym.benchmarks.board import board_text, stages_of_run, stages_text, write_board
     from fdigym.benchmarks.executors import make_executor
     from fdigym.benchmarks.harness import run_board
     from fdigym.benchmarks.records import cost_per_episode
-    from fdigym.benchmarks.registry import (
-        BUILTIN_ISOLATORS,
-        CHECKPOINT_PREFIX,
-        isolator_factory,
-    )
-    from fdigym.benchmarks.report import leaderboard_text, write_report
     from fdigym.benchmarks.shipped import shipped_results
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
     suites = [load_suite(name) for name in names]
-    models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
-    specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
-    asked = list(specs)
     board = len(suites) > 1
-    # A new entry on the board: the built-in entries are read from the shipped results.
-    use_shipped = board and bool(args.isolator or models) and not args.recompute_all
-    if use_shipped:
-        specs += [name for name in BUILTIN_ISOLATORS if name not in specs]
-    if args.training_seeds:
-        from fdigym.agents.pretrained import replicas
-
-        specs += [r for r, (name, _) in replicas().items() if name in specs and r not in specs]
-    for spec in specs:
-        isolator_factory(spec)  # unknown names fail before any work
+    specs, asked, use_shipped = _bench_specs(args, board)
     executor = make_executor(args.executor, args.address, args.workers)
     out = check_writable(args.out)  # resolved before any plugin code runs
     if hasattr(executor, "start"):
@@ -135,15 +116,14 @@ def _bench(args: BenchArgs) -> int:
     )
     folders = [out / s.name.replace("/", "-") if board else out for s in suites]
     found = {s.name: shipped_results(s) for s in suites}
-    if use_shipped:
-        for suite in suites:
-            if found[suite.name] is None:
-                print(
-                    f"{suite.name}: no results shipped for it with fdigym {__version__}: the "
-                    "built-in entries are computed"
-                )
+    for name in names if use_shipped else []:
+        if found[name] is None:
+            print(
+                f"{name}: no results shipped for it with fdigym {__version__}: the built-in "
+                "entries are computed"
+            )
     started = time.perf_counter()
-    results_list = run_board(
+    results = run_board(
         suites,
         specs,
         folders,
@@ -162,25 +142,65 @@ def _bench(args: BenchArgs) -> int:
             if use_shipped and r is not None
         },
     )
-    run_s = time.perf_counter() - started
+    per_suite = _bench_reports(
+        suites, folders, results, out, time.perf_counter() - started, args.workers
+    )
+    print(f"  total: {time.perf_counter() - started:.0f} s")
+    return _report_failures(per_suite, specs)
+
+
+def _bench_specs(args: BenchArgs, board: bool) -> tuple[list[str], list[str], bool]:
+    """The entries a bench runs, those the user asked for, and whether the built-in entries
+    are read from the shipped results (a new entry on the board); unknown names fail here,
+    before any work."""
+    from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, CHECKPOINT_PREFIX, isolator_factory
+
+    models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
+    specs = (args.isolator or ([] if models else list(BUILTIN_ISOLATORS))) + models
+    asked = list(specs)
+    use_shipped = board and bool(args.isolator or models) and not args.recompute_all
+    if use_shipped:
+        specs += [name for name in BUILTIN_ISOLATORS if name not in specs]
+    if args.training_seeds:
+        from fdigym.agents.pretrained import replicas
+
+        specs += [r for r, (name, _) in replicas().items() if name in specs and r not in specs]
+    for spec in specs:
+        isolator_factory(spec)
+    return specs, asked, use_shipped
+
+
+def _bench_reports(
+    suites: list,
+    folders: list[Path],
+    results: list[dict],
+    out: Path,
+    run_s: float,
+    workers: int | None,
+) -> dict[str, dict]:
+    """Each suite's report and leaderboard, the board's (several suites) and the time by
+    stage: the results by suite name."""
+    from fdigym.benchmarks.board import board_text, stages_of_run, stages_text, write_board
+    from fdigym.benchmarks.report import leaderboard_text, write_report
+
     per_suite, pages, written, report_s = {}, {}, [], {}
-    for suite, folder, results in zip(suites, folders, results_list, strict=True):
+    for suite, folder, found in zip(suites, folders, results, strict=True):
         begin = time.perf_counter()
-        written += write_report(results, folder, suite.episodes)
+        written += write_report(found, folder, suite.episodes)
         report_s[suite.name] = time.perf_counter() - begin
-        per_suite[suite.name], pages[suite.name] = results, folder.name
+        per_suite[suite.name], pages[suite.name] = found, folder.name
         print()
-        print(leaderboard_text(results, suite.episodes))
-    stages = stages_of_run(per_suite, run_s, report_s, args.workers or os.cpu_count() or 1)
-    if board:
+        print(leaderboard_text(found, suite.episodes))
+    stages = stages_of_run(per_suite, run_s, report_s, workers or os.cpu_count() or 1)
+    if len(suites) > 1:
         episodes = {s.name: s.episodes for s in suites}
         written += write_board(per_suite, out, pages, episodes, stages)
         print()
         print(board_text(per_suite, episodes))
-    print()
-    print(stages_text(stages) + f"\n  total: {time.perf_counter() - started:.0f} s")
     print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
-    return _report_failures(per_suite, specs)
+    print()
+    print(stages_text(stages))
+    return per_suite
 
 
 def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:

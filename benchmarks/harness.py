@@ -187,11 +187,10 @@ def run_board(
     (:mod:`fdigym.benchmarks.limit`) are computed once, as a task beside the isolators under
     the same time limit, and kept under ``results["bounds"]``: never ranked.
 
-    ``shipped[suite]`` (results shipped with the package,
-    :func:`fdigym.benchmarks.shipped.shipped_results`) gives the entries of ``specs`` it
-    holds: each after a random sample of its episodes, run here, gives its records
-    (``"origin": "shipped"``, the sample under ``verified_episodes``), recomputed where it
-    does not; its limits while their checksums hold. Entries kept from an earlier run into a
+    ``shipped[suite]`` (:func:`fdigym.benchmarks.shipped.shipped_results`) gives the entries
+    of ``specs`` it holds, each after a random sample of its episodes run here gives its
+    records (``"origin": "shipped"``, ``verified_episodes``; else it is computed), and its
+    limits while their checksums hold. Entries kept from an earlier run into a
     folder are shown only verified: their metrics are recomputed from their stored episodes
     (``"origin": "kept"``, or ``"corrected"`` where the stored metrics did not match), a
     bound only while its checksum holds. Results of another suite or another fdigym version
@@ -208,40 +207,56 @@ def run_board(
             )
             for suite, path in zip(suites, paths, strict=True)
         ]
-        jobs = sorted(
-            ((run, kind, spec) for run in runs for kind, spec in run.jobs),
-            key=lambda job: (
-                -hints.get(job[0].suite.name, {}).get(job[2] or LIMITS_TASK, math.inf)
-                * len(job[0].suite.episodes)
-            ),
-        )
-        bar = _progress(
-            progress_bar,
-            sum(run.steps(kind, spec) for run, kind, spec in jobs),
-            "board" if len(runs) > 1 else suites[0].name,
-        )
-        say = bar.write if bar is not None and log is print else log  # above the bar
         execute = partial(
             _execute,
             executor=None if executor in (None, evaluate_isolated) else executor,
             workers=workers or os.cpu_count() or 1,
             time_limit_s=time_limit_s,
-            progress=bar.update if bar else None,
             chunk=chunk or CHUNK,
         )
-        redo = []
-        try:
-            for (run, kind, spec), entry in execute(jobs):
-                if run.record(kind, spec, entry, say):
-                    redo.append((run, ENTRY, spec))
-                    if bar is not None:
-                        bar.total += run.steps(ENTRY, spec)
-            for (run, kind, spec), entry in execute(redo):
-                run.record(kind, spec, entry, say)
-        finally:
-            if bar:
-                bar.close()
+        label = "board" if len(runs) > 1 else suites[0].name
+        _run_jobs(_costliest_first(runs, hints), execute, _progress(progress_bar, 0, label), log)
         return [run.finish() for run in runs]
+
+
+def _costliest_first(
+    runs: list[_SuiteRun], hints: dict[str, dict[str, float]]
+) -> list[tuple[_SuiteRun, str, str]]:
+    """Every run's tasks, the costliest first by ``hints`` (seconds per episode), those
+    without a hint before all (in the order given), so that the last to end is a short one."""
+    return sorted(
+        ((run, kind, spec) for run in runs for kind, spec in run.jobs),
+        key=lambda job: (
+            -hints.get(job[0].suite.name, {}).get(job[2] or LIMITS_TASK, math.inf)
+            * len(job[0].suite.episodes)
+        ),
+    )
+
+
+def _run_jobs(
+    jobs: list[tuple[_SuiteRun, str, str]],
+    execute: Callable[..., Iterator[tuple[tuple[_SuiteRun, str, str], dict]]],
+    bar: Any,
+    log: Callable[[str], None],
+) -> None:
+    """Run ``jobs`` and record each as it ends; a shipped entry whose check failed is then
+    computed."""
+    if bar is not None:
+        bar.total = sum(run.steps(kind, spec) for run, kind, spec in jobs)
+    say = bar.write if bar is not None and log is print else log  # above the bar
+    progress = bar.update if bar is not None else None
+    redo = []
+    try:
+        for (run, kind, spec), entry in execute(jobs, progress=progress):
+            if run.record(kind, spec, entry, say):
+                redo.append((run, ENTRY, spec))
+                if bar is not None:
+                    bar.total += run.steps(ENTRY, spec)
+        for (run, kind, spec), entry in execute(redo, progress=progress):
+            run.record(kind, spec, entry, say)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def _results_path(out_dir: str | Path) -> Path:

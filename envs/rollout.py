@@ -61,13 +61,7 @@ def run_episodes(
         start = time.perf_counter()
         actions = np.asarray(isolator.act(obs, done))
         compute += time.perf_counter() - start
-        if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(
-                f"act() returned {actions.dtype} {actions.shape}, expected {n} integer actions"
-            )
-        if actions.min() < 0 or actions.max() > 6:
-            bad = actions[(actions < 0) | (actions > 6)][:3].tolist()
-            raise ValueError(f"act() returned actions {bad} outside 0..6")
+        _check_actions(actions, n)
         steps += 1
         actions = np.where(finished, 0, actions)
         obs, _, terminated, truncated, info = venv.step(actions)
@@ -92,3 +86,14 @@ def run_episodes(
         steps * n,
         reset_seconds,
     )
+
+
+def _check_actions(actions: np.ndarray, n: int) -> None:
+    """``ValueError`` naming what ``act`` returned unless it is ``n`` integer actions 0-6."""
+    if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
+        raise ValueError(
+            f"act() returned {actions.dtype} {actions.shape}, expected {n} integer actions"
+        )
+    if actions.min() < 0 or actions.max() > 6:
+        bad = actions[(actions < 0) | (actions > 6)][:3].tolist()
+        raise ValueError(f"act() returned actions {bad} outside 0..6")

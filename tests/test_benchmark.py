@@ -131,7 +131,9 @@ def test_harness_records_failures_and_resumes(tmp_path):
     assert "skipped" in logs[0] and len(logs) == 1  # the limits are kept too
     logs.clear()
     run_suite(tiny_suite(), specs[:1], tmp_path, force=True, progress_bar=False, log=logs.append)
-    assert logs[0] == f"{specs[0]}: ok" and logs[1].startswith("limit: score")
+    # the entry and the limits run at once: in either order
+    assert f"{specs[0]}: ok" in logs and any(line.startswith("limit: score") for line in logs)
+    assert not any("skipped" in line for line in logs)
 
 
 def test_results_file_is_validated(tmp_path):

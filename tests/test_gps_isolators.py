@@ -165,7 +165,11 @@ def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
     assert levels.tolist() == [5]
 
 
-def test_a_calibration_runs_once_per_description_of_what_it_depends_on():
+def test_a_calibration_runs_once_per_description_of_what_it_depends_on(tmp_path, monkeypatch):
+    from fdigym import cache
+
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path))  # nothing stored by an earlier run
+    monkeypatch.setattr(cache, "SHIPPED", tmp_path / "shipped")
     runs = []
 
     def calibrate(level):
