@@ -228,7 +228,7 @@ def _costliest_first(
         ((run, kind, spec) for run in runs for kind, spec in run.jobs),
         key=lambda job: (
             -hints.get(job[0].suite.name, {}).get(job[2] or LIMITS_TASK, math.inf)
-            * len(job[0].suite.episodes)
+            * job[0].episodes(job[1], job[2])
         ),
     )
 
@@ -336,10 +336,13 @@ class _SuiteRun:
             named,
         )
 
+    def episodes(self, kind: str, spec: str) -> int:
+        """Episodes a task runs (a check: its sample)."""
+        return len(self.samples[spec]) if kind == CHECK else len(self.suite.episodes)
+
     def steps(self, kind: str, spec: str) -> int:
         """Engine-steps of a task, for the progress bar."""
-        episodes = len(self.samples[spec]) if kind == CHECK else len(self.suite.episodes)
-        return episodes * (_max_steps(self.suite) + 1)
+        return self.episodes(kind, spec) * (_max_steps(self.suite) + 1)
 
     def record(self, kind: str, spec: str, entry: dict, log: Callable[[str], None]) -> bool:
         """A task's result into the results file (written at once); True when a shipped

@@ -5,7 +5,6 @@ that two runs never write one folder."""
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import tempfile
 from contextlib import contextmanager
@@ -14,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from fdigym import cache
 from fdigym.benchmarks.formats import ResultsFile, validate
 from fdigym.checks import parse_json
 
@@ -41,19 +41,9 @@ def jsonable(value: Any) -> Any:
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON to ``path`` through a temporary file and an atomic replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(jsonable(data), f, indent=1, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600: results are for others to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` (numbers made JSON's: non-finite ones as null) to ``path`` atomically
+    (:func:`fdigym.cache.write_json_atomic`)."""
+    cache.write_json_atomic(path, jsonable(data))
 
 
 def check_writable(out_dir: str | Path) -> Path:

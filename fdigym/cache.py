@@ -75,16 +75,21 @@ def _read(path: Path, digest: str) -> Any:
     return None
 
 
-def _write(path: Path, record: dict) -> None:
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write plain JSON data to ``path`` (folders made) through a temporary file, synced, and
+    an atomic replace, readable by others: a reader sees the old file or the new one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "w") as f:
-            json.dump(record, f, indent=1)
-        os.chmod(tmp, 0o644)
+            json.dump(data, f, indent=1, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600
         os.replace(tmp, path)
-    except OSError:  # a cache that cannot be written only costs the recomputation
-        pass
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def disk_cached(key: object, compute: Callable[[], Any]) -> float | np.ndarray:
@@ -102,7 +107,11 @@ def disk_cached(key: object, compute: Callable[[], Any]) -> float | np.ndarray:
             return value
     value = _plain(compute())
     SOURCES["computed"] += 1
-    _write(user_folder() / name, {"key": digest, "value": value, "check": _check(digest, value)})
+    try:
+        record = {"key": digest, "value": value, "check": _check(digest, value)}
+        write_json_atomic(user_folder() / name, record)
+    except (OSError, ValueError):  # an unwritable cache, or a value JSON cannot hold
+        pass
     return float(value) if isinstance(value, float) else np.asarray(value, float)
 
 
