@@ -29,6 +29,7 @@ from fdigym.agents.architectures import N_CLASSES, WindowModel, build_model
 from fdigym.agents.common import (
     CALIBRATION_CODE,
     check_family,
+    model_card,
     read_checkpoint,
     shipped_checkpoint,
     torch_threads,
@@ -40,6 +41,7 @@ from fdigym.envs.ge21_env import simulate_observations
 from fdigym.isolation import (
     FALSE_ALARMS,
     KEEP_WATCHING,
+    Family,
     calibrated,
     calibration_kwargs,
     declare,
@@ -164,6 +166,8 @@ class LearnedIsolator:
         Fault-free episodes of that calibration.
     """
 
+    family = Family.LEARNED
+
     def __init__(
         self,
         model: WindowModel,
@@ -201,6 +205,9 @@ class LearnedIsolator:
         self._watched_calibration = false_alarm_target is not None and _physics(
             self.env_kwargs
         ) != _physics({})
+        #: The checkpoint the model was read from and its training record (from_checkpoint).
+        self.checkpoint: Path | None = None
+        self.training: dict = {}
 
     @classmethod
     def from_checkpoint(
@@ -214,7 +221,7 @@ class LearnedIsolator:
         """The isolator stored in a checkpoint file."""
         model, data = load_checkpoint(path)
         check_family(path, name, data["kind"])
-        return cls(
+        isolator = cls(
             model,
             name=name or data["kind"],
             window=data["window"],
@@ -225,6 +232,12 @@ class LearnedIsolator:
             margin=data["margin"],
             false_alarm_target=data["info"].get("false_alarm_target"),
         )
+        isolator.checkpoint, isolator.training = Path(path), dict(data["info"])
+        return isolator
+
+    def model_card(self) -> dict:
+        """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""
+        return model_card(self.model, self.checkpoint, self.training)
 
     def watched_threshold(self) -> float:
         """``threshold`` raised to the false-alarm target's level on fault-free engines of the
@@ -266,6 +279,16 @@ class LearnedIsolator:
         self._ready_for = np.zeros(self.n, dtype=np.int64)
         self._held = np.full((self.n, N_CLASSES - 1), -np.inf)
         self._retired = np.zeros(self.n, dtype=bool)
+
+    @property
+    def shared_stream(self) -> Any:
+        """The model's stream where others may read it too (one with a ``key``,
+        :class:`~fdigym.isolation.SharedStream`), else ``None``."""
+        return self.stream if hasattr(self.stream, "key") else None
+
+    @shared_stream.setter
+    def shared_stream(self, stream: Any) -> None:
+        self.stream = stream
 
     def retire(self, rows: np.ndarray) -> None:
         """Rows (mask ``(n,)``) whose actions no longer count: their logits are not computed

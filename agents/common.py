@@ -14,6 +14,8 @@ from typing import Any
 
 import torch
 
+from fdigym.cache import file_digest
+
 
 def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
     """SHA-256 over every tensor of a state dict: its name, dtype, shape and bytes."""
@@ -37,6 +39,23 @@ SHIPPED_AGENTS = ("ppo", "dqn")
 SHIPPED = SHIPPED_CLASSIFIERS + SHIPPED_AGENTS
 #: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
 PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
+
+
+def model_card(model: torch.nn.Module, checkpoint: Path | None, info: dict) -> dict:
+    """What the board shows of a trained model (:func:`fdigym.isolation.describe`): its
+    parameters, training episodes and seconds (from its checkpoint's ``info``), the SHA-256
+    of its checkpoint file (``weights``: what records made with it are checked against) and
+    the model card beside the checkpoint, where there is one."""
+    card = {
+        "parameters": info.get("parameters") or sum(p.numel() for p in model.parameters()),
+        "training_episodes": info.get("train_episodes"),
+        "training_seconds": info.get("training_seconds"),
+    }
+    if checkpoint is not None:
+        card["weights"] = file_digest(checkpoint)
+        if checkpoint.with_suffix(".md").is_file():
+            card["card"] = str(checkpoint.with_suffix(".md"))
+    return card
 
 
 def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:

@@ -36,6 +36,8 @@ padded copies either. Every stream works on every row at once.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from fdigym.baselines.glr import GLRBank
@@ -50,6 +52,9 @@ from fdigym.isolation import FIRST_SENSOR_DECLARATION
 GLR_FEATURE_BANK = {"window": 5.0, "onset_stride": 0.2}
 GLR_PROFILES = 6
 GLR_FEATURES = 6 * GLR_PROFILES + 3 + 1
+#: The name of :class:`GLRStream`'s computation, which isolators reading it declare
+#: (``shares_stream``) so that the harness runs them together.
+GLR_FEATURES_STREAM = "glr-features"
 
 
 def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
@@ -150,6 +155,11 @@ class GLRStream:
 
     def __init__(self, env_kwargs: dict | None = None):
         self.bank = GLRBank(threshold=np.inf, env_kwargs=env_kwargs, **GLR_FEATURE_BANK)
+        #: What the stream computes (:class:`~fdigym.isolation.SharedStream`): isolators
+        #: reading GLR features of the same configuration share one computation of them.
+        self.key = f"{GLR_FEATURES_STREAM} " + json.dumps(
+            {"bank": GLR_FEATURE_BANK, "env": dict(env_kwargs or {})}, sort_keys=True, default=str
+        )
         if self.bank.n_profiles != GLR_PROFILES:
             raise ValueError(
                 f"the GLR feature bank has {self.bank.n_profiles} fault profiles; the "
@@ -163,6 +173,11 @@ class GLRStream:
     def retire(self, rows: np.ndarray) -> None:
         """Rows (mask ``(n,)``) no longer needed: the bank stops computing them."""
         self.bank.retire(rows)
+
+    def ready_after(self, samples: np.ndarray) -> np.ndarray:
+        """Rows ready after ``samples`` samples of their episode: the bank's reference is
+        learned."""
+        return np.asarray(samples) > self.bank.reference_steps
 
     def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Add a sample to every row (``restart`` rows begin a new episode with it); the

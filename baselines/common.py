@@ -23,6 +23,7 @@ from fdigym.envs.reference import StartupReference
 from fdigym.isolation import (
     FALSE_ALARMS,
     KEEP_WATCHING,
+    Family,
     calibrated,
     calibration_kwargs,
     declare,
@@ -65,6 +66,7 @@ class ResidualIsolator:
 
     name: ClassVar[str] = ""
     obs_mode: ClassVar[str] = "raw"
+    family: ClassVar[Family] = Family.MODEL_BASED
 
     def __init__(
         self,

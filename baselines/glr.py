@@ -72,6 +72,7 @@ from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
+    Family,
     calibrated,
     calibration_kwargs,
     persistent_level,
@@ -262,6 +263,7 @@ class GLRBank:
 
     name: ClassVar[str] = "glr-bank"
     obs_mode: ClassVar[str] = "raw"
+    family: ClassVar[Family] = Family.MODEL_BASED
     observe_operating_point: ClassVar[bool] = True
 
     def __init__(

@@ -29,6 +29,7 @@ from fdigym.benchmarks.report import (
 )
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.seeds import replica_of, seed_rows
+from fdigym.isolation import Family
 
 BOARD_RULE = (
     "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
@@ -67,6 +68,7 @@ def board_rows(
         rows.append(
             {
                 "isolator": name,
+                **_identity(per_suite, name),
                 "scores": scores,
                 "worst": min(values),
                 "mean": float(np.mean(values)),
@@ -89,19 +91,47 @@ def board_rows(
     return rows
 
 
+#: The suite whose cost per engine-step the board shows (where the entry ran on it).
+COST_SUITE = "standard/test"
+
+
+def _identity(per_suite: dict[str, dict], spec: str) -> dict:
+    """An entry's display ``name`` (its own ``name`` attribute), ``about`` (family, code,
+    size, training, card: :func:`fdigym.isolation.describe`) and cost per engine-step (on
+    :data:`COST_SUITE`, else the first suite it ran on)."""
+    ran = {
+        suite: results["isolators"][spec]
+        for suite, results in per_suite.items()
+        if results["isolators"].get(spec, {}).get("status") == "ok"
+    }
+    first = ran.get(COST_SUITE) or next(iter(ran.values()), {})
+    return {
+        "name": first.get("name") or spec,
+        "about": first.get("about") or {"family": Family.UNSTATED.value},
+        "us_per_engine_step": (first.get("metrics") or {}).get("us_per_engine_step"),
+    }
+
+
+def _shown(row: dict) -> str:
+    """An entry as the board shows it: its name, and its spec where they differ."""
+    return row["name"] if row["name"] == row["isolator"] else f"{row['name']} ({row['isolator']})"
+
+
 def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None) -> str:
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
     rows = board_rows(per_suite, episodes)
-    heads = ["#", "grp", "isolator", "worst", "95 % CI", *suites]
+    heads = ["#", "grp", "isolator", "family", "worst", "95 % CI", *suites, "us/step"]
     table = [heads] + [
         [
             str(r["rank"]),
             fmt(r["group"]),
-            r["isolator"],
+            _shown(r),
+            r["about"]["family"],
             fmt(r["worst"]),
             fmt(r["worst_ci95"]),
             *(fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
+            fmt(r["us_per_engine_step"], 1),
         ]
         for r in rows
     ]
@@ -161,7 +191,17 @@ def write_board(
     rows = board_rows(per_suite, episodes)
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
-    heads = ["rank", "group", "isolator", "worst score", "95 % CI", *(f"{s} score" for s in suites)]
+    heads = [
+        "rank",
+        "group",
+        "entry",
+        "family",
+        "worst score",
+        "95 % CI",
+        *(f"{s} score" for s in suites),
+        *ABOUT_HEADS,
+    ]
+    cards = _copy_cards(rows, out)
     bounds = {}
     for name in LIMITS:
         found = [usable_bound(per_suite[s], name) for s in suites]
@@ -178,14 +218,14 @@ def write_board(
         curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
     notes = _limit_notes(beaten, confident)
     seeds = seed_rows(per_suite)
-    md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes)
+    md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards)
     if seeds:
         md += "\n" + SEEDS_CAPTION + "\n\n" + "\n".join(seed_table(seeds, suites)) + "\n"
     if figure is not None:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
     page = _board_html(
-        rows, suites, heads, bounds, pages, curves + _seeds_html(seeds, suites), notes
+        rows, suites, heads, bounds, pages, curves + _seeds_html(seeds, suites), notes, cards
     )
     (out / "leaderboard.html").write_text(page)
     board = {
@@ -200,6 +240,42 @@ def write_board(
     }
     (out / "board.json").write_text(json.dumps(board, indent=1))
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
+
+
+#: The board's columns after the scores: what an entry costs and where it is described.
+ABOUT_HEADS = ("us / engine-step", "parameters", "training episodes", "training s", "card or code")
+
+
+def _copy_cards(rows: list[dict], out: Path) -> dict[str, str]:
+    """Copy each entry's model card into ``out/cards``; per entry, the copy's path relative
+    to ``out``."""
+    cards = {}
+    for row in rows:
+        source = row["about"].get("card")
+        if source and Path(source).is_file():
+            target = out / "cards" / f"{row['isolator'].replace(':', '_').replace('/', '_')}.md"
+            target.parent.mkdir(exist_ok=True)
+            target.write_text(Path(source).read_text())
+            cards[row["isolator"]] = target.relative_to(out).as_posix()
+    return cards
+
+
+def _about_cells(row: dict) -> list[str]:
+    """The cost and size cells of an entry (:data:`ABOUT_HEADS` but the last)."""
+    about = row["about"]
+    return [
+        fmt(row["us_per_engine_step"], 1),
+        fmt(about.get("parameters")),
+        fmt(about.get("training_episodes")),
+        fmt(about.get("training_seconds"), 0),
+    ]
+
+
+_ABOUT_KEYS = ("parameters", "training_episodes", "training_seconds")
+
+
+def _number(value: object) -> float | None:
+    return float(value) if isinstance(value, (int, float)) else None
 
 
 def _limit_notes(beaten: dict[str, int], confident: dict[str, int]) -> list[str]:
@@ -262,6 +338,7 @@ def _board_markdown(
     bounds: dict[str, list[float]],
     pages: dict[str, str],
     notes: list[str],
+    cards: dict[str, str],
 ) -> str:
     md = [
         "# fdigym board",
@@ -277,12 +354,18 @@ def _board_markdown(
         "|" + "---|" * len(heads),
     ]
     for r in rows:
-        cells = [str(r["rank"]), fmt(r["group"]), r["isolator"], fmt(r["worst"])]
-        cells.append(fmt(r["worst_ci95"]))
-        md.append("| " + " | ".join(cells + [_board_score(r, s) for s in suites]) + " |")
+        cells = [str(r["rank"]), fmt(r["group"]), _shown(r), r["about"]["family"]]
+        cells += [fmt(r["worst"]), fmt(r["worst_ci95"]), *(_board_score(r, s) for s in suites)]
+        card = cards.get(r["isolator"])
+        cells += [
+            *_about_cells(r),
+            f"[card]({card})" if card else f"`{r['about'].get('code', '')}`",
+        ]
+        md.append("| " + " | ".join(cells) + " |")
     for name, scores in bounds.items():
-        cells = ["limit", "", f"{name} (not ranked)", fmt(min(scores)), ""]
-        md.append("| " + " | ".join(cells + [fmt(v) for v in scores]) + " |")
+        cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores)), ""]
+        cells += [fmt(v) for v in scores] + [""] * len(ABOUT_HEADS)
+        md.append("| " + " | ".join(cells) + " |")
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
     if tail:
         md += ["", tail]
@@ -299,24 +382,39 @@ def _board_html(
     pages: dict[str, str],
     curves: str,
     notes: list[str],
+    cards: dict[str, str],
 ) -> str:
     table_rows = []
     for r in rows:
         cells = [
             html_page.cell(str(r["rank"]), r["rank"], True),
             html_page.cell(fmt(r["group"]), r["group"], True),
-            html_page.cell(r["isolator"]),
+            html_page.cell(_shown(r)),
+            html_page.cell(r["about"]["family"]),
             html_page.cell(fmt(r["worst"]), r["worst"], True),
             html_page.cell(fmt(r["worst_ci95"]), lower_end(r["worst_ci95"]), True),
         ]
         cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
+        numbers = [r["us_per_engine_step"], *(r["about"].get(k) for k in _ABOUT_KEYS)]
+        cells += [
+            html_page.cell(text, _number(value), True)
+            for text, value in zip(_about_cells(r), numbers, strict=True)
+        ]
+        card = cards.get(r["isolator"])
+        cells.append(
+            f"<td><a href='{html.escape(card)}'>model card</a></td>"
+            if card
+            else f"<td><code>{html.escape(r['about'].get('code', ''))}</code></td>"
+        )
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
     foot = []
     for name, scores in bounds.items():
         values = "".join(f"<td>{fmt(v)}</td>" for v in scores)
         foot.append(
-            f"<tr><td>limit</td><td></td><td>{html.escape(name)} (not ranked)</td>"
-            f"<td>{fmt(min(scores))}</td><td></td>{values}</tr>"
+            f"<tr><td>limit</td><td></td><td>{html.escape(name)} (not ranked)</td><td></td>"
+            f"<td>{fmt(min(scores))}</td><td></td>{values}"
+            + "<td></td>" * len(ABOUT_HEADS)
+            + "</tr>"
         )
     links = " ".join(
         f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
@@ -337,12 +435,16 @@ def stages_of_run(
     """Where a run's time went: the run's wall seconds (every suite's tasks share the
     workers), and per suite its report's seconds, the limits' and each entry computed in this
     run (wall, of which calibration, and how its calibrations were found: shipped, cached,
-    computed); entries read from shipped results are counted, with their check's episodes."""
+    computed; entries run together, ``run_with``, each count their share of the task's worker
+    time, ``worker_s``); entries read from shipped results are counted, with their check's
+    episodes."""
     suites = {}
     for suite, results in per_suite.items():
         entries = {
             name: {
                 "wall_s": e["timings"]["wall_s"],
+                "run_with": e["timings"].get("run_with", []),
+                "worker_s": e["timings"]["wall_s"] / (1 + len(e["timings"].get("run_with", []))),
                 "calibration_s": e["timings"].get("calibration_s"),
                 "calibrations": e["timings"].get("calibrations", {}),
                 "us_per_engine_step": e["metrics"]["us_per_engine_step"],
@@ -368,7 +470,7 @@ def stages_text(stages: dict) -> str:
     total: dict[str, float] = {}
     for suite, stage in stages["suites"].items():
         entries = stage["entries"]
-        compute = sum(e["wall_s"] for e in entries.values())
+        compute = sum(e.get("worker_s", e["wall_s"]) for e in entries.values())
         calibration = sum(e["calibration_s"] or 0.0 for e in entries.values())
         found = sum((Counter(e["calibrations"]) for e in entries.values()), Counter())
         limits = stage.get("limits_s")
@@ -381,11 +483,11 @@ def stages_text(stages: dict) -> str:
             + f"; report {stage['report_s']:.0f} s"
         )
         for name, e in entries.items():
-            total[name] = total.get(name, 0.0) + e["wall_s"]
+            total[name] = total.get(name, 0.0) + e.get("worker_s", e["wall_s"])
     slowest = sorted(total.items(), key=lambda item: -item[1])[:5]
     if slowest:
         lines.append(
-            "  slowest entries (all suites): "
+            "  slowest entries (all suites; entries run together by their share): "
             + ", ".join(f"{name} {wall:.0f} s" for name, wall in slowest)
         )
     return "\n".join(lines)

@@ -99,7 +99,7 @@ def _bench(args: BenchArgs) -> int:
     from fdigym.benchmarks.executors import make_executor
     from fdigym.benchmarks.harness import run_board
     from fdigym.benchmarks.records import cost_per_episode
-    from fdigym.benchmarks.shipped import shipped_results
+    from fdigym.benchmarks.shipped import recorded_replicas, shipped_results
     from fdigym.benchmarks.suites import BOARD_SUITES, load_suite
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
@@ -141,6 +141,7 @@ def _bench(args: BenchArgs) -> int:
             for n, r in found.items()
             if use_shipped and r is not None
         },
+        recorded={n: recorded_replicas(r, specs) for n, r in found.items() if board and r},
     )
     per_suite = _bench_reports(
         suites, folders, results, out, time.perf_counter() - started, args.workers
@@ -161,7 +162,7 @@ def _bench_specs(args: BenchArgs, board: bool) -> tuple[list[str], list[str], bo
     use_shipped = board and bool(args.isolator or models) and not args.recompute_all
     if use_shipped:
         specs += [name for name in BUILTIN_ISOLATORS if name not in specs]
-    if args.training_seeds:
+    if args.training_seeds or (board and args.recompute_all):
         from fdigym.agents.pretrained import replicas
 
         specs += [r for r, (name, _) in replicas().items() if name in specs and r not in specs]

@@ -145,13 +145,15 @@ class BenchArgs:
     )
     training_seeds: bool = option(
         False,
-        "also run the shipped replicas of the learned entries trained with other seeds "
-        "(the board shows each learned entry's spread over its training seeds)",
+        "also compute the shipped replicas of the learned entries trained with other seeds "
+        "(without it, the board reads their records shipped with fdigym where their weights "
+        "are the installed ones; either way it shows each learned entry's spread over seeds)",
     )
     recompute_all: bool = option(
         False,
-        "with --isolator or --model on the board: compute the built-in entries too, instead "
-        "of reading the results shipped with fdigym (verified on a sample of their episodes)",
+        "compute everything: with --isolator or --model on the board, the built-in entries "
+        "too, instead of reading the results shipped with fdigym (verified on a sample of "
+        "their episodes); on the board, the training-seed replicas too",
     )
     out: str = option("runs/bench", "report folder (default runs/bench)")
     force: bool = option(False, "rerun isolators done earlier")

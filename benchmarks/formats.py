@@ -30,6 +30,7 @@ from pydantic import (
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.faults import parse_faults
+from fdigym.isolation import Family
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
 ENV_ID = "fdigym/GE21-v0"
@@ -126,6 +127,21 @@ class Metrics(BaseModel):
         return recall
 
 
+class About(BaseModel):
+    """What the board shows of an entry besides its results
+    (:func:`fdigym.isolation.describe`)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    family: Literal[tuple(f.value for f in Family)]  # type: ignore[valid-type]
+    code: str
+    parameters: StrictInt | None = Field(default=None, ge=0)
+    training_episodes: StrictInt | None = Field(default=None, ge=0)
+    training_seconds: float | None = Field(default=None, ge=0)
+    weights: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
+    card: str | None = None
+
+
 class Entry(BaseModel):
     """One isolator's (or bound's) entry: ``ok`` or ``bound`` with metrics and episodes, or
     ``failed`` with its error."""
@@ -139,8 +155,11 @@ class Entry(BaseModel):
     #: ``computed`` in the run that wrote the file, ``kept`` from an earlier one (metrics
     #: recomputed from its episodes, equal), ``corrected`` (recomputed, they differed),
     #: ``shipped`` with the package (a random sample of its episodes, run again, gave the
-    #: same records: ``verified_episodes``).
-    origin: Literal["computed", "kept", "corrected", "shipped"] | None = None
+    #: same records: ``verified_episodes``), ``recorded`` with a seed sweep (read where the
+    #: weights it was made with are installed).
+    origin: Literal["computed", "kept", "corrected", "shipped", "recorded"] | None = None
+    #: The entry's family, code, size, training and model card, where the run recorded them.
+    about: About | None = None
 
     @model_validator(mode="after")
     def _complete(self) -> Entry:

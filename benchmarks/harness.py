@@ -34,7 +34,7 @@ from fdigym.benchmarks.records import (
     results_header,
     to_run,
 )
-from fdigym.benchmarks.registry import make_isolator
+from fdigym.benchmarks.registry import isolator_factory, make_isolator
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
     column_metrics,
@@ -45,7 +45,8 @@ from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.benchmarks.workers import run_isolated, run_watched
 from fdigym.envs.config import EnvConfig
-from fdigym.envs.rollout import run_episodes
+from fdigym.envs.rollout import EpisodeRecords, run_together
+from fdigym.isolation import describe
 
 #: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
 #: runs with its own seed, so the outcomes do not depend on the chunk size.
@@ -64,23 +65,45 @@ def run_part(
     vector env: their :func:`episode_columns`, engine-steps, ``act`` seconds and the
     isolator's name and obs mode. Every episode runs with its own seed, so a part's records
     equal those of the same episodes in a whole run."""
-    isolator = make_isolator(spec, suite.env_kwargs)
-    found_before = Counter(cache.SOURCES)
+    return run_parts([spec], suite, start, stop, progress, chunk)[0]
+
+
+def run_parts(
+    specs: Sequence[str],
+    suite: Suite,
+    start: int = 0,
+    stop: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    chunk: int = CHUNK,
+) -> list[dict]:
+    """:func:`run_part` of each of ``specs``, run together
+    (:func:`~fdigym.envs.rollout.run_together`: those reading one shared stream compute it
+    once; each one's records are those of a run of its own)."""
+    isolators, built = [], []
+    for spec in specs:
+        found_before = Counter(cache.SOURCES)
+        isolators.append(make_isolator(spec, suite.env_kwargs))
+        built.append(Counter(cache.SOURCES) - found_before)
     stop = len(suite.episodes) if stop is None else stop
     episodes = suite.episodes[start:stop]
-    parts = []
-    for k in range(0, len(episodes), chunk):
-        part = episodes[k : k + chunk]
-        parts.append(
-            run_episodes(
-                isolator,
-                [e.get("options", {}) for e in part],
-                seed=[int(e["seed"]) for e in part],
-                env_kwargs=suite.env_kwargs,
-                progress=progress,
-            )
+    runs = [
+        run_together(
+            isolators,
+            [e.get("options", {}) for e in part],
+            seed=[int(e["seed"]) for e in part],
+            env_kwargs=suite.env_kwargs,
+            progress=progress,
         )
-    steps = sum(p.engine_steps for p in parts)
+        for part in (episodes[k : k + chunk] for k in range(0, len(episodes), chunk))
+    ]
+    return [
+        _part_of(spec, isolator, [found[j] for found in runs], built[j])
+        for j, (spec, isolator) in enumerate(zip(specs, isolators, strict=True))
+    ]
+
+
+def _part_of(spec: str, isolator: Any, parts: list[EpisodeRecords], built: Counter) -> dict:
+    """One isolator's :func:`run_part` from its records of each chunk."""
     return {
         "name": getattr(isolator, "name", spec),
         "obs_mode": isolator.obs_mode,
@@ -90,10 +113,11 @@ def run_part(
             np.concatenate([p.delay for p in parts]),
             np.concatenate([p.t_end for p in parts]),
         ),
-        "engine_steps": steps,
+        "engine_steps": sum(p.engine_steps for p in parts),
         "act_seconds": sum(p.us_per_engine_step * p.engine_steps for p in parts) / 1e6,
         "reset_seconds": sum(p.reset_seconds for p in parts),
-        "calibrations": dict(Counter(cache.SOURCES) - found_before),
+        "calibrations": dict(sum((Counter(p.calibrations) for p in parts), built)),
+        "about": describe(isolator),
     }
 
 
@@ -107,6 +131,7 @@ def entry_from_parts(suite: Suite, parts: Sequence[dict], wall_s: float) -> dict
         "status": "ok",
         "name": parts[0]["name"],
         "obs_mode": parts[0]["obs_mode"],
+        "about": parts[0]["about"],
         "metrics": metrics,
         "episodes": columns,
         "timings": {
@@ -134,6 +159,39 @@ def evaluate(
     return entry_from_parts(suite, [part], time.perf_counter() - start)
 
 
+def evaluate_together(
+    specs: Sequence[str],
+    suite: Suite,
+    progress: Callable[[int], None] | None = None,
+    chunk: int = CHUNK,
+) -> dict:
+    """:func:`evaluate` of each of ``specs``, run together (:func:`run_parts`): their entries
+    under ``"entries"``, each with the wall time of the whole run and the specs it ran with."""
+    start = time.perf_counter()
+    parts = run_parts(specs, suite, progress=progress, chunk=chunk)
+    wall = time.perf_counter() - start
+    entries = {}
+    for spec, part in zip(specs, parts, strict=True):
+        entry = entry_from_parts(suite, [part], wall)
+        entry["timings"]["run_with"] = [s for s in specs if s != spec]
+        entries[spec] = entry
+    return {"status": "ok", "entries": entries}
+
+
+def stream_hints(specs: Sequence[str], progress: Callable[[int], None] | None = None) -> dict:
+    """Per spec, the shared stream its class or factory declares (``shares_stream``), where
+    one is declared (a spec that cannot be loaded declares none: its own task says why)."""
+    hints = {}
+    for spec in specs:
+        try:
+            hint = getattr(isolator_factory(spec), "shares_stream", None)
+        except Exception:  # reported where the spec runs
+            hint = None
+        if isinstance(hint, str):
+            hints[spec] = hint
+    return {"status": "ok", "hints": hints}
+
+
 def evaluate_isolated(
     spec: str,
     suite: Suite,
@@ -149,9 +207,9 @@ def evaluate_isolated(
 
 
 def run_suite(suite: Suite, specs: Sequence[str], out_dir: str | Path, **kwargs: Any) -> dict:
-    """:func:`run_board` on one suite: its results (``cost_hints`` and ``shipped`` are this
-    suite's own)."""
-    for key in ("cost_hints", "shipped"):
+    """:func:`run_board` on one suite: its results (``cost_hints``, ``shipped`` and
+    ``recorded`` are this suite's own)."""
+    for key in ("cost_hints", "shipped", "recorded"):
         if kwargs.get(key) is not None:
             kwargs[key] = {suite.name: kwargs[key]}
     return run_board([suite], specs, [out_dir], **kwargs)[0]
@@ -172,6 +230,7 @@ def run_board(
     workers: int | None = None,
     cost_hints: dict[str, dict[str, float]] | None = None,
     shipped: dict[str, dict] | None = None,
+    recorded: dict[str, dict[str, dict]] | None = None,
 ) -> list[dict]:
     """Evaluate isolators ``specs`` on each of ``suites``; write and return each suite's
     ``results.json`` in its folder of ``out_dirs``.
@@ -190,14 +249,16 @@ def run_board(
     ``shipped[suite]`` (:func:`fdigym.benchmarks.shipped.shipped_results`) gives the entries
     of ``specs`` it holds, each after a random sample of its episodes run here gives its
     records (``"origin": "shipped"``, ``verified_episodes``; else it is computed), and its
-    limits while their checksums hold. Entries kept from an earlier run into a
+    limits while their checksums hold. ``recorded[suite]`` gives entries of ``specs`` read as
+    they are (``"origin": "recorded"``: the caller checked their digests), not computed.
+    Entries kept from an earlier run into a
     folder are shown only verified: their metrics are recomputed from their stored episodes
     (``"origin": "kept"``, or ``"corrected"`` where the stored metrics did not match), a
     bound only while its checksum holds. Results of another suite or another fdigym version
     are refused unless ``force``.
     """
     paths = [_results_path(out_dir) for out_dir in out_dirs]  # before any isolator code runs
-    hints, shipped = cost_hints or {}, shipped or {}
+    hints, shipped, recorded = cost_hints or {}, shipped or {}, recorded or {}
     with ExitStack() as held:
         for path in paths:
             held.enter_context(locked(path.parent))
@@ -207,6 +268,8 @@ def run_board(
             )
             for suite, path in zip(suites, paths, strict=True)
         ]
+        for run in runs:
+            run.read_recorded(recorded.get(run.suite.name, {}), log)
         execute = partial(
             _execute,
             executor=None if executor in (None, evaluate_isolated) else executor,
@@ -214,23 +277,46 @@ def run_board(
             time_limit_s=time_limit_s,
             chunk=chunk or CHUNK,
         )
+        if execute.keywords["executor"] is None:
+            _run_readers_together(runs, time_limit_s, log)
         label = "board" if len(runs) > 1 else suites[0].name
         _run_jobs(_costliest_first(runs, hints), execute, _progress(progress_bar, 0, label), log)
         return [run.finish() for run in runs]
 
 
+def _run_readers_together(
+    runs: list[_SuiteRun], time_limit_s: float | None, log: Callable[[str], None]
+) -> None:
+    """Merge each suite's entries that declare the same shared stream into one task (the
+    declarations are read in a watched worker: loading a plugin may do anything)."""
+    specs = sorted({spec for run in runs for kind, spec in run.jobs if kind == ENTRY})
+    if len(specs) < 2:
+        return
+    found = run_isolated(
+        partial(stream_hints, specs), time_limit_s=time_limit_s, what="the stream declarations"
+    )
+    if found.get("status") != "ok":
+        log(f"reading the entries' shared streams failed ({found.get('error')}): each runs alone")
+        return
+    for run in runs:
+        run.run_together(found["hints"])
+
+
 def _costliest_first(
     runs: list[_SuiteRun], hints: dict[str, dict[str, float]]
-) -> list[tuple[_SuiteRun, str, str]]:
-    """Every run's tasks, the costliest first by ``hints`` (seconds per episode), those
-    without a hint before all (in the order given), so that the last to end is a short one."""
-    return sorted(
-        ((run, kind, spec) for run in runs for kind, spec in run.jobs),
-        key=lambda job: (
-            -hints.get(job[0].suite.name, {}).get(job[2] or LIMITS_TASK, math.inf)
-            * job[0].episodes(job[1], job[2])
-        ),
-    )
+) -> list[tuple[_SuiteRun, str, Any]]:
+    """Every run's tasks, the costliest first by ``hints`` (seconds per episode; a task of
+    entries run together: their sum), those without a hint before all (in the order given), so
+    that the last to end is a short one."""
+
+    def cost(job: tuple[_SuiteRun, str, Any]) -> float:
+        run, kind, spec = job
+        suite_hints = hints.get(run.suite.name, {})
+        members = spec if kind == TOGETHER else [spec or LIMITS_TASK]
+        per_episode = sum(suite_hints.get(member, math.inf) for member in members)
+        return -per_episode * run.episodes(kind, spec)
+
+    return sorted(((run, kind, spec) for run in runs for kind, spec in run.jobs), key=cost)
 
 
 def _run_jobs(
@@ -248,10 +334,10 @@ def _run_jobs(
     redo = []
     try:
         for (run, kind, spec), entry in execute(jobs, progress=progress):
-            if run.record(kind, spec, entry, say):
-                redo.append((run, ENTRY, spec))
+            for again in run.record(kind, spec, entry, say):
+                redo.append((run, ENTRY, again))
                 if bar is not None:
-                    bar.total += run.steps(ENTRY, spec)
+                    bar.total += run.steps(ENTRY, again)
         for (run, kind, spec), entry in execute(redo, progress=progress):
             run.record(kind, spec, entry, say)
     finally:
@@ -266,8 +352,9 @@ def _results_path(out_dir: str | Path) -> Path:
     return path
 
 
-#: Kinds of a suite's tasks: an entry's run, the limits, the check of a shipped entry.
-ENTRY, CHECK = "entry", "check"
+#: Kinds of a suite's tasks: an entry's run, the limits, the check of a shipped entry, the
+#: run of entries reading one shared stream (its spec: theirs, a tuple).
+ENTRY, CHECK, TOGETHER = "entry", "check", "together"
 
 
 @dataclass
@@ -280,7 +367,7 @@ class _SuiteRun:
     results: dict
     checks: dict[str, dict]
     samples: dict[str, list[int]]
-    jobs: list[tuple[str, str]]
+    jobs: list[tuple[str, Any]]
     named: bool
 
     @classmethod
@@ -336,27 +423,58 @@ class _SuiteRun:
             named,
         )
 
-    def episodes(self, kind: str, spec: str) -> int:
-        """Episodes a task runs (a check: its sample)."""
-        return len(self.samples[spec]) if kind == CHECK else len(self.suite.episodes)
+    def read_recorded(self, entries: dict[str, dict], log: Callable[[str], None]) -> None:
+        """Record ``entries`` of this run's specs as they are and drop their tasks."""
+        say = (lambda text: log(f"{self.suite.name}: {text}")) if self.named else log
+        for spec, entry in entries.items():
+            if (ENTRY, spec) in self.jobs:
+                self.jobs.remove((ENTRY, spec))
+                record_entry(self.results, self.specs, spec, {**entry, "origin": "recorded"}, say)
+        if entries:
+            write_json_atomic(self.path, self.results)
 
-    def steps(self, kind: str, spec: str) -> int:
+    def run_together(self, hints: dict[str, str]) -> None:
+        """Merge the entries whose ``hints`` (declared shared streams) agree into one task."""
+        readers: dict[str, list[str]] = {}
+        for kind, spec in self.jobs:
+            if kind == ENTRY and spec in hints:
+                readers.setdefault(hints[spec], []).append(spec)
+        together = [tuple(specs) for specs in readers.values() if len(specs) > 1]
+        merged = {spec for specs in together for spec in specs}
+        self.jobs = [
+            (kind, spec) for kind, spec in self.jobs if kind != ENTRY or spec not in merged
+        ] + [(TOGETHER, specs) for specs in together]
+
+    def episodes(self, kind: str, spec: Any) -> int:
+        """Episodes a task runs (a check: its sample; entries run together: theirs)."""
+        if kind == CHECK:
+            return len(self.samples[spec])
+        return len(self.suite.episodes) * (len(spec) if kind == TOGETHER else 1)
+
+    def steps(self, kind: str, spec: Any) -> int:
         """Engine-steps of a task, for the progress bar."""
         return self.episodes(kind, spec) * (_max_steps(self.suite) + 1)
 
-    def record(self, kind: str, spec: str, entry: dict, log: Callable[[str], None]) -> bool:
-        """A task's result into the results file (written at once); True when a shipped
-        entry's check failed and the entry is to be computed."""
+    def record(self, kind: str, spec: Any, entry: dict, log: Callable[[str], None]) -> list[str]:
+        """A task's result into the results file (written at once); the entries to compute
+        (alone) next: a shipped entry whose check failed, entries whose run together failed."""
         say = (lambda text: log(f"{self.suite.name}: {text}")) if self.named else log
-        redo = False
+        redo = []
         if kind == LIMITS_TASK:
             record_limits(self.suite, self.results, entry, say)
         elif kind == ENTRY:
             record_entry(self.results, self.specs, spec, entry, say)
+        elif kind == TOGETHER and entry.get("status") == "ok":
+            for member in spec:
+                record_entry(self.results, self.specs, member, entry["entries"][member], say)
+        elif kind == TOGETHER:
+            say(f"{', '.join(spec)} run together failed ({entry.get('error')}); each runs alone")
+            redo = list(spec)
         elif entry.get("status") == "ok" and entry["records"] == _rows(
             self.checks[spec], self.samples[spec]
         ):
-            shown = {**self.checks[spec], "origin": "shipped"}
+            # what it is here (its card's path on this installation), from the check's run
+            shown = {**self.checks[spec], "origin": "shipped", "about": entry["about"]}
             record_entry(
                 self.results,
                 self.specs,
@@ -366,7 +484,7 @@ class _SuiteRun:
             )
         else:
             say(f"{spec}: the shipped records differ from this run's on a sample; recomputing")
-            redo = True
+            redo = [spec]
         self.results["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         write_json_atomic(self.path, self.results)
         return redo
@@ -395,10 +513,13 @@ def _execute(
             return partial(_limits_task, run.suite, _max_steps(run.suite) + 1)
         if kind == CHECK:
             return partial(_check_task, spec, run.suite, run.samples[spec], chunk)
+        if kind == TOGETHER:
+            return partial(evaluate_together, spec, run.suite, chunk=chunk)
         return partial(evaluate, spec, run.suite, chunk=chunk)
 
     def what(kind: str) -> str:
-        return "the limits" if kind == LIMITS_TASK else "the isolator"
+        names = {LIMITS_TASK: "the limits", TOGETHER: "the isolators run together"}
+        return names.get(kind, "the isolator")
 
     if executor is None:
         for k, entry in run_watched(
@@ -440,8 +561,9 @@ def _check_task(
     shipped ones (every episode runs with its own seed, so a part's records are the whole
     run's)."""
     part = replace(suite, episodes=[suite.episodes[k] for k in rows])
-    found = run_part(spec, part, progress=progress, chunk=chunk)["episodes"]
-    return {"status": "ok", "records": {c: found[c] for c in EPISODE_COLUMNS}}
+    found = run_part(spec, part, progress=progress, chunk=chunk)
+    records = {c: found["episodes"][c] for c in EPISODE_COLUMNS}
+    return {"status": "ok", "records": records, "about": found["about"]}
 
 
 def _limits_task(

@@ -15,12 +15,33 @@ from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.snr import episode_snr
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
+from fdigym.isolation import Family
 from fdigym.metrics import CLASSES
 
 
 def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
     fig = Figure(figsize=(width, height), dpi=90)
     return fig, FigureCanvasAgg(fig)
+
+
+def family_of(entry: dict) -> str:
+    """An entry's family (:class:`~fdigym.isolation.Family`) as its run recorded it."""
+    return (entry.get("about") or {}).get("family", Family.UNSTATED.value)
+
+
+def family_axes(
+    ok: dict[str, dict], names: list[str], panel_width: float, height: float
+) -> tuple[Figure, list[tuple[str, list[str], Any]]]:
+    """A figure of small multiples: one panel per family among ``names`` (in
+    :class:`~fdigym.isolation.Family` order, entries in rank order within it), sharing the
+    vertical axis: the figure and ``(family, entries, axes)`` per panel."""
+    members: dict[str, list[str]] = {}
+    for name in names:
+        members.setdefault(family_of(ok[name]), []).append(name)
+    families = [f.value for f in Family if f.value in members]
+    fig, _ = _figure(panel_width * len(families), height)
+    axes = fig.subplots(1, len(families), sharey=True, squeeze=False)[0]
+    return fig, [(f, members[f], ax) for f, ax in zip(families, axes, strict=True)]
 
 
 def render(fig: Figure, fmt: str) -> bytes:
@@ -122,11 +143,11 @@ def make_plots(
     styles = entry_styles(names)
     figures = {
         "confusion": confusion_figure(ok, names),
-        "recall": recall_figure(ok, names, styles),
+        "recall": recall_figure(ok, names),
         "delays": delay_figure(ok, names),
         "false_alarms_vs_delay": false_alarm_figure(results, ok, names, styles, suite_episodes),
-        "ba_vs_deadline": deadline_figure(results, ok, names, styles),
-        "recall_vs_snr": snr_figure(results, ok, names, styles),
+        "ba_vs_deadline": deadline_figure(results, ok, names),
+        "recall_vs_snr": snr_figure(results, ok, names),
     }
     return {f"{name}.{fmt}": render(fig, fmt) for name, fig in figures.items() if fig is not None}
 
@@ -153,27 +174,27 @@ def confusion_figure(ok: dict[str, dict], names: list[str]) -> Figure:
     return fig
 
 
-def recall_figure(ok: dict[str, dict], names: list[str], styles: dict[str, dict]) -> Figure:
-    """Recall per class, bars grouped by class."""
-    fig, _ = _figure(9, 3.6)
-    ax = fig.add_subplot(1, 1, 1)
-    width = 0.8 / len(names)
-    for k, spec in enumerate(names):
-        recall = ok[spec]["metrics"]["recall"]
-        values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
-        ax.bar(
-            np.arange(7) + (k - (len(names) - 1) / 2) * width,
-            values,
-            width,
-            label=spec.lstrip("_"),
-            color=styles[spec]["color"],
-            hatch=("", "//", "..", "xx")[(k // 20) % 4],
-        )
-    ax.set_xticks(range(7), CLASSES)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("recall")
-    if ax.get_legend_handles_labels()[0]:  # beside the bars, never over them
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+def recall_figure(ok: dict[str, dict], names: list[str]) -> Figure:
+    """Recall per class, bars grouped by class, a panel per family."""
+    fig, panels = family_axes(ok, names, 4.5, 3.6)
+    for family, members, ax in panels:
+        styles = entry_styles(members)
+        width = 0.8 / len(members)
+        for k, spec in enumerate(members):
+            recall = ok[spec]["metrics"]["recall"]
+            values = [recall.get(c) if recall.get(c) is not None else 0.0 for c in CLASSES]
+            ax.bar(
+                np.arange(7) + (k - (len(members) - 1) / 2) * width,
+                values,
+                width,
+                label=spec.lstrip("_"),
+                color=styles[spec]["color"],
+            )
+        ax.set_xticks(range(7), CLASSES, rotation=60, fontsize=7)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(family, fontsize=9)
+        ax.legend(fontsize=6, loc="lower left")
+    panels[0][2].set_ylabel("recall")
     fig.tight_layout()
     return fig
 
@@ -236,33 +257,31 @@ def false_alarm_figure(
     return fig
 
 
-def deadline_figure(
-    results: dict, ok: dict[str, dict], names: list[str], styles: dict[str, dict]
-) -> Figure:
-    """Balanced accuracy within a deadline against the deadline, with the limits at the
-    suite's deadline (where they decide)."""
-    fig, _ = _figure(8, 4.5)
-    ax = fig.add_subplot(1, 1, 1)
-    for spec in names:
-        curve = np.array(ok[spec]["metrics"].get("ba_vs_deadline") or [[np.nan, np.nan]])
-        ax.plot(curve[:, 0], curve[:, 1], label=spec, **styles[spec])
+def deadline_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Figure:
+    """Balanced accuracy within a deadline against the deadline, a panel per family, with
+    the limits at the suite's deadline (where they decide) in each."""
+    fig, panels = family_axes(ok, names, 4.5, 4.0)
     deadline = results["suite"].get("deadline_s")
-    if deadline:
-        ax.axvline(deadline, color="grey", lw=0.8, ls=":")
-        for name, color in zip(LIMITS, ("black", "grey"), strict=True):
-            bound = usable_bound(results, name)
-            if bound:
-                score = bound["metrics"]["score"]
-                ax.plot([deadline], [score], marker="*", ms=12, color=color, ls="", label=name)
-    _curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
+    for family, members, ax in panels:
+        styles = entry_styles(members)
+        for spec in members:
+            curve = np.array(ok[spec]["metrics"].get("ba_vs_deadline") or [[np.nan, np.nan]])
+            ax.plot(curve[:, 0], curve[:, 1], label=spec, **styles[spec])
+        if deadline:
+            ax.axvline(deadline, color="grey", lw=0.8, ls=":")
+            for name, color in zip(LIMITS, ("black", "grey"), strict=True):
+                bound = usable_bound(results, name)
+                if bound:
+                    score = bound["metrics"]["score"]
+                    ax.plot([deadline], [score], marker="*", ms=12, color=color, ls="", label=name)
+        ax.set_title(family, fontsize=9)
+        _curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     return fig
 
 
-def snr_figure(
-    results: dict, ok: dict[str, dict], names: list[str], styles: dict[str, dict]
-) -> Figure | None:
-    """Recall against the episode's isolation SNR in octiles, with the limit's; None without
-    the limit or with fewer than 10 faulty episodes."""
+def snr_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Figure | None:
+    """Recall against the episode's isolation SNR in octiles, a panel per family, with the
+    limit's in each; None without the limit or with fewer than 10 faulty episodes."""
     limit = usable_bound(results, "limit")
     if not limit:
         return None
@@ -273,25 +292,26 @@ def snr_figure(
     edges = np.unique(np.quantile(snr[faulty], np.linspace(0, 1, 9)))
     centres = np.sqrt(edges[:-1] * np.maximum(edges[1:], 1e-12))
     bins = np.clip(np.digitize(snr, edges[1:-1]), 0, len(centres) - 1)
-    fig, _ = _figure(8, 4.5)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, panels = family_axes(ok, names, 4.5, 4.0)
     limit_style = {"color": "black", "lw": 2.0, "ls": "--"}
-    for spec in [*names, "limit"]:
-        episodes = limit["episodes"] if spec == "limit" else ok[spec]["episodes"]
-        if len(episodes["outcome"]) != len(snr):
-            continue
-        correct = np.array(episodes["outcome"]) == "correct"
-        recall = [
-            correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan
-            for b in range(len(centres))
-        ]
-        label, style = ("limit", limit_style) if spec == "limit" else (spec, styles[spec])
-        ax.plot(centres, recall, label=label, **style)
-    _curve_axes(
-        ax,
-        "isolation SNR of the episode (true component against nearest rival)",
-        "recall (correct isolations)",
-    )
+    for family, members, ax in panels:
+        styles = {**entry_styles(members), "limit": limit_style}
+        for spec in [*members, "limit"]:
+            episodes = limit["episodes"] if spec == "limit" else ok[spec]["episodes"]
+            if len(episodes["outcome"]) != len(snr):
+                continue
+            correct = np.array(episodes["outcome"]) == "correct"
+            recall = [
+                correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan
+                for b in range(len(centres))
+            ]
+            ax.plot(centres, recall, label=spec, **styles[spec])
+        ax.set_title(family, fontsize=9)
+        _curve_axes(
+            ax,
+            "isolation SNR (true component against nearest rival)",
+            "recall (correct isolations)",
+        )
     return fig
 
 

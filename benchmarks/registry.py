@@ -110,7 +110,12 @@ def isolator_factory(spec: str) -> Any:
 
         if spec not in replicas():
             raise ValueError(f"unknown replica {spec!r}; shipped: {sorted(replicas())}")
-        return partial(replica, *replicas()[spec])
+        factory = partial(replica, *replicas()[spec])
+        # a replica reads what its entry reads
+        hint = getattr(isolator_factory(replicas()[spec][0]), "shares_stream", None)
+        if hint is not None:
+            factory.shares_stream = hint  # type: ignore[attr-defined]
+        return factory
     if spec in BUILTIN_ISOLATORS:
         return _load(BUILTIN_ISOLATORS[spec])
     for ep in entry_points(group=ENTRY_POINT_GROUP):

@@ -186,6 +186,8 @@ ORIGINS = {
     "episodes: shown with the recomputed ones",
     "shipped": "shipped with fdigym, verified by running a random sample of their episodes "
     "again (same records)",
+    "recorded": "recorded with fdigym's seed sweeps, read where the weights they were made "
+    "with are the installed ones (same checkpoint digest)",
 }
 
 

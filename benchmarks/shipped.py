@@ -6,8 +6,12 @@ Shipped records are trusted only as far as they are checked: they are read for a
 same digest and an fdigym of the same version, a limit only while its checksum holds, and an
 entry only after a random sample of its episodes (:func:`verification_sample`: 1 %, at least
 :data:`MIN_SAMPLE`) is run again here and gives the same records; an entry that differs is
-recomputed. ``python -m fdigym.benchmarks.shipped runs/bench`` ships a board's results (run
-with ``--recompute-all`` on this version).
+recomputed. The records of the learned entries' training-seed replicas (``mlp-glr@seed1``)
+ship too: a board that computes an entry reads its replicas' records
+(:func:`recorded_replicas`) where the replica's checkpoint is the one they were made with, for
+the spread over training seeds, instead of running every seed again. ``python -m
+fdigym.benchmarks.shipped runs/bench`` ships a board's results (run with ``--recompute-all``
+on this version, which computes the replicas too).
 """
 
 from __future__ import annotations
@@ -16,14 +20,17 @@ import gzip
 import json
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from fdigym import __version__
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS
+from fdigym.benchmarks.seeds import replica_of
 from fdigym.benchmarks.storage import jsonable, load_results
 from fdigym.benchmarks.suites import BOARD_SUITES, Suite
+from fdigym.cache import file_digest
 
 #: The shipped results, one gzipped results file per board suite.
 FOLDER = Path(__file__).parent / "shipped"
@@ -55,6 +62,25 @@ def shipped_results(suite: Suite) -> dict | None:
     return results
 
 
+def recorded_replicas(results: dict, specs: Sequence[str]) -> dict[str, dict]:
+    """The shipped entries of the training-seed replicas (``mlp-glr@seed1``) of the entries
+    ``specs`` computes, not computed themselves, whose checkpoint is installed with the
+    digest they were recorded with (their card's path: the installed one)."""
+    from fdigym.agents.pretrained import REPLICA_FOLDER, replicas
+
+    found = {}
+    for spec, (name, seed) in replicas().items():
+        entry = results["isolators"].get(spec, {})
+        if name not in specs or spec in specs or entry.get("status") != "ok":
+            continue
+        checkpoint = REPLICA_FOLDER / f"{name}-seed{seed}.pt"
+        if (entry.get("about") or {}).get("weights") == file_digest(checkpoint):
+            card = checkpoint.with_suffix(".md")
+            about = {**entry["about"], "card": str(card) if card.is_file() else None}
+            found[spec] = {**entry, "about": about}
+    return found
+
+
 def verification_sample(n_episodes: int, rng: np.random.Generator) -> list[int]:
     """The episodes of a shipped entry run again: a random :data:`SAMPLE_FRACTION` of them,
     at least :data:`MIN_SAMPLE` (all of a smaller suite), in suite order."""
@@ -74,7 +100,7 @@ def ship(board: str | Path) -> list[Path]:
         entries = {
             spec: entry
             for spec, entry in results["isolators"].items()
-            if spec in BUILTIN_ISOLATORS and entry["status"] == "ok"
+            if (spec in BUILTIN_ISOLATORS or replica_of(spec)) and entry["status"] == "ok"
         }
         missing = sorted(set(BUILTIN_ISOLATORS) - set(entries))
         if missing:

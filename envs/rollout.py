@@ -1,17 +1,26 @@
-"""Driving a batch-first isolator through the native vector env, one row per episode: the
-loop the harness, the training scripts' validation and the tests share."""
+"""Driving batch-first isolators through the native vector env, one row per episode: the
+loop the harness, the training scripts' validation and the tests share.
+
+Isolators run together (:func:`run_together`) when several read the same stream of the
+same observations (their ``shared_stream``, :class:`fdigym.isolation.SharedStream`, with
+equal keys): the stream is computed once per sample for all of them, and each reads it
+through a view that counts its own episodes, so every isolator's records equal those of a
+run of its own.
+"""
 
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from fdigym import cache
 from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import Isolator, observation_kwargs
+from fdigym.isolation import Isolator, SharedStream, observation_kwargs
 
 
 @dataclass
@@ -25,6 +34,7 @@ class EpisodeRecords:
     us_per_engine_step: float
     engine_steps: int
     reset_seconds: float = 0.0  # the isolator's reset (where it calibrates), not in the above
+    calibrations: dict = field(default_factory=dict)  # how the reset's calibrations were found
 
 
 def run_episodes(
@@ -43,49 +53,175 @@ def run_episodes(
     Rows keep stepping after their episode ends (the batch moves as one array) but only the
     first episode of each row counts; the run stops when every row has ended.
     """
-    n = len(options)
-    venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), **observation_kwargs(isolator)})
-    obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
-    start = time.perf_counter()
-    isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
-    reset_seconds = time.perf_counter() - start
-    outcome = np.full(n, None, dtype=object)
-    declared = np.full(n, None, dtype=object)
-    delay = np.full(n, np.nan)
-    t_end = np.full(n, np.nan)
-    done = np.zeros(n, dtype=bool)
-    finished = np.zeros(n, dtype=bool)
-    compute, steps = 0.0, 0
-    retire = getattr(isolator, "retire", None)
-    while not finished.all():
+    return run_together([isolator], options, seed=seed, env_kwargs=env_kwargs, progress=progress)[0]
+
+
+def run_together(
+    isolators: Sequence[Isolator],
+    options: Sequence[Mapping[str, Any]],
+    *,
+    seed: int | Sequence[int],
+    env_kwargs: Mapping[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[EpisodeRecords]:
+    """:func:`run_episodes` of each of ``isolators`` on the same episodes, in lockstep: those
+    whose ``shared_stream`` keys and observations agree read one computation of it (module
+    docstring); each one's compute includes the whole of the stream it reads, as alone."""
+    runs = [_Run(iso, options, seed, env_kwargs) for iso in isolators]
+    groups = _shared_groups(runs)
+    try:
+        while not all(run.finished.all() for run in runs):
+            for group in groups:
+                group.advance()
+            for run in runs:
+                if not run.finished.all():
+                    run.step(progress)
+    finally:
+        for group in groups:
+            group.restore()
+    return [run.records(sum(g.seconds for g in groups if run in g.runs)) for run in runs]
+
+
+class _Run:
+    """One isolator's env and records in a run."""
+
+    def __init__(
+        self,
+        isolator: Isolator,
+        options: Sequence[Mapping[str, Any]],
+        seed: int | Sequence[int],
+        env_kwargs: Mapping[str, Any] | None,
+    ):
+        n = len(options)
+        self.isolator, self.n = isolator, n
+        self.observations = observation_kwargs(isolator)
+        venv = GE21VectorEnv(num_envs=n, **{**dict(env_kwargs or {}), **self.observations})
+        self.venv = venv
+        self.obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
+        start, found = time.perf_counter(), Counter(cache.SOURCES)
+        isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
+        self.reset_seconds = time.perf_counter() - start
+        self.calibrations = dict(Counter(cache.SOURCES) - found)
+        self.outcome = np.full(n, None, dtype=object)
+        self.declared = np.full(n, None, dtype=object)
+        self.delay = np.full(n, np.nan)
+        self.t_end = np.full(n, np.nan)
+        self.done = np.zeros(n, dtype=bool)
+        self.finished = np.zeros(n, dtype=bool)
+        self.compute, self.steps = 0.0, 0
+        self._retire = getattr(isolator, "retire", None)
+
+    def step(self, progress: Callable[[int], None] | None) -> None:
         start = time.perf_counter()
-        actions = np.asarray(isolator.act(obs, done))
-        compute += time.perf_counter() - start
-        _check_actions(actions, n)
-        steps += 1
-        actions = np.where(finished, 0, actions)
-        obs, _, terminated, truncated, info = venv.step(actions)
-        done = terminated | truncated
-        new = done & ~finished
+        actions = np.asarray(self.isolator.act(self.obs, self.done))
+        self.compute += time.perf_counter() - start
+        _check_actions(actions, self.n)
+        self.steps += 1
+        actions = np.where(self.finished, 0, actions)
+        self.obs, _, terminated, truncated, info = self.venv.step(actions)
+        self.done = terminated | truncated
+        new = self.done & ~self.finished
         if new.any():
-            outcome[new] = info["outcome"][new]
-            declared[new] = info["declared"][new]
-            delay[new] = info["delay"][new]
-            t_end[new] = info["t"][new]
-            finished |= new
-            if retire is not None:
-                retire(finished.copy())
+            self.outcome[new] = info["outcome"][new]
+            self.declared[new] = info["declared"][new]
+            self.delay[new] = info["delay"][new]
+            self.t_end[new] = info["t"][new]
+            self.finished |= new
+            if self._retire is not None:
+                self._retire(self.finished.copy())
         if progress is not None:
-            progress(n)
-    return EpisodeRecords(
-        outcome,
-        declared,
-        delay,
-        t_end,
-        1e6 * compute / max(steps * n, 1),
-        steps * n,
-        reset_seconds,
-    )
+            progress(self.n)
+
+    def records(self, shared_seconds: float) -> EpisodeRecords:
+        steps = self.steps * self.n
+        return EpisodeRecords(
+            self.outcome,
+            self.declared,
+            self.delay,
+            self.t_end,
+            1e6 * (self.compute + shared_seconds) / max(steps, 1),
+            steps,
+            self.reset_seconds,
+            self.calibrations,
+        )
+
+
+class _StreamView:
+    """What one reader sees of a shared stream: this sample's values of the stream, and which
+    of the reader's rows are ready, counted over its own episodes (its restarts and retired
+    rows, as its own stream would count them). Values of rows whose episode ended for the
+    reader (and restarted in its env) are those of the first episode: it ignores them."""
+
+    def __init__(self, group: _SharedGroup):
+        self.group = group
+        self.key = group.stream.key
+
+    def reset(self, n: int) -> None:
+        self._samples = np.zeros(n, dtype=np.int64)
+        self._retired = np.zeros(n, dtype=bool)
+        self._fresh = np.ones(n, dtype=bool)
+
+    def retire(self, rows: np.ndarray) -> None:
+        self._retired = np.asarray(rows, dtype=bool).copy()
+
+    def ready_after(self, samples: np.ndarray) -> np.ndarray:
+        return self.group.stream.ready_after(samples)
+
+    def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        restart = np.asarray(restart, dtype=bool) | self._fresh
+        self._fresh[:] = False
+        self._samples[restart] = 0
+        self._samples[~self._retired] += 1
+        return self.group.values.copy(), self.ready_after(self._samples)
+
+
+class _SharedGroup:
+    """Isolators reading one stream: it advances once per sample on each row's first episode
+    (the observations of a reader for which that episode goes on), until it has ended for
+    every reader."""
+
+    def __init__(self, runs: list[_Run]):
+        self.runs = runs
+        self.own = [run.isolator.shared_stream for run in runs]
+        self.stream: SharedStream = self.own[0]
+        self.seconds = 0.0
+        self._first = True
+        self.stream.reset(runs[0].n)
+        for run in runs:
+            view = _StreamView(self)
+            view.reset(run.n)
+            run.isolator.shared_stream = view
+
+    def advance(self) -> None:
+        obs = self.runs[0].obs.copy()
+        going = ~self.runs[0].finished
+        for run in self.runs[1:]:
+            take = ~run.finished & ~going
+            obs[take] = run.obs[take]
+            going |= take
+        start = time.perf_counter()
+        if not self._first:
+            self.stream.retire(~going)
+        self.values, _ = self.stream.update(obs, np.full(len(obs), self._first))
+        self.seconds += time.perf_counter() - start
+        self._first = False
+
+    def restore(self) -> None:
+        """Give each reader its own stream back."""
+        for run, stream in zip(self.runs, self.own, strict=True):
+            run.isolator.shared_stream = stream
+
+
+def _shared_groups(runs: list[_Run]) -> list[_SharedGroup]:
+    """The groups of at least two runs whose isolators' shared streams have one key and whose
+    observations agree."""
+    by_key: dict[tuple, list[_Run]] = {}
+    for run in runs:
+        stream = getattr(run.isolator, "shared_stream", None)
+        if stream is not None:
+            key = (stream.key, tuple(sorted(run.observations.items())))
+            by_key.setdefault(key, []).append(run)
+    return [_SharedGroup(group) for group in by_key.values() if len(group) > 1]
 
 
 def _check_actions(actions: np.ndarray, n: int) -> None:

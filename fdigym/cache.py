@@ -55,6 +55,11 @@ def code_digest(modules: tuple[str, ...]) -> str:
     return digest.hexdigest()
 
 
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (a checkpoint's, for records made with its weights)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def _plain(value: Any) -> Any:
     array = np.asarray(value, dtype=float)
     return float(array) if array.ndim == 0 else array.tolist()

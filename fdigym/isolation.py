@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
+from enum import Enum
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
@@ -101,6 +102,17 @@ def declared_component(action: np.ndarray | int) -> np.ndarray | int:
     return action - FIRST_DECLARATION
 
 
+class Family(str, Enum):
+    """What an isolator is, for the board: built on the engine's model, a trained
+    classifier, a reinforcement-learning agent, or not said (an isolator without a
+    ``family`` attribute)."""
+
+    MODEL_BASED = "model-based"
+    LEARNED = "learned"
+    RL = "rl"
+    UNSTATED = "unstated"
+
+
 @runtime_checkable
 class Isolator(Protocol):
     """Every isolator, fixed or learned: batch first, so one call serves thousands of engines.
@@ -113,7 +125,12 @@ class Isolator(Protocol):
     known input) as a last observation entry. An isolator with a ``retire(rows)`` method
     (optional) is told which rows no longer count (a boolean mask ``(n_envs,)``, rows whose
     first episode ended, growing until the next ``reset``): their actions are ignored, so it
-    may skip their computation.
+    may skip their computation. An isolator may say what it is for the board: a ``family``
+    attribute (:class:`Family`) and a ``model_card()`` method (:func:`describe` reads both).
+    An isolator whose input is a :class:`SharedStream` of its
+    observations may expose it as a ``shared_stream`` attribute (optional, settable): the
+    harness then runs it beside the other readers of a stream with the same key and sets the
+    attribute to a view of one computation of that stream for the run (restoring it after).
     """
 
     name: str
@@ -122,6 +139,49 @@ class Isolator(Protocol):
     def reset(self, n_envs: int, seed: int | None = None) -> None: ...
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class SharedStream(Protocol):
+    """A per-row stream of values computed from an isolator's observations, which several
+    isolators may read (:func:`fdigym.envs.rollout.run_together` computes it once for all).
+
+    ``key`` names what it computes: streams with equal keys give equal values of equal
+    observations. ``reset(n)`` starts ``n`` rows, ``update(obs, restart)`` adds a sample to
+    every row (``restart`` rows begin an episode with it) and gives the values and which rows
+    are ready, ``retire(rows)`` says which rows need no more values, and
+    ``ready_after(samples)`` is the rule of readiness: rows ready after ``samples`` samples of
+    their episode (a row's values depend only on its own samples)."""
+
+    key: str
+
+    def reset(self, n: int) -> None: ...
+
+    def update(self, obs: np.ndarray, restart: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def retire(self, rows: np.ndarray) -> None: ...
+
+    def ready_after(self, samples: np.ndarray) -> np.ndarray: ...
+
+
+def describe(isolator: Isolator) -> dict:
+    """What the board shows of an isolator besides its results: its ``family``
+    (:class:`Family`; unstated without the attribute or with another value), its code
+    (``module:Class``), and from its ``model_card()`` (optional, a dict) its ``parameters``,
+    ``training_episodes``, ``training_seconds``, ``weights`` (a digest of the weights) and
+    ``card`` (the model card's file)."""
+    family = getattr(isolator, "family", Family.UNSTATED)
+    kind = type(isolator)
+    about = {
+        "family": family.value if isinstance(family, Family) else Family.UNSTATED.value,
+        "code": f"{kind.__module__}:{kind.__qualname__}",
+    }
+    card = getattr(isolator, "model_card", None)
+    found = card() if callable(card) else {}
+    for field in ("parameters", "training_episodes", "training_seconds", "weights", "card"):
+        if isinstance(found, dict) and found.get(field) is not None:
+            about[field] = found[field]
+    return about
 
 
 def observation_kwargs(isolator: Isolator) -> dict:

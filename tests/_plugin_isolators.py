@@ -168,3 +168,82 @@ class HugeError(AlwaysWatch):
 
     def act(self, obs, done):
         raise RuntimeError("x" * 5_000_000)
+
+
+class RunningMean:
+    """A shared stream (:class:`fdigym.isolation.SharedStream`): each row's running mean of
+    its readings, ready after five samples; it counts the samples it computed."""
+
+    key = "running-mean"
+
+    def __init__(self):
+        self.updates = 0
+
+    def reset(self, n):
+        self.total = np.zeros((n, 6))
+        self.count = np.zeros(n, dtype=np.int64)
+        self.live = np.ones(n, dtype=bool)
+
+    def retire(self, rows):
+        self.live = ~np.asarray(rows, dtype=bool)
+
+    def ready_after(self, samples):
+        return np.asarray(samples) >= 5
+
+    def update(self, obs, restart):
+        self.updates += 1
+        self.total[restart] = 0.0
+        self.count[restart] = 0
+        self.total[self.live] += obs[self.live, :6]
+        self.count[self.live] += 1
+        return self.total / np.maximum(self.count, 1)[:, None], self.ready_after(self.count)
+
+
+class MeanShift(AlwaysWatch):
+    """Declares the reading whose running mean moved furthest from where it was when the
+    stream became ready, once past ``limit``: a reader of :class:`RunningMean`, declared to
+    the harness."""
+
+    name = "mean-shift"
+    shares_stream = RunningMean.key
+    limit = 0.005
+
+    def __init__(self):
+        self.shared_stream = RunningMean()
+
+    def reset(self, n_envs, seed=None):
+        super().reset(n_envs, seed)
+        self.shared_stream.reset(n_envs)
+        self.fresh = np.ones(n_envs, dtype=bool)
+        self.start = np.full((n_envs, 6), np.nan)
+
+    def act(self, obs, done):
+        restart = np.asarray(done) | self.fresh
+        self.fresh[:] = False
+        mean, ready = self.shared_stream.update(obs, restart)
+        self.start[restart | ~ready] = np.nan
+        first = ready & np.isnan(self.start[:, 0])
+        self.start[first] = mean[first]
+        shift = np.abs(mean - self.start)
+        shift = np.where(ready[:, None], shift, 0.0)
+        declare = shift.max(axis=1) > self.limit
+        return np.where(declare, 1 + shift.argmax(axis=1), 0).astype(np.int64)
+
+
+class WideMeanShift(MeanShift):
+    """:class:`MeanShift` with a wider limit."""
+
+    name = "wide-mean-shift"
+    limit = 0.02
+
+
+class MeanShiftRaises(MeanShift):
+    """A reader of :class:`RunningMean` that fails on its tenth step."""
+
+    name = "mean-shift-raises"
+
+    def act(self, obs, done):
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls == 10:
+            raise RuntimeError("reader exploded")
+        return super().act(obs, done)

@@ -573,3 +573,124 @@ def test_results_record_each_episodes_faults(tmp_path):
     ]
     assert results["episodes"][0]["options"]["faults"][0]["component"] == "PS3"
     load_results(tmp_path / "results.json")  # and the file passes its schema
+
+
+def _same_records(a, b) -> bool:
+    return all(
+        np.array_equal(getattr(a, f), getattr(b, f), equal_nan=f in ("delay", "t_end"))
+        for f in ("outcome", "declared", "delay", "t_end")
+    )
+
+
+def test_readers_of_one_shared_stream_compute_it_once_and_record_what_each_records_alone():
+    from _plugin_isolators import MeanShift, WideMeanShift
+
+    from fdigym.envs.rollout import run_episodes, run_together
+
+    suite = builtin_suite("standard/test", size=40)
+    options = [e.get("options", {}) for e in suite.episodes]
+    seeds = [int(e["seed"]) for e in suite.episodes]
+    alone = [run_episodes(cls(), options, seed=seeds) for cls in (MeanShift, WideMeanShift)]
+    readers = [MeanShift(), WideMeanShift()]
+    own = [reader.shared_stream for reader in readers]
+    together = run_together(readers, options, seed=seeds)
+    for a, b in zip(alone, together, strict=True):
+        assert _same_records(a, b)
+    # the readers declare at different times, so their episodes end apart
+    assert (alone[0].t_end != alone[1].t_end).any() and (alone[1].declared != None).any()  # noqa: E711
+    assert [reader.shared_stream for reader in readers] == own  # restored after the run
+    longest = max(r.engine_steps for r in together) // len(options)
+    assert own[0].updates == longest and own[1].updates == 0
+
+
+def test_the_harness_runs_readers_of_one_stream_together_and_alone_when_that_fails(tmp_path):
+    from fdigym.benchmarks.harness import evaluate
+
+    suite = builtin_suite("standard/test", size=24)
+    specs = ["_plugin_isolators:MeanShift", "_plugin_isolators:WideMeanShift", "fica"]
+    quiet = {"progress_bar": False, "bounds": False, "log": lambda _: None}
+    entries = run_suite(suite, specs, tmp_path / "together", **quiet)["isolators"]
+    assert entries[specs[0]]["timings"]["run_with"] == [specs[1]]
+    assert "run_with" not in entries["fica"]["timings"]
+    for spec in specs[:2]:
+        assert entries[spec]["episodes"] == evaluate(spec, suite)["episodes"]
+    logs = []
+    failing = [specs[0], "_plugin_isolators:MeanShiftRaises"]
+    quiet["log"] = logs.append
+    entries = run_suite(suite, failing, tmp_path / "failing", **quiet)["isolators"]
+    assert any("run together failed" in line for line in logs)
+    assert entries[specs[0]]["status"] == "ok" and "run_with" not in entries[specs[0]]["timings"]
+    assert entries[failing[1]]["status"] == "failed"
+    assert "reader exploded" in entries[failing[1]]["error"]
+
+
+def test_the_board_shows_each_entrys_name_family_cost_and_card(tmp_path):
+    from fdigym.benchmarks.board import board_rows, write_board
+    from fdigym.benchmarks.registry import make_isolator
+    from fdigym.isolation import Family, describe
+
+    card = tmp_path / "mine.md"
+    card.write_text("# mine\n\ntrained on 12 episodes\n")
+    about = {
+        "mlp-glr": describe(make_isolator("mlp-glr")),
+        "glr-bank": describe(make_isolator("glr-bank")),
+        "pkg:Mine": {"family": "rl", "code": "pkg:Mine", "parameters": 12, "card": str(card)},
+        "_plugin_isolators:AlwaysWatch": describe(make_isolator("_plugin_isolators:AlwaysWatch")),
+    }
+    assert about["mlp-glr"]["family"] == Family.LEARNED.value
+    assert about["mlp-glr"]["parameters"] > 0 and about["mlp-glr"]["card"].endswith("mlp-glr.md")
+    assert about["glr-bank"] == {"family": "model-based", "code": "fdigym.baselines.glr:GLRBank"}
+    assert about["_plugin_isolators:AlwaysWatch"]["family"] == "unstated"
+    names = {"pkg:Mine": "my isolator"}
+    per_suite = {
+        "standard/test": {
+            "suite": {"name": "standard/test", "deadline_s": 5.0},
+            "isolators": {
+                spec: {
+                    "status": "ok",
+                    "name": names.get(spec, spec),
+                    "about": found,
+                    "metrics": {"score": 0.9, "us_per_engine_step": 2.5},
+                }
+                for spec, found in about.items()
+            },
+        }
+    }
+    rows = {r["isolator"]: r for r in board_rows(per_suite)}
+    assert rows["pkg:Mine"]["name"] == "my isolator"
+    assert rows["pkg:Mine"]["us_per_engine_step"] == 2.5
+    write_board(per_suite, tmp_path / "board", {"standard/test": "standard-test"})
+    md = (tmp_path / "board" / "leaderboard.md").read_text()
+    assert "my isolator (pkg:Mine)" in md and "| rl |" in md and "| learned |" in md
+    assert "[card](cards/pkg_Mine.md)" in md and "`fdigym.baselines.glr:GLRBank`" in md
+    assert (tmp_path / "board" / "cards" / "pkg_Mine.md").read_text() == card.read_text()
+    assert (tmp_path / "board" / "cards" / "mlp-glr.md").is_file()
+    page = (tmp_path / "board" / "leaderboard.html").read_text()
+    assert "href='cards/mlp-glr.md'" in page and "my isolator (pkg:Mine)" in page
+
+
+def test_replicas_are_read_from_their_records_only_with_the_weights_they_were_made_with(tmp_path):
+    from fdigym.benchmarks.harness import evaluate
+    from fdigym.benchmarks.shipped import recorded_replicas
+
+    suite = builtin_suite("standard/test", size=8)
+    entry = evaluate("mlp-glr@seed1", suite)
+    assert len(entry["about"]["weights"]) == 64
+    shipped = {"isolators": {"mlp-glr@seed1": entry, "mlp-glr@seed2": entry}}
+    # seed 2's record was made with other weights than the installed ones: not read
+    assert list(recorded_replicas(shipped, ["mlp-glr"])) == ["mlp-glr@seed1"]
+    assert recorded_replicas(shipped, ["glr-bank"]) == {}  # its entry is not on this board
+    assert recorded_replicas(shipped, ["mlp-glr", "mlp-glr@seed1"]) == {}  # computed instead
+    logs = []
+    found = run_suite(
+        suite,
+        ["gps-direction", "mlp-glr@seed1"],
+        tmp_path,
+        recorded={"mlp-glr@seed1": recorded_replicas(shipped, ["mlp-glr"])["mlp-glr@seed1"]},
+        bounds=False,
+        progress_bar=False,
+        log=logs.append,
+    )["isolators"]
+    assert found["mlp-glr@seed1"]["origin"] == "recorded"
+    assert found["mlp-glr@seed1"]["episodes"] == entry["episodes"]
+    assert found["gps-direction"]["origin"] == "computed"

@@ -506,3 +506,29 @@ def test_every_algorithm_of_the_settings_has_a_model():
     from fdigym.agents.rl.settings import ALGORITHMS
 
     assert tuple(BUILDERS) == ALGORITHMS
+
+
+@pytest.mark.parametrize("suite_name", ["standard/test", "shift"])
+def test_the_glr_readers_run_together_record_what_each_records_alone(suite_name):
+    """mlp-glr and the agents read one GLR stream in a run together: each one's records equal
+    its own run's, in the training configuration and in a watched one (the shift suite), with
+    batches above and below the classifiers' exact batch as episodes end."""
+    from fdigym.benchmarks.registry import make_isolator
+    from fdigym.benchmarks.suites import builtin_suite
+    from fdigym.envs.rollout import run_episodes, run_together
+
+    suite = builtin_suite(suite_name)
+    episodes = suite.episodes[:: len(suite.episodes) // 48][:48]
+    options = [e.get("options", {}) for e in episodes]
+    seeds = [int(e["seed"]) for e in episodes]
+    specs = ["mlp-glr", "ppo", "dqn-no-policy"]
+    readers = [make_isolator(spec, suite.env_kwargs) for spec in specs]
+    alone = [run_episodes(r, options, seed=seeds, env_kwargs=suite.env_kwargs) for r in readers]
+    together = run_together(readers, options, seed=seeds, env_kwargs=suite.env_kwargs)
+    assert len({r.shared_stream.key for r in readers}) == 1
+    for spec, a, b in zip(specs, alone, together, strict=True):
+        for field in ("outcome", "declared", "delay", "t_end"):
+            assert np.array_equal(
+                getattr(a, field), getattr(b, field), equal_nan=field in ("delay", "t_end")
+            ), (spec, field)
+    assert (alone[0].declared != None).sum() > 10  # noqa: E711

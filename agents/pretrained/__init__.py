@@ -4,7 +4,9 @@ the exact command, seed, training time and validation metrics."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from fdigym.agents.classifiers import LearnedIsolator, shipped_classifier
 from fdigym.agents.common import (
@@ -15,9 +17,11 @@ from fdigym.agents.common import (
     read_checkpoint,
     shipped_checkpoint,
 )
+from fdigym.agents.features import GLR_FEATURES_STREAM
 from fdigym.agents.rl import RL_FORMAT, RLIsolator
 
 CLASSIFIERS = SHIPPED_CLASSIFIERS
+Factory = TypeVar("Factory", bound=Callable)
 AGENTS = SHIPPED_AGENTS
 #: Replicas of the shipped models trained with other seeds (the shipped ones are seed 0), in
 #: ``seeds/<name>-seed<k>.pt`` with their cards: the board's training-seed spread.
@@ -79,6 +83,17 @@ def load(
     )
 
 
+def _reads(stream: str) -> Callable[[Factory], Factory]:
+    """Declare that a factory's isolator reads the shared stream ``stream``
+    (``shares_stream``: the harness runs such entries together)."""
+
+    def declare(factory: Factory) -> Factory:
+        factory.shares_stream = stream  # type: ignore[attr-defined]
+        return factory
+
+    return declare
+
+
 def mlp_gpv(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``mlp-gpv``."""
     return load("mlp-gpv", env_kwargs)
@@ -104,26 +119,31 @@ def minirocket_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
     return load("minirocket-raw", env_kwargs)
 
 
+@_reads(GLR_FEATURES_STREAM)
 def mlp_glr(env_kwargs: dict | None = None) -> LearnedIsolator:
     """Shipped ``mlp-glr``."""
     return load("mlp-glr", env_kwargs)
 
 
+@_reads(GLR_FEATURES_STREAM)
 def ppo(env_kwargs: dict | None = None) -> RLIsolator:
     """Shipped ``ppo``."""
     return load("ppo", env_kwargs)
 
 
+@_reads(GLR_FEATURES_STREAM)
 def dqn(env_kwargs: dict | None = None) -> RLIsolator:
     """Shipped ``dqn``."""
     return load("dqn", env_kwargs)
 
 
+@_reads(GLR_FEATURES_STREAM)
 def ppo_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
     """``ppo``'s ablation: its shield declaring its teacher's leading component."""
     return load("ppo", env_kwargs, without_policy=True)
 
 
+@_reads(GLR_FEATURES_STREAM)
 def dqn_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
     """``dqn``'s ablation: its shield declaring its teacher's leading component."""
     return load("dqn", env_kwargs, without_policy=True)

@@ -11,12 +11,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from fdigym.agents.common import check_family, read_checkpoint, torch_threads
+from fdigym.agents.common import check_family, model_card, read_checkpoint, torch_threads
 from fdigym.agents.rl.models import build_model
 from fdigym.agents.rl.policies import posterior_extractor
 from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
 from fdigym.envs.config import EnvConfig
-from fdigym.isolation import KEEP_WATCHING
+from fdigym.isolation import KEEP_WATCHING, Family
 
 
 def shield_of(
@@ -55,6 +55,8 @@ class RLIsolator:
     leading component is declared wherever the shield passes. It is the agent's ablation,
     what its shield and teacher achieve without reinforcement learning."""
 
+    family = Family.RL
+
     def __init__(
         self,
         policy: Any,
@@ -77,6 +79,9 @@ class RLIsolator:
         self.obs_mode = "innovations" if self.observations is None else "raw"
         self.observe_operating_point = self.observations is not None
         self.shield = shield_of(policy, settings, env_kwargs)
+        #: The checkpoint the agent was read from and its training record (from_checkpoint).
+        self.checkpoint: Path | None = None
+        self.training: dict = {}
 
     @classmethod
     def from_checkpoint(
@@ -102,13 +107,30 @@ class RLIsolator:
             model.policy.load_state_dict(data["state_dict"])
         except RuntimeError as err:
             raise ValueError(f"{path}: checkpoint does not match its policy ({err})") from None
-        return cls(
+        isolator = cls(
             model.policy,
             settings,
             name=name or settings.algo,
             env_kwargs=env_kwargs,
             without_policy=without_policy,
         )
+        isolator.checkpoint, isolator.training = path, dict(data["info"])
+        return isolator
+
+    def model_card(self) -> dict:
+        """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""
+        return model_card(self.policy, self.checkpoint, self.training)
+
+    @property
+    def shared_stream(self) -> Any:
+        """The GLR features the ``glr`` observations are made of
+        (:class:`~fdigym.agents.features.GLRStream`, which other isolators may read too), or
+        ``None`` (``innovations``)."""
+        return None if self.observations is None else self.observations.stream
+
+    @shared_stream.setter
+    def shared_stream(self, stream: Any) -> None:
+        self.observations.stream = stream
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         self.n = int(n_envs)
