@@ -10,12 +10,17 @@ $(BIN)/fdigym: pyproject.toml
 	$(BIN)/pip install --upgrade pip
 	# CPU build of torch first (on this machine's disk); a bare `torch` pulls a CUDA build.
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e ".[test]"
+	$(BIN)/pip install -e .
 	touch $(BIN)/fdigym
 
-install: $(BIN)/fdigym
+# What the tests need besides (pytest, ruff, Playwright, Ray): not installed by make bench.
+$(BIN)/pytest: $(BIN)/fdigym
+	$(BIN)/pip install -e ".[test]"
+	touch $(BIN)/pytest
 
-bench: install
+install: $(BIN)/pytest
+
+bench: $(BIN)/fdigym
 	$(BIN)/fdigym bench
 
 # The documentation site (mkdocs-material, API pages by mkdocstrings), built with --strict:
@@ -30,7 +35,7 @@ docs: $(BIN)/mkdocs
 docs-serve: $(BIN)/mkdocs
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
 
-reproduce: install
+reproduce: $(BIN)/fdigym
 	$(BIN)/fdigym reproduce all --out runs/reproduce
 
 # Debian's chromium for the browser test (needs root; without it the browser test skips).

@@ -7,7 +7,9 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -182,13 +184,23 @@ def _bench_reports(
     """Each suite's report and leaderboard, the board's (several suites) and the time by
     stage: the results by suite name."""
     from fdigym.benchmarks.board import board_text, stages_of_run, stages_text, write_board
-    from fdigym.benchmarks.report import leaderboard_text, write_report
+    from fdigym.benchmarks.report import leaderboard_text
+    from fdigym.benchmarks.workers import run_watched
 
     per_suite, pages, written, report_s = {}, {}, [], {}
-    for suite, folder, found in zip(suites, folders, results, strict=True):
-        begin = time.perf_counter()
-        written += write_report(found, folder, suite.episodes)
-        report_s[suite.name] = time.perf_counter() - begin
+    # each suite's report in a worker of its own, on every core
+    tasks = [
+        partial(_report_task, found, folder, suite.episodes)
+        for suite, folder, found in zip(suites, folders, results, strict=True)
+    ]
+    reports = dict(
+        run_watched(tasks, workers=workers or os.cpu_count() or 1, what=["the report"] * len(tasks))
+    )
+    for k, (suite, folder, found) in enumerate(zip(suites, folders, results, strict=True)):
+        if reports[k]["status"] != "ok":
+            raise RuntimeError(f"the report of {suite.name} failed: {reports[k]['error']}")
+        written += [Path(p) for p in reports[k]["written"]]
+        report_s[suite.name] = reports[k]["seconds"]
         per_suite[suite.name], pages[suite.name] = found, folder.name
         print()
         print(leaderboard_text(found, suite.episodes))
@@ -202,6 +214,20 @@ def _bench_reports(
     print()
     print(stages_text(stages))
     return per_suite
+
+
+def _report_task(results: dict, folder: Path, episodes: list[dict], progress: Any = None) -> dict:
+    """A suite's report (:func:`fdigym.benchmarks.report.write_report`), in a worker: the
+    files written and its seconds."""
+    from fdigym.benchmarks.report import write_report
+
+    begin = time.perf_counter()
+    written = write_report(results, folder, episodes)
+    return {
+        "status": "ok",
+        "written": [str(p) for p in written],
+        "seconds": time.perf_counter() - begin,
+    }
 
 
 def _report_failures(per_suite: dict[str, dict], specs: list[str]) -> int:

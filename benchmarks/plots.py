@@ -332,13 +332,14 @@ _DASHES = ("-", "--", "-.", ":")
 
 
 def entry_styles(names: list[str]) -> dict[str, dict]:
-    """A colour, marker and dash per entry (tab20 colours, ten markers, four dashes)."""
+    """A colour, marker and dash per entry (tab10 colours for up to ten entries, as in a
+    family's panel; else tab20; ten markers, four dashes)."""
     from matplotlib import colormaps
 
-    colours = colormaps["tab20"].colors
+    colours = colormaps["tab10" if len(names) <= 10 else "tab20"].colors
     return {
         n: {
-            "color": colours[k % 20],
+            "color": colours[k % len(colours)],
             "marker": _MARKERS[k % len(_MARKERS)],
             "ls": _DASHES[(k // 10) % len(_DASHES)],
             "lw": 1.0,

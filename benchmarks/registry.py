@@ -84,6 +84,10 @@ def checkpoint_factory(path: str) -> Any:
     file = Path(path)
     if not file.is_file():
         raise ValueError(f"--model {path!r}: no such checkpoint file")
+    if file.suffix == ".zip":  # saved by stable-baselines3 or sb3-contrib
+        from fdigym.agents.rl import SB3Isolator
+
+        return lambda env_kwargs=None: SB3Isolator.from_zip(file, env_kwargs=env_kwargs)
     try:
         fmt = torch.load(file, map_location="cpu", weights_only=True).get("format")
     except Exception as err:  # the loaders below give the full reason

@@ -59,12 +59,14 @@ def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
 
 #: What the fork server imports once for every worker: the harness (and with it the compiled
 #: kernel), the learned entries (torch, stable-baselines3) and MiniRocket's aeon, about 2-4 s
-#: a worker would otherwise spend importing (a module that fails to import is left out).
+#: a worker would otherwise spend importing, and the kernels run once
+#: (:mod:`fdigym.benchmarks.warmup`); a module that fails to import is left out.
 PRELOAD = (
     "fdigym.benchmarks.harness",
     "fdigym.agents.pretrained",
     "fdigym.agents.rl",
     "aeon.transformations.collection.convolution_based",
+    "fdigym.benchmarks.warmup",
 )
 
 

@@ -37,11 +37,13 @@ episodes and the cloning data (:mod:`~fdigym.agents.rl.data`), the policies' pie
 (:mod:`~fdigym.agents.rl.train`) and the deployed isolator (:mod:`~fdigym.agents.rl.isolator`).
 Checkpoints hold the policy's ``state_dict`` and the training settings, loaded with
 ``torch.load(..., weights_only=True)``; SB3's own zip is not used because loading it can run
-code.
+code (a model saved by SB3 itself, trained by a user, loads as
+:class:`~fdigym.agents.rl.sb3_zip.SB3Isolator`).
 """
 
 from fdigym.agents.rl.env import OBSERVATIONS, GLRObservations, SB3VecEnv
 from fdigym.agents.rl.isolator import RLIsolator
+from fdigym.agents.rl.sb3_zip import SB3Isolator, write_sidecar
 from fdigym.agents.rl.settings import ALGORITHMS, RL_FORMAT, RLSettings
 from fdigym.agents.rl.train import train_rl
 
@@ -52,6 +54,8 @@ __all__ = [
     "GLRObservations",
     "RLIsolator",
     "RLSettings",
+    "SB3Isolator",
     "SB3VecEnv",
     "train_rl",
+    "write_sidecar",
 ]

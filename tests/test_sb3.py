@@ -1,0 +1,134 @@
+"""Models saved by stable-baselines3 and sb3-contrib on the board: tiny models trained here,
+loaded from their zips as isolators, refused when trained on another env."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import fdigym  # noqa: F401  (registers the envs)
+from fdigym.agents import SB3Isolator
+from fdigym.agents.rl import write_sidecar
+from fdigym.benchmarks.cli import main
+from fdigym.benchmarks.registry import make_isolator
+from fdigym.envs.rollout import run_episodes
+
+
+def _train(algorithm, tmp_path, name, **env_kwargs):
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import DQN, PPO
+
+    torch.set_num_threads(1)
+    env = gym.make("fdigym/GE21-v0", episode_seconds=0.5, **env_kwargs)
+    settings = {
+        PPO: {"policy": "MlpPolicy", "n_steps": 32, "batch_size": 32, "n_epochs": 1},
+        DQN: {"policy": "MlpPolicy", "learning_starts": 10, "buffer_size": 200},
+        RecurrentPPO: {"policy": "MlpLstmPolicy", "n_steps": 32, "batch_size": 32, "n_epochs": 1},
+    }[algorithm]
+    model = algorithm(env=env, seed=0, device="cpu", **settings)
+    model.learn(64)
+    path = tmp_path / f"{name}.zip"
+    model.save(path)
+    return model, path
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import DQN, PPO
+
+    folder = tmp_path_factory.mktemp("sb3")
+    found = {}
+    found["ppo"] = _train(PPO, folder, "ppo", obs_mode="gpv")
+    write_sidecar(found["ppo"][1], obs_mode="gpv", episode_seconds=0.5)
+    found["dqn"] = _train(DQN, folder, "dqn")  # no sidecar: its space says raw
+    found["lstm"] = _train(RecurrentPPO, folder, "lstm", obs_mode="both")
+    write_sidecar(found["lstm"][1], obs_mode="both")
+    return found
+
+
+def test_each_zip_runs_as_an_isolator_deciding_as_its_model(models):
+    for name, (model, path) in models.items():
+        isolator = make_isolator(f"checkpoint:{path}")
+        assert isinstance(isolator, SB3Isolator) and isolator.name == name
+        venv = gym.make_vec(
+            "fdigym/GE21-v0", num_envs=5, vectorization_mode="vector_entry_point",
+            obs_mode=isolator.obs_mode,
+        )  # fmt: skip
+        obs, _ = venv.reset(seed=3)
+        isolator.reset(5)
+        if isolator.recurrent:
+            state, starts = None, np.ones(5, dtype=bool)
+            for _ in range(3):  # the state carries over between samples
+                expected, state = model.predict(obs, state=state, episode_start=starts,
+                                                deterministic=True)  # fmt: skip
+                assert (isolator.act(obs, np.zeros(5, dtype=bool)) == expected).all()
+                starts[:] = False
+        else:
+            expected, _ = model.predict(obs, deterministic=True)
+            assert (isolator.act(obs, np.zeros(5, dtype=bool)) == expected).all()
+        records = run_episodes(isolator, [{}] * 6, seed=11, env_kwargs={"episode_seconds": 0.5})
+        assert set(records.outcome) <= {"correct", "wrong", "false_alarm", "missed",
+                                        "correct_rejection"}  # fmt: skip
+    assert make_isolator(f"checkpoint:{models['dqn'][1]}").obs_mode == "raw"
+
+
+def test_a_restarted_rows_recurrent_state_starts_over(models):
+    model, path = models["lstm"]
+    isolator = make_isolator(f"checkpoint:{path}")
+    obs = np.random.default_rng(0).uniform(-0.01, 0.01, (4, 18)).astype(np.float32)
+    isolator.reset(4)
+    for _ in range(4):
+        isolator.act(obs, np.zeros(4, dtype=bool))
+    restarted = isolator.act(obs, np.array([True, False, False, False]))
+    fresh, _ = model.predict(obs[:1], state=None, episode_start=np.ones(1, bool),
+                             deterministic=True)  # fmt: skip
+    assert restarted[0] == fresh[0]
+
+
+def test_a_model_of_another_env_is_refused_naming_what_it_was_trained_on(tmp_path, models):
+    from stable_baselines3 import PPO
+
+    other = PPO("MlpPolicy", gym.make("CartPole-v1"), n_steps=32, batch_size=32, device="cpu")
+    other.save(tmp_path / "cartpole.zip")
+    with pytest.raises(ValueError, match="fits no fdigym observation mode"):
+        make_isolator(f"checkpoint:{tmp_path / 'cartpole.zip'}")
+    _, path = models["ppo"]
+    wrong = tmp_path / "ppo.zip"
+    wrong.write_bytes(path.read_bytes())
+    write_sidecar(wrong, obs_mode="raw")  # the model read gpv observations
+    with pytest.raises(ValueError, match=r"trained on observations .* \[12\].*not on"):
+        make_isolator(f"checkpoint:{wrong}")
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a model saved by stable-baselines3"):
+        make_isolator(f"checkpoint:{tmp_path / 'junk.zip'}")
+
+
+def test_bench_runs_an_sb3_zip_on_a_suite(tmp_path, models, capsys):
+    suite = {
+        "name": "sb3-tiny",
+        "env": {"id": "fdigym/GE21-v0", "kwargs": {"episode_seconds": 1.0}},
+        "episodes": [
+            {"seed": 5, "options": {"operating_point": 9.0, "faults": []}},
+            {
+                "seed": 6,
+                "options": {
+                    "operating_point": 9.0,
+                    "faults": [
+                        {"component": "A8", "shape": "bias", "magnitude": -0.1, "onset": 0.5}
+                    ],
+                },
+            },
+        ],
+    }
+    (tmp_path / "suite.json").write_text(json.dumps(suite))
+    suite_file, model = str(tmp_path / "suite.json"), str(models["ppo"][1])
+    code = main(["bench", "--suite", suite_file, "--model", model, "--out",
+                 str(tmp_path / "out"), "--no-progress"])  # fmt: skip
+    assert code == 0
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    (entry,) = results["isolators"].values()
+    assert entry["status"] == "ok" and entry["name"] == "ppo"
+    assert entry["about"]["family"] == "rl" and len(entry["about"]["weights"]) == 64
