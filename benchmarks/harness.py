@@ -424,12 +424,12 @@ class _SuiteRun:
         )
 
     def read_recorded(self, entries: dict[str, dict], log: Callable[[str], None]) -> None:
-        """Record ``entries`` of this run's specs as they are and drop their tasks."""
+        """Record ``entries`` as they are (after the asked ones), dropping their tasks."""
         say = (lambda text: log(f"{self.suite.name}: {text}")) if self.named else log
         for spec, entry in entries.items():
             if (ENTRY, spec) in self.jobs:
                 self.jobs.remove((ENTRY, spec))
-                record_entry(self.results, self.specs, spec, {**entry, "origin": "recorded"}, say)
+            record_entry(self.results, self.specs, spec, {**entry, "origin": "recorded"}, say)
         if entries:
             write_json_atomic(self.path, self.results)
 

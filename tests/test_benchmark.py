@@ -684,13 +684,14 @@ def test_replicas_are_read_from_their_records_only_with_the_weights_they_were_ma
     logs = []
     found = run_suite(
         suite,
-        ["gps-direction", "mlp-glr@seed1"],
+        ["gps-direction"],
         tmp_path,
         recorded={"mlp-glr@seed1": recorded_replicas(shipped, ["mlp-glr"])["mlp-glr@seed1"]},
         bounds=False,
         progress_bar=False,
         log=logs.append,
     )["isolators"]
+    assert list(found) == ["gps-direction", "mlp-glr@seed1"]  # read beside what was asked
     assert found["mlp-glr@seed1"]["origin"] == "recorded"
     assert found["mlp-glr@seed1"]["episodes"] == entry["episodes"]
     assert found["gps-direction"]["origin"] == "computed"
