@@ -188,13 +188,16 @@ def _bench_reports(
     from fdigym.benchmarks.workers import run_watched
 
     per_suite, pages, written, report_s = {}, {}, [], {}
-    # each suite's report in a worker of its own, on every core
+    # the board's suite reports in workers, on every core; one suite's here
     tasks = [
         partial(_report_task, found, folder, suite.episodes)
         for suite, folder, found in zip(suites, folders, results, strict=True)
     ]
-    reports = dict(
-        run_watched(tasks, workers=workers or os.cpu_count() or 1, what=["the report"] * len(tasks))
+    cores = workers or os.cpu_count() or 1
+    reports = (
+        dict(run_watched(tasks, workers=cores, what=["the report"] * len(tasks)))
+        if len(tasks) > 1
+        else {0: tasks[0]()}
     )
     for k, (suite, folder, found) in enumerate(zip(suites, folders, results, strict=True)):
         if reports[k]["status"] != "ok":

@@ -77,8 +77,8 @@ def test_the_suite_page_sorts_and_stays_offline(reports, tmp_path):
 def test_the_board_page_sorts_and_links_the_suites(reports, tmp_path):
     with open_page(reports / "leaderboard.html") as visit:
         page = visit.page
-        page.click("#board thead th:nth-child(4)")  # worst score, ascending
-        worst = [float(v) for v in column(page, "board", 3)]
+        page.click("#board thead th:nth-child(5)")  # worst score, ascending
+        worst = [float(v) for v in column(page, "board", 4)]
         assert worst == sorted(worst)
         links = page.eval_on_selector_all("a", "xs => xs.map(x => x.getAttribute('href'))")
         assert links == ["first/leaderboard.html", "second/leaderboard.html"]
