@@ -191,16 +191,7 @@ def write_board(
     rows = board_rows(per_suite, episodes)
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
-    heads = [
-        "rank",
-        "group",
-        "entry",
-        "family",
-        "worst score",
-        "95 % CI",
-        *(f"{s} score" for s in suites),
-        *ABOUT_HEADS,
-    ]
+    heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), *ABOUT_HEADS]
     cards = _copy_cards(rows, out)
     bounds = {}
     for name in LIMITS:
@@ -211,17 +202,13 @@ def write_board(
         s: len({k for v in beaten_episodes(per_suite[s]).values() for k in v}) for s in suites
     }
     confident = {s: len(confidently_beaten(per_suite[s])) for s in suites}
-    figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
-    curves = ""
-    if figure is not None:
-        (out / "learning_curves.png").write_bytes(render(figure, "png"))
-        curves = html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
+    has_curves, curves = _curves(rows, out)
     notes = _limit_notes(beaten, confident)
     seeds = seed_rows(per_suite)
     md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards)
     if seeds:
         md += "\n" + SEEDS_CAPTION + "\n\n" + "\n".join(seed_table(seeds, suites)) + "\n"
-    if figure is not None:
+    if has_curves:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
     page = _board_html(
@@ -242,6 +229,18 @@ def write_board(
     return [out / "leaderboard.md", out / "leaderboard.html", out / "board.json"]
 
 
+def _curves(rows: list[dict], out: Path) -> tuple[bool, str]:
+    """The RL agents' learning curves beside the board (png) and for its page (svg): whether
+    there are any, and the page's figure."""
+    figure = learning_curve_figure(learning_curves([r["isolator"] for r in rows]))
+    if figure is None:
+        return False, ""
+    (out / "learning_curves.png").write_bytes(render(figure, "png"))
+    return True, html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
+
+
+#: The board's columns before the per-suite scores.
+BOARD_HEADS = ("rank", "group", "entry", "family", "worst score", "95 % CI")
 #: The board's columns after the scores: what an entry costs and where it is described.
 ABOUT_HEADS = ("us / engine-step", "parameters", "training episodes", "training s", "card or code")
 

@@ -1,5 +1,5 @@
 """Where an isolator's episodes run: ``local`` (one worker process per isolator, watched by
-the harness: :func:`fdigym.benchmarks.harness.evaluate_isolated`) or ``ray`` (tasks of
+the harness: :func:`fdigym.benchmarks.evaluation.evaluate_isolated`) or ``ray`` (tasks of
 (isolator, chunk of episodes) on a Ray cluster, :class:`RayExecutor`).
 
 Both return the same entry of ``results.json``: every episode runs with its own seed, so the
@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from fdigym.benchmarks.harness import CHUNK, entry_from_parts, evaluate_isolated, run_part
+from fdigym.benchmarks.evaluation import CHUNK, entry_from_parts, evaluate_isolated, run_part
 from fdigym.benchmarks.suites import Suite
 from fdigym.benchmarks.workers import describe_error
 

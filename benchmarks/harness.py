@@ -1,6 +1,7 @@
-"""The harness: drives batch-first isolators through the native vector env, one row per
-episode, records every episode's outcome, declaration time and the isolator's compute, and
-writes versioned, resumable results.
+"""The harness: schedules a board's tasks (each entry on each suite, entries reading one
+shared stream together, the checks of shipped entries, the limits) on watched workers, the
+costliest first, runs them (:mod:`fdigym.benchmarks.evaluation`) and records what they return
+into versioned, resumable results.
 
 Results are one JSON file (``results.json``, schema :data:`RESULTS_SCHEMA`) written atomically
 after every isolator, so an interrupted run keeps what finished and the next run resumes:
@@ -14,18 +15,26 @@ import json
 import math
 import os
 import time
-from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fdigym import __version__, cache
-from fdigym.benchmarks.limit import LIMITS, limit_bounds
+from fdigym import __version__
+from fdigym.benchmarks.evaluation import (
+    CHUNK,
+    check_task,
+    evaluate,
+    evaluate_isolated,
+    evaluate_together,
+    limits_task,
+    stream_hints,
+)
+from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.records import (
     LIMITS_TASK,
     bound_holds,
@@ -34,176 +43,14 @@ from fdigym.benchmarks.records import (
     results_header,
     to_run,
 )
-from fdigym.benchmarks.registry import isolator_factory, make_isolator
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
-    column_metrics,
-    episode_columns,
 )
 from fdigym.benchmarks.shipped import verification_sample
 from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.benchmarks.workers import run_isolated, run_watched
 from fdigym.envs.config import EnvConfig
-from fdigym.envs.rollout import EpisodeRecords, run_together
-from fdigym.isolation import describe
-
-#: Episodes per vector env by default (memory stays bounded for any suite size). Every episode
-#: runs with its own seed, so the outcomes do not depend on the chunk size.
-CHUNK = 4096
-
-
-def run_part(
-    spec: str,
-    suite: Suite,
-    start: int = 0,
-    stop: int | None = None,
-    progress: Callable[[int], None] | None = None,
-    chunk: int = CHUNK,
-) -> dict:
-    """Run one isolator on the suite's episodes ``[start, stop)``, ``chunk`` episodes per
-    vector env: their :func:`episode_columns`, engine-steps, ``act`` seconds and the
-    isolator's name and obs mode. Every episode runs with its own seed, so a part's records
-    equal those of the same episodes in a whole run."""
-    return run_parts([spec], suite, start, stop, progress, chunk)[0]
-
-
-def run_parts(
-    specs: Sequence[str],
-    suite: Suite,
-    start: int = 0,
-    stop: int | None = None,
-    progress: Callable[[int], None] | None = None,
-    chunk: int = CHUNK,
-) -> list[dict]:
-    """:func:`run_part` of each of ``specs``, run together
-    (:func:`~fdigym.envs.rollout.run_together`: those reading one shared stream compute it
-    once; each one's records are those of a run of its own)."""
-    isolators, built = [], []
-    for spec in specs:
-        found_before = Counter(cache.SOURCES)
-        isolators.append(make_isolator(spec, suite.env_kwargs))
-        built.append(Counter(cache.SOURCES) - found_before)
-    stop = len(suite.episodes) if stop is None else stop
-    episodes = suite.episodes[start:stop]
-    runs = [
-        run_together(
-            isolators,
-            [e.get("options", {}) for e in part],
-            seed=[int(e["seed"]) for e in part],
-            env_kwargs=suite.env_kwargs,
-            progress=progress,
-        )
-        for part in (episodes[k : k + chunk] for k in range(0, len(episodes), chunk))
-    ]
-    return [
-        _part_of(spec, isolator, [found[j] for found in runs], built[j])
-        for j, (spec, isolator) in enumerate(zip(specs, isolators, strict=True))
-    ]
-
-
-def _part_of(spec: str, isolator: Any, parts: list[EpisodeRecords], built: Counter) -> dict:
-    """One isolator's :func:`run_part` from its records of each chunk."""
-    return {
-        "name": getattr(isolator, "name", spec),
-        "obs_mode": isolator.obs_mode,
-        "episodes": episode_columns(
-            np.concatenate([p.outcome for p in parts]),
-            np.concatenate([p.declared for p in parts]),
-            np.concatenate([p.delay for p in parts]),
-            np.concatenate([p.t_end for p in parts]),
-        ),
-        "engine_steps": sum(p.engine_steps for p in parts),
-        "act_seconds": sum(p.us_per_engine_step * p.engine_steps for p in parts) / 1e6,
-        "reset_seconds": sum(p.reset_seconds for p in parts),
-        "calibrations": dict(sum((Counter(p.calibrations) for p in parts), built)),
-        "about": describe(isolator),
-    }
-
-
-def entry_from_parts(suite: Suite, parts: Sequence[dict], wall_s: float) -> dict:
-    """The ``ok`` entry of ``results.json`` from the parts of a suite, in suite order."""
-    columns = {c: [v for p in parts for v in p["episodes"][c]] for c in EPISODE_COLUMNS}
-    steps = sum(p["engine_steps"] for p in parts)
-    us = 1e6 * sum(p["act_seconds"] for p in parts) / max(steps, 1)
-    metrics = column_metrics(suite, columns, us)
-    return {
-        "status": "ok",
-        "name": parts[0]["name"],
-        "obs_mode": parts[0]["obs_mode"],
-        "about": parts[0]["about"],
-        "metrics": metrics,
-        "episodes": columns,
-        "timings": {
-            "wall_s": wall_s,
-            "engine_steps": steps,
-            # the isolators' resets: their calibrations, and how those were found
-            "calibration_s": sum(p.get("reset_seconds", 0.0) for p in parts),
-            "calibrations": dict(
-                sum((Counter(p.get("calibrations", {})) for p in parts), Counter())
-            ),
-        },
-    }
-
-
-def evaluate(
-    spec: str,
-    suite: Suite,
-    progress: Callable[[int], None] | None = None,
-    chunk: int = CHUNK,
-) -> dict:
-    """Run one isolator on a whole suite, ``chunk`` episodes per vector env; the result entry
-    of ``results.json``."""
-    start = time.perf_counter()
-    part = run_part(spec, suite, progress=progress, chunk=chunk)
-    return entry_from_parts(suite, [part], time.perf_counter() - start)
-
-
-def evaluate_together(
-    specs: Sequence[str],
-    suite: Suite,
-    progress: Callable[[int], None] | None = None,
-    chunk: int = CHUNK,
-) -> dict:
-    """:func:`evaluate` of each of ``specs``, run together (:func:`run_parts`): their entries
-    under ``"entries"``, each with the wall time of the whole run and the specs it ran with."""
-    start = time.perf_counter()
-    parts = run_parts(specs, suite, progress=progress, chunk=chunk)
-    wall = time.perf_counter() - start
-    entries = {}
-    for spec, part in zip(specs, parts, strict=True):
-        entry = entry_from_parts(suite, [part], wall)
-        entry["timings"]["run_with"] = [s for s in specs if s != spec]
-        entries[spec] = entry
-    return {"status": "ok", "entries": entries}
-
-
-def stream_hints(specs: Sequence[str], progress: Callable[[int], None] | None = None) -> dict:
-    """Per spec, the shared stream its class or factory declares (``shares_stream``), where
-    one is declared (a spec that cannot be loaded declares none: its own task says why)."""
-    hints = {}
-    for spec in specs:
-        try:
-            hint = getattr(isolator_factory(spec), "shares_stream", None)
-        except Exception:  # reported where the spec runs
-            hint = None
-        if isinstance(hint, str):
-            hints[spec] = hint
-    return {"status": "ok", "hints": hints}
-
-
-def evaluate_isolated(
-    spec: str,
-    suite: Suite,
-    *,
-    chunk: int = CHUNK,
-    time_limit_s: float | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> dict:
-    """:func:`evaluate` in a watched worker process (:func:`run_isolated`)."""
-    return run_isolated(
-        partial(evaluate, spec, suite, chunk=chunk), time_limit_s=time_limit_s, progress=progress
-    )
 
 
 def run_suite(suite: Suite, specs: Sequence[str], out_dir: str | Path, **kwargs: Any) -> dict:
@@ -258,18 +105,10 @@ def run_board(
     are refused unless ``force``.
     """
     paths = [_results_path(out_dir) for out_dir in out_dirs]  # before any isolator code runs
-    hints, shipped, recorded = cost_hints or {}, shipped or {}, recorded or {}
     with ExitStack() as held:
         for path in paths:
             held.enter_context(locked(path.parent))
-        runs = [
-            _SuiteRun.prepare(
-                suite, specs, path, force, bounds, shipped.get(suite.name), log, len(suites) > 1
-            )
-            for suite, path in zip(suites, paths, strict=True)
-        ]
-        for run in runs:
-            run.read_recorded(recorded.get(run.suite.name, {}), log)
+        runs = _prepare_runs(suites, specs, paths, force, bounds, shipped, recorded, log)
         execute = partial(
             _execute,
             executor=None if executor in (None, evaluate_isolated) else executor,
@@ -280,8 +119,31 @@ def run_board(
         if execute.keywords["executor"] is None:
             _run_readers_together(runs, time_limit_s, log)
         label = "board" if len(runs) > 1 else suites[0].name
-        _run_jobs(_costliest_first(runs, hints), execute, _progress(progress_bar, 0, label), log)
+        jobs = _costliest_first(runs, cost_hints or {})
+        _run_jobs(jobs, execute, _progress(progress_bar, 0, label), log)
         return [run.finish() for run in runs]
+
+
+def _prepare_runs(
+    suites: Sequence[Suite],
+    specs: Sequence[str],
+    paths: list[Path],
+    force: bool,
+    bounds: bool,
+    shipped: dict[str, dict] | None,
+    recorded: dict[str, dict[str, dict]] | None,
+    log: Callable[[str], None],
+) -> list[_SuiteRun]:
+    """Each suite's part of a run (:class:`_SuiteRun`), its recorded entries read."""
+    runs = [
+        _SuiteRun.prepare(
+            suite, specs, path, force, bounds, (shipped or {}).get(suite.name), log, len(suites) > 1
+        )
+        for suite, path in zip(suites, paths, strict=True)
+    ]
+    for run in runs:
+        run.read_recorded((recorded or {}).get(run.suite.name, {}), log)
+    return runs
 
 
 def _run_readers_together(
@@ -510,9 +372,9 @@ def _execute(
 
     def task(run: _SuiteRun, kind: str, spec: str) -> Callable[..., dict]:
         if kind == LIMITS_TASK:
-            return partial(_limits_task, run.suite, _max_steps(run.suite) + 1)
+            return partial(limits_task, run.suite, _max_steps(run.suite) + 1)
         if kind == CHECK:
-            return partial(_check_task, spec, run.suite, run.samples[spec], chunk)
+            return partial(check_task, spec, run.suite, run.samples[spec], chunk)
         if kind == TOGETHER:
             return partial(evaluate_together, spec, run.suite, chunk=chunk)
         return partial(evaluate, spec, run.suite, chunk=chunk)
@@ -548,36 +410,6 @@ def _execute(
 
 def _rows(entry: dict, rows: list[int]) -> dict:
     return {c: [entry["episodes"][c][k] for k in rows] for c in EPISODE_COLUMNS}
-
-
-def _check_task(
-    spec: str,
-    suite: Suite,
-    rows: list[int],
-    chunk: int,
-    progress: Callable[[int], None] | None = None,
-) -> dict:
-    """``spec`` on the episodes ``rows`` of ``suite``: their records, to compare with the
-    shipped ones (every episode runs with its own seed, so a part's records are the whole
-    run's)."""
-    part = replace(suite, episodes=[suite.episodes[k] for k in rows])
-    found = run_part(spec, part, progress=progress, chunk=chunk)
-    records = {c: found["episodes"][c] for c in EPISODE_COLUMNS}
-    return {"status": "ok", "records": records, "about": found["about"]}
-
-
-def _limits_task(
-    suite: Suite, steps_per_episode: int, progress: Callable[[int], None] | None = None
-) -> dict:
-    start = time.perf_counter()
-    found = limit_bounds(
-        suite, None if progress is None else lambda n: progress(n * steps_per_episode)
-    )
-    return {
-        "status": "bound",
-        "bounds": found,
-        "timings": {"wall_s": time.perf_counter() - start},
-    }
 
 
 def _max_steps(suite: Suite) -> int:

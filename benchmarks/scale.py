@@ -14,8 +14,9 @@ import resource
 import time
 from pathlib import Path
 
+from fdigym.benchmarks.evaluation import evaluate_isolated
 from fdigym.benchmarks.executors import RayExecutor
-from fdigym.benchmarks.harness import evaluate_isolated, run_suite
+from fdigym.benchmarks.harness import run_suite
 from fdigym.benchmarks.storage import load_results
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.splits import SEED_RANGES

@@ -255,7 +255,7 @@ def test_harness_survives_bad_actions_and_hangs(tmp_path):
 
 @pytest.mark.parametrize("spec", ["gps-direction", "kalman-bank"])
 def test_outcomes_do_not_depend_on_the_chunk_size(spec):
-    from fdigym.benchmarks.harness import evaluate
+    from fdigym.benchmarks.evaluation import evaluate
 
     suite = builtin_suite("standard/test", size=40)
     runs = [evaluate(spec, suite, chunk=chunk)["episodes"] for chunk in (1, 7, 4096)]
@@ -267,7 +267,7 @@ def test_a_suite_episode_replays_alone_with_gym_make():
     """The harness's episode equals gym.make(...).reset(seed, options) stepped alone."""
     import gymnasium as gym
 
-    from fdigym.benchmarks.harness import evaluate
+    from fdigym.benchmarks.evaluation import evaluate
 
     suite = builtin_suite("standard/test", size=42)
     result = evaluate("gps-direction", suite, chunk=42)["episodes"]
@@ -604,7 +604,7 @@ def test_readers_of_one_shared_stream_compute_it_once_and_record_what_each_recor
 
 
 def test_the_harness_runs_readers_of_one_stream_together_and_alone_when_that_fails(tmp_path):
-    from fdigym.benchmarks.harness import evaluate
+    from fdigym.benchmarks.evaluation import evaluate
 
     suite = builtin_suite("standard/test", size=24)
     specs = ["_plugin_isolators:MeanShift", "_plugin_isolators:WideMeanShift", "fica"]
@@ -670,7 +670,7 @@ def test_the_board_shows_each_entrys_name_family_cost_and_card(tmp_path):
 
 
 def test_replicas_are_read_from_their_records_only_with_the_weights_they_were_made_with(tmp_path):
-    from fdigym.benchmarks.harness import evaluate
+    from fdigym.benchmarks.evaluation import evaluate
     from fdigym.benchmarks.shipped import recorded_replicas
 
     suite = builtin_suite("standard/test", size=8)

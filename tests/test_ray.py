@@ -9,8 +9,9 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from fdigym.benchmarks.cli import main  # noqa: E402
+from fdigym.benchmarks.evaluation import evaluate, evaluate_isolated  # noqa: E402
 from fdigym.benchmarks.executors import RayExecutor, make_executor  # noqa: E402
-from fdigym.benchmarks.harness import evaluate, evaluate_isolated, run_suite  # noqa: E402
+from fdigym.benchmarks.harness import run_suite  # noqa: E402
 from fdigym.benchmarks.suites import Suite, builtin_suite  # noqa: E402
 
 
