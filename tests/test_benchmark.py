@@ -695,3 +695,21 @@ def test_replicas_are_read_from_their_records_only_with_the_weights_they_were_ma
     assert found["mlp-glr@seed1"]["origin"] == "recorded"
     assert found["mlp-glr@seed1"]["episodes"] == entry["episodes"]
     assert found["gps-direction"]["origin"] == "computed"
+
+
+def test_every_built_in_entry_reproduces_its_shipped_records_on_a_sample():
+    from fdigym.benchmarks.evaluation import run_parts
+    from fdigym.benchmarks.registry import BUILTIN_ISOLATORS
+    from fdigym.benchmarks.scoring import EPISODE_COLUMNS
+    from fdigym.benchmarks.shipped import MIN_SAMPLE, shipped_results
+    from fdigym.benchmarks.suites import Suite
+
+    suite = builtin_suite("standard/test")
+    shipped = shipped_results(suite)
+    rows = sorted(np.random.default_rng(7).choice(len(suite.episodes), MIN_SAMPLE, replace=False))
+    sample = Suite(suite.name, suite.env_kwargs, [suite.episodes[k] for k in rows])
+    parts = run_parts(list(BUILTIN_ISOLATORS), sample)
+    for spec, part in zip(BUILTIN_ISOLATORS, parts, strict=True):
+        stored = shipped["isolators"][spec]["episodes"]
+        for column in EPISODE_COLUMNS:
+            assert part["episodes"][column] == [stored[column][k] for k in rows], (spec, column)
