@@ -16,6 +16,8 @@ nav:
   - The environment: environment.md
   - The entries: entries.md
   - Reading the board: board.md
+  - Running the board and scaling out: scaling.md
+  - RL agents and SB3 models: rl.md
   - Design for contributors: DESIGN.md
   - The paper's errata: ERRATA.md
   - API reference:
