@@ -237,10 +237,18 @@ def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[dict]) -> list[
         unit = signatures(design, _unit_profile(fault, last + 1, dt))[:, first:]
         out.append(
             _Episode(
-                e["options"], fault, bool(e["options"]["faults"]), first, last, design, trim,
-                eps, readings[: last + 1], unit,
+                e["options"],
+                fault,
+                bool(e["options"]["faults"]),
+                first,
+                last,
+                design,
+                trim,
+                eps,
+                readings[: last + 1],
+                unit,
             )
-        )  # fmt: skip
+        )
     return out
 
 

@@ -232,15 +232,28 @@ def false_alarm_figure(
     for k, (component, delay) in enumerate(bound.items()):
         ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", color=f"C{k}", label=f"detect {component}")
         if component in isolation:
-            ax.plot(isolation[component], 1.0 / hours, lw=0.8, ls=":", color=f"C{k}",
-                    label=f"isolate {component}")  # fmt: skip
+            ax.plot(
+                isolation[component],
+                1.0 / hours,
+                lw=0.8,
+                ls=":",
+                color=f"C{k}",
+                label=f"isolate {component}",
+            )
     for spec in names:
         m = ok[spec]["metrics"]
         rate = m["false_alarms_per_hour"]
         if m["median_delay_s"] is not None and rate is not None:
             style = styles[spec]
-            ax.scatter([m["median_delay_s"]], [max(rate, 1e-3)], s=40, label=spec.lstrip("_"),
-                       zorder=3, color=style["color"], marker=style["marker"])  # fmt: skip
+            ax.scatter(
+                [m["median_delay_s"]],
+                [max(rate, 1e-3)],
+                s=40,
+                label=spec.lstrip("_"),
+                zorder=3,
+                color=style["color"],
+                marker=style["marker"],
+            )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("median detection delay [s]")

@@ -74,9 +74,17 @@ def large_suite_run(spec: str, n: int, out_dir: Path) -> dict:
     executor.start()
     start = time.perf_counter()
     run_suite(
-        suite, [spec], out_dir, force=True, progress_bar=True, log=print, chunk=8192, bounds=False,
-        executor=executor, time_limit_s=None,
-    )  # fmt: skip
+        suite,
+        [spec],
+        out_dir,
+        force=True,
+        progress_bar=True,
+        log=print,
+        chunk=8192,
+        bounds=False,
+        executor=executor,
+        time_limit_s=None,
+    )
     wall = time.perf_counter() - start
     ray.shutdown()
     path = out_dir / "results.json"

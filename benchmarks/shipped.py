@@ -21,6 +21,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,10 @@ def shipped_results(suite: Suite) -> dict | None:
     return results
 
 
+#: A checkpoint's digest, read once per run (every suite's records are checked against it).
+_installed_digest = cache(file_digest)
+
+
 def recorded_replicas(results: dict, specs: Sequence[str]) -> dict[str, dict]:
     """The shipped entries of the training-seed replicas (``mlp-glr@seed1``) of the entries
     ``specs`` computes, not computed themselves, whose checkpoint is installed with the
@@ -74,7 +79,7 @@ def recorded_replicas(results: dict, specs: Sequence[str]) -> dict[str, dict]:
         if name not in specs or spec in specs or entry.get("status") != "ok":
             continue
         checkpoint = REPLICA_FOLDER / f"{name}-seed{seed}.pt"
-        if (entry.get("about") or {}).get("weights") == file_digest(checkpoint):
+        if (entry.get("about") or {}).get("weights") == _installed_digest(checkpoint):
             card = checkpoint.with_suffix(".md")
             about = {**entry["about"], "card": str(card) if card.is_file() else None}
             found[spec] = {**entry, "about": about}

@@ -310,8 +310,9 @@ def test_learned_isolator_runs_inference_on_its_thread_count():
     model.register_forward_hook(lambda *_: seen.append(torch.get_num_threads()))
     before = torch.get_num_threads()
     for threads in (1, 2):
-        isolator = LearnedIsolator(model, name="t", window=5, threshold=5.0, persistence=3,
-                                   threads=threads)  # fmt: skip
+        isolator = LearnedIsolator(
+            model, name="t", window=5, threshold=5.0, persistence=3, threads=threads
+        )
         isolator.reset(1)
         isolator.act(np.zeros((1, 6)), np.zeros(1, bool))
     assert seen == [1, 2] and torch.get_num_threads() == before
@@ -444,10 +445,13 @@ def test_mlp_innov_isolates_dead_sensors_it_never_saw_in_training():
     # Dead readings repeat exactly: their stale-reading counts, constant in standard/train,
     # once named the wrong sensor in every such shift episode (N2 <-> N25, PS3 -> STP48).
     options = [
-        {"operating_point": 2.0, "deterioration": 0.5,
-         "faults": [{"component": c, "shape": "dead", "onset": 3.0}]}
+        {
+            "operating_point": 2.0,
+            "deterioration": 0.5,
+            "faults": [{"component": c, "shape": "dead", "onset": 3.0}],
+        }
         for c in ("N2", "N25", "PS3")
-    ]  # fmt: skip
+    ]
     kwargs = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     records = run_episodes(make_isolator("mlp-innov", kwargs), options, seed=5, env_kwargs=kwargs)
     assert list(records.declared) == ["N2", "N25", "PS3"]

@@ -54,24 +54,32 @@ def test_each_zip_runs_as_an_isolator_deciding_as_its_model(models):
         isolator = make_isolator(f"checkpoint:{path}")
         assert isinstance(isolator, SB3Isolator) and isolator.name == name
         venv = gym.make_vec(
-            "fdigym/GE21-v0", num_envs=5, vectorization_mode="vector_entry_point",
+            "fdigym/GE21-v0",
+            num_envs=5,
+            vectorization_mode="vector_entry_point",
             obs_mode=isolator.obs_mode,
-        )  # fmt: skip
+        )
         obs, _ = venv.reset(seed=3)
         isolator.reset(5)
         if isolator.recurrent:
             state, starts = None, np.ones(5, dtype=bool)
             for _ in range(3):  # the state carries over between samples
-                expected, state = model.predict(obs, state=state, episode_start=starts,
-                                                deterministic=True)  # fmt: skip
+                expected, state = model.predict(
+                    obs, state=state, episode_start=starts, deterministic=True
+                )
                 assert (isolator.act(obs, np.zeros(5, dtype=bool)) == expected).all()
                 starts[:] = False
         else:
             expected, _ = model.predict(obs, deterministic=True)
             assert (isolator.act(obs, np.zeros(5, dtype=bool)) == expected).all()
         records = run_episodes(isolator, [{}] * 6, seed=11, env_kwargs={"episode_seconds": 0.5})
-        assert set(records.outcome) <= {"correct", "wrong", "false_alarm", "missed",
-                                        "correct_rejection"}  # fmt: skip
+        assert set(records.outcome) <= {
+            "correct",
+            "wrong",
+            "false_alarm",
+            "missed",
+            "correct_rejection",
+        }
     assert make_isolator(f"checkpoint:{models['dqn'][1]}").obs_mode == "raw"
 
 
@@ -83,8 +91,9 @@ def test_a_restarted_rows_recurrent_state_starts_over(models):
     for _ in range(4):
         isolator.act(obs, np.zeros(4, dtype=bool))
     restarted = isolator.act(obs, np.array([True, False, False, False]))
-    fresh, _ = model.predict(obs[:1], state=None, episode_start=np.ones(1, bool),
-                             deterministic=True)  # fmt: skip
+    fresh, _ = model.predict(
+        obs[:1], state=None, episode_start=np.ones(1, bool), deterministic=True
+    )
     assert restarted[0] == fresh[0]
 
 
@@ -125,8 +134,18 @@ def test_bench_runs_an_sb3_zip_on_a_suite(tmp_path, models, capsys):
     }
     (tmp_path / "suite.json").write_text(json.dumps(suite))
     suite_file, model = str(tmp_path / "suite.json"), str(models["ppo"][1])
-    code = main(["bench", "--suite", suite_file, "--model", model, "--out",
-                 str(tmp_path / "out"), "--no-progress"])  # fmt: skip
+    code = main(
+        [
+            "bench",
+            "--suite",
+            suite_file,
+            "--model",
+            model,
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     (entry,) = results["isolators"].values()
