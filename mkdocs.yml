@@ -14,11 +14,18 @@ theme:
 nav:
   - Getting started: index.md
   - The environment: environment.md
+  - The isolator protocol: protocol.md
+  - Suites and metrics: suites.md
   - The entries: entries.md
+  - Results: results.md
   - Reading the board: board.md
-  - Running the board and scaling out: scaling.md
+  - Reproducing the paper: reproduce/reproduce.md
+  - Training: training.md
   - RL agents and SB3 models: rl.md
+  - Running the board and scaling out: scaling.md
   - Design for contributors: DESIGN.md
+  - Contributing: contributing.md
+  - Changelog: changelog.md
   - The paper's errata: ERRATA.md
   - API reference:
       - Core: api/core.md
@@ -30,6 +37,9 @@ markdown_extensions:
   - tables
   - admonition
   - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
 plugins:
   - search
   - mkdocstrings:

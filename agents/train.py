@@ -23,7 +23,9 @@ from fdigym.agents.classifiers import LearnedIsolator, fault_free_peaks, save_ch
 from fdigym.agents.datasets import Dataset, generate_dataset, training_episodes
 from fdigym.checks import integer, numeric_fields, positive_seconds, real
 from fdigym.envs.config import BayesRisk
+from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.rollout import run_episodes
+from fdigym.faults import parse_faults
 from fdigym.isolation import FALSE_ALARMS
 from fdigym.metrics import metrics_of_episodes, wilson_interval
 from fdigym.splits import SEED_RANGES
@@ -149,8 +151,9 @@ def validation_metrics(
     """Metrics of an isolator on validation episodes (training seeds, never test seeds); with
     ``risk``, also its mean Bayes risk per episode (``bayes_risk``)."""
     records = run_episodes(isolator, options, seed=seed)
+    faults = [parse_faults(o.get("faults") or [], COMPONENTS) for o in options]
     metrics = metrics_of_episodes(
-        options,
+        faults,
         records.outcome,
         records.declared,
         records.delay,
@@ -168,7 +171,7 @@ def validation_metrics(
     )
     kept = {k: metrics[k] for k in keep}
     if risk is not None:
-        onset = [min((f["onset"] for f in o.get("faults") or []), default=np.inf) for o in options]
+        onset = [min((f.onset for f in fs), default=np.inf) for fs in faults]
         risks = risk.episode_risks(records.outcome, records.delay, onset, records.t_end)
         kept["bayes_risk"] = float(risks.mean())
     return kept

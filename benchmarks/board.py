@@ -8,6 +8,7 @@ from __future__ import annotations
 import html
 import json
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ from fdigym.benchmarks.report import (
 )
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.seeds import replica_of, seed_rows
+from fdigym.envs.core import Episode
 from fdigym.isolation import Family
 
 BOARD_RULE = (
@@ -43,7 +45,7 @@ CURVES_CAPTION = (
 
 
 def board_rows(
-    per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None
+    per_suite: dict[str, dict], episodes: dict[str, Sequence[Episode]] | None = None
 ) -> list[dict]:
     """The board over several suites' results: per entry its ``score`` on each suite and the
     worst of them (a suite where the entry failed counts as 0), ranked by that worst score;
@@ -117,7 +119,9 @@ def _shown(row: dict) -> str:
     return row["name"] if row["name"] == row["isolator"] else f"{row['name']} ({row['isolator']})"
 
 
-def board_text(per_suite: dict[str, dict], episodes: dict[str, list[dict]] | None = None) -> str:
+def board_text(
+    per_suite: dict[str, dict], episodes: dict[str, Sequence[Episode]] | None = None
+) -> str:
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
     rows = board_rows(per_suite, episodes)
@@ -179,7 +183,7 @@ def write_board(
     per_suite: dict[str, dict],
     out_dir: str | Path,
     pages: dict[str, str],
-    episodes: dict[str, list[dict]] | None = None,
+    episodes: dict[str, Sequence[Episode]] | None = None,
     stages: dict | None = None,
 ) -> list[Path]:
     """``leaderboard.md`` and ``leaderboard.html`` of the board, linking each suite's page

@@ -68,8 +68,8 @@ def run_parts(
     runs = [
         run_together(
             isolators,
-            [e.get("options", {}) for e in part],
-            seed=[int(e["seed"]) for e in part],
+            [e.options for e in part],
+            seed=[e.seed for e in part],
             env_kwargs=suite.env_kwargs,
             progress=progress,
         )

@@ -140,9 +140,7 @@ def _check_reachable(address: str | None) -> None:
 
 
 def _steps_per_episode(suite: Suite) -> int:
-    from fdigym.envs.config import EnvConfig
-
-    return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps + 1
+    return suite.config.max_steps + 1
 
 
 def _cancel(refs: list) -> None:

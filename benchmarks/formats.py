@@ -29,7 +29,7 @@ from pydantic import (
 
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.faults import parse_faults
+from fdigym.faults import Fault, parse_faults
 from fdigym.isolation import Family
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
@@ -52,9 +52,9 @@ class EpisodeOptions(_Strict):
 
     @field_validator("faults")
     @classmethod
-    def _faults(cls, faults: list[dict] | None) -> list[dict] | None:
-        parse_faults(faults or [], COMPONENTS)
-        return faults
+    def _faults(cls, faults: list[dict] | None) -> list[Fault] | None:
+        # the validated model holds the faults as the env's Fault objects: parsed here, once
+        return None if faults is None else parse_faults(faults, COMPONENTS)
 
 
 class EpisodeSpec(_Strict):

@@ -50,7 +50,6 @@ from fdigym.benchmarks.shipped import verification_sample
 from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.benchmarks.workers import run_isolated, run_watched
-from fdigym.envs.config import EnvConfig
 
 
 def run_suite(suite: Suite, specs: Sequence[str], out_dir: str | Path, **kwargs: Any) -> dict:
@@ -413,7 +412,7 @@ def _rows(entry: dict, rows: list[int]) -> dict:
 
 
 def _max_steps(suite: Suite) -> int:
-    return EnvConfig.from_kwargs(**suite.env_kwargs).max_steps
+    return suite.config.max_steps
 
 
 def _progress(enabled: bool, total: int, label: str, unit: str = "engine-step"):

@@ -37,7 +37,7 @@ from __future__ import annotations
 import hashlib
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,7 @@ from fdigym.benchmarks.scoring import column_metrics, declaration_columns
 from fdigym.benchmarks.snr import REPLACING, isolation_snr
 from fdigym.benchmarks.suites import Suite
 from fdigym.envs.config import EnvConfig
-from fdigym.envs.core import resolve_options
+from fdigym.envs.core import Episode
 from fdigym.envs.episodes import standard_options
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
@@ -87,8 +87,8 @@ _NO_NOISE = {"sensor": 0.0, "servo": 0.0, "process": 0.0}
 class _Episode:
     """One episode as the limits see it: its profile, window, design and innovations."""
 
-    options: dict
-    fault: dict  # the profile: the first fault, or a decoy in a fault-free episode
+    episode: Episode
+    fault: Fault  # the profile: the first fault, or a decoy in a fault-free episode
     faulty: bool
     first: int  # first sample at or after onset
     last: int  # last sample within the deadline (the declaration's)
@@ -117,7 +117,7 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
         statistic += g
         log_odds += odds
         snr += [
-            isolation_snr(e.options["faults"][0], e.design, e.unit, e.first, e.last, config.dt)
+            isolation_snr(e.episode.faults[0], e.design, e.unit, e.first, e.last, config.dt)
             if e.faulty
             else None
             for e in episodes
@@ -125,7 +125,7 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
         last += [e.last for e in episodes]
         if progress is not None:
             progress(len(part))
-    faulty = [bool(e["options"]["faults"]) for e in suite.episodes]
+    faulty = [bool(e.faults) for e in suite.episodes]
     entries = {}
     for name in LIMITS:
         declares = [
@@ -168,14 +168,14 @@ def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
         peaks = []
         for start in range(0, FALSE_ALARMS.episodes, CHUNK):
             seeds = FALSE_ALARMS.seeds()[start : start + CHUNK]
-            options = [resolve_options(quiet, int(s), None) for s in seeds]
-            episodes = [{"seed": int(s), "options": o} for s, o in zip(seeds, options, strict=True)]
+            episodes = [Episode.resolve(quiet, int(s)) for s in seeds]
             found = _decide(_observe(suite, config, episodes), config, env_kwargs, prior)
             peaks += found[1]
         finite = np.array([_finite(g) for g in peaks])
         return FALSE_ALARMS.threshold(finite)
 
-    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), _decoy_pool(suite), _code_digest()]
+    pool = [f.to_dict() for f in _decoy_pool(suite)]
+    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), pool, _code_digest()]
     return float(calibrated(key, calibrate))
 
 
@@ -193,53 +193,53 @@ def _code_digest() -> str:
     return hashlib.sha256((__version__ + text).encode()).hexdigest()
 
 
-def decoy_fault(suite: Suite, seed: int) -> dict:
+def decoy_fault(suite: Suite, seed: int) -> Fault:
     """The profile ``limit@FA`` tests in a fault-free episode of seed ``seed``: the first
     fault of one of ``suite``'s faulty episodes, drawn by the seed (a fault of the standard
     generator for a suite without faults)."""
     pool = _decoy_pool(suite)
     rng = np.random.default_rng([int(seed), 7])
     if pool:
-        return dict(pool[int(rng.integers(len(pool)))])
-    return standard_options(int(seed), int(rng.integers(6)))["faults"][0]
+        return pool[int(rng.integers(len(pool)))]
+    return Fault.from_dict(
+        standard_options(int(seed), int(rng.integers(6)))["faults"][0], COMPONENTS
+    )
 
 
-def _decoy_pool(suite: Suite) -> list[dict]:
-    return [e["options"]["faults"][0] for e in suite.episodes if e["options"]["faults"]]
+def _decoy_pool(suite: Suite) -> list[Fault]:
+    return [e.faults[0] for e in suite.episodes if e.faults]
 
 
-def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[dict]) -> list[_Episode]:
+def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> list[_Episode]:
     """The episodes' readings (as the entries see them) and what the limits know of each."""
     dt = config.dt
     profiles = []
     for e in episodes:
-        faults = e["options"]["faults"]
-        fault = faults[0] if faults else decoy_fault(suite, int(e["seed"]))
-        onset = min(float(fault["onset"]), config.episode_seconds - dt)
+        fault = e.faults[0] if e.faults else decoy_fault(suite, e.seed)
+        onset = min(fault.onset, config.episode_seconds - dt)
         first = int(np.ceil(onset / dt - 1e-9))
         last = min(int(np.floor((onset + suite.deadline_s) / dt + 1e-9)), config.max_steps)
-        profiles.append(({**fault, "onset": onset}, first, last))
+        profiles.append((replace(fault, onset=onset), first, last))
     steps = max(p[2] for p in profiles)
     obs = simulate_observations(
         len(episodes),
-        seed=[int(e["seed"]) for e in episodes],
+        seed=[e.seed for e in episodes],
         steps=steps,
-        options=[e["options"] for e in episodes],
+        options=[e.options for e in episodes],
         **{**suite.env_kwargs, "obs_mode": "raw"},
     ).astype(float)
     out = []
     for e, (fault, first, last), readings in zip(episodes, profiles, obs, strict=True):
-        op = float(e["options"]["operating_point"])
-        age = float(e["options"].get("deterioration") or 0.0)
+        op, age = e.operating_point, e.deterioration
         design = _design(op, age, config)
         trim = fault_free_readings(op, age, config.loop)
         eps = whitened_innovations(design, readings[: last + 1] - trim)[first:]
         unit = signatures(design, _unit_profile(fault, last + 1, dt))[:, first:]
         out.append(
             _Episode(
-                e["options"],
+                e,
                 fault,
-                bool(e["options"]["faults"]),
+                bool(e.faults),
                 first,
                 last,
                 design,
@@ -279,7 +279,7 @@ def _decide(
     searched = []  # (episode, component) whose amplitude is searched
     fixed = []  # (episode, component, hypothesis fault) without a free parameter
     for i, e in enumerate(episodes):
-        shape = e.fault["shape"]
+        shape = e.fault.shape
         for c, name in enumerate(COMPONENTS):
             if shape in REPLACING and name not in ACTUATORS:
                 j = c - len(ACTUATORS)
@@ -309,7 +309,7 @@ def _decide(
             # Laplace's approximation of the likelihood integrated over the amplitude prior.
             log_posterior[i, c] = (
                 -0.5 * j
-                + prior.log_density(COMPONENTS[c], episodes[i].fault["shape"], a)
+                + prior.log_density(COMPONENTS[c], episodes[i].fault.shape, a)
                 - 0.5 * np.log(max(k, 1e-300))
             )
     none = np.array([float(np.sum(e.eps**2)) for e in episodes])
@@ -317,7 +317,7 @@ def _decide(
     g = none - np.min(cost, axis=1)
     odds = []
     for i, e in enumerate(episodes):
-        true = COMPONENTS.index(e.fault["component"]) if e.faulty else best[i]
+        true = COMPONENTS.index(e.fault.component) if e.faulty else best[i]
         with np.errstate(invalid="ignore"):
             gap = log_posterior[i, best[i]] - log_posterior[i, true]
         odds.append(0.0 if true == best[i] else float(gap))
@@ -338,11 +338,12 @@ class AmplitudePrior:
     def of(cls, suite: Suite) -> AmplitudePrior:
         found: dict[tuple[str, str], list[float]] = {}
         for e in suite.episodes:
-            for f in e["options"]["faults"]:
-                key = AMPLITUDE.get(f["shape"], "value" if f["shape"] == "stuck" else None)
-                if f.get(key) is not None and f[key] != 0:
-                    for where in ((f["component"], f["shape"]), ("*", f["shape"])):
-                        found.setdefault(where, []).append(float(f[key]))
+            for f in e.faults:
+                key = AMPLITUDE.get(f.shape, "value" if f.shape == "stuck" else None)
+                amplitude = None if key is None else getattr(f, key)
+                if amplitude is not None and amplitude != 0:
+                    for where in ((f.component, f.shape), ("*", f.shape)):
+                        found.setdefault(where, []).append(float(amplitude))
         return cls({k: np.array(v) for k, v in found.items()})
 
     def log_density(self, component: str, shape: str, a: float) -> float:
@@ -361,18 +362,14 @@ class AmplitudePrior:
         return float(np.log(max(sign * kernel / abs(a), 1e-300)))
 
 
-def _hypothesis(fault: dict, component: str, amplitude: float | None) -> dict:
+def _hypothesis(fault: Fault, component: str, amplitude: float | None) -> Fault:
     """The fault of ``fault``'s profile on ``component`` with ``amplitude`` (its shape's
     parameter; a stuck actuator's held position)."""
-    out = {"component": component, "shape": fault["shape"], "onset": fault["onset"]}
-    for key in ("ramp_time", "period"):
-        if key in fault:
-            out[key] = fault[key]
-    if fault["shape"] in AMPLITUDE:
-        out[AMPLITUDE[fault["shape"]]] = amplitude
-    elif fault["shape"] == "stuck" and amplitude is not None:
-        out["value"] = amplitude
-    return out
+    key = AMPLITUDE.get(fault.shape, "value" if fault.shape == "stuck" else None)
+    profile = Fault(
+        component, fault.shape, fault.onset, ramp_time=fault.ramp_time, period=fault.period
+    )
+    return profile if key is None else replace(profile, **{key: amplitude})
 
 
 def _search(
@@ -428,23 +425,22 @@ def _linear_amplitude(e: _Episode, c: int) -> float:
     w = e.unit[c]
     energy = float(np.sum(w * w))
     a = float(np.sum(w * e.eps)) / energy if energy > 0 else 0.0
-    if e.fault["shape"] == "stuck":
+    if e.fault.shape == "stuck":
         a += float(e.trim[len(ACTUATORS) + c])  # readings: sensors, then actuator commands
     return float(np.clip(a, -AMPLITUDE_LIMIT, AMPLITUDE_LIMIT))
 
 
-def _unit_profile(fault: dict, samples: int, dt: float) -> np.ndarray:
+def _unit_profile(fault: Fault, samples: int, dt: float) -> np.ndarray:
     """The fault's signal of amplitude 1 at each sample (a unit step for stuck and dead)."""
     t = np.arange(samples) * dt
-    if fault["shape"] in REPLACING:
-        return (t >= fault["onset"]).astype(float)
-    unit = Fault.from_dict(_hypothesis(fault, fault["component"], 1.0), COMPONENTS)
-    return unit.apply(t, np.zeros(samples))
+    if fault.shape in REPLACING:
+        return (t >= fault.onset).astype(float)
+    return _hypothesis(fault, fault.component, 1.0).apply(t, np.zeros(samples))
 
 
 def _innovations(
     episodes: Sequence[_Episode],
-    hypotheses: Sequence[tuple[int, dict]],
+    hypotheses: Sequence[tuple[int, Fault]],
     config: EnvConfig,
     env_kwargs: dict,
 ) -> list[np.ndarray]:
@@ -455,14 +451,7 @@ def _innovations(
         len(hypotheses),
         seed=0,
         steps=steps,
-        options=[
-            {
-                "operating_point": episodes[i].options["operating_point"],
-                "deterioration": episodes[i].options.get("deterioration") or 0.0,
-                "faults": [fault],
-            }
-            for i, fault in hypotheses
-        ],
+        options=[{**episodes[i].episode.options, "faults": [fault]} for i, fault in hypotheses],
         **{**env_kwargs, "obs_mode": "raw", "noise": _NO_NOISE},
     )
     out = []

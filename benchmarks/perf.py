@@ -79,14 +79,14 @@ def p3(subset: int = 24) -> dict:
     suite = builtin_suite("standard/test")
     isolator = make_isolator("gps-direction", suite.env_kwargs)
     isolator.reset(1)  # calibrate outside the timings
-    options = [e["options"] for e in suite.episodes]
+    options = [e.options for e in suite.episodes]
     start = time.perf_counter()
-    run_episodes(isolator, options, seed=[int(e["seed"]) for e in suite.episodes])
+    run_episodes(isolator, options, seed=[e.seed for e in suite.episodes])
     vector_s = time.perf_counter() - start
     env = GE21Env(**suite.env_kwargs)
     start = time.perf_counter()
     for episode in suite.episodes[:subset]:
-        obs, _ = env.reset(seed=int(episode["seed"]), options=episode["options"])
+        obs, _ = env.reset(seed=episode.seed, options=episode.options)
         isolator.reset(1)
         done = np.ones(1, dtype=bool)
         while True:
@@ -131,7 +131,7 @@ def p4() -> dict:
 
 def isolator_costs(episodes: int = 512) -> dict:
     """Microseconds of ``act`` per engine-step of every built-in isolator (short episodes)."""
-    options = [e["options"] for e in builtin_suite("standard/test", size=episodes).episodes]
+    options = [e.options for e in builtin_suite("standard/test", size=episodes).episodes]
     kwargs = {"episode_seconds": 4.0}
     out = {}
     for name in BUILTIN_ISOLATORS:

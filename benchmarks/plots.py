@@ -4,6 +4,7 @@ quickest-detection (Lorden) bounds drawn beside the entries."""
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,7 @@ from matplotlib.figure import Figure
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.snr import episode_snr
+from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.isolation import Family
@@ -95,14 +97,14 @@ def lorden_bound(
     return out
 
 
-def _small_magnitudes(suite_episodes: list[dict] | None) -> dict[str, float]:
+def _small_magnitudes(suite_episodes: Sequence[Episode] | None) -> dict[str, float]:
     """Per component, the 10th percentile of the suite's fault sizes: the noise-limited end,
     where the delay against the quickest-detection bound is the question."""
     sizes: dict[str, list[float]] = {}
     for episode in suite_episodes or []:
-        for f in episode.get("options", {}).get("faults") or []:
-            if "magnitude" in f:
-                sizes.setdefault(f["component"], []).append(abs(f["magnitude"]))
+        for f in episode.faults:
+            if f.magnitude is not None:
+                sizes.setdefault(f.component, []).append(abs(f.magnitude))
     return {c: float(np.percentile(v, 10)) for c, v in sizes.items()}
 
 
@@ -130,7 +132,10 @@ CAPTIONS = {
 
 
 def make_plots(
-    results: dict, names: list[str], suite_episodes: list[dict] | None = None, fmt: str = "png"
+    results: dict,
+    names: list[str],
+    suite_episodes: Sequence[Episode] | None = None,
+    fmt: str = "png",
 ) -> dict[str, bytes]:
     """Plots (``fmt``: png or svg) of the entries ``names`` in that order (rank order):
     confusion matrices, recall per class, delays, false alarms against delay, balanced
@@ -220,7 +225,7 @@ def false_alarm_figure(
     ok: dict[str, dict],
     names: list[str],
     styles: dict[str, dict],
-    suite_episodes: list[dict] | None,
+    suite_episodes: Sequence[Episode] | None,
 ) -> Figure:
     """Median delay against false alarms per hour, beside the Lorden bounds."""
     fig, _ = _figure(7, 4.5)

@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from fdigym.envs.core import Episode
 from fdigym.metrics import resampled_scores, score_hits
 
 #: Bootstrap resamples and their seed (the intervals are reproducible).
@@ -35,18 +36,18 @@ def _interval(samples: np.ndarray) -> list[float]:
 
 
 def resampled_suite(
-    results: Mapping, names: Sequence[str], episodes: Sequence[Mapping]
+    results: Mapping, names: Sequence[str], episodes: Sequence[Episode]
 ) -> np.ndarray:
     """Scores ``(len(names), RESAMPLES)`` of the ``ok`` entries ``names`` of one suite's
     results on the paired, class-stratified resamples of its ``episodes`` (the suite's,
     resolved)."""
-    options = [e["options"] for e in episodes]
+    faults = [e.faults for e in episodes]
     deadline = float(results["suite"]["deadline_s"])
     hits, classes = [], None
     for name in names:
         columns = results["isolators"][name]["episodes"]
         delay = [np.nan if d is None else d for d in columns["delay"]]
-        hit, classes = score_hits(options, columns["outcome"], columns["declared"], delay, deadline)
+        hit, classes = score_hits(faults, columns["outcome"], columns["declared"], delay, deadline)
         hits.append(hit)
     if not hits:
         return np.zeros((0, RESAMPLES))
@@ -79,7 +80,7 @@ def rank_groups(names: Sequence[str], point: Sequence[float], samples: np.ndarra
     }
 
 
-def suite_ranking(results: Mapping, names: Sequence[str], episodes: Sequence[Mapping]) -> dict:
+def suite_ranking(results: Mapping, names: Sequence[str], episodes: Sequence[Episode]) -> dict:
     """:func:`rank_groups` of one suite's ``ok`` entries ``names`` (in rank order) on the
     suite's ``episodes``."""
     samples = resampled_suite(results, names, episodes)
@@ -91,7 +92,7 @@ def board_ranking(
     per_suite: Mapping[str, Mapping],
     names: Sequence[str],
     worst: Sequence[float],
-    episodes: Mapping[str, Sequence[Mapping]],
+    episodes: Mapping[str, Sequence[Episode]],
 ) -> dict:
     """:func:`rank_groups` of the worst per-suite score of entries ``names`` (in board order,
     each ``ok`` on every suite): each suite resampled on its own, the worst taken per

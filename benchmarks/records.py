@@ -112,7 +112,7 @@ def results_header(suite: Suite, previous: dict | None, log: Callable[[str], Non
             "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
         },
         # the episodes every entry's columns are of, with their faults: a report needs no suite
-        "episodes": [{"seed": e["seed"], "options": e["options"]} for e in suite.episodes],
+        "episodes": [e.to_dict() for e in suite.episodes],
         "isolators": {
             spec: verified(suite, entry)
             for spec, entry in (previous or {}).get("isolators", {}).items()

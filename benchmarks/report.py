@@ -10,6 +10,7 @@ worst of an entry's per-suite scores (:mod:`fdigym.benchmarks.board`).
 from __future__ import annotations
 
 import html
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.storage import shorten
+from fdigym.envs.core import Episode
 from fdigym.metrics import CLASSES
 
 RANKING_RULE = (
@@ -65,7 +67,7 @@ def number_or_zero(value: Any) -> float:
     return float(value) if value is not None and np.isfinite(value) else 0.0
 
 
-def leaderboard_rows(results: dict, episodes: list[dict] | None = None) -> list[dict]:
+def leaderboard_rows(results: dict, episodes: Sequence[Episode] | None = None) -> list[dict]:
     """One row per isolator, ranked, with its score's interval and rank group on the suite's
     resolved ``episodes`` (:mod:`fdigym.benchmarks.ranking`; without them, none); failed
     isolators last with their error."""
@@ -118,7 +120,7 @@ def resolution_line(rows: list[dict]) -> str | None:
     )
 
 
-def leaderboard_text(results: dict, episodes: list[dict] | None = None) -> str:
+def leaderboard_text(results: dict, episodes: Sequence[Episode] | None = None) -> str:
     """The leaderboard as a plain-text table for the terminal (intervals and rank groups on
     the suite's resolved ``episodes``, where given)."""
     rows = leaderboard_rows(results, episodes)
@@ -312,7 +314,7 @@ def _markdown_table(rows: list[dict]) -> str:
 
 
 def write_report(
-    results: dict, out_dir: str | Path, suite_episodes: list[dict] | None = None
+    results: dict, out_dir: str | Path, suite_episodes: Sequence[Episode] | None = None
 ) -> list[Path]:
     """Write ``leaderboard.md``, ``leaderboard.html`` and the plots into ``out_dir``."""
     out = Path(out_dir)

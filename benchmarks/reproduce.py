@@ -11,6 +11,7 @@ import base64
 import html
 import io
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -259,9 +260,9 @@ def _html(blocks: list[tuple], images: dict[str, bytes]) -> str:
     return "".join(parts) + "</body></html>"
 
 
-def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
-    """Write ``reproduce.md``, ``reproduce.html`` and the figures; ``what`` is ``all``,
-    ``tables`` or ``figures``."""
+def write_reproduction(out_dir: str | Path, what: str = "all", page: bool = True) -> list[Path]:
+    """Write ``reproduce.md``, ``reproduce.json``, the figures and, with ``page``, the
+    self-contained ``reproduce.html``; ``what`` is ``all``, ``tables`` or ``figures``."""
     if what not in ("all", "tables", "figures"):
         raise ValueError(f"reproduce {what!r}: use all, tables or figures")
     out = Path(out_dir)
@@ -293,12 +294,15 @@ def write_reproduction(out_dir: str | Path, what: str = "all") -> list[Path]:
             written.append(out / name)
             blocks.append(("img", name, title))
     (out / "reproduce.md").write_text(_markdown(blocks))
-    (out / "reproduce.html").write_text(_html(blocks, images))
+    written.append(out / "reproduce.md")
+    if page:
+        (out / "reproduce.html").write_text(_html(blocks, images))
+        written.append(out / "reproduce.html")
     figures = {name: {"title": FIGURES[name][0], "path": name} for name in images}
     (out / "reproduce.json").write_text(
         json.dumps({"schema": "fdigym.reproduce/1", "tables": tables, "figures": figures}, indent=1)
     )
-    return [*written, out / "reproduce.md", out / "reproduce.html", out / "reproduce.json"]
+    return [*written, out / "reproduce.json"]
 
 
 def _table_specs() -> list[tuple[str, list[dict], list[str], bool]]:
@@ -336,3 +340,8 @@ def _json_row(row: dict) -> dict:
     if "paper_magnitude" in row:
         out.update(paper_magnitude=row["paper_magnitude"], fdigym_magnitude=row["fdigym_magnitude"])
     return out
+
+
+if __name__ == "__main__":  # the docs' page: python -m fdigym.benchmarks.reproduce docs/reproduce
+    for path in write_reproduction(sys.argv[1], page=False):
+        print(path)

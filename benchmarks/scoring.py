@@ -41,9 +41,9 @@ def suite_metrics(
     us_per_engine_step: float,
 ) -> dict:
     """The metrics of per-episode records on ``suite`` (its faults, deadline and timing)."""
-    config = EnvConfig.from_kwargs(**suite.env_kwargs)
+    config = suite.config
     return metrics_of_episodes(
-        [e.get("options", {}) for e in suite.episodes],
+        [e.faults for e in suite.episodes],
         outcome,
         declared,
         delay,
@@ -114,7 +114,7 @@ def declaration_columns(
     ``declares`` and watches to the end elsewhere (the limits), scored as an entry's."""
     outcome, declared, delay, t_end = [], [], [], []
     for e, yes, c, k in zip(suite.episodes, declares, component, last, strict=True):
-        faults = e["options"]["faults"]
+        faults = e.faults
         if not yes:
             outcome.append((Outcome.MISSED if faults else Outcome.CORRECT_REJECTION).label)
             declared.append(None)
@@ -122,12 +122,12 @@ def declaration_columns(
             t_end.append(config.episode_seconds)
             continue
         t = k * config.dt
-        onset = min(f["onset"] for f in faults) if faults else np.inf
+        onset = e.onset
         if t < onset:
             outcome.append(Outcome.FALSE_ALARM.label)
             delay.append(np.nan)
         else:
-            right = c in {f["component"] for f in faults}
+            right = c in {f.component for f in faults}
             outcome.append((Outcome.CORRECT if right else Outcome.WRONG).label)
             delay.append(t - onset)
         declared.append(c)

@@ -17,18 +17,18 @@ REPLACING = ("stuck", "dead")
 
 
 def isolation_snr(
-    fault: dict, design: InnovationFilter, unit: np.ndarray, first: int, last: int, dt: float
+    fault: Fault, design: InnovationFilter, unit: np.ndarray, first: int, last: int, dt: float
 ) -> float:
     """The isolation SNR (module docstring) of ``fault`` on samples ``first..last``, whitened
     by ``design``; ``unit``: every component's signatures ``(6, samples, 3)`` of the fault's
     unit profile on those samples."""
-    true = COMPONENTS.index(fault["component"])
+    true = COMPONENTS.index(fault.component)
     t = np.arange(last + 1) * dt
-    if fault["shape"] in REPLACING:
-        held = DEAD_VALUE if fault["shape"] == "dead" else float(fault.get("value") or 0.0)
-        effect = held * (t >= fault["onset"])
+    if fault.shape in REPLACING:
+        held = DEAD_VALUE if fault.shape == "dead" else float(fault.value or 0.0)
+        effect = held * (t >= fault.onset)
     else:
-        effect = Fault.from_dict(fault, COMPONENTS).apply(t, np.zeros(len(t)))
+        effect = fault.apply(t, np.zeros(len(t)))
     w_true = signatures(design, effect)[true, first:]
     e_true = float(np.sum(w_true * w_true))
     gaps = []

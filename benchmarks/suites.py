@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ from fdigym import PAPER_KWARGS
 from fdigym.benchmarks.formats import ENV_ID, SuiteFile, validate
 from fdigym.checks import parse_json
 from fdigym.envs.config import RESET_OPTION_KEYS, EnvConfig
-from fdigym.envs.core import resolve_options
+from fdigym.envs.core import Episode
 from fdigym.envs.episodes import (
     SHIFT_ENV_KWARGS,
     nominal_options,
@@ -67,19 +68,25 @@ BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 
 @dataclass(frozen=True)
 class Suite:
-    """A named, fixed list of episodes for one env configuration."""
+    """A named, fixed list of episodes for one env configuration.
+
+    ``episodes`` may be given as :class:`~fdigym.envs.core.Episode` objects or as their JSON
+    shape ``{"seed", "options"}`` (options may leave things to the seed); the suite holds them
+    validated and fully specified, as ``Episode`` objects, and ``config`` is its env's
+    validated kwargs: what the harness, the limits, the metrics and the reports read."""
 
     name: str
     env_kwargs: dict[str, Any]
-    episodes: list[dict[str, Any]] = field(default_factory=list)
+    episodes: tuple[Episode, ...] = ()
     env_id: str = ENV_ID
     #: Seconds from onset within which a correct declaration counts for ``score``.
     deadline_s: float = DEFAULT_DEADLINE_S
+    config: EnvConfig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(
-            self, "episodes", resolve_episodes(self.name, self.env_kwargs, self.episodes)
-        )
+        config = EnvConfig.from_kwargs(**self.env_kwargs)
+        object.__setattr__(self, "config", config)
+        object.__setattr__(self, "episodes", resolve_episodes(self.name, config, self.episodes))
 
     def to_dict(self) -> dict:
         """The suite's JSON shape."""
@@ -87,7 +94,7 @@ class Suite:
             "name": self.name,
             "env": {"id": self.env_id, "kwargs": self.env_kwargs},
             "deadline_s": self.deadline_s,
-            "episodes": self.episodes,
+            "episodes": [e.to_dict() for e in self.episodes],
         }
 
     @property
@@ -97,30 +104,28 @@ class Suite:
         return hashlib.sha256(text.encode()).hexdigest()
 
 
-def resolve_episodes(name: str, env_kwargs: dict, episodes: list[dict]) -> list[dict]:
-    """A suite's episodes fully specified: what each leaves open (operating point,
-    deterioration, faults) is what its seed draws in the suite's env, so what runs, what is
-    scored and what the limit bounds are one episode. A fault whose onset is not inside the
-    episode is refused: it would be a fault that never acts, scored as one that does."""
-    config = EnvConfig.from_kwargs(**env_kwargs)
+def resolve_episodes(
+    name: str, config: EnvConfig, episodes: Sequence[Episode | Mapping]
+) -> tuple[Episode, ...]:
+    """A suite's episodes fully specified (:meth:`~fdigym.envs.core.Episode.resolve`): what
+    each leaves open is what its seed draws in the suite's env, so what runs, what is scored
+    and what the limit bounds are one episode. A fault whose onset is not inside the episode
+    is refused: it would be a fault that never acts, scored as one that does."""
     resolved = []
     for k, episode in enumerate(episodes):
-        given = episode.get("options") or {}
         try:
-            if all(given.get(key) is not None for key in RESET_OPTION_KEYS):
-                options = given  # fully specified: kept as given (and shared where it was)
-            else:
-                options = resolve_options(config, episode["seed"], given)
+            if not isinstance(episode, Episode):
+                episode = Episode.resolve(config, episode["seed"], episode.get("options"))
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"suite {name!r}: episode {k}: {err}") from None
-        late = [f["onset"] for f in options["faults"] if f["onset"] >= config.episode_seconds]
+        late = [f.onset for f in episode.faults if f.onset >= config.episode_seconds]
         if late:
             raise ValueError(
                 f"suite {name!r}: episode {k}: fault onset={late[0]!r} s is not inside the "
                 f"episode (0 <= onset < episode_seconds={config.episode_seconds:g})"
             )
-        resolved.append(episode if options is given else {**episode, "options": options})
-    return resolved
+        resolved.append(episode)
+    return tuple(resolved)
 
 
 def _paper_suite() -> Suite:
@@ -181,12 +186,11 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
     """Validate a suite's JSON shape (:class:`fdigym.benchmarks.formats.SuiteFile`); errors
     name the episode, the field and the bad value."""
     suite = validate(SuiteFile, d, source)
-    return Suite(
-        suite.name,
-        dict(suite.env.kwargs),
-        [dict(e) for e in d["episodes"]],  # as given: the digest is of the file's own shape
-        deadline_s=float(suite.deadline_s),
-    )
+    episodes = [  # the faults as validated there (Fault objects): parsed once
+        {"seed": e.seed, "options": {k: getattr(e.options, k) for k in RESET_OPTION_KEYS}}
+        for e in suite.episodes
+    ]
+    return Suite(suite.name, dict(suite.env.kwargs), episodes, deadline_s=float(suite.deadline_s))
 
 
 def load_suite(name_or_path: str | Path) -> Suite:

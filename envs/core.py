@@ -11,6 +11,7 @@ seed :func:`episode_seed` ``(s, k)``.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -31,7 +32,7 @@ from fdigym.envs.innovation_features import InnovationStream
 from fdigym.envs.noise import noise_key
 from fdigym.envs.regulator import regulator_gains
 from fdigym.envs.spaces import INNOVATION_BOUND, observation_space
-from fdigym.faults import FaultSchedule, parse_faults
+from fdigym.faults import Fault, FaultSchedule, parse_faults
 
 _AUTORESET_STREAM = 0x6175746F  # "auto": keeps derived seeds apart from other uses of a seed
 #: Largest episode seed drawn or derived (seeds given by users may be any non-negative int).
@@ -138,13 +139,45 @@ def _onsets(faults: Sequence) -> tuple[float, float, float, int]:
     )
 
 
-def resolve_options(config: EnvConfig, seed: int, options: Mapping | None) -> dict:
-    """The fully specified reset options of the episode ``(seed, options)``: what ``options``
-    gives, as given, and what it leaves open (operating point, deterioration, faults) as the
-    seed draws it. Resetting with the result runs the same episode bit for bit."""
-    (op,), (det,), (faults,) = _draw_episodes(config, [validate_seed(seed)], [options])
-    drawn = {"operating_point": op, "deterioration": det, "faults": [f.to_dict() for f in faults]}
-    return {**drawn, **{k: v for k, v in (options or {}).items() if v is not None}}
+@dataclass(frozen=True)
+class Episode:
+    """One fully specified episode: its seed and the reset options it runs with, validated
+    (faults as :class:`~fdigym.faults.Fault` objects). Resetting with :attr:`options` runs the
+    same episode bit for bit; :meth:`to_dict` is its JSON shape (suites, results files)."""
+
+    seed: int
+    operating_point: float
+    deterioration: float
+    faults: tuple[Fault, ...] = ()
+
+    @classmethod
+    def resolve(cls, config: EnvConfig, seed: object, options: Mapping | None = None) -> Episode:
+        """The episode ``(seed, options)``: what ``options`` gives, and what it leaves open
+        (operating point, deterioration, faults) as the seed draws it in ``config``'s env."""
+        (op,), (det,), (faults,) = _draw_episodes(config, [validate_seed(seed)], [options])
+        return cls(validate_seed(seed), op, det, tuple(faults))
+
+    @property
+    def options(self) -> dict:
+        """The reset options of the episode (faults as :class:`~fdigym.faults.Fault`)."""
+        return {
+            "operating_point": self.operating_point,
+            "deterioration": self.deterioration,
+            "faults": list(self.faults),
+        }
+
+    @property
+    def onset(self) -> float:
+        """The earliest fault onset in seconds (``inf`` for a fault-free episode)."""
+        return min((f.onset for f in self.faults), default=np.inf)
+
+    def to_dict(self) -> dict:
+        """The episode's JSON shape: ``{"seed", "options"}`` with the faults as dicts."""
+        return {"seed": self.seed, "options": {**self.options, "faults": self.fault_dicts()}}
+
+    def fault_dicts(self) -> list[dict]:
+        """The faults as the dicts of docs/DESIGN.md."""
+        return [f.to_dict() for f in self.faults]
 
 
 class EngineBatch:

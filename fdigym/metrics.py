@@ -29,12 +29,15 @@ fault-free episode), ``missed`` (a fault episode never declared) or ``correct_re
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from enum import IntEnum
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import scipy.stats
+
+if TYPE_CHECKING:
+    from fdigym.faults import Fault
 
 CLASSES: tuple[str, ...] = ("none", "WF36", "STP48", "A8", "N2", "N25", "PS3")
 
@@ -260,7 +263,7 @@ def _headline(
 
 
 def score_hits(
-    options: Sequence[Mapping],
+    faults: Sequence[Sequence[Fault]],
     outcome: Sequence[str],
     declared: Sequence[str | None],
     delay: Sequence[float],
@@ -269,8 +272,7 @@ def score_hits(
     """What ``score`` averages: per episode, whether it counts as a hit (a fault isolated
     correctly within ``deadline_s`` of onset, a fault-free episode never declared) and its
     class (0: fault free, else its first fault's component); ``score`` is the mean over the
-    classes present of each class's hit rate."""
-    faults = [[f["component"] for f in (o.get("faults") or [])] for o in options]
+    classes present of each class's hit rate. ``faults``: each episode's true faults."""
     outcome = np.asarray(outcome, dtype=object)
     hits = _hits_within(
         deadline_s,
@@ -278,7 +280,7 @@ def score_hits(
         outcome == Outcome.CORRECT_REJECTION.label,
         np.asarray(delay, dtype=float),
     )
-    classes = np.array([CLASSES.index(c[0]) if c else 0 for c in faults], dtype=np.int64)
+    classes = np.array([CLASSES.index(fs[0].component) if fs else 0 for fs in faults], np.int64)
     return hits, classes
 
 
@@ -301,7 +303,7 @@ def resampled_scores(
 
 
 def metrics_of_episodes(
-    options: Sequence[Mapping],
+    faults: Sequence[Sequence[Fault]],
     outcome: Sequence[str],
     declared: Sequence[str | None],
     delay: Sequence[float],
@@ -309,15 +311,14 @@ def metrics_of_episodes(
     us_per_engine_step: float = float("nan"),
     **kwargs: Any,
 ) -> dict:
-    """:func:`compute_metrics` of episodes given by their reset options (their faults give the
-    true components and the fault-free time before onset) and per-episode records; ``kwargs``
-    go to :func:`compute_metrics`."""
-    faults = [o.get("faults") or [] for o in options]
-    onset = np.array([min((f["onset"] for f in fs), default=np.inf) for fs in faults])
+    """:func:`compute_metrics` of episodes given by their true ``faults`` (the true components
+    and the fault-free time before onset) and per-episode records; ``kwargs`` go to
+    :func:`compute_metrics`."""
+    onset = np.array([min((f.onset for f in fs), default=np.inf) for fs in faults])
     return compute_metrics(
         outcome,
         declared,
-        [[f["component"] for f in fs] for fs in faults],
+        [[f.component for f in fs] for fs in faults],
         np.asarray(delay, dtype=float),
         np.minimum(onset, np.asarray(t_end, dtype=float)),
         us_per_engine_step,

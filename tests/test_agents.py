@@ -632,8 +632,8 @@ def test_retiring_ended_rows_leaves_every_episode_as_it_was(name):
         records.append(
             run_episodes(
                 isolator,
-                [e["options"] for e in suite.episodes],
-                seed=[e["seed"] for e in suite.episodes],
+                [e.options for e in suite.episodes],
+                seed=[e.seed for e in suite.episodes],
             )
         )
     with_retire, without = records

@@ -26,16 +26,16 @@ def test_builtin_suites_are_reproducible_and_disjoint():
     a, b = builtin_suite("standard/test", size=50), builtin_suite("standard/test", size=50)
     assert a.episodes == b.episodes and a.digest == b.digest
     train = builtin_suite("standard/train", size=50)
-    assert {e["seed"] for e in train.episodes}.isdisjoint({e["seed"] for e in a.episodes})
+    assert {e.seed for e in train.episodes}.isdisjoint({e.seed for e in a.episodes})
     comps = [
-        e["options"]["faults"][0]["component"] if e["options"]["faults"] else "none"
+        e.faults[0].component if e.faults else "none"
         for e in builtin_suite("standard/test").episodes
     ]
     assert all(abs(comps.count(c) - 2400 / 7) < 2 for c in set(comps))
     paper = builtin_suite("paper")
     assert paper.env_kwargs["loop"] == "open" and len(paper.episodes) == 38
     shift = builtin_suite("shift", size=30)
-    assert all(1 <= e["options"]["operating_point"] < 3 for e in shift.episodes)
+    assert all(1 <= e.operating_point < 3 for e in shift.episodes)
 
 
 def test_suite_round_trips_through_json(tmp_path):
@@ -275,7 +275,7 @@ def test_a_suite_episode_replays_alone_with_gym_make():
     k = next(i for i, d in enumerate(result["declared"]) if d)
     episode = suite.episodes[k]
     env = gym.make("fdigym/GE21-v0", **{**suite.env_kwargs, **observation_kwargs(isolator)})
-    obs, _ = env.reset(seed=episode["seed"], options=episode["options"])
+    obs, _ = env.reset(seed=episode.seed, options=episode.options)
     isolator.reset(1)
     done = np.ones(1, dtype=bool)
     while True:
@@ -338,12 +338,12 @@ def test_bench_without_suite_runs_the_board(tmp_path, monkeypatch, capsys):
 def test_nominal_suite_is_large_and_fault_free():
     suite = builtin_suite("nominal")
     assert len(suite.episodes) >= 3000
-    assert all(e["options"]["faults"] == [] for e in suite.episodes)
-    ops = [e["options"]["operating_point"] for e in suite.episodes]
-    ages = [e["options"]["deterioration"] for e in suite.episodes]
+    assert all(e.faults == () for e in suite.episodes)
+    ops = [e.operating_point for e in suite.episodes]
+    ages = [e.deterioration for e in suite.episodes]
     assert min(ops) < 1.1 and max(ops) > 8.9 and min(ages) < 0.01 and max(ages) > 0.99
     with pytest.raises(ValueError, match="nominal"):
-        check_seed_allowed(suite.episodes[0]["seed"])
+        check_seed_allowed(suite.episodes[0].seed)
 
 
 def watch(out, suite=None):
@@ -567,9 +567,9 @@ def test_results_record_each_episodes_faults(tmp_path):
     results = run_suite(
         suite, ["gps-direction"], tmp_path, progress_bar=False, bounds=False, log=lambda _: None
     )
-    assert [e["seed"] for e in results["episodes"]] == [e["seed"] for e in suite.episodes]
+    assert [e["seed"] for e in results["episodes"]] == [e.seed for e in suite.episodes]
     assert [e["options"]["faults"] for e in results["episodes"]] == [
-        e["options"]["faults"] for e in suite.episodes
+        e.fault_dicts() for e in suite.episodes
     ]
     assert results["episodes"][0]["options"]["faults"][0]["component"] == "PS3"
     load_results(tmp_path / "results.json")  # and the file passes its schema
@@ -588,8 +588,8 @@ def test_readers_of_one_shared_stream_compute_it_once_and_record_what_each_recor
     from fdigym.envs.rollout import run_episodes, run_together
 
     suite = builtin_suite("standard/test", size=40)
-    options = [e.get("options", {}) for e in suite.episodes]
-    seeds = [int(e["seed"]) for e in suite.episodes]
+    options = [e.options for e in suite.episodes]
+    seeds = [e.seed for e in suite.episodes]
     alone = [run_episodes(cls(), options, seed=seeds) for cls in (MeanShift, WideMeanShift)]
     readers = [MeanShift(), WideMeanShift()]
     own = [reader.shared_stream for reader in readers]

@@ -49,12 +49,11 @@ def test_an_omitted_fault_is_scored_as_the_fault_that_ran(tmp_path, capsys):
     suite = load_suite(path)
     env = gym.make("fdigym/GE21-v0", episode_seconds=12.0)
     for episode in suite.episodes:
-        _, info = env.reset(seed=episode["seed"])
-        resolved = episode["options"]
-        assert resolved["faults"] == info["faults"]
-        assert resolved["operating_point"] == info["operating_point"]
-        assert resolved["deterioration"] == info["deterioration"]
-    faulty = sum(bool(e["options"]["faults"]) for e in suite.episodes)
+        _, info = env.reset(seed=episode.seed)
+        assert episode.fault_dicts() == info["faults"]
+        assert episode.operating_point == info["operating_point"]
+        assert episode.deterioration == info["deterioration"]
+    faulty = sum(bool(e.faults) for e in suite.episodes)
     assert 0 < faulty < 6  # both kinds, so a miscount would show
     status = bench(
         "--suite", path, "--isolator", "_plugin_isolators:AlwaysWatch", "--out", tmp_path / "r"

@@ -128,20 +128,20 @@ def test_shift_stuck_actuators_seize_away_from_their_trim():
     stuck = [
         e
         for e in suite.episodes
-        for f in e["options"]["faults"]
-        if f["shape"] == "stuck" and f["component"] in ACTUATORS
+        for f in e.faults
+        if f.shape == "stuck" and f.component in ACTUATORS
     ]
     assert len(stuck) > 100
-    values = np.array([abs(e["options"]["faults"][0]["value"]) for e in stuck])
+    values = np.array([abs(e.faults[0].value) for e in stuck])
     assert values.min() >= SHIFT_STUCK_ACTUATOR_OFFSET[0]
     assert values.max() <= SHIFT_STUCK_ACTUATOR_OFFSET[1]
     e = stuck[0]
-    fault_free = {**e["options"], "faults": []}
+    fault_free = {**e.options, "faults": []}
     faulty, healthy = (
-        simulate_observations(1, seed=e["seed"], options=[o], **suite.env_kwargs)[0]
-        for o in (e["options"], fault_free)
+        simulate_observations(1, seed=e.seed, options=[o], **suite.env_kwargs)[0]
+        for o in (e.options, fault_free)
     )
-    onset = int(np.ceil(e["options"]["faults"][0]["onset"] / 0.02))
+    onset = int(np.ceil(e.faults[0].onset / 0.02))
     # The same seed draws the same noise: before onset the runs agree to the bit.
     np.testing.assert_array_equal(faulty[:onset], healthy[:onset])
     assert np.abs(faulty[onset + 50 :, :3] - healthy[onset + 50 :, :3]).max() > 0.01

@@ -39,11 +39,9 @@ def paper_ramp(component, magnitude):
 def paper_sine(component):
     """The paper suite's 10 % sine episode of ``component`` (Sec. 6.3, Figs. 6.3-6.6)."""
     (options,) = [
-        e["options"]
+        e.options
         for e in builtin_suite("paper").episodes
-        if e["options"]["faults"]
-        and e["options"]["faults"][0]["shape"] == "sine"
-        and e["options"]["faults"][0]["component"] == component
+        if e.faults and e.faults[0].shape == "sine" and e.faults[0].component == component
     ]
     return options
 

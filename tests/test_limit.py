@@ -76,9 +76,7 @@ def test_the_nonlinear_a8_at_op9_is_isolated(quick_calibration):
     a8 = [
         e
         for e in paper.episodes
-        if e["options"]["faults"]
-        and e["options"]["faults"][0]["component"] == "A8"
-        and e["options"]["operating_point"] == 9.0
+        if e.faults and e.faults[0].component == "A8" and e.operating_point == 9.0
     ]
     assert len(a8) >= 4
     found = limit_bounds(Suite("a8", paper.env_kwargs, a8))
@@ -121,12 +119,12 @@ def test_the_false_alarm_threshold_holds_on_fresh_fault_free_engines():
 
 def test_decoys_come_from_the_suites_faults():
     suite = forced_suite(0.05, "sine")
-    pool = [e["options"]["faults"][0] for e in suite.episodes[:6]]
+    pool = [e.faults[0] for e in suite.episodes[:6]]
     draws = [decoy_fault(suite, s) for s in range(50)]
-    assert all(d in pool for d in draws) and len({d["component"] for d in draws}) > 2
+    assert all(d in pool for d in draws) and len({d.component for d in draws}) > 2
     assert decoy_fault(suite, 3) == decoy_fault(suite, 3)
     empty = Suite("none", {}, [{"seed": 1, "options": {"faults": []}}])
-    assert decoy_fault(empty, 1)["shape"] in ("bias", "ramp", "sine", "drift")
+    assert decoy_fault(empty, 1).shape in ("bias", "ramp", "sine", "drift")
 
 
 def test_the_amplitude_prior_is_the_suites():

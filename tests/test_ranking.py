@@ -48,8 +48,8 @@ def test_leaderboards_carry_the_intervals_and_groups_of_their_scores(tmp_path):
         entry = results["isolators"][row["isolator"]]
         columns = entry["episodes"]
         delay = [np.nan if d is None else d for d in columns["delay"]]
-        options = [e["options"] for e in suite.episodes]
-        hits, classes = score_hits(options, columns["outcome"], columns["declared"], delay, 5.0)
+        faults = [e.faults for e in suite.episodes]
+        hits, classes = score_hits(faults, columns["outcome"], columns["declared"], delay, 5.0)
         score = np.mean([hits[classes == k].mean() for k in np.unique(classes)])
         assert abs(score - entry["metrics"]["score"]) < 1e-12  # one definition of the score
         low, high = row["score_ci95"]

@@ -39,23 +39,13 @@ def test_the_ten_line_isolator_runs_and_declares(tmp_path, monkeypatch):
     assert np.isfinite(records.delay[0])
 
 
-def test_the_readmes_board_is_the_board_of_the_shipped_results(tmp_path):
-    import json
-
-    from fdigym.benchmarks.board import write_board
-    from fdigym.benchmarks.shipped import shipped_results
-    from fdigym.benchmarks.suites import BOARD_SUITES, builtin_suite
+def test_the_readmes_board_is_the_board_of_the_shipped_results(shipped_board):
     from fdigym.benchmarks.summary import END, START, board_markdown
 
-    suites = [builtin_suite(name) for name in BOARD_SUITES]
-    per_suite = {s.name: shipped_results(s) for s in suites}
-    assert all(per_suite.values()), "results of this version are shipped for every board suite"
-    pages = {s.name: s.name.replace("/", "-") for s in suites}
-    write_board(per_suite, tmp_path, pages, {s.name: s.episodes for s in suites})
-    board = json.loads((tmp_path / "board.json").read_text())
+    _, board = shipped_board
     block = README.read_text().split(START)[1].split(END)[0]
     assert block.strip() == board_markdown(board).strip(), (
-        "the README's board is stale: python -m fdigym.benchmarks.summary runs/bench/board.json "
-        "README.md, from the board the shipped results were made of"
+        "the README's board is stale: python -m fdigym.benchmarks.summary shipped README.md "
+        "docs/results.md"
     )
     assert board["training_seeds"], "the replicas' records are shipped"

@@ -519,8 +519,8 @@ def test_the_glr_readers_run_together_record_what_each_records_alone(suite_name)
 
     suite = builtin_suite(suite_name)
     episodes = suite.episodes[:: len(suite.episodes) // 48][:48]
-    options = [e.get("options", {}) for e in episodes]
-    seeds = [int(e["seed"]) for e in episodes]
+    options = [e.options for e in episodes]
+    seeds = [e.seed for e in episodes]
     specs = ["mlp-glr", "ppo", "dqn-no-policy"]
     readers = [make_isolator(spec, suite.env_kwargs) for spec in specs]
     alone = [run_episodes(r, options, seed=seeds, env_kwargs=suite.env_kwargs) for r in readers]
