@@ -35,7 +35,7 @@ CALIBRATION_CODE = ("fdigym.envs", "fdigym.baselines", "fdigym.agents")
 
 #: The families of the shipped models, by the names they are loaded under.
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
-SHIPPED_AGENTS = ("ppo", "dqn")
+SHIPPED_AGENTS = ("ppo", "dqn", "ppo-scratch")
 SHIPPED = SHIPPED_CLASSIFIERS + SHIPPED_AGENTS
 #: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
 PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"

@@ -44,7 +44,9 @@ def train_model(
     :func:`~fdigym.agents.train.training_data`, when given); its model card."""
     if what == "classifier":
         return train_classifier(name, out, settings, progress=progress, command=command, data=data)
-    return train_rl(name, out, settings, progress=progress, command=command, teachers=teachers)
+    return train_rl(
+        settings.algo, out, settings, progress=progress, command=command, teachers=teachers
+    )
 
 
 #: The figures of a model card that a sweep reports per trial (:func:`summary`).

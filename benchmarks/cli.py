@@ -296,7 +296,7 @@ def _train(args: TrainArgs) -> int:
         jobs = [
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]
-        jobs += [("rl", a, RLSettings.for_algo(a, seed=args.seed)) for a in AGENTS]
+        jobs += [("rl", a, RLSettings.of_entry(a, seed=args.seed)) for a in AGENTS]
         # The agents read the classifiers just trained into ``out`` (their teacher).
         rows = [
             summary(
@@ -307,7 +307,7 @@ def _train(args: TrainArgs) -> int:
             for w, n, c in jobs
         ]
     else:
-        name = args.kind if args.what == "classifier" else args.algo
+        name = args.kind if args.what == "classifier" else args.rl_entry
         settings = args.classifier_settings() if args.what == "classifier" else args.rl_settings()
         out = str(checkpoint_path(args.out or f"runs/models/{name}.pt"))
         if args.seeds is None:

@@ -14,6 +14,7 @@ from typing import Any
 
 from fdigym.agents.architectures import ARCHITECTURES
 from fdigym.agents.rl import RLSettings
+from fdigym.agents.rl.settings import HYPERPARAMS, load_hyperparams
 from fdigym.agents.train import ClassifierSettings
 from fdigym.checks import integer, positive_seconds, real
 
@@ -87,12 +88,12 @@ def add_arguments(parser: argparse.ArgumentParser, config: type) -> None:
         if "type" not in meta and "action" not in meta and f.default not in (None, MISSING):
             meta["type"] = type(f.default)
         parser.add_argument(flag, default=f.default, dest=f.name, **meta)
-    parser.set_defaults(config=config)
+    parser.set_defaults(command_config=config)
 
 
 def from_namespace(ns: argparse.Namespace) -> Any:
     """The command's config dataclass from parsed arguments."""
-    config = ns.config
+    config = ns.command_config
     return config(**{f.name: getattr(ns, f.name) for f in fields(config)})
 
 
@@ -202,6 +203,14 @@ class TrainArgs:
     )
     kind: str = option("mlp-gpv", "classifier family", choices=list(ARCHITECTURES))
     algo: str = option("ppo", "RL algorithm", choices=["ppo", "dqn"])
+    config: str | None = option(
+        None,
+        "RL: a hyperparameter file in the style of RL Zoo's (default: the shipped entries', "
+        "agents/rl/hyperparams.yml)",
+    )
+    entry: str | None = option(
+        None, "RL: the entry of the hyperparameter file (default: its only one, or --algo)"
+    )
     episodes: int | None = option(
         None,
         "standard/train episodes (classifiers; default: the family's settings)",
@@ -256,10 +265,22 @@ class TrainArgs:
             seed=self.seed if seed is None else seed,
         )
 
+    @property
+    def rl_entry(self) -> str:
+        """The RL entry trained: ``--entry``, else the hyperparameter file's only entry,
+        else ``--algo``'s."""
+        if self.entry is not None:
+            return self.entry
+        entries = load_hyperparams(self.config) if self.config else {}
+        return next(iter(entries)) if len(entries) == 1 else self.algo
+
     def rl_settings(self, seed: int | None = None) -> RLSettings:
         """The RL agent's training settings from these arguments."""
-        return RLSettings.for_algo(
-            self.algo, timesteps=self.timesteps, seed=self.seed if seed is None else seed
+        return RLSettings.of_entry(
+            self.rl_entry,
+            config=self.config or HYPERPARAMS,
+            timesteps=self.timesteps,
+            seed=self.seed if seed is None else seed,
         )
 
 

@@ -32,6 +32,7 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "mlp-glr": "fdigym.agents.pretrained:mlp_glr",
     "ppo": "fdigym.agents.pretrained:ppo",
     "dqn": "fdigym.agents.pretrained:dqn",
+    "ppo-scratch": "fdigym.agents.pretrained:ppo_scratch",
     # Ablations: the agents' shield and teacher without their policy.
     "ppo-no-policy": "fdigym.agents.pretrained:ppo_no_policy",
     "dqn-no-policy": "fdigym.agents.pretrained:dqn_no_policy",

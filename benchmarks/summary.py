@@ -11,15 +11,18 @@ bench's folder; ``shipped`` in place of the folder, from the results shipped wit
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
-from fdigym.benchmarks.board import write_board
+from fdigym.benchmarks.board import CURVES_CAPTION, write_board
 from fdigym.benchmarks.report import fmt
 from fdigym.benchmarks.shipped import shipped_results
 from fdigym.benchmarks.suites import BOARD_SUITES, builtin_suite
 
 START, END = "<!-- board:start -->", "<!-- board:end -->"
+#: The board's figure of the RL agents' training curves (from their model cards).
+CURVES = "learning_curves.png"
 
 
 def _interval(value: list[float] | None) -> str:
@@ -162,6 +165,15 @@ def results_page(folder: str | Path) -> str:
             *_suite_table(results),
         ]
     lines += ["", "## The entries", "", *_cards_table(board)]
+    if (folder / CURVES).is_file():
+        lines += [
+            "",
+            "## RL learning curves",
+            "",
+            CURVES_CAPTION,
+            "",
+            f"![learning curves]({CURVES})",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -191,4 +203,6 @@ if __name__ == "__main__":
     board = json.loads((folder / "board.json").read_text())
     readme_file.write_text(rewrite(readme_file.read_text(), board))
     page_file.write_text(results_page(folder))
+    if (folder / CURVES).is_file():
+        shutil.copyfile(folder / CURVES, page_file.parent / CURVES)
     print(f"{readme_file}: board block, {page_file}: results page, from {folder}")

@@ -425,7 +425,7 @@ def test_sb3_settings_of_the_wrong_type_are_value_errors():
     from fdigym.agents.rl import RLSettings
 
     with pytest.raises(ValueError, match="clip_range='big' must be a finite number"):
-        RLSettings.for_algo("ppo", clip_range="big")
+        RLSettings.of_entry("ppo", clip_range="big")
 
 
 # 9. What plugins leave behind, and what they say.

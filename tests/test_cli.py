@@ -189,14 +189,14 @@ def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
 
     calls = record_training(monkeypatch, sweep)
     assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
-    assert [c[0] for c in calls] == [*CLASSIFIERS, *AGENTS]
-    for kind, out, settings, kwargs in calls:
-        assert out == tmp_path / f"{kind}.pt"
-        if kind in AGENTS:
-            assert settings == RLSettings.for_algo(kind)
+    names = [*CLASSIFIERS, *AGENTS]
+    assert [c[1] for c in calls] == [tmp_path / f"{name}.pt" for name in names]
+    for name, (kind, _, settings, kwargs) in zip(names, calls, strict=True):
+        if name in AGENTS:
+            assert (kind, settings) == (settings.algo, RLSettings.of_entry(name))
             assert kwargs["teachers"] == tmp_path  # the mlp-glr just trained there
         else:
-            assert settings == ClassifierSettings.for_kind(kind)
+            assert (kind, settings) == (name, ClassifierSettings.for_kind(name))
     assert ClassifierSettings.for_kind("mlp-innov").window == 1
 
 
@@ -256,10 +256,21 @@ def test_train_options_reach_the_trainers(tmp_path, monkeypatch, capsys):
     assert calls[-1][:3] == (
         "dqn",
         "runs/models/dqn.pt",
-        RLSettings.for_algo("dqn", timesteps=1234),
+        RLSettings.of_entry("dqn", timesteps=1234),
     )
     # The agent reads its teacher from the shipped folder (None) unless trained by `pretrained`.
     assert calls[-1][3] == {"progress": False, "command": calls[-1][3]["command"], "teachers": None}
+    hyperparams = tmp_path / "hp.yml"
+    hyperparams.write_text("mine:\n  algo: dqn\n  n_timesteps: 5000\n  learning_rate: 0.001\n")
+    assert main(["train", "rl", "--config", str(hyperparams), "--seed", "4", "--no-progress"]) == 0
+    assert calls[-1][:3] == (
+        "dqn",
+        "runs/models/mine.pt",
+        RLSettings.of_entry("mine", config=hyperparams, seed=4),
+    )
+    assert calls[-1][2].timesteps == 5000 and calls[-1][2].learning_rate == 0.001
+    assert main(["train", "rl", "--config", str(hyperparams), "--entry", "yours"]) == 2
+    assert "no entry 'yours'" in capsys.readouterr().err
     calls.clear()
     assert main(["train", "classifier", "--seeds", "0-2", "--out", str(out)]) == 0
     # The seeds share one training set, generated once before the first seed trains.

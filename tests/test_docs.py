@@ -52,6 +52,9 @@ def test_the_results_page_is_the_board_of_the_shipped_results(shipped_board):
         "docs/results.md is stale: python -m fdigym.benchmarks.summary shipped README.md "
         "docs/results.md"
     )
+    assert (ROOT / "docs" / "learning_curves.png").is_file() == (
+        folder / "learning_curves.png"
+    ).is_file()
 
 
 def test_the_reproduction_page_is_what_the_reproduction_writes(tmp_path):

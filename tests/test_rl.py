@@ -144,7 +144,7 @@ def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
     assert q.min() >= low - 1.0 and q.max() <= 0.5, (q.min(), q.max())
 
 
-@pytest.mark.parametrize("name", ["ppo", "dqn"])
+@pytest.mark.parametrize("name", ["ppo", "dqn", "ppo-scratch"])
 def test_shipped_agent_reproduces_its_recorded_validation(name):
     from fdigym.agents.common import read_checkpoint
     from fdigym.agents.common import shipped_checkpoint as checkpoint
@@ -177,13 +177,13 @@ def test_settings_refuse_bad_values_and_know_each_algorithm():
     with pytest.raises(ValueError, match="delay_cost"):
         RLSettings(bayes_risk={"delay_cost": -1})
     for algo in ("ppo", "dqn"):  # both read mlp-glr's log-odds behind its shield
-        shipped = RLSettings.for_algo(algo)
+        shipped = RLSettings.of_entry(algo)
         assert (shipped.observations, shipped.warm_start, shipped.shield) == (
             "glr",
             "mlp-glr",
             True,
         )
-    assert RLSettings.for_algo("ppo", timesteps=None).timesteps == RLSettings().timesteps
+    assert RLSettings.of_entry("ppo", timesteps=None).timesteps == RLSettings().timesteps
 
 
 def test_training_mix_adds_fault_free_engines_over_the_whole_envelope():
@@ -453,7 +453,7 @@ def test_an_agent_reads_its_teacher_from_the_folder_it_is_given(tmp_path):
     data = torch.load(checkpoint("mlp-glr"), weights_only=True)
     edited = {**data, "threshold": 123.5}
     torch.save({**edited, "checkpoint_sha256": checkpoint_digest(edited)}, tmp_path / "mlp-glr.pt")
-    settings = RLSettings.for_algo("ppo")
+    settings = RLSettings.of_entry("ppo")
     for folder, expected in ((None, load("mlp-glr").threshold), (tmp_path, 123.5)):
         model = build_model(settings, settings.training_env(1), teachers=folder)
         threshold = float(model.policy.features_extractor.threshold[0])
@@ -532,3 +532,121 @@ def test_the_glr_readers_run_together_record_what_each_records_alone(suite_name)
                 getattr(a, field), getattr(b, field), equal_nan=field in ("delay", "t_end")
             ), (spec, field)
     assert (alone[0].declared != None).sum() > 10  # noqa: E711
+
+
+def test_the_hyperparameter_file_holds_the_shipped_agents_settings():
+    from dataclasses import asdict
+
+    from fdigym.agents.common import SHIPPED_AGENTS, read_checkpoint, shipped_checkpoint
+    from fdigym.agents.rl.settings import RL_FORMAT
+
+    for name in SHIPPED_AGENTS:
+        recorded = read_checkpoint(shipped_checkpoint(name), RL_FORMAT, "RL")["settings"]
+        # fields added after a checkpoint was trained take their defaults, as when it loads
+        loaded = RLSettings(**{**recorded, "deterioration": tuple(recorded["deterioration"])})
+        assert asdict(loaded) == asdict(RLSettings.of_entry(name))
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("mine:\n  algo: ppo\n  colour: 3\n", r"entry 'mine': unknown key\(s\) \['colour'\]"),
+        ("mine:\n  algo: ppo\n  env: CartPole-v1\n", "env='CartPole-v1'"),
+        ("mine:\n  n_timesteps: 1000\n", "needs algo"),
+        ("mine:\n  algo: ppo\n  n_envs: 0\n", "entry 'mine': num_envs=0 must be >= 1"),
+        ("- ppo\n", "must map entry names"),
+        ("mine: [\n", "not a readable hyperparameter file"),
+    ],
+)
+def test_a_malformed_hyperparameter_file_is_refused_naming_entry_and_key(tmp_path, text, needle):
+    from fdigym.agents.rl.settings import load_hyperparams
+
+    path = tmp_path / "hp.yml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=needle):
+        load_hyperparams(path)
+
+
+def test_a_hyperparameter_file_of_rl_zoo_names_sets_the_settings(tmp_path):
+    path = tmp_path / "hp.yml"
+    path.write_text("mine:\n  algo: dqn\n  n_envs: 16\n  n_timesteps: !!float 2e4\n")
+    settings = RLSettings.of_entry("mine", config=path, seed=3)
+    assert (settings.algo, settings.num_envs, settings.timesteps, settings.seed) == (
+        "dqn",
+        16,
+        20000,
+        3,
+    )
+    with pytest.raises(ValueError, match="no entry 'yours'"):
+        RLSettings.of_entry("yours", config=path)
+
+
+def _scratch_settings(**overrides) -> RLSettings:
+    return RLSettings(
+        algo="ppo",
+        observations="innovations",
+        warm_start=None,
+        shield=False,
+        critic_warm_up=0,
+        **overrides,
+    )
+
+
+def test_a_declare_prior_starts_the_policy_watching_whatever_it_observes():
+    import torch
+
+    settings = _scratch_settings(declare_prior=0.05)
+    env = settings.training_env(8, action_repeat=5)
+    model = build_model(settings, env)
+    obs = env.reset()
+    for _ in range(60):  # past the start-up reference: varied observations
+        obs, *_ = env.step(np.zeros(8, dtype=np.int64))
+    probs = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs
+    np.testing.assert_allclose(probs[:, 0].detach().numpy(), 0.95, rtol=1e-6)
+    np.testing.assert_allclose(probs[:, 1:].sum(1).detach().numpy(), 0.05, rtol=1e-5)
+    with pytest.raises(ValueError, match="declare_prior=1.5"):
+        _scratch_settings(declare_prior=1.5)
+    with pytest.raises(ValueError, match="declare_prior"):
+        RLSettings.of_entry("ppo", declare_prior=0.05)  # a cloned policy has its own
+    with pytest.raises(ValueError, match="false_alarm_calibration"):
+        RLSettings.of_entry("ppo", false_alarm_calibration=True)  # shielded already
+
+
+def test_a_calibrated_agent_declares_only_above_the_fault_free_engines_level(tmp_path, monkeypatch):
+    import fdigym.agents.rl.isolator as isolator_module
+    from fdigym.envs.rollout import run_episodes
+    from fdigym.isolation import FALSE_ALARMS
+
+    monkeypatch.setenv("FDIGYM_CACHE", str(tmp_path))
+    spec = replace(FALSE_ALARMS, episodes=40)
+    monkeypatch.setattr(isolator_module, "FALSE_ALARMS", spec)
+    settings = _scratch_settings(false_alarm_calibration=True)
+    model = build_model(settings, settings.training_env(1))
+    agent = RLIsolator(model.policy, settings, name="calibrated", env_kwargs={})
+
+    def levels(seen):  # a known statistic: the largest innovation feature, declaring N2
+        return np.full(len(seen), 4, dtype=np.int64), np.abs(seen[:, :-1]).max(axis=1)
+
+    monkeypatch.setattr(agent, "declaration_levels", levels)
+    agent.reset(2)
+    peaks = agent.fault_free_peaks()
+    assert peaks.shape == (40,) and np.all(np.isfinite(peaks))
+    assert agent.threshold == spec.threshold(peaks, floor=0.0) > 0.0
+    fault = {"component": "N2", "shape": "bias", "magnitude": 0.2, "onset": 2.0}
+    records = run_episodes(
+        agent, [{"faults": [fault]}, {"faults": []}], seed=5, env_kwargs={"episode_seconds": 6.0}
+    )
+    assert list(records.outcome) == ["correct", "correct_rejection"]
+    agent.threshold = np.inf
+    assert list(run_episodes(agent, [{"faults": [fault]}], seed=5).outcome) == ["missed"]
+
+
+def test_an_agent_without_a_teacher_ships_under_its_scratch_family():
+    from fdigym.agents.common import shipped_checkpoint
+
+    assert RLSettings.of_entry("ppo-scratch").family == "ppo-scratch"
+    assert RLSettings.of_entry("ppo").family == "ppo"
+    assert RLIsolator.from_checkpoint(shipped_checkpoint("ppo-scratch")).name == "ppo-scratch"
+    refused = "a ppo-scratch checkpoint cannot be loaded under the name 'ppo'"
+    with pytest.raises(ValueError, match=refused):
+        RLIsolator.from_checkpoint(shipped_checkpoint("ppo-scratch"), name="ppo")

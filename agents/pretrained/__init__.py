@@ -137,6 +137,12 @@ def dqn(env_kwargs: dict | None = None) -> RLIsolator:
     return load("dqn", env_kwargs)
 
 
+def ppo_scratch(env_kwargs: dict | None = None) -> RLIsolator:
+    """Shipped ``ppo-scratch``: RL from scratch on the env's innovations (no teacher, no
+    shield)."""
+    return load("ppo-scratch", env_kwargs)
+
+
 @_reads(GLR_FEATURES_STREAM)
 def ppo_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
     """``ppo``'s ablation: its shield declaring its teacher's leading component."""

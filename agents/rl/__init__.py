@@ -1,7 +1,7 @@
 """Reinforcement-learning isolators with stable-baselines3 and sb3-contrib on
 ``fdigym/GE21-v0``: their settings, training of MaskablePPO (warm-started by behaviour
-cloning of a classifier) and DQN on the Bayes-risk reward, and the trained policy as a
-batch-first isolator.
+cloning of a classifier, or from scratch) and DQN on the Bayes-risk reward, and the trained
+policy as a batch-first isolator.
 
 What the agents see and optimise (one readable path, as CleanRL's scripts):
 
@@ -27,7 +27,12 @@ What the agents see and optimise (one readable path, as CleanRL's scripts):
   large to small faults (the first :attr:`RLSettings.curriculum_fraction` of the steps sees
   faults of size at least :attr:`RLSettings.curriculum_magnitude` only);
 * PPO's warm start: the policy first imitates a shipped classifier's declarations (its
-  stopping rule applied to every sample of watched episodes), then fine-tunes on the reward.
+  stopping rule applied to every sample of watched episodes), then fine-tunes on the reward;
+  or, from scratch (``ppo-scratch``), a policy that starts watching
+  (:attr:`RLSettings.declare_prior`) and declarations held to the false-alarm specification
+  (:attr:`RLSettings.false_alarm_calibration`);
+* the entries' settings: ``hyperparams.yml``, in the style of RL Zoo's files
+  (:func:`~fdigym.agents.rl.settings.load_hyperparams`).
 
 One module per piece, as stable-baselines3 has one package per algorithm: the settings
 (:mod:`~fdigym.agents.rl.settings`), the env adapter (:mod:`~fdigym.agents.rl.env`), the

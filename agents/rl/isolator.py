@@ -11,12 +11,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from fdigym.agents.common import check_family, model_card, read_checkpoint, torch_threads
+from fdigym.agents.common import (
+    CALIBRATION_CODE,
+    check_family,
+    model_card,
+    read_checkpoint,
+    torch_threads,
+    weights_digest,
+)
 from fdigym.agents.rl.models import build_model
 from fdigym.agents.rl.policies import posterior_extractor
 from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
 from fdigym.envs.config import EnvConfig
-from fdigym.isolation import KEEP_WATCHING, Family
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.isolation import FALSE_ALARMS, FIRST_DECLARATION, KEEP_WATCHING, Family, calibrated
 
 
 def shield_of(
@@ -53,7 +61,9 @@ class RLIsolator:
 
     With ``without_policy`` (a shielded agent only), the policy is not asked: the teacher's
     leading component is declared wherever the shield passes. It is the agent's ablation,
-    what its shield and teacher achieve without reinforcement learning."""
+    what its shield and teacher achieve without reinforcement learning. An agent trained with
+    ``false_alarm_calibration`` declares only where its policy's log-odds of the declaration
+    against watching pass :attr:`threshold`, calibrated on the first reset (``calibrate``)."""
 
     family = Family.RL
 
@@ -66,6 +76,7 @@ class RLIsolator:
         threads: int = 1,
         env_kwargs: dict | None = None,
         without_policy: bool = False,
+        calibrate: bool = True,
     ):
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r} must be >= 1")
@@ -79,6 +90,12 @@ class RLIsolator:
         self.obs_mode = "innovations" if self.observations is None else "raw"
         self.observe_operating_point = self.observations is not None
         self.shield = shield_of(policy, settings, env_kwargs)
+        self.env_kwargs = dict(env_kwargs or {})
+        #: The level the policy's log-odds of its declaration against watching must pass: 0
+        #: (its own choice), raised on the first reset to the false-alarm specification's
+        #: level where ``settings.false_alarm_calibration`` (:meth:`watched_threshold`).
+        self.threshold = 0.0
+        self._calibration_pending = settings.false_alarm_calibration and calibrate
         #: The checkpoint the agent was read from and its training record (from_checkpoint).
         self.checkpoint: Path | None = None
         self.training: dict = {}
@@ -101,7 +118,7 @@ class RLIsolator:
             settings = RLSettings(**raw)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: checkpoint field 'settings' is not valid ({err})") from None
-        check_family(path, name, settings.algo)
+        check_family(path, name, settings.family)
         model = build_model(settings, settings.training_env(1), teacher_weights=False)
         try:
             model.policy.load_state_dict(data["state_dict"])
@@ -110,7 +127,7 @@ class RLIsolator:
         isolator = cls(
             model.policy,
             settings,
-            name=name or settings.algo,
+            name=name or settings.family,
             env_kwargs=env_kwargs,
             without_policy=without_policy,
         )
@@ -132,16 +149,72 @@ class RLIsolator:
     def shared_stream(self, stream: Any) -> None:
         self.observations.stream = stream
 
+    def watched_threshold(self) -> float:
+        """The level of the policy's declaration log-odds that fault-free engines of the
+        watched configuration pass at the rate of :data:`~fdigym.isolation.FALSE_ALARMS`
+        (at least 0; cached per weights and configuration)."""
+        key = [
+            "rl-declaration",
+            weights_digest(self.policy.state_dict()),
+            self.env_kwargs,
+            FALSE_ALARMS.key(),
+        ]
+        return float(
+            calibrated(
+                key,
+                lambda: FALSE_ALARMS.threshold(self.fault_free_peaks(), floor=0.0),
+                CALIBRATION_CODE,
+            )
+        )
+
+    def fault_free_peaks(self, chunk: int = 500) -> np.ndarray:
+        """Per calibration episode of :data:`~fdigym.isolation.FALSE_ALARMS` (fault-free
+        engines of the watched configuration), the highest declaration log-odds of the
+        policy's decisions: the agent declares in an episode exactly when its threshold is
+        below that peak."""
+        kwargs = {
+            **FALSE_ALARMS.fault_free_kwargs(self.env_kwargs),
+            "obs_mode": self.obs_mode,
+            "observe_operating_point": self.observe_operating_point,
+        }
+        seeds = FALSE_ALARMS.seeds().tolist()
+        peaks = []
+        for start in range(0, len(seeds), chunk):
+            part = seeds[start : start + chunk]
+            obs = simulate_observations(len(part), seed=part, **kwargs)
+            self.reset(len(part))
+            peak = np.full(len(part), -np.inf)
+            done = np.zeros(len(part), dtype=bool)
+            for k in range(obs.shape[1]):
+                rows = self._deciding(obs[:, k], done)
+                if rows.size:
+                    _, level = self.declaration_levels(self._seen(obs[:, k], rows))
+                    peak[rows] = np.maximum(peak[rows], level)
+            peaks.append(peak)
+        return np.concatenate(peaks)
+
+    def declaration_levels(self, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For observations ``seen`` (the agent's, ``(n, d)``), the declaration the policy
+        ranks first and its log-probability against watching's."""
+        with torch_threads(self.threads), torch.no_grad():
+            tensor = torch.as_tensor(np.asarray(seen, dtype=np.float32))
+            logits = self.policy.get_distribution(tensor).distribution.logits.numpy()
+        best = FIRST_DECLARATION + np.argmax(logits[:, FIRST_DECLARATION:], axis=1)
+        level = logits[np.arange(len(best)), best] - logits[:, KEEP_WATCHING]
+        return best, level
+
     def reset(self, n_envs: int, seed: int | None = None) -> None:
+        if self._calibration_pending:
+            self._calibration_pending = False
+            self.threshold = self.watched_threshold()
         self.n = int(n_envs)
         self._since_ready = np.full(self.n, -1, dtype=np.int64)
         self._samples = np.zeros(self.n, dtype=np.int64)
         if self.observations is not None:
             self.observations.reset(self.n)
 
-    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        done = np.asarray(done, dtype=bool)
+    def _deciding(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """The rows that decide at this sample (the observation pipeline advanced by it)."""
         if self.observations is None:
             self._since_ready[done] = -1
             # The features are zero, but the power setting, until the reference is learned.
@@ -154,10 +227,22 @@ class RLIsolator:
             self.observations.update(obs, done | (self._samples == 0))
             decide = self.observations.ready & (self._samples % self.action_repeat == 0)
             self._samples += 1
+        return np.flatnonzero(decide)
+
+    def _seen(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """What the deciding ``rows`` observe: the env's observations or the agent's own."""
+        return obs[rows] if self.observations is None else self.observations.observe(rows)
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        rows = self._deciding(obs, np.asarray(done, dtype=bool))
         actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
-        if decide.any():
-            rows = np.flatnonzero(decide)
-            seen = obs[rows] if self.observations is None else self.observations.observe(rows)
+        if rows.size:
+            seen = self._seen(obs, rows)
+            if self.settings.false_alarm_calibration:
+                chosen, level = self.declaration_levels(seen)
+                actions[rows] = np.where(level > self.threshold, chosen, KEEP_WATCHING)
+                return actions
             with torch_threads(self.threads):
                 if self.without_policy:
                     chosen = posterior_extractor(self.policy).leading_actions(seen)

@@ -16,13 +16,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 from fdigym.agents.classifiers import shipped_classifier
 from fdigym.agents.rl.data import behaviour_cloning, teacher_decisions
 from fdigym.agents.rl.settings import RLSettings
-from fdigym.isolation import FIRST_DECLARATION
+from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 
 
 def build(c: RLSettings, policy_kwargs: dict[str, Any], common: dict[str, Any]) -> MaskablePPO:
     """MaskablePPO of settings ``c`` (``common``: the arguments of every SB3 algorithm)."""
     policy_kwargs["net_arch"] = {"pi": [c.hidden, c.hidden], "vf": [c.hidden, c.hidden]}
-    return MaskablePPO(
+    model = MaskablePPO(
         "MlpPolicy",
         n_steps=c.n_steps,
         batch_size=c.batch_size,
@@ -33,6 +33,21 @@ def build(c: RLSettings, policy_kwargs: dict[str, Any], common: dict[str, Any]) 
         policy_kwargs=policy_kwargs,
         **common,
     )
+    if c.declare_prior is not None:
+        set_declare_prior(model.policy, c.declare_prior)
+    return model
+
+
+def set_declare_prior(policy: Any, prior: float) -> None:
+    """Start ``policy`` watching: its action head declares at a decision with probability
+    ``prior`` (split over the components) whatever it observes, so that random declarations
+    are rare and each one's outcome tells the critic something."""
+    head = policy.action_net
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.zero_()
+        declarations = head.bias.numel() - 1
+        head.bias[KEEP_WATCHING] = float(np.log(declarations * (1.0 - prior) / prior))
 
 
 def clone(model: Any, c: RLSettings, progress: bool, teachers: Path | None) -> dict:

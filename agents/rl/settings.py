@@ -1,19 +1,28 @@
 """Training settings of the RL agents (:class:`RLSettings`, one home for their defaults,
-recorded on the model card and in TensorBoard) and each algorithm's own, the hyperparameters
-of the shipped agents with the measurements that chose them (:data:`ALGO_SETTINGS`)."""
+recorded on the model card and in TensorBoard) and the hyperparameter files that set them per
+entry, in the style of RL Baselines3 Zoo (:func:`load_hyperparams`): the shipped entries' in
+``hyperparams.yml`` beside this module, with the measurements that chose them."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
+import yaml
+
 from fdigym.agents.rl.env import OBSERVATIONS, GLRObservations, SB3VecEnv
-from fdigym.agents.train import ClassifierSettings
 from fdigym.checks import numeric_fields
 from fdigym.envs.config import BayesRisk
 
 RL_FORMAT = "fdigym.rl/2"
 ALGORITHMS = ("ppo", "dqn")
+#: The shipped entries' hyperparameters (``fdigym train rl --config`` takes a file like it).
+HYPERPARAMS = Path(__file__).with_name("hyperparams.yml")
+#: What an entry of a hyperparameter file names besides :class:`RLSettings` fields: the env
+#: and policy it trains (the only ones the trainer builds), and RL Zoo's names of two fields.
+ZOO_FIXED = {"env": "fdigym/GE21-v0", "policy": "MlpPolicy"}
+ZOO_NAMES = {"n_envs": "num_envs", "n_timesteps": "timesteps"}
 #: First seed index (in ``standard/train``) of the agents' validation episodes.
 VALIDATION_FIRST = 100_000
 
@@ -21,7 +30,7 @@ VALIDATION_FIRST = 100_000
 @dataclass(frozen=True)
 class RLSettings:
     """Training settings of an RL agent: one home for their defaults, recorded on the model
-    card and in TensorBoard (``for_algo`` gives each algorithm's own)."""
+    card and in TensorBoard (``of_entry`` gives an entry's own)."""
 
     algo: str = "ppo"
     observations: str = "innovations"  # one of OBSERVATIONS
@@ -58,6 +67,16 @@ class RLSettings:
     bc_episodes: int = 8000
     bc_epochs: int = 8
     critic_warm_up: int = 100_000  # PPO: decisions that train the critic alone, actor frozen
+    # PPO without a warm start: the initial policy's probability of declaring at a decision
+    # (the action head's bias; None: SB3's uniform initial policy, which declares at 6 of 7
+    # decisions, so that every episode ends in a false alarm at its first allowed decision
+    # and watching one decision longer changes nothing the critic can see)
+    declare_prior: float | None = None
+    # Declarations need the policy's log-odds of its declaration against watching above the
+    # level that fault-free engines of the watched configuration pass at the rate of
+    # fdigym.isolation.FALSE_ALARMS (never below 0, its own choice): the false-alarm
+    # specification every entry is held to, for an agent without a shield
+    false_alarm_calibration: bool = False
     learning_rate: float = 3e-5
     gamma: float = 1.0
     hidden: int = 256
@@ -98,6 +117,18 @@ class RLSettings:
             )
         if self.observations == "glr" and not self.warm_start:
             raise ValueError("observations='glr' needs warm_start: the GLR classifier it reads")
+        if self.declare_prior is not None and not (
+            0.0 < self.declare_prior < 1.0 and self.algo == "ppo" and not self.warm_start
+        ):
+            raise ValueError(
+                f"declare_prior={self.declare_prior!r}: a probability in (0, 1), for PPO "
+                "without a warm start (a cloned policy has its own)"
+            )
+        if self.false_alarm_calibration and (self.shield or self.algo != "ppo"):
+            raise ValueError(
+                "false_alarm_calibration is for PPO without a shield (a shielded agent's "
+                "shield is calibrated already)"
+            )
         if self.shield and self.observations != "glr":
             raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
         for name in ("shield_margin", "shield_margin_off_envelope"):
@@ -117,12 +148,19 @@ class RLSettings:
         BayesRisk.from_kwargs(self.bayes_risk)
 
     @classmethod
-    def for_algo(cls, algo: str, **overrides: Any) -> RLSettings:
-        """The settings of ``algo``'s shipped agent, with ``overrides`` (None: keep)."""
-        if algo not in ALGORITHMS:
-            raise ValueError(f"algorithm {algo!r} is not one of {list(ALGORITHMS)}")
-        base = cls(algo=algo, **ALGO_SETTINGS[algo])
-        return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+    def of_entry(cls, name: str, config: str | Path = HYPERPARAMS, **overrides: Any) -> RLSettings:
+        """The settings of entry ``name`` of the hyperparameter file ``config`` (the shipped
+        entries' by default), with ``overrides`` (None: keep)."""
+        entries = load_hyperparams(config)
+        if name not in entries:
+            raise ValueError(f"{config}: no entry {name!r}; entries: {sorted(entries)}")
+        return replace(entries[name], **{k: v for k, v in overrides.items() if v is not None})
+
+    @property
+    def family(self) -> str:
+        """The family of an agent of these settings, the name it ships under: its algorithm,
+        ``<algo>-scratch`` where it has no teacher (no warm start)."""
+        return self.algo if self.warm_start else f"{self.algo}-scratch"
 
     @property
     def env_kwargs(self) -> dict:
@@ -149,42 +187,42 @@ class RLSettings:
         )
 
 
-#: The shipped agents' shield margin: the isolation odds of the classifiers' stopping rule
-#: (ln 100, their teacher's). On 700 shift-like development episodes (open loop, twice the
-#: noise, OP 1-3, standard/train seeds 1,900,000 up) the shipped agents of margin 0 declared in
-#: 2 (ppo) and 8 (dqn) of the 100 fault-free ones, and at ln 100 (same policies) in none;
-#: ln 10 and 3.4 left ppo's 2. Tried and not kept: glr-bank's rule instead (the leader's
-#: persisted GLR statistic 2 ln 100 above every rival's): PPO retrained behind it reached
-#: standard/test 0.985 (score 0.896) but shift 0.881 with 5 of 171 fault-free false alarms.
-ISOLATION_MARGIN = ClassifierSettings().margin
-#: Each algorithm's own settings (the shipped agents'): both read ``mlp-glr``'s log-odds
-#: behind its shield. DQN learns from scratch, without imitation (``_train`` clones for PPO
-#: only), and bootstraps from a target network updated every 10k transitions (on the
-#: innovations it reached validation balanced accuracy 0.674 in 3 M decisions, on the
-#: log-odds 0.957); 1.5 M decisions behind the margin (validation 0.971, 410 s) did as well as
-#: 3 M (0.970, 774 s: over the 10 minutes of a shipped model's budget). PPO's shield asks the
-#: margin only outside its teacher's envelope (validation 0.976 against 0.971 behind it
-#: everywhere); DQN's everywhere (0.970 against 0.957 at margin 0). PPO fine-tunes its cloned
-#: policy with a small step (3e-5, KL target 0.01): at 1e-4 and no critic warm-up (innovations,
-#: cloned from ``mlp-innov``) its validation balanced accuracy fell from 0.981 to 0.929 in 600k
-#: decisions.
-ALGO_SETTINGS: dict[str, dict[str, Any]] = {
-    "ppo": {
-        "observations": "glr",
-        "warm_start": "mlp-glr",
-        "shield": True,
-        "shield_margin": 0.0,
-        "shield_margin_off_envelope": ISOLATION_MARGIN,
-    },
-    "dqn": {
-        "observations": "glr",
-        "warm_start": "mlp-glr",
-        "shield": True,
-        "shield_margin": ISOLATION_MARGIN,
-        "critic_warm_up": 0,
-        "timesteps": 1_500_000,
-        "learning_rate": 1e-4,
-        "buffer_size": 1_000_000,
-        "learning_starts": 50_000,
-    },
-}
+def load_hyperparams(path: str | Path) -> dict[str, RLSettings]:
+    """The entries of a hyperparameter file (YAML: entry name -> ``algo``, ``env``, ``policy``
+    and :class:`RLSettings` fields, RL Zoo's ``n_envs`` and ``n_timesteps`` for ``num_envs``
+    and ``timesteps``) as validated settings; ``ValueError`` naming the file, the entry, the
+    key and what is allowed."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise ValueError(f"{path}: not a readable hyperparameter file ({err})") from None
+    if not isinstance(data, dict) or not data:
+        raise ValueError(f"{path}: must map entry names to their hyperparameters")
+    return {str(name): _entry_settings(path, str(name), given) for name, given in data.items()}
+
+
+def _entry_settings(path: Path, name: str, given: object) -> RLSettings:
+    where = f"{path}: entry {name!r}"
+    if not isinstance(given, dict):
+        raise ValueError(f"{where}: must be a mapping of hyperparameters, got {given!r}")
+    allowed = {f.name for f in fields(RLSettings)} | set(ZOO_FIXED) | set(ZOO_NAMES)
+    unknown = sorted(set(given) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    for key, value in ZOO_FIXED.items():
+        if given.get(key, value) != value:
+            raise ValueError(f"{where}: {key}={given[key]!r}; the trainer builds {value!r} only")
+    if "algo" not in given:
+        raise ValueError(f"{where}: needs algo, one of {list(ALGORITHMS)}")
+    settings = {ZOO_NAMES.get(k, k): v for k, v in given.items() if k not in ZOO_FIXED}
+    for f in fields(RLSettings):  # YAML's 1.5e6 is a float: a whole one counts as an int
+        value = settings.get(f.name)
+        if f.type == "int" and isinstance(value, float) and value.is_integer():
+            settings[f.name] = int(value)
+    if isinstance(settings.get("deterioration"), list):
+        settings["deterioration"] = tuple(settings["deterioration"])
+    try:
+        return RLSettings(**settings)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{where}: {err}") from None

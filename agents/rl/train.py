@@ -80,7 +80,10 @@ class LearningCurve(BaseCallback):
 
     def measure(self, steps: int) -> dict:
         """One point of the curve at ``steps`` decisions."""
-        isolator = RLIsolator(self.model.policy, self.settings, name=self.settings.algo)
+        # the policy's own choices: its false-alarm calibration is the deployed agent's
+        isolator = RLIsolator(
+            self.model.policy, self.settings, name=self.settings.algo, calibrate=False
+        )
         seeds, options = self.validation
         risk = BayesRisk(**self.settings.bayes_risk)
         metrics = validation_metrics(isolator, options, seed=seeds, risk=risk)
@@ -112,7 +115,7 @@ def train_rl(
     with the learning curve, and return the card. The classifier it imitates or reads
     (``settings.warm_start``) is the one in the folder ``teachers`` (the shipped one by
     default; ``fdigym train pretrained --out DIR`` passes DIR, where it trained them)."""
-    c = settings if settings is not None else RLSettings.for_algo(algo)
+    c = settings if settings is not None else RLSettings.of_entry(algo)
     if c.algo != algo:
         c = replace(c, algo=algo)
     folder = None if teachers is None else Path(teachers)
