@@ -16,12 +16,12 @@ import json
 import time
 from pathlib import Path
 
-from fdigym.agents.rl import RLIsolator, RLSettings
+from fdigym.agents.rl import RLSettings
 from fdigym.agents.rl.settings import HYPERPARAMS
 from fdigym.agents.rl.train import train_rl
-from fdigym.benchmarks.scoring import suite_metrics
-from fdigym.benchmarks.suites import Suite, builtin_suite
-from fdigym.envs.rollout import run_episodes
+from fdigym.benchmarks.evaluation import evaluate
+from fdigym.benchmarks.registry import CHECKPOINT_PREFIX
+from fdigym.benchmarks.suites import builtin_suite
 
 
 def run_recipe(settings: RLSettings, out: Path, episodes: int) -> dict:
@@ -31,20 +31,9 @@ def run_recipe(settings: RLSettings, out: Path, episodes: int) -> dict:
     start = time.perf_counter()
     card = train_rl(settings.algo, out / "agent.pt", settings, progress=False)
     seconds = time.perf_counter() - start
-    isolator = RLIsolator.from_checkpoint(out / "agent.pt", name="recipe")
-    test = builtin_suite("standard/test")
-    part = Suite(test.name, test.env_kwargs, test.episodes[:episodes])
-    records = run_episodes(
-        isolator, [e.options for e in part.episodes], seed=[e.seed for e in part.episodes]
-    )
-    metrics = suite_metrics(
-        part,
-        records.outcome,
-        records.declared,
-        records.delay,
-        records.t_end,
-        records.us_per_engine_step,
-    )
+    # scored as the bench scores a checkpoint
+    test = builtin_suite("standard/test", episodes)
+    metrics = evaluate(f"{CHECKPOINT_PREFIX}{out / 'agent.pt'}", test)["metrics"]
     return {
         "timesteps": settings.timesteps,
         "seed": settings.seed,

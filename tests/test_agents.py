@@ -40,6 +40,7 @@ from fdigym.envs.ge21_env import GE21Env
 from fdigym.envs.innovation_features import INNOVATION_FEATURES
 from fdigym.envs.reference import REFERENCE_TIME
 from fdigym.envs.rollout import run_episodes
+from fdigym.metrics import Outcome
 from fdigym.splits import SEED_RANGES
 
 TRAIN0 = SEED_RANGES["standard/train"][0]
@@ -363,13 +364,7 @@ def test_each_shipped_model_loads_and_acts_in_the_vector_env(name):
     records = run_episodes(
         isolator, [A8_AT_2S, {"faults": []}] * 2, seed=3, env_kwargs={"episode_seconds": 4.0}
     )
-    assert set(records.outcome) <= {
-        "correct",
-        "wrong",
-        "false_alarm",
-        "missed",
-        "correct_rejection",
-    }
+    assert set(records.outcome) <= {o.label for o in Outcome}
     assert len(records.outcome) == 4
 
 

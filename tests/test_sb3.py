@@ -14,6 +14,7 @@ from fdigym.agents.rl import write_sidecar
 from fdigym.benchmarks.cli import main
 from fdigym.benchmarks.registry import make_isolator
 from fdigym.envs.rollout import run_episodes
+from fdigym.metrics import Outcome
 
 
 def _train(algorithm, tmp_path, name, **env_kwargs):
@@ -73,13 +74,7 @@ def test_each_zip_runs_as_an_isolator_deciding_as_its_model(models):
             expected, _ = model.predict(obs, deterministic=True)
             assert (isolator.act(obs, np.zeros(5, dtype=bool)) == expected).all()
         records = run_episodes(isolator, [{}] * 6, seed=11, env_kwargs={"episode_seconds": 0.5})
-        assert set(records.outcome) <= {
-            "correct",
-            "wrong",
-            "false_alarm",
-            "missed",
-            "correct_rejection",
-        }
+        assert set(records.outcome) <= {o.label for o in Outcome}
     assert make_isolator(f"checkpoint:{models['dqn'][1]}").obs_mode == "raw"
 
 
