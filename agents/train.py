@@ -26,8 +26,9 @@ from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.rollout import run_episodes
 from fdigym.faults import parse_faults
+from fdigym.intervals import wilson_interval
 from fdigym.isolation import FALSE_ALARMS
-from fdigym.metrics import metrics_of_episodes, wilson_interval
+from fdigym.metrics import metrics_of_episodes
 from fdigym.splits import SEED_RANGES
 
 #: First seed of the fault-free episodes of training (the RL entries' quiet episodes): 800,000

@@ -67,6 +67,9 @@ class ResidualIsolator:
     name: ClassVar[str] = ""
     obs_mode: ClassVar[str] = "raw"
     family: ClassVar[Family] = Family.MODEL_BASED
+    #: The class whose calibrated threshold this one's is (one with the same statistic and
+    #: detection rule); by default its own.
+    calibrated_as: ClassVar[str] = ""
 
     def __init__(
         self,
@@ -188,7 +191,7 @@ class ResidualIsolator:
         kwargs = calibration_kwargs(self, self.env_kwargs)
         spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
         key = [
-            type(self).__name__,
+            self.calibrated_as or type(self).__name__,
             self.alpha,
             self.persistence,
             self.reference_steps,

@@ -144,15 +144,53 @@ class GPSVoting(ResidualIsolator):
         self._pattern[rows] = False
         self._run[rows] = 0
 
-    def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
+    def named(self, residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The components the voting logic names ``(n, 6)`` and how long (samples) that
+        pattern has lasted; each named component's excess over its relations' thresholds."""
         violated = self._above >= self.persistence
         named = decode(gps_design.VOTING_STRUCTURE, violated)
         same = (named == self._pattern).all(axis=1) & named.any(axis=1)
         self._run = np.where(same, self._run + 1, np.where(named.any(axis=1), 1, 0))
         self._pattern = named
-        # Of a named double failure, declare the component whose relations are most violated.
         excess = np.abs(residual) / self.threshold
-        score = np.where(named, excess @ gps_design.VOTING_STRUCTURE, -np.inf)
+        return named, np.where(named, excess @ gps_design.VOTING_STRUCTURE, -np.inf)
+
+    def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
+        _, score = self.named(residual)
+        # Of a named double failure, declare the component whose relations are most violated.
         return np.where(
             detected & (self._run >= self.window), declare(np.argmax(score, axis=1)), KEEP_WATCHING
         )
+
+
+class GPSVotingSets(GPSVoting):
+    """``gps-voting-sets``: the voting scheme of Sec. 5.4.1 for multiple failures, on
+    ``fdigym/GE21Multi-v0``: every component of the set the voting logic names is declared
+    (one per sample, the most violated first), once the pattern has been the same for
+    ``settle_time``. The six relations name single failures and pairs of actuators or of
+    sensors uniquely; a pattern of three or more components (every relation violated, as an
+    actuator with a sensor violates them) names no set and declares nothing new.
+    Thresholds, smoothing and persistence are those of ``gps-voting``."""
+
+    name = "gps-voting-sets"
+    declares_sets = True
+    calibrated_as = "GPSVoting"
+    #: Most components a named set may hold (the relations name up to two uniquely).
+    largest_set = 2
+
+    def _allocate_logic(self, n: int) -> None:
+        super()._allocate_logic(n)
+        self._declared = np.zeros((n, 6), dtype=bool)
+
+    def restart_logic(self, rows: np.ndarray) -> None:
+        super().restart_logic(rows)
+        self._declared[rows] = False
+
+    def decide(self, residual: np.ndarray, detected: np.ndarray) -> np.ndarray:
+        named, score = self.named(residual)
+        pending = named & ~self._declared
+        nameable = named.sum(axis=1) <= self.largest_set
+        go = detected & (self._run >= self.window) & nameable & pending.any(axis=1)
+        component = np.argmax(np.where(pending, score, -np.inf), axis=1)
+        self._declared[go, component[go]] = True
+        return np.where(go, declare(component), KEEP_WATCHING)

@@ -98,7 +98,10 @@ def _calibration(args: CalibrationArgs) -> int:
 
 
 def _bench(args: BenchArgs) -> int:
+    if args.track == "multi":
+        return _bench_multi(args)
     from fdigym.benchmarks.executors import make_executor
+    from fdigym.benchmarks.formats import MULTI_ENV_ID
     from fdigym.benchmarks.harness import run_board
     from fdigym.benchmarks.records import cost_per_episode
     from fdigym.benchmarks.shipped import recorded_replicas, shipped_results
@@ -106,6 +109,9 @@ def _bench(args: BenchArgs) -> int:
 
     names = [args.suite] if args.suite is not None else list(BOARD_SUITES)
     suites = [load_suite(name) for name in names]
+    for suite in suites:
+        if suite.env_id == MULTI_ENV_ID:
+            raise ValueError(f"suite {suite.name!r} is a multi-fault suite: add --track multi")
     board = len(suites) > 1
     specs, asked, use_shipped = _bench_specs(args, board)
     executor = make_executor(args.executor, args.address, args.workers)
@@ -150,6 +156,50 @@ def _bench(args: BenchArgs) -> int:
     )
     print(f"  total: {time.perf_counter() - started:.0f} s")
     return _report_failures(per_suite, specs)
+
+
+def _bench_multi(args: BenchArgs) -> int:
+    """``fdigym bench --track multi``: the multi-fault track's entries on its suites, its
+    board and page; exit status 1 when entries failed."""
+    from fdigym.benchmarks.multi_report import board_text, write_track_report
+    from fdigym.benchmarks.multi_track import run_track, track_board, track_entries
+    from fdigym.benchmarks.registry import CHECKPOINT_PREFIX, isolator_factory
+    from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, load_suite
+
+    suites = [load_suite(args.suite)] if args.suite is not None else None
+    if suites is None:
+        suites = [load_suite(name) for name in MULTI_BOARD_SUITES]
+    for suite in suites:
+        if suite.env_id != "fdigym/GE21Multi-v0":
+            raise ValueError(
+                f"suite {suite.name!r} is a single-fault suite ({suite.env_id}): the multi "
+                f"track runs {', '.join(MULTI_BOARD_SUITES)} or a fdigym/GE21Multi-v0 suite file"
+            )
+    models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
+    specs = (args.isolator or ([] if models else track_entries())) + models
+    for spec in specs:
+        isolator_factory(spec)
+    out = check_writable(args.out)
+    print(
+        f"fdigym bench --track multi: "
+        f"{', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
+        f"{len(specs)} isolator(s), report in {out}"
+    )
+    started = time.perf_counter()
+    results = run_track(
+        suites,
+        specs,
+        out,
+        workers=args.workers,
+        time_limit_s=args.time_limit,
+        progress_bar=not args.no_progress,
+    )
+    board = track_board(results, suites)
+    written = write_track_report(board, results, out)
+    print(board_text(board))
+    print(f"\nreport: {', '.join(str(p) for p in written if p.suffix in ('.md', '.html'))}")
+    print(f"  total: {time.perf_counter() - started:.0f} s")
+    return 1 if board["failed"] else 0
 
 
 def _bench_specs(args: BenchArgs, board: bool) -> tuple[list[str], list[str], bool]:

@@ -34,6 +34,8 @@ from fdigym.isolation import Family
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
 ENV_ID = "fdigym/GE21-v0"
+#: The env of the multi-fault track's suites.
+MULTI_ENV_ID = "fdigym/GE21Multi-v0"
 RESULTS_SCHEMA = "fdigym.results/4"
 Component = Literal[COMPONENTS]  # type: ignore[valid-type]
 OutcomeLabel = Literal[tuple(o.label for o in Outcome)]  # type: ignore[valid-type]
@@ -67,7 +69,7 @@ class EpisodeSpec(_Strict):
 class EnvSpec(_Strict):
     """The env of a suite: its id and kwargs."""
 
-    id: Literal["fdigym/GE21-v0"]
+    id: Literal["fdigym/GE21-v0", "fdigym/GE21Multi-v0"]
     kwargs: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("kwargs")

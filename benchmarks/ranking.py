@@ -2,7 +2,7 @@
 intervals between neighbours, and rank groups of entries whose order the suite does not
 resolve.
 
-Episodes are resampled with replacement within each class (:func:`fdigym.metrics.
+Episodes are resampled with replacement within each class (:func:`fdigym.intervals.
 resampled_scores`: the score's class weights stay the suite's), every entry on the same
 resamples, so differences are paired: two entries that fail on the same episodes differ by
 little whatever the episodes. Entries are taken in rank order; an entry joins the group of
@@ -18,7 +18,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from fdigym.envs.core import Episode
-from fdigym.metrics import resampled_scores, score_hits
+from fdigym.intervals import resampled_scores
+from fdigym.metrics import score_hits
 
 #: Bootstrap resamples and their seed (the intervals are reproducible).
 RESAMPLES = 2000

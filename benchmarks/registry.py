@@ -37,6 +37,11 @@ BUILTIN_ISOLATORS: dict[str, str] = {
     "ppo-no-policy": "fdigym.agents.pretrained:ppo_no_policy",
     "dqn-no-policy": "fdigym.agents.pretrained:dqn_no_policy",
 }
+#: Built-in isolators of the multi-fault track that name sets (``fdigym/GE21Multi-v0``): the
+#: track runs them beside every entry of :data:`BUILTIN_ISOLATORS` (through the adapter).
+SET_ISOLATORS: dict[str, str] = {
+    "gps-voting-sets": "fdigym.baselines.gps:GPSVotingSets",
+}
 ENTRY_POINT_GROUP = "fdigym.isolators"
 
 
@@ -121,8 +126,8 @@ def isolator_factory(spec: str) -> Any:
         if hint is not None:
             factory.shares_stream = hint  # type: ignore[attr-defined]
         return factory
-    if spec in BUILTIN_ISOLATORS:
-        return _load(BUILTIN_ISOLATORS[spec])
+    if spec in BUILTIN_ISOLATORS or spec in SET_ISOLATORS:
+        return _load({**BUILTIN_ISOLATORS, **SET_ISOLATORS}[spec])
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == spec:
             try:
@@ -136,7 +141,8 @@ def isolator_factory(spec: str) -> Any:
         return _load(spec)
     plugins = sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
     raise ValueError(
-        f"unknown isolator {spec!r}; built-ins: {sorted(BUILTIN_ISOLATORS)}"
+        f"unknown isolator {spec!r}; built-ins: {sorted(BUILTIN_ISOLATORS)}, for sets: "
+        f"{sorted(SET_ISOLATORS)}"
         + (f", plugins: {plugins}" if plugins else "")
         + "; or give 'module:Class'"
     )

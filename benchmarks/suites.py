@@ -19,6 +19,10 @@ A suite is the JSON shape ``{"name": ..., "env": {"id": "fdigym/GE21-v0", "kwarg
   deteriorated engines (0.3-1), stuck and dead components (a stuck actuator seizes 5-15 %
   away from its trim: held at its constant open-loop command it would have no effect),
   10-20 % biases and fast sines.
+* ``multi/train``, ``multi/dev``, ``multi/test``, ``multi/shift`` and ``multi/paper``: the
+  multi-fault track's suites on ``fdigym/GE21Multi-v0`` (:mod:`fdigym.envs.multi_episodes`):
+  fault-free episodes, single faults and pairs of every kind, simultaneous and staggered,
+  under the conditions of ``standard``, of ``shift`` and of the paper.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from fdigym import PAPER_KWARGS
-from fdigym.benchmarks.formats import ENV_ID, SuiteFile, validate
+from fdigym.benchmarks.formats import ENV_ID, MULTI_ENV_ID, SuiteFile, validate
 from fdigym.checks import parse_json
 from fdigym.envs.config import RESET_OPTION_KEYS, EnvConfig
 from fdigym.envs.core import Episode
@@ -42,6 +46,7 @@ from fdigym.envs.episodes import (
     standard_options,
 )
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.multi_episodes import multi_options, multi_paper_options, multi_shift_options
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
@@ -52,6 +57,10 @@ SUITE_SIZES = {
     "nominal": 3000,
     "standard/dev": 1400,
     "shift/dev": 700,
+    "multi/train": 2400,
+    "multi/dev": 1000,
+    "multi/test": 2100,
+    "multi/shift": 1050,
 }
 BUILTIN_SUITES = (
     "paper",
@@ -61,9 +70,16 @@ BUILTIN_SUITES = (
     "nominal",
     "standard/dev",
     "shift/dev",
+    "multi/paper",
+    "multi/train",
+    "multi/test",
+    "multi/shift",
+    "multi/dev",
 )
 #: The suites of the board that ``fdigym bench`` runs by default.
 BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
+#: The suites of the multi-fault track's board (``fdigym bench --track multi``).
+MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper")
 
 
 @dataclass(frozen=True)
@@ -168,18 +184,27 @@ def _paper_suite() -> Suite:
 
 
 def builtin_suite(name: str, size: int | None = None) -> Suite:
-    """A built-in suite by name (``paper``, ``standard/train``, ``standard/test``, ``shift``);
-    ``size`` takes the first episodes of a seeded suite."""
+    """A built-in suite by name (:data:`BUILTIN_SUITES`); ``size`` takes the first episodes
+    of a seeded suite."""
     if name == "paper":
         return _paper_suite()
+    if name == "multi/paper":
+        paper = _paper_suite()
+        episodes = [{"seed": k, "options": o} for k, o in enumerate(multi_paper_options())]
+        return Suite(name, paper.env_kwargs, episodes, env_id=MULTI_ENV_ID)
     if name not in SEED_RANGES:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
     start = SEED_RANGES[name][0]
-    family = name.removesuffix("/dev")
-    make = {"shift": shift_options, "nominal": nominal_options}.get(family, standard_options)
+    multi = name.startswith("multi/")
+    family = name.removeprefix("multi/").removesuffix("/dev")
+    make = {
+        "shift": multi_shift_options if multi else shift_options,
+        "nominal": nominal_options,
+    }.get(family, multi_options if multi else standard_options)
     episodes = [{"seed": start + k, "options": make(start + k, k)} for k in range(n)]
-    return Suite(name, dict(SHIFT_ENV_KWARGS) if family == "shift" else {}, episodes)
+    kwargs = dict(SHIFT_ENV_KWARGS) if family == "shift" else {}
+    return Suite(name, kwargs, episodes, env_id=MULTI_ENV_ID if multi else ENV_ID)
 
 
 def suite_from_dict(d: object, source: str = "suite") -> Suite:
@@ -190,7 +215,13 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
         {"seed": e.seed, "options": {k: getattr(e.options, k) for k in RESET_OPTION_KEYS}}
         for e in suite.episodes
     ]
-    return Suite(suite.name, dict(suite.env.kwargs), episodes, deadline_s=float(suite.deadline_s))
+    return Suite(
+        suite.name,
+        dict(suite.env.kwargs),
+        episodes,
+        env_id=suite.env.id,
+        deadline_s=float(suite.deadline_s),
+    )
 
 
 def load_suite(name_or_path: str | Path) -> Suite:

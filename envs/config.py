@@ -108,6 +108,9 @@ class FaultDistribution:
     ramp_time: tuple[float, float] = (0.5, 5.0)
     period: tuple[float, float] = (1.0, 5.0)
     drift_time: tuple[float, float] = (5.0, 20.0)
+    second_fault_probability: float = 0.0
+    simultaneous_probability: float = 0.5
+    stagger: tuple[float, float] = (1.0, 10.0)
 
     @classmethod
     def from_kwargs(cls, spec: Mapping | FaultDistribution | None) -> FaultDistribution:
@@ -115,9 +118,10 @@ class FaultDistribution:
         return cls() if spec is None else _dataclass_from(cls, "fault_distribution", spec)
 
     def __post_init__(self) -> None:
-        p = self.probability
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
-            raise ValueError(f"fault_distribution probability={p!r} must be in [0, 1]")
+        for name in ("probability", "second_fault_probability", "simultaneous_probability"):
+            p = getattr(self, name)
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+                raise ValueError(f"fault_distribution {name}={p!r} must be in [0, 1]")
         for name, allowed in (("components", COMPONENTS), ("shapes", SHAPES)):
             values = (
                 (getattr(self, name),)
@@ -141,26 +145,36 @@ class FaultDistribution:
             object.__setattr__(self, "magnitude", values)
         else:
             object.__setattr__(self, "magnitude", _range("magnitude", magnitude, 1e-6, 10.0))
-        for name in ("onset", "ramp_time", "period", "drift_time"):
-            low = 0.0 if name == "onset" else 1e-3
+        for name in ("onset", "ramp_time", "period", "drift_time", "stagger"):
+            low = 0.0 if name in ("onset", "stagger") else 1e-3
             object.__setattr__(self, name, _range(name, getattr(self, name), low, 1e6))
 
     def sample(self, rng: np.random.Generator) -> list[dict]:
-        """One episode's fault list (``[]`` is fault-free)."""
+        """One episode's fault list (``[]`` is fault-free), in order of onset."""
         if rng.random() >= self.probability:
             return []
-        component = self.components[rng.integers(len(self.components))]
+        first = self._fault(rng, self.components, lambda: float(rng.uniform(*self.onset)))
+        if self.second_fault_probability == 0.0 or len(self.components) < 2:
+            return [first]
+        if rng.random() >= self.second_fault_probability:
+            return [first]
+        others = [c for c in self.components if c != first["component"]]
+        lag = 0.0 if rng.random() < self.simultaneous_probability else rng.uniform(*self.stagger)
+        return [first, self._fault(rng, others, lambda: first["onset"] + float(lag))]
+
+    def _fault(
+        self, rng: np.random.Generator, components: Sequence[str], onset: Callable[[], float]
+    ) -> dict:
+        """One fault of one of ``components``; ``onset()`` draws its onset (after the
+        magnitude: the order in which single-fault episodes have always drawn)."""
+        component = components[rng.integers(len(components))]
         shape = self.shapes[rng.integers(len(self.shapes))]
         if isinstance(self.magnitude, list):
             magnitude = self.magnitude[rng.integers(len(self.magnitude))]
         else:
             lo, hi = np.log(self.magnitude[0]), np.log(self.magnitude[1])
             magnitude = float(np.exp(rng.uniform(lo, hi)) * rng.choice([-1.0, 1.0]))
-        fault: dict[str, Any] = {
-            "component": component,
-            "shape": shape,
-            "onset": float(rng.uniform(*self.onset)),
-        }
+        fault: dict[str, Any] = {"component": component, "shape": shape, "onset": onset()}
         if shape in ("bias", "ramp", "sine"):
             fault["magnitude"] = magnitude
         if shape == "ramp":
@@ -169,7 +183,7 @@ class FaultDistribution:
             fault["period"] = float(rng.uniform(*self.period))
         elif shape == "drift":
             fault["rate"] = magnitude / float(rng.uniform(*self.drift_time))
-        return [fault]
+        return fault
 
 
 @dataclass(frozen=True)

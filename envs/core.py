@@ -230,6 +230,8 @@ class EngineBatch:
         self.operating_point = np.zeros(n)
         self.deterioration = np.zeros(n)
         self.fault_lists = np.empty(n, dtype=object)  # the ground truth: fault dicts per row
+        #: Each row's onset of a fault on each component (inf: that component does not fail).
+        self.component_onset = np.full((n, len(COMPONENTS)), np.inf)
         self.seeds: list[int] = [0] * n  # the seed of each row's current episode
         self.first_seeds: list[int] = [0] * n  # the seed of each row's first episode
         self.episode_count = np.zeros(n, dtype=np.int64)
@@ -278,8 +280,12 @@ class EngineBatch:
                 trim[:, None, :] * self._integral_gain_inv[None]
             ).sum(axis=2)
         self.state[rows, kernel.S_X : kernel.S_X + 2] = steady_state(params, trim)
+        self.component_onset[rows] = np.inf
         for k, i in enumerate(rows):
             self.state[i, kernel.S_ONSET : kernel.S_FAULTY + 1] = _onsets(fault_lists[k])
+            for f in fault_lists[k]:
+                c = COMPONENTS.index(f.component)
+                self.component_onset[i, c] = min(self.component_onset[i, c], f.onset)
         self.steps[rows] = 0
         self.keys[rows] = [noise_key(s) for s in seeds]
         self.faults.set(rows, fault_lists)

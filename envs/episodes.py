@@ -62,7 +62,13 @@ def standard_options(seed: int, k: int) -> dict:
     op = round(float(rng.uniform(3.0, 9.0)), 4)
     if k % 7 == 6:
         return {"operating_point": op, "faults": []}
-    component = COMPONENTS[k % 7]
+    return {"operating_point": op, "faults": [standard_fault(rng, COMPONENTS[k % 7])]}
+
+
+def standard_fault(rng: np.random.Generator, component: str, onset: tuple = (2.0, 10.0)) -> dict:
+    """A fault of ``standard/*`` on ``component``: a shape of :data:`STANDARD_SHAPES`, a
+    magnitude log-uniform from half the component's smallest detectable fault to 10 %, an
+    onset uniform in ``onset`` (seconds)."""
     shape = STANDARD_SHAPES[int(rng.integers(len(STANDARD_SHAPES)))]
     low = noise_limited_magnitudes()[component]
     size = float(np.exp(rng.uniform(np.log(low), np.log(0.10))))
@@ -70,7 +76,7 @@ def standard_options(seed: int, k: int) -> dict:
     fault: dict[str, Any] = {
         "component": component,
         "shape": shape,
-        "onset": round(float(rng.uniform(2.0, 10.0)), 2),
+        "onset": round(float(rng.uniform(*onset)), 2),
     }
     if shape in ("bias", "ramp", "sine"):
         fault["magnitude"] = magnitude
@@ -80,7 +86,7 @@ def standard_options(seed: int, k: int) -> dict:
         fault["period"] = round(float(rng.uniform(1.0, 5.0)), 2)
     elif shape == "drift":
         fault["rate"] = round(magnitude / float(rng.uniform(5.0, 15.0)), 8)
-    return {"operating_point": op, "faults": [fault]}
+    return fault
 
 
 def nominal_options(seed: int, k: int) -> dict:
@@ -102,8 +108,13 @@ def shift_options(seed: int, k: int) -> dict:
     }
     if k % 7 == 6:
         return {**options, "faults": []}
-    component = COMPONENTS[k % 7]
-    onset = round(float(rng.uniform(2.0, 10.0)), 2)
+    return {**options, "faults": [shift_fault(rng, COMPONENTS[k % 7])]}
+
+
+def shift_fault(rng: np.random.Generator, component: str, onset: tuple = (2.0, 10.0)) -> dict:
+    """A fault of ``shift`` on ``component``: stuck, dead, a 10-20 % bias or a fast sine, with an
+    onset uniform in ``onset`` (seconds)."""
+    onset = round(float(rng.uniform(*onset)), 2)
     kind = int(rng.integers(4))
     if kind == 0:
         fault = {"component": component, "shape": "stuck", "onset": onset}
@@ -129,4 +140,4 @@ def shift_options(seed: int, k: int) -> dict:
             "magnitude": round(float(rng.uniform(0.05, 0.15)), 6),
             "period": round(float(rng.uniform(0.3, 0.9)), 2),
         }
-    return {**options, "faults": [fault]}
+    return fault

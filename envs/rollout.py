@@ -20,7 +20,14 @@ import numpy as np
 
 from fdigym import cache
 from fdigym.envs.ge21_env import GE21VectorEnv
-from fdigym.isolation import Isolator, SharedStream, observation_kwargs
+from fdigym.envs.multi_env import GE21MultiVectorEnv
+from fdigym.isolation import (
+    DeclareOnce,
+    Isolator,
+    SharedStream,
+    declares_sets,
+    observation_kwargs,
+)
 
 
 @dataclass
@@ -144,6 +151,56 @@ class _Run:
             self.reset_seconds,
             self.calibrations,
         )
+
+
+@dataclass
+class SetRecords:
+    """Per-episode results of one isolator on multi-fault episodes."""
+
+    declared_at: np.ndarray  # (episodes, 6) seconds of each component's declaration, NaN: never
+    us_per_engine_step: float
+    engine_steps: int
+    reset_seconds: float = 0.0
+    calibrations: dict = field(default_factory=dict)
+
+
+def run_set_episodes(
+    isolator: Isolator,
+    options: Sequence[Mapping[str, Any]],
+    *,
+    seed: int | Sequence[int],
+    env_kwargs: Mapping[str, Any] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> SetRecords:
+    """Run ``isolator`` on the multi-fault episodes ``options`` of ``fdigym/GE21Multi-v0``
+    (one vector-env row each, episode ``i`` seeded ``seed[i]`` or ``seed + i``) to their
+    horizon; an isolator that does not declare sets runs through
+    :class:`~fdigym.isolation.DeclareOnce`. Its reset and its ``act`` calls are timed apart."""
+    if not declares_sets(isolator):
+        isolator = DeclareOnce(isolator)
+    n = len(options)
+    kwargs = {**dict(env_kwargs or {}), **observation_kwargs(isolator)}
+    venv = GE21MultiVectorEnv(num_envs=n, **kwargs)
+    obs, _ = venv.reset(seed=seed, options={"per_env": list(options)})
+    start, found = time.perf_counter(), Counter(cache.SOURCES)
+    isolator.reset(n, seed=seed if np.ndim(seed) == 0 else int(seed[0]))
+    reset_seconds = time.perf_counter() - start
+    calibrations = dict(Counter(cache.SOURCES) - found)
+    done = np.zeros(n, dtype=bool)
+    compute = 0.0
+    for _ in range(venv.config.max_steps):
+        start = time.perf_counter()
+        actions = np.asarray(isolator.act(obs, done))
+        compute += time.perf_counter() - start
+        _check_actions(actions, n)
+        obs, _, terminated, truncated, info = venv.step(actions)
+        done = terminated | truncated
+        if progress is not None:
+            progress(n)
+    steps = venv.config.max_steps * n
+    return SetRecords(
+        info["declared_at"], 1e6 * compute / max(steps, 1), steps, reset_seconds, calibrations
+    )
 
 
 class _StreamView:

@@ -28,12 +28,16 @@ PAPER_KWARGS = {
     },
 }
 
-for _id, _kwargs in (("fdigym/GE21-v0", {}), ("fdigym/GE21Paper-v0", PAPER_KWARGS)):
+for _id, _module, _kwargs in (
+    ("fdigym/GE21-v0", "ge21_env:GE21", {}),
+    ("fdigym/GE21Paper-v0", "ge21_env:GE21", PAPER_KWARGS),
+    ("fdigym/GE21Multi-v0", "multi_env:GE21Multi", {}),
+):
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,
-            entry_point="fdigym.envs.ge21_env:GE21Env",
-            vector_entry_point="fdigym.envs.ge21_env:GE21VectorEnv",
+            entry_point=f"fdigym.envs.{_module}Env",
+            vector_entry_point=f"fdigym.envs.{_module}VectorEnv",
             kwargs=_kwargs,
         )
 

@@ -264,3 +264,37 @@ def calibrated(
     if text not in _CALIBRATED:
         _CALIBRATED[text] = disk_cached([key, code_digest(tuple(code))], calibrate)
     return _CALIBRATED[text]
+
+
+def declares_sets(isolator: Isolator) -> bool:
+    """Whether ``isolator`` names failed components one at a time and goes on watching (a
+    true ``declares_sets`` attribute: an isolator for ``fdigym/GE21Multi-v0``); others declare
+    once, as on ``fdigym/GE21-v0``, and run on the multi-fault track through
+    :class:`DeclareOnce`."""
+    return bool(getattr(isolator, "declares_sets", False))
+
+
+class DeclareOnce:
+    """A single-fault isolator on ``fdigym/GE21Multi-v0``: its first declaration in each
+    episode stands, and it watches (declares nothing) for the rest of the episode, as its
+    episode would have ended on ``fdigym/GE21-v0``. Its rows are never retired (a row's
+    next episode needs them). Everything else (``name``, ``obs_mode``, ``family``,
+    ``model_card``...) is the wrapped isolator's."""
+
+    declares_sets = True
+
+    def __init__(self, isolator: Isolator):
+        self.isolator = isolator
+
+    def __getattr__(self, attribute: str) -> Any:
+        return getattr(self.isolator, attribute)
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        self.isolator.reset(n_envs, seed=seed)
+        self._declared = np.zeros(int(n_envs), dtype=bool)
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        self._declared[np.asarray(done, dtype=bool)] = False
+        actions = np.where(self._declared, KEEP_WATCHING, self.isolator.act(obs, done))
+        self._declared |= actions != KEEP_WATCHING
+        return actions

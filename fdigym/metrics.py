@@ -25,16 +25,27 @@ fault-free episode), ``missed`` (a fault episode never declared) or ``correct_re
 * missed-detection rate; detection delay (declaration - onset) of correct isolations:
   median and 95th percentile;
 * every rate with a 95 % Wilson interval, delays with percentile-bootstrap intervals.
+
+The multi-fault track scores declared sets (:func:`set_metrics`). A fault is isolated when its
+component is declared within the deadline of its own onset; a declaration of a component while
+it is not (yet) faulty is a false alarm. An episode's set is exact when every fault is isolated
+and nothing is declared falsely (fault free: nothing declared). ``score`` is the exact-set
+accuracy at the deadline averaged over the :class:`SetKind` classes present (fault free,
+single, actuator pair, sensor pair, mixed pair), as balanced accuracy averages its classes;
+``jaccard`` is ``|isolated| / (|true| + |false alarms|)`` at the episode's end (1 for a
+fault-free episode without a declaration); delays are those of every isolated fault and of a
+pair's first and second fault by onset.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from enum import IntEnum
+from enum import Enum, IntEnum
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import scipy.stats
+
+from fdigym.intervals import bootstrap_interval, cohen_kappa, rate_with_interval
 
 if TYPE_CHECKING:
     from fdigym.faults import Fault
@@ -62,71 +73,11 @@ OUTCOMES: tuple[str, ...] = tuple(o.label for o in Outcome)
 DEFAULT_DEADLINE_S = 5.0
 
 
-def wilson_interval(successes: int, trials: int) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion (scipy's ``binomtest``);
-    ``(nan, nan)`` with no trials."""
-    if trials <= 0:
-        return (float("nan"), float("nan"))
-    ci = scipy.stats.binomtest(int(successes), int(trials)).proportion_ci(
-        confidence_level=0.95, method="wilson"
-    )
-    return (float(ci.low), float(ci.high))
-
-
-def bootstrap_interval(
-    values: np.ndarray, statistic, n_resamples: int = 2000, seed: int = 0
-) -> tuple[float, float]:
-    """95 % percentile-bootstrap interval of ``statistic(values)`` (scipy's ``bootstrap``);
-    nan for no values, the value itself for one."""
-    values = np.asarray(values, dtype=float)
-    if values.size == 0:
-        return (float("nan"), float("nan"))
-    if values.size == 1 or np.all(values == values[0]):
-        value = float(statistic(values[None], axis=1)[0])
-        return (value, value)
-    result = scipy.stats.bootstrap(
-        (values,),
-        statistic,
-        n_resamples=n_resamples,
-        confidence_level=0.95,
-        method="percentile",
-        rng=np.random.default_rng(seed),
-    )
-    return (float(result.confidence_interval.low), float(result.confidence_interval.high))
-
-
-def cohen_kappa(confusion: np.ndarray) -> float:
-    """Cohen's kappa of a confusion matrix (rows true, columns predicted)."""
-    confusion = np.asarray(confusion, dtype=float)
-    total = confusion.sum()
-    if total == 0:
-        return float("nan")
-    observed = np.trace(confusion) / total
-    expected = (confusion.sum(axis=0) * confusion.sum(axis=1)).sum() / total**2
-    return float((observed - expected) / (1 - expected)) if expected < 1 else 1.0
-
-
 def deadline_grid(sample_s: float, horizon_s: float, deadline_s: float) -> np.ndarray:
     """The deadlines of ``ba_vs_deadline``: 40 log-spaced from one sample to the horizon,
     with the suite's deadline and the horizon themselves."""
     horizon_s = max(horizon_s, deadline_s, sample_s)
     return np.unique(np.r_[np.geomspace(sample_s, horizon_s, 40), deadline_s, horizon_s])
-
-
-def balanced_accuracy(hits: np.ndarray, classes: np.ndarray) -> float:
-    """Mean recall over the classes present: ``hits`` and ``classes`` per episode."""
-    recalls = [np.mean(hits[classes == k]) for k in np.unique(classes)]
-    return float(np.mean(recalls)) if recalls else float("nan")
-
-
-def _rate(successes: int, trials: int) -> dict:
-    low, high = wilson_interval(successes, trials)
-    return {
-        "value": successes / trials if trials else float("nan"),
-        "ci95": [low, high],
-        "count": int(successes),
-        "of": int(trials),
-    }
 
 
 def compute_metrics(
@@ -162,12 +113,7 @@ def compute_metrics(
         The sample time and the episode length: the range of ``ba_vs_deadline`` (the
         horizon defaults to the longest delay seen, at least ``deadline_s``).
 
-    Returns
-    -------
-    dict with ``balanced_accuracy, score, deadline_s, ba_vs_deadline, kappa,
-    isolation_accuracy, false_alarm_rate, early_false_alarms, false_alarms_per_hour,
-    missed_detection_rate, median_delay_s, p95_delay_s, us_per_engine_step, recall,
-    confusion`` and ``intervals`` (95 % intervals and counts).
+    Returns the metrics of the module docstring and ``intervals`` (95 % intervals, counts).
     """
     outcome = _checked(outcome, declared, true_components, delay, fault_free_seconds, deadline_s)
     t = _tally(outcome, declared, true_components)
@@ -229,7 +175,9 @@ def _tally(
     np.add.at(confusion, (np.where(early, 0, true_class), predicted), 1)
     members = [(true_class == k) & (faulty if k else ~faulty) for k in range(len(CLASSES))]
     recall_ci = {
-        name: _rate(int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum()))
+        name: rate_with_interval(
+            int(np.sum(members[k] & (correct if k else rejected))), int(members[k].sum())
+        )
         for k, name in enumerate(CLASSES)
     }
     counts = {o: int(np.sum(outcome == o)) for o in OUTCOMES}
@@ -284,24 +232,6 @@ def score_hits(
     return hits, classes
 
 
-def resampled_scores(
-    hits: np.ndarray, classes: np.ndarray, n_resamples: int = 2000, seed: int = 0
-) -> np.ndarray:
-    """Scores ``(entries, n_resamples)`` of the per-episode ``hits`` ``(entries, episodes)``
-    on bootstrap resamples of the episodes, stratified by class (each class keeps its size,
-    so the score's class weights stay those of the suite) and paired (every entry is scored
-    on the same resample), as scipy's and rliable's stratified bootstraps draw them."""
-    hits = np.atleast_2d(np.asarray(hits, dtype=float))
-    rng = np.random.default_rng(seed)
-    per_class = []
-    for k in np.unique(classes):
-        rows = np.flatnonzero(classes == k)
-        # How often each episode of the class is drawn in each resample: (n_k, resamples).
-        counts = rng.multinomial(len(rows), np.full(len(rows), 1.0 / len(rows)), n_resamples)
-        per_class.append(hits[:, rows] @ counts.T / len(rows))
-    return np.mean(per_class, axis=0)
-
-
 def metrics_of_episodes(
     faults: Sequence[Sequence[Fault]],
     outcome: Sequence[str],
@@ -337,10 +267,10 @@ def _intervals(
     """The 95 % intervals and counts of :func:`compute_metrics`."""
     n_fault, n_free = int(faulty.sum()), int((~faulty).sum())
     return {
-        "isolation_accuracy": _rate(counts["correct"], n_fault),
-        "early_false_alarms": _rate(int(np.sum(early & faulty)), n_fault),
-        "false_alarm_rate": _rate(int(np.sum(early & ~faulty)), n_free),
-        "missed_detection_rate": _rate(counts["missed"], n_fault),
+        "isolation_accuracy": rate_with_interval(counts["correct"], n_fault),
+        "early_false_alarms": rate_with_interval(int(np.sum(early & faulty)), n_fault),
+        "false_alarm_rate": rate_with_interval(int(np.sum(early & ~faulty)), n_free),
+        "missed_detection_rate": rate_with_interval(counts["missed"], n_fault),
         "recall": recall_ci,
         "median_delay_s": bootstrap_interval(correct_delays, np.median),
         "p95_delay_s": bootstrap_interval(
@@ -359,8 +289,7 @@ def _checked(
     deadline_s: float,
 ) -> np.ndarray:
     """The outcomes as an array, once every input of :func:`compute_metrics` is valid."""
-    if not (np.isfinite(deadline_s) and deadline_s > 0):
-        raise ValueError(f"deadline_s={deadline_s!r} must be a positive number of seconds")
+    _check_deadline(deadline_s)
     outcome = np.asarray(outcome, dtype=object)
     bad = sorted({str(o) for o in outcome} - set(OUTCOMES))
     if bad:
@@ -372,6 +301,11 @@ def _checked(
             "must have one entry per episode"
         )
     return outcome
+
+
+def _check_deadline(deadline_s: float) -> None:
+    if not (np.isfinite(deadline_s) and deadline_s > 0):
+        raise ValueError(f"deadline_s={deadline_s!r} must be a positive number of seconds")
 
 
 def _classes(
@@ -408,3 +342,159 @@ def _hits_within(
     """Per episode, what ``score`` counts: a correct declaration within ``deadline`` of onset,
     or a fault-free episode never declared (the two never both apply to one episode)."""
     return (correct & (delay <= deadline + 1e-9)) | rejected
+
+
+# -- the multi-fault track: declared sets against true sets ----------------------------------
+#: The actuators among :data:`CLASSES` (the rest of the components are sensors).
+ACTUATOR_CLASSES: tuple[str, ...] = CLASSES[1:4]
+
+
+class SetKind(str, Enum):
+    """What an episode's set of faults is: the classes the track's score is balanced over."""
+
+    NONE = "none"
+    SINGLE = "single"
+    ACTUATOR_PAIR = "actuator pair"
+    SENSOR_PAIR = "sensor pair"
+    MIXED_PAIR = "mixed pair"
+
+    @classmethod
+    def of(cls, components: Sequence[str]) -> SetKind:
+        """The kind of a set of faulty components (three or more count as mixed)."""
+        if len(components) < 2:
+            return cls.SINGLE if components else cls.NONE
+        actuators = sum(c in ACTUATOR_CLASSES for c in components)
+        if actuators == len(components):
+            return cls.ACTUATOR_PAIR
+        return cls.SENSOR_PAIR if actuators == 0 else cls.MIXED_PAIR
+
+
+class SetTally(NamedTuple):
+    """Per episode and component ``(episodes, 6)``: onset (inf: never fails), declaration
+    time (NaN: never), declarations that isolate (at or after onset) and false ones; kinds."""
+
+    onset: np.ndarray
+    declared_at: np.ndarray
+    correct: np.ndarray
+    false: np.ndarray
+    kinds: np.ndarray
+
+    def hits_within(self, deadline: float) -> np.ndarray:
+        """Faults ``(episodes, 6)`` declared within ``deadline`` seconds of their onset."""
+        with np.errstate(invalid="ignore"):
+            return self.correct & (self.declared_at - self.onset <= deadline + 1e-9)
+
+    def exact_within(self, deadline: float) -> np.ndarray:
+        """Episodes whose every fault is declared within ``deadline`` of its onset and no
+        component is declared while it is not (yet) faulty (fault free: nothing declared)."""
+        faulty = np.isfinite(self.onset)
+        return ((self.hits_within(deadline) | ~faulty).all(axis=1)) & ~self.false.any(axis=1)
+
+
+def set_tally(faults: Sequence[Sequence[Fault]], declared_at: np.ndarray) -> SetTally:
+    """:class:`SetTally` of episodes given by their true ``faults`` and the times each
+    component was declared ``(episodes, 6)`` (seconds, NaN: never)."""
+    declared_at = np.asarray(declared_at, dtype=float)
+    components = CLASSES[1:]
+    if declared_at.shape != (len(faults), len(components)):
+        raise ValueError(
+            f"declared_at has shape {declared_at.shape}, expected ({len(faults)}, "
+            f"{len(components)}): one column per component {list(components)}"
+        )
+    onset = np.full(declared_at.shape, np.inf)
+    for i, episode in enumerate(faults):
+        for f in episode:
+            c = components.index(f.component)
+            onset[i, c] = min(onset[i, c], f.onset)
+    declared = np.isfinite(declared_at)
+    with np.errstate(invalid="ignore"):
+        correct = declared & (declared_at >= onset)
+    kinds = np.array([SetKind.of([f.component for f in fs]).value for fs in faults], dtype=object)
+    return SetTally(onset, declared_at, correct, declared & ~correct, kinds)
+
+
+def set_metrics(
+    faults: Sequence[Sequence[Fault]],
+    declared_at: np.ndarray,
+    us_per_engine_step: float = float("nan"),
+    *,
+    deadline_s: float = DEFAULT_DEADLINE_S,
+    sample_s: float = 0.02,
+    horizon_s: float = 20.0,
+) -> dict:
+    """All metrics of one isolator on multi-fault episodes (the module docstring's last
+    section): ``score``, ``exact_set_accuracy`` and ``exact_by_kind``, ``fault_recall`` and
+    ``recall_by_kind``, ``jaccard``, false alarms, ``delays_s`` and ``exact_vs_deadline``."""
+    _check_deadline(deadline_s)
+    t = set_tally(faults, declared_at)
+    present = [k.value for k in SetKind if np.any(t.kinds == k.value)]
+    exact, hits, faulty = (
+        t.exact_within(deadline_s),
+        t.hits_within(deadline_s),
+        np.isfinite(t.onset),
+    )
+    free, n_false = t.kinds == SetKind.NONE.value, t.false.sum(axis=1)
+    union = faulty.sum(axis=1) + n_false
+    jaccard = np.where(union > 0, t.correct.sum(axis=1) / np.maximum(union, 1), 1.0)
+    grid = deadline_grid(sample_s, horizon_s, deadline_s)
+    return {
+        "episodes": len(faults),
+        "score": _balanced(exact, t.kinds, present),
+        "deadline_s": float(deadline_s),
+        "exact_set_accuracy": float(exact.mean()) if len(exact) else float("nan"),
+        "exact_by_kind": {k: _rate_of(exact[t.kinds == k], 1) for k in present},
+        "fault_recall": rate_with_interval(int(hits.sum()), int(faulty.sum())),
+        "recall_by_kind": {
+            k: _rate_of(hits[t.kinds == k], faulty[t.kinds == k]) for k in present if k != "none"
+        },
+        "jaccard": float(jaccard.mean()) if len(jaccard) else float("nan"),
+        "false_alarms": int(n_false.sum()),
+        "false_alarms_per_episode": float(n_false.mean()) if len(n_false) else float("nan"),
+        "fault_free_false_alarm_rate": _rate_of(n_false[free] > 0, 1),
+        "delays_s": _pair_delays(t),
+        "exact_vs_deadline": [
+            [float(d), _balanced(t.exact_within(d), t.kinds, present)] for d in grid
+        ],
+        "us_per_engine_step": float(us_per_engine_step),
+    }
+
+
+def _balanced(hit: np.ndarray, kinds: np.ndarray, present: list[str]) -> float:
+    """The mean over the kinds present of each kind's hit rate."""
+    return float(np.mean([hit[kinds == k].mean() for k in present])) if present else float("nan")
+
+
+def _rate_of(hit: np.ndarray, of: np.ndarray | int) -> dict:
+    """:func:`fdigym.intervals.rate_with_interval` of ``hit`` over ``of`` (a mask of the
+    trials, or 1: every entry of ``hit`` is one)."""
+    trials = int(np.sum(of)) if np.ndim(of) else int(np.size(hit))
+    return rate_with_interval(int(np.sum(hit)), trials)
+
+
+def set_score_hits(tally: SetTally, deadline_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """What the track's ``score`` averages: per episode, whether its set is exact at the
+    deadline, and its class (the index of its :class:`SetKind`), for
+    :func:`fdigym.intervals.resampled_scores`."""
+    kinds = [k.value for k in SetKind]
+    return tally.exact_within(deadline_s), np.array([kinds.index(k) for k in tally.kinds])
+
+
+def _pair_delays(t: SetTally) -> dict:
+    """Median and 95th percentile (with bootstrap intervals) of the delays of isolated faults:
+    every fault, and of pairs the first and the second fault by onset."""
+    delay = t.declared_at - t.onset
+    rows = np.flatnonzero(np.isfinite(t.onset).sum(axis=1) == 2)
+    order = np.argsort(t.onset[rows], axis=1, kind="stable")
+    out = {"every": delay[t.correct]}
+    for k, name in enumerate(("first", "second")):
+        cols = order[:, k]
+        out[name] = delay[rows, cols][t.correct[rows, cols]]
+    return {
+        name: {
+            "median": float(np.median(v)) if v.size else None,
+            "p95": float(np.percentile(v, 95)) if v.size else None,
+            "count": int(v.size),
+            "median_ci95": list(bootstrap_interval(v, np.median)),
+        }
+        for name, v in out.items()
+    }

@@ -13,12 +13,19 @@ SEED_RANGES: dict[str, tuple[int, int]] = {
     # (thresholds, margins, which variant ships), so the board's suites only ever report.
     "standard/dev": (5_000_000, 6_000_000),
     "shift/dev": (6_000_000, 7_000_000),
+    # The multi-fault track's suites.
+    "multi/train": (7_000_000, 8_000_000),
+    "multi/test": (8_000_000, 9_000_000),
+    "multi/dev": (9_000_000, 10_000_000),
+    "multi/shift": (10_000_000, 11_000_000),
 }
+#: The seed ranges training may draw from; every other range is held out.
+TRAINING_RANGES = ("standard/train", "multi/train")
 
 
 def check_seed_allowed(seed: int, purpose: str = "dataset generation") -> None:
     """Refuse every seed outside ``standard/train``, naming the held-out suite it belongs to."""
-    for name in ("standard/test", "shift", "nominal", "standard/dev", "shift/dev"):
+    for name in sorted(set(SEED_RANGES) - set(TRAINING_RANGES)):
         low, high = SEED_RANGES[name]
         if low <= seed < high:
             raise ValueError(

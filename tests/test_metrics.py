@@ -4,7 +4,8 @@ confusion matrix, balanced accuracy, the deadline score and Cohen's kappa."""
 import numpy as np
 import pytest
 
-from fdigym.metrics import bootstrap_interval, cohen_kappa, compute_metrics, wilson_interval
+from fdigym.intervals import bootstrap_interval, cohen_kappa, wilson_interval
+from fdigym.metrics import compute_metrics
 
 
 def test_wilson_interval_known_values():

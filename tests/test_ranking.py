@@ -10,7 +10,8 @@ from fdigym.benchmarks.harness import run_suite
 from fdigym.benchmarks.ranking import rank_groups, suite_ranking
 from fdigym.benchmarks.report import leaderboard_rows, leaderboard_text
 from fdigym.benchmarks.suites import builtin_suite
-from fdigym.metrics import resampled_scores, score_hits
+from fdigym.intervals import resampled_scores
+from fdigym.metrics import score_hits
 
 
 def test_stratified_resamples_keep_each_class_and_pair_the_entries():

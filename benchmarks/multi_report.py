@@ -1,0 +1,241 @@
+"""The multi-fault track's report: its page (``multi.md`` and the self-contained
+``multi.html``), its figures (exact-set accuracy against the deadline, exact-set accuracy by
+kind of pair, delays of a pair's first and second declarations) and its section of
+``board.json`` (``tracks.multi``; the single-fault board's sections stay as they are)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
+from fdigym.benchmarks.plots import _curve_axes, _figure, entry_styles, render
+from fdigym.benchmarks.storage import write_json_atomic
+from fdigym.metrics import SetKind
+
+#: Figures of the track's page: file stem and caption.
+FIGURES = {
+    "multi_deadline": "Exact-set accuracy (balanced over the kinds of episode) within a "
+    "deadline after each fault's onset, on each suite.",
+    "multi_kinds": "Exact-set accuracy at the deadline by kind of episode, on multi/test.",
+    "multi_delays": "Median delay of a pair's first and second isolated fault, on multi/test.",
+}
+PAIR_KINDS = [k.value for k in SetKind]
+
+
+def board_text(board: dict) -> str:
+    """The track's board as plain text (the command line prints it)."""
+    suites = board["suites"]
+    head = f"{'rank':>4}  {'entry':<24} {'worst':>6} {'95 % CI':>15}  " + "  ".join(
+        f"{s:>12}" for s in suites
+    )
+    lines = ["multi-fault track: " + board["rule"], head]
+    for row in board["rows"]:
+        ci = row["worst"]["ci95"]
+        mark = " (adapter)" if row["adapter"] else ""
+        cells = "  ".join(f"{row['suites'][s]['score']:>12.3f}" for s in suites)
+        lines.append(
+            f"{row['rank']:>4}  {row['entry'] + mark:<24} {row['worst']['score']:>6.3f} "
+            f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
+        )
+    for suite, failed in board["failed"].items():
+        for name, error in failed.items():
+            lines.append(f"failed on {suite}: {name}: {error}")
+    return "\n".join(lines)
+
+
+def write_track_report(board: dict, results: dict, out: str | Path) -> list[Path]:
+    """``multi.md``, ``multi.html``, the figures (png and svg) and ``board.json``'s
+    ``tracks.multi`` in ``out``: the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {
+        "multi_deadline": deadline_figure(board, results),
+        "multi_kinds": kinds_figure(board, board["suites"][0]),
+        "multi_delays": delays_figure(board, board["suites"][0]),
+    }
+    written = []
+    svgs = {}
+    for stem, fig in figures.items():
+        (out / f"{stem}.png").write_bytes(render(fig, "png"))
+        svgs[stem] = render(fig, "svg")
+        written.append(out / f"{stem}.png")
+    (out / "multi.md").write_text(_markdown(board))
+    (out / "multi.html").write_text(_html(board, svgs))
+    written += [out / "multi.md", out / "multi.html", _merge_board_json(out, board)]
+    return written
+
+
+def _merge_board_json(out: Path, board: dict) -> Path:
+    path = out / "board.json"
+    document = json.loads(path.read_text()) if path.is_file() else {}
+    document.setdefault("tracks", {})["multi"] = board
+    write_json_atomic(path, document)
+    return path
+
+
+def _header(board: dict) -> list[str]:
+    return ["rank", "entry", "family", "worst score [95 % CI]", "group", *board["suites"]]
+
+
+def _markdown(board: dict) -> str:
+    suites = board["suites"]
+    lines = [
+        "# The multi-fault track",
+        "",
+        f"The {board['rule']}. Entries marked *adapter* are single-fault isolators whose first "
+        "declaration stands. Rank groups: " + board["groups_rule"],
+        "",
+        "| " + " | ".join(_header(board)) + " |",
+        "|" + "---|" * len(_header(board)),
+    ]
+    for row in board["rows"]:
+        w = row["worst"]
+        name = f"{row['entry']} *(adapter)*" if row["adapter"] else f"**{row['entry']}**"
+        cells = [
+            str(row["rank"]),
+            name,
+            row["family"],
+            f"{w['score']:.3f} [{w['ci95'][0]:.3f}, {w['ci95'][1]:.3f}]",
+            str(w["group"]),
+            *[f"{row['suites'][s]['score']:.3f}" for s in suites],
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    for suite in suites:
+        lines += ["", f"## {suite}", "", _suite_table(board, suite)]
+    lines += [""] + [f"![{stem}]({stem}.png)\n\n{caption}\n" for stem, caption in FIGURES.items()]
+    return "\n".join(lines)
+
+
+_COLUMNS = ("score", "exact", "jaccard", "fault recall", "FA / episode", "FA fault-free")
+
+
+def _suite_table(board: dict, suite: str) -> str:
+    kinds = [
+        k
+        for k in PAIR_KINDS
+        if any(k in r["suites"][suite]["exact_by_kind"] for r in board["rows"])
+    ]
+    head = ["entry", *_COLUMNS, *[f"exact: {k}" for k in kinds], "delay 1st / 2nd [s]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in board["rows"]:
+        c = row["suites"][suite]
+        free = c["fault_free_false_alarm_rate"]
+        delays = c["delays_s"]
+        cells = [
+            row["entry"],
+            f"{c['score']:.3f} [{c['ci95'][0]:.3f}, {c['ci95'][1]:.3f}]",
+            f"{c['exact_set_accuracy']:.3f}",
+            f"{c['jaccard']:.3f}",
+            f"{c['fault_recall']:.3f}",
+            f"{c['false_alarms_per_episode']:.3f}",
+            f"{free['count']}/{free['of']}",
+            *[_number(c["exact_by_kind"].get(k)) for k in kinds],
+            f"{_number(delays['first'], 2)} / {_number(delays['second'], 2)}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _number(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _html(board: dict, svgs: dict[str, bytes]) -> str:
+    suites = board["suites"]
+    rows = []
+    for row in board["rows"]:
+        w = row["worst"]
+        rows.append(
+            "<tr>"
+            + cell(str(row["rank"]), row["rank"], numeric=True)
+            + cell(row["entry"] + (" (adapter)" if row["adapter"] else ""))
+            + cell(row["family"])
+            + cell(f"{w['score']:.3f} [{w['ci95'][0]:.3f}, {w['ci95'][1]:.3f}]", w["score"], True)
+            + cell(str(w["group"]), w["group"], numeric=True)
+            + "".join(
+                cell(f"{row['suites'][s]['score']:.3f}", row["suites"][s]["score"], True)
+                for s in suites
+            )
+            + "</tr>"
+        )
+    body = (
+        f"<p>The {html.escape(board['rule'])}. Entries marked (adapter) are single-fault "
+        "isolators whose first declaration stands.</p>"
+        + sortable_table("multi-board", _header(board), rows)
+        + f"<p>{html.escape(board['groups_rule'])}</p>"
+        + "".join(svg_figure(stem, svgs[stem], caption) for stem, caption in FIGURES.items())
+    )
+    return page("fdigym: the multi-fault track", body)
+
+
+def deadline_figure(board: dict, results: dict) -> Figure:
+    """Exact-set accuracy within a deadline against the deadline, a panel per suite."""
+    suites = board["suites"]
+    fig, _ = _figure(4.5 * len(suites), 4.0)
+    axes = fig.subplots(1, len(suites), sharey=True, squeeze=False)[0]
+    names = [r["entry"] for r in board["rows"]]
+    styles = entry_styles(names)
+    for suite, ax in zip(suites, axes, strict=True):
+        for name in names:
+            curve = np.array(results[suite]["isolators"][name]["metrics"]["exact_vs_deadline"])
+            ax.plot(curve[:, 0], curve[:, 1], label=name, **styles[name])
+        ax.axvline(results[suite]["suite"]["deadline_s"], color="grey", lw=0.8, ls=":")
+        ax.set_title(suite, fontsize=9)
+        _curve_axes(ax, "deadline after each onset [s]", "exact-set accuracy within it")
+    return fig
+
+
+def _top(board: dict, count: int = 8) -> list[dict]:
+    """The ``count`` best rows (the figures stay readable)."""
+    return board["rows"][:count]
+
+
+def kinds_figure(board: dict, suite: str) -> Figure:
+    """Grouped bars: exact-set accuracy by kind of episode, for the best entries."""
+    rows = _top(board)
+    kinds = [k for k in PAIR_KINDS if k in rows[0]["suites"][suite]["exact_by_kind"]]
+    fig, _ = _figure(9.0, 3.6)
+    ax = fig.subplots()
+    width = 0.8 / max(len(rows), 1)
+    styles = entry_styles([r["entry"] for r in rows])
+    for k, row in enumerate(rows):
+        values = [row["suites"][suite]["exact_by_kind"].get(kind, np.nan) for kind in kinds]
+        ax.bar(
+            np.arange(len(kinds)) + k * width,
+            values,
+            width,
+            label=row["entry"],
+            color=styles[row["entry"]]["color"],
+        )
+    ax.set_xticks(np.arange(len(kinds)) + 0.4 - width / 2, kinds)
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel("exact-set accuracy at the deadline")
+    ax.legend(fontsize=6, ncol=4)
+    fig.tight_layout()
+    return fig
+
+
+def delays_figure(board: dict, suite: str) -> Figure:
+    """Bars: median delay of a pair's first and second isolated fault, best entries."""
+    rows = _top(board)
+    fig, _ = _figure(9.0, 3.4)
+    ax = fig.subplots()
+    x = np.arange(len(rows))
+    for k, which in enumerate(("first", "second")):
+        values = [row["suites"][suite]["delays_s"][which] for row in rows]
+        ax.bar(
+            x + 0.4 * k,
+            [np.nan if v is None else v for v in values],
+            0.4,
+            label=f"{which} fault of a pair",
+        )
+    ax.set_xticks(x + 0.2, [r["entry"] for r in rows], rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("median delay after its onset [s]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,216 @@
+"""The multi-fault track: fdigym/GE21Multi-v0, its suites, the set metrics, the adapter, the
+voting decode of sets and ``fdigym bench --track multi``."""
+
+import json
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import fdigym  # noqa: F401
+from fdigym.benchmarks.cli import main
+from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, builtin_suite, save_suite
+from fdigym.envs.config import FaultDistribution
+from fdigym.envs.multi_env import GE21MultiEnv, GE21MultiVectorEnv
+from fdigym.envs.rollout import run_set_episodes
+from fdigym.faults import Fault
+from fdigym.isolation import DeclareOnce, declare
+from fdigym.metrics import DEFAULT_DEADLINE_S, SetKind, set_metrics
+from fdigym.splits import SEED_RANGES, check_seed_allowed
+
+A8_BIAS = {"component": "A8", "shape": "bias", "magnitude": 0.05, "onset": 2.0}
+N2_BIAS = {"component": "N2", "shape": "bias", "magnitude": 0.05, "onset": 4.0}
+PAIR = {"operating_point": 6.0, "faults": [A8_BIAS, N2_BIAS]}
+SHORT = {"episode_seconds": 8.0}
+
+
+def test_the_multi_env_passes_gymnasium_check_env_and_is_registered():
+    env = gym.make("fdigym/GE21Multi-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert env.action_space == gym.spaces.Discrete(7)
+    venv = gym.make_vec("fdigym/GE21Multi-v0", 3, vectorization_mode="vector_entry_point")
+    assert isinstance(venv.unwrapped, GE21MultiVectorEnv)
+
+
+def test_a_multi_env_row_is_the_single_env_bit_for_bit_while_it_declares():
+    multi, single = GE21MultiEnv(**SHORT), gym.make("fdigym/GE21-v0", **SHORT)
+    obs, info = multi.reset(seed=5, options=PAIR)
+    reference, _ = single.reset(seed=5, options=PAIR)
+    assert np.array_equal(obs, reference) and info["declared"] == [False] * 6
+    total, steps = 0.0, 0
+    for k in range(400):
+        # declare A8 at 3.02 s, N2 twice (4.8 s and again), WF36 (never faulty) at 6 s
+        action = {150: declare(2), 239: declare(3), 260: declare(3), 299: declare(0)}.get(k, 0)
+        obs, reward, terminated, truncated, info = multi.step(action)
+        reference, *_ = single.step(0)
+        assert np.array_equal(obs, reference) and not terminated
+        total, steps = total + reward, steps + 1
+        if truncated:
+            break
+    assert steps == 400 and truncated
+    assert info["declared"] == [True, False, True, True, False, False]
+    np.testing.assert_allclose(info["declared_at"][:4], [6.0, np.nan, 3.02, 4.8])
+    # minus the Bayes risk: 10 for WF36, 0.1/s of A8 (1.02 s) and N2 (0.8 s) undeclared
+    assert total == pytest.approx(-(10.0 + 0.1 * 1.02 + 0.1 * 0.8))
+    with pytest.raises(RuntimeError):
+        multi.step(0)
+
+
+def test_vector_rows_equal_the_single_multi_env_and_the_outcome_reward_is_refused():
+    venv = GE21MultiVectorEnv(num_envs=2, **SHORT)
+    obs, _ = venv.reset(seed=[5, 9], options={"per_env": [PAIR, None]})
+    env = GE21MultiEnv(**SHORT)
+    first, _ = env.reset(seed=9)
+    assert np.array_equal(obs[1], first)
+    for k in range(60):
+        actions = np.array([0, declare(4) if k == 30 else 0])
+        obs, reward, *_ = venv.step(actions)
+        single, single_reward, *_ = env.step(int(actions[1]))
+        assert np.array_equal(obs[1], single) and reward[1] == single_reward
+    with pytest.raises(ValueError, match="reward_correct"):
+        GE21MultiVectorEnv(num_envs=1, reward_correct=2.0)
+
+
+def test_the_fault_distribution_draws_pairs_only_when_asked():
+    rng = np.random.default_rng(3)
+    single = FaultDistribution().sample(rng)
+    assert len(single) == 1
+    pairs = [
+        FaultDistribution(probability=1.0, second_fault_probability=1.0).sample(rng)
+        for _ in range(40)
+    ]
+    assert all(len(p) == 2 and p[0]["component"] != p[1]["component"] for p in pairs)
+    lags = [p[1]["onset"] - p[0]["onset"] for p in pairs]
+    assert any(lag == 0.0 for lag in lags) and all(lag == 0.0 or 1.0 <= lag <= 10.0 for lag in lags)
+    with pytest.raises(ValueError, match="second_fault_probability"):
+        FaultDistribution(second_fault_probability=1.5)
+
+
+def test_multi_suites_hold_every_kind_inside_the_deadline_on_held_out_seeds():
+    suite = builtin_suite("multi/test")
+    assert suite.env_id == "fdigym/GE21Multi-v0" and len(suite.episodes) >= 2000
+    kinds = [SetKind.of([f.component for f in e.faults]) for e in suite.episodes]
+    assert {k: kinds.count(k) for k in SetKind} == {
+        SetKind.NONE: 210,
+        SetKind.SINGLE: 420,
+        SetKind.ACTUATOR_PAIR: 420,
+        SetKind.SENSOR_PAIR: 420,
+        SetKind.MIXED_PAIR: 630,
+    }
+    pairs = [e for e in suite.episodes if len(e.faults) == 2]
+    together = sum(e.faults[0].onset == e.faults[1].onset for e in pairs)
+    assert 0.4 < together / len(pairs) < 0.6
+    last = max(max(f.onset for f in e.faults) for e in suite.episodes if e.faults)
+    assert last + DEFAULT_DEADLINE_S <= suite.config.episode_seconds
+    for name in ("multi/test", "multi/dev", "multi/shift"):
+        with pytest.raises(ValueError, match="held-out"):
+            check_seed_allowed(SEED_RANGES[name][0])
+    seeds = {name: {e.seed for e in builtin_suite(name).episodes} for name in MULTI_BOARD_SUITES}
+    assert not seeds["multi/test"] & seeds["multi/shift"]
+
+
+def _faults(*specs):
+    return [Fault.from_dict(s, ("WF36", "STP48", "A8", "N2", "N25", "PS3")) for s in specs]
+
+
+def test_set_metrics_of_hand_computed_episodes():
+    a8 = {"component": "A8", "shape": "bias", "magnitude": 0.1, "onset": 2.0}
+    n2_late = {"component": "N2", "shape": "bias", "magnitude": 0.1, "onset": 6.0}
+    n25 = {"component": "N25", "shape": "bias", "magnitude": 0.1, "onset": 2.0}
+    nan = np.nan
+    faults = [
+        _faults(a8, n2_late),  # staggered: A8 at 3 s (1 s), N2 at 12 s (6 s: too late)
+        _faults(a8, n25),  # simultaneous: both within 5 s
+        _faults(a8, n2_late),  # N2 declared at 4 s, before its onset: a false alarm
+        _faults(),  # fault free, nothing declared
+        _faults(),  # fault free, PS3 declared: a false alarm
+        _faults(a8),  # single, plus WF36 (never faulty) declared: not exact
+    ]
+    declared_at = np.array(
+        [
+            [nan, nan, 3.0, 12.0, nan, nan],
+            [nan, nan, 2.5, nan, 6.5, nan],
+            [nan, nan, 3.0, 4.0, nan, nan],
+            [nan] * 6,
+            [nan, nan, nan, nan, nan, 9.0],
+            [8.0, nan, 2.1, nan, nan, nan],
+        ]
+    )
+    m = set_metrics(faults, declared_at, deadline_s=5.0)
+    # kinds: mixed pairs (episodes 0-2: A8 with a sensor), none (3, 4), single (5)
+    assert m["exact_by_kind"]["mixed pair"]["value"] == pytest.approx(1 / 3)
+    assert m["exact_by_kind"]["none"]["value"] == 0.5
+    assert m["exact_by_kind"]["single"]["value"] == 0.0
+    assert m["score"] == pytest.approx((1 / 3 + 0.5 + 0.0) / 3)
+    assert m["exact_set_accuracy"] == pytest.approx(2 / 6)
+    # faults: 7, isolated within 5 s: A8 x4 (episodes 0, 1, 2, 5), N25 (episode 1)
+    assert m["fault_recall"]["count"] == 5 and m["fault_recall"]["of"] == 7
+    assert m["false_alarms"] == 3  # N2 early, PS3 fault free, WF36 never faulty
+    assert m["fault_free_false_alarm_rate"]["value"] == 0.5
+    # Jaccard: 2/2 (N2 late still isolates it), 2/2, 1/3, 1, 0/1, 1/2
+    assert m["jaccard"] == pytest.approx((1 + 1 + 1 / 3 + 1 + 0 + 0.5) / 6)
+    assert m["delays_s"]["first"]["count"] == 3  # A8 in episodes 0, 1, 2
+    assert m["delays_s"]["second"]["median"] == pytest.approx(5.25)  # 6 s and 4.5 s
+    curve = dict((d, v) for d, v in m["exact_vs_deadline"])
+    assert curve[5.0] == pytest.approx(m["score"])
+    with pytest.raises(ValueError, match="declared_at has shape"):
+        set_metrics(faults, declared_at[:, :5])
+
+
+class _DeclaresEveryStep:
+    name, obs_mode = "every-step", "raw"
+
+    def reset(self, n_envs, seed=None):
+        self.n = n_envs
+
+    def act(self, obs, done):
+        return np.full(self.n, declare(2))
+
+
+def test_the_adapter_keeps_a_single_fault_isolators_first_declaration():
+    options = [PAIR, {"operating_point": 6.0, "faults": []}]
+    records = run_set_episodes(_DeclaresEveryStep(), options, seed=[5, 6], env_kwargs=SHORT)
+    np.testing.assert_array_equal(records.declared_at[:, 2], [0.02, 0.02])
+    assert np.isnan(np.delete(records.declared_at, 2, axis=1)).all()
+    assert DeclareOnce(_DeclaresEveryStep()).name == "every-step"
+
+
+def test_the_voting_decode_isolates_the_papers_double_sensor_case():
+    from fdigym.baselines.gps import GPSVotingSets
+
+    suite = builtin_suite("multi/paper")
+    cases = [e for e in suite.episodes if [f.component for f in e.faults] == ["N2", "PS3"]]
+    assert len(cases) == 4  # simultaneous and staggered, -5 % and -10 %
+    iso = GPSVotingSets(env_kwargs=suite.env_kwargs)
+    records = run_set_episodes(
+        iso, [e.options for e in cases], seed=[e.seed for e in cases], env_kwargs=suite.env_kwargs
+    )
+    declared = ~np.isnan(records.declared_at)
+    np.testing.assert_array_equal(declared, [[0, 0, 0, 1, 0, 1]] * 4)
+    m = set_metrics([e.faults for e in cases], records.declared_at)
+    assert m["exact_set_accuracy"] == 1.0
+
+
+def test_bench_track_multi_writes_the_tracks_board(tmp_path, capsys):
+    test = builtin_suite("multi/test")
+    small = Suite("multi-small", {}, test.episodes[:10], env_id=test.env_id)
+    path = tmp_path / "small.json"
+    save_suite(small, path)
+    out = tmp_path / "out"
+    argv = ["bench", "--track", "multi", "--suite", str(path), "--out", str(out)]
+    status = main(
+        [*argv, "--isolator", "gps-voting-sets", "--isolator", "cusum-gpv", "--no-progress"]
+    )
+    assert status == 0
+    board = json.loads((out / "board.json").read_text())["tracks"]["multi"]
+    assert [r["entry"] for r in board["rows"]] != []
+    rows = {r["entry"]: r for r in board["rows"]}
+    assert rows["cusum-gpv"]["adapter"] and not rows["gps-voting-sets"]["adapter"]
+    assert (out / "multi.html").is_file() and (out / "multi_kinds.png").is_file()
+    assert "multi-fault track" in capsys.readouterr().out
+    assert main(["bench", "--track", "multi", "--suite", "standard/test", "--out", str(out)]) == 2
+    assert main(["bench", "--suite", str(path), "--out", str(out)]) == 2
