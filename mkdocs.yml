@@ -19,6 +19,7 @@ nav:
   - The entries: entries.md
   - Results: results.md
   - Reading the board: board.md
+  - The multi-fault track: multi.md
   - Reproducing the paper: reproduce/reproduce.md
   - Training: training.md
   - RL agents and SB3 models: rl.md

@@ -37,6 +37,8 @@ CALIBRATION_CODE = ("fdigym.envs", "fdigym.baselines", "fdigym.agents")
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 SHIPPED_AGENTS = ("ppo", "dqn", "ppo-scratch")
 SHIPPED = SHIPPED_CLASSIFIERS + SHIPPED_AGENTS
+#: The shipped model of the multi-fault track (:mod:`fdigym.agents.multi_label`).
+SHIPPED_SET_CLASSIFIERS = ("mlp-glr-sets",)
 #: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
 PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
 
@@ -61,8 +63,10 @@ def model_card(model: torch.nn.Module, checkpoint: Path | None, info: dict) -> d
 def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:
     """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
     wrote it; :data:`PRETRAINED_FOLDER` by default); ``ValueError`` when it is not there."""
-    if name not in SHIPPED:
-        raise ValueError(f"no shipped model {name!r}; shipped: {list(SHIPPED)}")
+    if name not in SHIPPED + SHIPPED_SET_CLASSIFIERS:
+        raise ValueError(
+            f"no shipped model {name!r}; shipped: {list(SHIPPED + SHIPPED_SET_CLASSIFIERS)}"
+        )
     path = (PRETRAINED_FOLDER if folder is None else Path(folder)) / f"{name}.pt"
     if not path.is_file():
         raise ValueError(

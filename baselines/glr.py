@@ -123,17 +123,24 @@ def signature_tables(
             curved = signatures(quadratic, profiles[p, 0] ** 2)[A8]
             if np.sum(curved**2) > QUADRATIC_FLOOR * np.sum(sig[:, A8, p, 0] ** 2):
                 sig[:, A8, p, 1] = curved
+    return sig, gram_inverses(sig)
+
+
+def gram_inverses(sig: np.ndarray) -> np.ndarray:
+    """The inverse Gram matrices ``(steps, H, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``) of
+    signatures ``(steps, H, P, 2, 3)``, each pair of columns summed from onset to each age (a
+    column of zeros gets a zero inverse)."""
     g11 = np.cumsum(np.sum(sig[..., 0, :] ** 2, axis=-1), axis=0)
     g12 = np.cumsum(np.sum(sig[..., 0, :] * sig[..., 1, :], axis=-1), axis=0)
     g22 = np.cumsum(np.sum(sig[..., 1, :] ** 2, axis=-1), axis=0)
     det = g11 * g22 - g12**2
     pair = g22 > 0
-    inverse = np.zeros((steps, len(COMPONENTS), P, 3))
+    inverse = np.zeros(sig.shape[:3] + (3,))
     with np.errstate(divide="ignore", invalid="ignore"):
         inverse[..., 0] = np.where(pair, g22 / det, np.where(g11 > 0, 1.0 / g11, 0.0))
         inverse[..., 1] = np.where(pair, -g12 / det, 0.0)
         inverse[..., 2] = np.where(pair, g11 / det, 0.0)
-    return sig, np.nan_to_num(inverse)
+    return np.nan_to_num(inverse)
 
 
 @compiled(inline="always")
@@ -315,13 +322,20 @@ class GLRBank:
         self._design = stacked_design(filters)
         profiles = profile_columns(dt, self.length, tuple(ramp_times), tuple(sine_periods))
         tables = [
-            signature_tables(f, profiles, quadratic_input_design(f, float(op), self.config))
+            self.tables(f, profiles, quadratic_input_design(f, float(op), self.config))
             for f, op in zip(filters, grid_nodes(), strict=True)
         ]
         self._sig = np.ascontiguousarray(np.stack([t[0] for t in tables]))
         #: Fault profiles of the test (a step, the ramps, a drift, the sines).
-        self.n_profiles = len(profiles)
+        self.n_profiles = self._sig.shape[3]
         self._ginv = np.ascontiguousarray(np.stack([t[1] for t in tables]))
+
+    def tables(
+        self, design: InnovationFilter, profiles: np.ndarray, quadratic: InnovationFilter
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The signatures and inverse Gram matrices of the hypotheses at one grid node
+        (:func:`signature_tables`: the six components)."""
+        return signature_tables(design, profiles, quadratic)
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows (calibrating the threshold first if it is not set)."""
@@ -346,8 +360,8 @@ class GLRBank:
         self._fresh = np.ones(n, dtype=bool)
         self._live = np.ones(n, dtype=bool)
         self.statistic = np.zeros(n)
-        self.component_statistics = np.zeros((n, len(COMPONENTS)))
-        self.profile_statistics = np.zeros((n, len(COMPONENTS), n_prof))
+        self.component_statistics = np.zeros((n, n_comp))
+        self.profile_statistics = np.zeros((n, n_comp, n_prof))
 
     def retire(self, rows: np.ndarray) -> None:
         """Rows (mask ``(n,)``) whose actions no longer count: they are not computed (their
@@ -358,6 +372,12 @@ class GLRBank:
     def referenced(self) -> np.ndarray:
         """Rows ``(n,)`` whose start-up reference is learned (their statistics are live)."""
         return self._count > self.reference_steps
+
+    @property
+    def stale_readings(self) -> np.ndarray:
+        """Sensors ``(n, 3)`` whose reading has repeated exactly for ``flatline_samples``
+        samples (where the env's sensor noise is not zero)."""
+        return (self._flatline > 0) & (self._run >= self._flatline)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)`` for raw observations with the operating point ``(n, 7)``; ``done``
@@ -396,7 +416,7 @@ class GLRBank:
             self._flatline,
             self.reference_steps,
             self.stride,
-            np.inf if self.threshold is None else self.threshold,
+            self.kernel_threshold(),
             self.margin,
             self.persistence,
             self._live,
@@ -406,6 +426,14 @@ class GLRBank:
             action,
         )
         return action
+
+    def detection_statistic(self) -> np.ndarray:
+        """The statistic the threshold is calibrated on, per row: ``max_c Lambda_c``."""
+        return self.statistic
+
+    def kernel_threshold(self) -> float:
+        """The threshold the kernel's own decision uses (infinite while uncalibrated)."""
+        return np.inf if self.threshold is None else self.threshold
 
     def calibration_kwargs(self) -> dict:
         """Env kwargs of the calibration episodes: the watched configuration, fault free,
@@ -424,7 +452,7 @@ class GLRBank:
         done = np.ones(n_episodes, dtype=bool)
         for k in range(obs.shape[1]):
             self.act(obs[:, k], done)
-            stats[:, k] = self.statistic
+            stats[:, k] = self.detection_statistic()
             done[:] = False
         self.threshold = threshold
         return persistent_level(stats, self.persistence)

@@ -19,8 +19,8 @@ from functools import partial
 
 from fdigym import cache
 from fdigym.benchmarks.limit import false_alarm_threshold
-from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, make_isolator
-from fdigym.benchmarks.suites import BOARD_SUITES, Suite, builtin_suite
+from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
+from fdigym.benchmarks.suites import BOARD_SUITES, MULTI_BOARD_SUITES, Suite, builtin_suite
 from fdigym.benchmarks.workers import run_watched
 
 
@@ -39,9 +39,11 @@ def ship(
     workers: int = 2,
     log: Callable[[str], None] = print,
 ) -> list[str]:
-    """Compute the calibrations of ``specs`` and the limits on ``suites`` and ship them: the
-    file names written into :data:`fdigym.cache.SHIPPED`."""
+    """Compute the calibrations of ``specs`` and the limits on ``suites``, and those of the
+    multi-fault track's own entries on its suites, and ship them: the file names written
+    into :data:`fdigym.cache.SHIPPED`."""
     jobs = [(spec, builtin_suite(name)) for name in suites for spec in (*specs, None)]
+    jobs += [(spec, builtin_suite(name)) for name in MULTI_BOARD_SUITES for spec in SET_ISOLATORS]
     used: set[str] = set()
     for k, entry in run_watched(
         [partial(_calibrate, spec, suite) for spec, suite in jobs], workers=workers

@@ -336,6 +336,8 @@ def _train(args: TrainArgs) -> int:
 
     command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     progress = not args.no_progress
+    if args.what == "multi-label":
+        return _train_multi_label(args, command, check_writable(args.out or "runs/models"))
     if args.what == "pretrained":
         from fdigym.agents.common import PRETRAINED_FOLDER
         from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
@@ -347,6 +349,7 @@ def _train(args: TrainArgs) -> int:
             ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
         ]
         jobs += [("rl", a, RLSettings.of_entry(a, seed=args.seed)) for a in AGENTS]
+        _train_multi_label(args, command, out)
         # The agents read the classifiers just trained into ``out`` (their teacher).
         rows = [
             summary(
@@ -384,6 +387,20 @@ def _train(args: TrainArgs) -> int:
             f"rate {r['false_alarm_rate']:.3f}, median delay "
             + ("none (no correct isolation)" if delay is None else f"{delay:.2f} s")
         )
+    return 0
+
+
+def _train_multi_label(args: TrainArgs, command: str, folder: Path) -> int:
+    """``fdigym train multi-label``: ``mlp-glr-sets`` into ``folder``."""
+    from fdigym.agents.multi_label import NAME, MultiLabelSettings, train_set_classifier
+
+    path = folder / f"{NAME}.pt"
+    settings = MultiLabelSettings(seed=args.seed)
+    info = train_set_classifier(path, settings, progress=not args.no_progress, command=command)
+    print(
+        f"{NAME}: {path} ({info['rows']} rows of {info['train_episodes']} training episodes, "
+        f"{info['training_seconds']:.0f} s, validation loss {info['validation_loss']:.4f})"
+    )
     return 0
 
 

@@ -205,8 +205,8 @@ class TrainArgs:
     """``fdigym train``."""
 
     what: str = positional(
-        "one classifier, one RL agent, or every shipped model",
-        choices=["classifier", "rl", "pretrained"],
+        "one classifier, one RL agent, the multi-fault track's classifier, or every shipped model",
+        choices=["classifier", "rl", "multi-label", "pretrained"],
     )
     kind: str = option("mlp-gpv", "classifier family", choices=list(ARCHITECTURES))
     algo: str = option("ppo", "RL algorithm", choices=["ppo", "dqn"])

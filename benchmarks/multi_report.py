@@ -1,12 +1,20 @@
 """The multi-fault track's report: its page (``multi.md`` and the self-contained
 ``multi.html``), its figures (exact-set accuracy against the deadline, exact-set accuracy by
 kind of pair, delays of a pair's first and second declarations) and its section of
-``board.json`` (``tracks.multi``; the single-fault board's sections stay as they are)."""
+``board.json`` (``tracks.multi``; the single-fault board's sections stay as they are).
+
+``python -m fdigym.benchmarks.multi_report RUN`` ships a track run's results (``RUN`` is the
+``--out`` of ``fdigym bench --track multi``) with the package, and writes the track's board
+and figures into the docs' page from them (a test rebuilds that page from the shipped
+results)."""
 
 from __future__ import annotations
 
+import gzip
 import html
 import json
+import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -239,3 +247,51 @@ def delays_figure(board: dict, suite: str) -> Figure:
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+#: The track's results shipped with the package, and the docs' page of the track.
+SHIPPED_TRACK = Path(__file__).parent / "shipped" / "multi-track.json.gz"
+DOCS_PAGE = Path(__file__).resolve().parents[1] / "docs" / "multi.md"
+MARKERS = ("<!-- multi-board:start -->", "<!-- multi-board:end -->")
+
+
+def shipped_track() -> dict | None:
+    """The shipped track results (``multi_results.json``'s document), or None."""
+    if not SHIPPED_TRACK.is_file():
+        return None
+    return json.loads(gzip.decompress(SHIPPED_TRACK.read_bytes()))
+
+
+def docs_section(board: dict) -> str:
+    """The board as the docs' page shows it: the ranking and each suite's table."""
+    lines = _markdown(board).split("\n")
+    body = lines[lines.index(next(line for line in lines if line.startswith("| rank"))) :]
+    figures = next(k for k, line in enumerate(body) if line.startswith("!["))
+    return "\n".join(body[:figures]).strip()
+
+
+def write_docs(board: dict, page: Path = DOCS_PAGE) -> None:
+    """The docs page with ``board`` between its markers."""
+    text = page.read_text()
+    head, rest = text.split(MARKERS[0])
+    _, tail = rest.split(MARKERS[1])
+    page.write_text(f"{head}{MARKERS[0]}\n{docs_section(board)}\n{MARKERS[1]}{tail}")
+
+
+def ship(run: Path) -> Path:
+    """Ship the run's ``multi_results.json`` and write the docs page and its figures."""
+    from fdigym.benchmarks.multi_track import RESULTS_FILE, track_board, track_suites
+
+    document = json.loads((run / RESULTS_FILE).read_text())
+    SHIPPED_TRACK.write_bytes(
+        gzip.compress(json.dumps(document, separators=(",", ":")).encode(), 9)
+    )
+    suites = track_suites(list(document["suites"]))
+    write_docs(track_board(document["suites"], suites))
+    for stem in FIGURES:
+        shutil.copyfile(run / f"{stem}.png", DOCS_PAGE.parent / f"{stem}.png")
+    return SHIPPED_TRACK
+
+
+if __name__ == "__main__":
+    print(f"shipped {ship(Path(sys.argv[1]))}; wrote {DOCS_PAGE}")

@@ -41,6 +41,8 @@ BUILTIN_ISOLATORS: dict[str, str] = {
 #: track runs them beside every entry of :data:`BUILTIN_ISOLATORS` (through the adapter).
 SET_ISOLATORS: dict[str, str] = {
     "gps-voting-sets": "fdigym.baselines.gps:GPSVotingSets",
+    "glr-sets": "fdigym.baselines.glr_sets:GLRSetBank",
+    "mlp-glr-sets": "fdigym.agents.pretrained:mlp_glr_sets",
 }
 ENTRY_POINT_GROUP = "fdigym.isolators"
 

@@ -214,3 +214,60 @@ def test_bench_track_multi_writes_the_tracks_board(tmp_path, capsys):
     assert "multi-fault track" in capsys.readouterr().out
     assert main(["bench", "--track", "multi", "--suite", "standard/test", "--out", str(out)]) == 2
     assert main(["bench", "--suite", str(path), "--out", str(out)]) == 2
+
+
+def test_the_set_banks_hypotheses_are_the_single_columns_paired():
+    from fdigym.baselines.glr_sets import PAIR_HYPOTHESIS, PAIRS, GLRSetBank
+
+    bank = GLRSetBank(env_kwargs={}, threshold=50.0)
+    sig = bank._sig[10]  # a grid node: (steps, 21, 7, 2, 3)
+    assert sig.shape[1:] == (21, 7, 2, 3) and len(PAIRS) == 15
+    a, b = 1, 4  # STP48 with N25
+    h = PAIR_HYPOTHESIS[a, b]
+    np.testing.assert_array_equal(sig[:, h, 0, 0], sig[:, a, 0, 0])  # together: both steps
+    np.testing.assert_array_equal(sig[:, h, 0, 1], sig[:, b, 0, 0])
+    settled = sig[:, a, 6, 0]  # the settled profile: a constant, the step's steady response
+    np.testing.assert_allclose(settled, np.broadcast_to(settled[0], settled.shape))
+    np.testing.assert_allclose(settled[0], sig[-1, a, 0, 0], rtol=0.05, atol=1e-3)
+    np.testing.assert_array_equal(sig[:, h, 2, 0], settled)  # a settled, b starting
+    assert PAIR_HYPOTHESIS[b, a] == h and PAIR_HYPOTHESIS[a, a] == -1
+
+
+def test_the_set_bank_declares_a_second_sensor_and_nothing_in_a_fault_free_engine():
+    from fdigym.baselines.glr_sets import GLRSetBank
+
+    def bias(component, onset):
+        return {"component": component, "shape": "bias", "magnitude": 0.03, "onset": onset}
+
+    cases = [[bias("N2", 3.0), bias("PS3", 8.0)], [bias("A8", 3.0), bias("N2", 3.0)]]
+    cases += [[bias("N25", 3.0)], []]
+    cases[1][0]["magnitude"] = 0.05
+    options = [{"operating_point": 6.0, "faults": c} for c in cases]
+    bank = GLRSetBank(env_kwargs={}, threshold=42.41)  # the default second threshold, 1.5
+    declared = run_set_episodes(bank, options, seed=[12, 14, 15, 16]).declared_at
+    np.testing.assert_allclose(declared[0, [3, 5]], [3.14, 9.54])  # staggered sensors
+    np.testing.assert_allclose(declared[1, [2, 3]], [3.92, 3.12])  # together: A8 and N2
+    np.testing.assert_allclose(declared[2, 4], 3.1)  # a single fault: one declaration
+    assert np.isnan(declared[3]).all()  # fault free: none
+    assert np.isfinite(declared).sum() == 5
+    with pytest.raises(ValueError, match="second_threshold"):
+        GLRSetBank(env_kwargs={}, threshold=42.41, second_threshold=0.0)
+
+
+def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):
+    from fdigym.agents.multi_label import MultiLabelSettings, SetClassifier, train_set_classifier
+
+    path = tmp_path / "sets.pt"
+    info = train_set_classifier(path, MultiLabelSettings(episodes=30, epochs=2), progress=False)
+    assert info["train_episodes"] == 27 and info["rows"] > 0
+    assert "fdigym train multi-label" in path.with_suffix(".md").read_text()
+    iso = SetClassifier.from_checkpoint(path)
+    iso.threshold = -1e9  # every ready component is above it
+    options = [PAIR]
+    declared = run_set_episodes(iso, options, seed=[5], env_kwargs=SHORT).declared_at
+    # after the start-up reference, one component per sample, every one within 6 samples
+    times = np.sort(declared[0])
+    assert np.isfinite(times).all() and np.allclose(np.diff(times), 0.02)
+    with pytest.raises(ValueError, match="checkpoint"):
+        SetClassifier.from_checkpoint(tmp_path / "missing.pt")
+

@@ -18,6 +18,7 @@ from fdigym.agents.common import (
     shipped_checkpoint,
 )
 from fdigym.agents.features import GLR_FEATURES_STREAM
+from fdigym.agents.multi_label import SetClassifier
 from fdigym.agents.rl import RL_FORMAT, RLIsolator
 
 CLASSIFIERS = SHIPPED_CLASSIFIERS
@@ -153,3 +154,8 @@ def ppo_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
 def dqn_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
     """``dqn``'s ablation: its shield declaring its teacher's leading component."""
     return load("dqn", env_kwargs, without_policy=True)
+
+
+def mlp_glr_sets(env_kwargs: dict | None = None) -> SetClassifier:
+    """Shipped ``mlp-glr-sets``, the multi-fault track's classifier."""
+    return SetClassifier.from_checkpoint(shipped_checkpoint("mlp-glr-sets"), env_kwargs)

@@ -1,0 +1,368 @@
+"""``mlp-glr-sets``: a multi-label classifier for the multi-fault track: a sigmoid head per
+component on the likelihood-ratio statistics of the GLR set bank, trained on ``multi/train``.
+
+Features (:class:`SetFeatures`): the statistics of ``glr-sets``'s test
+(:mod:`fdigym.baselines.glr_sets`: six single and fifteen pair hypotheses, seven profiles
+each) as ``log(1 + Lambda_hp)``, the bank's stale-sensor flags and the operating point over 9;
+ready once the bank's start-up reference is learned. The readings of the GLR family are
+whitened by the env's noise, so the features read alike in every configuration where the
+linear model holds.
+
+Training episodes: those of ``multi/train``, each on an engine of any age at any power setting
+(drawn from its seed). Labels: per sample and component, whether that component's fault is
+active (the sample at or after its onset). The model (an MLP, two hidden layers) outputs a
+logit per component; its training minimizes the binary cross-entropy on every ``stride``-th
+sample of the ready rows, keeping the weights of least loss on held-out episodes.
+
+Decision: a component whose logit stays above the threshold for ``persistence`` samples is
+declared (one per sample, the highest logit first). The first threshold is calibrated, as
+every entry's, on the fault-free engines of :data:`fdigym.isolation.FALSE_ALARMS` for its rate
+(the per-episode peaks of the largest logit, by the exponential tail); once a component is
+declared the others need ``second_threshold`` (an engine with a declared failure is not a
+fault-free engine: its level was chosen on ``multi/dev``), never above the first.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from fdigym.agents.common import (
+    CALIBRATION_CODE,
+    model_card,
+    read_checkpoint,
+    torch_threads,
+    weights_digest,
+    write_checkpoint,
+)
+from fdigym.baselines.glr_sets import GLRSetBank
+from fdigym.envs.core import Episode
+from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.envs.multi_episodes import multi_options
+from fdigym.isolation import (
+    FALSE_ALARMS,
+    FIRST_DECLARATION,
+    KEEP_WATCHING,
+    Family,
+    calibrated,
+    calibration_kwargs,
+    persistent_level,
+    readings_with_operating_point,
+)
+from fdigym.splits import SEED_RANGES
+
+FORMAT = "fdigym.multi-label/1"
+NAME = "mlp-glr-sets"
+#: Episodes simulated at once while features are computed (memory stays bounded).
+CHUNK = 300
+
+
+@dataclass(frozen=True)
+class MultiLabelSettings:
+    """How ``mlp-glr-sets`` is trained (CleanRL's ``Args``: every default in one place)."""
+
+    episodes: int = 2400  # multi/train episodes (the last tenth hold out the validation)
+    stride: int = 4  # samples between training rows of an episode
+    hidden: int = 256
+    epochs: int = 40
+    time_limit_s: float = 240.0
+    batch_size: int = 4096
+    learning_rate: float = 1e-3
+    persistence: int = 5
+    #: The logit a component needs once another is declared: an engine with one failure
+    #: declared is not a fault-free one (chosen on multi/dev: 0.474 against 0.416 at the
+    #: first threshold, 0.456 at 2 and 0.418 at 0).
+    second_threshold: float = 1.0
+    seed: int = 0
+
+
+class SetFeatures:
+    """The classifier's input per row and sample (module docstring) and whether it is ready."""
+
+    features = 21 * 7 + 3 + 1
+
+    def __init__(self, env_kwargs: dict | None = None):
+        self.bank = GLRSetBank(env_kwargs=env_kwargs, threshold=np.inf, second_threshold=np.inf)
+
+    def reset(self, n: int) -> None:
+        self.bank.reset(n)
+
+    def update(self, obs: np.ndarray, done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Features ``(n, features)`` (float32) and readiness ``(n,)`` after this sample."""
+        self.bank.act(obs, done)
+        stats = np.log1p(self.bank.profile_statistics.reshape(len(obs), -1))
+        flags = self.bank.stale_readings.astype(float)
+        power = obs[:, 6:7] / 9.0
+        return np.hstack([stats, flags, power]).astype(np.float32), self.bank.referenced.copy()
+
+
+def set_dataset(
+    episodes: Sequence[Episode], stride: int, progress: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training rows of ``episodes`` (closed loop, default noise): features ``(rows, F)``,
+    labels ``(rows, 6)`` (each component's fault active) and each row's episode index."""
+    X, Y, index = [], [], []
+    for start in range(0, len(episodes), CHUNK):
+        part = episodes[start : start + CHUNK]
+        obs = simulate_observations(
+            len(part),
+            seed=[e.seed for e in part],
+            options=[e.options for e in part],
+            observe_operating_point=True,
+        )
+        onset = np.full((len(part), len(COMPONENTS)), np.inf)
+        for i, e in enumerate(part):
+            for f in e.faults:
+                onset[i, COMPONENTS.index(f.component)] = f.onset
+        stream = SetFeatures()
+        stream.reset(len(part))
+        dt = EnvConfig().dt
+        done = np.ones(len(part), dtype=bool)
+        for k in range(obs.shape[1]):
+            features, ready = stream.update(obs[:, k], done)
+            done[:] = False
+            if k % stride == 0 and ready.any():
+                X.append(features[ready])
+                Y.append(k * dt >= onset[ready])
+                index.append(start + np.flatnonzero(ready))
+        if progress is not None:
+            progress(len(part))
+    return np.concatenate(X), np.concatenate(Y), np.concatenate(index)
+
+
+def training_episodes(n: int) -> list[Episode]:
+    """The first ``n`` episodes of ``multi/train`` (its generator on its seeds), each on an
+    engine of any age (deterioration 0-1) at any power setting (1-9), drawn from its seed:
+    the engines the threshold is calibrated on, which ``multi/train`` alone never shows."""
+    start = SEED_RANGES["multi/train"][0]
+    config = EnvConfig()
+    episodes = []
+    for k in range(n):
+        seed = start + k
+        rng = np.random.default_rng([seed, 1])
+        options = {
+            **multi_options(seed, k),
+            "operating_point": round(float(rng.uniform(1.0, 9.0)), 4),
+            "deterioration": round(float(rng.uniform(0.0, 1.0)), 3),
+        }
+        episodes.append(Episode.resolve(config, seed, options))
+    return episodes
+
+
+def build_model(features: int, hidden: int) -> nn.Module:
+    """The MLP: two hidden layers, a logit per component."""
+    return nn.Sequential(
+        nn.Linear(features, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, len(COMPONENTS)),
+    )
+
+
+class SetClassifier:
+    """``mlp-glr-sets`` as an isolator of ``fdigym/GE21Multi-v0`` (module docstring)."""
+
+    name: ClassVar[str] = NAME
+    obs_mode: ClassVar[str] = "raw"
+    observe_operating_point: ClassVar[bool] = True
+    family: ClassVar[Family] = Family.LEARNED
+    declares_sets: ClassVar[bool] = True
+    threads = 1
+
+    def __init__(
+        self,
+        model: nn.Module,
+        normalization: tuple[np.ndarray, np.ndarray],
+        settings: MultiLabelSettings,
+        env_kwargs: dict | None = None,
+        checkpoint: Path | None = None,
+        info: dict | None = None,
+        threshold: float | None = None,
+    ):
+        self.model, self.settings = model.eval(), settings
+        self.mean, self.std = (np.asarray(a, dtype=np.float32) for a in normalization)
+        self.env_kwargs = dict(env_kwargs or {})
+        EnvConfig.from_kwargs(**self.env_kwargs)
+        self.checkpoint, self.info = checkpoint, dict(info or {})
+        self.threshold = threshold
+        self.features = SetFeatures(self.env_kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, env_kwargs: dict | None = None) -> SetClassifier:
+        """The classifier saved by :func:`train_set_classifier` at ``path``."""
+        data = read_checkpoint(path, FORMAT, "a multi-label checkpoint of fdigym train")
+        settings = MultiLabelSettings(**data["settings"])
+        model = build_model(SetFeatures.features, settings.hidden)
+        model.load_state_dict(data["state_dict"])
+        normalization = (data["mean"].numpy(), data["std"].numpy())
+        return cls(model, normalization, settings, env_kwargs, Path(path), data.get("info"))
+
+    def logits(self, features: np.ndarray) -> np.ndarray:
+        """Logits ``(n, 6)`` of features ``(n, F)``."""
+        x = torch.from_numpy((features - self.mean) / self.std)
+        with torch_threads(self.threads), torch.inference_mode():
+            return self.model(x).numpy()
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        if self.threshold is None:
+            self.threshold = self.calibrate()
+        self._start(int(n_envs))
+
+    def _start(self, n: int) -> None:
+        self.features.reset(n)
+        self._declared = np.zeros((n, len(COMPONENTS)), dtype=bool)
+        self._above = np.zeros((n, len(COMPONENTS)), dtype=np.int64)
+        self.top_logit = np.full(n, -np.inf)
+
+    def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Actions ``(n,)``: at most one component declared per row and sample."""
+        obs = readings_with_operating_point(obs, NAME)
+        done = np.asarray(done, dtype=bool)
+        self._declared[done], self._above[done] = False, 0
+        features, ready = self.features.update(obs, done)
+        z = np.where(ready[:, None], self.logits(features), -np.inf)
+        self.top_logit = z.max(axis=1)
+        first = np.inf if self.threshold is None else self.threshold
+        second = min(first, self.settings.second_threshold)
+        level = np.where(self._declared.any(axis=1), second, first)[:, None]
+        self._above = np.where(z > level, self._above + 1, 0)
+        due = (self._above >= self.settings.persistence) & ~self._declared
+        choice = np.argmax(np.where(due, z, -np.inf), axis=1)
+        go = due.any(axis=1)
+        self._declared[np.flatnonzero(go), choice[go]] = True
+        return np.where(go, FIRST_DECLARATION + choice, KEEP_WATCHING)
+
+    def calibrate(self) -> float:
+        """The threshold on the logits for the false-alarm target (module docstring)."""
+        spec = FALSE_ALARMS
+        kwargs = calibration_kwargs(self, self.env_kwargs)
+        key = [
+            NAME,
+            weights_digest(self.model.state_dict()),
+            kwargs,
+            spec.key(),
+            self.settings.persistence,
+        ]
+
+        def peaks() -> float:
+            obs = simulate_observations(spec.episodes, seed=spec.seeds().tolist(), **kwargs)
+            self.threshold = None
+            self._start(spec.episodes)
+            top = np.empty(obs.shape[:2])
+            done = np.ones(spec.episodes, dtype=bool)
+            for k in range(obs.shape[1]):
+                self.act(obs[:, k], done)
+                top[:, k] = self.top_logit
+                done[:] = False
+            level = persistent_level(np.maximum(top, -50.0), self.settings.persistence)
+            return float(spec.threshold(level, floor=-50.0))
+
+        return float(calibrated(key, peaks, CALIBRATION_CODE))
+
+    def model_card(self) -> dict:
+        return model_card(self.model, self.checkpoint, self.info)
+
+
+def train_set_classifier(
+    out: str | Path,
+    settings: MultiLabelSettings = MultiLabelSettings(),
+    progress: bool = True,
+    command: str = "fdigym train multi-label",
+) -> dict:
+    """Train ``mlp-glr-sets`` on ``multi/train`` and save its checkpoint at ``out`` with its
+    model card beside it (``.md``): what it measured (training seconds, validation loss,
+    rows)."""
+    from tqdm.auto import tqdm
+
+    begin = time.perf_counter()
+    torch.manual_seed(settings.seed)
+    episodes = training_episodes(settings.episodes)
+    bar = tqdm(total=len(episodes), unit="episode", desc="features", disable=not progress)
+    X, Y, index = set_dataset(episodes, settings.stride, bar.update)
+    bar.close()
+    held = index >= int(0.9 * len(episodes))
+    mean, std = X[~held].mean(axis=0), X[~held].std(axis=0) + 1e-3
+    x = torch.from_numpy((X - mean) / std)
+    y = torch.from_numpy(Y.astype(np.float32))
+    model = build_model(X.shape[1], settings.hidden)
+    best, epochs = _fit(model, x, y, held, settings)
+    info = {
+        "train_episodes": int(0.9 * len(episodes)),
+        "training_seconds": time.perf_counter() - begin,
+        "validation_loss": best,
+        "rows": int(len(X)),
+        "epochs": epochs,
+        "parameters": sum(p.numel() for p in model.parameters()),
+    }
+    write_checkpoint(
+        out,
+        {
+            "format": FORMAT,
+            "state_dict": model.state_dict(),
+            "mean": torch.from_numpy(mean),
+            "std": torch.from_numpy(std),
+            "settings": asdict(settings),
+            "info": info,
+        },
+    )
+    _write_card(Path(out).with_suffix(".md"), command, settings, info)
+    return info
+
+
+def _fit(
+    model: nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    held: np.ndarray,
+    settings: MultiLabelSettings,
+) -> tuple[float, int]:
+    """Minimize the binary cross-entropy on the rows not ``held`` out, epoch after epoch
+    until ``epochs`` or ``time_limit_s``; ``model`` ends with the weights of least held-out
+    loss. Returns that loss and the epochs run."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=settings.learning_rate)
+    loss_of = nn.BCEWithLogitsLoss()
+    train_rows = torch.from_numpy(np.flatnonzero(~held))
+    best, best_state, epochs = np.inf, None, 0
+    started = time.perf_counter()
+    for epoch in range(1, settings.epochs + 1):
+        epochs = epoch
+        model.train()
+        for batch in train_rows[torch.randperm(len(train_rows))].split(settings.batch_size):
+            optimizer.zero_grad()
+            loss_of(model(x[batch]), y[batch]).backward()
+            optimizer.step()
+        model.eval()
+        with torch.inference_mode():
+            validation = float(loss_of(model(x[held]), y[held]))
+        if validation < best:
+            best, best_state = validation, {k: v.clone() for k, v in model.state_dict().items()}
+        if time.perf_counter() - started > settings.time_limit_s:
+            break
+    model.load_state_dict(best_state)
+    return best, epochs
+
+
+def _write_card(path: Path, command: str, settings: MultiLabelSettings, info: dict) -> None:
+    """The model card: what the model is, the command that trained it, its measurements."""
+    lines = [
+        f"# {NAME}",
+        "",
+        "The multi-fault track's classifier (`fdigym.agents.multi_label`): a sigmoid head per",
+        "component on the GLR set bank's statistics, trained on `multi/train`.",
+        "",
+        f"- command: `{command}`",
+        f"- settings: `{asdict(settings)}`",
+    ]
+    for key, value in info.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"- {key.replace('_', ' ')}: {shown}")
+    path.write_text("\n".join(lines) + "\n")
