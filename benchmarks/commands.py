@@ -129,12 +129,14 @@ class BenchArgs:
         "run one suite: paper, standard/train, standard/test, shift, nominal, standard/dev, "
         "shift/dev (the development suites for design choices), or a suite JSON "
         "path (default: the board of standard/test, shift, paper and nominal); with "
-        "--track multi one of multi/test, multi/shift, multi/paper, multi/dev, multi/train",
+        "--track multi one of multi/test, multi/shift, multi/paper, multi/nominal, multi/dev, "
+        "multi/train",
     )
     track: str = option(
         "single",
         "single: the single-fault board (default); multi: the multi-fault track (every "
-        "entry on multi/test, multi/shift and multi/paper, scored as declared sets)",
+        "entry on multi/test, multi/shift, multi/paper and multi/nominal, scored as "
+        "declared sets)",
         choices=["single", "multi"],
     )
     isolator: list[str] | None = option(

@@ -22,7 +22,8 @@ A suite is the JSON shape ``{"name": ..., "env": {"id": "fdigym/GE21-v0", "kwarg
 * ``multi/train``, ``multi/dev``, ``multi/test``, ``multi/shift`` and ``multi/paper``: the
   multi-fault track's suites on ``fdigym/GE21Multi-v0`` (:mod:`fdigym.envs.multi_episodes`):
   fault-free episodes, single faults and pairs of every kind, simultaneous and staggered,
-  under the conditions of ``standard``, of ``shift`` and of the paper.
+  under the conditions of ``standard``, of ``shift`` and of the paper; ``multi/nominal``,
+  the episodes of ``nominal`` on that env (every entry's false alarms on the track).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ SUITE_SIZES = {
     "multi/dev": 1000,
     "multi/test": 2100,
     "multi/shift": 1050,
+    "multi/nominal": 3000,
 }
 BUILTIN_SUITES = (
     "paper",
@@ -75,11 +77,12 @@ BUILTIN_SUITES = (
     "multi/test",
     "multi/shift",
     "multi/dev",
+    "multi/nominal",
 )
 #: The suites of the board that ``fdigym bench`` runs by default.
 BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 #: The suites of the multi-fault track's board (``fdigym bench --track multi``).
-MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper")
+MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper", "multi/nominal")
 
 
 @dataclass(frozen=True)
@@ -192,12 +195,13 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
         paper = _paper_suite()
         episodes = [{"seed": k, "options": o} for k, o in enumerate(multi_paper_options())]
         return Suite(name, paper.env_kwargs, episodes, env_id=MULTI_ENV_ID)
-    if name not in SEED_RANGES:
+    if name not in BUILTIN_SUITES:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
-    start = SEED_RANGES[name][0]
     multi = name.startswith("multi/")
     family = name.removeprefix("multi/").removesuffix("/dev")
+    # multi/nominal is nominal's episodes on the multi-fault env: the track's false alarms
+    start = SEED_RANGES[name if name in SEED_RANGES else family][0]
     make = {
         "shift": multi_shift_options if multi else shift_options,
         "nominal": nominal_options,

@@ -92,7 +92,8 @@ def compute_metrics(
     sample_s: float = 0.02,
     horizon_s: float | None = None,
 ) -> dict:
-    """All metrics of one isolator on one list of episodes.
+    """All metrics of one isolator on one list of episodes: those of the module docstring,
+    and ``intervals`` (their 95 % intervals and counts).
 
     Parameters
     ----------
@@ -112,8 +113,6 @@ def compute_metrics(
     sample_s, horizon_s : float
         The sample time and the episode length: the range of ``ba_vs_deadline`` (the
         horizon defaults to the longest delay seen, at least ``deadline_s``).
-
-    Returns the metrics of the module docstring and ``intervals`` (95 % intervals, counts).
     """
     outcome = _checked(outcome, declared, true_components, delay, fault_free_seconds, deadline_s)
     t = _tally(outcome, declared, true_components)

@@ -182,13 +182,22 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
 
 
 def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
+    import fdigym.agents.multi_label as multi_label
     import fdigym.agents.sweep as sweep
     from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
     from fdigym.agents.rl import RLSettings
     from fdigym.agents.train import ClassifierSettings
 
     calls = record_training(monkeypatch, sweep)
+    sets = []
+
+    def record_sets(out, settings, progress, command):
+        sets.append((out, settings))
+        return {"rows": 1, "train_episodes": 1, "training_seconds": 1.0, "validation_loss": 0.5}
+
+    monkeypatch.setattr(multi_label, "train_set_classifier", record_sets)
     assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert sets == [(tmp_path / "mlp-glr-sets.pt", multi_label.MultiLabelSettings())]
     names = [*CLASSIFIERS, *AGENTS]
     assert [c[1] for c in calls] == [tmp_path / f"{name}.pt" for name in names]
     for name, (kind, _, settings, kwargs) in zip(names, calls, strict=True):

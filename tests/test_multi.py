@@ -271,3 +271,20 @@ def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):
     with pytest.raises(ValueError, match="checkpoint"):
         SetClassifier.from_checkpoint(tmp_path / "missing.pt")
 
+
+def test_the_shipped_track_reproduces_and_the_docs_page_shows_it():
+    from fdigym.benchmarks.multi_report import DOCS_PAGE, MARKERS, docs_section, shipped_track
+    from fdigym.benchmarks.multi_track import evaluate_sets, track_board, track_suites
+
+    shipped = shipped_track()
+    assert shipped is not None and shipped["fdigym"] == fdigym.__version__
+    suites = track_suites(list(shipped["suites"]))
+    for suite in suites:
+        assert shipped["suites"][suite.name]["suite"]["digest"] == suite.digest
+    page = DOCS_PAGE.read_text().split(MARKERS[0])[1].split(MARKERS[1])[0]
+    assert page.strip() == docs_section(track_board(shipped["suites"], suites)).strip()
+    paper = next(s for s in suites if s.name == "multi/paper")
+    recorded = shipped["suites"]["multi/paper"]["isolators"]
+    for spec in ("gps-voting-sets", "glr-sets", "mlp-glr-sets", "glr-bank"):
+        again = evaluate_sets(spec, paper)
+        assert again["declared_at"] == recorded[spec]["declared_at"], spec
