@@ -162,19 +162,10 @@ def _bench_multi(args: BenchArgs) -> int:
     """``fdigym bench --track multi``: the multi-fault track's entries on its suites, its
     board and page; exit status 1 when entries failed."""
     from fdigym.benchmarks.multi_report import board_text, write_track_report
-    from fdigym.benchmarks.multi_track import run_track, track_board, track_entries
+    from fdigym.benchmarks.multi_track import run_track, track_board, track_entries, track_suites
     from fdigym.benchmarks.registry import CHECKPOINT_PREFIX, isolator_factory
-    from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, load_suite
 
-    suites = [load_suite(args.suite)] if args.suite is not None else None
-    if suites is None:
-        suites = [load_suite(name) for name in MULTI_BOARD_SUITES]
-    for suite in suites:
-        if suite.env_id != "fdigym/GE21Multi-v0":
-            raise ValueError(
-                f"suite {suite.name!r} is a single-fault suite ({suite.env_id}): the multi "
-                f"track runs {', '.join(MULTI_BOARD_SUITES)} or a fdigym/GE21Multi-v0 suite file"
-            )
+    suites = track_suites([args.suite]) if args.suite is not None else track_suites()
     models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
     specs = (args.isolator or ([] if models else track_entries())) + models
     for spec in specs:

@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
-from fdigym.benchmarks.plots import _curve_axes, _figure, entry_styles, render
+from fdigym.benchmarks.plots import curve_axes, entry_styles, new_figure, render
 from fdigym.benchmarks.storage import write_json_atomic
 from fdigym.metrics import SetKind
 
@@ -184,7 +184,7 @@ def _html(board: dict, svgs: dict[str, bytes]) -> str:
 def deadline_figure(board: dict, results: dict) -> Figure:
     """Exact-set accuracy within a deadline against the deadline, a panel per suite."""
     suites = board["suites"]
-    fig, _ = _figure(4.5 * len(suites), 4.0)
+    fig, _ = new_figure(4.5 * len(suites), 4.0)
     axes = fig.subplots(1, len(suites), sharey=True, squeeze=False)[0]
     names = [r["entry"] for r in board["rows"]]
     styles = entry_styles(names)
@@ -194,7 +194,7 @@ def deadline_figure(board: dict, results: dict) -> Figure:
             ax.plot(curve[:, 0], curve[:, 1], label=name, **styles[name])
         ax.axvline(results[suite]["suite"]["deadline_s"], color="grey", lw=0.8, ls=":")
         ax.set_title(suite, fontsize=9)
-        _curve_axes(ax, "deadline after each onset [s]", "exact-set accuracy within it")
+        curve_axes(ax, "deadline after each onset [s]", "exact-set accuracy within it")
     return fig
 
 
@@ -207,7 +207,7 @@ def kinds_figure(board: dict, suite: str) -> Figure:
     """Grouped bars: exact-set accuracy by kind of episode, for the best entries."""
     rows = _top(board)
     kinds = [k for k in PAIR_KINDS if k in rows[0]["suites"][suite]["exact_by_kind"]]
-    fig, _ = _figure(9.0, 3.6)
+    fig, _ = new_figure(9.0, 3.6)
     ax = fig.subplots()
     width = 0.8 / max(len(rows), 1)
     styles = entry_styles([r["entry"] for r in rows])
@@ -231,7 +231,7 @@ def kinds_figure(board: dict, suite: str) -> Figure:
 def delays_figure(board: dict, suite: str) -> Figure:
     """Bars: median delay of a pair's first and second isolated fault, best entries."""
     rows = _top(board)
-    fig, _ = _figure(9.0, 3.4)
+    fig, _ = new_figure(9.0, 3.4)
     ax = fig.subplots()
     x = np.arange(len(rows))
     for k, which in enumerate(("first", "second")):

@@ -21,10 +21,11 @@ from typing import Any
 import numpy as np
 
 from fdigym import __version__
+from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.ranking import RESAMPLES, SEED, rank_groups
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.storage import write_json_atomic
-from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, builtin_suite
+from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, load_suite
 from fdigym.benchmarks.workers import run_watched
 from fdigym.envs.rollout import run_set_episodes
 from fdigym.intervals import resampled_scores
@@ -48,11 +49,15 @@ def track_entries() -> list[str]:
 
 
 def track_suites(names: Sequence[str] = MULTI_BOARD_SUITES) -> list[Suite]:
-    """The track's suites by name (every one a ``fdigym/GE21Multi-v0`` suite)."""
-    suites = [builtin_suite(name) for name in names]
+    """The track's suites, by built-in name or suite file (:func:`load_suite`); a suite of
+    another env than ``fdigym/GE21Multi-v0`` is refused, naming what the track runs."""
+    suites = [load_suite(name) for name in names]
     for suite in suites:
-        if suite.env_id != "fdigym/GE21Multi-v0":
-            raise ValueError(f"suite {suite.name!r} is a single-fault suite ({suite.env_id})")
+        if suite.env_id != MULTI_ENV_ID:
+            raise ValueError(
+                f"suite {suite.name!r} is a single-fault suite ({suite.env_id}): the multi "
+                f"track runs {', '.join(MULTI_BOARD_SUITES)} or a {MULTI_ENV_ID} suite file"
+            )
     return suites
 
 

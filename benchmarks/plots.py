@@ -21,7 +21,8 @@ from fdigym.isolation import Family
 from fdigym.metrics import CLASSES
 
 
-def _figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
+def new_figure(width: float, height: float) -> tuple[Figure, FigureCanvasAgg]:
+    """A figure of the reports' size and resolution, with its canvas."""
     fig = Figure(figsize=(width, height), dpi=90)
     return fig, FigureCanvasAgg(fig)
 
@@ -41,7 +42,7 @@ def family_axes(
     for name in names:
         members.setdefault(family_of(ok[name]), []).append(name)
     families = [f.value for f in Family if f.value in members]
-    fig, _ = _figure(panel_width * len(families), height)
+    fig, _ = new_figure(panel_width * len(families), height)
     axes = fig.subplots(1, len(families), sharey=True, squeeze=False)[0]
     return fig, [(f, members[f], ax) for f, ax in zip(families, axes, strict=True)]
 
@@ -161,7 +162,7 @@ def confusion_figure(ok: dict[str, dict], names: list[str]) -> Figure:
     """Confusion matrices, one panel per entry, counts written in the cells."""
     cols = min(3, len(names))
     rows = int(np.ceil(len(names) / cols))
-    fig, _ = _figure(4.2 * cols, 3.8 * rows)
+    fig, _ = new_figure(4.2 * cols, 3.8 * rows)
     for k, spec in enumerate(names):
         ax = fig.add_subplot(rows, cols, k + 1)
         confusion = np.asarray(ok[spec]["metrics"]["confusion"], dtype=float)
@@ -206,7 +207,7 @@ def recall_figure(ok: dict[str, dict], names: list[str]) -> Figure:
 
 def delay_figure(ok: dict[str, dict], names: list[str]) -> Figure:
     """Box plots of the delays of correct isolations."""
-    fig, _ = _figure(9, 3.6)
+    fig, _ = new_figure(9, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     delays = []
     for s in names:
@@ -228,7 +229,7 @@ def false_alarm_figure(
     suite_episodes: Sequence[Episode] | None,
 ) -> Figure:
     """Median delay against false alarms per hour, beside the Lorden bounds."""
-    fig, _ = _figure(7, 4.5)
+    fig, _ = new_figure(7, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     hours = np.logspace(-3, 3, 60)
     kwargs, small = results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes)
@@ -293,7 +294,7 @@ def deadline_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Fig
                     score = bound["metrics"]["score"]
                     ax.plot([deadline], [score], marker="*", ms=12, color=color, ls="", label=name)
         ax.set_title(family, fontsize=9)
-        _curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
+        curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     return fig
 
 
@@ -325,7 +326,7 @@ def snr_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Figure |
             ]
             ax.plot(centres, recall, label=spec, **styles[spec])
         ax.set_title(family, fontsize=9)
-        _curve_axes(
+        curve_axes(
             ax,
             "isolation SNR (true component against nearest rival)",
             "recall (correct isolations)",
@@ -333,7 +334,7 @@ def snr_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Figure |
     return fig
 
 
-def _curve_axes(ax: Any, xlabel: str, ylabel: str) -> None:
+def curve_axes(ax: Any, xlabel: str, ylabel: str) -> None:
     """A rate (0-1) against a log-scaled abscissa, legend top left."""
     ax.set_xscale("log")
     ax.set_ylim(0, 1.02)
@@ -373,7 +374,7 @@ def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
     curves = {name: points for name, points in curves.items() if points}
     if not curves:
         return None
-    fig, _ = _figure(9.0, 3.4)
+    fig, _ = new_figure(9.0, 3.4)
     ret, ba = fig.subplots(1, 2)
     for name, points in curves.items():
         steps = [p["timesteps"] for p in points]

@@ -79,6 +79,8 @@ BUILTIN_SUITES = (
     "multi/dev",
     "multi/nominal",
 )
+#: The env kwargs of ``paper`` and ``multi/paper``: the paper's conditions, faults given.
+PAPER_SUITE_KWARGS = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
 #: The suites of the board that ``fdigym bench`` runs by default.
 BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 #: The suites of the multi-fault track's board (``fdigym bench --track multi``).
@@ -182,8 +184,8 @@ def _paper_suite() -> Suite:
             }
         )
     episodes += [{"operating_point": 9.0, "faults": []}, {"operating_point": 8.5, "faults": []}]
-    env_kwargs = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
-    return Suite("paper", env_kwargs, [{"seed": k, "options": o} for k, o in enumerate(episodes)])
+    episodes = [{"seed": k, "options": o} for k, o in enumerate(episodes)]
+    return Suite("paper", dict(PAPER_SUITE_KWARGS), episodes)
 
 
 def builtin_suite(name: str, size: int | None = None) -> Suite:
@@ -192,9 +194,8 @@ def builtin_suite(name: str, size: int | None = None) -> Suite:
     if name == "paper":
         return _paper_suite()
     if name == "multi/paper":
-        paper = _paper_suite()
         episodes = [{"seed": k, "options": o} for k, o in enumerate(multi_paper_options())]
-        return Suite(name, paper.env_kwargs, episodes, env_id=MULTI_ENV_ID)
+        return Suite(name, dict(PAPER_SUITE_KWARGS), episodes, env_id=MULTI_ENV_ID)
     if name not in BUILTIN_SUITES:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
     n = SUITE_SIZES[name] if size is None else int(size)
