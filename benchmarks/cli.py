@@ -161,8 +161,14 @@ def _bench(args: BenchArgs) -> int:
 def _bench_multi(args: BenchArgs) -> int:
     """``fdigym bench --track multi``: the multi-fault track's entries on its suites, its
     board and page; exit status 1 when entries failed."""
-    from fdigym.benchmarks.multi_report import board_text, write_track_report
-    from fdigym.benchmarks.multi_track import run_track, track_board, track_entries, track_suites
+    from fdigym.benchmarks.multi_report import board_text, shipped_track, write_track_report
+    from fdigym.benchmarks.multi_track import (
+        run_track,
+        shipped_entries,
+        track_board,
+        track_entries,
+        track_suites,
+    )
     from fdigym.benchmarks.registry import CHECKPOINT_PREFIX, isolator_factory
 
     suites = track_suites([args.suite]) if args.suite is not None else track_suites()
@@ -170,11 +176,16 @@ def _bench_multi(args: BenchArgs) -> int:
     specs = (args.isolator or ([] if models else track_entries())) + models
     for spec in specs:
         isolator_factory(spec)
+    new_entry = args.suite is None and bool(args.isolator or models) and not args.recompute_all
+    shipped = shipped_track() if new_entry else None
     out = check_writable(args.out)
+    read = len(shipped_entries(suites, specs, shipped))
     print(
         f"fdigym bench --track multi: "
         f"{', '.join(f'{s.name} ({len(s.episodes)} episodes)' for s in suites)}, "
-        f"{len(specs)} isolator(s), report in {out}"
+        f"{len(specs)} isolator(s)"
+        + (f" and {read} shipped (each checked on a sample of its episodes)" if read else "")
+        + f", report in {out}"
     )
     started = time.perf_counter()
     results = run_track(
@@ -184,6 +195,8 @@ def _bench_multi(args: BenchArgs) -> int:
         workers=args.workers,
         time_limit_s=args.time_limit,
         progress_bar=not args.no_progress,
+        bounds=not args.no_bounds,
+        shipped=shipped,
     )
     board = track_board(results, suites)
     written = write_track_report(board, results, out)

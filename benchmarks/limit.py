@@ -80,11 +80,12 @@ TOLERANCE = 1e-3
 AMPLITUDE_LIMIT = 2.0
 #: The amplitude parameter of each shape with one (stuck: the held position, actuators only).
 AMPLITUDE = {"bias": "magnitude", "ramp": "magnitude", "sine": "magnitude", "drift": "rate"}
-_NO_NOISE = {"sensor": 0.0, "servo": 0.0, "process": 0.0}
+#: The noise of the hypotheses' simulations (none: the readings' noise is the likelihood's).
+NO_NOISE = {"sensor": 0.0, "servo": 0.0, "process": 0.0}
 
 
 @dataclass
-class _Episode:
+class LimitEpisode:
     """One episode as the limits see it: its profile, window, design and innovations."""
 
     episode: Episode
@@ -138,9 +139,9 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
             "metrics": column_metrics(suite, columns, float("nan")),
             "episodes": {
                 **columns,
-                "statistic": [_finite(g) for g in statistic],
+                "statistic": [finite(g) for g in statistic],
                 "log_odds": [
-                    _finite(x) if f else None for x, f in zip(log_odds, faulty, strict=True)
+                    finite(x) if f else None for x, f in zip(log_odds, faulty, strict=True)
                 ],
                 "snr": snr,
             },
@@ -151,7 +152,7 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
     return entries
 
 
-def _finite(x: float) -> float:
+def finite(x: float) -> float:
     """``x`` within JSON's numbers (a decisive hypothesis's infinite ratio as 1e300)."""
     return float(np.nan_to_num(x, nan=0.0, posinf=1e300, neginf=-1e300))
 
@@ -171,8 +172,8 @@ def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
             episodes = [Episode.resolve(quiet, int(s)) for s in seeds]
             found = _decide(_observe(suite, config, episodes), config, env_kwargs, prior)
             peaks += found[1]
-        finite = np.array([_finite(g) for g in peaks])
-        return FALSE_ALARMS.threshold(finite)
+        values = np.array([finite(g) for g in peaks])
+        return FALSE_ALARMS.threshold(values)
 
     pool = [f.to_dict() for f in _decoy_pool(suite)]
     key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), pool, _code_digest()]
@@ -210,7 +211,7 @@ def _decoy_pool(suite: Suite) -> list[Fault]:
     return [e.faults[0] for e in suite.episodes if e.faults]
 
 
-def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> list[_Episode]:
+def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> list[LimitEpisode]:
     """The episodes' readings (as the entries see them) and what the limits know of each."""
     dt = config.dt
     profiles = []
@@ -231,12 +232,12 @@ def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> li
     out = []
     for e, (fault, first, last), readings in zip(episodes, profiles, obs, strict=True):
         op, age = e.operating_point, e.deterioration
-        design = _design(op, age, config)
+        design = episode_design(op, age, config)
         trim = fault_free_readings(op, age, config.loop)
         eps = whitened_innovations(design, readings[: last + 1] - trim)[first:]
-        unit = signatures(design, _unit_profile(fault, last + 1, dt))[:, first:]
+        unit = signatures(design, unit_profile(fault, last + 1, dt))[:, first:]
         out.append(
-            _Episode(
+            LimitEpisode(
                 e,
                 fault,
                 bool(e.faults),
@@ -255,7 +256,9 @@ def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> li
 _DESIGNS: dict[tuple, InnovationFilter] = {}
 
 
-def _design(op: float, age: float, config: EnvConfig) -> InnovationFilter:
+def episode_design(op: float, age: float, config: EnvConfig) -> InnovationFilter:
+    """The steady-state Kalman filter of an episode's operating point and age under
+    ``config`` (its loop, sample time and noise), cached."""
     noise = config.noise
     key = (op, age, config.loop, config.dt, noise.sensor, noise.servo, noise.process)
     if key not in _DESIGNS:
@@ -266,7 +269,7 @@ def _design(op: float, age: float, config: EnvConfig) -> InnovationFilter:
 
 
 def _decide(
-    episodes: Sequence[_Episode],
+    episodes: Sequence[LimitEpisode],
     config: EnvConfig,
     env_kwargs: dict,
     prior: AmplitudePrior,
@@ -292,13 +295,13 @@ def _decide(
                     log_posterior[i, c] = np.inf if constant else -np.inf
                     continue
                 value = DEAD_VALUE if shape == "dead" else float(held[0])
-                fixed.append((i, c, _hypothesis(e.fault, name, value)))
+                fixed.append((i, c, hypothesis_fault(e.fault, name, value)))
             elif shape == "dead":
-                fixed.append((i, c, _hypothesis(e.fault, name, None)))
+                fixed.append((i, c, hypothesis_fault(e.fault, name, None)))
             else:
                 searched.append((i, c))
     if fixed:
-        sims = _innovations(episodes, [(i, f) for i, _, f in fixed], config, env_kwargs)
+        sims = simulated_innovations(episodes, [(i, [f]) for i, _, f in fixed], config, env_kwargs)
         for (i, c, _), eps in zip(fixed, sims, strict=True):
             cost[i, c] = float(np.sum((episodes[i].eps - eps) ** 2))
             log_posterior[i, c] = -0.5 * cost[i, c]
@@ -362,7 +365,7 @@ class AmplitudePrior:
         return float(np.log(max(sign * kernel / abs(a), 1e-300)))
 
 
-def _hypothesis(fault: Fault, component: str, amplitude: float | None) -> Fault:
+def hypothesis_fault(fault: Fault, component: str, amplitude: float | None) -> Fault:
     """The fault of ``fault``'s profile on ``component`` with ``amplitude`` (its shape's
     parameter; a stuck actuator's held position)."""
     key = AMPLITUDE.get(fault.shape, "value" if fault.shape == "stuck" else None)
@@ -373,7 +376,7 @@ def _hypothesis(fault: Fault, component: str, amplitude: float | None) -> Fault:
 
 
 def _search(
-    episodes: Sequence[_Episode],
+    episodes: Sequence[LimitEpisode],
     rows: Sequence[tuple[int, int]],
     config: EnvConfig,
     env_kwargs: dict,
@@ -392,11 +395,11 @@ def _search(
         # The first step's slope is the linearized signature; later ones are differences.
         points = (x,) if step == 0 else (x, x + h)
         hyps = [
-            (rows[r][0], _hypothesis(episodes[rows[r][0]].fault, COMPONENTS[rows[r][1]], float(v)))
+            (i, [hypothesis_fault(episodes[i].fault, COMPONENTS[c], float(v))])
             for p in points
-            for r, v in zip(going, p, strict=True)
+            for (i, c), v in zip([rows[r] for r in going], p, strict=True)
         ]
-        sims = _innovations(episodes, hyps, config, env_kwargs)
+        sims = simulated_innovations(episodes, hyps, config, env_kwargs)
         at = sims[: len(going)]
         residual = [episodes[rows[r][0]].eps - s for r, s in zip(going, at, strict=True)]
         cost = np.array([float(np.sum(r * r)) for r in residual])
@@ -419,7 +422,7 @@ def _search(
     return best, best_a, best_gain
 
 
-def _linear_amplitude(e: _Episode, c: int) -> float:
+def _linear_amplitude(e: LimitEpisode, c: int) -> float:
     """The amplitude of the linearized model's least-squares fit of ``c`` to the innovations
     (a stuck actuator: its trim position plus the fitted step)."""
     w = e.unit[c]
@@ -430,29 +433,29 @@ def _linear_amplitude(e: _Episode, c: int) -> float:
     return float(np.clip(a, -AMPLITUDE_LIMIT, AMPLITUDE_LIMIT))
 
 
-def _unit_profile(fault: Fault, samples: int, dt: float) -> np.ndarray:
+def unit_profile(fault: Fault, samples: int, dt: float) -> np.ndarray:
     """The fault's signal of amplitude 1 at each sample (a unit step for stuck and dead)."""
     t = np.arange(samples) * dt
     if fault.shape in REPLACING:
         return (t >= fault.onset).astype(float)
-    return _hypothesis(fault, fault.component, 1.0).apply(t, np.zeros(samples))
+    return hypothesis_fault(fault, fault.component, 1.0).apply(t, np.zeros(samples))
 
 
-def _innovations(
-    episodes: Sequence[_Episode],
-    hypotheses: Sequence[tuple[int, Fault]],
+def simulated_innovations(
+    episodes: Sequence[LimitEpisode],
+    hypotheses: Sequence[tuple[int, Sequence[Fault]]],
     config: EnvConfig,
     env_kwargs: dict,
 ) -> list[np.ndarray]:
     """Whitened innovations, samples first..last of its episode, of each noise-free simulated
-    ``(episode, fault)``."""
+    ``(episode, faults)``."""
     steps = max(episodes[i].last for i, _ in hypotheses)
     sims = simulate_observations(
         len(hypotheses),
         seed=0,
         steps=steps,
-        options=[{**episodes[i].episode.options, "faults": [fault]} for i, fault in hypotheses],
-        **{**env_kwargs, "obs_mode": "raw", "noise": _NO_NOISE},
+        options=[{**episodes[i].episode.options, "faults": list(f)} for i, f in hypotheses],
+        **{**env_kwargs, "obs_mode": "raw", "noise": NO_NOISE},
     )
     out = []
     for (i, _), sim in zip(hypotheses, sims, strict=True):

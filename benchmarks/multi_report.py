@@ -22,6 +22,8 @@ from matplotlib.figure import Figure
 
 from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
 from fdigym.benchmarks.plots import curve_axes, entry_styles, new_figure, render
+from fdigym.benchmarks.report import TIE_ODDS
+from fdigym.benchmarks.set_limit import SET_LIMIT
 from fdigym.benchmarks.storage import write_json_atomic
 from fdigym.metrics import SetKind
 
@@ -33,6 +35,14 @@ FIGURES = {
     "multi_delays": "Median delay of a pair's first and second isolated fault, on multi/test.",
 }
 PAIR_KINDS = [k.value for k in SetKind]
+#: What the track's limit knows and does, for the page.
+LIMIT_TEXT = (
+    f"{SET_LIMIT} (not ranked) knows each fault's time profile (shape, onset, ramp time, "
+    "period), the operating point and the engine age, not the components nor the amplitudes; "
+    "it names the most probable assignment of components to the faults from the readings up to "
+    "the last fault's deadline and declares each at its fault's deadline: it knows more than "
+    "any isolator, so no entry should score above it."
+)
 
 
 def board_text(board: dict) -> str:
@@ -50,10 +60,36 @@ def board_text(board: dict) -> str:
             f"{row['rank']:>4}  {row['entry'] + mark:<24} {row['worst']['score']:>6.3f} "
             f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
         )
+    limits = board.get("limit", {})
+    if any("score" in limits.get(s, {}) for s in suites):
+        cells = "  ".join(f"{_number(limits.get(s, {}).get('score')):>12}" for s in suites)
+        lines.append(f"{'':>4}  {SET_LIMIT + ' (bound)':<24} {'':>6} {'':>15}  {cells}")
+    lines += limit_lines(board)
     for suite, failed in board["failed"].items():
         for name, error in failed.items():
             lines.append(f"failed on {suite}: {name}: {error}")
     return "\n".join(lines)
+
+
+def limit_lines(board: dict) -> list[str]:
+    """Sentences on the limit: where it failed, and where it does not bound (entries score
+    above it, or are exact on episodes it got wrong at confident odds)."""
+    lines = []
+    for suite, found in board.get("limit", {}).items():
+        if "failed" in found:
+            lines.append(f"{SET_LIMIT} on {suite} (not ranked) failed: {found['failed']}")
+            continue
+        if found["above"]:
+            lines.append(
+                f"{SET_LIMIT} is NOT a bound on {suite}: {', '.join(found['above'])} score above it"
+            )
+        if found["confidently_beaten"]:
+            who = ", ".join(f"{n} {k}" for n, k in found["confidently_beaten"].items())
+            lines.append(
+                f"{SET_LIMIT} on {suite}: entries exact on episodes it got wrong at odds of "
+                f"{TIE_ODDS:g} to 1 or more ({who}): not a bound there"
+            )
+    return lines
 
 
 def write_track_report(board: dict, results: dict, out: str | Path) -> list[Path]:
@@ -113,6 +149,13 @@ def _markdown(board: dict) -> str:
             *[f"{row['suites'][s]['score']:.3f}" for s in suites],
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    limits = board.get("limit", {})
+    if limits:
+        scores = [_number(limits.get(s, {}).get("score")) for s in suites]
+        lines.append(
+            f"| | *{SET_LIMIT} (bound, not ranked)* | bound | | | " + " | ".join(scores) + " |"
+        )
+    lines += ["", LIMIT_TEXT, *[f"\n{line}" for line in limit_lines(board)]]
     for suite in suites:
         lines += ["", f"## {suite}", "", _suite_table(board, suite)]
     lines += [""] + [f"![{stem}]({stem}.png)\n\n{caption}\n" for stem, caption in FIGURES.items()]
@@ -146,6 +189,20 @@ def _suite_table(board: dict, suite: str) -> str:
             f"{_number(delays['first'], 2)} / {_number(delays['second'], 2)}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    limit = board.get("limit", {}).get(suite, {})
+    if "score" in limit:
+        cells = [
+            f"*{SET_LIMIT} (bound)*",
+            f"{limit['score']:.3f} [{limit['ci95'][0]:.3f}, {limit['ci95'][1]:.3f}]",
+            _number(limit["exact_set_accuracy"]),
+            _number(limit["jaccard"]),
+            _number(limit["fault_recall"]),
+            _number(limit["false_alarms_per_episode"]),
+            "-",
+            *[_number(limit["exact_by_kind"].get(k)) for k in kinds],
+            "-",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -176,9 +233,19 @@ def _html(board: dict, svgs: dict[str, bytes]) -> str:
         "isolators whose first declaration stands.</p>"
         + sortable_table("multi-board", _header(board), rows)
         + f"<p>{html.escape(board['groups_rule'])}</p>"
+        + "".join(f"<p>{html.escape(line)}</p>" for line in _limit_summary(board))
         + "".join(svg_figure(stem, svgs[stem], caption) for stem, caption in FIGURES.items())
     )
     return page("fdigym: the multi-fault track", body)
+
+
+def _limit_summary(board: dict) -> list[str]:
+    limits = board.get("limit", {})
+    scores = [
+        f"{s} {limits[s]['score']:.3f}" for s in board["suites"] if "score" in limits.get(s, {})
+    ]
+    head = [f"{SET_LIMIT} scores: {', '.join(scores)}. {LIMIT_TEXT}"] if scores else []
+    return head + limit_lines(board)
 
 
 def deadline_figure(board: dict, results: dict) -> Figure:
@@ -192,7 +259,13 @@ def deadline_figure(board: dict, results: dict) -> Figure:
         for name in names:
             curve = np.array(results[suite]["isolators"][name]["metrics"]["exact_vs_deadline"])
             ax.plot(curve[:, 0], curve[:, 1], label=name, **styles[name])
-        ax.axvline(results[suite]["suite"]["deadline_s"], color="grey", lw=0.8, ls=":")
+        deadline = results[suite]["suite"]["deadline_s"]
+        ax.axvline(deadline, color="grey", lw=0.8, ls=":")
+        limit = board.get("limit", {}).get(suite, {})
+        if "score" in limit:
+            ax.plot(
+                [deadline], [limit["score"]], "k*", ms=9, label=f"{SET_LIMIT} (at the deadline)"
+            )
         ax.set_title(suite, fontsize=9)
         curve_axes(ax, "deadline after each onset [s]", "exact-set accuracy within it")
     return fig

@@ -6,7 +6,8 @@ of ``board.json``.
 Single-fault entries run through :class:`fdigym.isolation.DeclareOnce` (their first
 declaration stands), so the board shows what an isolator built for one fault loses when a
 second one comes; entries that name sets (:data:`fdigym.benchmarks.registry.SET_ISOLATORS`,
-or any isolator with a true ``declares_sets``) run as they are.
+or any isolator with a true ``declares_sets``) run as they are. The track's limit
+(:mod:`fdigym.benchmarks.set_limit`) is computed per suite beside them and never ranked.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -22,15 +24,18 @@ import numpy as np
 
 from fdigym import __version__
 from fdigym.benchmarks.formats import MULTI_ENV_ID
-from fdigym.benchmarks.ranking import RESAMPLES, SEED, rank_groups
+from fdigym.benchmarks.ranking import RESAMPLES, SEED, percentile_interval, rank_groups
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
+from fdigym.benchmarks.report import TIE_ODDS
+from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
+from fdigym.benchmarks.shipped import verification_sample
 from fdigym.benchmarks.storage import write_json_atomic
 from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, load_suite
 from fdigym.benchmarks.workers import run_watched
 from fdigym.envs.rollout import run_set_episodes
 from fdigym.intervals import resampled_scores
 from fdigym.isolation import declares_sets, describe
-from fdigym.metrics import set_metrics, set_score_hits, set_tally
+from fdigym.metrics import SetTally, set_metrics, set_score_hits, set_tally
 
 RESULTS_SCHEMA = "fdigym.multi-results/1"
 RESULTS_FILE = "multi_results.json"
@@ -95,6 +100,52 @@ def evaluate_sets(spec: str, suite: Suite, progress: Callable[[int], None] | Non
     }
 
 
+def limit_task(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
+    """The suite's ``set-limit`` (a worker's task; progress counted in engine-steps)."""
+    steps = suite.config.max_steps
+    return set_limit_bound(suite, None if progress is None else lambda n: progress(n * steps))
+
+
+#: Kinds of the track's tasks: an entry on a suite, a suite's limit, and the check of a
+#: shipped entry (a re-run of a sample of its episodes on every suite).
+ENTRY, LIMIT, CHECK = "entry", "limit", "check"
+
+
+def shipped_entries(
+    suites: Sequence[Suite], specs: Sequence[str], document: dict | None
+) -> dict[str, dict[str, dict]]:
+    """Per built-in track entry not in ``specs``, its results on each of ``suites`` in the
+    shipped track ``document``: read only from a document of this fdigym version whose suites
+    have the same digests, and only for an entry that ran on all of them."""
+    if document is None or document.get("fdigym") != __version__:
+        return {}
+    found = document["suites"]
+    if any(found.get(s.name, {}).get("suite", {}).get("digest") != s.digest for s in suites):
+        return {}
+    return {
+        name: {s.name: found[s.name]["isolators"][name] for s in suites}
+        for name in track_entries()
+        if name not in specs
+        and all(found[s.name]["isolators"].get(name, {}).get("status") == "ok" for s in suites)
+    }
+
+
+def check_sets(
+    spec: str,
+    suites: Sequence[Suite],
+    rows: dict[str, list[int]],
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """``spec`` on the episodes ``rows[suite]`` of each suite: their declaration times, to
+    compare with the shipped ones (every episode runs with its own seed, so a part's records
+    are the whole run's)."""
+    found = {}
+    for suite in suites:
+        part = replace(suite, episodes=[suite.episodes[k] for k in rows[suite.name]])
+        found[suite.name] = evaluate_sets(spec, part, progress)["declared_at"]
+    return {"status": "ok", "declared_at": found}
+
+
 def run_track(
     suites: Sequence[Suite],
     specs: Sequence[str],
@@ -103,39 +154,102 @@ def run_track(
     workers: int | None = None,
     time_limit_s: float | None = 1800.0,
     progress_bar: bool = True,
+    bounds: bool = True,
+    shipped: dict | None = None,
 ) -> dict:
-    """Every entry of ``specs`` on every suite, at most ``workers`` at a time (each in a
-    watched worker: one that fails is recorded with its reason and the others go on);
-    ``multi_results.json`` written to ``out``. Returns the results by suite name."""
+    """Every entry of ``specs`` on every suite, and with ``bounds`` each suite's
+    ``set-limit``, at most ``workers`` at a time (each in a watched worker: one that fails is
+    recorded with its reason and the others go on); ``multi_results.json`` written to
+    ``out``. With a ``shipped`` track document, the built-in entries it holds for these suites
+    (:func:`shipped_entries`) are read from it once a random sample of their episodes
+    (:func:`~fdigym.benchmarks.shipped.verification_sample` of each suite) run again gives
+    the same declarations; an entry that differs is computed. Returns the results by suite
+    name (the limit under ``"bounds"``)."""
     from tqdm.auto import tqdm
 
-    jobs = [(suite, spec) for suite in suites for spec in specs]
-    total = sum(len(s.episodes) * s.config.max_steps for s, _ in jobs)
-    bar = tqdm(total=total, unit="engine-step", unit_scale=True, disable=not progress_bar)
-    tasks = [partial(evaluate_sets, spec, suite) for suite, spec in jobs]
-    what = [f"{spec} on {suite.name}" for suite, spec in jobs]
-    results = {s.name: {"suite": _suite_header(s), "isolators": {}} for s in suites}
+    readable = shipped_entries(suites, specs, shipped)
+    rng = np.random.default_rng()
+    samples = {
+        name: {s.name: verification_sample(len(s.episodes), rng) for s in suites}
+        for name in readable
+    }
+    jobs = [(ENTRY, suite, spec) for suite in suites for spec in specs]
+    jobs += [(LIMIT, suite, SET_LIMIT) for suite in suites] if bounds else []
+    jobs += [(CHECK, None, name) for name in readable]
+    results = {s.name: {"suite": _suite_header(s), "isolators": {}, "bounds": {}} for s in suites}
+    bar = tqdm(total=0, unit="engine-step", unit_scale=True, disable=not progress_bar)
     try:
-        for k, entry in run_watched(
-            tasks,
-            workers=workers or os.cpu_count() or 1,
-            time_limit_s=time_limit_s,
-            progress=bar.update,
-            what=what,
-        ):
-            suite, spec = jobs[k]
-            results[suite.name]["isolators"][spec] = entry
-            if entry["status"] != "ok":
-                bar.write(f"{what[k]}: failed: {entry.get('error')}")
+        redo = _run_jobs(jobs, suites, results, readable, samples, bar, workers, time_limit_s)
+        if redo:
+            again = [(ENTRY, suite, spec) for suite in suites for spec in redo]
+            _run_jobs(again, suites, results, {}, {}, bar, workers, time_limit_s)
     finally:
         bar.close()
+    order = [*specs, *readable]
     for found in results.values():  # in the order asked, whatever order they ended in
-        found["isolators"] = {n: found["isolators"][n] for n in specs if n in found["isolators"]}
+        found["isolators"] = {n: found["isolators"][n] for n in order if n in found["isolators"]}
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     document = {"schema": RESULTS_SCHEMA, "fdigym": __version__, "suites": results}
     write_json_atomic(folder / RESULTS_FILE, document)
     return results
+
+
+def _run_jobs(
+    jobs: list[tuple[str, Suite | None, str]],
+    suites: Sequence[Suite],
+    results: dict,
+    readable: dict[str, dict[str, dict]],
+    samples: dict[str, dict[str, list[int]]],
+    bar: Any,
+    workers: int | None,
+    time_limit_s: float | None,
+) -> list[str]:
+    """Run ``jobs`` in watched workers into ``results``: the shipped entries whose check
+    failed (to compute)."""
+    tasks, what, total = [], [], 0
+    for kind, suite, spec in jobs:
+        if kind == CHECK:
+            tasks.append(partial(check_sets, spec, suites, samples[spec]))
+            what.append(f"the check of shipped {spec}")
+            total += sum(len(samples[spec][s.name]) * s.config.max_steps for s in suites)
+            continue
+        task = limit_task if kind == LIMIT else partial(evaluate_sets, spec)
+        tasks.append(partial(task, suite))
+        what.append(f"{spec} on {suite.name}")
+        total += len(suite.episodes) * suite.config.max_steps
+    bar.total += total
+    bar.refresh()
+    redo = []
+    for k, entry in run_watched(
+        tasks,
+        workers=workers or os.cpu_count() or 1,
+        time_limit_s=time_limit_s,
+        progress=bar.update,
+        what=what,
+    ):
+        kind, suite, spec = jobs[k]
+        if kind == CHECK:
+            if _check_holds(entry, readable[spec], samples[spec]):
+                for name, shipped in readable[spec].items():
+                    results[name]["isolators"][spec] = {**shipped, "origin": "shipped"}
+            else:
+                bar.write(f"shipped {spec} differs from a re-run of a sample: computing it")
+                redo.append(spec)
+            continue
+        results[suite.name]["bounds" if kind == LIMIT else "isolators"][spec] = entry
+        if entry["status"] not in ("ok", "bound"):
+            bar.write(f"{what[k]}: failed: {entry.get('error')}")
+    return redo
+
+
+def _check_holds(entry: dict, shipped: dict[str, dict], rows: dict[str, list[int]]) -> bool:
+    if entry.get("status") != "ok":
+        return False
+    return all(
+        entry["declared_at"][name] == [found["declared_at"][k] for k in rows[name]]
+        for name, found in shipped.items()
+    )
 
 
 def _suite_header(suite: Suite) -> dict:
@@ -157,19 +271,12 @@ def track_board(results: dict, suites: Sequence[Suite]) -> dict:
         for n in results[suites[0].name]["isolators"]
         if all(results[s.name]["isolators"].get(n, {}).get("status") == "ok" for s in suites)
     ]
-    samples, scores = [], {}
+    samples, scores, limits = [], {}, {}
     for suite in suites:
-        entries = results[suite.name]["isolators"]
-        hits, classes = [], None
-        for name in names:
-            declared = np.array(entries[name]["declared_at"], dtype=float)
-            tally = set_tally([e.faults for e in suite.episodes], declared)
-            hit, classes = set_score_hits(tally, suite.deadline_s)
-            hits.append(hit)
-        suite_samples = resampled_scores(np.array(hits, dtype=float), classes, RESAMPLES, SEED)
+        suite_samples, scores[suite.name], limit = _score_suite(results[suite.name], suite, names)
         samples.append(suite_samples)
-        point = [entries[n]["metrics"]["score"] for n in names]
-        scores[suite.name] = rank_groups(names, point, suite_samples)["entries"]
+        if limit is not None:
+            limits[suite.name] = limit
     worst = {n: min(scores[s.name][n]["score"] for s in suites) for n in names}
     order = sorted(names, key=lambda n: -worst[n])
     index = [names.index(n) for n in order]
@@ -203,6 +310,68 @@ def track_board(results: dict, suites: Sequence[Suite]) -> dict:
         "groups_rule": ranking["rule"],
         "rows": rows,
         "failed": {s: f for s, f in failed.items() if f},
+        "limit": limits,
+    }
+
+
+def _score_suite(
+    found: dict, suite: Suite, names: Sequence[str]
+) -> tuple[np.ndarray, dict, dict | None]:
+    """One suite of the board: the entries' resampled scores, their scores with intervals and
+    rank groups, and the limit's cell (None without a limit)."""
+    entries = found["isolators"]
+    bound = found.get("bounds", {}).get(SET_LIMIT)
+    usable = bound is not None and bound.get("status") == "bound"
+    tallies = [_tally(suite, entries[n]) for n in names] + (
+        [_tally(suite, bound)] if usable else []
+    )
+    hits, classes = zip(*(set_score_hits(t, suite.deadline_s) for t in tallies), strict=True)
+    # The limit's row joins the same resamples (the entries' draws do not depend on it).
+    resampled = resampled_scores(np.array(hits, dtype=float), classes[0], RESAMPLES, SEED)
+    point = [entries[n]["metrics"]["score"] for n in names]
+    ranked = rank_groups(names, point, resampled[: len(names)])["entries"]
+    if bound is None:
+        return resampled[: len(names)], ranked, None
+    if not usable:
+        return resampled[: len(names)], ranked, {"failed": bound.get("error")}
+    limit = _limit_cell(bound, tallies, names, point, resampled[-1], suite)
+    return resampled[: len(names)], ranked, limit
+
+
+def _tally(suite: Suite, entry: dict) -> SetTally:
+    declared = np.array(entry["declared_at"], dtype=float)
+    return set_tally([e.faults for e in suite.episodes], declared)
+
+
+def _limit_cell(
+    bound: dict,
+    tallies: Sequence[SetTally],
+    names: Sequence[str],
+    scores: Sequence[float],
+    samples: np.ndarray,
+    suite: Suite,
+) -> dict[str, Any]:
+    """The limit on one suite (``tallies``: the entries', then the limit's) and whether it
+    bounds: entries scoring above it, and per entry the episodes it got exact where the limit
+    did not (``confidently``: where the limit chose its outcome at odds of
+    :data:`~fdigym.benchmarks.report.TIE_ODDS` to 1 or more, which a bound would not lose)."""
+    m = bound["metrics"]
+    exact = [t.exact_within(suite.deadline_s) for t in tallies]
+    confident = np.array([(o or 0.0) >= np.log(TIE_ODDS) for o in bound["log_odds"]])
+    beaten = {n: e & ~exact[-1] for n, e in zip(names, exact, strict=False)}
+    return {
+        "score": m["score"],
+        "ci95": percentile_interval(samples),
+        "exact_set_accuracy": m["exact_set_accuracy"],
+        "jaccard": m["jaccard"],
+        "fault_recall": m["fault_recall"]["value"],
+        "false_alarms_per_episode": m["false_alarms_per_episode"],
+        "exact_by_kind": {k: v["value"] for k, v in m["exact_by_kind"].items()},
+        "above": [n for n, x in zip(names, scores, strict=True) if x > m["score"] + 1e-12],
+        "beaten_episodes": {n: int(b.sum()) for n, b in beaten.items() if b.any()},
+        "confidently_beaten": {
+            n: int((b & confident).sum()) for n, b in beaten.items() if (b & confident).any()
+        },
     }
 
 

@@ -31,7 +31,8 @@ GROUP_RULE = (
 )
 
 
-def _interval(samples: np.ndarray) -> list[float]:
+def percentile_interval(samples: np.ndarray) -> list[float]:
+    """The 95 % percentile interval of bootstrap ``samples``."""
     low, high = np.percentile(samples, [2.5, 97.5])
     return [float(low), float(high)]
 
@@ -64,11 +65,11 @@ def rank_groups(names: Sequence[str], point: Sequence[float], samples: np.ndarra
     group, leader = 0, None
     widths = []
     for k, name in enumerate(names):
-        if leader is None or _interval(samples[leader] - samples[k])[0] > 0:
+        if leader is None or percentile_interval(samples[leader] - samples[k])[0] > 0:
             group, leader = group + 1, k
-        row = {"score": float(point[k]), "ci95": _interval(samples[k]), "group": group}
+        row = {"score": float(point[k]), "ci95": percentile_interval(samples[k]), "group": group}
         if k + 1 < len(names):
-            diff = _interval(samples[k] - samples[k + 1])
+            diff = percentile_interval(samples[k] - samples[k + 1])
             row["vs_next_ci95"] = diff
             widths.append((diff[1] - diff[0]) / 2)
         rows[name] = row

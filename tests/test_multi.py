@@ -275,6 +275,7 @@ def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):
 def test_the_shipped_track_reproduces_and_the_docs_page_shows_it():
     from fdigym.benchmarks.multi_report import DOCS_PAGE, MARKERS, docs_section, shipped_track
     from fdigym.benchmarks.multi_track import evaluate_sets, track_board, track_suites
+    from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
 
     shipped = shipped_track()
     assert shipped is not None and shipped["fdigym"] == fdigym.__version__
@@ -288,3 +289,30 @@ def test_the_shipped_track_reproduces_and_the_docs_page_shows_it():
     for spec in ("gps-voting-sets", "glr-sets", "mlp-glr-sets", "glr-bank"):
         again = evaluate_sets(spec, paper)
         assert again["declared_at"] == recorded[spec]["declared_at"], spec
+    bound = shipped["suites"]["multi/paper"]["bounds"][SET_LIMIT]
+    assert set_limit_bound(paper)["declared_at"] == bound["declared_at"]
+
+
+def test_a_new_entry_reads_the_shipped_entries_checked_and_recomputes_one_that_differs(tmp_path):
+    import copy
+
+    from fdigym.benchmarks.multi_report import shipped_track
+    from fdigym.benchmarks.multi_track import run_track, shipped_entries, track_suites
+
+    (paper,) = track_suites(["multi/paper"])
+    document = copy.deepcopy(shipped_track())
+    document["suites"] = {"multi/paper": document["suites"]["multi/paper"]}
+    recorded = document["suites"]["multi/paper"]["isolators"]
+    kept = {n: recorded[n] for n in ("gps-voting-sets", "glr-bank")}
+    original = copy.deepcopy(kept["glr-bank"]["declared_at"])
+    kept["glr-bank"]["declared_at"][0][0] = 1.23  # an edited record: not the entry's
+    document["suites"]["multi/paper"]["isolators"] = kept
+    assert set(shipped_entries([paper], ["cusum-gpv"], document)) == set(kept)
+    assert shipped_entries([paper], ["cusum-gpv"], {**document, "fdigym": "0.0.0"}) == {}
+    results = run_track(
+        [paper], ["cusum-gpv"], tmp_path, shipped=document, bounds=False, progress_bar=False
+    )
+    entries = results["multi/paper"]["isolators"]
+    assert list(entries)[0] == "cusum-gpv" and set(entries) == {"cusum-gpv", *kept}
+    assert entries["gps-voting-sets"]["origin"] == "shipped"
+    assert "origin" not in entries["glr-bank"] and entries["glr-bank"]["declared_at"] == original
