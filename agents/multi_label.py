@@ -3,23 +3,25 @@ component on the likelihood-ratio statistics of the GLR set bank, trained on ``m
 
 Features (:class:`SetFeatures`): the statistics of ``glr-sets``'s test
 (:mod:`fdigym.baselines.glr_sets`: six single and fifteen pair hypotheses, seven profiles
-each) as ``log(1 + Lambda_hp)``, the bank's stale-sensor flags and the operating point over 9;
-ready once the bank's start-up reference is learned. The readings of the GLR family are
-whitened by the env's noise, so the features read alike in every configuration where the
-linear model holds.
+each) as ``log(1 + Lambda_hp)``, each against the largest (so that how the hypotheses compare
+reads alike at any signal-to-noise ratio), and the largest itself; the bank's stale-sensor
+flags and the operating point over 9; ready once the bank's start-up reference is learned.
 
 Training episodes: those of ``multi/train``, each on an engine of any age at any power setting
-(drawn from its seed). Labels: per sample and component, whether that component's fault is
-active (the sample at or after its onset). The model (an MLP, two hidden layers) outputs a
+(drawn from its seed), in turn under each of :attr:`MultiLabelSettings.loops` (the regulator
+closed, and open: its statistics differ in what the loop feeds back) at the default noise.
+Labels: per sample and component, whether that component's fault is active (the sample at or
+after its onset). The model (an MLP, two hidden layers) outputs a
 logit per component; its training minimizes the binary cross-entropy on every ``stride``-th
 sample of the ready rows, keeping the weights of least loss on held-out episodes.
 
 Decision: a component whose logit stays above the threshold for ``persistence`` samples is
 declared (one per sample, the highest logit first). The first threshold is calibrated, as
 every entry's, on the fault-free engines of :data:`fdigym.isolation.FALSE_ALARMS` for its rate
-(the per-episode peaks of the largest logit, by the exponential tail); once a component is
-declared the others need ``second_threshold`` (an engine with a declared failure is not a
-fault-free engine: its level was chosen on ``multi/dev``), never above the first.
+(the per-episode peaks of the largest logit, by the exponential tail), and is never below
+:attr:`MultiLabelSettings.least_logit`: where noise is small the fault-free peaks are low and
+do not bound what a faulty engine's misfit does. Once a component is declared the others need
+the least logit (an engine with a declared failure is not a fault-free engine).
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ from fdigym.isolation import (
 )
 from fdigym.splits import SEED_RANGES
 
-FORMAT = "fdigym.multi-label/1"
+FORMAT = "fdigym.multi-label/2"
 NAME = "mlp-glr-sets"
 #: Episodes simulated at once while features are computed (memory stays bounded).
 CHUNK = 300
@@ -77,17 +79,27 @@ class MultiLabelSettings:
     batch_size: int = 4096
     learning_rate: float = 1e-3
     persistence: int = 5
-    #: The logit a component needs once another is declared: an engine with one failure
-    #: declared is not a fault-free one (chosen on multi/dev: 0.474 against 0.416 at the
-    #: first threshold, 0.456 at 2 and 0.418 at 0).
-    second_threshold: float = 1.0
+    #: The loops the training episodes run in, in turn (on 600 multi/dev episodes, with the
+    #: absolute statistics and a second threshold of 1: trained on both 0.511 against 0.474
+    #: trained closed only, in closed loop; 0.433 against 0.417 in open loop).
+    loops: tuple[str, ...] = ("closed", "open")
+    #: The least logit a declaration needs (odds of 20 to 1), and all a second one needs;
+    #: chosen on 600 multi/dev episodes in four configurations (closed loop, open loop, open
+    #: without noise, open with twice the noise): worst 0.374 against 0.200 without it (the
+    #: noise-free engines, where the calibrated threshold is -3.9) and 0.276 at 0.
+    least_logit: float = 3.0
     seed: int = 0
 
 
 class SetFeatures:
-    """The classifier's input per row and sample (module docstring) and whether it is ready."""
+    """The classifier's input per row and sample (module docstring) and whether it is ready.
 
-    features = 21 * 7 + 3 + 1
+    The statistics against the largest, on 600 multi/dev episodes (trained on both loops,
+    second threshold 1), against the statistics as they are: 0.506 / 0.511 in closed loop,
+    0.462 / 0.433 open, 0.386 / 0.339 open with twice the noise; noise free both 0.200 (the
+    least logit is what helps there)."""
+
+    features = 21 * 7 + 1 + 3 + 1
 
     def __init__(self, env_kwargs: dict | None = None):
         self.bank = GLRSetBank(env_kwargs=env_kwargs, threshold=np.inf, second_threshold=np.inf)
@@ -99,16 +111,23 @@ class SetFeatures:
         """Features ``(n, features)`` (float32) and readiness ``(n,)`` after this sample."""
         self.bank.act(obs, done)
         stats = np.log1p(self.bank.profile_statistics.reshape(len(obs), -1))
+        top = stats.max(axis=1, keepdims=True)
         flags = self.bank.stale_readings.astype(float)
         power = obs[:, 6:7] / 9.0
-        return np.hstack([stats, flags, power]).astype(np.float32), self.bank.referenced.copy()
+        features = np.hstack([stats - top, top, flags, power]).astype(np.float32)
+        return features, self.bank.referenced.copy()
 
 
 def set_dataset(
-    episodes: Sequence[Episode], stride: int, progress: Callable[[int], None] | None = None
+    episodes: Sequence[Episode],
+    stride: int,
+    progress: Callable[[int], None] | None = None,
+    env_kwargs: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Training rows of ``episodes`` (closed loop, default noise): features ``(rows, F)``,
-    labels ``(rows, 6)`` (each component's fault active) and each row's episode index."""
+    """Training rows of ``episodes`` in the configuration ``env_kwargs`` (default: closed
+    loop, default noise): features ``(rows, F)``, labels ``(rows, 6)`` (each component's
+    fault active) and each row's episode index."""
+    env_kwargs = dict(env_kwargs or {})
     X, Y, index = [], [], []
     for start in range(0, len(episodes), CHUNK):
         part = episodes[start : start + CHUNK]
@@ -117,12 +136,13 @@ def set_dataset(
             seed=[e.seed for e in part],
             options=[e.options for e in part],
             observe_operating_point=True,
+            **env_kwargs,
         )
         onset = np.full((len(part), len(COMPONENTS)), np.inf)
         for i, e in enumerate(part):
             for f in e.faults:
                 onset[i, COMPONENTS.index(f.component)] = f.onset
-        stream = SetFeatures()
+        stream = SetFeatures(env_kwargs)
         stream.reset(len(part))
         dt = EnvConfig().dt
         done = np.ones(len(part), dtype=bool)
@@ -200,7 +220,9 @@ class SetClassifier:
     def from_checkpoint(cls, path: str | Path, env_kwargs: dict | None = None) -> SetClassifier:
         """The classifier saved by :func:`train_set_classifier` at ``path``."""
         data = read_checkpoint(path, FORMAT, "a multi-label checkpoint of fdigym train")
-        settings = MultiLabelSettings(**data["settings"])
+        settings = MultiLabelSettings(
+            **{**data["settings"], "loops": tuple(data["settings"]["loops"])}
+        )
         model = build_model(SetFeatures.features, settings.hidden)
         model.load_state_dict(data["state_dict"])
         normalization = (data["mean"].numpy(), data["std"].numpy())
@@ -231,9 +253,9 @@ class SetClassifier:
         features, ready = self.features.update(obs, done)
         z = np.where(ready[:, None], self.logits(features), -np.inf)
         self.top_logit = z.max(axis=1)
-        first = np.inf if self.threshold is None else self.threshold
-        second = min(first, self.settings.second_threshold)
-        level = np.where(self._declared.any(axis=1), second, first)[:, None]
+        least = self.settings.least_logit
+        first = np.inf if self.threshold is None else max(self.threshold, least)
+        level = np.where(self._declared.any(axis=1), least, first)[:, None]
         self._above = np.where(z > level, self._above + 1, 0)
         due = (self._above >= self.settings.persistence) & ~self._declared
         choice = np.argmax(np.where(due, z, -np.inf), axis=1)
@@ -287,8 +309,15 @@ def train_set_classifier(
     torch.manual_seed(settings.seed)
     episodes = training_episodes(settings.episodes)
     bar = tqdm(total=len(episodes), unit="episode", desc="features", disable=not progress)
-    X, Y, index = set_dataset(episodes, settings.stride, bar.update)
+    parts = []
+    for j, loop in enumerate(settings.loops):
+        rows = np.arange(j, len(episodes), len(settings.loops))
+        X, Y, index = set_dataset(
+            [episodes[k] for k in rows], settings.stride, bar.update, {"loop": loop}
+        )
+        parts.append((X, Y, rows[index]))
     bar.close()
+    X, Y, index = (np.concatenate(column) for column in zip(*parts, strict=True))
     held = index >= int(0.9 * len(episodes))
     mean, std = X[~held].mean(axis=0), X[~held].std(axis=0) + 1e-3
     x = torch.from_numpy((X - mean) / std)

@@ -31,7 +31,8 @@ from fdigym.metrics import SetKind
 FIGURES = {
     "multi_deadline": "Exact-set accuracy (balanced over the kinds of episode) within a "
     "deadline after each fault's onset, on each suite.",
-    "multi_kinds": "Exact-set accuracy at the deadline by kind of episode, on multi/test.",
+    "multi_kinds": "Exact-set accuracy at the deadline by kind of episode, on multi/test (dashed: "
+    "the limit's).",
     "multi_delays": "Median delay of a pair's first and second isolated fault, on multi/test.",
 }
 PAIR_KINDS = [k.value for k in SetKind]
@@ -277,7 +278,8 @@ def _top(board: dict, count: int = 8) -> list[dict]:
 
 
 def kinds_figure(board: dict, suite: str) -> Figure:
-    """Grouped bars: exact-set accuracy by kind of episode, for the best entries."""
+    """Grouped bars: exact-set accuracy by kind of episode, for the best entries, and the
+    limit's (dashed)."""
     rows = _top(board)
     kinds = [k for k in PAIR_KINDS if k in rows[0]["suites"][suite]["exact_by_kind"]]
     fig, _ = new_figure(9.0, 3.6)
@@ -293,10 +295,20 @@ def kinds_figure(board: dict, suite: str) -> Figure:
             label=row["entry"],
             color=styles[row["entry"]]["color"],
         )
+    limit = board.get("limit", {}).get(suite, {}).get("exact_by_kind")
+    if limit:
+        ax.hlines(
+            [limit.get(kind, np.nan) for kind in kinds],
+            np.arange(len(kinds)) - width / 2,
+            np.arange(len(kinds)) + 0.8 - width / 2,
+            colors="black",
+            linestyles="--",
+            label=SET_LIMIT,
+        )
     ax.set_xticks(np.arange(len(kinds)) + 0.4 - width / 2, kinds)
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("exact-set accuracy at the deadline")
-    ax.legend(fontsize=6, ncol=4)
+    ax.legend(fontsize=6, ncol=5, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
     return fig
 

@@ -3,6 +3,7 @@ voting decode of sets and ``fdigym bench --track multi``."""
 
 import json
 import warnings
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -262,7 +263,9 @@ def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):
     assert info["train_episodes"] == 27 and info["rows"] > 0
     assert "fdigym train multi-label" in path.with_suffix(".md").read_text()
     iso = SetClassifier.from_checkpoint(path)
-    iso.threshold = -1e9  # every ready component is above it
+    assert iso.settings.loops == ("closed", "open")
+    iso.threshold = -1e9  # every ready component is above it, and above the least logit:
+    iso.settings = replace(iso.settings, least_logit=-1e9)
     options = [PAIR]
     declared = run_set_episodes(iso, options, seed=[5], env_kwargs=SHORT).declared_at
     # after the start-up reference, one component per sample, every one within 6 samples
@@ -270,6 +273,15 @@ def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):
     assert np.isfinite(times).all() and np.allclose(np.diff(times), 0.02)
     with pytest.raises(ValueError, match="checkpoint"):
         SetClassifier.from_checkpoint(tmp_path / "missing.pt")
+
+
+def test_the_classifiers_rows_are_those_of_the_loop_asked():
+    from fdigym.agents.multi_label import set_dataset, training_episodes
+
+    episodes = training_episodes(2)
+    closed, labels, _ = set_dataset(episodes, 50)
+    opened, same_labels, _ = set_dataset(episodes, 50, env_kwargs={"loop": "open"})
+    assert np.array_equal(labels, same_labels) and not np.allclose(closed, opened)
 
 
 def test_the_shipped_track_reproduces_and_the_docs_page_shows_it():
@@ -316,3 +328,20 @@ def test_a_new_entry_reads_the_shipped_entries_checked_and_recomputes_one_that_d
     assert list(entries)[0] == "cusum-gpv" and set(entries) == {"cusum-gpv", *kept}
     assert entries["gps-voting-sets"]["origin"] == "shipped"
     assert "origin" not in entries["glr-bank"] and entries["glr-bank"]["declared_at"] == original
+
+
+def test_the_classifier_declares_no_component_below_the_least_logit():
+    import torch
+
+    from fdigym.agents.multi_label import MultiLabelSettings, SetClassifier, SetFeatures
+
+    class Constant(torch.nn.Module):
+        def forward(self, x):
+            return torch.tensor([4.0, 2.0, -1.0, 3.5, 0.0, 2.9]).expand(len(x), 6)
+
+    width = SetFeatures.features
+    normalization = (np.zeros(width), np.ones(width))
+    iso = SetClassifier(Constant(), normalization, MultiLabelSettings(), SHORT, threshold=-1e9)
+    declared = run_set_episodes(iso, [PAIR], seed=[5], env_kwargs=SHORT).declared_at
+    # the calibrated threshold is far below: the least logit (3) decides, first and second
+    assert np.isfinite(declared[0]).tolist() == [True, False, False, True, False, False]
