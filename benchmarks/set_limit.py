@@ -219,8 +219,11 @@ def _decide(
             # Laplace's approximation of the likelihood integrated over the amplitude prior.
             score[r] = -0.5 * j + log_prior - 0.5 * log_det
     out = []
+    rows_of: dict[int, list[int]] = {}
+    for r, h in enumerate(hypotheses):
+        rows_of.setdefault(h.episode, []).append(r)
     for i, e in enumerate(episodes):
-        mine = [r for r, h in enumerate(hypotheses) if h.episode == i]
+        mine = rows_of[i]
         most = max(hypotheses[r].holding for r in mine)
         outcomes: dict[frozenset, list[float]] = {}
         for r in mine:
