@@ -39,8 +39,10 @@ BOARD_RULE = (
 )
 CURVES_CAPTION = (
     "Training curves of the shipped RL agents (from their model cards): the mean return of "
-    "the last training episodes (minus the Bayes risk, exploration included) and the balanced "
-    "accuracy on validation episodes of standard/train seeds, against decisions."
+    "the last training episodes, exploration included (minus the Bayes risk where a "
+    "declaration ends the episode; where it does not, as for ppo-scratch, the sum of the "
+    "declarations' rewards less the delay cost), and the balanced accuracy of the deployed "
+    "agent on validation episodes of standard/train seeds, against decisions."
 )
 
 

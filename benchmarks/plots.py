@@ -369,8 +369,9 @@ def entry_styles(names: list[str]) -> dict[str, dict]:
 
 
 def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
-    """RL training curves, one line per agent: the mean training return (minus the Bayes
-    risk, with exploration) and the validation balanced accuracy against decisions."""
+    """RL training curves, one line per agent: the mean training return (in the agent's
+    training protocol, with exploration) and the validation balanced accuracy against
+    decisions."""
     curves = {name: points for name, points in curves.items() if points}
     if not curves:
         return None

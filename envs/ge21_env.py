@@ -336,6 +336,18 @@ class GE21VectorEnv(VectorEnv):
         self._ones = np.ones(self.num_envs, dtype=bool)
         self._ones.flags.writeable = False
 
+    @property
+    def time(self) -> np.ndarray:
+        """Each row's time (s) of its current observation ``(num_envs,)``."""
+        return self._batch.time.copy()
+
+    @property
+    def component_onset(self) -> np.ndarray:
+        """Each row's onset (s) of a fault on each component ``(num_envs, 6)``, inf where the
+        component does not fail: the ground truth, for trainers that score declarations
+        themselves."""
+        return self._batch.component_onset.copy()
+
     def _seeds(self, seed: int | Sequence[int] | None) -> list[int]:
         if seed is None:
             return [int(s) for s in self.np_random.integers(SEED_BOUND, size=self.num_envs)]

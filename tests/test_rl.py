@@ -43,6 +43,38 @@ def test_action_repeat_sums_the_rewards_of_its_samples_and_masks_the_warm_up():
     assert total == pytest.approx(expected)  # row 1 watched: the same rewards, summed
 
 
+def test_open_declarations_are_judged_and_the_engine_goes_on():
+    kwargs = {**RISK, "episode_seconds": 3.0}
+    episodes = ([7, 7, 7], [{"operating_point": 6.0, "faults": [BIAS]}] * 3)
+    env = SB3VecEnv(
+        3, action_repeat=5, episodes=episodes, declaration_rewards=(1, -1, -10), **kwargs
+    )
+    env.reset()
+    extra, dones = [], []
+    for _ in range(30):  # decision k reads the observation at 0.1 k s
+        env.step_async(np.array([4, 2, 0]))  # N2 (the failing one), STP48, watching
+        _, reward, done, _ = env.step_wait()
+        extra.append(reward[:2] - reward[2])  # the same engine: watching's reward is shared
+        dones.append(done.copy())
+    extra = np.array(extra)
+    # Masked during the reference (8 decisions), false alarms until the 1.5 s onset, then
+    # correct for N2 and wrong for STP48; the episode ends at its horizon only.
+    assert np.array_equal(extra[:8], np.zeros((8, 2)))
+    assert np.array_equal(extra[8:15], np.full((7, 2), -10.0))
+    assert np.array_equal(extra[15:], np.tile([1.0, -1.0], (15, 1)))
+    assert not np.any(dones[:29]) and np.all(dones[29])
+
+
+def test_settings_choose_the_training_protocol():
+    assert RLSettings().training_env(1).declaration_rewards is None
+    open_ = RLSettings(declaration_rewards=[2, -1, -100])
+    assert open_.declaration_rewards == (2.0, -1.0, -100.0)
+    assert open_.training_env(1).declaration_rewards == (2.0, -1.0, -100.0)
+    for bad in ([1, -1], [0, -1, -10], [1, 1, -10], "big"):
+        with pytest.raises(ValueError, match="declaration_rewards"):
+            RLSettings(declaration_rewards=bad)
+
+
 def test_the_isolator_decides_where_training_decided():
     class Recorder:
         def __init__(self):
@@ -116,6 +148,49 @@ def test_ppo_training_improves_the_bayes_risk_over_the_initial_policy():
     after, _ = evaluate_policy(model, env, n_eval_episodes=32)
     # Measured: -10.0 before (a false alarm in every episode), -0.15 after.
     assert before < -5.0 and after > before + 3.0
+
+
+def test_open_declarations_teach_a_uniform_policy_which_component_failed():
+    """From SB3's uniform initial policy, which declares at 6 of 7 decisions: with every
+    declaration judged and the engine going on, a short MaskablePPO run learns to watch before
+    onset and to name the failed component after it (one of two, large bias faults)."""
+    import torch
+
+    kwargs = {
+        **RISK,
+        "episode_seconds": 3.0,
+        "fault_distribution": {
+            "probability": 1.0,
+            "components": ["N2", "PS3"],
+            "shapes": ["bias"],
+            "magnitude": [0.1],
+            "onset": [1.5, 1.5],
+        },
+    }
+    settings = RLSettings(
+        num_envs=16, n_steps=32, batch_size=256, learning_rate=1e-3, hidden=64, gamma=0.0
+    )
+    env = SB3VecEnv(16, action_repeat=5, declaration_rewards=(1.0, -1.0, -10.0), **kwargs)
+    env.seed(0)
+    model = build_model(settings, env)
+    model.learn(total_timesteps=16_384)
+    test = SB3VecEnv(16, action_repeat=5, **kwargs)
+    test.seed(1)
+    obs = test.reset()
+    failed = np.argmin(test.venv.component_onset, axis=1)  # each row's component index
+    before, after, named = [], [], []
+    for k in range(29):  # decision k reads the observation at 0.1 k s; onset at 1.5 s
+        probs = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs
+        probs = probs.detach().numpy()
+        if 8 <= k < 15:  # past the reference, before onset
+            before.append(probs[:, 0])
+        elif k >= 20:
+            after.append(probs[:, 0])
+            named.append(np.argmax(probs[:, 1:], axis=1) == failed)
+        obs = test.step(np.zeros(16, dtype=np.int64))[0]
+    # Measured: watching with probability 0.99 before onset, 4e-10 after, the failed component
+    # ranked first in every row's decisions.
+    assert np.mean(before) > 0.9 and np.mean(after) < 0.5 and np.mean(named) > 0.9
 
 
 def test_shipped_dqn_action_values_stay_within_the_reward_bounds():
@@ -639,6 +714,25 @@ def test_a_calibrated_agent_declares_only_above_the_fault_free_engines_level(tmp
     assert list(records.outcome) == ["correct", "correct_rejection"]
     agent.threshold = np.inf
     assert list(run_episodes(agent, [{"faults": [fault]}], seed=5).outcome) == ["missed"]
+
+
+def test_persistence_asks_the_same_declaration_above_the_level_decisions_in_a_row(monkeypatch):
+    settings = _scratch_settings(false_alarm_calibration=True, persistence=3)
+    model = build_model(settings, settings.training_env(1))
+    agent = RLIsolator(model.policy, settings, name="persistent", calibrate=False)
+    agent.reset(2)
+    # row 0 ranks N2 first at every decision; row 1 switches from N2 to STP48
+    script = iter(
+        (np.array([4, best]), np.array([level, 9.0]))
+        for best, level in [(4, 5.0), (4, 3.0), (2, 7.0), (2, 6.0)]
+    )
+    monkeypatch.setattr(agent, "declaration_levels", lambda seen: next(script))
+    persisted = np.array([agent.persisted_levels(np.array([0, 1]), None)[1] for _ in range(4)])
+    # the least of the last three levels, once three decisions agree
+    np.testing.assert_array_equal(persisted[:, 0], [-np.inf, -np.inf, 3.0, 3.0])
+    np.testing.assert_array_equal(persisted[:, 1], [-np.inf] * 4)
+    with pytest.raises(ValueError, match="persistence=3 is of the false-alarm calibration"):
+        _scratch_settings(persistence=3)
 
 
 def test_an_agent_without_a_teacher_ships_under_its_scratch_family():

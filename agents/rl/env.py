@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from fdigym.agents.features import GLR_FEATURES, GLR_PROFILES, GLRStream
 from fdigym.envs.ge21_env import GE21VectorEnv
 from fdigym.envs.reference import REFERENCE_TIME, StartupReference
-from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
+from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING, declared_component
 
 #: Observation kinds of the RL agents: the env's ``innovations`` mode, or
 #: :class:`GLRObservations` of its raw readings.
@@ -69,6 +69,24 @@ class GLRObservations:
         return np.minimum(out, self.bound)
 
 
+def checked_declaration_rewards(given: object) -> tuple[float, float, float] | None:
+    """The rewards ``(correct, wrong, false_alarm)`` of declarations that do not end the
+    episode (:class:`SB3VecEnv`), validated: ``correct > 0 > wrong``, ``false_alarm < 0``;
+    ``None`` (declarations end it) passes."""
+    if given is None:
+        return None
+    try:
+        rewards = tuple(float(r) for r in given)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        rewards = ()
+    if len(rewards) != 3 or not (rewards[0] > 0 > rewards[1] and rewards[2] < 0):
+        raise ValueError(
+            f"declaration_rewards={given!r} must be (correct, wrong, false_alarm) with "
+            "correct > 0 > wrong and false_alarm < 0, or None"
+        )
+    return rewards  # type: ignore[return-value]
+
+
 class SB3VecEnv(VecEnv):
     """A stable-baselines3 ``VecEnv`` over ``num_envs`` engines of the native vector env.
 
@@ -81,6 +99,12 @@ class SB3VecEnv(VecEnv):
     ``observations``, declarations while the start-up reference is learned are taken as
     watching, and so are those :attr:`shield` (a function of the observations handed out,
     set by the trainer) does not allow (:meth:`action_masks` says so to MaskablePPO).
+
+    With ``declaration_rewards`` ``(correct, wrong, false_alarm)``, a training protocol: a
+    declaration does not end the episode, it earns ``correct`` where its component has
+    failed, ``wrong`` where another has and ``false_alarm`` where none has (yet), and the
+    engine goes on being watched. Every decision then tells the agent what its declaration
+    would have been worth, rather than one declaration per episode.
     """
 
     def __init__(
@@ -90,9 +114,11 @@ class SB3VecEnv(VecEnv):
         action_repeat: int = 1,
         episodes: tuple[list[int], list[dict]] | None = None,
         observations: GLRObservations | None = None,
+        declaration_rewards: tuple[float, float, float] | None = None,
         **env_kwargs: Any,
     ):
         self.venv = GE21VectorEnv(num_envs=num_envs, autoreset_mode="same_step", **env_kwargs)
+        self.declaration_rewards = checked_declaration_rewards(declaration_rewards)
         self.observations = observations
         self.shield: Callable[[np.ndarray], np.ndarray] | None = None
         space = self.venv.single_observation_space if observations is None else observations.space
@@ -167,6 +193,9 @@ class SB3VecEnv(VecEnv):
         dones = np.zeros(n, dtype=bool)
         infos: list[dict] = [{} for _ in range(n)]
         actions = self._actions
+        if self.declaration_rewards is not None:
+            rewards += self._declaration_rewards(actions)
+            actions = np.full(n, KEEP_WATCHING, dtype=np.int64)
         for _ in range(self.action_repeat):
             obs, reward, terminated, truncated, info = self.venv.step(actions)
             actions = np.full(n, KEEP_WATCHING, dtype=np.int64)
@@ -195,6 +224,19 @@ class SB3VecEnv(VecEnv):
         if self.observations is not None:
             obs = self.observations.observe()
         return self._hand_out(obs), rewards.astype(np.float32), dones, infos
+
+    def _declaration_rewards(self, actions: np.ndarray) -> np.ndarray:
+        """What each row's declaration earns in the open-declaration protocol (0: watching),
+        judged at the time of the observation it was made on."""
+        correct, wrong, false_alarm = self.declaration_rewards  # type: ignore[misc]
+        rows = np.flatnonzero(actions > KEEP_WATCHING)
+        out = np.zeros(self.num_envs)
+        if rows.size:
+            onset, t = self.venv.component_onset[rows], self.venv.time[rows]
+            failed = onset <= t[:, None]
+            right = failed[np.arange(rows.size), declared_component(actions[rows])]
+            out[rows] = np.where(right, correct, np.where(failed.any(axis=1), wrong, false_alarm))
+        return out
 
     def close(self) -> None:
         self.venv.close()

@@ -46,15 +46,19 @@ dqn:
   learning_starts: 50000
 
 # MaskablePPO from scratch: no teacher, no shield, no imitation; the env's innovations
-# observation and the Bayes-risk reward, one decision per 5 samples, declarations masked
-# during the start-up reference. Its policy starts watching (declare_prior): from SB3's uniform
-# initial policy (learning rate 3e-4 or 1e-4, entropy 0.01 or 0.001) every validation episode
-# ended in a false alarm at its first allowed decision after 400k decisions. Chosen on
-# validation episodes of standard/train seeds: a prior of 0.05 and 10 epochs per rollout
-# (0.01 and 4 epochs learned to watch but had not declared after 400k decisions). A delay
-# cost of 0.3 or 1.0 per second instead of the board's 0.1 reached about the same balanced
-# accuracy by 0.8-0.9 M decisions (0.47-0.53 against 0.43-0.53) and false-alarmed in 10-14 %
-# of the fault-free validation engines (0-3 % at 0.1).
+# observation, one decision per 5 samples, declarations masked during the start-up reference.
+# Trained with declarations that do not end the episode (declaration_rewards: +1 for the failed
+# component, -1 for another, -10 before any fault), so that every decision's declaration is
+# judged rather than one per episode, undiscounted over nothing (gamma 0: a declaration no
+# longer changes what comes after it), from SB3's uniform initial policy. Deployed, the first
+# declaration ends the episode, and it needs the policy's log-odds of it against watching above
+# the false-alarm specification's level at 10 decisions in a row naming the same component.
+# Chosen on validation episodes of standard/train seeds (balanced accuracy): with declarations
+# ending the episode 0.57 in 3.6 M decisions (a watching initial prior of 0.05; from the
+# uniform policy every episode a false alarm); open declarations 0.78 in 0.2 M, 0.83-0.84 at
+# 0.45-1.05 M (entropy 0.003 or 0.01), at persistence 1; persistence 10 / 15 on the entropy
+# 0.01 policy 0.904 / 0.901 (0.836 at 1). A false alarm of -100 instead of -10: the policy
+# stopped declaring within 100k decisions and never started again.
 ppo-scratch:
   algo: ppo
   env: fdigym/GE21-v0
@@ -63,12 +67,15 @@ ppo-scratch:
   warm_start: null
   shield: false
   false_alarm_calibration: true  # the false-alarm specification, as every entry's
-  declare_prior: 0.05
+  persistence: 10
+  declaration_rewards: [1.0, -1.0, -10.0]
+  declare_prior: null
+  gamma: 0.0
   critic_warm_up: 0
-  n_timesteps: !!float 3.6e6
+  n_timesteps: !!float 1.2e6
   learning_rate: !!float 3e-4
-  ent_coef: 0.003
+  ent_coef: 0.01
   n_epochs: 10
   clip_range: 0.2
   target_kl: null
-  curve_points: 12
+  curve_points: 8

@@ -63,7 +63,8 @@ class RLIsolator:
     leading component is declared wherever the shield passes. It is the agent's ablation,
     what its shield and teacher achieve without reinforcement learning. An agent trained with
     ``false_alarm_calibration`` declares only where its policy's log-odds of the declaration
-    against watching pass :attr:`threshold`, calibrated on the first reset (``calibrate``)."""
+    against watching pass :attr:`threshold`, calibrated on the first reset (``calibrate``), at
+    :attr:`RLSettings.persistence` decisions in a row naming the same component."""
 
     family = Family.RL
 
@@ -156,6 +157,7 @@ class RLIsolator:
         key = [
             "rl-declaration",
             weights_digest(self.policy.state_dict()),
+            self.settings.persistence,
             self.env_kwargs,
             FALSE_ALARMS.key(),
         ]
@@ -188,7 +190,7 @@ class RLIsolator:
             for k in range(obs.shape[1]):
                 rows = self._deciding(obs[:, k], done)
                 if rows.size:
-                    _, level = self.declaration_levels(self._seen(obs[:, k], rows))
+                    _, level = self.persisted_levels(rows, self._seen(obs[:, k], rows))
                     peak[rows] = np.maximum(peak[rows], level)
             peaks.append(peak)
         return np.concatenate(peaks)
@@ -203,6 +205,18 @@ class RLIsolator:
         level = logits[np.arange(len(best)), best] - logits[:, KEEP_WATCHING]
         return best, level
 
+    def persisted_levels(self, rows: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The deciding ``rows``' declarations (:meth:`declaration_levels` of ``seen``) and
+        their levels persisted over the rows' last :attr:`RLSettings.persistence` decisions:
+        the least of those decisions' levels where all ranked the same declaration first,
+        ``-inf`` where they did not (or the row has made fewer)."""
+        best, level = self.declaration_levels(seen)
+        self._recent_best[rows] = np.roll(self._recent_best[rows], 1, axis=1)
+        self._recent_level[rows] = np.roll(self._recent_level[rows], 1, axis=1)
+        self._recent_best[rows, 0], self._recent_level[rows, 0] = best, level
+        same = np.all(self._recent_best[rows] == best[:, None], axis=1)
+        return best, np.where(same, self._recent_level[rows].min(axis=1), -np.inf)
+
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         if self._calibration_pending:
             self._calibration_pending = False
@@ -210,6 +224,9 @@ class RLIsolator:
         self.n = int(n_envs)
         self._since_ready = np.full(self.n, -1, dtype=np.int64)
         self._samples = np.zeros(self.n, dtype=np.int64)
+        persistence = (self.n, self.settings.persistence)
+        self._recent_best = np.full(persistence, KEEP_WATCHING, dtype=np.int64)
+        self._recent_level = np.full(persistence, -np.inf)
         if self.observations is not None:
             self.observations.reset(self.n)
 
@@ -234,13 +251,14 @@ class RLIsolator:
         return obs[rows] if self.observations is None else self.observations.observe(rows)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        rows = self._deciding(obs, np.asarray(done, dtype=bool))
+        obs, done = np.asarray(obs), np.asarray(done, dtype=bool)
+        rows = self._deciding(obs, done)
+        self._recent_best[done], self._recent_level[done] = KEEP_WATCHING, -np.inf
         actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
         if rows.size:
             seen = self._seen(obs, rows)
             if self.settings.false_alarm_calibration:
-                chosen, level = self.declaration_levels(seen)
+                chosen, level = self.persisted_levels(rows, seen)
                 actions[rows] = np.where(level > self.threshold, chosen, KEEP_WATCHING)
                 return actions
             with torch_threads(self.threads):

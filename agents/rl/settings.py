@@ -11,7 +11,12 @@ from typing import Any
 
 import yaml
 
-from fdigym.agents.rl.env import OBSERVATIONS, GLRObservations, SB3VecEnv
+from fdigym.agents.rl.env import (
+    OBSERVATIONS,
+    GLRObservations,
+    SB3VecEnv,
+    checked_declaration_rewards,
+)
 from fdigym.checks import numeric_fields
 from fdigym.envs.config import BayesRisk
 
@@ -47,6 +52,11 @@ class RLSettings:
     # Inside, a declaration on a smaller lead is one the Bayes risk was trained on; outside,
     # the teacher's evidence on an ambiguous lead is what open-loop wander reads as a fault
     shield_margin_off_envelope: float | None = None
+    # Training protocol. None: a declaration ends the episode (the env's, and the board's).
+    # (correct, wrong, false_alarm): a declaration earns these and the engine goes on
+    # (SB3VecEnv's declaration_rewards), so that every decision's declaration is judged,
+    # not one per episode. Deployed, the first declaration ends the episode.
+    declaration_rewards: tuple[float, float, float] | None = None
     timesteps: int = 800_000  # decisions (each ``action_repeat`` engine samples)
     num_envs: int = 128
     action_repeat: int = 5
@@ -77,6 +87,10 @@ class RLSettings:
     # fdigym.isolation.FALSE_ALARMS (never below 0, its own choice): the false-alarm
     # specification every entry is held to, for an agent without a shield
     false_alarm_calibration: bool = False
+    # With false_alarm_calibration: decisions in a row that must rank the same declaration
+    # first above the level (calibrated with it): a fault's evidence persists, a fault-free
+    # engine's noise peaks do not, so the level can be lower
+    persistence: int = 1
     learning_rate: float = 3e-5
     gamma: float = 1.0
     hidden: int = 256
@@ -129,13 +143,28 @@ class RLSettings:
                 "false_alarm_calibration is for PPO without a shield (a shielded agent's "
                 "shield is calibrated already)"
             )
+        object.__setattr__(
+            self, "declaration_rewards", checked_declaration_rewards(self.declaration_rewards)
+        )
         if self.shield and self.observations != "glr":
             raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
         for name in ("shield_margin", "shield_margin_off_envelope"):
             value = getattr(self, name)
             if not (value is None and name == "shield_margin_off_envelope") and not value >= 0:
                 raise ValueError(f"{name}={value!r} must be a number >= 0")
-        for name in ("timesteps", "num_envs", "action_repeat", "episodes", "threads"):
+        if self.persistence > 1 and not self.false_alarm_calibration:
+            raise ValueError(
+                f"persistence={self.persistence!r} is of the false-alarm calibration: set "
+                "false_alarm_calibration too"
+            )
+        for name in (
+            "timesteps",
+            "num_envs",
+            "action_repeat",
+            "episodes",
+            "threads",
+            "persistence",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
         if not 0.0 <= self.curriculum_fraction < 1.0:
@@ -183,7 +212,11 @@ class RLSettings:
     def training_env(self, num_envs: int, **kwargs: Any) -> SB3VecEnv:
         """The SB3 env of training with ``num_envs`` rows (``kwargs``: the adapter's)."""
         return SB3VecEnv(
-            num_envs, observations=self.make_observations(), **kwargs, **self.env_kwargs
+            num_envs,
+            observations=self.make_observations(),
+            declaration_rewards=self.declaration_rewards,
+            **kwargs,
+            **self.env_kwargs,
         )
 
 

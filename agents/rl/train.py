@@ -80,10 +80,9 @@ class LearningCurve(BaseCallback):
 
     def measure(self, steps: int) -> dict:
         """One point of the curve at ``steps`` decisions."""
-        # the policy's own choices: its false-alarm calibration is the deployed agent's
-        isolator = RLIsolator(
-            self.model.policy, self.settings, name=self.settings.algo, calibrate=False
-        )
+        # the deployed agent, its false-alarm calibration included: early stopping keeps the
+        # policy the board scores (a policy's own choices false-alarm far more often)
+        isolator = RLIsolator(self.model.policy, self.settings, name=self.settings.algo)
         seeds, options = self.validation
         risk = BayesRisk(**self.settings.bayes_risk)
         metrics = validation_metrics(isolator, options, seed=seeds, risk=risk)
