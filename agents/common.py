@@ -37,8 +37,11 @@ CALIBRATION_CODE = ("fdigym.envs", "fdigym.baselines", "fdigym.agents")
 SHIPPED_CLASSIFIERS = ("mlp-gpv", "cnn-raw", "tcn-both", "mlp-innov", "minirocket-raw", "mlp-glr")
 SHIPPED_AGENTS = ("ppo", "dqn", "ppo-scratch")
 SHIPPED = SHIPPED_CLASSIFIERS + SHIPPED_AGENTS
-#: The shipped model of the multi-fault track (:mod:`fdigym.agents.multi_label`).
+#: The shipped models of the multi-fault track: its classifier
+#: (:mod:`fdigym.agents.multi_label`) and its RL agent (:mod:`fdigym.agents.rl.set_agent`).
 SHIPPED_SET_CLASSIFIERS = ("mlp-glr-sets",)
+SHIPPED_SET_AGENTS = ("ppo-sets",)
+SHIPPED_SET_MODELS = SHIPPED_SET_CLASSIFIERS + SHIPPED_SET_AGENTS
 #: Where the shipped models and their cards live (the package ``fdigym.agents.pretrained``).
 PRETRAINED_FOLDER = Path(__file__).parent / "pretrained"
 
@@ -63,9 +66,9 @@ def model_card(model: torch.nn.Module, checkpoint: Path | None, info: dict) -> d
 def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:
     """Path of a shipped checkpoint (in ``folder``, where ``fdigym train pretrained --out``
     wrote it; :data:`PRETRAINED_FOLDER` by default); ``ValueError`` when it is not there."""
-    if name not in SHIPPED + SHIPPED_SET_CLASSIFIERS:
+    if name not in SHIPPED + SHIPPED_SET_MODELS:
         raise ValueError(
-            f"no shipped model {name!r}; shipped: {list(SHIPPED + SHIPPED_SET_CLASSIFIERS)}"
+            f"no shipped model {name!r}; shipped: {list(SHIPPED + SHIPPED_SET_MODELS)}"
         )
     path = (PRETRAINED_FOLDER if folder is None else Path(folder)) / f"{name}.pt"
     if not path.is_file():

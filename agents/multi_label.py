@@ -158,14 +158,15 @@ def set_dataset(
     return np.concatenate(X), np.concatenate(Y), np.concatenate(index)
 
 
-def training_episodes(n: int) -> list[Episode]:
-    """The first ``n`` episodes of ``multi/train`` (its generator on its seeds), each on an
-    engine of any age (deterioration 0-1) at any power setting (1-9), drawn from its seed:
-    the engines the threshold is calibrated on, which ``multi/train`` alone never shows."""
+def training_episodes(n: int, first: int = 0) -> list[Episode]:
+    """``n`` episodes of ``multi/train`` from its ``first`` (its generator on its seeds), each
+    on an engine of any age (deterioration 0-1) at any power setting (1-9), drawn from its
+    seed: the engines the threshold is calibrated on, which ``multi/train`` alone never
+    shows."""
     start = SEED_RANGES["multi/train"][0]
     config = EnvConfig()
     episodes = []
-    for k in range(n):
+    for k in range(first, first + n):
         seed = start + k
         rng = np.random.default_rng([seed, 1])
         options = {

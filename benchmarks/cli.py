@@ -24,7 +24,8 @@ from fdigym.benchmarks.commands import (
     add_arguments,
     from_namespace,
 )
-from fdigym.benchmarks.storage import check_writable, checkpoint_path
+from fdigym.benchmarks.storage import check_writable
+from fdigym.benchmarks.train_cli import train_command
 from fdigym.checks import parse_json
 
 
@@ -333,81 +334,6 @@ def _reproduce(args: ReproduceArgs) -> int:
     return 0
 
 
-def _train(args: TrainArgs) -> int:
-    import shlex
-
-    from fdigym.agents.sweep import run_sweep, summary, train_model
-
-    command = "fdigym " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    progress = not args.no_progress
-    if args.what == "multi-label":
-        return _train_multi_label(args, command, check_writable(args.out or "runs/models"))
-    if args.what == "pretrained":
-        from fdigym.agents.common import PRETRAINED_FOLDER
-        from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
-        from fdigym.agents.rl import RLSettings
-        from fdigym.agents.train import ClassifierSettings
-
-        out = check_writable(args.out) if args.out else PRETRAINED_FOLDER
-        jobs = [
-            ("classifier", k, ClassifierSettings.for_kind(k, seed=args.seed)) for k in CLASSIFIERS
-        ]
-        jobs += [("rl", a, RLSettings.of_entry(a, seed=args.seed)) for a in AGENTS]
-        _train_multi_label(args, command, out)
-        # The agents read the classifiers just trained into ``out`` (their teacher).
-        rows = [
-            summary(
-                train_model(
-                    w, n, out / f"{n}.pt", c, progress=progress, command=command, teachers=out
-                )
-            )
-            for w, n, c in jobs
-        ]
-    else:
-        name = args.kind if args.what == "classifier" else args.rl_entry
-        settings = args.classifier_settings() if args.what == "classifier" else args.rl_settings()
-        out = str(checkpoint_path(args.out or f"runs/models/{name}.pt"))
-        if args.seeds is None:
-            if args.executor != "local":
-                raise ValueError("--executor ray trains a sweep: give --seeds too")
-            card = train_model(args.what, name, out, settings, progress=progress, command=command)
-            rows = [summary(card)]
-        else:
-            rows = run_sweep(
-                args.what,
-                name,
-                out,
-                settings,
-                args.seeds,
-                executor=args.executor,
-                progress=progress,
-                command=command,
-            )
-    for r in rows:
-        delay = r["median_delay_s"]
-        print(
-            f"{r['kind']} (seed {r['seed']}): {r['training_seconds']} s; validation balanced "
-            f"accuracy {r['balanced_accuracy']:.3f}, A8 recall {r['a8_recall']:.2f}, false-alarm "
-            f"rate {r['false_alarm_rate']:.3f}, median delay "
-            + ("none (no correct isolation)" if delay is None else f"{delay:.2f} s")
-        )
-    return 0
-
-
-def _train_multi_label(args: TrainArgs, command: str, folder: Path) -> int:
-    """``fdigym train multi-label``: ``mlp-glr-sets`` into ``folder``."""
-    from fdigym.agents.multi_label import NAME, MultiLabelSettings, train_set_classifier
-
-    path = folder / f"{NAME}.pt"
-    settings = MultiLabelSettings(seed=args.seed)
-    info = train_set_classifier(path, settings, progress=not args.no_progress, command=command)
-    print(
-        f"{NAME}: {path} ({info['rows']} rows of {info['train_episodes']} training episodes, "
-        f"{info['training_seconds']:.0f} s, validation loss {info['validation_loss']:.4f})"
-    )
-    return 0
-
-
 def _perf(args: PerfArgs) -> int:
     from fdigym.benchmarks.perf import perf_markdown, run_perf
 
@@ -439,7 +365,7 @@ COMMANDS = {
         ReproduceArgs,
         _reproduce,
     ),
-    "train": ("train learned isolators (classifiers, RL agents)", TrainArgs, _train),
+    "train": ("train learned isolators (classifiers, RL agents)", TrainArgs, train_command),
     "perf": ("speed benchmarks P1-P4 and isolator costs, as ratios", PerfArgs, _perf),
 }
 

@@ -207,8 +207,9 @@ class TrainArgs:
     """``fdigym train``."""
 
     what: str = positional(
-        "one classifier, one RL agent, the multi-fault track's classifier, or every shipped model",
-        choices=["classifier", "rl", "multi-label", "pretrained"],
+        "one classifier, one RL agent, the multi-fault track's classifier or RL agent, or "
+        "every shipped model",
+        choices=["classifier", "rl", "multi-label", "rl-sets", "pretrained"],
     )
     kind: str = option("mlp-gpv", "classifier family", choices=list(ARCHITECTURES))
     algo: str = option("ppo", "RL algorithm", choices=["ppo", "dqn"])
@@ -243,7 +244,7 @@ class TrainArgs:
     )
     timesteps: int | None = option(
         None,
-        "RL decisions (each action_repeat samples; default: the algorithm's settings)",
+        "RL decisions (each action_repeat samples; default: the algorithm's or rl-sets' settings)",
         type=positive_int,
     )
     seed: int = option(0, "training seed", type=seed_argument)

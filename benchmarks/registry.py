@@ -43,6 +43,8 @@ SET_ISOLATORS: dict[str, str] = {
     "gps-voting-sets": "fdigym.baselines.gps:GPSVotingSets",
     "glr-sets": "fdigym.baselines.glr_sets:GLRSetBank",
     "mlp-glr-sets": "fdigym.agents.pretrained:mlp_glr_sets",
+    "ppo-sets": "fdigym.agents.pretrained:ppo_sets",
+    "ppo-sets-no-policy": "fdigym.agents.pretrained:ppo_sets_no_policy",
 }
 ENTRY_POINT_GROUP = "fdigym.isolators"
 

@@ -232,6 +232,56 @@ def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:
     return windows.min(axis=-1).max(axis=1)
 
 
+def persistent_declaration_level(
+    best: np.ndarray, level: np.ndarray, persistence: int, floor: float = -np.inf
+) -> np.ndarray:
+    """Per episode, the highest threshold at which :class:`PersistentDeclarations` declares.
+
+    Parameters
+    ----------
+    best, level : ndarray (episodes, decisions)
+        Each decision's first-ranked declaration and its level (``-inf``: none).
+    persistence : int
+        Decisions in a row that must rank the same declaration first above the threshold.
+    floor : float
+        The least threshold calibrated: lower peaks are returned as ``floor`` (a threshold is
+        never below it, where every such episode is alike, and the tail fit of
+        :func:`tail_threshold` needs finite peaks).
+    """
+    if persistence < 1 or persistence > level.shape[1]:
+        raise ValueError(f"persistence={persistence!r} must be in 1..{level.shape[1]}")
+    least = sliding_window_view(np.asarray(level, dtype=float), persistence, axis=1).min(axis=2)
+    named = sliding_window_view(np.asarray(best), persistence, axis=1)
+    same = np.all(named == named[:, :, :1], axis=2)
+    return np.maximum(np.where(same, least, -np.inf).max(axis=1), floor)
+
+
+class PersistentDeclarations:
+    """A declaration rule kept per row: declare what the decisions rank first once the same
+    declaration has been ranked first above the threshold at ``persistence`` decisions in a
+    row (:func:`persistent_declaration_level` calibrates its threshold); after a declaration
+    the row's run starts again."""
+
+    def __init__(self, n: int, persistence: int):
+        self.persistence = int(persistence)
+        self._run = np.zeros(int(n), dtype=np.int64)
+        self._named = np.full(int(n), -1, dtype=np.int64)
+
+    def clear(self, rows: np.ndarray) -> None:
+        """Rows beginning a new episode."""
+        self._run[rows], self._named[rows] = 0, -1
+
+    def decide(
+        self, rows: np.ndarray, best: np.ndarray, level: np.ndarray, threshold: float
+    ) -> np.ndarray:
+        """Whether each of the deciding ``rows`` declares its ``best`` now."""
+        above = level > threshold
+        run = np.where(above, np.where(self._named[rows] == best, self._run[rows] + 1, 1), 0)
+        go = run >= self.persistence
+        self._run[rows], self._named[rows] = np.where(go, 0, run), np.where(above, best, -1)
+        return go
+
+
 def tail_threshold(
     peaks: np.ndarray, rate: float, floor: float = 0.0, quantile: float = TAIL_QUANTILE
 ) -> float:

@@ -183,9 +183,11 @@ def test_bench_model_scores_a_freshly_trained_checkpoint(tmp_path, capsys):
 
 def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
     import fdigym.agents.multi_label as multi_label
+    import fdigym.agents.rl.set_training as set_training
     import fdigym.agents.sweep as sweep
     from fdigym.agents.pretrained import AGENTS, CLASSIFIERS
     from fdigym.agents.rl import RLSettings
+    from fdigym.agents.rl.set_agent import SetAgentSettings
     from fdigym.agents.train import ClassifierSettings
 
     calls = record_training(monkeypatch, sweep)
@@ -195,9 +197,24 @@ def test_train_pretrained_passes_the_shipped_budgets(tmp_path, monkeypatch):
         sets.append((out, settings))
         return {"rows": 1, "train_episodes": 1, "training_seconds": 1.0, "validation_loss": 0.5}
 
+    def record_agent(out, settings, teachers, progress, command):
+        sets.append((out, settings, teachers))
+        validation = {"score": 0.5}
+        return {
+            "training_seconds": 1,
+            "recorded_episodes": 1,
+            "validation": validation,
+            "selected_timesteps": 1,
+        }
+
     monkeypatch.setattr(multi_label, "train_set_classifier", record_sets)
+    monkeypatch.setattr(set_training, "train_set_agent", record_agent)
+    (tmp_path / "mlp-glr-sets.pt").write_bytes(b"")  # what the recorder would have written
     assert main(["train", "pretrained", "--out", str(tmp_path), "--no-progress"]) == 0
-    assert sets == [(tmp_path / "mlp-glr-sets.pt", multi_label.MultiLabelSettings())]
+    assert sets == [
+        (tmp_path / "mlp-glr-sets.pt", multi_label.MultiLabelSettings()),
+        (tmp_path / "ppo-sets.pt", SetAgentSettings(), tmp_path),  # on the mlp-glr-sets there
+    ]
     names = [*CLASSIFIERS, *AGENTS]
     assert [c[1] for c in calls] == [tmp_path / f"{name}.pt" for name in names]
     for name, (kind, _, settings, kwargs) in zip(names, calls, strict=True):

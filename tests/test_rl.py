@@ -124,7 +124,7 @@ def test_behaviour_cloning_makes_the_policy_follow_its_teacher():
     # The teacher declares the component of the largest of six features above 2, else waits.
     top = np.argmax(x[:, :6], axis=1)
     y = np.where(x[:, :6].max(axis=1) > 2.0, top + 1, 0)
-    loss = behaviour_cloning(model, x, y, settings)
+    loss = behaviour_cloning(model, x, y, settings.bc_epochs, settings.seed)
     predicted, _ = model.policy.predict(x, deterministic=True)
     assert loss < 0.5 and np.mean(predicted == y) > 0.9
 
@@ -397,7 +397,7 @@ def test_behaviour_cloning_follows_the_glr_teacher_closely():
     settings = replace(GLR, bc_episodes=60, bc_fault_free=20, bc_epochs=30, hidden=64)
     x, y = teacher_decisions(load("mlp-glr"), settings, progress=False)
     model = build_model(settings, settings.training_env(1))
-    behaviour_cloning(model, x, y, settings)
+    behaviour_cloning(model, x, y, settings.bc_epochs, settings.seed)
     predicted, _ = model.policy.predict(x, deterministic=True)
     # The log-odds and leads make the teacher's rule a threshold per axis (measured: 0.99).
     assert 0.2 < np.mean(y > 0) < 0.8 and np.mean(predicted == y) > 0.97
@@ -720,17 +720,24 @@ def test_persistence_asks_the_same_declaration_above_the_level_decisions_in_a_ro
     settings = _scratch_settings(false_alarm_calibration=True, persistence=3)
     model = build_model(settings, settings.training_env(1))
     agent = RLIsolator(model.policy, settings, name="persistent", calibrate=False)
-    agent.reset(2)
-    # row 0 ranks N2 first at every decision; row 1 switches from N2 to STP48
-    script = iter(
-        (np.array([4, best]), np.array([level, 9.0]))
-        for best, level in [(4, 5.0), (4, 3.0), (2, 7.0), (2, 6.0)]
-    )
-    monkeypatch.setattr(agent, "declaration_levels", lambda seen: next(script))
-    persisted = np.array([agent.persisted_levels(np.array([0, 1]), None)[1] for _ in range(4)])
-    # the least of the last three levels, once three decisions agree
-    np.testing.assert_array_equal(persisted[:, 0], [-np.inf, -np.inf, 3.0, 3.0])
-    np.testing.assert_array_equal(persisted[:, 1], [-np.inf] * 4)
+
+    def declarations(threshold: float) -> np.ndarray:
+        """The actions of four decisions of two rows: row 0 ranks N2 first at every one;
+        row 1 switches from N2 to STP48."""
+        agent.reset(2)
+        agent.threshold = threshold
+        script = iter(
+            (np.array([4, best]), np.array([level, 9.0]))
+            for best, level in [(4, 5.0), (4, 3.0), (2, 7.0), (2, 6.0)]
+        )
+        monkeypatch.setattr(agent, "declaration_levels", lambda seen: next(script))
+        monkeypatch.setattr(agent, "_deciding", lambda obs, done: np.array([0, 1]))
+        monkeypatch.setattr(agent, "_seen", lambda obs, rows: None)
+        return np.array([agent.act(np.zeros((2, 8)), np.zeros(2, bool)) for _ in range(4)])
+
+    # the third decision of three naming N2 above the level declares it; row 1 never does
+    np.testing.assert_array_equal(declarations(2.0), [[0, 0], [0, 0], [4, 0], [0, 0]])
+    assert not declarations(4.0).any()  # the second level (3.0) is below it
     with pytest.raises(ValueError, match="persistence=3 is of the false-alarm calibration"):
         _scratch_settings(persistence=3)
 

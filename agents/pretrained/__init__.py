@@ -20,6 +20,7 @@ from fdigym.agents.common import (
 from fdigym.agents.features import GLR_FEATURES_STREAM
 from fdigym.agents.multi_label import SetClassifier
 from fdigym.agents.rl import RL_FORMAT, RLIsolator
+from fdigym.agents.rl.set_agent import SetAgent
 
 CLASSIFIERS = SHIPPED_CLASSIFIERS
 Factory = TypeVar("Factory", bound=Callable)
@@ -159,3 +160,20 @@ def dqn_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
 def mlp_glr_sets(env_kwargs: dict | None = None) -> SetClassifier:
     """Shipped ``mlp-glr-sets``, the multi-fault track's classifier."""
     return SetClassifier.from_checkpoint(shipped_checkpoint("mlp-glr-sets"), env_kwargs)
+
+
+def ppo_sets(env_kwargs: dict | None = None) -> SetAgent:
+    """Shipped ``ppo-sets``, the multi-fault track's RL agent (on shipped ``mlp-glr-sets``)."""
+    return SetAgent.from_checkpoint(
+        shipped_checkpoint("ppo-sets"), mlp_glr_sets(env_kwargs), env_kwargs=env_kwargs
+    )
+
+
+def ppo_sets_no_policy(env_kwargs: dict | None = None) -> SetAgent:
+    """``ppo-sets``' ablation: its rule on its teacher's logits, no policy."""
+    return SetAgent.from_checkpoint(
+        shipped_checkpoint("ppo-sets"),
+        mlp_glr_sets(env_kwargs),
+        env_kwargs=env_kwargs,
+        without_policy=True,
+    )

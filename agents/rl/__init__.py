@@ -40,6 +40,10 @@ episodes and the cloning data (:mod:`~fdigym.agents.rl.data`), the policies' pie
 (:mod:`~fdigym.agents.rl.policies`), each algorithm's model (:mod:`~fdigym.agents.rl.ppo`,
 :mod:`~fdigym.agents.rl.dqn`, built by :mod:`~fdigym.agents.rl.models`), training
 (:mod:`~fdigym.agents.rl.train`) and the deployed isolator (:mod:`~fdigym.agents.rl.isolator`).
+The multi-fault track's agent ``ppo-sets`` is three more modules: its recorded episodes and
+their replay env (:mod:`~fdigym.agents.rl.set_replay`), its settings, decision rule and
+isolator (:mod:`~fdigym.agents.rl.set_agent`) and its training
+(:mod:`~fdigym.agents.rl.set_training`).
 Checkpoints hold the policy's ``state_dict`` and the training settings, loaded with
 ``torch.load(..., weights_only=True)``; SB3's own zip is not used because loading it can run
 code (a model saved by SB3 itself, trained by a user, loads as

@@ -112,15 +112,15 @@ def teacher_decisions(
     return np.concatenate(xs), np.concatenate(ys)
 
 
-def behaviour_cloning(model: Any, x: np.ndarray, y: np.ndarray, settings: RLSettings) -> float:
-    """Fit the policy's action distribution to the teacher's actions (cross-entropy, Adam);
-    the final epoch's mean loss."""
+def behaviour_cloning(model: Any, x: np.ndarray, y: np.ndarray, epochs: int, seed: int) -> float:
+    """Fit the policy's action distribution to the teacher's actions (cross-entropy, Adam,
+    ``epochs`` passes shuffled by ``seed``); the final epoch's mean loss."""
     policy = model.policy
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
-    generator = torch.Generator().manual_seed(settings.seed)
+    generator = torch.Generator().manual_seed(seed)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     loss_sum = 0.0
-    for _ in range(settings.bc_epochs):
+    for _ in range(epochs):
         order = torch.randperm(len(xt), generator=generator)
         loss_sum, batches = 0.0, 0
         for idx in order.split(4096):

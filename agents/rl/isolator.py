@@ -24,7 +24,15 @@ from fdigym.agents.rl.policies import posterior_extractor
 from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
-from fdigym.isolation import FALSE_ALARMS, FIRST_DECLARATION, KEEP_WATCHING, Family, calibrated
+from fdigym.isolation import (
+    FALSE_ALARMS,
+    FIRST_DECLARATION,
+    KEEP_WATCHING,
+    Family,
+    PersistentDeclarations,
+    calibrated,
+    persistent_declaration_level,
+)
 
 
 def shield_of(
@@ -171,9 +179,8 @@ class RLIsolator:
 
     def fault_free_peaks(self, chunk: int = 500) -> np.ndarray:
         """Per calibration episode of :data:`~fdigym.isolation.FALSE_ALARMS` (fault-free
-        engines of the watched configuration), the highest declaration log-odds of the
-        policy's decisions: the agent declares in an episode exactly when its threshold is
-        below that peak."""
+        engines of the watched configuration), the highest threshold at which the agent
+        declares (:func:`~fdigym.isolation.persistent_declaration_level` of its decisions)."""
         kwargs = {
             **FALSE_ALARMS.fault_free_kwargs(self.env_kwargs),
             "obs_mode": self.obs_mode,
@@ -185,14 +192,20 @@ class RLIsolator:
             part = seeds[start : start + chunk]
             obs = simulate_observations(len(part), seed=part, **kwargs)
             self.reset(len(part))
-            peak = np.full(len(part), -np.inf)
+            decisions = obs.shape[1] // self.action_repeat + 1
+            best = np.full((len(part), decisions), KEEP_WATCHING, dtype=np.int64)
+            level = np.full((len(part), decisions), -np.inf)
+            made = np.zeros(len(part), dtype=np.int64)
             done = np.zeros(len(part), dtype=bool)
             for k in range(obs.shape[1]):
                 rows = self._deciding(obs[:, k], done)
                 if rows.size:
-                    _, level = self.persisted_levels(rows, self._seen(obs[:, k], rows))
-                    peak[rows] = np.maximum(peak[rows], level)
-            peaks.append(peak)
+                    best[rows, made[rows]], level[rows, made[rows]] = self.declaration_levels(
+                        self._seen(obs[:, k], rows)
+                    )
+                    made[rows] += 1
+            persistence = min(self.settings.persistence, decisions)
+            peaks.append(persistent_declaration_level(best, level, persistence))
         return np.concatenate(peaks)
 
     def declaration_levels(self, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,18 +218,6 @@ class RLIsolator:
         level = logits[np.arange(len(best)), best] - logits[:, KEEP_WATCHING]
         return best, level
 
-    def persisted_levels(self, rows: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The deciding ``rows``' declarations (:meth:`declaration_levels` of ``seen``) and
-        their levels persisted over the rows' last :attr:`RLSettings.persistence` decisions:
-        the least of those decisions' levels where all ranked the same declaration first,
-        ``-inf`` where they did not (or the row has made fewer)."""
-        best, level = self.declaration_levels(seen)
-        self._recent_best[rows] = np.roll(self._recent_best[rows], 1, axis=1)
-        self._recent_level[rows] = np.roll(self._recent_level[rows], 1, axis=1)
-        self._recent_best[rows, 0], self._recent_level[rows, 0] = best, level
-        same = np.all(self._recent_best[rows] == best[:, None], axis=1)
-        return best, np.where(same, self._recent_level[rows].min(axis=1), -np.inf)
-
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         if self._calibration_pending:
             self._calibration_pending = False
@@ -224,9 +225,7 @@ class RLIsolator:
         self.n = int(n_envs)
         self._since_ready = np.full(self.n, -1, dtype=np.int64)
         self._samples = np.zeros(self.n, dtype=np.int64)
-        persistence = (self.n, self.settings.persistence)
-        self._recent_best = np.full(persistence, KEEP_WATCHING, dtype=np.int64)
-        self._recent_level = np.full(persistence, -np.inf)
+        self._persisting = PersistentDeclarations(self.n, self.settings.persistence)
         if self.observations is not None:
             self.observations.reset(self.n)
 
@@ -253,13 +252,14 @@ class RLIsolator:
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         obs, done = np.asarray(obs), np.asarray(done, dtype=bool)
         rows = self._deciding(obs, done)
-        self._recent_best[done], self._recent_level[done] = KEEP_WATCHING, -np.inf
+        self._persisting.clear(np.flatnonzero(done))
         actions = np.full(self.n, KEEP_WATCHING, dtype=np.int64)
         if rows.size:
             seen = self._seen(obs, rows)
             if self.settings.false_alarm_calibration:
-                chosen, level = self.persisted_levels(rows, seen)
-                actions[rows] = np.where(level > self.threshold, chosen, KEEP_WATCHING)
+                chosen, level = self.declaration_levels(seen)
+                go = self._persisting.decide(rows, chosen, level, self.threshold)
+                actions[rows] = np.where(go, chosen, KEEP_WATCHING)
                 return actions
             with torch_threads(self.threads):
                 if self.without_policy:

@@ -60,12 +60,14 @@ def clone(model: Any, c: RLSettings, progress: bool, teachers: Path | None) -> d
         "teacher": c.warm_start,
         "samples": int(len(y)),
         "declaring_share": round(float(np.mean(y >= FIRST_DECLARATION)), 4),
-        "final_loss": round(behaviour_cloning(model, x, y, c), 4),
+        "final_loss": round(behaviour_cloning(model, x, y, c.bc_epochs, c.seed), 4),
         "seconds": round(time.perf_counter() - started, 1),
     }
 
 
-def warm_up_critic(model: Any, decisions: int, callback: BaseCallback, progress: bool) -> None:
+def warm_up_critic(
+    model: Any, decisions: int, callback: BaseCallback | None, progress: bool
+) -> None:
     """Train PPO's value function alone for ``decisions`` (the cloned actor frozen: only the
     critic's parameters are in the optimizer), so that fine-tuning starts from advantages
     of the cloned policy rather than of a random critic."""
