@@ -126,13 +126,20 @@ def signature_tables(
     return sig, gram_inverses(sig)
 
 
+def grams(sig: np.ndarray) -> np.ndarray:
+    """The Gram matrices ``(steps, H, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``) of
+    signatures ``(steps, H, P, 2, 3)``, each pair of columns summed from onset to each age."""
+    g11 = np.cumsum(np.sum(sig[..., 0, :] ** 2, axis=-1), axis=0)
+    g12 = np.cumsum(np.sum(sig[..., 0, :] * sig[..., 1, :], axis=-1), axis=0)
+    g22 = np.cumsum(np.sum(sig[..., 1, :] ** 2, axis=-1), axis=0)
+    return np.stack([g11, g12, g22], axis=-1)
+
+
 def gram_inverses(sig: np.ndarray) -> np.ndarray:
     """The inverse Gram matrices ``(steps, H, P, 3)`` (entries ``[0, 0], [0, 1], [1, 1]``) of
     signatures ``(steps, H, P, 2, 3)``, each pair of columns summed from onset to each age (a
     column of zeros gets a zero inverse)."""
-    g11 = np.cumsum(np.sum(sig[..., 0, :] ** 2, axis=-1), axis=0)
-    g12 = np.cumsum(np.sum(sig[..., 0, :] * sig[..., 1, :], axis=-1), axis=0)
-    g22 = np.cumsum(np.sum(sig[..., 1, :] ** 2, axis=-1), axis=0)
+    g11, g12, g22 = np.moveaxis(grams(sig), -1, 0)
     det = g11 * g22 - g12**2
     pair = g22 > 0
     inverse = np.zeros(sig.shape[:3] + (3,))
@@ -185,13 +192,14 @@ def glr_step(
     v, node, count, ref, q, acc, age, slot, above, leader, last, run,
     Aq, By, Bu, Cq, Du, W, sig, ginv,
     referenced, flatline, reference_steps, stride, threshold, margin, persistence,
-    live, best, profile_best, stat, action,
+    live, best, profile_best, stat, innovation, action,
 ):  # fmt: skip
     """One sample of every ``live`` row: the reference while ``count < reference_steps``,
     then the innovation filter, the candidate onsets' correlations and the decision (see the
     module docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``profile_best``
-    (``Lambda_cf``, ``(n, 6, P)``), ``stat`` (``max_c Lambda_c``; all 0 during the reference)
-    and ``action``; rows not ``live`` are left as they were, their action 0."""
+    (``Lambda_cf``, ``(n, 6, P)``), ``stat`` (``max_c Lambda_c``; all 0 during the reference),
+    ``innovation`` (the whitened innovation ``(n, 3)``; 0 during the reference) and
+    ``action``; rows not ``live`` are left as they were, their action 0."""
     n_rows, n_cand = age.shape
     n_comp = acc.shape[2]
     eps = np.empty(3)
@@ -214,7 +222,9 @@ def glr_step(
             best[i] = 0.0
             profile_best[i] = 0.0
             stat[i] = 0.0
+            innovation[i] = 0.0
             continue
+        innovation[i] = eps
         nd = node[i]
         if (k - reference_steps) % stride == 0:
             s = slot[i]
@@ -320,7 +330,8 @@ class GLRBank:
         self.threshold = None if threshold is None else float(threshold)
         filters = scheduled_filters(self.config)
         self._design = stacked_design(filters)
-        profiles = profile_columns(dt, self.length, tuple(ramp_times), tuple(sine_periods))
+        self.ramp_times, self.sine_periods = tuple(ramp_times), tuple(sine_periods)
+        profiles = profile_columns(dt, self.length, self.ramp_times, self.sine_periods)
         tables = [
             self.tables(f, profiles, quadratic_input_design(f, float(op), self.config))
             for f, op in zip(filters, grid_nodes(), strict=True)
@@ -362,6 +373,8 @@ class GLRBank:
         self.statistic = np.zeros(n)
         self.component_statistics = np.zeros((n, n_comp))
         self.profile_statistics = np.zeros((n, n_comp, n_prof))
+        #: The whitened innovation of each row's last sample (0 during the reference).
+        self.innovation = np.zeros((n, 3))
 
     def retire(self, rows: np.ndarray) -> None:
         """Rows (mask ``(n,)``) whose actions no longer count: they are not computed (their
@@ -423,6 +436,7 @@ class GLRBank:
             self.component_statistics,
             self.profile_statistics,
             self.statistic,
+            self.innovation,
             action,
         )
         return action

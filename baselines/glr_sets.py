@@ -22,7 +22,14 @@ and ``h_d`` the detection threshold:
   rival by the isolation margin, unless the leading pair's gain over it is at least
   ``second_threshold`` (and the pair beats the other pairs by the margin): then the pair is;
 * with one component ``a`` declared, the pair ``{a, b}`` whose gain over ``a`` is at least
-  ``second_threshold`` and beats the next ``b``'s by the margin is the candidate;
+  ``second_threshold`` and beats the next ``b``'s by the margin is the candidate; where no
+  pair is, the second-fault test (:mod:`fdigym.baselines.glr_second`) names ``b``: ``a``'s
+  fault explained by the profile that fits it best (a step, a ramp, a drift or a sine of one
+  of ``explained_periods``, from its estimated onset), ``b``'s gain ``Gamma_b`` over ``a``
+  alone at least ``h_d``, ``explained_threshold`` spreads ``sqrt(Lambda_a + h_d)`` and
+  ``explained_fraction`` of ``Lambda_a`` (a large fault's misfit grows with it), beating the
+  next ``b``'s by the margin. A pair hypothesis holds ``a`` settled, a constant: it misses a
+  second fault after a sine or a drift, which the test explains by its shape;
 * a candidate that stays the candidate for ``persistence`` samples is declared, one
   component per sample. At most two components are declared (the hypotheses are pairs),
   and stale sensor readings are declared as in ``glr-bank``.
@@ -31,6 +38,17 @@ and ``h_d`` the detection threshold:
 0.610 at 0.7, 0.587 at 3, 0.564 at 5 and 0.529 at 10. Calibrating it instead for a 2 % rate of
 false second declarations on single-fault engines of every age (the tail of their gains) gave
 21 and 0.488: aged engines misfit the new-engine model enough to hold it there.
+
+The second-fault test was designed on ``multi/dev`` (1000 episodes) and on 600 episodes of
+``multi/shift``'s generator on ``multi/dev`` seeds (9,500,000 on; open loop, twice the noise),
+where the pairs' rule alone scores 0.594 and 0.639; as shipped, 0.662 and 0.658.
+``explained_fraction`` 0 / 0.02 / 0.1 / 0.2 gave 0.657 / 0.659 / 0.655 / 0.629 and 0.617 /
+0.622 / 0.656 / 0.657 (without it, aged engines and large single faults misfit enough for
+false second declarations). With ``explained_fraction`` 0 on ``multi/dev``: sines at 10 / 16
+/ 24 periods in 0.5-6 s, or the shipped 32 in 0.4-8 s, 0.632 / 0.650 / 0.659 / 0.660 (a held
+sine's period mismatch leaks into ``Gamma_b``); ``explained_threshold`` 3 / 5 / 8 at 16
+periods 0.650 / 0.648 / 0.632, 2 at 24 periods 0.651; the test in place of the pairs' rule
+(not after it) 0.636 at 2, 0.623 at 4.
 """
 
 from __future__ import annotations
@@ -41,6 +59,7 @@ from typing import ClassVar
 import numpy as np
 
 from fdigym.baselines.glr import GLRBank, gram_inverses, signature_tables
+from fdigym.baselines.glr_second import SecondFaultTest
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.innovations import InnovationFilter, signatures
 from fdigym.isolation import (
@@ -48,6 +67,9 @@ from fdigym.isolation import (
     KEEP_WATCHING,
 )
 
+#: Periods (seconds) of the sines a declared component's fault is explained by: 32 from 0.4 to
+#: 8 s in equal ratios (a held sine's period must be matched over many cycles).
+EXPLAINED_PERIODS: tuple[float, ...] = tuple(round(float(p), 3) for p in np.geomspace(0.4, 8.0, 32))
 #: The fifteen pairs of components, in hypothesis order after the six singles.
 PAIRS: tuple[tuple[int, int], ...] = tuple(combinations(range(len(COMPONENTS)), 2))
 #: ``PAIR_HYPOTHESIS[a, b]``: the hypothesis index of the pair ``{a, b}`` (-1 on the diagonal).
@@ -91,13 +113,44 @@ class GLRSetBank(GLRBank):
     name: ClassVar[str] = "glr-sets"
     declares_sets: ClassVar[bool] = True
 
-    def __init__(self, *, second_threshold: float = 1.5, **kwargs):
-        if not second_threshold > 0:
-            raise ValueError(f"second_threshold={second_threshold!r} must be > 0")
+    def __init__(
+        self,
+        *,
+        second_threshold: float = 1.5,
+        explained_threshold: float = 3.0,
+        explained_fraction: float = 0.05,
+        explained_periods: tuple[float, ...] = EXPLAINED_PERIODS,
+        **kwargs,
+    ):
+        for key, value in (
+            ("second_threshold", second_threshold),
+            ("explained_threshold", explained_threshold),
+        ):
+            if not value > 0:
+                raise ValueError(f"{key}={value!r} must be > 0")
+        if not 0 <= explained_fraction < 1:
+            raise ValueError(f"explained_fraction={explained_fraction!r} must be in [0, 1)")
+        if not explained_periods or min(explained_periods) <= 0:
+            raise ValueError(f"explained_periods={explained_periods!r} must be positive seconds")
         self.second_threshold = float(second_threshold)
+        self.explained_threshold = float(explained_threshold)
+        self.explained_fraction = float(explained_fraction)
+        self.explained_periods = tuple(float(p) for p in explained_periods)
+        self._designs: list[tuple[InnovationFilter, InnovationFilter]] = []
         super().__init__(**kwargs)
+        self._second = SecondFaultTest(
+            self._designs,
+            self._sig[:, :, : len(COMPONENTS)],
+            self.config.dt,
+            self.ramp_times,
+            self.explained_periods,
+            self.candidates,
+            switch=self.margin,
+        )
+        del self._designs
 
     def tables(self, design, profiles, quadratic):
+        self._designs.append((design, quadratic))  # the second-fault test's, once all are in
         return set_signature_tables(design, profiles, quadratic)
 
     def kernel_threshold(self) -> float:
@@ -112,6 +165,7 @@ class GLRSetBank(GLRBank):
         self._pending = np.zeros((n, len(COMPONENTS)), dtype=bool)
         self._candidate = np.full(n, -1, dtype=np.int64)
         self._lasting = np.zeros(n, dtype=np.int64)
+        self._second.start(n)
 
     def act(self, obs: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Actions ``(n,)``: at most one component declared per row and sample."""
@@ -120,6 +174,9 @@ class GLRSetBank(GLRBank):
             state[restart] = False
         self._candidate[restart], self._lasting[restart] = -1, 0
         stale = super().act(obs, done)  # the kernel declares only stale sensors here
+        position = (self._count - 1) % self.length
+        self._second.held[restart | ~self._live] = -1
+        self._second.step(self._node, self.innovation, self._acc, self._age, position)
         candidate = self._candidates()
         same = (candidate >= 0) & (candidate == self._candidate)
         self._lasting = np.where(same, self._lasting + 1, (candidate >= 0).astype(np.int64))
@@ -133,8 +190,14 @@ class GLRSetBank(GLRBank):
         choice = np.argmax(np.where(self._pending, single, -np.inf), axis=1)
         go = self._pending.any(axis=1) & self._live
         rows = np.flatnonzero(go)
+        firsts = rows[~self._declared[rows].any(axis=1)]
         self._declared[rows, choice[rows]] = True
         self._pending[rows, choice[rows]] = False
+        self._second.held[self._declared.sum(axis=1) != 1] = -1
+        if len(firsts):
+            self._second.hold(
+                firsts, choice[firsts], self._node, self._acc, self._age, self._ginv, position
+            )
         return np.where(go, FIRST_DECLARATION + choice, KEEP_WATCHING)
 
     def _candidates(self) -> np.ndarray:
@@ -142,7 +205,6 @@ class GLRSetBank(GLRBank):
         stats = self.component_statistics
         n_comp = len(COMPONENTS)
         single, pairs = stats[:, :n_comp], stats[:, n_comp:]
-        rows = np.arange(len(stats))
         top, leader = single.max(axis=1), single.argmax(axis=1)
         threshold = np.inf if self.threshold is None else self.threshold
         detected = (top > threshold) & self._live & ~self._pending.any(axis=1)
@@ -156,20 +218,32 @@ class GLRSetBank(GLRBank):
         first = np.where(
             pair_ok, n_comp + pair_best, np.where(top - rival >= self.margin, leader, -1)
         )
-        # one declared: the pair with it that gains most over it alone
-        held = np.argmax(self._declared, axis=1)
-        with_held = stats[rows[:, None], np.maximum(PAIR_HYPOTHESIS[held], 0)]
-        alone = single[rows, held][:, None]
-        raw = np.where(PAIR_HYPOTHESIS[held] >= 0, with_held - alone, -np.inf)
-        raw[self._declared] = -np.inf
-        other = raw.argmax(axis=1)
-        best_raw, next_raw = raw.max(axis=1), np.partition(raw, -2, axis=1)[:, -2]
-        best_gain = best_raw / np.sqrt(alone[:, 0] + threshold)
-        second = PAIR_HYPOTHESIS[held, other]
-        # the rivals compare in log-likelihood, as every margin of the bank
-        second_ok = (best_gain >= self.second_threshold) & (best_raw - next_raw >= self.margin)
-        candidate = np.where(count == 0, first, np.where(second_ok, second, -1))
+        candidate = np.where(count == 0, first, self._second_candidates(threshold))
         return np.where(detected & (count < 2), candidate, -1)
+
+    def _second_candidates(self, threshold: float) -> np.ndarray:
+        """With one component ``a`` declared, each row's candidate pair (-1: none): the pair
+        with ``a`` that gains most over it alone, else the second-fault test's best."""
+        stats = self.component_statistics
+        single = stats[:, : len(COMPONENTS)]
+        rows = np.arange(len(stats))
+        held = np.argmax(self._declared, axis=1)
+        alone = single[rows, held]
+        spread = np.sqrt(alone + threshold)
+        with_held = stats[rows[:, None], np.maximum(PAIR_HYPOTHESIS[held], 0)]
+        raw = np.where(PAIR_HYPOTHESIS[held] >= 0, with_held - alone[:, None], -np.inf)
+        raw[self._declared] = -np.inf
+        gain = np.where(self._declared, -np.inf, self._second.gain)
+        candidate = np.full(len(stats), -1)
+        # the pairs' rule first; the rivals compare in log-likelihood, as every margin
+        explained = np.maximum(self.explained_threshold * spread, self.explained_fraction * alone)
+        levels = (np.maximum(explained, threshold), self.second_threshold * spread)
+        for gains, level in zip((gain, raw), levels, strict=True):
+            best, runner = gains.max(axis=1), np.partition(gains, -2, axis=1)[:, -2]
+            runner = np.where(np.isfinite(runner), runner, -1e300)  # one rival: none to beat
+            ok = (best >= level) & (best - runner >= self.margin)
+            candidate = np.where(ok, PAIR_HYPOTHESIS[held, gains.argmax(axis=1)], candidate)
+        return candidate
 
 
 def _members(hypotheses: np.ndarray) -> np.ndarray:

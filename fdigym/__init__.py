@@ -9,9 +9,13 @@ subpackage::
     env = gym.make("fdigym/GE21-v0")
 """
 
-import gymnasium
+from fdigym._blas import pin_openblas_kernels
 
-from fdigym._version import __version__
+pin_openblas_kernels()  # before gymnasium loads NumPy
+
+import gymnasium  # noqa: E402
+
+from fdigym._version import __version__  # noqa: E402
 
 #: kwargs of ``fdigym/GE21Paper-v0``: the conditions of the paper's Sec. 6.3.
 PAPER_KWARGS = {

@@ -1,8 +1,11 @@
-"""Fixtures shared by test modules."""
+"""Fixtures shared by test modules; imports ``fdigym`` before any test module loads NumPy,
+so that OpenBLAS's kernels are pinned (:mod:`fdigym._blas`) as in the shipped results."""
 
 import json
 
 import pytest
+
+import fdigym  # noqa: F401
 
 
 @pytest.fixture(scope="session")

@@ -49,7 +49,7 @@ def test_calibration_command_reports_every_target_met(capsys):
 def test_console_script_and_lazy_import():
     code = "import sys, fdigym; print(sorted(m for m in sys.modules if m.startswith('fdigym.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() in ("['fdigym._version']", "[]")
+    assert out.stdout.strip() == "['fdigym._blas', 'fdigym._version']"  # no subpackage
 
 
 def test_perf_quick_run_reports_every_target(tmp_path, monkeypatch):

@@ -246,7 +246,7 @@ def test_the_set_bank_declares_a_second_sensor_and_nothing_in_a_fault_free_engin
     options = [{"operating_point": 6.0, "faults": c} for c in cases]
     bank = GLRSetBank(env_kwargs={}, threshold=42.41)  # the default second threshold, 1.5
     declared = run_set_episodes(bank, options, seed=[12, 14, 15, 16]).declared_at
-    np.testing.assert_allclose(declared[0, [3, 5]], [3.14, 9.54])  # staggered sensors
+    np.testing.assert_allclose(declared[0, [3, 5]], [3.14, 8.3])  # staggered sensors
     np.testing.assert_allclose(declared[1, [2, 3]], [3.92, 3.12])  # together: A8 and N2
     np.testing.assert_allclose(declared[2, 4], 3.1)  # a single fault: one declaration
     assert np.isnan(declared[3]).all()  # fault free: none
