@@ -1,19 +1,21 @@
 """The second-fault test of ``glr-sets``: with one component ``a`` declared, the GLR of each
-other component ``b`` starting at a candidate onset, with ``a``'s fault explained by its own
-profile (the one its declaration was made on) and a free amplitude, fitted on the same
-window.
+other component ``b`` starting at a candidate onset, with ``a``'s fault explained by a profile
+of its own and a free amplitude, both fitted on the same window.
 
-For a candidate onset ``theta`` and profile ``f`` of ``b``, the columns of ``a`` (its
-declared profile from its estimated onset) and of ``b`` are fitted together on the
-innovations from ``theta``; the test's statistic is the gain of the joint fit over ``a``'s
-alone,
+``a``'s onset is that of its largest statistic when it is declared. Its profile is the one of
+:class:`HeldProfiles` (a step, ramps, a drift, sines on a grid of periods, each from that
+onset) that best explains the innovations over the oldest live candidate window; it is
+re-chosen where another beats it by a margin. For a candidate onset ``theta`` and profile
+``f`` of ``b``, the columns of ``a`` and of ``b`` are fitted together on the innovations
+from ``theta``; the test's statistic is the gain of the joint fit over ``a``'s alone,
 
     ``Gamma_b(t) = max_{theta, f} [v' G^-1 v - v_a' G_a^-1 v_a]``,
 
 ``v`` the correlations of both columns with the innovations and ``G`` their Gram matrix (the
-cross terms accumulated per candidate, since ``a``'s age differs from ``b``'s). A fault of
-``a`` that is not a constant in the innovations (a sine, a drift) is so explained by its
-shape, where the pair hypotheses of :mod:`fdigym.baselines.glr_sets` hold it settled.
+cross terms accumulated per candidate, since ``a``'s age differs from ``b``'s; recomputed
+from the window's innovations where ``a``'s profile changes). A fault of ``a`` that is not a
+constant in the innovations (a sine, a drift) is so explained by its shape, where the pair
+hypotheses of :mod:`fdigym.baselines.glr_sets` hold it settled.
 """
 
 from __future__ import annotations
