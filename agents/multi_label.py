@@ -44,7 +44,7 @@ from fdigym.agents.common import (
     weights_digest,
     write_checkpoint,
 )
-from fdigym.baselines.glr_sets import GLRSetBank
+from fdigym.baselines.glr_sets import GLRSetStatistics
 from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
@@ -102,7 +102,7 @@ class SetFeatures:
     features = 21 * 7 + 1 + 3 + 1
 
     def __init__(self, env_kwargs: dict | None = None):
-        self.bank = GLRSetBank(env_kwargs=env_kwargs, threshold=np.inf, second_threshold=np.inf)
+        self.bank = GLRSetStatistics(env_kwargs=env_kwargs, threshold=np.inf)
 
     def reset(self, n: int) -> None:
         self.bank.reset(n)

@@ -332,10 +332,12 @@ class GLRBank:
         self._design = stacked_design(filters)
         self.ramp_times, self.sine_periods = tuple(ramp_times), tuple(sine_periods)
         profiles = profile_columns(dt, self.length, self.ramp_times, self.sine_periods)
-        tables = [
-            self.tables(f, profiles, quadratic_input_design(f, float(op), self.config))
+        #: Each grid node's innovation filter and its quadratic input design.
+        self.designs = [
+            (f, quadratic_input_design(f, float(op), self.config))
             for f, op in zip(filters, grid_nodes(), strict=True)
         ]
+        tables = [self.tables(f, profiles, quadratic) for f, quadratic in self.designs]
         self._sig = np.ascontiguousarray(np.stack([t[0] for t in tables]))
         #: Fault profiles of the test (a step, the ramps, a drift, the sines).
         self.n_profiles = self._sig.shape[3]

@@ -49,6 +49,11 @@ class HeldProfiles:
     length: np.ndarray
     period: np.ndarray
 
+    @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(table, offset, length, period)``, as the kernels take them."""
+        return self.table, self.offset, self.length, self.period
+
     @classmethod
     def build(
         cls,
@@ -83,9 +88,10 @@ class HeldProfiles:
 
 
 @compiled(inline="always")
-def _held_row(ha, p, offset, length, period):
-    """Row of the table holding profile ``p`` at age ``ha``, and how many samples past it a
-    linear profile is extrapolated."""
+def _held_row(ha, p, profiles):
+    """Row of the table (``profiles``: :attr:`HeldProfiles.arrays`) holding profile ``p`` at
+    age ``ha``, and how many samples past it a linear profile is extrapolated."""
+    offset, length, period = profiles[1], profiles[2], profiles[3]
     n = length[p]
     if ha < n:
         return offset[p] + ha, 0
@@ -151,12 +157,22 @@ def _fit(G, v, k, chol, z):
 
 @compiled(allocates=True)
 def second_start(
-    rows, held, held_age, node, history, position, age, sig, table, offset, length, period,
-    fit, profile, va, cross,
-):  # fmt: skip
+    rows,
+    held,
+    held_age,
+    node,
+    history,
+    position,
+    age,
+    sig,
+    profiles,
+    state,
+):
     """Start the test of each of ``rows``, which holds ``held`` at age ``held_age`` now: its
     every candidate's sums from the row's last innovations (``history``, this sample in slot
-    ``position``), and the profile it holds (``_select``)."""
+    ``position``), and the profile it holds (``_select``); ``state``: the test's
+    :attr:`SecondFaultTest.state`."""
+    fit, profile, va, cross = state
     n_cand, depth = age.shape[1], history.shape[1]
     col = np.zeros((2, 3))
     for i in rows:
@@ -168,21 +184,18 @@ def second_start(
                 back = span - 1 - k
                 if now - back >= 0:
                     e = history[i, (at - back) % depth]
-                    _fit_held(i, j, nd, a, now - back, e, table, offset, length, period, col, fit)
+                    _fit_held(i, j, nd, a, now - back, e, profiles, col, fit)
         profile[i] = _select(i, age, fit, -1, 0.0)
-        _cross_from_history(
-            i, nd, a, profile[i], now, history, at, age, sig, table, offset, length, period,
-            col, va, cross,
-        )  # fmt: skip
+        _cross_from_history(i, nd, a, profile[i], now, history, at, age, sig, profiles, col, state)
 
 
 @compiled(inline="always")
-def _fit_held(i, j, nd, a, ha, e, table, offset, length, period, col, fit):
+def _fit_held(i, j, nd, a, ha, e, profiles, col, fit):
     """Add one sample (``a`` at age ``ha``, innovation ``e``) to the correlations and Gram
     entries ``fit[i, j, p] = (v1, v2, g11, g12, g22)`` of ``a``'s every held profile."""
-    for p in range(len(offset)):
-        row, extra = _held_row(ha, p, offset, length, period)
-        _held_column(table, nd, row, extra, a, col)
+    for p in range(len(profiles[1])):
+        row, extra = _held_row(ha, p, profiles)
+        _held_column(profiles[0], nd, row, extra, a, col)
         w1, w2, w11, w12, w22 = 0.0, 0.0, 0.0, 0.0, 0.0
         for m in range(3):
             w1 += col[0, m] * e[m]
@@ -229,11 +242,10 @@ def _select(i, age, fit, current, switch):
 
 
 @compiled(inline="always")
-def _cross_from_history(
-    i, nd, a, p, now, history, at, age, sig, table, offset, length, period, col, va, cross
-):  # fmt: skip
+def _cross_from_history(i, nd, a, p, now, history, at, age, sig, profiles, col, state):
     """Row ``i``'s correlations of ``a``'s profile ``p`` and its cross terms with every other
     component's profiles, every live candidate from its onset (``a`` at age ``now`` now)."""
+    va, cross = state[2], state[3]
     depth = history.shape[1]
     for j in range(age.shape[1]):
         va[i, j] = 0.0
@@ -242,8 +254,8 @@ def _cross_from_history(
         for k in range(max(span, 0)):
             back = span - 1 - k
             if now - back >= 0:
-                row, extra = _held_row(now - back, p, offset, length, period)
-                _held_column(table, nd, row, extra, a, col)
+                row, extra = _held_row(now - back, p, profiles)
+                _held_column(profiles[0], nd, row, extra, a, col)
                 e = history[i, (at - back) % depth]
                 _accumulate(i, j, k, nd, a, col, e, sig, va, cross)
 
@@ -273,13 +285,26 @@ def _accumulate(i, j, k, nd, a, col, e, sig, va, cross):
 
 @compiled(allocates=True)
 def second_step(
-    held, held_age, node, eps, acc, age, sig, gram, table, offset, length, period, history,
-    position, switch, fit, profile, va, cross, gain,
-):  # fmt: skip
+    held,
+    held_age,
+    node,
+    eps,
+    acc,
+    age,
+    sig,
+    gram,
+    profiles,
+    history,
+    position,
+    switch,
+    state,
+    gain,
+):
     """One sample of every row holding one declared component (``held >= 0``, its age
     ``held_age``): the sums of every live candidate, the held profile (``_select``; the
     cross terms recomputed where it changes) and ``gain[i, b]`` (``Gamma_b``; 0 for the
     held component and rows holding none)."""
+    fit, profile, va, cross = state
     n_rows, n_cand = age.shape
     G, v = np.zeros((4, 4)), np.zeros(4)
     chol, z = np.zeros((4, 4)), np.zeros(4)
@@ -295,17 +320,16 @@ def second_step(
             if age[i, j] == 1:  # restarted this sample
                 fit[i, j] = 0.0
             if age[i, j] >= 1:
-                _fit_held(i, j, nd, a, ha, eps[i], table, offset, length, period, col, fit)
+                _fit_held(i, j, nd, a, ha, eps[i], profiles, col, fit)
         p = _select(i, age, fit, profile[i], switch)
         if p != profile[i]:
             profile[i] = p
             _cross_from_history(
-                i, nd, a, p, ha, history, position[i], age, sig, table, offset, length, period,
-                col, va, cross,
-            )  # fmt: skip
+                i, nd, a, p, ha, history, position[i], age, sig, profiles, col, state
+            )
         else:
-            row, extra = _held_row(ha, p, offset, length, period)
-            _held_column(table, nd, row, extra, a, col)
+            row, extra = _held_row(ha, p, profiles)
+            _held_column(profiles[0], nd, row, extra, a, col)
             for j in range(n_cand):
                 if age[i, j] == 1:
                     va[i, j] = 0.0
@@ -394,6 +418,9 @@ class SecondFaultTest:
         self.fit = np.zeros((n, self.candidates, len(self.profiles.offset), 5))
         self.va = np.zeros((n, self.candidates, 2))
         self.cross = np.zeros((n, self.candidates, n_comp, n_prof, 2, 2))
+        #: The kernels' per-row sums: each held profile's fit, the profile held, and the
+        #: held column's correlations and cross terms with every other component's.
+        self.state = (self.fit, self.profile, self.va, self.cross)
         #: ``Gamma_b`` per row and component this sample (0 where none is held).
         self.gain = np.zeros((n, n_comp))
 
@@ -411,10 +438,21 @@ class SecondFaultTest:
         self.history[np.arange(len(position)), position] = innovation
         x = self.profiles
         second_step(
-            self.held, self.held_age, node, innovation, acc, age, self.signatures, self.grams,
-            x.table, x.offset, x.length, x.period, self.history, position, self.switch,
-            self.fit, self.profile, self.va, self.cross, self.gain,
-        )  # fmt: skip
+            self.held,
+            self.held_age,
+            node,
+            innovation,
+            acc,
+            age,
+            self.signatures,
+            self.grams,
+            x.arrays,
+            self.history,
+            position,
+            self.switch,
+            self.state,
+            self.gain,
+        )
 
     def hold(
         self,
@@ -441,8 +479,15 @@ class SecondFaultTest:
         self.held[rows], self.held_age[rows] = held, now
         x = self.profiles
         second_start(
-            rows, self.held, self.held_age, node, self.history, position, age,
-            self.signatures, x.table, x.offset, x.length, x.period, self.fit, self.profile,
-            self.va, self.cross,
-        )  # fmt: skip
+            rows,
+            self.held,
+            self.held_age,
+            node,
+            self.history,
+            position,
+            age,
+            self.signatures,
+            x.arrays,
+            self.state,
+        )
         self.held_age[rows] = now + 1

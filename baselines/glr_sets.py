@@ -98,13 +98,35 @@ def set_signature_tables(
     return sig, gram_inverses(sig)
 
 
-class GLRSetBank(GLRBank):
+class GLRSetStatistics(GLRBank):
+    """The statistics ``Lambda_h`` of the hypotheses of the module docstring, every sample,
+    with no decision (the kernel declares only stale sensors): what ``glr-sets`` decides on,
+    and what a learned isolator may read."""
+
+    name: ClassVar[str] = "glr-set-statistics"
+
+    def tables(self, design, profiles, quadratic):
+        return set_signature_tables(design, profiles, quadratic)
+
+    def kernel_threshold(self) -> float:
+        return np.inf  # the kernel computes the statistics; the sets are decided above it
+
+    def detection_statistic(self) -> np.ndarray:
+        return self.component_statistics[:, : len(COMPONENTS)].max(axis=1)
+
+
+class GLRSetBank(GLRSetStatistics):
     """``glr-sets``: the GLR bank over sets of the module docstring.
 
     Parameters
     ----------
     second_threshold : float
         Least gain of a pair over a single member (module docstring) that names the pair.
+    explained_threshold, explained_fraction : float
+        Least ``Gamma_b`` of the second-fault test that names ``b``, in spreads
+        ``sqrt(Lambda_a + h_d)`` and as a fraction of ``Lambda_a`` (module docstring).
+    explained_periods : tuple of float
+        Periods (seconds) of the sines a declared component's fault is explained by.
     **kwargs
         Those of :class:`fdigym.baselines.glr.GLRBank` (its ramps, sines and window must keep a
         step first and a ramp second).
@@ -136,10 +158,9 @@ class GLRSetBank(GLRBank):
         self.explained_threshold = float(explained_threshold)
         self.explained_fraction = float(explained_fraction)
         self.explained_periods = tuple(float(p) for p in explained_periods)
-        self._designs: list[tuple[InnovationFilter, InnovationFilter]] = []
         super().__init__(**kwargs)
         self._second = SecondFaultTest(
-            self._designs,
+            self.designs,
             self._sig[:, :, : len(COMPONENTS)],
             self.config.dt,
             self.ramp_times,
@@ -147,17 +168,6 @@ class GLRSetBank(GLRBank):
             self.candidates,
             switch=self.margin,
         )
-        del self._designs
-
-    def tables(self, design, profiles, quadratic):
-        self._designs.append((design, quadratic))  # the second-fault test's, once all are in
-        return set_signature_tables(design, profiles, quadratic)
-
-    def kernel_threshold(self) -> float:
-        return np.inf  # the kernel computes the statistics; the sets are decided here
-
-    def detection_statistic(self) -> np.ndarray:
-        return self.component_statistics[:, : len(COMPONENTS)].max(axis=1)
 
     def _start(self, n: int) -> None:
         super()._start(n)

@@ -33,7 +33,7 @@ def test_held_profiles_continue_their_responses_past_the_table():
     for p in range(5):
         assert held.length[p] < 600  # past the table from here on
         for age in (0, 40, 300, 599, 777, 899):
-            row, extra = _held_row(age, p, held.offset, held.length, held.period)
+            row, extra = _held_row(age, p, held.arrays)
             for a in range(len(COMPONENTS)):
                 _held_column(held.table, 0, row, extra, a, out)
                 scale = np.abs(reference[:, a, p]).max()
@@ -70,7 +70,7 @@ def test_the_gain_is_the_joint_least_squares_fit_over_the_held_fault_alone():
         eps = np.array([second.history[0, (at - span + 1 + k) % bank.length] for k in range(span)])
         held = np.zeros((span, 2, 3))
         for k in range(span):
-            row, extra = _held_row(now - span + 1 + k, p, x.offset, x.length, x.period)
+            row, extra = _held_row(now - span + 1 + k, p, x.arrays)
             _held_column(x.table, nd, row, extra, a, out)
             held[k] = out
         e = eps.reshape(-1)
