@@ -22,8 +22,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fdigym import __version__
 from fdigym.benchmarks.evaluation import (
     CHUNK,
@@ -42,11 +40,12 @@ from fdigym.benchmarks.records import (
     record_limits,
     results_header,
     to_run,
+    verified,
 )
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
 )
-from fdigym.benchmarks.shipped import verification_sample
+from fdigym.benchmarks.shipped import verification_sample, verification_statement
 from fdigym.benchmarks.storage import load_results, locked, write_json_atomic
 from fdigym.benchmarks.suites import Suite
 from fdigym.benchmarks.workers import run_isolated, run_watched
@@ -271,7 +270,6 @@ class _SuiteRun:
         ):
             results["bounds"] = {n: {**shipped["bounds"][n], "origin": "shipped"} for n in LIMITS}
             limits = False
-        rng = np.random.default_rng()
         jobs = [(ENTRY, s) for s in todo if s not in checks] + [(CHECK, s) for s in checks]
         return cls(
             suite,
@@ -279,7 +277,7 @@ class _SuiteRun:
             path,
             results,
             checks,
-            {spec: verification_sample(len(suite.episodes), rng) for spec in checks},
+            {spec: verification_sample(len(suite.episodes), suite.name, spec) for spec in checks},
             jobs + ([(LIMITS_TASK, "")] if limits else []),
             named,
         )
@@ -290,7 +288,8 @@ class _SuiteRun:
         for spec, entry in entries.items():
             if (ENTRY, spec) in self.jobs:
                 self.jobs.remove((ENTRY, spec))
-            record_entry(self.results, self.specs, spec, {**entry, "origin": "recorded"}, say)
+            shown = verified(self.suite, entry, "recorded")
+            record_entry(self.results, self.specs, spec, shown, say)
         if entries:
             write_json_atomic(self.path, self.results)
 
@@ -335,13 +334,12 @@ class _SuiteRun:
             self.checks[spec], self.samples[spec]
         ):
             # what it is here (its card's path on this installation), from the check's run
-            shown = {**self.checks[spec], "origin": "shipped", "about": entry["about"]}
+            shown = {**self.checks[spec], "about": entry["about"]}
+            sample = self.samples[spec]
+            shown["verified_episodes"] = sample
+            shown["verification"] = verification_statement(len(self.suite.episodes), sample)
             record_entry(
-                self.results,
-                self.specs,
-                spec,
-                {**shown, "verified_episodes": self.samples[spec]},
-                say,
+                self.results, self.specs, spec, verified(self.suite, shown, "shipped"), say
             )
         else:
             say(f"{spec}: the shipped records differ from this run's on a sample; recomputing")

@@ -15,6 +15,7 @@ import html
 import json
 import shutil
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -340,11 +341,12 @@ DOCS_PAGE = Path(__file__).resolve().parents[1] / "docs" / "multi.md"
 MARKERS = ("<!-- multi-board:start -->", "<!-- multi-board:end -->")
 
 
-def shipped_track() -> dict | None:
-    """The shipped track results (``multi_results.json``'s document), or None."""
-    if not SHIPPED_TRACK.is_file():
-        return None
-    return json.loads(gzip.decompress(SHIPPED_TRACK.read_bytes()))
+def shipped_track(log: Callable[[str], None] = print) -> dict | None:
+    """The shipped track results (``multi_results.json``'s document), or None (absent, or
+    not the file the manifest pins: :func:`fdigym.benchmarks.shipped.read_shipped`)."""
+    from fdigym.benchmarks.shipped import read_shipped
+
+    return read_shipped(SHIPPED_TRACK, log)
 
 
 def docs_section(board: dict) -> str:
@@ -366,11 +368,13 @@ def write_docs(board: dict, page: Path = DOCS_PAGE) -> None:
 def ship(run: Path) -> Path:
     """Ship the run's ``multi_results.json`` and write the docs page and its figures."""
     from fdigym.benchmarks.multi_track import RESULTS_FILE, track_board, track_suites
+    from fdigym.benchmarks.shipped import write_manifest
 
     document = json.loads((run / RESULTS_FILE).read_text())
     SHIPPED_TRACK.write_bytes(
-        gzip.compress(json.dumps(document, separators=(",", ":")).encode(), 9)
+        gzip.compress(json.dumps(document, separators=(",", ":")).encode(), 9, mtime=0)
     )
+    write_manifest()
     suites = track_suites(list(document["suites"]))
     write_docs(track_board(document["suites"], suites))
     for stem in FIGURES:

@@ -12,6 +12,7 @@ or any isolator with a true ``declares_sets``) run as they are. The track's limi
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -28,8 +29,8 @@ from fdigym.benchmarks.ranking import RESAMPLES, SEED, percentile_interval, rank
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.report import TIE_ODDS
 from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
-from fdigym.benchmarks.shipped import verification_sample
-from fdigym.benchmarks.storage import write_json_atomic
+from fdigym.benchmarks.shipped import verification_sample, verification_statement
+from fdigym.benchmarks.storage import jsonable, write_json_atomic
 from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, load_suite
 from fdigym.benchmarks.workers import run_watched
 from fdigym.envs.rollout import run_set_episodes
@@ -78,15 +79,8 @@ def evaluate_sets(spec: str, suite: Suite, progress: Callable[[int], None] | Non
         env_kwargs=suite.env_kwargs,
         progress=progress,
     )
-    metrics = set_metrics(
-        [e.faults for e in suite.episodes],
-        records.declared_at,
-        records.us_per_engine_step,
-        deadline_s=suite.deadline_s,
-        sample_s=suite.config.dt,
-        horizon_s=suite.config.episode_seconds,
-    )
     declared = np.where(np.isnan(records.declared_at), None, np.round(records.declared_at, 6))
+    metrics = suite_set_metrics(suite, declared.tolist(), records.us_per_engine_step)
     return {
         "status": "ok",
         "name": isolator.name,
@@ -98,6 +92,47 @@ def evaluate_sets(spec: str, suite: Suite, progress: Callable[[int], None] | Non
         "reset_seconds": records.reset_seconds,
         "wall_s": time.perf_counter() - begin,
     }
+
+
+def suite_set_metrics(suite: Suite, declared_at: list, us_per_engine_step: float) -> dict:
+    """The set metrics of stored declaration times (``None``: never declared) on ``suite``:
+    one definition for computed and shipped entries."""
+    return set_metrics(
+        [e.faults for e in suite.episodes],
+        np.array([np.nan if d is None else d for d in declared_at], dtype=float).reshape(
+            len(suite.episodes), -1
+        ),
+        us_per_engine_step,
+        deadline_s=suite.deadline_s,
+        sample_s=suite.config.dt,
+        horizon_s=suite.config.episode_seconds,
+    )
+
+
+def recomputed(suite: Suite, entry: dict, origin: str) -> dict:
+    """A shipped entry with its metrics recomputed from its declaration times (those shown):
+    ``origin`` where they are the stored ones, ``corrected`` (the stored score kept as
+    ``stored_score``) where they are not. Stored times are rounded to 1e-6 s, so the metrics
+    of a run agree with those of its stored times to rounding (:func:`_agree`)."""
+    metrics = jsonable(
+        suite_set_metrics(suite, entry["declared_at"], entry["metrics"]["us_per_engine_step"])
+    )
+    if _agree(metrics, jsonable(entry["metrics"])):
+        return {**entry, "metrics": metrics, "origin": origin}
+    score = entry["metrics"].get("score")
+    return {**entry, "metrics": metrics, "origin": "corrected", "stored_score": score}
+
+
+def _agree(a: Any, b: Any) -> bool:
+    """Whether two JSON values are equal, their numbers to a relative 1e-9."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_agree(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_agree(x, y) for x, y in zip(a, b, strict=True))
+    numbers = (int, float)
+    if isinstance(a, numbers) and isinstance(b, numbers) and not isinstance(a, bool):
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
 
 
 def limit_task(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
@@ -168,9 +203,8 @@ def run_track(
     from tqdm.auto import tqdm
 
     readable = shipped_entries(suites, specs, shipped)
-    rng = np.random.default_rng()
     samples = {
-        name: {s.name: verification_sample(len(s.episodes), rng) for s in suites}
+        name: {s.name: verification_sample(len(s.episodes), s.name, name) for s in suites}
         for name in readable
     }
     jobs = [(ENTRY, suite, spec) for suite in suites for spec in specs]
@@ -231,8 +265,11 @@ def _run_jobs(
         kind, suite, spec = jobs[k]
         if kind == CHECK:
             if _check_holds(entry, readable[spec], samples[spec]):
-                for name, shipped in readable[spec].items():
-                    results[name]["isolators"][spec] = {**shipped, "origin": "shipped"}
+                for suite in suites:
+                    shown = recomputed(suite, readable[spec][suite.name], "shipped")
+                    sample = samples[spec][suite.name]
+                    shown["verification"] = verification_statement(len(suite.episodes), sample)
+                    results[suite.name]["isolators"][spec] = shown
             else:
                 bar.write(f"shipped {spec} differs from a re-run of a sample: computing it")
                 redo.append(spec)

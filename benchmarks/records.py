@@ -16,8 +16,8 @@ from fdigym import __version__
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.scoring import bound_checksum, column_metrics, stored_metrics_hold
-from fdigym.benchmarks.storage import shorten
 from fdigym.benchmarks.suites import Suite
+from fdigym.checks import shorten
 
 #: The name of the limits' task among the isolators' (never a spec: it has a space).
 LIMITS_TASK = "the limits"
@@ -125,14 +125,15 @@ def results_header(suite: Suite, previous: dict | None, log: Callable[[str], Non
     }
 
 
-def verified(suite: Suite, entry: dict) -> dict:
-    """A kept entry with its metrics recomputed from its stored episodes: ``origin``
-    ``kept`` where they equal the stored ones, ``corrected`` where they did not (the
-    recomputed ones replace them)."""
+def verified(suite: Suite, entry: dict, origin: str = "kept") -> dict:
+    """An entry read from a file (kept, shipped or recorded) with its metrics recomputed from
+    its stored episodes: ``origin`` where they equal the stored ones, ``corrected`` where
+    they did not (the recomputed ones replace them, and ``stored_score`` keeps what the file
+    said)."""
     if entry.get("status") != "ok":
-        return {**entry, "origin": "kept"}
+        return {**entry, "origin": origin}
     if stored_metrics_hold(suite, entry):
-        return {**entry, "origin": "kept"}
+        return {**entry, "origin": origin}
     try:
         metrics = column_metrics(suite, entry["episodes"], entry["metrics"]["us_per_engine_step"])
     except (KeyError, TypeError, ValueError):
@@ -141,7 +142,8 @@ def verified(suite: Suite, entry: dict) -> dict:
             "origin": "corrected",
             "error": "its stored episodes do not fit the suite (damaged results file)",
         }
-    return {**entry, "metrics": metrics, "origin": "corrected"}
+    stored = (entry.get("metrics") or {}).get("score")
+    return {**entry, "metrics": metrics, "origin": "corrected", "stored_score": stored}
 
 
 def bound_holds(suite: Suite, name: str, entry: dict, log: Callable[[str], None]) -> bool:

@@ -11,7 +11,7 @@ from functools import partial
 from importlib.metadata import entry_points
 from typing import Any
 
-from fdigym.benchmarks.storage import shorten
+from fdigym.checks import shorten
 from fdigym.isolation import Isolator
 
 #: Built-in isolators: name -> "module:Class".

@@ -21,7 +21,7 @@ from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
-from fdigym.benchmarks.storage import shorten
+from fdigym.checks import shorten
 from fdigym.envs.core import Episode
 from fdigym.metrics import CLASSES
 
@@ -184,12 +184,14 @@ ORIGINS = {
     "computed": "computed in this run",
     "kept": "kept from an earlier run into this folder, metrics recomputed from its stored "
     "episodes (equal)",
-    "corrected": "kept from an earlier run, its stored metrics did not match its stored "
-    "episodes: shown with the recomputed ones",
-    "shipped": "shipped with fdigym, verified by running a random sample of their episodes "
-    "again (same records)",
-    "recorded": "recorded with fdigym's seed sweeps, read where the weights they were made "
-    "with are the installed ones (same checkpoint digest)",
+    "corrected": "read from a file (kept from an earlier run, shipped or recorded), its "
+    "stored metrics did not match its stored episodes: shown with the recomputed ones",
+    "shipped": "shipped with fdigym (the file its manifest pins), verified by running a "
+    "seeded sample of their episodes again (same records), metrics recomputed from their "
+    "records",
+    "recorded": "recorded with fdigym's seed sweeps (the file its manifest pins), read where "
+    "the weights they were made with are the installed ones (same checkpoint digest), metrics "
+    "recomputed from their records",
 }
 
 
@@ -199,7 +201,20 @@ def origin_line(results: dict) -> str:
     for spec, entry in results["isolators"].items():
         groups.setdefault(entry.get("origin", "computed"), []).append(spec)
     parts = [f"{ORIGINS[o]}: {', '.join(groups[o])}" for o in ORIGINS if o in groups]
-    return "Entries " + "; ".join(parts) + "." if parts else "No entries."
+    samples = {
+        (v["seed"], v["sample"], v["episodes"], v["catches_one_changed_episode"])
+        for entry in results["isolators"].values()
+        if (v := entry.get("verification"))
+    }
+    checked = [
+        f" The shipped entries' sample: {size} of {n} episodes (seed {seed} with the entry's "
+        f"and the suite's names), which holds any one changed episode with probability "
+        f"{p:.3f}."
+        for seed, size, n, p in sorted(samples)
+    ]
+    if not parts:
+        return "No entries."
+    return "Entries " + "; ".join(parts) + "." + "".join(checked)
 
 
 #: What each limit knows and must do, for the reports.

@@ -2,14 +2,20 @@
 the limits on each board suite, for this fdigym version, so that ``fdigym bench --isolator
 mine`` runs only the new entry and ranks it among them.
 
-Shipped records are trusted only as far as they are checked: they are read for a suite of the
+Shipped records are trusted only as far as they are checked. Every shipped file is pinned by
+its SHA-256 in :data:`MANIFEST` (written with them): a file whose bytes differ (an edited
+installation) is refused by name and its entries computed. They are read for a suite of the
 same digest and an fdigym of the same version, a limit only while its checksum holds, and an
-entry only after a random sample of its episodes (:func:`verification_sample`: 1 %, at least
-:data:`MIN_SAMPLE`) is run again here and gives the same records; an entry that differs is
-recomputed. The records of the learned entries' training-seed replicas (``mlp-glr@seed1``)
-ship too: a board that computes an entry reads its replicas' records
-(:func:`recorded_replicas`) where the replica's checkpoint is the one they were made with, for
-the spread over training seeds, instead of running every seed again. ``python -m
+entry only after a sample of its episodes (:func:`verification_sample`: 1 %, at least
+:data:`MIN_SAMPLE`, drawn from :data:`SAMPLE_SEED`, the entry and the suite) is run again here
+and gives the same records: what the manifest cannot see, this machine's numerics. An entry
+that differs is recomputed. Whatever is read, its metrics are recomputed from its records
+before it is shown (:func:`fdigym.benchmarks.records.verified`).
+
+The records of the learned entries' training-seed replicas (``mlp-glr@seed1``) ship too (the
+manifest pins them with their suite's file): a board that computes an entry reads its
+replicas' records (:func:`recorded_replicas`) where the replica's checkpoint is the one they
+were made with, for the spread over training seeds, instead of running every seed again. ``python -m
 fdigym.benchmarks.shipped runs/bench`` ships a board's results (run with ``--recompute-all``
 on this version, which computes the replicas too).
 """
@@ -17,10 +23,11 @@ on this version, which computes the replicas too).
 from __future__ import annotations
 
 import gzip
+import hashlib
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import cache
 from pathlib import Path
 
@@ -40,21 +47,52 @@ SAMPLE_FRACTION = 0.01
 #: Fewest episodes run again (the whole suite when smaller): a learned entry's logits are
 #: exact only in batches of 32 rows or more, so a smaller sample could differ in rounding.
 MIN_SAMPLE = 32
+#: The seed of the verification samples (with the entry's and the suite's names).
+SAMPLE_SEED = 47
+#: The file in :data:`FOLDER` pinning every shipped file by its SHA-256 (:func:`write_manifest`).
+MANIFEST = "manifest.json"
 
 
 def _path(suite_name: str) -> Path:
     return FOLDER / f"{suite_name.replace('/', '-')}.json.gz"
 
 
-def shipped_results(suite: Suite) -> dict | None:
-    """The shipped results of ``suite`` (built-in entries and limits), or None when none
-    were shipped for it, for its digest or for this fdigym version."""
-    path = _path(suite.name)
+def write_manifest() -> Path:
+    """Pin every shipped file by its SHA-256 (run after shipping any of them)."""
+    digests = {p.name: file_digest(p) for p in sorted(FOLDER.glob("*.json.gz"))}
+    (FOLDER / MANIFEST).write_text(json.dumps({"sha256": digests}, indent=1) + "\n")
+    return FOLDER / MANIFEST
+
+
+def read_shipped(path: Path, log: Callable[[str], None] = print) -> dict | None:
+    """The JSON document of the shipped file ``path``, or None when it is absent, unreadable
+    or not the file the manifest pins (said through ``log``, naming it and both digests)."""
     if not path.is_file():
         return None
+    body = path.read_bytes()
     try:
-        results = json.loads(gzip.decompress(path.read_bytes()))
+        pinned = json.loads((path.parent / MANIFEST).read_text())["sha256"].get(path.name)
+    except (OSError, ValueError, KeyError, AttributeError):
+        pinned = None
+    found = hashlib.sha256(body).hexdigest()
+    if pinned != found:
+        log(
+            f"shipped file {path} is not the one fdigym {__version__} ships (sha256 {found}, "
+            f"its manifest {path.parent / MANIFEST} pins {pinned}): not read"
+        )
+        return None
+    try:
+        return json.loads(gzip.decompress(body))
     except (OSError, ValueError, EOFError):
+        return None
+
+
+def shipped_results(suite: Suite, log: Callable[[str], None] = print) -> dict | None:
+    """The shipped results of ``suite`` (built-in entries and limits), or None when none
+    were shipped for it, for its digest or for this fdigym version, or the file is not the
+    one the manifest pins."""
+    results = read_shipped(_path(suite.name), log)
+    if results is None:
         return None
     if results.get("fdigym_version") != __version__:
         return None
@@ -86,11 +124,25 @@ def recorded_replicas(results: dict, specs: Sequence[str]) -> dict[str, dict]:
     return found
 
 
-def verification_sample(n_episodes: int, rng: np.random.Generator) -> list[int]:
-    """The episodes of a shipped entry run again: a random :data:`SAMPLE_FRACTION` of them,
-    at least :data:`MIN_SAMPLE` (all of a smaller suite), in suite order."""
+def verification_sample(n_episodes: int, suite_name: str, spec: str) -> list[int]:
+    """The episodes of shipped entry ``spec`` on suite ``suite_name`` run again: a random
+    :data:`SAMPLE_FRACTION` of them, at least :data:`MIN_SAMPLE` (all of a smaller suite), in
+    suite order, drawn from :data:`SAMPLE_SEED` and both names (the same sample every run)."""
     size = min(n_episodes, max(MIN_SAMPLE, math.ceil(SAMPLE_FRACTION * n_episodes)))
+    words = hashlib.sha256(f"{suite_name}\n{spec}".encode()).digest()
+    rng = np.random.default_rng([SAMPLE_SEED, *np.frombuffer(words, dtype=np.uint32)])
     return sorted(int(k) for k in rng.choice(n_episodes, size=size, replace=False))
+
+
+def verification_statement(n_episodes: int, sample: Sequence[int]) -> dict:
+    """What a verification sample is: its seed, size, the suite's episodes and the
+    probability that it holds one given episode (catches one changed episode)."""
+    return {
+        "seed": SAMPLE_SEED,
+        "sample": len(sample),
+        "episodes": n_episodes,
+        "catches_one_changed_episode": len(sample) / max(n_episodes, 1),
+    }
 
 
 def ship(board: str | Path) -> list[Path]:
@@ -114,6 +166,7 @@ def ship(board: str | Path) -> list[Path]:
         text = json.dumps(jsonable(shipped), separators=(",", ":"), allow_nan=False)
         _path(name).write_bytes(gzip.compress(text.encode(), mtime=0))
         written.append(_path(name))
+    written.append(write_manifest())
     return written
 
 

@@ -17,16 +17,6 @@ from fdigym import cache
 from fdigym.benchmarks.formats import ResultsFile, validate
 from fdigym.checks import parse_json
 
-#: Characters of an error message kept in results (a longer one is cut, saying by how much).
-MAX_ERROR_CHARS = 2000
-
-
-def shorten(text: str, limit: int = MAX_ERROR_CHARS) -> str:
-    """``text`` cut to ``limit`` characters, saying how many were left out."""
-    if len(text) <= limit:
-        return text
-    return f"{text[:limit]}... ({len(text) - limit} more characters)"
-
 
 def jsonable(value: Any) -> Any:
     if isinstance(value, dict):

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from fdigym.benchmarks.board import CURVES_CAPTION, write_board
+from fdigym.benchmarks.records import verified
 from fdigym.benchmarks.report import fmt
 from fdigym.benchmarks.shipped import shipped_results
 from fdigym.benchmarks.suites import BOARD_SUITES, builtin_suite
@@ -187,6 +188,9 @@ def write_shipped_board(folder: str | Path) -> Path:
     missing = [name for name, found in per_suite.items() if not found]
     if missing:
         raise ValueError(f"no results of this version are shipped for {missing}")
+    for s in suites:  # scores from records, always
+        found = per_suite[s.name]
+        found["isolators"] = {k: verified(s, e, "shipped") for k, e in found["isolators"].items()}
     pages = {s.name: s.name.replace("/", "-") for s in suites}
     for s in suites:
         (folder / pages[s.name]).mkdir(parents=True, exist_ok=True)

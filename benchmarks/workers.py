@@ -17,12 +17,12 @@ from typing import Any
 
 from threadpoolctl import threadpool_limits
 
-from fdigym.benchmarks.storage import shorten
+from fdigym.checks import shorten
 
 
 def describe_error(err: BaseException) -> str:
     """``Type: message`` of an exception, even one whose ``__str__`` raises; a message past
-    :data:`fdigym.benchmarks.storage.MAX_ERROR_CHARS` is cut, saying how much was left out."""
+    :data:`fdigym.checks.MAX_ERROR_CHARS` is cut, saying how much was left out."""
     try:
         text = str(err)
     except Exception:  # a hostile __str__ must not kill the harness's own handler

@@ -12,12 +12,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import numpy as np
 
 #: Nesting depth allowed in JSON read from files (deeper: refused, never a RecursionError).
 JSON_MAX_DEPTH = 64
+#: Characters of an error message kept in results (a longer one is cut, saying by how much).
+MAX_ERROR_CHARS = 2000
+
+
+def shorten(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how many were left out (a hostile value
+    quoted in an error stays readable)."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
 
 
 def _is_real(value: object) -> bool:
@@ -116,17 +127,32 @@ def _depth(value: Any) -> int:
     return deepest
 
 
-def numeric_fields(settings: object) -> None:
+class Range(NamedTuple):
+    """The values a numeric setting may take: ``[low, high]`` (``(low, high]`` with
+    ``low_open``); None: unbounded on that side."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+
+def numeric_fields(settings: object, ranges: Mapping[str, Range] | None = None) -> None:
     """Check every ``int`` and ``float`` field of a dataclass of settings (annotated as
     ``int``, ``float``, ``float | None`` or ``int | None``) with :func:`integer` and
-    :func:`real`: ``clip_range="big"`` or ``epochs=True`` is refused by name, before it
-    reaches a trainer's own assertions."""
+    :func:`real`, inside its ``ranges`` entry where it has one: ``clip_range="big"``,
+    ``clip_range=-0.2`` or ``epochs=True`` is refused by name, before it reaches a trainer's
+    own assertions."""
+    ranges = ranges or {}
     for f in dataclasses.fields(settings):  # type: ignore[arg-type]
         kind = str(f.type).replace(" ", "")
         value = getattr(settings, f.name)
         if value is None and kind.endswith("|None"):
             continue
+        allowed = ranges.get(f.name, Range())
         if kind.removesuffix("|None") == "int":
-            integer(f.name, value)
+            low = None if allowed.low is None else math.ceil(allowed.low + allowed.low_open)
+            integer(f.name, value, low=low)
+            if allowed.high is not None and int(value) > allowed.high:
+                raise ValueError(f"{f.name}={value!r} must be an integer <= {allowed.high:g}")
         elif kind.removesuffix("|None") == "float":
-            real(f.name, value)
+            real(f.name, value, low=allowed.low, high=allowed.high, low_open=allowed.low_open)

@@ -555,6 +555,7 @@ def test_shipped_entries_are_read_after_a_sample_reproduces_them_and_recomputed_
         original = shipped_module.FOLDER
         shipped_module.FOLDER = folder
         try:
+            shipped_module.write_manifest()
             got = shipped_module.shipped_results(suite)
             other = shipped_module.shipped_results(builtin_suite("standard/test", size=41))
         finally:

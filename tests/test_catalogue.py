@@ -459,3 +459,78 @@ def test_a_huge_error_message_is_stored_once_and_cut(tmp_path):
     assert "xxxxxxxxxx" not in entry.get("traceback", "")
     assert (tmp_path / "r" / "results.json").stat().st_size < 100_000
     assert len(leaderboard_text(results)) < 5_000
+
+
+# Scores come from records, always; shipped files are pinned by their digests.
+
+
+def test_a_shipped_entry_with_an_edited_score_is_shown_recomputed(tmp_path):
+    suite = tiny(tmp_path)
+    quiet = {"progress_bar": False, "log": lambda _: None, "bounds": False}
+    board = run_suite(suite, ["fica"], tmp_path / "board", **quiet)
+    forged = json.loads(json.dumps(board))
+    true_score = board["isolators"]["fica"]["metrics"]["score"]
+    forged["isolators"]["fica"]["metrics"]["score"] = 0.95  # records untouched
+    forged["isolators"]["fica"]["metrics"]["balanced_accuracy"] = 0.95
+    found = run_suite(suite, ["gps-direction", "fica"], tmp_path / "new", shipped=forged, **quiet)
+    entry = found["isolators"]["fica"]
+    assert entry["origin"] == "corrected" and entry["stored_score"] == 0.95
+    assert entry["metrics"]["score"] == true_score != 0.95
+    assert entry["verification"]["seed"] == 47
+    assert entry["verification"]["catches_one_changed_episode"] == 1.0  # every episode
+
+
+def test_an_edited_shipped_file_is_refused_by_name(tmp_path, monkeypatch):
+    import gzip
+    import shutil
+
+    from fdigym.benchmarks import shipped as shipped_module
+    from fdigym.benchmarks.suites import builtin_suite
+
+    folder = tmp_path / "shipped"
+    shutil.copytree(shipped_module.FOLDER, folder)
+    monkeypatch.setattr(shipped_module, "FOLDER", folder)
+    suite = builtin_suite("paper")
+    assert shipped_module.shipped_results(suite, log=pytest.fail) is not None
+    path = folder / "paper.json.gz"
+    data = json.loads(gzip.decompress(path.read_bytes()))
+    replica = next(k for k in data["isolators"] if "@seed" in k)
+    data["isolators"][replica]["episodes"]["outcome"][0] = "correct"  # a forged replica record
+    path.write_bytes(gzip.compress(json.dumps(data).encode()))
+    said = []
+    assert shipped_module.shipped_results(suite, log=said.append) is None
+    assert str(path) in said[0] and "is not the one fdigym" in said[0]
+
+
+def test_the_verification_sample_is_seeded_and_stated():
+    from fdigym.benchmarks.shipped import verification_sample, verification_statement
+
+    first = verification_sample(2400, "standard/test", "ppo")
+    assert (
+        first
+        == verification_sample(2400, "standard/test", "ppo")
+        != verification_sample(2400, "standard/test", "dqn")
+    )
+    stated = verification_statement(2400, first)
+    assert stated == {
+        "seed": 47,
+        "sample": 32,
+        "episodes": 2400,
+        "catches_one_changed_episode": 32 / 2400,
+    }
+
+
+def test_a_shipped_track_entry_with_an_edited_score_is_shown_recomputed(tmp_path):
+    import copy
+
+    from fdigym.benchmarks.multi_report import shipped_track
+    from fdigym.benchmarks.multi_track import recomputed, track_suites
+
+    (paper,) = track_suites(["multi/paper"])
+    entry = copy.deepcopy(shipped_track()["suites"]["multi/paper"]["isolators"]["glr-sets"])
+    assert recomputed(paper, entry, "shipped")["origin"] == "shipped"
+    true_score = entry["metrics"]["score"]
+    entry["metrics"]["score"] = 0.99
+    shown = recomputed(paper, entry, "shipped")
+    assert shown["origin"] == "corrected" and shown["stored_score"] == 0.99
+    assert shown["metrics"]["score"] == true_score

@@ -146,3 +146,113 @@ def test_bench_runs_an_sb3_zip_on_a_suite(tmp_path, models, capsys):
     (entry,) = results["isolators"].values()
     assert entry["status"] == "ok" and entry["name"] == "ppo"
     assert entry["about"]["family"] == "rl" and len(entry["about"]["weights"]) == 64
+
+
+class _RunsCode:
+    """A pickle that runs a shell command when unpickled (what a hostile zip holds)."""
+
+    def __init__(self, command: str):
+        self.command = command
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (self.command,)
+
+
+def _with_data(source, target, **fields):
+    """A copy of the zip ``source`` at ``target`` with ``fields`` of its ``data`` replaced."""
+    import zipfile
+
+    with zipfile.ZipFile(source) as old, zipfile.ZipFile(target, "w") as new:
+        for item in old.namelist():
+            body = old.read(item)
+            if item == "data":
+                data = json.loads(body)
+                data.update(fields)
+                body = json.dumps(data).encode()
+            new.writestr(item, body)
+    return target
+
+
+def _pickled(command: str) -> dict:
+    import base64
+    import pickle
+
+    payload = base64.b64encode(pickle.dumps(_RunsCode(command))).decode()
+    return {":type:": "<class 'function'>", ":serialized:": payload}
+
+
+def test_a_zip_whose_fields_run_code_loads_without_running_it(tmp_path, models):
+    model, path = models["ppo"]
+    marker = tmp_path / "ran"
+    hostile = _with_data(path, tmp_path / "hostile.zip", lr_schedule=_pickled(f"touch {marker}"))
+    write_sidecar(hostile, obs_mode="gpv", episode_seconds=0.5)
+    isolator = make_isolator(f"checkpoint:{hostile}")
+    assert not marker.exists()
+    obs = np.random.default_rng(1).normal(size=(4, 12)).astype(np.float32)
+    isolator.reset(4)
+    expected, _ = model.predict(obs, deterministic=True)
+    assert (isolator.act(obs, np.zeros(4, dtype=bool)) == expected).all()
+    unknown = _with_data(path, tmp_path / "unknown.zip", my_field=_pickled(f"touch {marker}"))
+    write_sidecar(unknown, obs_mode="gpv", episode_seconds=0.5)
+    with pytest.raises(ValueError, match="field 'my_field' of its data is a pickled"):
+        make_isolator(f"checkpoint:{unknown}")
+    assert not marker.exists()
+
+
+def test_a_zip_naming_a_class_outside_the_known_ones_is_refused(tmp_path, models):
+    _, path = models["ppo"]
+    stored = {":type:": "<class 'dict'>", "activation_fn": "<class 'os.system'>"}
+    odd = _with_data(path, tmp_path / "odd.zip", policy_kwargs={**stored, ":serialized:": "x"})
+    write_sidecar(odd, obs_mode="gpv", episode_seconds=0.5)
+    with pytest.raises(ValueError, match=r"policy_kwargs.activation_fn' names class 'os.system'"):
+        make_isolator(f"checkpoint:{odd}")
+    policy = {
+        ":type:": "<class 'abc.ABCMeta'>",
+        ":serialized:": "x",
+        "__module__": "stable_baselines3.common.policies",
+        "__init__": "<function MyPolicy.__init__ at 0x1>",
+    }
+    custom = _with_data(path, tmp_path / "custom.zip", policy_class=policy)
+    write_sidecar(custom, obs_mode="gpv", episode_seconds=0.5)
+    with pytest.raises(ValueError, match="field 'policy_class'.*not one of PPO's policies"):
+        make_isolator(f"checkpoint:{custom}")
+
+
+def test_weights_that_do_not_fit_the_policy_are_a_clear_error(tmp_path, models):
+    import zipfile
+
+    _, path = models["ppo"]
+    bigger = tmp_path / "bigger.zip"
+    with zipfile.ZipFile(path) as old, zipfile.ZipFile(bigger, "w") as new:
+        for item in old.namelist():
+            body = old.read(item)
+            if item == "data":
+                data = json.loads(body)
+                data["policy_kwargs"] = {"net_arch": [7]}
+                body = json.dumps(data).encode()
+            new.writestr(item, body)
+    write_sidecar(bigger, obs_mode="gpv", episode_seconds=0.5)
+    with pytest.raises(ValueError, match="its weights do not fit the PPO policy"):
+        make_isolator(f"checkpoint:{bigger}")
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("{not json", "not a JSON sidecar"),
+        ("[1, 2]", "a sidecar is a JSON object"),
+        ('{"env_id": "CartPole-v1"}', "env_id 'CartPole-v1' is not one of"),
+        ('{"env_kwargs": [1]}', "env_kwargs must be a JSON object"),
+    ],
+)
+def test_a_sidecar_that_is_not_a_config_object_is_refused(tmp_path, models, text, needle):
+    _, path = models["ppo"]
+    copy = tmp_path / "ppo.zip"
+    copy.write_bytes(path.read_bytes())
+    from fdigym.agents.rl.sb3_zip import sidecar_path
+
+    sidecar_path(copy).write_text(text)
+    with pytest.raises(ValueError, match=needle):
+        make_isolator(f"checkpoint:{copy}")

@@ -17,7 +17,7 @@ from fdigym.agents.rl.env import (
     SB3VecEnv,
     checked_declaration_rewards,
 )
-from fdigym.checks import numeric_fields
+from fdigym.checks import Range, numeric_fields, real
 from fdigym.envs.config import BayesRisk
 
 RL_FORMAT = "fdigym.rl/2"
@@ -30,6 +30,44 @@ ZOO_FIXED = {"env": "fdigym/GE21-v0", "policy": "MlpPolicy"}
 ZOO_NAMES = {"n_envs": "num_envs", "n_timesteps": "timesteps"}
 #: First seed index (in ``standard/train``) of the agents' validation episodes.
 VALIDATION_FIRST = 100_000
+#: What each bounded numeric setting may take (SB3's own meaning of each).
+SETTING_RANGES = {
+    "shield_margin": Range(0.0),
+    "shield_margin_off_envelope": Range(0.0),
+    "timesteps": Range(1),
+    "num_envs": Range(1),
+    "action_repeat": Range(1),
+    "episodes": Range(1, VALIDATION_FIRST),
+    "fault_free_episodes": Range(0),
+    "bc_fault_free": Range(0),
+    "curriculum_fraction": Range(0.0, 1.0),
+    "curriculum_magnitude": Range(0.0, low_open=True),
+    "bc_episodes": Range(0),
+    "bc_epochs": Range(0),
+    "critic_warm_up": Range(0),
+    "declare_prior": Range(0.0, 1.0, low_open=True),
+    "persistence": Range(1),
+    "learning_rate": Range(0.0, 1.0, low_open=True),
+    "gamma": Range(0.0, 1.0),
+    "hidden": Range(1),
+    "n_steps": Range(1),
+    "batch_size": Range(1),
+    "n_epochs": Range(1),
+    "clip_range": Range(0.0, 1.0, low_open=True),
+    "ent_coef": Range(0.0),
+    "target_kl": Range(0.0, low_open=True),
+    "buffer_size": Range(1),
+    "learning_starts": Range(0),
+    "gradient_steps": Range(1),
+    "target_update_interval": Range(1),
+    "n_step_returns": Range(1),
+    "exploration_fraction": Range(0.0, 1.0),
+    "exploration_final_eps": Range(0.0, 1.0),
+    "threads": Range(1),
+    "validation_episodes": Range(1),
+    "curve_points": Range(1),
+    "curve_episodes": Range(1),
+}
 
 
 @dataclass(frozen=True)
@@ -122,7 +160,7 @@ class RLSettings:
     curve_episodes: int = 420
 
     def __post_init__(self) -> None:
-        numeric_fields(self)
+        numeric_fields(self, SETTING_RANGES)
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo={self.algo!r} is not one of {list(ALGORITHMS)}")
         if self.observations not in OBSERVATIONS:
@@ -148,32 +186,18 @@ class RLSettings:
         )
         if self.shield and self.observations != "glr":
             raise ValueError("shield=True needs observations='glr' (the teacher's evidence)")
-        for name in ("shield_margin", "shield_margin_off_envelope"):
-            value = getattr(self, name)
-            if not (value is None and name == "shield_margin_off_envelope") and not value >= 0:
-                raise ValueError(f"{name}={value!r} must be a number >= 0")
         if self.persistence > 1 and not self.false_alarm_calibration:
             raise ValueError(
                 f"persistence={self.persistence!r} is of the false-alarm calibration: set "
                 "false_alarm_calibration too"
             )
-        for name in (
-            "timesteps",
-            "num_envs",
-            "action_repeat",
-            "episodes",
-            "threads",
-            "persistence",
+        if self.curriculum_fraction == 1.0:
+            raise ValueError("curriculum_fraction=1.0: use [0, 1) (some episodes unscaled)")
+        ages = tuple(self.deterioration)
+        if len(ages) != 2 or real("deterioration", ages[0], low=0.0, high=1.0) > real(
+            "deterioration", ages[1], low=0.0, high=1.0
         ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
-        if not 0.0 <= self.curriculum_fraction < 1.0:
-            raise ValueError(f"curriculum_fraction={self.curriculum_fraction!r}: use [0, 1)")
-        if VALIDATION_FIRST < self.episodes:
-            raise ValueError(
-                f"episodes={self.episodes} would reach the validation seeds at "
-                f"{VALIDATION_FIRST}: use fewer"
-            )
+            raise ValueError(f"deterioration={ages!r}: (low, high) in [0, 1] with low <= high")
         BayesRisk.from_kwargs(self.bayes_risk)
 
     @classmethod
