@@ -41,6 +41,7 @@ from fdigym.envs.ge21_env import simulate_observations
 from fdigym.isolation import (
     FALSE_ALARMS,
     KEEP_WATCHING,
+    LOG_ODDS_CEILING,
     Family,
     calibrated,
     calibration_kwargs,
@@ -263,6 +264,7 @@ class LearnedIsolator:
                     floor=self.threshold,
                 ),
                 CALIBRATION_CODE,
+                (self.threshold, LOG_ODDS_CEILING),
             )
         )
 

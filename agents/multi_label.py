@@ -53,6 +53,7 @@ from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
+    LOG_ODDS_CEILING,
     Family,
     calibrated,
     calibration_kwargs,
@@ -289,7 +290,7 @@ class SetClassifier:
             level = persistent_level(np.maximum(top, -50.0), self.settings.persistence)
             return float(spec.threshold(level, floor=-50.0))
 
-        return float(calibrated(key, peaks, CALIBRATION_CODE))
+        return float(calibrated(key, peaks, CALIBRATION_CODE, (-50.0, LOG_ODDS_CEILING)))
 
     def model_card(self) -> dict:
         return model_card(self.model, self.checkpoint, self.info)

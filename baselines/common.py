@@ -33,6 +33,9 @@ from fdigym.residuals import DiscreteFilterBank
 
 #: Smallest threshold: the paper's fault-free GPV is of order 1e-5 (Tables 6.2/6.3).
 THRESHOLD_FLOOR = 1e-4
+#: Largest threshold: the residual statistics are per-unit deviations, their norms and angles
+#: (radians), which the sensors' saturation ranges keep far below it.
+THRESHOLD_CEILING = 1e3
 
 
 class ResidualIsolator:
@@ -211,7 +214,9 @@ class ResidualIsolator:
             peaks = persistent_level(np.stack(stats, axis=1), self.persistence)
             return spec.threshold(peaks, floor=THRESHOLD_FLOOR, tests=self._alarm_tests)
 
-        return np.asarray(calibrated(key, peaks_threshold, CALIBRATION_CODE))
+        return np.asarray(
+            calibrated(key, peaks_threshold, CALIBRATION_CODE, (THRESHOLD_FLOOR, THRESHOLD_CEILING))
+        )
 
     #: Number of statistics whose alarms add up (a union bound splits the target).
     _alarm_tests = 1

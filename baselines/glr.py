@@ -72,6 +72,7 @@ from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
+    LOG_LIKELIHOOD_CEILING,
     Family,
     calibrated,
     calibration_kwargs,
@@ -490,4 +491,5 @@ class GLRBank:
             [*key, spec.key()],
             lambda: spec.threshold(self.fault_free_peaks(spec.episodes), THRESHOLD_FLOOR),
             CALIBRATION_CODE,
+            (THRESHOLD_FLOOR, LOG_LIKELIHOOD_CEILING),
         )

@@ -4,7 +4,8 @@ fresh installation runs the board without simulating their fault-free engines ag
 
 ``python -m fdigym.benchmarks.calibrations`` computes them (reading the user's cache and the
 shipped folder where they hold the value for the current code) and writes exactly those into
-:data:`fdigym.cache.SHIPPED`, removing what the current code no longer reads. A shipped value
+:data:`fdigym.cache.SHIPPED`, removing what the current code no longer reads, and pins each
+by its SHA-256 in the folder's manifest (:func:`fdigym.cache.write_manifest`). A shipped value
 is read only under its key's digest, which covers the weights, the configuration, the
 false-alarm specification and the code (:func:`fdigym.cache.code_digest`): after a change to
 any of them the value is recomputed at run time, never served stale.
@@ -60,8 +61,9 @@ def ship(
         if source.is_file():
             shutil.copyfile(source, cache.SHIPPED / name)
     for stale in cache.SHIPPED.glob("*.json"):
-        if stale.name not in used:
+        if stale.name not in used and stale.name != cache.MANIFEST:
             stale.unlink()
+    cache.write_manifest()
     return sorted(used)
 
 

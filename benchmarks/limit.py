@@ -59,7 +59,7 @@ from fdigym.envs.innovations import (
     whitened_innovations,
 )
 from fdigym.faults import DEAD_VALUE, Fault
-from fdigym.isolation import FALSE_ALARMS, calibrated
+from fdigym.isolation import FALSE_ALARMS, LOG_LIKELIHOOD_CEILING, calibrated
 
 #: The two lines a suite's limits add to its board.
 LIMITS = ("limit", "limit@FA")
@@ -177,7 +177,7 @@ def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
 
     pool = [f.to_dict() for f in _decoy_pool(suite)]
     key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), pool, _code_digest()]
-    return float(calibrated(key, calibrate))
+    return float(calibrated(key, calibrate, bounds=(0.0, LOG_LIKELIHOOD_CEILING)))
 
 
 def _code_digest() -> str:

@@ -1,20 +1,28 @@
 """Calibrated values on disk: a threshold computed once per machine, or shipped with the
 package, keyed by everything it depends on (the code it runs included).
 
-A value is stored as JSON under the SHA-256 of its key, with a checksum of key and value: a
-file that does not parse, or whose checksum does not hold, is recomputed and rewritten. Reads
-look in the user's cache (:data:`CACHE_ENV`, default ``~/.cache/fdigym``), then in the
-calibrations shipped in the package (:data:`SHIPPED`, written by
-``python -m fdigym.benchmarks.calibrations``); writes go to the user's cache only.
+A value is stored as JSON under the SHA-256 of its key (its inputs and the code's digest:
+:func:`code_digest`), with a checksum of key and value. Reads look first in the calibrations
+shipped in the package (:data:`SHIPPED`, written by ``python -m
+fdigym.benchmarks.calibrations``), each pinned by its file's SHA-256 in the folder's
+:data:`MANIFEST`, then in the user's cache (:data:`CACHE_ENV`, default ``~/.cache/fdigym``).
+The checksum catches damage, not forgery (anyone can recompute it), so a value read from the
+user's cache is used only when it is plausible: finite and inside the range its caller states
+for the statistic (``bounds``); otherwise it is recomputed, counted as ``rejected`` in
+:data:`SOURCES` (which the reports show) and a warning names the file. A forged value inside
+the stated range is not caught: the board's own configurations are served from the pinned
+shipped values. Writes go to the user's cache only.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sys
 import tempfile
+import warnings
 from collections import Counter
 from collections.abc import Callable
 from functools import cache
@@ -24,12 +32,16 @@ from typing import Any
 import numpy as np
 
 from fdigym._version import __version__
+from fdigym.checks import shorten
 
 #: Environment variable naming the folder of cached calibrations (default ``~/.cache/fdigym``).
 CACHE_ENV = "FDIGYM_CACHE"
 #: The calibrations shipped with the package (read only).
 SHIPPED = Path(__file__).parent / "calibrations"
-#: How this process's values were found: ``shipped``, ``cached`` or ``computed``.
+#: The file of :data:`SHIPPED` pinning each shipped value's file by its SHA-256.
+MANIFEST = "manifest.json"
+#: How this process's values were found: ``shipped``, ``cached``, ``computed``, or
+#: ``rejected`` (a cached value outside its bounds, then computed).
 SOURCES: Counter = Counter()
 #: The file names of the values this process read or computed (what a shipment copies).
 USED: set[str] = set()
@@ -80,6 +92,29 @@ def _read(path: Path, digest: str) -> Any:
     return None
 
 
+def _pinned(name: str) -> bool:
+    """Whether the shipped file ``name`` is the one the shipped manifest pins."""
+    try:
+        pinned = json.loads((SHIPPED / MANIFEST).read_text())["sha256"].get(name)
+        return pinned is not None and pinned == file_digest(SHIPPED / name)
+    except (OSError, ValueError, KeyError, AttributeError):
+        return False
+
+
+def write_manifest() -> Path:
+    """Pin every shipped value's file by its SHA-256 (run after shipping them)."""
+    digests = {p.name: file_digest(p) for p in sorted(SHIPPED.glob("*.json")) if p.name != MANIFEST}
+    (SHIPPED / MANIFEST).write_text(json.dumps({"sha256": digests}, indent=1) + "\n")
+    return SHIPPED / MANIFEST
+
+
+def plausible(value: Any, bounds: tuple[float, float]) -> bool:
+    """Whether every number of ``value`` is finite and inside ``bounds`` (low, high)."""
+    low, high = bounds
+    numbers = np.atleast_1d(np.asarray(value, dtype=float))
+    return bool(numbers.size) and all(math.isfinite(x) and low <= x <= high for x in numbers)
+
+
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write plain JSON data to ``path`` (folders made) through a temporary file, synced, and
     an atomic replace, readable by others: a reader sees the old file or the new one."""
@@ -97,19 +132,35 @@ def write_json_atomic(path: Path, data: Any) -> None:
         raise
 
 
-def disk_cached(key: object, compute: Callable[[], Any]) -> float | np.ndarray:
-    """``compute()`` (a number or an array of numbers), read back from the user's cache or
-    the shipped calibrations when ``key`` (JSON: everything the value depends on) was stored
-    before; computed and stored in the user's cache otherwise."""
+def disk_cached(
+    key: object,
+    compute: Callable[[], Any],
+    bounds: tuple[float, float] = (-math.inf, math.inf),
+) -> float | np.ndarray:
+    """``compute()`` (a number or an array of numbers), read back from the pinned shipped
+    calibrations or the user's cache when ``key`` (JSON: everything the value depends on) was
+    stored before, a cached value only inside ``bounds`` (the range its statistic can take:
+    module docstring); computed and stored in the user's cache otherwise."""
     text = json.dumps(key, sort_keys=True, separators=(",", ":"), default=_default)
     digest = hashlib.sha256(text.encode()).hexdigest()
     name = f"{digest}.json"
     USED.add(name)
-    for folder, source in ((user_folder(), "cached"), (SHIPPED, "shipped")):
-        value = _read(folder / name, digest)
-        if value is not None:
-            SOURCES[source] += 1
-            return value
+    value = _read(SHIPPED / name, digest) if _pinned(name) else None
+    if value is not None:
+        SOURCES["shipped"] += 1
+        return value
+    value = _read(user_folder() / name, digest)
+    if value is not None and plausible(value, bounds):
+        SOURCES["cached"] += 1
+        return value
+    if value is not None:
+        SOURCES["rejected"] += 1
+        warnings.warn(
+            f"{user_folder() / name}: cached calibration {shorten(repr(_plain(value)), 200)} is "
+            f"not finite inside [{bounds[0]:g}, {bounds[1]:g}], the range of its statistic: "
+            "recomputed",
+            stacklevel=2,
+        )
     value = _plain(compute())
     SOURCES["computed"] += 1
     try:

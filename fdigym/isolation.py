@@ -4,6 +4,7 @@ decision thresholds from fault-free statistics for a stated false-alarm target."
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from enum import Enum
@@ -80,6 +81,13 @@ class FalseAlarmSpec:
 
 #: The one false-alarm specification of the benchmark.
 FALSE_ALARMS = FalseAlarmSpec()
+#: The largest threshold a calibration of a log-likelihood ratio (nats) can give: past it the
+#: false-alarm probability per test is below e^-10000, no rate a calibration resolves, so a
+#: cached value above it is damaged or forged (:func:`calibrated`'s ``bounds``).
+LOG_LIKELIHOOD_CEILING = 1e4
+#: The same for a learned isolator's logit or log-odds thresholds (a logit of 1000 is a
+#: probability of 1 - e^-1000).
+LOG_ODDS_CEILING = 1e3
 
 _CALIBRATED: dict[str, Any] = {}
 _T = TypeVar("_T")
@@ -302,17 +310,22 @@ def tail_threshold(
 
 
 def calibrated(
-    key: object, calibrate: Callable[[], _T], code: Iterable[str] = ()
+    key: object,
+    calibrate: Callable[[], _T],
+    code: Iterable[str] = (),
+    bounds: tuple[float, float] = (-math.inf, math.inf),
 ) -> float | np.ndarray:
     """``calibrate()`` (a threshold or an array of them), computed once per ``key``: ``key``
     describes everything the threshold depends on but the code (JSON, names first), ``code``
-    names the modules whose packages hold that code (the core's is always included). Kept in
-    this process, so that isolators built again for the same configuration (every chunk) do
-    not simulate its fault-free engines again, and on disk (:func:`fdigym.cache.disk_cached`),
-    so that other processes, later runs and the shipped calibrations serve it too."""
+    names the modules whose packages hold that code (the core's is always included), and
+    ``bounds`` is the range the calibrated statistic can take (a cached value outside it is
+    recomputed). Kept in this process, so that isolators built again for the same
+    configuration (every chunk) do not simulate its fault-free engines again, and on disk
+    (:func:`fdigym.cache.disk_cached`), so that other processes, later runs and the shipped
+    calibrations serve it too."""
     text = json.dumps(key, sort_keys=True, default=str)
     if text not in _CALIBRATED:
-        _CALIBRATED[text] = disk_cached([key, code_digest(tuple(code))], calibrate)
+        _CALIBRATED[text] = disk_cached([key, code_digest(tuple(code))], calibrate, bounds)
     return _CALIBRATED[text]
 
 

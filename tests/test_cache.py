@@ -47,15 +47,40 @@ def test_arrays_round_trip_and_shipped_values_serve_an_empty_user_cache(folders)
     (path,) = user.iterdir()
     shipped.mkdir()
     path.rename(shipped / path.name)
+    cache.write_manifest()
     before = cache.SOURCES["shipped"]
     value = cache.disk_cached(["bank", 1], lambda: pytest.fail("recomputed a shipped value"))
     np.testing.assert_array_equal(value, [1.5, 2.25, 3.0])
     assert cache.SOURCES["shipped"] == before + 1
-    # a damaged shipped value is recomputed (into the user's cache; the package is read only)
+    # an edited shipped value, its checksum recomputed, is not the file the manifest pins: it
+    # is recomputed (into the user's cache; the package is read only)
     record = json.loads((shipped / path.name).read_text())
-    (shipped / path.name).write_text(json.dumps({**record, "value": [9.0, 9.0, 9.0]}))
+    forged = [9.0, 9.0, 9.0]
+    digest = record["key"]
+    check = cache._check(digest, forged)
+    (shipped / path.name).write_text(json.dumps({"key": digest, "value": forged, "check": check}))
     assert cache.disk_cached(["bank", 1], lambda: 7.0) == 7.0
     assert (user / path.name).is_file()
+
+
+@pytest.mark.parametrize(
+    "forge", [lambda v: v * 1000, lambda v: float("nan"), lambda v: -1.0, lambda v: v * 0.001]
+)
+def test_a_forged_cached_calibration_with_its_checksum_is_recomputed(folders, forge):
+    user, _ = folders
+    bounds = (25.0, 1e4)  # a GLR threshold's: the floor and the log-likelihood ceiling
+    assert cache.disk_cached(["glr", 2], lambda: 30.0, bounds) == 30.0
+    (path,) = user.iterdir()
+    record = json.loads(path.read_text())
+    value = forge(record["value"])
+    text = json.dumps(
+        {"key": record["key"], "value": value, "check": cache._check(record["key"], value)}
+    )
+    path.write_text(text)
+    rejected = cache.SOURCES["rejected"]
+    with pytest.warns(UserWarning, match="not finite inside"):
+        assert cache.disk_cached(["glr", 2], lambda: 30.0, bounds) == 30.0
+    assert cache.SOURCES["rejected"] == rejected + 1
 
 
 def test_a_calibration_of_other_code_is_not_read_back(folders, tmp_path, monkeypatch):

@@ -28,6 +28,7 @@ from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
+    LOG_ODDS_CEILING,
     Family,
     PersistentDeclarations,
     calibrated,
@@ -174,6 +175,7 @@ class RLIsolator:
                 key,
                 lambda: FALSE_ALARMS.threshold(self.fault_free_peaks(), floor=0.0),
                 CALIBRATION_CODE,
+                (0.0, LOG_ODDS_CEILING),
             )
         )
 

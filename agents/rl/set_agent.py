@@ -52,6 +52,7 @@ from fdigym.isolation import (
     FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
+    LOG_ODDS_CEILING,
     Family,
     PersistentDeclarations,
     calibrated,
@@ -330,7 +331,7 @@ class SetAgent:
                 found.append(self.fault_free_peaks(obs))
             return float(FALSE_ALARMS.threshold(np.concatenate(found), floor=self.floor))
 
-        return float(calibrated(key, peaks, CALIBRATION_CODE))
+        return float(calibrated(key, peaks, CALIBRATION_CODE, (self.floor, LOG_ODDS_CEILING)))
 
     def fault_free_peaks(self, obs: np.ndarray) -> np.ndarray:
         """Per episode of fault-free observations ``(episodes, samples, 7)``, the highest
