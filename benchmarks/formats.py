@@ -84,7 +84,7 @@ class SuiteFile(_Strict):
 
     name: str = Field(min_length=1)
     env: EnvSpec
-    deadline_s: float = Field(DEFAULT_DEADLINE_S, gt=0, allow_inf_nan=False)
+    deadline_s: float = Field(DEFAULT_DEADLINE_S, gt=0, allow_inf_nan=False, strict=True)
     episodes: list[EpisodeSpec] = Field(min_length=1)
 
 

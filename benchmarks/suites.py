@@ -37,7 +37,7 @@ from typing import Any
 
 from fdigym import PAPER_KWARGS
 from fdigym.benchmarks.formats import ENV_ID, MULTI_ENV_ID, SuiteFile, validate
-from fdigym.checks import parse_json
+from fdigym.checks import parse_json, real, shorten
 from fdigym.envs.config import RESET_OPTION_KEYS, EnvConfig
 from fdigym.envs.core import Episode
 from fdigym.envs.episodes import (
@@ -87,6 +87,12 @@ BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper", "multi/nominal")
 
 
+#: Longest suite name (it names the report's folder, which a file system limits).
+MAX_NAME_CHARS = 200
+#: Longest deadline, in seconds (a deadline past every episode's end means "any time").
+MAX_DEADLINE_S = 1e6
+
+
 @dataclass(frozen=True)
 class Suite:
     """A named, fixed list of episodes for one env configuration.
@@ -105,9 +111,25 @@ class Suite:
     config: EnvConfig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not 0 < len(self.name) <= MAX_NAME_CHARS:
+            length = len(self.name) if isinstance(self.name, str) else "not a string"
+            raise ValueError(
+                f"suite name {shorten(repr(self.name), 80)} ({length} characters): a string of "
+                f"1 to {MAX_NAME_CHARS} characters (it names the suite's report folder)"
+            )
+        deadline = real("deadline_s", self.deadline_s, low=0.0, high=MAX_DEADLINE_S, low_open=True)
+        object.__setattr__(self, "deadline_s", deadline)
         config = EnvConfig.from_kwargs(**self.env_kwargs)
         object.__setattr__(self, "config", config)
         object.__setattr__(self, "episodes", resolve_episodes(self.name, config, self.episodes))
+        if self.env_id == MULTI_ENV_ID:
+            crowded = next((k for k, e in enumerate(self.episodes) if len(e.faults) > 2), None)
+            if crowded is not None:
+                raise ValueError(
+                    f"suite {self.name!r}: episode {crowded}: {len(self.episodes[crowded].faults)}"
+                    " faults; a multi-fault episode holds at most two (the track's kinds are "
+                    "fault free, single and pairs)"
+                )
 
     def to_dict(self) -> dict:
         """The suite's JSON shape."""
@@ -234,10 +256,16 @@ def load_suite(name_or_path: str | Path) -> Suite:
     if str(name_or_path) in BUILTIN_SUITES:
         return builtin_suite(str(name_or_path))
     path = Path(name_or_path)
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as err:  # a name too long for the file system, say
+        found, why = False, f" ({err.strerror})"
+    else:
+        why = ""
+    if not found:
         raise ValueError(
-            f"suite {str(name_or_path)!r} is neither a built-in "
-            f"({', '.join(BUILTIN_SUITES)}) nor a file"
+            f"suite {shorten(repr(str(name_or_path)), 120)} is neither a built-in "
+            f"({', '.join(BUILTIN_SUITES)}) nor a file{why}"
         )
     try:
         text = path.read_text()

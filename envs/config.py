@@ -19,7 +19,7 @@ from fdigym.envs.ge21 import (
     default_substeps,
 )
 from fdigym.envs.noise import NoiseConfig
-from fdigym.faults import SHAPES
+from fdigym.faults import SHAPES, ZERO_SIZE
 
 OBS_MODES = ("raw", "gpv", "both", "innovations")
 #: The observation modes of the compiled kernel (``innovations`` are computed from ``raw``).
@@ -140,7 +140,7 @@ class FaultDistribution:
             if not values or 0.0 in values:
                 raise ValueError(
                     f"fault_distribution magnitude={magnitude!r}: a non-empty list of non-zero "
-                    "values in [-10, 10] (a zero-size fault is no fault)"
+                    f"values in [-10, 10] ({ZERO_SIZE})"
                 )
             object.__setattr__(self, "magnitude", values)
         else:

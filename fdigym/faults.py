@@ -58,6 +58,12 @@ PARAMETER_BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 
+#: Why a fault of size zero is refused, wherever faults are given (one message).
+ZERO_SIZE = "a zero-size fault is no fault"
+#: The parameters that set a fault's size (zero: no fault).
+SIZE_PARAMETERS = ("magnitude", "rate")
+
+
 def _number(d: Mapping, key: str) -> float:
     low, high = PARAMETER_BOUNDS[key]
     return real(f"fault {key}", d[key], low=low, high=high)
@@ -124,6 +130,9 @@ class Fault:
         params = {
             key: _number(d, key) for key in (*required, *SHAPE_OPTIONAL.get(shape, ())) if key in d
         }
+        for key in SIZE_PARAMETERS:
+            if params.get(key) == 0.0:
+                raise ValueError(f"fault {key}={d[key]!r} of shape {shape!r}: {ZERO_SIZE}")
         return cls(component=str(component), shape=str(shape), onset=onset, **params)
 
     def to_dict(self) -> dict:
@@ -156,10 +165,20 @@ class Fault:
 
 
 def parse_faults(faults: object, components: Sequence[str]) -> list[Fault]:
-    """Validate a list of fault dicts (``[]`` is fault-free) into :class:`Fault` objects."""
+    """Validate a list of fault dicts (``[]`` is fault-free) into :class:`Fault` objects:
+    each component at most once (two faults on one component are one faulty component, so a
+    list naming it twice is refused rather than scored as a pair)."""
     if isinstance(faults, (str, bytes, Mapping)) or not isinstance(faults, Iterable):
         raise ValueError(f"faults must be a list of fault dicts, got {faults!r}")
-    return [f if isinstance(f, Fault) else Fault.from_dict(f, components) for f in faults]
+    parsed = [f if isinstance(f, Fault) else Fault.from_dict(f, components) for f in faults]
+    named = [f.component for f in parsed]
+    twice = sorted({c for c in named if named.count(c) > 1})
+    if twice:
+        raise ValueError(
+            f"faults name {twice} more than once: two faults on one component are one faulty "
+            "component; give each component at most one fault"
+        )
+    return parsed
 
 
 #: Integer fields of a fault slot (:attr:`FaultSchedule.codes`).

@@ -359,7 +359,13 @@ class SetKind(str, Enum):
 
     @classmethod
     def of(cls, components: Sequence[str]) -> SetKind:
-        """The kind of a set of faulty components (three or more count as mixed)."""
+        """The kind of a set of faulty components: none, one, or a pair (``ValueError`` for
+        three or more, which the track does not score)."""
+        if len(set(components)) != len(components) or len(components) > 2:
+            raise ValueError(
+                f"faulty components {list(components)}: a set is none, one component or a "
+                "pair of distinct ones"
+            )
         if len(components) < 2:
             return cls.SINGLE if components else cls.NONE
         actuators = sum(c in ACTUATOR_CLASSES for c in components)

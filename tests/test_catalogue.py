@@ -534,3 +534,85 @@ def test_a_shipped_track_entry_with_an_edited_score_is_shown_recomputed(tmp_path
     shown = recomputed(paper, entry, "shipped")
     assert shown["origin"] == "corrected" and shown["stored_score"] == 0.99
     assert shown["metrics"]["score"] == true_score
+
+
+# Fault sets mean what they say.
+
+A8_BIAS = {"component": "A8", "shape": "bias", "magnitude": -0.1, "onset": 2.0}
+A8_DRIFT = {"component": "A8", "shape": "drift", "rate": 0.01, "onset": 3.0}
+
+
+def _multi_suite(faults):
+    return {
+        "name": "pairs",
+        "env": {"id": "fdigym/GE21Multi-v0", "kwargs": {"episode_seconds": 4.0}},
+        "episodes": [{"seed": 1, "options": {"faults": faults}}],
+    }
+
+
+def test_two_faults_on_one_component_are_refused_in_suites_and_envs():
+    with pytest.raises(ValueError, match=r"faults name \['A8'\] more than once"):
+        suite_from_dict(_multi_suite([A8_BIAS, A8_DRIFT]))
+    env = gym.make("fdigym/GE21Multi-v0")
+    with pytest.raises(ValueError, match=r"faults name \['A8'\] more than once"):
+        env.reset(seed=1, options={"faults": [A8_BIAS, A8_DRIFT]})
+    single = gym.make("fdigym/GE21-v0")
+    with pytest.raises(ValueError, match="two faults on one component are one faulty component"):
+        single.reset(seed=1, options={"faults": [A8_BIAS, A8_DRIFT]})
+
+
+def test_three_faults_are_refused_on_the_track_and_by_its_kinds():
+    from fdigym.metrics import SetKind
+
+    three = [{**A8_BIAS, "component": c} for c in ("WF36", "STP48", "A8")]
+    with pytest.raises(ValueError, match="3 faults; a multi-fault episode holds at most two"):
+        suite_from_dict(_multi_suite(three))
+    with pytest.raises(ValueError, match="a set is none, one component or a pair"):
+        SetKind.of(["WF36", "STP48", "A8"])
+    assert SetKind.of(["WF36", "N2"]) == SetKind.MIXED_PAIR
+
+
+@pytest.mark.parametrize(
+    "fault",
+    [
+        {**A8_BIAS, "magnitude": 0.0},
+        {**A8_BIAS, "magnitude": -0},
+        {"component": "N2", "shape": "drift", "rate": 0.0, "onset": 2.0},
+        {"component": "N2", "shape": "sine", "magnitude": 0.0, "period": 2.0, "onset": 2.0},
+        {"component": "N2", "shape": "ramp", "magnitude": 0.0, "ramp_time": 1.0, "onset": 2.0},
+    ],
+)
+def test_a_zero_size_fault_is_refused_everywhere_with_one_message(fault):
+    with pytest.raises(ValueError, match="a zero-size fault is no fault"):
+        suite_from_dict(_multi_suite([fault]))
+    with pytest.raises(ValueError, match="a zero-size fault is no fault"):
+        gym.make("fdigym/GE21Multi-v0").reset(seed=1, options={"faults": [fault]})
+    with pytest.raises(ValueError, match="a zero-size fault is no fault"):
+        gym.make("fdigym/GE21-v0").reset(seed=1, options={"faults": [fault]})
+    with pytest.raises(ValueError, match="a zero-size fault is no fault"):
+        gym.make("fdigym/GE21-v0", fault_distribution={"magnitude": [0.0, 0.1]})
+
+
+# The rest of the catalogue's list.
+
+
+def test_a_suite_name_too_long_for_a_file_system_is_a_clear_error(capsys):
+    assert bench("--suite", "x" * 5_000_000, "--isolator", "gps-direction") == 2
+    err = capsys.readouterr().err
+    assert "is neither a built-in" in err and "Traceback" not in err and len(err) < 2000
+    with pytest.raises(ValueError, match="a string of 1 to 200 characters"):
+        suite_from_dict({**_multi_suite([]), "name": "n" * 201})
+
+
+@pytest.mark.parametrize(
+    "deadline, needle",
+    [
+        (1e308, r"deadline_s=1e\+308 must be a finite number in \(0, 1e\+06\]"),
+        ("5", "'deadline_s'='5': Input should be a valid number"),
+    ],
+)
+def test_a_huge_or_string_deadline_is_refused(deadline, needle):
+    with pytest.raises(ValueError, match=needle):
+        suite_from_dict({**_multi_suite([]), "deadline_s": deadline})
+    with pytest.raises(ValueError, match="deadline_s="):
+        Suite("d", {}, [{"seed": 1}], deadline_s=deadline)
