@@ -35,10 +35,14 @@ def _part_task(spec: str, part: Suite, chunk: int) -> dict:
 
 
 def project_paths() -> list[str]:
-    """The driver's import paths inside the current folder (where ``module:Class`` plugins
-    live), and the folder itself."""
+    """The folders a worker needs on its import path to import what the driver imports from
+    outside the installed packages (``module:Class`` plugins): the current folder, every
+    ``PYTHONPATH`` entry, and the driver's other path entries inside the current folder."""
     here = Path.cwd().resolve()
     paths = [str(here)]
+    for entry in os.environ.get("PYTHONPATH", "").split(os.pathsep):
+        if entry and Path(entry).is_dir():
+            paths.append(str(Path(entry).resolve()))
     for entry in sys.path:
         if entry and Path(entry).is_dir() and Path(entry).resolve().is_relative_to(here):
             paths.append(str(Path(entry).resolve()))
@@ -69,11 +73,10 @@ class RayExecutor:
                 configure_logging=False,
                 runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(project_paths())}},
             )
-        except (ConnectionError, RuntimeError, ValueError) as err:
+        except Exception as err:  # Ray raises a bare Exception when a node's start-up times out
             first = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise ValueError(
-                f"--address {self.address!r}: cannot join a Ray cluster ({first})"
-            ) from None
+            where = "start a local Ray node" if self.address is None else "join a Ray cluster"
+            raise ValueError(f"--address {self.address!r}: cannot {where} ({first})") from None
 
     def __call__(
         self,

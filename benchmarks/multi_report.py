@@ -282,7 +282,7 @@ def kinds_figure(board: dict, suite: str) -> Figure:
     """Grouped bars: exact-set accuracy by kind of episode, for the best entries, and the
     limit's (dashed)."""
     rows = _top(board)
-    kinds = [k for k in PAIR_KINDS if k in rows[0]["suites"][suite]["exact_by_kind"]]
+    kinds = [k for k in PAIR_KINDS if any(k in r["suites"][suite]["exact_by_kind"] for r in rows)]
     fig, _ = new_figure(9.0, 3.6)
     ax = fig.subplots()
     width = 0.8 / max(len(rows), 1)

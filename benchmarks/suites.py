@@ -47,6 +47,7 @@ from fdigym.envs.episodes import (
     standard_options,
 )
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.multi_env import check_multi_kwargs
 from fdigym.envs.multi_episodes import multi_options, multi_paper_options, multi_shift_options
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
@@ -119,6 +120,8 @@ class Suite:
             )
         deadline = real("deadline_s", self.deadline_s, low=0.0, high=MAX_DEADLINE_S, low_open=True)
         object.__setattr__(self, "deadline_s", deadline)
+        if self.env_id == MULTI_ENV_ID:
+            check_multi_kwargs(self.env_kwargs)
         config = EnvConfig.from_kwargs(**self.env_kwargs)
         object.__setattr__(self, "config", config)
         object.__setattr__(self, "episodes", resolve_episodes(self.name, config, self.episodes))

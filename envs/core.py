@@ -73,11 +73,10 @@ def validate_actions(actions: object, n: int, n_actions: int) -> np.ndarray:
             raise ValueError(
                 f"actions {a[bad][:3].tolist()} are not integers in 0..{n_actions - 1}"
             )
-    out = a.astype(np.int64)
-    bad = (out < 0) | (out >= n_actions)
+    bad = (a < 0) | (a >= n_actions)  # before the cast: 1e300 is no int64
     if bad.any():
-        raise ValueError(f"actions {out[bad][:3].tolist()} are outside 0..{n_actions - 1}")
-    return out
+        raise ValueError(f"actions {a[bad][:3].tolist()} are outside 0..{n_actions - 1}")
+    return a.astype(np.int64)
 
 
 @lru_cache(maxsize=8)

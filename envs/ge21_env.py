@@ -320,7 +320,12 @@ class GE21VectorEnv(VectorEnv):
             or (num_envs < 1)
         ):
             raise ValueError(f"num_envs={num_envs!r} must be a positive integer")
-        kwargs.pop("render_mode", None)
+        render_mode = kwargs.pop("render_mode", None)
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode={render_mode!r}: the native vector env does not render; render "
+                "one engine with gym.make(id, render_mode='rgb_array')"
+            )
         self.config = EnvConfig.from_kwargs(**kwargs)
         self.num_envs = int(num_envs)
         self.single_action_space = spaces.Discrete(len(COMPONENTS) + 1)

@@ -71,6 +71,17 @@ class DeclaredSets:
         return ~np.isnan(self.declared_at)
 
 
+def check_multi_kwargs(kwargs: Mapping[str, Any]) -> None:
+    """``ValueError`` for kwargs ``fdigym/GE21Multi-v0`` does not take: the single env's
+    outcome rewards (it rewards by the Bayes risk of the declared set)."""
+    outcome_reward = sorted(set(kwargs) & set(OUTCOME_REWARD_KWARGS))
+    if outcome_reward:
+        raise ValueError(
+            f"fdigym/GE21Multi-v0 rewards by the Bayes risk of the declared set: "
+            f"{outcome_reward} do not apply (give bayes_risk costs instead)"
+        )
+
+
 class GE21MultiVectorEnv(GE21VectorEnv):
     """``num_envs`` GE-21 engines with sets of faults, stepped as one batch
     (``fdigym/GE21Multi-v0``'s ``vector_entry_point``).
@@ -85,12 +96,7 @@ class GE21MultiVectorEnv(GE21VectorEnv):
 
     def __init__(self, num_envs: int = 1, autoreset_mode: str = "next_step", **kwargs: Any):
         kwargs.setdefault("fault_distribution", MULTI_FAULT_DISTRIBUTION)
-        outcome_reward = sorted(set(kwargs) & set(OUTCOME_REWARD_KWARGS))
-        if outcome_reward:
-            raise ValueError(
-                f"fdigym/GE21Multi-v0 rewards by the Bayes risk of the declared set: "
-                f"{outcome_reward} do not apply (give bayes_risk costs instead)"
-            )
+        check_multi_kwargs(kwargs)
         risk = BayesRisk.from_kwargs(kwargs.pop("bayes_risk", True))
         if risk is None:
             raise ValueError("bayes_risk must be True or a dict of BayesRisk costs here")
