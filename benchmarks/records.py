@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from fdigym import __version__
+from fdigym._blas import blas_kernels
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.scoring import bound_checksum, column_metrics, stored_metrics_hold
@@ -39,6 +40,7 @@ def machine_description() -> dict:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "platform": platform.platform(),
+        "blas": blas_kernels(),
     }
 
 

@@ -9,9 +9,9 @@ subpackage::
     env = gym.make("fdigym/GE21-v0")
 """
 
-from fdigym._blas import pin_openblas_kernels
+from fdigym._blas import apply_coretype_choice
 
-pin_openblas_kernels()  # before gymnasium loads NumPy
+apply_coretype_choice()  # only where the user asks; before gymnasium loads NumPy
 
 import gymnasium  # noqa: E402
 

@@ -1,5 +1,4 @@
-"""Fixtures shared by test modules; imports ``fdigym`` before any test module loads NumPy,
-so that OpenBLAS's kernels are pinned (:mod:`fdigym._blas`) as in the shipped results."""
+"""Fixtures shared by test modules."""
 
 import json
 

@@ -616,3 +616,148 @@ def test_a_huge_or_string_deadline_is_refused(deadline, needle):
         suite_from_dict({**_multi_suite([]), "deadline_s": deadline})
     with pytest.raises(ValueError, match="deadline_s="):
         Suite("d", {}, [{"seed": 1}], deadline_s=deadline)
+
+
+def test_an_action_far_outside_the_space_is_named_as_given():
+    venv = gym.make_vec("fdigym/GE21-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    venv.reset(seed=1)
+    with pytest.raises(ValueError, match=r"actions \[1e\+300\] are outside 0..6"):
+        venv.step(np.array([1e300, 0.0]))
+    with pytest.raises(ValueError, match=r"actions \[18446744073709551615\] are outside 0..6"):
+        venv.step(np.array([2**64 - 1, 0], dtype=np.uint64))
+
+
+def test_the_vector_env_refuses_a_render_mode_it_would_drop():
+    with pytest.raises(ValueError, match="the native vector env does not render"):
+        gym.make_vec(
+            "fdigym/GE21-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            render_mode="rgb_array",
+        )
+
+
+def test_the_track_refuses_a_suite_with_outcome_rewards_before_any_work(tmp_path, capsys):
+    suite = _multi_suite([])
+    suite["env"]["kwargs"]["reward_correct"] = 2.0
+    path = tmp_path / "multi.json"
+    path.write_text(json.dumps(suite))
+    status = main(["bench", "--track", "multi", "--suite", str(path), "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert status == 2 and "['reward_correct'] do not apply" in err and "Traceback" not in err
+
+
+def test_a_ray_node_that_cannot_start_is_a_clear_error(monkeypatch):
+    ray = pytest.importorskip("ray")
+    from fdigym.benchmarks.executors import RayExecutor
+
+    def times_out(**_):
+        raise Exception("The current node timed out during startup. This could happen ...")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", times_out)
+    with pytest.raises(ValueError, match="cannot start a local Ray node .*timed out during"):
+        RayExecutor(workers=1).start()
+
+
+def test_out_of_range_rl_hyperparameters_are_refused_by_name(tmp_path):
+    from fdigym.agents.rl.settings import load_hyperparams
+
+    for text, needle in [
+        (
+            "mine:\n  algo: ppo\n  clip_range: -0.2\n",
+            r"clip_range=-0.2 must be a finite number in \(0, 1\]",
+        ),
+        ("mine:\n  algo: ppo\n  gamma: 1.5\n", r"gamma=1.5 must be a finite number in \[0, 1\]"),
+        ("mine:\n  algo: dqn\n  exploration_final_eps: 2\n", "exploration_final_eps=2"),
+        ("mine:\n  algo: ppo\n  learning_rate: 0\n", "learning_rate=0 must be"),
+    ]:
+        path = tmp_path / "hp.yml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=needle):
+            load_hyperparams(path)
+
+
+# No file a user hands in runs code.
+
+
+class _RunsCode:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_checkpoint_crafted_to_run_code_runs_nothing(tmp_path, capsys):
+    import torch
+
+    marker = tmp_path / "ran"
+    path = tmp_path / "model.pt"
+    torch.save({"format": "fdigym.classifier/1", "state_dict": _RunsCode(marker)}, path)
+    assert main(["bench", "--suite", "paper", "--model", str(path), "--out", str(tmp_path)]) == 2
+    assert not marker.exists()
+    from fdigym.agents.classifiers import LearnedIsolator
+
+    with pytest.raises(ValueError, match="not a loadable fdigym checkpoint"):
+        LearnedIsolator.from_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_a_yaml_file_crafted_to_run_code_runs_nothing(tmp_path):
+    from fdigym.agents.rl.settings import load_hyperparams
+
+    marker = tmp_path / "ran"
+    path = tmp_path / "hp.yml"
+    path.write_text(f"mine: !!python/object/apply:os.system ['touch {marker}']\n")
+    with pytest.raises(ValueError, match="not a readable hyperparameter file"):
+        load_hyperparams(path)
+    assert not marker.exists()
+
+
+def test_results_suites_and_calibrations_are_read_as_json_only(tmp_path, monkeypatch):
+    import pickle
+
+    from fdigym import cache
+    from fdigym.benchmarks.storage import load_results
+
+    marker = tmp_path / "ran"
+    payload = pickle.dumps(_RunsCode(marker))
+    (tmp_path / "results.json").write_bytes(payload)
+    with pytest.raises(ValueError):
+        load_results(tmp_path / "results.json")
+    (tmp_path / "suite.json").write_bytes(payload)
+    with pytest.raises(ValueError):
+        load_suite(tmp_path / "suite.json")
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / "user"))
+    assert cache.disk_cached(["k"], lambda: 2.0) == 2.0
+    (path,) = (tmp_path / "user" / "calibrations").iterdir()
+    path.write_bytes(payload)
+    assert cache.disk_cached(["k"], lambda: 3.0) == 3.0  # unreadable: recomputed
+    assert not marker.exists()
+
+
+def _blas_after_import(**environ):
+    """``OPENBLAS_CORETYPE`` and the kernel OpenBLAS runs in a fresh process importing
+    fdigym, under ``environ`` (the error text when the import fails)."""
+    code = (
+        "import os, fdigym, numpy\n"
+        "from fdigym._blas import blas_kernels\n"
+        "print(os.environ.get('OPENBLAS_CORETYPE'), blas_kernels()[0]['architecture'])"
+    )
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("OPENBLAS_CORETYPE", "FDIGYM_OPENBLAS_CORETYPE")
+    }
+    done = subprocess.run(
+        [sys.executable, "-c", code], env={**env, **environ}, capture_output=True, text=True
+    )
+    return done.stdout.strip() if done.returncode == 0 else done.stderr
+
+
+def test_importing_fdigym_leaves_an_inherited_openblas_kernel_alone():
+    assert _blas_after_import(OPENBLAS_CORETYPE="Sandybridge") == "Sandybridge Sandybridge"
+    assert _blas_after_import(FDIGYM_OPENBLAS_CORETYPE="sandybridge") == "Sandybridge Sandybridge"
+    err = _blas_after_import(FDIGYM_OPENBLAS_CORETYPE="Pentium9")
+    assert "FDIGYM_OPENBLAS_CORETYPE='Pentium9' is not one of OpenBLAS's kernel names" in err

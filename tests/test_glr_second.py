@@ -113,28 +113,3 @@ def test_a_second_fault_after_a_sine_is_isolated_by_the_test_alone():
 def test_the_second_fault_tests_settings_are_checked(kwarg, value):
     with pytest.raises(ValueError, match=kwarg):
         GLRSetBank(env_kwargs={}, threshold=THRESHOLD, **{kwarg: value})
-
-
-def test_openblas_kernels_are_pinned_before_numpy_loads(tmp_path, monkeypatch):
-    import os
-    import sys
-
-    from fdigym import _blas
-
-    cpu = tmp_path / "cpuinfo"
-    cpu.write_text("processor : 0\nflags : fpu sse2 avx2 " + " ".join(_blas.SKYLAKEX_FLAGS) + "\n")
-    monkeypatch.delitem(sys.modules, "numpy")  # as if NumPy were not loaded yet
-    monkeypatch.delenv(_blas.CHOICE, raising=False)
-    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")  # an inherited choice is overridden
-    assert _blas.pin_openblas_kernels(cpu) == "SkylakeX" == os.environ["OPENBLAS_CORETYPE"]
-    cpu.write_text("flags : fpu sse2 avx2 fma\n")
-    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
-    assert _blas.pin_openblas_kernels(cpu) is None  # no AVX-512: OpenBLAS chooses
-    assert os.environ["OPENBLAS_CORETYPE"] == "Haswell"
-    monkeypatch.setenv(_blas.CHOICE, "Zen")
-    assert _blas.pin_openblas_kernels(cpu) == "Zen" == os.environ["OPENBLAS_CORETYPE"]
-    monkeypatch.setenv(_blas.CHOICE, "auto")
-    assert _blas.pin_openblas_kernels(cpu) is None
-    monkeypatch.setitem(sys.modules, "numpy", np)
-    monkeypatch.delenv(_blas.CHOICE)
-    assert _blas.pin_openblas_kernels(cpu) is None  # too late: OpenBLAS has chosen

@@ -16,11 +16,25 @@ from fdigym.benchmarks.suites import Suite, builtin_suite  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def executor():
-    ex = RayExecutor(workers=2)
-    ex.start()
+def executor(tmp_path_factory):
+    # a plugin found through PYTHONPATH, outside the working folder
+    outside = tmp_path_factory.mktemp("outside")
+    (outside / "outside_plugin.py").write_text(
+        "import numpy as np\n\n\nclass Watch:\n    name = 'watch'\n    obs_mode = 'raw'\n\n"
+        "    def reset(self, n_envs, seed=None):\n        self.n = n_envs\n\n"
+        "    def act(self, obs, done):\n        return np.zeros(self.n, dtype=np.int64)\n"
+    )
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PYTHONPATH", str(outside))
+        ex = RayExecutor(workers=2)
+        ex.start()
     yield ex
     ray.shutdown()
+
+
+def test_a_plugin_on_the_pythonpath_outside_the_working_folder_runs_on_ray(executor):
+    entry = executor("outside_plugin:Watch", tiny(), chunk=3)
+    assert entry["status"] == "ok", entry.get("error")
 
 
 @pytest.mark.parametrize("spec", ["gps-direction", "kalman-bank"])
