@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from functools import partial
@@ -393,24 +395,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where the program is: it stops as at Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_stopped(signum: int, _frame: Any) -> None:
+    raise Stopped(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``fdigym`` command line; returns the exit status."""
+    """Run the ``fdigym`` command line; returns the exit status (130 after Ctrl-C, 128 + the
+    signal's number after SIGTERM or SIGHUP, each stopping as Ctrl-C does: what finished
+    kept, temporary files removed, workers ended)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGTERM, signal.SIGHUP):
+            previous[signum] = signal.signal(signum, _raise_stopped)
     try:
         return args.run(from_namespace(args))
     except ValueError as err:
         print(f"fdigym {args.command}: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
+        what = f"stopped by {stop}" if isinstance(stop, Stopped) else "interrupted"
         print(
-            f"\nfdigym {args.command}: interrupted. {INTERRUPTED.get(args.command, '')}".rstrip(),
+            f"\nfdigym {args.command}: {what}. {INTERRUPTED.get(args.command, '')}".rstrip(),
             file=sys.stderr,
         )
-        return 130
+        return 128 + stop.signum if isinstance(stop, Stopped) else 130
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 if __name__ == "__main__":

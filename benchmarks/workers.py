@@ -2,13 +2,16 @@
 a process of its own, started from a fork server, at most ``workers`` at a time, and is
 watched from the parent: a time limit enforced by killing the worker's process group, and
 exits, crashes, signals and hangs recorded as ``failed`` with the reason, whatever the task
-does to its own process."""
+does to its own process. A worker never outlives its parent: an interrupted parent kills its
+workers' groups, and each worker watches a pipe only the parent holds, killing its own group
+when the pipe closes (the parent gone, even by ``kill -9``)."""
 
 from __future__ import annotations
 
 import multiprocessing
 import os
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -30,13 +33,25 @@ def describe_error(err: BaseException) -> str:
     return shorten(f"{type(err).__name__}: {text}")
 
 
-def _worker(task: Callable[..., dict], counter: Any, pipe: Any) -> None:
+def _watch_parent(alive: Any) -> None:
+    """Kill this worker's process group once ``alive`` (a pipe whose other end only the
+    parent holds) closes: the parent is gone, whatever ended it."""
+    try:
+        alive.recv()
+    except (EOFError, OSError):
+        pass
+    os.killpg(os.getpgrp(), signal.SIGKILL)
+
+
+def _worker(task: Callable[..., dict], counter: Any, pipe: Any, alive: Any) -> None:
     """A watched job's process: run ``task``, then send its entry (or the failure) to the
-    parent. It leads a process group of its own, so that whatever it starts ends with it."""
+    parent. It leads a process group of its own, so that whatever it starts ends with it, and
+    that group ends when the parent does (:func:`_watch_parent`)."""
     try:
         os.setsid()
     except OSError:  # already a group leader: its group is still its own
         pass
+    threading.Thread(target=_watch_parent, args=(alive,), daemon=True).start()
 
     def progress(n: int) -> None:
         with counter.get_lock():
@@ -92,22 +107,26 @@ def _end_group(worker: Any) -> None:
 
 @dataclass
 class _Job:
-    """One watched worker process and what the parent knows of it."""
+    """One watched worker process and what the parent knows of it (``alive``: the end of
+    the worker's watchdog pipe that only the parent holds)."""
 
     worker: Any
     receive: Any
     counter: Any
     started: float
+    alive: Any
     reported: int = 0
 
 
 def _start(context: Any, task: Callable[..., dict]) -> _Job:
     counter = context.Value("q", 0)
     receive, send = context.Pipe(duplex=False)
-    worker = context.Process(target=_worker, args=(task, counter, send), daemon=True)
+    watched, alive = context.Pipe(duplex=False)
+    worker = context.Process(target=_worker, args=(task, counter, send, watched), daemon=True)
     worker.start()
     send.close()
-    return _Job(worker, receive, counter, time.monotonic())
+    watched.close()
+    return _Job(worker, receive, counter, time.monotonic(), alive)
 
 
 def _poll(job: _Job, time_limit_s: float | None, what: str) -> dict | None:
@@ -144,6 +163,14 @@ def _finish(job: _Job) -> None:
     job.worker.join(5.0)
     job.receive.close()
     _end_group(job.worker)
+    job.alive.close()
+
+
+def _abandon(job: _Job) -> None:
+    """End a job that is still running (the parent is stopping): its group killed now."""
+    _end_group(job.worker)
+    job.receive.close()
+    job.alive.close()
 
 
 def run_watched(
@@ -190,7 +217,7 @@ def run_watched(
             yield ended
     finally:
         for job in running.values():
-            _finish(job)
+            _abandon(job)
 
 
 def run_isolated(

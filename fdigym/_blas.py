@@ -20,11 +20,33 @@ import sys
 CHOICE = "FDIGYM_OPENBLAS_CORETYPE"
 #: OpenBLAS's x86-64 kernel names (``driver/others/dynamic.c``), as it accepts them.
 CORETYPES = (
-    "Katmai", "Coppermine", "Northwood", "Prescott", "Banias", "Atom", "Core2", "Penryn",
-    "Dunnington", "Nehalem", "Athlon", "Opteron", "Opteron_SSE3", "Barcelona", "Nano",
-    "Sandybridge", "Bobcat", "Bulldozer", "Piledriver", "Haswell", "Steamroller", "Excavator",
-    "Zen", "SkylakeX", "Cooperlake", "SapphireRapids",
-)  # fmt: skip
+    "Katmai",
+    "Coppermine",
+    "Northwood",
+    "Prescott",
+    "Banias",
+    "Atom",
+    "Core2",
+    "Penryn",
+    "Dunnington",
+    "Nehalem",
+    "Athlon",
+    "Opteron",
+    "Opteron_SSE3",
+    "Barcelona",
+    "Nano",
+    "Sandybridge",
+    "Bobcat",
+    "Bulldozer",
+    "Piledriver",
+    "Haswell",
+    "Steamroller",
+    "Excavator",
+    "Zen",
+    "SkylakeX",
+    "Cooperlake",
+    "SapphireRapids",
+)
 
 
 def chosen_coretype(environ: os._Environ | dict = os.environ) -> str | None:

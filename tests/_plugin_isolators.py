@@ -247,3 +247,30 @@ class MeanShiftRaises(MeanShift):
         if self.calls == 10:
             raise RuntimeError("reader exploded")
         return super().act(obs, done)
+
+
+#: Environment variable naming the file where :class:`HangsWithChild` writes its worker's and
+#: its child's pids.
+PIDS_ENV = "FDIGYM_TEST_PIDS"
+
+
+class HangsWithChild(AlwaysWatch):
+    """Starts a long-lived child, writes its worker's pid and the child's (to the file
+    :data:`PIDS_ENV` names), then never returns from its first step."""
+
+    name = "hangs-with-child"
+
+    def reset(self, n_envs, seed=None):
+        import os
+        import subprocess
+
+        super().reset(n_envs, seed)
+        child = subprocess.Popen(["sleep", "600"])
+        with open(os.environ[PIDS_ENV], "w") as f:
+            f.write(f"{os.getpid()} {child.pid}")
+
+    def act(self, obs, done):
+        import time
+
+        while True:
+            time.sleep(0.05)

@@ -761,3 +761,67 @@ def test_importing_fdigym_leaves_an_inherited_openblas_kernel_alone():
     assert _blas_after_import(FDIGYM_OPENBLAS_CORETYPE="sandybridge") == "Sandybridge Sandybridge"
     err = _blas_after_import(FDIGYM_OPENBLAS_CORETYPE="Pentium9")
     assert "FDIGYM_OPENBLAS_CORETYPE='Pentium9' is not one of OpenBLAS's kernel names" in err
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone but for its exit status
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGKILL, -9)])
+def test_a_stopped_bench_leaves_no_worker_and_keeps_what_finished(tmp_path, signum, status):
+    from _plugin_isolators import PIDS_ENV
+
+    pids = tmp_path / "pids"
+    out = tmp_path / "r"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fdigym.benchmarks.cli",
+            "bench",
+            "--suite",
+            "paper",
+            "--isolator",
+            "_plugin_isolators:AlwaysWatch",
+            "--isolator",
+            "_plugin_isolators:HangsWithChild",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--no-bounds",
+            "--workers",
+            "1",
+        ],
+        cwd=HERE,
+        env={**os.environ, PIDS_ENV: str(pids)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not pids.is_file():
+            time.sleep(0.2)
+        time.sleep(0.5)  # inside the hanging entry
+        worker, child = map(int, pids.read_text().split())
+        process.send_signal(signum)
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == status
+    if signum == signal.SIGTERM:
+        assert "stopped by SIGTERM" in err and "Traceback" not in err
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and (_alive(worker) or _alive(child)):
+        time.sleep(0.1)
+    assert not _alive(worker) and not _alive(child)
+    results = json.loads((out / "results.json").read_text())
+    assert results["isolators"]["_plugin_isolators:AlwaysWatch"]["status"] == "ok"
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
