@@ -5,7 +5,6 @@ and ``board.json``."""
 
 from __future__ import annotations
 
-import html
 import json
 from collections import Counter
 from collections.abc import Sequence
@@ -15,6 +14,7 @@ import numpy as np
 
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain, terminal_table
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import learning_curve_figure, render
 from fdigym.benchmarks.ranking import board_ranking
@@ -141,15 +141,13 @@ def board_text(
         ]
         for r in rows
     ]
-    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = terminal_table(table)
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
     seeds = seed_table(seed_rows(per_suite), suites)
     return (
         f"board of {len(suites)} suites (score per suite); {BOARD_RULE}\n"
         + "\n".join(lines)
-        + (f"\n{tail}" if tail else "")
+        + (f"\n{plain(tail)}" if tail else "")
         + ("\n" + SEEDS_CAPTION + "\n" + "\n".join(seeds) if seeds else "")
     )
 
@@ -171,13 +169,13 @@ def seed_table(rows: list[dict], suites: list[str]) -> list[str]:
     if not rows:
         return []
     lines = [
-        "| isolator | seeds | worst score | " + " | ".join(suites) + " |",
+        markdown_row(["isolator", "seeds", "worst score", *suites]),
         "|" + "---|" * (3 + len(suites)),
     ]
     for r in rows:
         cells = [r["isolator"], ", ".join(map(str, r["seeds"])), _mean_cell(r["worst"])]
         cells += [_mean_cell(r["suites"][s]) for s in suites]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(markdown_row(cells))
     return lines
 
 
@@ -309,12 +307,12 @@ def _seeds_html(rows: list[dict], suites: list[str]) -> str:
     if not rows:
         return ""
     head = "".join(
-        f"<th>{html.escape(h)}</th>" for h in ["isolator", "seeds", "worst score", *suites]
+        f"<th>{html_text(h)}</th>" for h in ["isolator", "seeds", "worst score", *suites]
     )
     body = "".join(
         "<tr>"
         + "".join(
-            f"<td>{html.escape(c)}</td>"
+            f"<td>{html_text(c)}</td>"
             for c in [
                 r["isolator"],
                 ", ".join(map(str, r["seeds"])),
@@ -326,7 +324,7 @@ def _seeds_html(rows: list[dict], suites: list[str]) -> str:
         for r in rows
     )
     return (
-        f"<p>{html.escape(SEEDS_CAPTION)}</p><table><thead><tr>{head}</tr></thead>"
+        f"<p>{html_text(SEEDS_CAPTION)}</p><table><thead><tr>{head}</tr></thead>"
         f"<tbody>{body}</tbody></table>"
     )
 
@@ -355,7 +353,7 @@ def _board_markdown(
         + ", ".join(f"{s}: {d:g} s" for s, d in deadlines.items())
         + ").",
         "",
-        "| " + " | ".join(heads) + " |",
+        markdown_row(heads),
         "|" + "---|" * len(heads),
     ]
     for r in rows:
@@ -366,15 +364,15 @@ def _board_markdown(
             *_about_cells(r),
             f"[card]({card})" if card else f"`{r['about'].get('code', '')}`",
         ]
-        md.append("| " + " | ".join(cells) + " |")
+        md.append(markdown_row(cells))
     for name, scores in bounds.items():
         cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores)), ""]
         cells += [fmt(v) for v in scores] + [""] * len(ABOUT_HEADS)
-        md.append("| " + " | ".join(cells) + " |")
+        md.append(markdown_row(cells))
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
     if tail:
-        md += ["", tail]
-    md += ["", *notes]
+        md += ["", markdown_text(tail)]
+    md += ["", *(markdown_text(n) for n in notes)]
     md += ["", "Per-suite pages: " + ", ".join(f"[{s}]({pages[s]}/leaderboard.md)" for s in suites)]
     return "\n".join(md) + "\n"
 
@@ -407,28 +405,28 @@ def _board_html(
         ]
         card = cards.get(r["isolator"])
         cells.append(
-            f"<td><a href='{html.escape(card)}'>model card</a></td>"
+            f"<td><a href='{html_text(card)}'>model card</a></td>"
             if card
-            else f"<td><code>{html.escape(r['about'].get('code', ''))}</code></td>"
+            else f"<td><code>{html_text(r['about'].get('code', ''))}</code></td>"
         )
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
     foot = []
     for name, scores in bounds.items():
         values = "".join(f"<td>{fmt(v)}</td>" for v in scores)
         foot.append(
-            f"<tr><td>limit</td><td></td><td>{html.escape(name)} (not ranked)</td><td></td>"
+            f"<tr><td>limit</td><td></td><td>{html_text(name)} (not ranked)</td><td></td>"
             f"<td>{fmt(min(scores))}</td><td></td>{values}"
             + "<td></td>" * len(ABOUT_HEADS)
             + "</tr>"
         )
     links = " ".join(
-        f"<a href='{html.escape(pages[s])}/leaderboard.html'>{html.escape(s)}</a>" for s in suites
+        f"<a href='{html_text(pages[s])}/leaderboard.html'>{html_text(s)}</a>" for s in suites
     )
     return html_page.page(
         "fdigym board",
-        f"<p><b>{html.escape(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
+        f"<p><b>{html_text(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
         + html_page.sortable_table("board", heads, table_rows, foot)
-        + "".join(f"<p>{html.escape(n)}</p>" for n in notes)
+        + "".join(f"<p>{html_text(n)}</p>" for n in notes)
         + f"<p>Per-suite pages: {links}</p>"
         + curves,
     )

@@ -74,6 +74,17 @@ def positional(help: str, **argparse_kwargs: Any) -> Any:
     return field(metadata={"help": help, "positional": True, **argparse_kwargs})
 
 
+class _Once(argparse.Action):
+    """A single-valued option, refused when given twice (argparse would keep the last and
+    drop the first without a word: ``--suite a --suite b`` would run only ``b``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if getattr(namespace, f"_given_{self.dest}", False):
+            parser.error(f"{option_string} given twice; it takes one value")
+        setattr(namespace, f"_given_{self.dest}", True)
+        setattr(namespace, self.dest, values)
+
+
 def add_arguments(parser: argparse.ArgumentParser, config: type) -> None:
     """Add one argument per field of the dataclass ``config`` to ``parser``."""
     for f in fields(config):
@@ -87,6 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser, config: type) -> None:
             continue
         if "type" not in meta and "action" not in meta and f.default not in (None, MISSING):
             meta["type"] = type(f.default)
+        meta.setdefault("action", _Once)
         parser.add_argument(flag, default=f.default, dest=f.name, **meta)
     parser.set_defaults(command_config=config)
 

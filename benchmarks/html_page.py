@@ -4,8 +4,9 @@ inline, no request leaves the page), with tables that sort on a click of their h
 from __future__ import annotations
 
 import base64
-import html
 from collections.abc import Sequence
+
+from fdigym.benchmarks.cells import html_text
 
 _STYLE = (
     "body{font-family:system-ui,sans-serif;margin:2em;max-width:1200px;color:#222}"
@@ -54,9 +55,9 @@ document.querySelectorAll('table.sortable').forEach(function (table) {
 def cell(text: str, value: float | None = None, numeric: bool = False) -> str:
     """A table cell; numeric cells carry their value for sorting (empty when missing)."""
     if not numeric:
-        return f"<td>{html.escape(text)}</td>"
+        return f"<td>{html_text(text)}</td>"
     data = "" if value is None else repr(float(value))
-    return f"<td data-value='{data}'>{html.escape(text)}</td>"
+    return f"<td data-value='{data}'>{html_text(text)}</td>"
 
 
 def sortable_table(
@@ -64,10 +65,10 @@ def sortable_table(
 ) -> str:
     """A table whose columns sort on a click of their header; ``rows`` and ``foot`` are
     ``<tr>`` strings (the foot, for bounds and failures, stays below)."""
-    head = "".join(f"<th scope='col'>{html.escape(h)}</th>" for h in heads)
+    head = "".join(f"<th scope='col'>{html_text(h)}</th>" for h in heads)
     tfoot = f"<tfoot>{''.join(foot)}</tfoot>" if foot else ""
     return (
-        f"<table class='sortable' id='{html.escape(table_id)}'><thead><tr>{head}</tr></thead>"
+        f"<table class='sortable' id='{html_text(table_id)}'><thead><tr>{head}</tr></thead>"
         f"<tbody>{''.join(rows)}</tbody>{tfoot}</table>"
     )
 
@@ -76,8 +77,8 @@ def svg_figure(name: str, svg: bytes, caption: str) -> str:
     """An SVG figure inline (as a data URI: its ids cannot clash with other figures')."""
     data = base64.b64encode(svg).decode()
     return (
-        f"<figure id='{html.escape(name)}'><img alt='{html.escape(caption)}' "
-        f"src='data:image/svg+xml;base64,{data}'/><figcaption>{html.escape(caption)}"
+        f"<figure id='{html_text(name)}'><img alt='{html_text(caption)}' "
+        f"src='data:image/svg+xml;base64,{data}'/><figcaption>{html_text(caption)}"
         "</figcaption></figure>"
     )
 
@@ -86,6 +87,6 @@ def page(title: str, body: str) -> str:
     """A whole page: the shared style and sorting script around ``body``."""
     return (
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>"
-        f"<h1>{html.escape(title)}</h1>{body}<script>{_SCRIPT}</script></body></html>"
+        f"<title>{html_text(title)}</title><style>{_STYLE}</style></head><body>"
+        f"<h1>{html_text(title)}</h1>{body}<script>{_SCRIPT}</script></body></html>"
     )

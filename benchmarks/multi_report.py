@@ -11,7 +11,6 @@ results)."""
 from __future__ import annotations
 
 import gzip
-import html
 import json
 import shutil
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain
 from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
 from fdigym.benchmarks.plots import curve_axes, entry_styles, new_figure, render
 from fdigym.benchmarks.report import TIE_ODDS
@@ -59,17 +59,17 @@ def board_text(board: dict) -> str:
         mark = " (adapter)" if row["adapter"] else ""
         cells = "  ".join(f"{row['suites'][s]['score']:>12.3f}" for s in suites)
         lines.append(
-            f"{row['rank']:>4}  {row['entry'] + mark:<24} {row['worst']['score']:>6.3f} "
+            f"{row['rank']:>4}  {plain(row['entry']) + mark:<24} {row['worst']['score']:>6.3f} "
             f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
         )
     limits = board.get("limit", {})
     if any("score" in limits.get(s, {}) for s in suites):
         cells = "  ".join(f"{_number(limits.get(s, {}).get('score')):>12}" for s in suites)
         lines.append(f"{'':>4}  {SET_LIMIT + ' (bound)':<24} {'':>6} {'':>15}  {cells}")
-    lines += limit_lines(board)
+    lines += [plain(line) for line in limit_lines(board)]
     for suite, failed in board["failed"].items():
         for name, error in failed.items():
-            lines.append(f"failed on {suite}: {name}: {error}")
+            lines.append(plain(f"failed on {suite}: {name}: {error}"))
     return "\n".join(lines)
 
 
@@ -136,7 +136,7 @@ def _markdown(board: dict) -> str:
         f"The {board['rule']}. Entries marked *adapter* are single-fault isolators whose first "
         "declaration stands. Rank groups: " + board["groups_rule"],
         "",
-        "| " + " | ".join(_header(board)) + " |",
+        markdown_row(_header(board)),
         "|" + "---|" * len(_header(board)),
     ]
     for row in board["rows"]:
@@ -150,14 +150,14 @@ def _markdown(board: dict) -> str:
             str(w["group"]),
             *[f"{row['suites'][s]['score']:.3f}" for s in suites],
         ]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(markdown_row(cells))
     limits = board.get("limit", {})
     if limits:
         scores = [_number(limits.get(s, {}).get("score")) for s in suites]
         lines.append(
-            f"| | *{SET_LIMIT} (bound, not ranked)* | bound | | | " + " | ".join(scores) + " |"
+            markdown_row(["", f"*{SET_LIMIT} (bound, not ranked)*", "bound", "", "", *scores])
         )
-    lines += ["", LIMIT_TEXT, *[f"\n{line}" for line in limit_lines(board)]]
+    lines += ["", LIMIT_TEXT, *[f"\n{markdown_text(line)}" for line in limit_lines(board)]]
     for suite in suites:
         lines += ["", f"## {suite}", "", _suite_table(board, suite)]
     lines += [""] + [f"![{stem}]({stem}.png)\n\n{caption}\n" for stem, caption in FIGURES.items()]
@@ -174,7 +174,7 @@ def _suite_table(board: dict, suite: str) -> str:
         if any(k in r["suites"][suite]["exact_by_kind"] for r in board["rows"])
     ]
     head = ["entry", *_COLUMNS, *[f"exact: {k}" for k in kinds], "delay 1st / 2nd [s]"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = [markdown_row(head), "|" + "---|" * len(head)]
     for row in board["rows"]:
         c = row["suites"][suite]
         free = c["fault_free_false_alarm_rate"]
@@ -190,7 +190,7 @@ def _suite_table(board: dict, suite: str) -> str:
             *[_number(c["exact_by_kind"].get(k)) for k in kinds],
             f"{_number(delays['first'], 2)} / {_number(delays['second'], 2)}",
         ]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(markdown_row(cells))
     limit = board.get("limit", {}).get(suite, {})
     if "score" in limit:
         cells = [
@@ -204,7 +204,7 @@ def _suite_table(board: dict, suite: str) -> str:
             *[_number(limit["exact_by_kind"].get(k)) for k in kinds],
             "-",
         ]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(markdown_row(cells))
     return "\n".join(lines)
 
 
@@ -231,11 +231,11 @@ def _html(board: dict, svgs: dict[str, bytes]) -> str:
             + "</tr>"
         )
     body = (
-        f"<p>The {html.escape(board['rule'])}. Entries marked (adapter) are single-fault "
+        f"<p>The {html_text(board['rule'])}. Entries marked (adapter) are single-fault "
         "isolators whose first declaration stands.</p>"
         + sortable_table("multi-board", _header(board), rows)
-        + f"<p>{html.escape(board['groups_rule'])}</p>"
-        + "".join(f"<p>{html.escape(line)}</p>" for line in _limit_summary(board))
+        + f"<p>{html_text(board['groups_rule'])}</p>"
+        + "".join(f"<p>{html_text(line)}</p>" for line in _limit_summary(board))
         + "".join(svg_figure(stem, svgs[stem], caption) for stem, caption in FIGURES.items())
     )
     return page("fdigym: the multi-fault track", body)

@@ -11,6 +11,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fdigym.benchmarks.cells import plain
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.snr import episode_snr
@@ -173,7 +174,7 @@ def confusion_figure(ok: dict[str, dict], names: list[str]) -> Figure:
             ax.text(j, i, int(confusion[i, j]), ha="center", va="center", fontsize=6, color=colour)
         ax.set_xticks(range(7), CLASSES, rotation=60, fontsize=7)
         ax.set_yticks(range(7), CLASSES, fontsize=7)
-        ax.set_title(spec, fontsize=9)
+        ax.set_title(plain(spec), fontsize=9)
         ax.set_xlabel("declared", fontsize=8)
         ax.set_ylabel("true", fontsize=8)
     fig.tight_layout()
@@ -193,7 +194,7 @@ def recall_figure(ok: dict[str, dict], names: list[str]) -> Figure:
                 np.arange(7) + (k - (len(members) - 1) / 2) * width,
                 values,
                 width,
-                label=spec.lstrip("_"),
+                label=plain(spec).lstrip("_"),
                 color=styles[spec]["color"],
             )
         ax.set_xticks(range(7), CLASSES, rotation=60, fontsize=7)
@@ -255,7 +256,7 @@ def false_alarm_figure(
                 [m["median_delay_s"]],
                 [max(rate, 1e-3)],
                 s=40,
-                label=spec.lstrip("_"),
+                label=plain(spec).lstrip("_"),
                 zorder=3,
                 color=style["color"],
                 marker=style["marker"],
@@ -285,14 +286,22 @@ def deadline_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Fig
         styles = entry_styles(members)
         for spec in members:
             curve = np.array(ok[spec]["metrics"].get("ba_vs_deadline") or [[np.nan, np.nan]])
-            ax.plot(curve[:, 0], curve[:, 1], label=spec, **styles[spec])
+            ax.plot(curve[:, 0], curve[:, 1], label=plain(spec), **styles[spec])
         if deadline:
             ax.axvline(deadline, color="grey", lw=0.8, ls=":")
             for name, color in zip(LIMITS, ("black", "grey"), strict=True):
                 bound = usable_bound(results, name)
                 if bound:
                     score = bound["metrics"]["score"]
-                    ax.plot([deadline], [score], marker="*", ms=12, color=color, ls="", label=name)
+                    ax.plot(
+                        [deadline],
+                        [score],
+                        marker="*",
+                        ms=12,
+                        color=color,
+                        ls="",
+                        label=plain(name),
+                    )
         ax.set_title(family, fontsize=9)
         curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     return fig
@@ -324,7 +333,7 @@ def snr_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Figure |
                 correct[faulty & (bins == b)].mean() if np.any(faulty & (bins == b)) else np.nan
                 for b in range(len(centres))
             ]
-            ax.plot(centres, recall, label=spec, **styles[spec])
+            ax.plot(centres, recall, label=plain(spec), **styles[spec])
         ax.set_title(family, fontsize=9)
         curve_axes(
             ax,
@@ -380,8 +389,10 @@ def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
     for name, points in curves.items():
         steps = [p["timesteps"] for p in points]
         returns = [np.nan if p["mean_return"] is None else p["mean_return"] for p in points]
-        ret.plot(steps, returns, marker="o", ms=3, label=name)
-        ba.plot(steps, [p["balanced_accuracy"] for p in points], marker="o", ms=3, label=name)
+        ret.plot(steps, returns, marker="o", ms=3, label=plain(name))
+        ba.plot(
+            steps, [p["balanced_accuracy"] for p in points], marker="o", ms=3, label=plain(name)
+        )
     ret.set_xlabel("decisions")
     ret.set_ylabel("mean training return")
     ba.set_xlabel("decisions")

@@ -9,7 +9,6 @@ worst of an entry's per-suite scores (:mod:`fdigym.benchmarks.board`).
 
 from __future__ import annotations
 
-import html
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,13 @@ from typing import Any
 import numpy as np
 
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.cells import (
+    html_text,
+    markdown_row,
+    markdown_text,
+    plain,
+    terminal_table,
+)
 from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
@@ -161,21 +167,19 @@ def leaderboard_text(results: dict, episodes: Sequence[Episode] | None = None) -
         ]
         for r in rows
     ]
-    widths = [max(len(row[i]) for row in table) for i in range(len(heads))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in table]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = terminal_table(table)
     suite = results["suite"]
     lines.insert(
         0,
-        f"suite {suite['name']} ({suite['episodes']} episodes, deadline "
+        f"suite {plain(suite['name'])} ({suite['episodes']} episodes, deadline "
         f"{suite.get('deadline_s', 5.0):g} s); {RANKING_RULE}",
     )
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"FAILED {r['isolator']}: {shorten(str(r['error']), 300)}")
+            lines.append(f"FAILED {plain(r['isolator'])}: {plain(shorten(str(r['error']), 300))}")
     for line in (resolution_line(rows), *limit_lines(results), origin_line(results)):
         if line:
-            lines.append(line)
+            lines.append(plain(line))
     return "\n".join(lines)
 
 
@@ -318,13 +322,13 @@ def _hits(columns: dict, deadline: float) -> np.ndarray:
 
 def _markdown_table(rows: list[dict]) -> str:
     heads = [h for _, h in COLUMNS]
-    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    lines = [markdown_row(heads), "|" + "---|" * len(heads)]
     for r in rows:
         if r["status"] == "ok":
-            lines.append("| " + " | ".join(fmt(r.get(k)) for k, _ in COLUMNS) + " |")
+            lines.append(markdown_row([fmt(r.get(k)) for k, _ in COLUMNS]))
         else:
-            error = shorten(str(r["error"]), 300).replace("|", "\\|").replace("\n", " ")
-            lines.append(f"| failed | {r['isolator']} | {error} |" + " |" * (len(heads) - 3))
+            error = shorten(str(r["error"]), 300)
+            lines.append(markdown_row(["failed", r["isolator"], error, *[""] * (len(heads) - 3)]))
     return "\n".join(lines)
 
 
@@ -348,21 +352,23 @@ def write_report(
         f"{results['fdigym_version']}, commit {results.get('commit') or 'unknown'}, "
         f"machine {machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores)."
     )
-    md = ["# fdigym leaderboard", "", intro, "", RANKING_RULE, "", _markdown_table(rows), ""]
+    md = ["# fdigym leaderboard", "", markdown_text(intro), "", RANKING_RULE, ""]
+    md += [_markdown_table(rows), ""]
     for line in limit_lines(results):
-        md += [line[0].upper() + line[1:] + ".", ""]
-    md += [line for line in (resolution_line(rows), origin_line(results), "") if line is not None]
+        md += [markdown_text(line[0].upper() + line[1:] + "."), ""]
+    prose = (resolution_line(rows), origin_line(results))
+    md += [markdown_text(line) for line in prose if line is not None] + [""]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     written.append(out / "leaderboard.md")
     svgs = make_plots(results, ranked_names(results), suite_episodes, fmt="svg")
     body = [
-        f"<p>{html.escape(intro.replace('**', '').replace('`', ''))}</p>",
-        f"<p><b>{html.escape(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
+        f"<p>{html_text(intro.replace('**', '').replace('`', ''))}</p>",
+        f"<p><b>{html_text(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
         _html_table(rows, "; ".join(limit_lines(results)) or None),
-        f"<p>{html.escape(resolution_line(rows) or '')}</p>",
-        f"<p>{html.escape(origin_line(results))}</p>",
+        f"<p>{html_text(resolution_line(rows) or '')}</p>",
+        f"<p>{html_text(origin_line(results))}</p>",
     ]
     body += [
         html_page.svg_figure(name.rsplit(".", 1)[0], data, CAPTIONS[name.rsplit(".", 1)[0]])
@@ -381,9 +387,9 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
     body, foot = [], []
     for r in rows:
         if r["status"] != "ok":
-            error = html.escape(shorten(str(r["error"]), 2000))
+            error = html_text(shorten(str(r["error"]), 2000))
             foot.append(
-                f"<tr><td>failed</td><td>{html.escape(r['isolator'])}</td>"
+                f"<tr><td>failed</td><td>{html_text(r['isolator'])}</td>"
                 f"<td colspan='{len(COLUMNS) - 2}'>{error}</td></tr>"
             )
             continue
@@ -393,7 +399,7 @@ def _html_table(rows: list[dict], bound: str | None) -> str:
         ]
         body.append("<tr>" + "".join(cells) + "</tr>")
     if bound:
-        foot.append(f"<tr><td colspan='{len(COLUMNS)}'>{html.escape(bound)}</td></tr>")
+        foot.append(f"<tr><td colspan='{len(COLUMNS)}'>{html_text(bound)}</td></tr>")
     return html_page.sortable_table("leaderboard", [h for _, h in COLUMNS], body, foot)
 
 
@@ -413,21 +419,21 @@ def _entry_details(results: dict, rows: list[dict]) -> str:
         if r["status"] != "ok":
             continue
         m = results["isolators"][r["isolator"]]["metrics"]
-        head = "".join(f"<th>{html.escape(c)}</th>" for c in ("true \\ declared", *CLASSES))
+        head = "".join(f"<th>{html_text(c)}</th>" for c in ("true \\ declared", *CLASSES))
         grid = "".join(
             "<tr><th>"
-            + html.escape(c)
+            + html_text(c)
             + "</th>"
             + "".join(f"<td>{v}</td>" for v in m["confusion"][i])
             + "</tr>"
             for i, c in enumerate(CLASSES)
         )
-        recall = "".join(f"<td>{html.escape(fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
+        recall = "".join(f"<td>{html_text(fmt(m['recall'].get(c)))}</td>" for c in CLASSES)
         parts.append(
-            f"<details><summary>{r['rank']}. {html.escape(r['isolator'])}: score "
+            f"<details><summary>{r['rank']}. {html_text(r['isolator'])}: score "
             f"{fmt(m.get('score'))}, balanced accuracy {fmt(m['balanced_accuracy'])}</summary>"
             f"<table><tr>{head}</tr>{grid}</table><table><tr><th>recall</th>"
-            + "".join(f"<th>{html.escape(c)}</th>" for c in CLASSES)
+            + "".join(f"<th>{html_text(c)}</th>" for c in CLASSES)
             + f"</tr><tr><th></th>{recall}</tr></table></details>"
         )
     return "".join(parts)

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from fdigym.benchmarks.board import CURVES_CAPTION, write_board
+from fdigym.benchmarks.cells import markdown_row
 from fdigym.benchmarks.records import verified
 from fdigym.benchmarks.report import fmt
 from fdigym.benchmarks.shipped import shipped_results
@@ -39,45 +40,44 @@ def board_markdown(board: dict) -> str:
     """The board and training-seed tables of ``board`` (a ``board.json``) in Markdown."""
     suites = list(board["suites"])
     lines = [
-        "| rank | group | entry | family | worst score | 95 % CI | "
-        + " | ".join(suites)
-        + " | us / engine-step |",
+        markdown_row(
+            [
+                "rank",
+                "group",
+                "entry",
+                "family",
+                "worst score",
+                "95 % CI",
+                *suites,
+                "us / engine-step",
+            ]
+        ),
         "|---|---|---|---|---|---|" + "---|" * len(suites) + "---|",
     ]
     for row in board["rows"]:
         scores = [
             fmt(row["scores"][s]) if row["scores"][s] is not None else "failed" for s in suites
         ]
-        name = row.get("name", row["isolator"])
-        lines.append(
-            f"| {row['rank']} | {fmt(row['group'])} | {name} | "
-            f"{row.get('about', {}).get('family', '')} | {fmt(row['worst'])} | "
-            f"{_interval(row['worst_ci95'])} | "
-            + " | ".join(scores)
-            + f" | {fmt(row.get('us_per_engine_step'), 1)} |"
-        )
+        cells = [row["rank"], fmt(row["group"]), row.get("name", row["isolator"])]
+        cells += [row.get("about", {}).get("family", ""), fmt(row["worst"])]
+        cells += [_interval(row["worst_ci95"]), *scores, fmt(row.get("us_per_engine_step"), 1)]
+        lines.append(markdown_row(cells))
     for name, scores in board["limits"].items():
         values = [fmt(scores[s]) for s in suites]
-        lines.append(
-            f"| limit | | {name} (not ranked) | | {fmt(min(scores.values()))} | | "
-            + " | ".join(values)
-            + " | |"
-        )
+        cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores.values())), ""]
+        lines.append(markdown_row([*cells, *values, ""]))
     seeds = board.get("training_seeds") or []
     if seeds:
         lines += [
             "",
             "Training seeds: the mean score over the seeds with its 95 % Student-t interval.",
             "",
-            "| entry | seeds | worst score | " + " | ".join(suites) + " |",
+            markdown_row(["entry", "seeds", "worst score", *suites]),
             "|---|---|---|" + "---|" * len(suites),
         ]
         for row in seeds:
-            cells = [_seed_cell(row["suites"][s]) for s in suites]
-            lines.append(
-                f"| {row['isolator']} | {', '.join(map(str, row['seeds']))} | "
-                f"{_seed_cell(row['worst'])} | " + " | ".join(cells) + " |"
-            )
+            cells = [row["isolator"], ", ".join(map(str, row["seeds"])), _seed_cell(row["worst"])]
+            lines.append(markdown_row([*cells, *(_seed_cell(row["suites"][s]) for s in suites)]))
     return "\n".join(lines) + "\n"
 
 

@@ -825,3 +825,46 @@ def test_a_stopped_bench_leaves_no_worker_and_keeps_what_finished(tmp_path, sign
     results = json.loads((out / "results.json").read_text())
     assert results["isolators"]["_plugin_isolators:AlwaysWatch"]["status"] == "ok"
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
+
+
+HOSTILE_NAME = "evil|name\nsecond\x00<script>alert(1)</script>"
+
+
+def test_a_hostile_name_is_shown_never_interpreted_in_every_format(tmp_path):
+    from fdigym.benchmarks.cells import html_text, markdown_row, plain, terminal_table
+    from fdigym.benchmarks.report import write_report
+
+    assert plain(HOSTILE_NAME) == "evil|name\\nsecond\\x00<script>alert(1)</script>"
+    row = markdown_row(["1", HOSTILE_NAME, ""])
+    assert row == "| 1 | evil\\|name\\nsecond\\x00&lt;script&gt;alert(1)&lt;/script&gt; | |"
+    assert "<" not in html_text(HOSTILE_NAME) and "\x00" not in html_text(HOSTILE_NAME)
+    lines = terminal_table([["rank", "isolator"], ["1", HOSTILE_NAME]])
+    assert len(lines) == 3 and len({len(line.rstrip()) for line in lines[1:]}) == 1
+    results = run_tiny(tmp_path, "_plugin_isolators:AlwaysWatch")
+    entry = results["isolators"].pop("_plugin_isolators:AlwaysWatch")
+    results["isolators"][HOSTILE_NAME] = {**entry, "name": HOSTILE_NAME}
+    out = tmp_path / "report"
+    write_report(results, out)
+    markdown = (out / "leaderboard.md").read_text()
+    page = (out / "leaderboard.html").read_text()
+    text = leaderboard_text(results)
+    for written in (markdown, page, text):
+        assert "\x00" not in written and "second\n" not in written
+    assert "<script>alert" not in markdown and "<script>alert" not in page
+    table = [line for line in markdown.splitlines() if line.startswith("|")]
+    assert all(line.count("|") - line.count("\\|") == table[0].count("|") for line in table)
+    assert "second" not in {line.split()[0] for line in text.splitlines() if line.split()}
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bench", "--suite", "paper", "--suite", "shift"],
+        ["bench", "--out", "a", "--out", "b"],
+        ["bench", "--workers", "1", "--workers", "2"],
+    ],
+)
+def test_a_single_valued_flag_given_twice_is_refused(argv, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2 and "given twice; it takes one value" in capsys.readouterr().err

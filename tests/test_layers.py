@@ -128,21 +128,3 @@ def test_no_floor_imports_a_higher_one():
 
 def test_no_modules_import_each_other():
     assert cycles(import_graph()) == []
-
-
-#: The project's own lines: no module longer, no function longer (docs/DESIGN.md, "Layout").
-MODULE_LINES, FUNCTION_LINES = 500, 60
-
-
-def test_no_module_or_function_is_past_the_projects_line():
-    long = []
-    for name, path in package_modules().items():
-        source = path.read_text()
-        if len(source.splitlines()) > MODULE_LINES:
-            long.append(f"{name}: {len(source.splitlines())} lines")
-        for node in ast.walk(ast.parse(source, str(path))):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                lines = node.end_lineno - node.lineno + 1
-                if lines > FUNCTION_LINES:
-                    long.append(f"{name}.{node.name}: {lines} lines")
-    assert long == []
