@@ -32,8 +32,9 @@ def jsonable(value: Any) -> Any:
 
 def write_json_atomic(path: Path, data: dict) -> None:
     """Write ``data`` (numbers made JSON's: non-finite ones as null) to ``path`` atomically
-    (:func:`fdigym.cache.write_json_atomic`)."""
-    cache.write_json_atomic(path, jsonable(data))
+    and compactly (:func:`fdigym.cache.write_json_atomic`): a 45 000-episode suite's results
+    stay a few MB and load in seconds (``python -m fdigym.benchmarks.results_scale``)."""
+    cache.write_json_atomic(path, jsonable(data), compact=True)
 
 
 def check_writable(out_dir: str | Path) -> Path:

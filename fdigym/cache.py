@@ -115,14 +115,16 @@ def plausible(value: Any, bounds: tuple[float, float]) -> bool:
     return bool(numbers.size) and all(math.isfinite(x) and low <= x <= high for x in numbers)
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
+def write_json_atomic(path: Path, data: Any, compact: bool = False) -> None:
     """Write plain JSON data to ``path`` (folders made) through a temporary file, synced, and
-    an atomic replace, readable by others: a reader sees the old file or the new one."""
+    an atomic replace, readable by others: a reader sees the old file or the new one.
+    ``compact``: no indentation or spaces (a large results file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1, allow_nan=False)
+            layout = {"separators": (",", ":")} if compact else {"indent": 1}
+            json.dump(data, f, allow_nan=False, **layout)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes it 0600

@@ -868,3 +868,9 @@ def test_a_single_valued_flag_given_twice_is_refused(argv, capsys):
     with pytest.raises(SystemExit) as stop:
         main(argv)
     assert stop.value.code == 2 and "given twice; it takes one value" in capsys.readouterr().err
+
+
+def test_results_files_are_written_compactly(tmp_path):
+    run_tiny(tmp_path, "_plugin_isolators:AlwaysWatch")
+    text = (tmp_path / "r" / "results.json").read_text()
+    assert "\n" not in text.strip() and ", " not in text[:2000]
