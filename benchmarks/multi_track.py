@@ -26,6 +26,7 @@ import numpy as np
 from fdigym import __version__
 from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.ranking import RESAMPLES, SEED, percentile_interval, rank_groups
+from fdigym.benchmarks.records import machine_description
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.report import TIE_ODDS
 from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
@@ -224,7 +225,12 @@ def run_track(
         found["isolators"] = {n: found["isolators"][n] for n in order if n in found["isolators"]}
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    document = {"schema": RESULTS_SCHEMA, "fdigym": __version__, "suites": results}
+    document = {
+        "schema": RESULTS_SCHEMA,
+        "fdigym": __version__,
+        "machine": machine_description(),
+        "suites": results,
+    }
     write_json_atomic(folder / RESULTS_FILE, document)
     return results
 

@@ -174,14 +174,22 @@ class SharedStream(Protocol):
 
 def describe(isolator: Isolator) -> dict:
     """What the board shows of an isolator besides its results: its ``family``
-    (:class:`Family`; unstated without the attribute or with another value), its code
-    (``module:Class``), and from its ``model_card()`` (optional, a dict) its ``parameters``,
-    ``training_episodes``, ``training_seconds``, ``weights`` (a digest of the weights) and
-    ``card`` (the model card's file)."""
+    (:class:`Family` or its value, ``"model-based"``; unstated without the attribute;
+    ``ValueError`` naming the allowed values for another), its code (``module:Class``), and
+    from its ``model_card()`` (optional, a dict) its ``parameters``, ``training_episodes``,
+    ``training_seconds``, ``weights`` (a digest of the weights) and ``card`` (the model card's
+    file)."""
     family = getattr(isolator, "family", Family.UNSTATED)
+    try:
+        family = Family(family)
+    except ValueError:
+        raise ValueError(
+            f"isolator {getattr(isolator, 'name', '?')!r}: family={family!r} is not one of "
+            f"{[f.value for f in Family]} (or fdigym.isolation.Family)"
+        ) from None
     kind = type(isolator)
     about = {
-        "family": family.value if isinstance(family, Family) else Family.UNSTATED.value,
+        "family": family.value,
         "code": f"{kind.__module__}:{kind.__qualname__}",
     }
     card = getattr(isolator, "model_card", None)

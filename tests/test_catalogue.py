@@ -874,3 +874,23 @@ def test_results_files_are_written_compactly(tmp_path):
     run_tiny(tmp_path, "_plugin_isolators:AlwaysWatch")
     text = (tmp_path / "r" / "results.json").read_text()
     assert "\n" not in text.strip() and ", " not in text[:2000]
+
+
+def test_a_family_given_as_its_string_is_taken_and_another_refused():
+    from fdigym.isolation import describe
+
+    class Stated:
+        name, family = "stated", "model-based"
+
+    class Odd:
+        name, family = "odd", "banana"
+
+    assert describe(Stated())["family"] == "model-based"
+    with pytest.raises(ValueError, match="family='banana' is not one of"):
+        describe(Odd())
+
+
+def test_sb3s_progress_bar_has_what_it_needs():
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+
+    ProgressBarCallback()  # raises ImportError without tqdm and rich

@@ -11,6 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import fdigym  # noqa: F401
+from fdigym._blas import blas_kernels
 from fdigym.benchmarks.cli import main
 from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, builtin_suite, save_suite
 from fdigym.envs.config import FaultDistribution
@@ -298,9 +299,14 @@ def test_the_shipped_track_reproduces_and_the_docs_page_shows_it():
     assert page.strip() == docs_section(track_board(shipped["suites"], suites)).strip()
     paper = next(s for s in suites if s.name == "multi/paper")
     recorded = shipped["suites"]["multi/paper"]["isolators"]
+    # Noise-free near ties follow the BLAS kernel's last bits: under the kernel the track was
+    # shipped with every declaration reproduces; under another, at most 2 of 21 episodes differ
+    # per entry (and the verification sample recomputes such an entry).
+    same_kernel = shipped["machine"]["blas"] == blas_kernels()
     for spec in ("gps-voting-sets", "glr-sets", "mlp-glr-sets", "glr-bank"):
-        again = evaluate_sets(spec, paper)
-        assert again["declared_at"] == recorded[spec]["declared_at"], spec
+        again = evaluate_sets(spec, paper)["declared_at"]
+        differ = sum(a != b for a, b in zip(again, recorded[spec]["declared_at"], strict=True))
+        assert differ == 0 if same_kernel else differ <= 2, (spec, differ)
     bound = shipped["suites"]["multi/paper"]["bounds"][SET_LIMIT]
     assert set_limit_bound(paper)["declared_at"] == bound["declared_at"]
 
