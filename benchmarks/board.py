@@ -29,8 +29,9 @@ from fdigym.benchmarks.report import (
     resolution_line,
 )
 from fdigym.benchmarks.scoring import usable_bound
-from fdigym.benchmarks.seeds import replica_of, seed_rows
+from fdigym.benchmarks.seeds import MIN_SEEDS_FOR_INTERVAL, replica_of, seed_rows
 from fdigym.envs.core import Episode
+from fdigym.intervals import rate_with_interval
 from fdigym.isolation import Family
 
 BOARD_RULE = (
@@ -74,6 +75,7 @@ def board_rows(
                 "isolator": name,
                 **_identity(per_suite, name),
                 "scores": scores,
+                "false_alarms": _false_alarms(per_suite, name),
                 "worst": min(values),
                 "mean": float(np.mean(values)),
                 "failed": failed,
@@ -116,6 +118,26 @@ def _identity(per_suite: dict[str, dict], spec: str) -> dict:
     }
 
 
+def _false_alarms(per_suite: dict[str, dict], spec: str) -> dict | None:
+    """An entry's false alarms over the board's fault-free episodes, every suite pooled:
+    count, episodes and the 95 % Wilson interval of the rate (None where it failed)."""
+    found = []
+    for results in per_suite.values():
+        entry = results["isolators"].get(spec, {})
+        if entry.get("status") != "ok":
+            return None
+        found.append(entry["metrics"]["intervals"]["false_alarm_rate"])
+    return rate_with_interval(sum(f["count"] for f in found), sum(f["of"] for f in found))
+
+
+def false_alarm_cell(found: dict | None) -> str:
+    """``count/episodes [low, high]`` of :func:`_false_alarms` (``-`` where none)."""
+    if found is None:
+        return "-"
+    low, high = found["ci95"]
+    return f"{found['count']}/{found['of']} [{low:.4f}, {high:.4f}]"
+
+
 def _shown(row: dict) -> str:
     """An entry as the board shows it: its name, and its spec where they differ."""
     return row["name"] if row["name"] == row["isolator"] else f"{row['name']} ({row['isolator']})"
@@ -127,7 +149,7 @@ def board_text(
     """The board as a plain-text table for the terminal."""
     suites = list(per_suite)
     rows = board_rows(per_suite, episodes)
-    heads = ["#", "grp", "isolator", "family", "worst", "95 % CI", *suites, "us/step"]
+    heads = ["#", "grp", "isolator", "family", "worst", "95 % CI", *suites, "FA", "us/step"]
     table = [heads] + [
         [
             str(r["rank"]),
@@ -137,6 +159,7 @@ def board_text(
             fmt(r["worst"]),
             fmt(r["worst_ci95"]),
             *(fmt(r["scores"][s]) if r["scores"][s] is not None else "FAILED" for s in suites),
+            false_alarm_cell(r["false_alarms"]),
             fmt(r["us_per_engine_step"], 1),
         ]
         for r in rows
@@ -154,14 +177,20 @@ def board_text(
 
 SEEDS_CAPTION = (
     "Training seeds: each learned entry's shipped model (seed 0) and its replicas trained with "
-    "other seeds, per suite the mean score over seeds with the 95 % Student-t interval of the "
-    "mean, and the per-seed scores."
+    "other seeds, per suite the mean score over seeds, its range (min-max) and every seed's "
+    f"score; a 95 % Student-t interval of the mean only with {MIN_SEEDS_FOR_INTERVAL} seeds or "
+    "more. Replicas are never ranked."
 )
 
 
 def _mean_cell(found: dict) -> str:
-    interval = f" [{fmt(found['ci95'][0])}, {fmt(found['ci95'][1])}]" if found["ci95"] else ""
-    return f"{fmt(found['mean'])}{interval} ({', '.join(fmt(v) for v in found['scores'])})"
+    """Mean, range and every seed's score (and a t-interval with enough seeds)."""
+    interval = ""
+    if found["ci95"]:
+        cut = " cut to [0, 1]" if found["cut"] else ""
+        interval = f", t-interval [{fmt(found['ci95'][0])}, {fmt(found['ci95'][1])}]{cut}"
+    scores = ", ".join(fmt(v) for v in found["scores"])
+    return f"{fmt(found['mean'])} ({fmt(found['min'])}-{fmt(found['max'])}{interval}; {scores})"
 
 
 def seed_table(rows: list[dict], suites: list[str]) -> list[str]:
@@ -195,7 +224,7 @@ def write_board(
     rows = board_rows(per_suite, episodes)
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
-    heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), *ABOUT_HEADS]
+    heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), FALSE_ALARM_HEAD, *ABOUT_HEADS]
     cards = _copy_cards(rows, out)
     bounds = {}
     for name in LIMITS:
@@ -245,6 +274,8 @@ def _curves(rows: list[dict], out: Path) -> tuple[bool, str]:
 
 #: The board's columns before the per-suite scores.
 BOARD_HEADS = ("rank", "group", "entry", "family", "worst score", "95 % CI")
+#: The board's false-alarm column: fault-free episodes of every suite pooled.
+FALSE_ALARM_HEAD = "false alarms / fault-free episodes [95 % CI]"
 #: The board's columns after the scores: what an entry costs and where it is described.
 ABOUT_HEADS = ("us / engine-step", "parameters", "training episodes", "training s", "card or code")
 
@@ -359,6 +390,7 @@ def _board_markdown(
     for r in rows:
         cells = [str(r["rank"]), fmt(r["group"]), _shown(r), r["about"]["family"]]
         cells += [fmt(r["worst"]), fmt(r["worst_ci95"]), *(_board_score(r, s) for s in suites)]
+        cells.append(false_alarm_cell(r["false_alarms"]))
         card = cards.get(r["isolator"])
         cells += [
             *_about_cells(r),
@@ -367,7 +399,7 @@ def _board_markdown(
         md.append(markdown_row(cells))
     for name, scores in bounds.items():
         cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores)), ""]
-        cells += [fmt(v) for v in scores] + [""] * len(ABOUT_HEADS)
+        cells += [fmt(v) for v in scores] + [""] * (1 + len(ABOUT_HEADS))
         md.append(markdown_row(cells))
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
     if tail:
@@ -391,13 +423,15 @@ def _board_html(
     for r in rows:
         cells = [
             html_page.cell(str(r["rank"]), r["rank"], True),
-            html_page.cell(fmt(r["group"]), r["group"], True),
+            html_page.cell(fmt(r["group"])),
             html_page.cell(_shown(r)),
             html_page.cell(r["about"]["family"]),
             html_page.cell(fmt(r["worst"]), r["worst"], True),
             html_page.cell(fmt(r["worst_ci95"]), lower_end(r["worst_ci95"]), True),
         ]
         cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
+        rate = r["false_alarms"]["value"] if r["false_alarms"] else None
+        cells.append(html_page.cell(false_alarm_cell(r["false_alarms"]), rate, True))
         numbers = [r["us_per_engine_step"], *(r["about"].get(k) for k in _ABOUT_KEYS)]
         cells += [
             html_page.cell(text, _number(value), True)
@@ -416,7 +450,7 @@ def _board_html(
         foot.append(
             f"<tr><td>limit</td><td></td><td>{html_text(name)} (not ranked)</td><td></td>"
             f"<td>{fmt(min(scores))}</td><td></td>{values}"
-            + "<td></td>" * len(ABOUT_HEADS)
+            + "<td></td>" * (1 + len(ABOUT_HEADS))
             + "</tr>"
         )
     links = " ".join(

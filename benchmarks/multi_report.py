@@ -125,7 +125,31 @@ def _merge_board_json(out: Path, board: dict) -> Path:
 
 
 def _header(board: dict) -> list[str]:
-    return ["rank", "entry", "family", "worst score [95 % CI]", "group", *board["suites"]]
+    suites = board["suites"]
+    jaccard = [f"{s} Jaccard" for s in suites]
+    return ["rank", "entry", "family", "worst score [95 % CI]", "group", *suites, *jaccard]
+
+
+def adapter_cap(board: dict) -> dict[str, float]:
+    """Per suite, the highest score an adapted single-fault entry can reach: it keeps its
+    first declaration, so it gets no pair exact, and the score averages the kinds present."""
+    found = {}
+    for suite in board["suites"]:
+        kinds = {k for r in board["rows"] for k in r["suites"][suite]["exact_by_kind"]}
+        pairs = {k for k in kinds if k.endswith("pair")}
+        found[suite] = (len(kinds) - len(pairs)) / len(kinds) if kinds else 0.0
+    return found
+
+
+def adapter_line(board: dict) -> str:
+    """What the adapter rows are, with their cap on every suite."""
+    caps = ", ".join(f"{s} {c:.3f}" for s, c in adapter_cap(board).items())
+    return (
+        "Entries marked adapter are single-fault isolators whose first declaration stands: they "
+        "get no pair exact, so their score is capped at the share of the kinds that are not "
+        f"pairs ({caps}); Jaccard (the declared set against the true one) compares them with "
+        "the set isolators where exact-set accuracy cannot."
+    )
 
 
 def _markdown(board: dict) -> str:
@@ -133,8 +157,7 @@ def _markdown(board: dict) -> str:
     lines = [
         "# The multi-fault track",
         "",
-        f"The {board['rule']}. Entries marked *adapter* are single-fault isolators whose first "
-        "declaration stands. Rank groups: " + board["groups_rule"],
+        f"The {board['rule']}. " + board["groups_rule"],
         "",
         markdown_row(_header(board)),
         "|" + "---|" * len(_header(board)),
@@ -149,15 +172,17 @@ def _markdown(board: dict) -> str:
             f"{w['score']:.3f} [{w['ci95'][0]:.3f}, {w['ci95'][1]:.3f}]",
             str(w["group"]),
             *[f"{row['suites'][s]['score']:.3f}" for s in suites],
+            *[_number(row["suites"][s]["jaccard"]) for s in suites],
         ]
         lines.append(markdown_row(cells))
     limits = board.get("limit", {})
     if limits:
         scores = [_number(limits.get(s, {}).get("score")) for s in suites]
-        lines.append(
-            markdown_row(["", f"*{SET_LIMIT} (bound, not ranked)*", "bound", "", "", *scores])
-        )
-    lines += ["", LIMIT_TEXT, *[f"\n{markdown_text(line)}" for line in limit_lines(board)]]
+        scores += [_number(limits.get(s, {}).get("jaccard")) for s in suites]
+        bound = ["", f"*{SET_LIMIT} (bound, not ranked)*", "bound", "", ""]
+        lines.append(markdown_row([*bound, *scores]))
+    lines += ["", adapter_line(board), "", LIMIT_TEXT]
+    lines += [f"\n{markdown_text(line)}" for line in limit_lines(board)]
     for suite in suites:
         lines += ["", f"## {suite}", "", _suite_table(board, suite)]
     lines += [""] + [f"![{stem}]({stem}.png)\n\n{caption}\n" for stem, caption in FIGURES.items()]
@@ -223,16 +248,19 @@ def _html(board: dict, svgs: dict[str, bytes]) -> str:
             + cell(row["entry"] + (" (adapter)" if row["adapter"] else ""))
             + cell(row["family"])
             + cell(f"{w['score']:.3f} [{w['ci95'][0]:.3f}, {w['ci95'][1]:.3f}]", w["score"], True)
-            + cell(str(w["group"]), w["group"], numeric=True)
+            + cell(str(w["group"]))
             + "".join(
                 cell(f"{row['suites'][s]['score']:.3f}", row["suites"][s]["score"], True)
+                for s in suites
+            )
+            + "".join(
+                cell(_number(row["suites"][s]["jaccard"]), row["suites"][s]["jaccard"], True)
                 for s in suites
             )
             + "</tr>"
         )
     body = (
-        f"<p>The {html_text(board['rule'])}. Entries marked (adapter) are single-fault "
-        "isolators whose first declaration stands.</p>"
+        f"<p>The {html_text(board['rule'])}. {html_text(adapter_line(board))}</p>"
         + sortable_table("multi-board", _header(board), rows)
         + f"<p>{html_text(board['groups_rule'])}</p>"
         + "".join(f"<p>{html_text(line)}</p>" for line in _limit_summary(board))

@@ -25,7 +25,7 @@ import numpy as np
 
 from fdigym import __version__
 from fdigym.benchmarks.formats import MULTI_ENV_ID
-from fdigym.benchmarks.ranking import RESAMPLES, SEED, percentile_interval, rank_groups
+from fdigym.benchmarks.ranking import RESAMPLES, paired_resamples, percentile_interval, rank_groups
 from fdigym.benchmarks.records import machine_description
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.report import TIE_ODDS
@@ -35,7 +35,6 @@ from fdigym.benchmarks.storage import jsonable, write_json_atomic
 from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, load_suite
 from fdigym.benchmarks.workers import run_watched
 from fdigym.envs.rollout import run_set_episodes
-from fdigym.intervals import resampled_scores
 from fdigym.isolation import declares_sets, describe
 from fdigym.metrics import SetTally, set_metrics, set_score_hits, set_tally
 
@@ -370,14 +369,14 @@ def _score_suite(
     )
     hits, classes = zip(*(set_score_hits(t, suite.deadline_s) for t in tallies), strict=True)
     # The limit's row joins the same resamples (the entries' draws do not depend on it).
-    resampled = resampled_scores(np.array(hits, dtype=float), classes[0], RESAMPLES, SEED)
+    resampled = paired_resamples(np.array(hits, dtype=float), classes[0])
     point = [entries[n]["metrics"]["score"] for n in names]
     ranked = rank_groups(names, point, resampled[: len(names)])["entries"]
     if bound is None:
         return resampled[: len(names)], ranked, None
     if not usable:
         return resampled[: len(names)], ranked, {"failed": bound.get("error")}
-    limit = _limit_cell(bound, tallies, names, point, resampled[-1], suite)
+    limit = _limit_cell(bound, tallies, names, point, resampled[-1, :RESAMPLES], suite)
     return resampled[: len(names)], ranked, limit
 
 

@@ -27,6 +27,7 @@ from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
 from fdigym.benchmarks.scoring import usable_bound
+from fdigym.benchmarks.seeds import replica_of
 from fdigym.checks import shorten
 from fdigym.envs.core import Episode
 from fdigym.metrics import CLASSES
@@ -79,6 +80,8 @@ def leaderboard_rows(results: dict, episodes: Sequence[Episode] | None = None) -
     isolators last with their error."""
     ok, failed = [], []
     for spec, entry in results["isolators"].items():
+        if replica_of(spec) is not None:
+            continue  # a training seed's replica is its entry's spread (replicas_line)
         if entry.get("status") != "ok":
             failed.append({"isolator": spec, "status": "failed", "error": entry.get("error")})
             continue
@@ -105,6 +108,17 @@ def leaderboard_rows(results: dict, episodes: Sequence[Episode] | None = None) -
     return ok + failed
 
 
+def replicas_line(results: dict) -> str | None:
+    """The training-seed replicas' scores on this suite (never ranked: the board's seed table
+    gives each entry's spread over seeds)."""
+    found = [
+        f"{spec} {fmt(entry['metrics']['score'])}"
+        for spec, entry in results["isolators"].items()
+        if replica_of(spec) is not None and entry.get("status") == "ok"
+    ]
+    return f"Training-seed replicas (not ranked): {', '.join(found)}." if found else None
+
+
 def ranked_names(results: dict) -> list[str]:
     """The entries that ran, in rank order."""
     rows = leaderboard_rows(results)
@@ -118,7 +132,7 @@ def resolution_line(rows: list[dict]) -> str | None:
     if not pairs:
         return None
     half = float(np.median([(b - a) / 2 for a, b in pairs]))
-    groups = max(r["group"] for r in rows if r["status"] == "ok")
+    groups = len({letter for r in rows if r["status"] == "ok" for letter in r["group"] or ""})
     return (
         f"{groups} rank group(s) among {len(pairs) + 1} entries; score differences between "
         f"neighbours are resolved to about +-{half:.3f} (median half-width of their paired "
@@ -177,7 +191,8 @@ def leaderboard_text(results: dict, episodes: Sequence[Episode] | None = None) -
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"FAILED {plain(r['isolator'])}: {plain(shorten(str(r['error']), 300))}")
-    for line in (resolution_line(rows), *limit_lines(results), origin_line(results)):
+    prose = (resolution_line(rows), *limit_lines(results), replicas_line(results))
+    for line in (*prose, origin_line(results)):
         if line:
             lines.append(plain(line))
     return "\n".join(lines)
@@ -356,7 +371,7 @@ def write_report(
     md += [_markdown_table(rows), ""]
     for line in limit_lines(results):
         md += [markdown_text(line[0].upper() + line[1:] + "."), ""]
-    prose = (resolution_line(rows), origin_line(results))
+    prose = (resolution_line(rows), replicas_line(results), origin_line(results))
     md += [markdown_text(line) for line in prose if line is not None] + [""]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
     md += [f"![{n}]({n})" for n in plots]
@@ -368,6 +383,7 @@ def write_report(
         f"<p><b>{html_text(RANKING_RULE)}</b> Click a column's header to sort by it.</p>",
         _html_table(rows, "; ".join(limit_lines(results)) or None),
         f"<p>{html_text(resolution_line(rows) or '')}</p>",
+        f"<p>{html_text(replicas_line(results) or '')}</p>",
         f"<p>{html_text(origin_line(results))}</p>",
     ]
     body += [
@@ -383,7 +399,7 @@ def write_report(
 
 def _html_table(rows: list[dict], bound: str | None) -> str:
     """The suite's leaderboard as a sortable table; failures and the bound stay below."""
-    numeric = {k for k, _ in COLUMNS} - {"isolator"}
+    numeric = {k for k, _ in COLUMNS} - {"isolator", "group"}
     body, foot = [], []
     for r in rows:
         if r["status"] != "ok":

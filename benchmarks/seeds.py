@@ -1,7 +1,9 @@
 """The learned entries over their training seeds: the shipped model (seed 0) and its
 replicas trained with other seeds (``mlp-glr@seed1``: :mod:`fdigym.agents.pretrained`), per
-suite their scores, the mean and the 95 % Student-t interval of the mean over seeds; the same
-for the worst per-suite score, which the board ranks by."""
+suite every seed's score, their mean and range (min-max), and a 95 % Student-t interval of the
+mean only with :data:`MIN_SEEDS_FOR_INTERVAL` seeds or more (with three, a t-interval says
+little, and on bimodal scores nothing); the same for the worst per-suite score, which the
+board ranks by. An interval past [0, 1] is shown cut, and marked so."""
 
 from __future__ import annotations
 
@@ -17,15 +19,24 @@ def replica_of(name: str) -> tuple[str, int] | None:
     return (base, int(seed)) if mark and base and seed.isdigit() else None
 
 
+#: Fewest seeds for a t-interval of the mean over seeds.
+MIN_SEEDS_FOR_INTERVAL = 5
+
+
 def mean_interval(values: list[float]) -> dict:
-    """Mean of per-seed scores and the 95 % Student-t interval of the mean (None for one),
-    cut to [0, 1], where every score lies."""
+    """Per-seed scores summarised: their mean, ``min`` and ``max``, and the 95 % Student-t
+    interval of the mean (None below :data:`MIN_SEEDS_FOR_INTERVAL` seeds), cut to [0, 1]
+    where every score lies, with ``cut`` saying whether it was."""
     values = [float(v) for v in values]
     mean = float(np.mean(values))
-    if len(values) < 2:
-        return {"mean": mean, "ci95": None}
+    found = {"mean": mean, "min": min(values), "max": max(values), "ci95": None, "cut": False}
+    if len(values) < MIN_SEEDS_FOR_INTERVAL:
+        return found
     half = float(stats.t.ppf(0.975, len(values) - 1) * stats.sem(values))
-    return {"mean": mean, "ci95": [max(mean - half, 0.0), min(mean + half, 1.0)]}
+    low, high = mean - half, mean + half
+    found["ci95"] = [max(low, 0.0), min(high, 1.0)]
+    found["cut"] = low < 0.0 or high > 1.0
+    return found
 
 
 def seed_rows(per_suite: dict[str, dict]) -> list[dict]:

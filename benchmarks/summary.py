@@ -15,7 +15,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from fdigym.benchmarks.board import CURVES_CAPTION, write_board
+from fdigym.benchmarks.board import BOARD_HEADS, CURVES_CAPTION, false_alarm_cell, write_board
 from fdigym.benchmarks.cells import markdown_row
 from fdigym.benchmarks.records import verified
 from fdigym.benchmarks.report import fmt
@@ -32,27 +32,18 @@ def _interval(value: list[float] | None) -> str:
 
 
 def _seed_cell(found: dict) -> str:
-    interval = f" [{_interval(found['ci95'])}]" if found["ci95"] else ""
-    return f"{fmt(found['mean'])}{interval}"
+    interval = ""
+    if found["ci95"]:
+        interval = f", t [{_interval(found['ci95'])}]" + (" cut" if found["cut"] else "")
+    return f"{fmt(found['mean'])} ({fmt(found['min'])}-{fmt(found['max'])}{interval})"
 
 
 def board_markdown(board: dict) -> str:
     """The board and training-seed tables of ``board`` (a ``board.json``) in Markdown."""
     suites = list(board["suites"])
     lines = [
-        markdown_row(
-            [
-                "rank",
-                "group",
-                "entry",
-                "family",
-                "worst score",
-                "95 % CI",
-                *suites,
-                "us / engine-step",
-            ]
-        ),
-        "|---|---|---|---|---|---|" + "---|" * len(suites) + "---|",
+        markdown_row([*BOARD_HEADS, *suites, "false alarms / fault-free", "us / engine-step"]),
+        "|---|---|---|---|---|---|" + "---|" * len(suites) + "---|---|",
     ]
     for row in board["rows"]:
         scores = [
@@ -60,17 +51,19 @@ def board_markdown(board: dict) -> str:
         ]
         cells = [row["rank"], fmt(row["group"]), row.get("name", row["isolator"])]
         cells += [row.get("about", {}).get("family", ""), fmt(row["worst"])]
-        cells += [_interval(row["worst_ci95"]), *scores, fmt(row.get("us_per_engine_step"), 1)]
+        cells += [_interval(row["worst_ci95"]), *scores, false_alarm_cell(row["false_alarms"])]
+        cells.append(fmt(row.get("us_per_engine_step"), 1))
         lines.append(markdown_row(cells))
     for name, scores in board["limits"].items():
         values = [fmt(scores[s]) for s in suites]
         cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores.values())), ""]
-        lines.append(markdown_row([*cells, *values, ""]))
+        lines.append(markdown_row([*cells, *values, "", ""]))
     seeds = board.get("training_seeds") or []
     if seeds:
         lines += [
             "",
-            "Training seeds: the mean score over the seeds with its 95 % Student-t interval.",
+            "Training seeds (never ranked): the mean score over the seeds and its range "
+            "(min-max); a Student-t interval only with five seeds or more.",
             "",
             markdown_row(["entry", "seeds", "worst score", *suites]),
             "|---|---|---|" + "---|" * len(suites),

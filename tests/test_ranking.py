@@ -25,19 +25,43 @@ def test_stratified_resamples_keep_each_class_and_pair_the_entries():
     assert abs(samples[1].mean() - 0.5) < 0.02
 
 
-def test_rank_groups_join_unresolved_neighbours_and_split_resolved_ones():
+def test_rank_groups_are_holm_corrected_letters_that_never_chain():
+    from fdigym.benchmarks.ranking import paired_resamples
+
     rng = np.random.default_rng(0)
     classes = np.repeat(np.arange(7), 300)
     base = rng.random(2100)
-    hits = np.array([base < 0.9, base < 0.899, base < 0.7])  # two nearly equal, one far
-    samples = resampled_scores(hits, classes, 1000)
+    # a and b nearly equal and d well below them on the same episodes (resolved from both);
+    # c, failing on other episodes, lies between: resolved from neither a, b nor d
+    other = rng.random(2100)
+    hits = np.array([base < 0.9, base < 0.899, other < 0.87, base < 0.86])
+    samples = paired_resamples(hits, classes)
     point = [np.mean([h[classes == k].mean() for k in range(7)]) for h in hits]
-    ranking = rank_groups(["a", "b", "c"], point, samples)
-    groups = [ranking["entries"][n]["group"] for n in "abc"]
-    assert groups == [1, 1, 2]
+    ranking = rank_groups(list("abcd"), point, samples)
+    groups = [ranking["entries"][n]["group"] for n in "abcd"]
+    assert groups[0] == groups[1] and not set(groups[0]) & set(groups[3])
+    assert set(groups[2]) & set(groups[0]) and set(groups[2]) & set(groups[3])
+    assert ranking["groups"] == 2
     low, high = ranking["entries"]["a"]["ci95"]
     assert low < point[0] < high
     assert ranking["resolution"] > 0
+
+
+def test_a_pair_resolved_only_without_correction_shares_a_letter():
+    from fdigym.benchmarks.ranking import ALPHA, holm_resolved, letter_groups
+
+    rng = np.random.default_rng(1)
+    # 20 entries: pair (0, 1) differs at an uncorrected p of about 0.01 (> 0.05 / 190)
+    samples = rng.normal(0.0, 1.0, (20, 20000)) * 0.01
+    samples[0] += 0.036
+    d = samples[0] - samples[1]
+    uncorrected = 2 * min((d <= 0).mean(), (d >= 0).mean())
+    assert uncorrected < ALPHA
+    resolved = holm_resolved(samples)
+    assert (0, 1) not in resolved
+    assert letter_groups(20, resolved)[0] == letter_groups(20, resolved)[1]
+    assert letter_groups(3, {(0, 2)}) == ["a", "ab", "b"]
+    assert letter_groups(3, {(0, 1), (0, 2), (1, 2)}) == ["a", "b", "c"]
 
 
 def test_leaderboards_carry_the_intervals_and_groups_of_their_scores(tmp_path):
@@ -84,16 +108,19 @@ def test_training_seed_replicas_are_their_entrys_spread_not_entries():
     assert row["suites"]["b"]["scores"] == [0.90, 0.70, 0.86]
     assert row["worst"]["scores"] == [0.80, 0.70, 0.82]
     assert row["worst"]["mean"] == pytest.approx(0.77333, abs=1e-4)
-    # Student-t with 2 degrees of freedom: mean +- 4.303 standard errors.
-    sem = np.std([0.80, 0.70, 0.82], ddof=1) / np.sqrt(3)
-    assert row["worst"]["ci95"][1] - row["worst"]["mean"] == pytest.approx(4.3027 * sem, rel=1e-3)
-    assert "0.773" in seed_table([row], ["a", "b"])[2]
-    # Scores lie in [0, 1], and so does their interval.
-    near_one = {
-        "a": {"isolators": {"m": entry(1.0), "m@seed1": entry(0.99), "m@seed2": entry(1.0)}}
-    }
-    (row,) = seed_rows(near_one)
-    assert row["worst"]["ci95"][1] == 1.0 and row["worst"]["ci95"][0] < row["worst"]["mean"]
+    # Three seeds: their range and scores, no t-interval.
+    assert (row["worst"]["min"], row["worst"]["max"], row["worst"]["ci95"]) == (0.70, 0.82, None)
+    assert "0.773 (0.700-0.820; 0.800, 0.700, 0.820)" in seed_table([row], ["a", "b"])[2]
+    # Five seeds: Student-t with 4 degrees of freedom, mean +- 2.776 standard errors, cut to
+    # [0, 1] where every score lies, and marked so.
+    scores = [1.0, 0.99, 1.0, 0.6, 1.0]
+    five = {"a": {"isolators": {"m": entry(scores[0])}}}
+    five["a"]["isolators"].update({f"m@seed{k}": entry(v) for k, v in enumerate(scores) if k})
+    (row,) = seed_rows(five)
+    sem = np.std(scores, ddof=1) / np.sqrt(5)
+    assert row["worst"]["ci95"][0] == pytest.approx(np.mean(scores) - 2.7764 * sem, rel=1e-3)
+    assert row["worst"]["ci95"][1] == 1.0 and row["worst"]["cut"]
+    assert "cut to [0, 1]" in seed_table([row], ["a"])[2]
     # A replica that failed on a suite leaves its entry without a spread.
     per_suite["b"]["isolators"]["m@seed2"] = {"status": "failed", "error": "x"}
     assert seed_rows(per_suite) == []
