@@ -369,28 +369,20 @@ def test_a_ray_address_without_a_cluster_is_an_error(capsys, address, needle):
     assert status == 2 and needle in capsys.readouterr().err
 
 
+def _bench_on_paper(out: Path, hanging: str, *extra: str, **popen: object):
+    """``fdigym bench`` on ``paper`` with an entry that finishes and ``hanging``, running."""
+    command = [sys.executable, "-m", "fdigym.benchmarks.cli", "bench", "--suite", "paper"]
+    command += ["--isolator", "_plugin_isolators:AlwaysWatch", "--isolator", hanging]
+    command += ["--out", str(out), "--no-progress", "--no-bounds", *extra]
+    return subprocess.Popen(
+        command, cwd=HERE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen
+    )
+
+
 def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fdigym.benchmarks.cli",
-            "bench",
-            "--suite",
-            "paper",
-            "--isolator",
-            "_plugin_isolators:AlwaysWatch",
-            "--isolator",
-            "_plugin_isolators:Hangs",
-            "--out",
-            str(tmp_path / "r"),
-            "--no-progress",
-            "--no-bounds",
-        ],
-        cwd=HERE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    process = _bench_on_paper(
+        tmp_path / "r",
+        "_plugin_isolators:Hangs",
         # As at a terminal: a run started in the background inherits SIGINT ignored.
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
@@ -780,30 +772,12 @@ def test_a_stopped_bench_leaves_no_worker_and_keeps_what_finished(tmp_path, sign
 
     pids = tmp_path / "pids"
     out = tmp_path / "r"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fdigym.benchmarks.cli",
-            "bench",
-            "--suite",
-            "paper",
-            "--isolator",
-            "_plugin_isolators:AlwaysWatch",
-            "--isolator",
-            "_plugin_isolators:HangsWithChild",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--no-bounds",
-            "--workers",
-            "1",
-        ],
-        cwd=HERE,
+    process = _bench_on_paper(
+        out,
+        "_plugin_isolators:HangsWithChild",
+        "--workers",
+        "1",
         env={**os.environ, PIDS_ENV: str(pids)},
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
     )
     try:
         deadline = time.monotonic() + 120
