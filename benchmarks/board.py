@@ -124,9 +124,10 @@ def _false_alarms(per_suite: dict[str, dict], spec: str) -> dict | None:
     found = []
     for results in per_suite.values():
         entry = results["isolators"].get(spec, {})
-        if entry.get("status") != "ok":
+        rate = (entry.get("metrics") or {}).get("intervals", {}).get("false_alarm_rate")
+        if entry.get("status") != "ok" or rate is None:
             return None
-        found.append(entry["metrics"]["intervals"]["false_alarm_rate"])
+        found.append(rate)
     return rate_with_interval(sum(f["count"] for f in found), sum(f["of"] for f in found))
 
 

@@ -247,7 +247,8 @@ def test_shipped_agent_reproduces_its_recorded_validation(name):
 def test_settings_refuse_bad_values_and_know_each_algorithm():
     with pytest.raises(ValueError, match="algo='sac'"):
         RLSettings(algo="sac")
-    with pytest.raises(ValueError, match="validation seeds"):
+    # past the first validation seed (VALIDATION_FIRST)
+    with pytest.raises(ValueError, match="episodes=200000 must be an integer <= 100000"):
         RLSettings(episodes=200_000)
     with pytest.raises(ValueError, match="delay_cost"):
         RLSettings(bayes_risk={"delay_cost": -1})
@@ -628,7 +629,7 @@ def test_the_hyperparameter_file_holds_the_shipped_agents_settings():
         ("mine:\n  algo: ppo\n  colour: 3\n", r"entry 'mine': unknown key\(s\) \['colour'\]"),
         ("mine:\n  algo: ppo\n  env: CartPole-v1\n", "env='CartPole-v1'"),
         ("mine:\n  n_timesteps: 1000\n", "needs algo"),
-        ("mine:\n  algo: ppo\n  n_envs: 0\n", "entry 'mine': num_envs=0 must be >= 1"),
+        ("mine:\n  algo: ppo\n  n_envs: 0\n", "entry 'mine': num_envs=0 must be an integer >= 1"),
         ("- ppo\n", "must map entry names"),
         ("mine: [\n", "not a readable hyperparameter file"),
     ],
