@@ -29,13 +29,13 @@ def fault_dicts(draw):
         "onset": draw(st.floats(0.0, 3.0)),
     }
     if shape in ("bias", "ramp", "sine"):
-        fault["magnitude"] = draw(st.floats(-2.0, 2.0))
+        fault["magnitude"] = draw(st.floats(-2.0, 2.0).filter(bool))  # zero: no fault
     if shape == "ramp":
         fault["ramp_time"] = draw(st.floats(0.01, 5.0))
     if shape == "sine":
         fault["period"] = draw(st.floats(0.05, 5.0))
     if shape == "drift":
-        fault["rate"] = draw(st.floats(-5.0, 5.0))
+        fault["rate"] = draw(st.floats(-5.0, 5.0).filter(bool))
     if shape == "stuck" and draw(st.booleans()):
         fault["value"] = draw(st.floats(-3.0, 3.0))
     return fault
@@ -66,7 +66,8 @@ reset_options = st.fixed_dictionaries(
     optional={
         "operating_point": st.floats(1.0, 9.0),
         "deterioration": st.floats(0.0, 1.0),
-        "faults": st.lists(fault_dicts(), max_size=3),
+        # a component at most once (two faults on one are one faulty component)
+        "faults": st.lists(fault_dicts(), max_size=3, unique_by=lambda f: f["component"]),
     },
 )
 
