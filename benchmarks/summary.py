@@ -38,14 +38,19 @@ def _seed_cell(found: dict) -> str:
     return f"{fmt(found['mean'])} ({fmt(found['min'])}-{fmt(found['max'])}{interval})"
 
 
-def board_markdown(board: dict) -> str:
-    """The board and training-seed tables of ``board`` (a ``board.json``) in Markdown."""
+#: Rows of the board the README shows (the whole board is on docs/results.md).
+README_ROWS = 5
+
+
+def board_markdown(board: dict, top: int | None = None) -> str:
+    """The board and training-seed tables of ``board`` (a ``board.json``) in Markdown; with
+    ``top``, only its first ``top`` rows and the limits (no seed table)."""
     suites = list(board["suites"])
     lines = [
         markdown_row([*BOARD_HEADS, *suites, "false alarms / fault-free", "us / engine-step"]),
         "|---|---|---|---|---|---|" + "---|" * len(suites) + "---|---|",
     ]
-    for row in board["rows"]:
+    for row in board["rows"][:top]:
         scores = [
             fmt(row["scores"][s]) if row["scores"][s] is not None else "failed" for s in suites
         ]
@@ -59,7 +64,7 @@ def board_markdown(board: dict) -> str:
         cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores.values())), ""]
         lines.append(markdown_row([*cells, *values, "", ""]))
     seeds = board.get("training_seeds") or []
-    if seeds:
+    if seeds and top is None:
         lines += [
             "",
             "Training seeds (never ranked): the mean score over the seeds and its range "
@@ -75,13 +80,13 @@ def board_markdown(board: dict) -> str:
 
 
 def rewrite(readme: str, board: dict) -> str:
-    """``readme`` with its board block replaced by :func:`board_markdown` of ``board``;
-    ``ValueError`` without the markers."""
+    """``readme`` with its board block replaced by :func:`board_markdown` of ``board``'s top
+    :data:`README_ROWS` rows; ``ValueError`` without the markers."""
     head, start, rest = readme.partition(START)
     _, end, tail = rest.partition(END)
     if not start or not end:
         raise ValueError(f"the README lacks the markers {START} ... {END}")
-    return f"{head}{START}\n{board_markdown(board)}{END}{tail}"
+    return f"{head}{START}\n{board_markdown(board, README_ROWS)}{END}{tail}"
 
 
 def _rate(metrics: dict, key: str) -> str:

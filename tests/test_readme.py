@@ -40,11 +40,11 @@ def test_the_ten_line_isolator_runs_and_declares(tmp_path, monkeypatch):
 
 
 def test_the_readmes_board_is_the_board_of_the_shipped_results(shipped_board):
-    from fdigym.benchmarks.summary import END, START, board_markdown
+    from fdigym.benchmarks.summary import END, README_ROWS, START, board_markdown
 
     _, board = shipped_board
     block = README.read_text().split(START)[1].split(END)[0]
-    assert block.strip() == board_markdown(board).strip(), (
+    assert block.strip() == board_markdown(board, README_ROWS).strip(), (
         "the README's board is stale: python -m fdigym.benchmarks.summary shipped README.md "
         "docs/results.md"
     )
