@@ -256,17 +256,13 @@ class LearnedIsolator:
             self.env_kwargs,
             spec.key(),
         ]
-        return float(
-            calibrated(
-                key,
-                lambda: spec.threshold(
-                    fault_free_peaks(self, spec.seeds().tolist(), self.env_kwargs),
-                    floor=self.threshold,
-                ),
-                CALIBRATION_CODE,
-                (self.threshold, LOG_ODDS_CEILING),
-            )
-        )
+
+        def level() -> float:
+            seeds, options = spec.calibration_engines()
+            peaks = fault_free_peaks(self, seeds, self.env_kwargs, options=options)
+            return spec.threshold(peaks, floor=self.threshold)
+
+        return float(calibrated(key, level, CALIBRATION_CODE, (self.threshold, LOG_ODDS_CEILING)))
 
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows (after the watched configuration's calibration, once)."""
@@ -359,16 +355,19 @@ def fault_free_peaks(
     seeds: list[int],
     env_kwargs: dict | None = None,
     chunk: int = 1000,
+    options: list[dict] | None = None,
 ) -> np.ndarray:
-    """Per fault-free episode (engines of every age over the env's envelope), the highest
-    log-odds of a component against ``none`` that persists for the isolator's persistence
+    """Per fault-free episode of ``seeds`` (engines of every age over the env's envelope;
+    ``options``, where given, the reset options of each), the highest log-odds of a component
+    against ``none`` that persists for the isolator's persistence
     (:func:`fdigym.isolation.persistent_level`): the rule fires in an episode exactly when
     its threshold is below the peak."""
     kwargs = calibration_kwargs(isolator, env_kwargs)
     peaks = []
     for start in range(0, len(seeds), chunk):
         part = [int(s) for s in seeds[start : start + chunk]]
-        obs = simulate_observations(len(part), seed=part, **kwargs)
+        forced = None if options is None else options[start : start + chunk]
+        obs = simulate_observations(len(part), seed=part, options=forced, **kwargs)
         isolator.reset(len(part))
         done = np.zeros(len(part), dtype=bool)
         stats = np.stack(

@@ -278,11 +278,12 @@ class SetClassifier:
         ]
 
         def peaks() -> float:
-            obs = simulate_observations(spec.episodes, seed=spec.seeds().tolist(), **kwargs)
+            seeds, options = spec.calibration_engines()
+            obs = simulate_observations(len(seeds), seed=seeds, options=options, **kwargs)
             self.threshold = None
-            self._start(spec.episodes)
+            self._start(len(seeds))
             top = np.empty(obs.shape[:2])
-            done = np.ones(spec.episodes, dtype=bool)
+            done = np.ones(len(seeds), dtype=bool)
             for k in range(obs.shape[1]):
                 self.act(obs[:, k], done)
                 top[:, k] = self.top_logit

@@ -122,7 +122,13 @@ def calibrate(isolator: LearnedIsolator, c: ClassifierSettings) -> dict[str, Any
     fault-free episodes (:data:`fdigym.isolation.FALSE_ALARMS`, at least 0: a component
     more likely than ``none``); the achieved rate on them and its Wilson interval. The peaks
     ignore the isolation margin, which only makes alarms rarer."""
-    spec = replace(FALSE_ALARMS, rate=c.false_alarm_rate, episodes=c.calibration_episodes)
+    # The checkpoint's threshold, a floor for the watched one, which adds the corner engines.
+    spec = replace(
+        FALSE_ALARMS,
+        rate=c.false_alarm_rate,
+        episodes=c.calibration_episodes,
+        corner_share=0.0,
+    )
     seeds = spec.seeds().tolist()
     peaks = fault_free_peaks(isolator, seeds)
     isolator.threshold = spec.threshold(peaks, floor=0.0)

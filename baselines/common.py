@@ -203,7 +203,8 @@ class ResidualIsolator:
         ]
 
         def peaks_threshold() -> np.ndarray | float:
-            obs = simulate_observations(spec.episodes, seed=spec.seeds().tolist(), **kwargs)
+            seeds, options = spec.calibration_engines()
+            obs = simulate_observations(len(seeds), seed=seeds, options=options, **kwargs)
             n, steps = obs.shape[:2]
             self._start(n)
             stats = []

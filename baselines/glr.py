@@ -48,6 +48,7 @@ actuator in open loop, whose command is constant anyway, changes nothing that ca
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import ClassVar
 
@@ -457,12 +458,16 @@ class GLRBank:
         engines of every age."""
         return calibration_kwargs(self, self.env_kwargs)
 
-    def fault_free_peaks(self, n_episodes: int, seed: int = FALSE_ALARMS.first_seed) -> np.ndarray:
-        """Per fault-free episode, the highest level ``max_c Lambda_c`` exceeds for
-        ``persistence`` samples (:func:`fdigym.isolation.persistent_level`)."""
+    def fault_free_peaks(
+        self, seeds: Sequence[int], options: Sequence[dict] | None = None
+    ) -> np.ndarray:
+        """Per fault-free engine of ``seeds`` (``options``, where given, the reset options of
+        each), the highest level ``max_c Lambda_c`` exceeds for ``persistence`` samples
+        (:func:`fdigym.isolation.persistent_level`)."""
         kwargs = self.calibration_kwargs()
-        seeds = [seed + i for i in range(n_episodes)]
-        obs = simulate_observations(n_episodes, seed=seeds, **kwargs)
+        n_episodes = len(seeds)
+        forced = None if options is None else list(options)
+        obs = simulate_observations(n_episodes, seed=list(seeds), options=forced, **kwargs)
         threshold, self.threshold = self.threshold, None
         self._start(n_episodes)
         stats = np.empty(obs.shape[:2])
@@ -489,7 +494,9 @@ class GLRBank:
         spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
         return calibrated(
             [*key, spec.key()],
-            lambda: spec.threshold(self.fault_free_peaks(spec.episodes), THRESHOLD_FLOOR),
+            lambda: spec.threshold(
+                self.fault_free_peaks(*spec.calibration_engines()), THRESHOLD_FLOOR
+            ),
             CALIBRATION_CODE,
             (THRESHOLD_FLOOR, LOG_LIKELIHOOD_CEILING),
         )

@@ -15,11 +15,17 @@ import numpy as np
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
 from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain, terminal_table
-from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import learning_curve_figure, render
 from fdigym.benchmarks.ranking import board_ranking
+from fdigym.benchmarks.references import (
+    FRONTIER,
+    LIMIT,
+    REFERENCE_TEXT,
+    REFERENCES,
+    above_frontier,
+    frontier_distance,
+)
 from fdigym.benchmarks.report import (
-    LIMIT_TEXT,
     TIE_ODDS,
     beaten_episodes,
     confidently_beaten,
@@ -228,7 +234,7 @@ def write_board(
     heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), FALSE_ALARM_HEAD, *ABOUT_HEADS]
     cards = _copy_cards(rows, out)
     bounds = {}
-    for name in LIMITS:
+    for name in REFERENCES:
         found = [usable_bound(per_suite[s], name) for s in suites]
         if all(found):
             bounds[name] = [b["metrics"]["score"] for b in found]
@@ -237,7 +243,9 @@ def write_board(
     }
     confident = {s: len(confidently_beaten(per_suite[s])) for s in suites}
     has_curves, curves = _curves(rows, out)
-    notes = _limit_notes(beaten, confident)
+    frontier = {s: frontier_distance(per_suite[s]) for s in suites}
+    above = {s: above_frontier(per_suite[s], episodes[s]) for s in suites} if episodes else {}
+    notes = _limit_notes(beaten, confident) + frontier_notes(frontier, above if episodes else None)
     seeds = seed_rows(per_suite)
     md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards)
     if seeds:
@@ -255,6 +263,8 @@ def write_board(
         "rows": rows,
         "limits": {name: dict(zip(suites, scores, strict=True)) for name, scores in bounds.items()},
         "limit_beaten_episodes": beaten,
+        "frontier": frontier,
+        "above_frontier": above,
         "training_seeds": seeds,
         "limit_beaten_confidently": confident,
         "stages": stages or {},
@@ -315,7 +325,7 @@ def _number(value: object) -> float | None:
 
 def _limit_notes(beaten: dict[str, int], confident: dict[str, int]) -> list[str]:
     """What the limits know, and where entries beat ``limit``."""
-    notes = [f"{name}: {text}." for name, text in LIMIT_TEXT.items()]
+    notes = [f"{name}: {text}." for name, text in REFERENCE_TEXT.items()]
     if any(confident.values()):
         notes.append(
             "limit is NOT a bound: entries isolate episodes it gets wrong at posterior odds of "
@@ -333,6 +343,24 @@ def _limit_notes(beaten: dict[str, int], confident: dict[str, int]) -> list[str]
     else:
         notes.append("No entry is right on an episode that limit gets wrong.")
     return notes
+
+
+def frontier_notes(
+    frontier: dict[str, dict | None], above: dict[str, dict[str, list[float]]] | None = None
+) -> list[str]:
+    """The sentences on each suite's best entry and its distance to :data:`FRONTIER`, and on
+    the entries scoring above it beyond chance (``above``, :func:`above_frontier` per suite,
+    where resolved)."""
+    parts = [
+        f"{suite} {f['entry']} {f['score']:.3f} against {f['frontier']:.3f} ({f['distance']:+.3f})"
+        for suite, f in frontier.items()
+        if f is not None
+    ]
+    if not parts:
+        return []
+    return [
+        f"Distance to the frontier ({FRONTIER}), best entry per suite: " + "; ".join(parts) + "."
+    ]
 
 
 def _seeds_html(rows: list[dict], suites: list[str]) -> str:
@@ -399,7 +427,7 @@ def _board_markdown(
         ]
         md.append(markdown_row(cells))
     for name, scores in bounds.items():
-        cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores)), ""]
+        cells = ["reference", "", f"{name} (not ranked)", "", fmt(min(scores)), ""]
         cells += [fmt(v) for v in scores] + [""] * (1 + len(ABOUT_HEADS))
         md.append(markdown_row(cells))
     tail = resolution_line([{**r, "status": "ok"} for r in rows if r["group"] is not None])
@@ -449,7 +477,7 @@ def _board_html(
     for name, scores in bounds.items():
         values = "".join(f"<td>{fmt(v)}</td>" for v in scores)
         foot.append(
-            f"<tr><td>limit</td><td></td><td>{html_text(name)} (not ranked)</td><td></td>"
+            f"<tr><td>reference</td><td></td><td>{html_text(name)} (not ranked)</td><td></td>"
             f"<td>{fmt(min(scores))}</td><td></td>{values}"
             + "<td></td>" * (1 + len(ABOUT_HEADS))
             + "</tr>"
@@ -490,7 +518,7 @@ def stages_of_run(
             for name, e in results["isolators"].items()
             if e.get("origin") == "computed" and e.get("status") == "ok"
         }
-        limits = results.get("bounds", {}).get(LIMITS[0], {})
+        limits = results.get("bounds", {}).get(LIMIT, {})
         suites[suite] = {
             "report_s": report_s[suite],
             "limits_s": limits.get("timings", {}).get("wall_s")

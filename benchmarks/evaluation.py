@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from fdigym import cache
-from fdigym.benchmarks.limit import limit_bounds
+from fdigym.benchmarks.references import reference_bounds
 from fdigym.benchmarks.registry import isolator_factory, make_isolator
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
@@ -205,8 +205,8 @@ def limits_task(
     suite: Suite, steps_per_episode: int, progress: Callable[[int], None] | None = None
 ) -> dict:
     start = time.perf_counter()
-    found = limit_bounds(
-        suite, None if progress is None else lambda n: progress(n * steps_per_episode)
+    found = reference_bounds(
+        suite, None if progress is None else lambda n: progress(round(n * steps_per_episode))
     )
     return {
         "status": "bound",

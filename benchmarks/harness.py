@@ -32,7 +32,6 @@ from fdigym.benchmarks.evaluation import (
     limits_task,
     stream_hints,
 )
-from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.records import (
     LIMITS_TASK,
     bound_holds,
@@ -42,6 +41,7 @@ from fdigym.benchmarks.records import (
     to_run,
     verified,
 )
+from fdigym.benchmarks.references import REFERENCES
 from fdigym.benchmarks.scoring import (
     EPISODE_COLUMNS,
 )
@@ -261,14 +261,16 @@ class _SuiteRun:
             if spec in todo and entry.get("status") == "ok"
         }
         limits = bounds and any(
-            results["bounds"].get(n, {}).get("status") != "bound" for n in LIMITS
+            results["bounds"].get(n, {}).get("status") != "bound" for n in REFERENCES
         )
         if (
             limits
             and shipped
-            and all(bound_holds(suite, n, shipped["bounds"].get(n, {}), log) for n in LIMITS)
+            and all(bound_holds(suite, n, shipped["bounds"].get(n, {}), log) for n in REFERENCES)
         ):
-            results["bounds"] = {n: {**shipped["bounds"][n], "origin": "shipped"} for n in LIMITS}
+            results["bounds"] = {
+                n: {**shipped["bounds"][n], "origin": "shipped"} for n in REFERENCES
+            }
             limits = False
         jobs = [(ENTRY, s) for s in todo if s not in checks] + [(CHECK, s) for s in checks]
         return cls(

@@ -1,11 +1,11 @@
-"""The limits on the board: ``limit`` and ``limit@FA``, two decision rules that know more than
-any isolator, scored with the entries' rule, and each episode's isolation SNR.
+"""The genie reference on the board: ``limit``, a decision rule that knows more than any
+isolator, scored with the entries' rule, and each episode's isolation SNR.
 
-Both know the episode's operating point and engine age, and the time profile of its fault:
-shape, onset, ramp time, period (of the first fault where an episode has several). Neither
-knows the faulty component or the amplitude (magnitude, drift rate, a stuck actuator's
-position). Each declares once, at the last sample within the suite's deadline of onset
-(the entries' last chance), from the readings up to that sample:
+It knows the episode's operating point and engine age, and the time profile of its fault:
+shape, onset, ramp time, period (of the first fault where an episode has several). It does
+not know the faulty component or the amplitude (magnitude, drift rate, a stuck actuator's
+position). It declares once, at the last sample within the suite's deadline of onset (the
+entries' last chance), from the readings up to that sample:
 
 * For every component ``c``, the hypothesis "the fault of this profile acts on ``c``" is
   simulated on the nonlinear engine the suite runs (its loop, regulator, saturations and
@@ -23,11 +23,10 @@ position). Each declares once, at the last sample within the suite's deadline of
 
 ``limit`` never declares in a fault-free episode (it knows there is no fault), so it is
 correct on every fault-free episode and on every faulty one whose maximum-likelihood
-component is right. ``limit@FA`` also has to pass the false-alarm target: it declares only
-when ``G = J_none - min_c J_c`` (the generalized likelihood ratio against no fault) exceeds
-the threshold that fault-free engines pass at the rate of :data:`fdigym.isolation.FALSE_ALARMS`
-(calibrated as every entry is), and in a fault-free episode it tests a decoy profile drawn
-from the suite's faults by the episode's seed, since a profile to test is all it knows.
+component is right: it bounds every entry in expectation, but no causal isolator can reach
+it (the onset is what it knows most). Its records keep, per episode, the likelihood ratio
+``G = J_none - min_c J_c`` against no fault and the log posterior odds of its choice against
+the true component. The causal references are :mod:`fdigym.benchmarks.causal_limit`'s.
 
 Each episode's isolation SNR is :func:`fdigym.benchmarks.snr.isolation_snr`.
 """
@@ -59,10 +58,9 @@ from fdigym.envs.innovations import (
     whitened_innovations,
 )
 from fdigym.faults import DEAD_VALUE, Fault
-from fdigym.isolation import FALSE_ALARMS, LOG_LIKELIHOOD_CEILING, calibrated
 
-#: The two lines a suite's limits add to its board.
-LIMITS = ("limit", "limit@FA")
+#: The genie reference.
+LIMIT = "limit"
 #: Episodes decided per batch at most (memory stays bounded for any suite size).
 CHUNK = 128
 #: Memory the limits may use, in bytes: the batch size is chosen to fit, and an episode too
@@ -101,13 +99,12 @@ class LimitEpisode:
 
 
 def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
-    """The suite's ``limit`` and ``limit@FA`` entries of ``results.json`` (``"status":
-    "bound"``): metrics from per-episode records scored as an isolator's, and per episode the
-    likelihood ratio ``statistic`` and the isolation ``snr``; ``limit@FA`` with the
-    ``threshold`` it calibrated."""
+    """The suite's ``limit`` entry of ``results.json`` (``"status": "bound"``): metrics from
+    per-episode records scored as an isolator's, and per episode the likelihood ratio
+    ``statistic``, the ``log_odds`` of its choice against the true component and the
+    isolation ``snr``."""
     config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
     batch = _batch_size(config.max_steps + 1)  # refused before any array is made
-    threshold = false_alarm_threshold(suite.env_kwargs, suite)
     prior = AmplitudePrior.of(suite)
     component, statistic, log_odds, snr, last = [], [], [], [], []
     for start in range(0, len(suite.episodes), batch):
@@ -127,29 +124,18 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
         if progress is not None:
             progress(len(part))
     faulty = [bool(e.faults) for e in suite.episodes]
-    entries = {}
-    for name in LIMITS:
-        declares = [
-            f if name == "limit" else g > threshold for f, g in zip(faulty, statistic, strict=True)
-        ]
-        columns = declaration_columns(suite, config, declares, component, last)
-        entry = {
-            "status": "bound",
-            "name": name,
-            "metrics": column_metrics(suite, columns, float("nan")),
-            "episodes": {
-                **columns,
-                "statistic": [finite(g) for g in statistic],
-                "log_odds": [
-                    finite(x) if f else None for x, f in zip(log_odds, faulty, strict=True)
-                ],
-                "snr": snr,
-            },
-        }
-        if name == "limit@FA":
-            entry["threshold"] = float(threshold)
-        entries[name] = entry
-    return entries
+    columns = declaration_columns(suite, config, faulty, component, last)
+    return {
+        "status": "bound",
+        "name": LIMIT,
+        "metrics": column_metrics(suite, columns, float("nan")),
+        "episodes": {
+            **columns,
+            "statistic": [finite(g) for g in statistic],
+            "log_odds": [finite(x) if f else None for x, f in zip(log_odds, faulty, strict=True)],
+            "snr": snr,
+        },
+    }
 
 
 def finite(x: float) -> float:
@@ -157,33 +143,11 @@ def finite(x: float) -> float:
     return float(np.nan_to_num(x, nan=0.0, posinf=1e300, neginf=-1e300))
 
 
-def false_alarm_threshold(env_kwargs: dict, suite: Suite) -> float:
-    """The level of ``G`` that fault-free engines of the configuration ``env_kwargs`` pass at
-    the rate :data:`fdigym.isolation.FALSE_ALARMS` states, on its episodes, ages and
-    estimator, each engine tested on a decoy profile of ``suite``'s faults."""
-
-    def calibrate() -> float:
-        config = EnvConfig.from_kwargs(**{**env_kwargs, "obs_mode": "raw"})
-        quiet = EnvConfig.from_kwargs(**FALSE_ALARMS.fault_free_kwargs(env_kwargs))
-        prior = AmplitudePrior({})  # the likelihood ratio does not depend on it
-        peaks = []
-        for start in range(0, FALSE_ALARMS.episodes, CHUNK):
-            seeds = FALSE_ALARMS.seeds()[start : start + CHUNK]
-            episodes = [Episode.resolve(quiet, int(s)) for s in seeds]
-            found = _decide(_observe(suite, config, episodes), config, env_kwargs, prior)
-            peaks += found[1]
-        values = np.array([finite(g) for g in peaks])
-        return FALSE_ALARMS.threshold(values)
-
-    pool = [f.to_dict() for f in _decoy_pool(suite)]
-    key = ["limit@FA", env_kwargs, FALSE_ALARMS.key(), pool, _code_digest()]
-    return float(calibrated(key, calibrate, bounds=(0.0, LOG_LIKELIHOOD_CEILING)))
-
-
-def _code_digest() -> str:
-    """SHA-256 of the code a limit's calibration runs (the engine, its faults, the filter and
-    this module), so that a cached threshold is never one of other code."""
+def limits_code_digest(*modules: str) -> str:
+    """SHA-256 of the code a reference's calibration runs (the engine, its faults, the filter,
+    this module and ``modules``), so that a cached threshold is never one of other code."""
     names = (
+        *modules,
         __name__,
         "fdigym.envs.innovations",
         "fdigym.faults",
@@ -195,10 +159,10 @@ def _code_digest() -> str:
 
 
 def decoy_fault(suite: Suite, seed: int) -> Fault:
-    """The profile ``limit@FA`` tests in a fault-free episode of seed ``seed``: the first
+    """The profile a reference tests in a fault-free episode of seed ``seed``: the first
     fault of one of ``suite``'s faulty episodes, drawn by the seed (a fault of the standard
     generator for a suite without faults)."""
-    pool = _decoy_pool(suite)
+    pool = decoy_pool(suite)
     rng = np.random.default_rng([int(seed), 7])
     if pool:
         return pool[int(rng.integers(len(pool)))]
@@ -207,7 +171,7 @@ def decoy_fault(suite: Suite, seed: int) -> Fault:
     )
 
 
-def _decoy_pool(suite: Suite) -> list[Fault]:
+def decoy_pool(suite: Suite) -> list[Fault]:
     return [e.faults[0] for e in suite.episodes if e.faults]
 
 

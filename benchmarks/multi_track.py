@@ -32,7 +32,7 @@ from fdigym.benchmarks.report import TIE_ODDS
 from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
 from fdigym.benchmarks.shipped import verification_sample, verification_statement
 from fdigym.benchmarks.storage import jsonable, write_json_atomic
-from fdigym.benchmarks.suites import MULTI_BOARD_SUITES, Suite, load_suite
+from fdigym.benchmarks.suites import DESIGNED_SUITES, MULTI_BOARD_SUITES, Suite, load_suite
 from fdigym.benchmarks.workers import run_watched
 from fdigym.envs.rollout import run_set_episodes
 from fdigym.isolation import declares_sets, describe
@@ -369,7 +369,8 @@ def _score_suite(
     )
     hits, classes = zip(*(set_score_hits(t, suite.deadline_s) for t in tallies), strict=True)
     # The limit's row joins the same resamples (the entries' draws do not depend on it).
-    resampled = paired_resamples(np.array(hits, dtype=float), classes[0])
+    designed = suite.name in DESIGNED_SUITES
+    resampled = paired_resamples(np.array(hits, dtype=float), classes[0], designed)
     point = [entries[n]["metrics"]["score"] for n in names]
     ranked = rank_groups(names, point, resampled[: len(names)])["entries"]
     if bound is None:

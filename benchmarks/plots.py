@@ -11,8 +11,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fdigym.benchmarks.causal_limit import CAUSAL_LIMITS
 from fdigym.benchmarks.cells import plain
-from fdigym.benchmarks.limit import LIMITS
+from fdigym.benchmarks.limit import LIMIT
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.snr import episode_snr
 from fdigym.envs.core import Episode
@@ -126,7 +127,8 @@ CAPTIONS = {
     "false-alarm rate.",
     "ba_vs_deadline": "Balanced accuracy counting only declarations within the deadline after "
     "onset, against the deadline; the vertical line is the suite's deadline, where the score "
-    "is read, and where the limits decide (black: limit, grey: limit@FA).",
+    "is read, and where limit decides (the star); the causal references' curves dashed "
+    "(causal-limit) and dotted (causal-limit@profile).",
     "recall_vs_snr": "Recall against the episode's isolation SNR (its true component's "
     "distance from the nearest rival, in noise standard deviations, within the deadline); "
     "black dashes: the limit, what was possible at each SNR.",
@@ -289,19 +291,16 @@ def deadline_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Fig
             ax.plot(curve[:, 0], curve[:, 1], label=plain(spec), **styles[spec])
         if deadline:
             ax.axvline(deadline, color="grey", lw=0.8, ls=":")
-            for name, color in zip(LIMITS, ("black", "grey"), strict=True):
-                bound = usable_bound(results, name)
-                if bound:
-                    score = bound["metrics"]["score"]
-                    ax.plot(
-                        [deadline],
-                        [score],
-                        marker="*",
-                        ms=12,
-                        color=color,
-                        ls="",
-                        label=plain(name),
-                    )
+            bound = usable_bound(results, LIMIT)
+            if bound:
+                score = bound["metrics"]["score"]
+                ax.plot([deadline], [score], marker="*", ms=12, color="black", ls="", label=LIMIT)
+        for name, style in zip(CAUSAL_LIMITS, ("--", ":"), strict=True):
+            bound = usable_bound(results, name)
+            curve = (bound or {}).get("metrics", {}).get("ba_vs_deadline")
+            if curve:
+                curve = np.array(curve)
+                ax.plot(curve[:, 0], curve[:, 1], color="black", ls=style, lw=1.2, label=name)
         ax.set_title(family, fontsize=9)
         curve_axes(ax, "deadline after onset [s]", "balanced accuracy within the deadline")
     return fig

@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from fdigym.benchmarks.suites import DESIGNED_SUITES
 from fdigym.envs.core import Episode
 from fdigym.intervals import resampled_scores
 from fdigym.metrics import score_hits
@@ -47,10 +48,14 @@ def percentile_interval(samples: np.ndarray) -> list[float]:
     return [float(low), float(high)]
 
 
-def paired_resamples(hits: np.ndarray, classes: np.ndarray) -> np.ndarray:
+def paired_resamples(hits: np.ndarray, classes: np.ndarray, designed: bool = False) -> np.ndarray:
     """Scores ``(entries, TEST_RESAMPLES)`` of per-episode ``hits`` on class-stratified,
     paired resamples, in blocks of :data:`RESAMPLES` (block ``k`` from seed ``SEED + k``, so
-    the first block is the one the intervals read)."""
+    the first block is the one the intervals read). The episodes of a ``designed`` suite are
+    not a sample: every "resample" is the suite itself (the exact score, no interval)."""
+    if designed:
+        exact = np.mean([hits[:, classes == k].mean(axis=1) for k in np.unique(classes)], axis=0)
+        return np.repeat(exact[:, None], TEST_RESAMPLES, axis=1)
     blocks = TEST_RESAMPLES // RESAMPLES
     return np.concatenate(
         [resampled_scores(hits, classes, RESAMPLES, SEED + k) for k in range(blocks)], axis=1
@@ -73,7 +78,8 @@ def resampled_suite(
         hits.append(hit)
     if not hits:
         return np.zeros((0, TEST_RESAMPLES))
-    return paired_resamples(np.array(hits), classes)
+    designed = results["suite"].get("name") in DESIGNED_SUITES
+    return paired_resamples(np.array(hits, dtype=float), classes, designed)
 
 
 def holm_resolved(samples: np.ndarray) -> set[tuple[int, int]]:

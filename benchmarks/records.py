@@ -15,7 +15,7 @@ import numpy as np
 from fdigym import __version__
 from fdigym._blas import blas_kernels
 from fdigym.benchmarks.formats import RESULTS_SCHEMA
-from fdigym.benchmarks.limit import LIMITS
+from fdigym.benchmarks.references import LIMIT, REFERENCES
 from fdigym.benchmarks.scoring import bound_checksum, column_metrics, stored_metrics_hold
 from fdigym.benchmarks.suites import Suite
 from fdigym.checks import shorten
@@ -63,7 +63,7 @@ def cost_per_episode(results: dict) -> dict[str, float]:
     """Seconds per episode of each computed entry of ``results`` (and of its limits, under
     :data:`LIMITS_TASK`): what :func:`run_suite` orders another suite's tasks by."""
     episodes = max(int(results["suite"]["episodes"]), 1)
-    entries = {**results["isolators"], LIMITS_TASK: results.get("bounds", {}).get(LIMITS[0], {})}
+    entries = {**results["isolators"], LIMITS_TASK: results.get("bounds", {}).get(LIMIT, {})}
     return {
         name: entry["timings"]["wall_s"] / episodes
         for name, entry in entries.items()
@@ -162,7 +162,7 @@ def bound_holds(suite: Suite, name: str, entry: dict, log: Callable[[str], None]
 def record_limits(suite: Suite, results: dict, found: dict, log: Callable[[str], None]) -> None:
     """The limits' task's result into ``results``; a failure (time limit, memory, crash) is
     recorded for both, as for an isolator."""
-    for name in LIMITS:
+    for name in REFERENCES:
         entry = found["bounds"][name] if found["status"] == "bound" else dict(found)
         if entry["status"] == "bound":
             entry["timings"] = found["timings"]

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from fdigym.benchmarks import html_page
+from fdigym.benchmarks.cases import case_html, case_markdown, case_table
 from fdigym.benchmarks.cells import (
     html_text,
     markdown_row,
@@ -23,11 +24,12 @@ from fdigym.benchmarks.cells import (
     plain,
     terminal_table,
 )
-from fdigym.benchmarks.limit import LIMITS
 from fdigym.benchmarks.plots import CAPTIONS, make_plots
 from fdigym.benchmarks.ranking import GROUP_RULE, suite_ranking
+from fdigym.benchmarks.references import REFERENCE_TEXT, REFERENCES
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.seeds import replica_of
+from fdigym.benchmarks.suites import DESIGNED_SUITES
 from fdigym.checks import shorten
 from fdigym.envs.core import Episode
 from fdigym.metrics import CLASSES
@@ -236,13 +238,6 @@ def origin_line(results: dict) -> str:
     return "Entries " + "; ".join(parts) + "." + "".join(checked)
 
 
-#: What each limit knows and must do, for the reports.
-LIMIT_TEXT = {
-    "limit": "knows the operating point, the engine's age and the fault's time profile and "
-    "onset; declares the most probable component at the deadline, never a fault-free episode",
-    "limit@FA": "the same, but declares only past the false-alarm threshold, a decoy profile "
-    "tested in fault-free episodes",
-}
 #: Posterior odds of a limit's wrong choice against the true component below which the
 #: episode is a near tie: there an isolator may be right by chance, and no model error shows.
 TIE_ODDS = 100.0
@@ -252,7 +247,7 @@ def limit_lines(results: dict) -> list[str]:
     """Sentences on the suite's limits (not ranked), and on the episodes where entries beat
     ``limit``: near ties, or a limit that does not bound."""
     lines = []
-    for name in LIMITS:
+    for name in REFERENCES:
         stored = results.get("bounds", {}).get(name)
         bound = usable_bound(results, name)
         if stored is not None and bound is None:
@@ -260,7 +255,7 @@ def limit_lines(results: dict) -> list[str]:
         elif bound is not None:
             m = bound["metrics"]
             lines.append(
-                f"{name} (not ranked; {LIMIT_TEXT[name]}): score {fmt(m['score'])}, "
+                f"{name} (not ranked; {REFERENCE_TEXT[name]}): score {fmt(m['score'])}, "
                 f"false-alarm rate {fmt(m['false_alarm_rate'])}"
             )
     above = scored_above_limit(results)
@@ -374,6 +369,11 @@ def write_report(
     prose = (resolution_line(rows), replicas_line(results), origin_line(results))
     md += [markdown_text(line) for line in prose if line is not None] + [""]
     md += ["Rates are per episode; 95 % Wilson intervals and counts are in `results.json`.", ""]
+    designed = suite["name"] in DESIGNED_SUITES and suite_episodes is not None
+    if designed:
+        ranked = [r["isolator"] for r in rows if r["status"] == "ok"]
+        cases = case_table(results, ranked, suite_episodes)
+        md += ["## Cases", "", case_markdown(*cases), ""]
     md += [f"![{n}]({n})" for n in plots]
     (out / "leaderboard.md").write_text("\n".join(md) + "\n")
     written.append(out / "leaderboard.md")
@@ -386,6 +386,8 @@ def write_report(
         f"<p>{html_text(replicas_line(results) or '')}</p>",
         f"<p>{html_text(origin_line(results))}</p>",
     ]
+    if designed:
+        body.append(case_html(*cases))
     body += [
         html_page.svg_figure(name.rsplit(".", 1)[0], data, CAPTIONS[name.rsplit(".", 1)[0]])
         for name, data in svgs.items()

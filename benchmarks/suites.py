@@ -88,6 +88,11 @@ BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper", "multi/nominal")
 
 
+#: Suites whose episodes are a fixed design (each case chosen), not a sample: scored exactly,
+#: never bootstrapped, and shown case by case.
+DESIGNED_SUITES = frozenset({"paper", "multi/paper"})
+
+
 #: Longest suite name (it names the report's folder, which a file system limits).
 MAX_NAME_CHARS = 200
 #: Longest deadline, in seconds (a deadline past every episode's end means "any time").

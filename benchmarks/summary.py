@@ -61,7 +61,7 @@ def board_markdown(board: dict, top: int | None = None) -> str:
         lines.append(markdown_row(cells))
     for name, scores in board["limits"].items():
         values = [fmt(scores[s]) for s in suites]
-        cells = ["limit", "", f"{name} (not ranked)", "", fmt(min(scores.values())), ""]
+        cells = ["reference", "", f"{name} (not ranked)", "", fmt(min(scores.values())), ""]
         lines.append(markdown_row([*cells, *values, "", ""]))
     seeds = board.get("training_seeds") or []
     if seeds and top is None:

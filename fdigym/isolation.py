@@ -39,6 +39,14 @@ class FalseAlarmSpec:
     tail_quantile : float
         The estimator, :func:`tail_threshold`: the per-episode peaks' exponential tail above
         this quantile, extrapolated to ``rate``.
+    corner_share : float
+        Corner engines, as a share of ``episodes``: fault-free engines at the ends of the age
+        range (alternately new and fully aged), seeds after the drawn ones. The board's suites
+        hold such engines exactly (``paper``'s are new), and in a noise-free configuration
+        every corner engine at an operating point is the same engine, so one that alarms
+        alarms every time: the threshold is never below the corner engines' highest peak.
+        With the configuration's own noise and loop, they are the corner points of each
+        board condition.
     """
 
     rate: float = 1e-3
@@ -46,10 +54,27 @@ class FalseAlarmSpec:
     first_seed: int = SEED_RANGES["standard/train"][1] - 100_000
     deterioration: tuple[float, float] = (0.0, 1.0)
     tail_quantile: float = TAIL_QUANTILE
+    corner_share: float = 0.1
 
     def seeds(self) -> np.ndarray:
-        """The calibration episodes' seeds."""
+        """The drawn calibration episodes' seeds."""
         return self.first_seed + np.arange(self.episodes, dtype=np.int64)
+
+    @property
+    def corner_episodes(self) -> int:
+        """How many corner engines calibrate (:attr:`corner_share` of ``episodes``)."""
+        return round(self.corner_share * self.episodes)
+
+    def calibration_engines(self) -> tuple[list[int], list[dict]]:
+        """Seeds and reset options of every calibration engine: the drawn ones, then the
+        corner ones (their age forced to the ends of :attr:`deterioration`, alternately)."""
+        corners = self.first_seed + self.episodes + np.arange(self.corner_episodes)
+        low, high = self.deterioration
+        options = [{} for _ in range(self.episodes)] + [
+            {"deterioration": float(low if k % 2 == 0 else high)}
+            for k in range(self.corner_episodes)
+        ]
+        return [*self.seeds().tolist(), *corners.tolist()], options
 
     def fault_free_kwargs(self, env_kwargs: dict | None = None) -> dict:
         """Env kwargs of the calibration episodes for the configuration ``env_kwargs``: no
@@ -63,16 +88,27 @@ class FalseAlarmSpec:
     def threshold(
         self, peaks: np.ndarray, floor: float = 0.0, tests: int = 1
     ) -> float | np.ndarray:
-        """The calibrated level from the fault-free episodes' peaks (:func:`persistent_level`,
-        ``(episodes,)`` or one column per statistic). ``tests`` statistics whose alarms add
-        up share the rate equally (a union bound), each column getting its own level."""
+        """The calibrated level from the peaks (:func:`persistent_level`) of every engine of
+        :meth:`calibration_engines`, in its order (``(engines,)`` or one column per
+        statistic): the drawn engines' tail level, never below the corner engines' highest
+        peak. ``tests`` statistics whose alarms add up share the rate equally (a union
+        bound), each column getting its own level."""
         peaks = np.asarray(peaks, dtype=float)
+        engines = self.episodes + self.corner_episodes
+        if len(peaks) != engines:
+            raise ValueError(
+                f"{len(peaks)} peaks for a specification of {engines} calibration engines "
+                f"({self.episodes} drawn, {self.corner_episodes} corner ones)"
+            )
+        drawn, corners = peaks[: self.episodes], peaks[self.episodes :]
         rate = self.rate / tests
-        if peaks.ndim == 1:
-            return tail_threshold(peaks, rate, floor=floor, quantile=self.tail_quantile)
-        return np.array(
-            [tail_threshold(p, rate, floor=floor, quantile=self.tail_quantile) for p in peaks.T]
+        columns = drawn[:, None] if peaks.ndim == 1 else drawn
+        levels = np.array(
+            [tail_threshold(p, rate, floor=floor, quantile=self.tail_quantile) for p in columns.T]
         )
+        if len(corners):
+            levels = np.maximum(levels, corners.reshape(len(corners), -1).max(axis=0))
+        return float(levels[0]) if peaks.ndim == 1 else levels
 
     def key(self) -> dict:
         """What a threshold calibrated by this spec depends on, for :func:`calibrated`."""

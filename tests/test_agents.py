@@ -1,6 +1,8 @@
 """Learned isolators: datasets, torch classifiers, checkpoints, the SB3 adapter and the
 shipped models."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -567,12 +569,12 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
     shift = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     watched = reset(shift)
     fresh = LearnedIsolator.from_checkpoint(path, env_kwargs=shift)
-    seeds = FALSE_ALARMS.seeds()[:300].tolist()  # the one calibration specification's
-    peaks = fault_free_peaks(fresh, seeds, shift)
+    # The one calibration specification's engines: 300 drawn, then 30 at the age corners.
+    seeds, options = replace(FALSE_ALARMS, episodes=300).calibration_engines()
+    peaks = fault_free_peaks(fresh, seeds, shift, options=options)
     assert np.mean(peaks > trained.threshold) > 10 * trained.false_alarm_target
-    assert watched.threshold == tail_threshold(
-        peaks, trained.false_alarm_target, floor=trained.threshold
-    )
+    drawn = tail_threshold(peaks[:300], trained.false_alarm_target, floor=trained.threshold)
+    assert watched.threshold == max(drawn, peaks[300:].max())
     assert watched.threshold > trained.threshold
     # A quieter configuration never lowers it (noise-free open loop: the paper's).
     assert reset({"loop": "open", "noise": None, "episode_seconds": 8.0}).threshold == (

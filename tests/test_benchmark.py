@@ -445,7 +445,7 @@ def test_bench_exits_non_zero_when_an_entry_failed(tmp_path, capsys):
     )
     printed = capsys.readouterr()
     assert status == 1
-    assert "1 of 4 entries failed" in printed.err  # two isolators and the two limits
+    assert "1 of 5 entries failed" in printed.err  # two isolators and the three references
     assert (tmp_path / "r" / "leaderboard.md").is_file()
 
 

@@ -16,6 +16,7 @@ import pytest
 import fdigym  # noqa: F401
 from fdigym.benchmarks.cli import main
 from fdigym.benchmarks.harness import run_suite
+from fdigym.benchmarks.references import REFERENCES
 from fdigym.benchmarks.report import leaderboard_text
 from fdigym.benchmarks.suites import Suite, load_suite, suite_from_dict
 from fdigym.envs.ge21_env import GE21Env, GE21VectorEnv
@@ -64,7 +65,7 @@ def test_an_omitted_fault_is_scored_as_the_fault_that_ran(tmp_path, capsys):
         results["isolators"]["_plugin_isolators:AlwaysWatch"]["metrics"]["confusion"]
     )
     assert confusion[0].sum() == 6 - faulty and confusion[1:].sum() == faulty
-    for name in ("limit", "limit@FA"):
+    for name in REFERENCES:
         bound = results["bounds"][name]["episodes"]["outcome"]
         assert sum(o in ("correct_rejection", "false_alarm") for o in bound) == 6 - faulty
 
@@ -254,7 +255,7 @@ def test_a_limit_too_large_for_memory_is_recorded_as_failed(tmp_path, capsys):
     episodes = [{"seed": 1, "options": {"operating_point": 9.0, "faults": [BIAS]}}]
     path = suite_file(tmp_path, episodes, {"episode_seconds": 1e7, "dt": 0.05})
     results = run_suite(load_suite(path), [], tmp_path / "a", progress_bar=False, log=print)
-    for name in ("limit", "limit@FA"):
+    for name in REFERENCES:
         bound = results["bounds"][name]
         assert bound["status"] == "failed" and "GiB for one episode" in bound["error"]
     # Through the command line: the failed bound is reported and counted in the exit status
@@ -269,7 +270,7 @@ def test_the_limit_obeys_the_time_limit_and_can_be_skipped(tmp_path):
     suite = Suite("long", {"episode_seconds": 60.0}, [{"seed": k} for k in range(400)])
     results = run_suite(suite, [], tmp_path / "a", progress_bar=False, time_limit_s=0.5)
     assert results["bounds"]["limit"]["status"] == "failed"
-    assert "time limit of 0.5 s" in results["bounds"]["limit@FA"]["error"]
+    assert "time limit of 0.5 s" in results["bounds"]["causal-limit"]["error"]
     assert (
         bench(
             "--suite",

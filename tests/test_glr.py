@@ -54,7 +54,7 @@ def test_isolates_forced_5_percent_faults_of_every_shape(calibrated, op):
 
 def test_fault_free_statistic_stays_below_threshold_at_the_calibrated_rate(calibrated):
     # Fresh fault-free episodes (other seeds than the calibration's), aged engines included.
-    peaks = calibrated.fault_free_peaks(600, seed=1_700_000)
+    peaks = calibrated.fault_free_peaks(list(range(1_700_000, 1_700_600)))
     rate = float(np.mean(peaks > calibrated.threshold))
     # 1 % target; 600 episodes: binomial 99th percentile of the count is 13 (2.2 %).
     assert rate <= 0.022

@@ -149,7 +149,7 @@ def test_bad_isolator_arguments_are_refused():
 def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
     rng = np.random.default_rng(0)
     stat = np.abs(rng.normal(size=(4000, 200)))
-    spec = replace(FALSE_ALARMS, rate=0.01)
+    spec = replace(FALSE_ALARMS, rate=0.01, episodes=4000, corner_share=0.0)
     h = spec.threshold(persistent_level(stat, 3))
     fresh = np.abs(rng.normal(size=(20000, 200)))
     rate = np.mean(persistent_level(fresh, 3) > h)
@@ -158,7 +158,26 @@ def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
     both = spec.threshold(persistent_level(np.stack([stat, 2 * stat], axis=2), 3), tests=2)
     assert both.shape == (2,) and both[1] == pytest.approx(2 * both[0])
     assert both[0] > h
-    assert spec.threshold(np.zeros(10), floor=1e-4) == 1e-4
+    assert replace(spec, episodes=10).threshold(np.zeros(10), floor=1e-4) == 1e-4
+    with pytest.raises(ValueError, match="10 peaks for a specification of 4000"):
+        spec.threshold(np.zeros(10))
+
+
+def test_the_threshold_is_never_below_a_corner_engines_peak():
+    spec = replace(FALSE_ALARMS, rate=0.01, episodes=1000)
+    seeds, options = spec.calibration_engines()
+    assert len(seeds) == 1100 and len(set(seeds)) == 1100 and seeds[:1000] == spec.seeds().tolist()
+    assert options[:1000] == [{}] * 1000
+    assert [o["deterioration"] for o in options[1000:1004]] == [0.0, 1.0, 0.0, 1.0]
+    rng = np.random.default_rng(1)
+    drawn = rng.exponential(size=1000)
+    quiet = np.concatenate([drawn, np.zeros(100)])
+    level = spec.threshold(quiet)
+    assert level == replace(spec, corner_share=0.0).threshold(drawn)  # corners below: no change
+    loud = np.concatenate([drawn, np.zeros(99), [level + 3.0]])  # one corner engine alarms
+    assert spec.threshold(loud) == level + 3.0
+    both = spec.threshold(np.stack([loud, quiet], axis=1), tests=2)
+    assert both[0] == level + 3.0 and both[1] < level + 3.0
     levels = persistent_level(np.array([[0, 5, 5, 1, 9]]), 2)
     assert levels.tolist() == [5]
 

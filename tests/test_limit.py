@@ -1,12 +1,9 @@
-"""The limits: the nonlinear engine's most probable component knowing the fault's profile,
-scored with the entries' rule, and the false-alarm threshold of ``limit@FA``."""
-
-from dataclasses import replace
+"""The genie reference ``limit``: the nonlinear engine's most probable component knowing the
+fault's profile and onset, scored with the entries' rule."""
 
 import numpy as np
 import pytest
 
-from fdigym.benchmarks import limit
 from fdigym.benchmarks.limit import AmplitudePrior, decoy_fault, limit_bounds
 from fdigym.benchmarks.report import (
     TIE_ODDS,
@@ -20,13 +17,6 @@ from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, SurrogateParameters, outputs, state_derivative
 from fdigym.envs.innovations import linear_model
-from fdigym.isolation import FALSE_ALARMS
-
-
-@pytest.fixture
-def quick_calibration(monkeypatch):
-    """A 300-episode calibration where the test is not about the false-alarm rate."""
-    monkeypatch.setattr(limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
 
 
 def forced_suite(magnitude, shape="bias", op=5.0, env=None, seconds=8.0):
@@ -49,27 +39,26 @@ def forced_suite(magnitude, shape="bias", op=5.0, env=None, seconds=8.0):
 
 
 @pytest.mark.parametrize("shape", ["bias", "ramp", "sine", "drift"])
-def test_the_limit_isolates_forced_large_faults(shape, quick_calibration):
+def test_the_limit_isolates_forced_large_faults(shape):
     found = limit_bounds(forced_suite(0.05, shape))
-    for name in ("limit", "limit@FA"):
-        assert found[name]["status"] == "bound"
-        assert found[name]["episodes"]["outcome"] == ["correct"] * 6 + ["correct_rejection"]
-        assert found[name]["metrics"]["score"] == 1.0
-    assert all(snr > 5 for snr in found["limit"]["episodes"]["snr"][:6])
-    assert found["limit"]["episodes"]["log_odds"][:6] == [0.0] * 6
+    assert found["status"] == "bound" and found["name"] == "limit"
+    assert found["episodes"]["outcome"] == ["correct"] * 6 + ["correct_rejection"]
+    assert found["metrics"]["score"] == 1.0
+    assert all(snr > 5 for snr in found["episodes"]["snr"][:6])
+    assert found["episodes"]["log_odds"][:6] == [0.0] * 6
 
 
-def test_stuck_and_dead_components_are_what_they_are(quick_calibration):
+def test_stuck_and_dead_components_are_what_they_are():
     # Open loop, twice the noise (the shift conditions): a stuck sensor's reading stops
     # being noisy, a dead one reads absolute zero, a stuck actuator seizes off its trim.
     for shape in ("stuck", "dead"):
         found = limit_bounds(forced_suite(0.1, shape, op=2.0, env=SHIFT_ENV_KWARGS))
-        assert found["limit"]["episodes"]["outcome"] == ["correct"] * 6 + ["correct_rejection"]
-        sensors = found["limit"]["episodes"]["statistic"][len(ACTUATORS) : 6]
+        assert found["episodes"]["outcome"] == ["correct"] * 6 + ["correct_rejection"]
+        sensors = found["episodes"]["statistic"][len(ACTUATORS) : 6]
         assert all(g == 1e300 for g in sensors)  # decisive: the reading lost its noise
 
 
-def test_the_nonlinear_a8_at_op9_is_isolated(quick_calibration):
+def test_the_nonlinear_a8_at_op9_is_isolated():
     # The paper's -2 % to -10 % A8 ramps at OP9 (noise free), where A8's effect is quadratic:
     # a linearized model names N2.
     paper = builtin_suite("paper")
@@ -80,41 +69,16 @@ def test_the_nonlinear_a8_at_op9_is_isolated(quick_calibration):
     ]
     assert len(a8) >= 4
     found = limit_bounds(Suite("a8", paper.env_kwargs, a8))
-    assert found["limit"]["episodes"]["outcome"] == ["correct"] * len(a8)
+    assert found["episodes"]["outcome"] == ["correct"] * len(a8)
 
 
-def test_records_reproduce_the_limits_scores(quick_calibration):
+def test_records_reproduce_the_limits_scores():
     suite = forced_suite(0.003, "ramp", seconds=10.0)
     found = limit_bounds(suite)
-    for entry in found.values():
-        assert stored_metrics_hold(suite, {**entry, "metrics": entry["metrics"]})
+    assert stored_metrics_hold(suite, found)
     # Declared at the deadline's last sample, the entries' last chance.
-    delays = [d for d in found["limit"]["episodes"]["delay"] if d is not None]
+    delays = [d for d in found["episodes"]["delay"] if d is not None]
     assert delays and all(d == pytest.approx(suite.deadline_s) for d in delays)
-
-
-def test_limit_at_fa_declares_exactly_above_its_threshold(quick_calibration):
-    suite = forced_suite(0.0015, "bias", seconds=10.0)
-    found = limit_bounds(suite)["limit@FA"]
-    h = found["threshold"]
-    assert 5.0 < h < 40.0  # six one-parameter ratios: the 1e-3 tail of chi-square maxima
-    records = found["episodes"]
-    for outcome, g in zip(records["outcome"], records["statistic"], strict=True):
-        assert (outcome in ("missed", "correct_rejection")) == (g <= h)
-
-
-def test_the_false_alarm_threshold_holds_on_fresh_fault_free_engines():
-    # The calibrated spec (2000 engines at seeds of its own) against 2000 others: at most the
-    # target's Wilson bound of them pass the threshold.
-    suite = Suite(
-        "quiet",
-        {"episode_seconds": 6.0},
-        [{"seed": 4_900_000 + k, "options": {"faults": []}} for k in range(2000)],
-    )
-    found = limit_bounds(suite)["limit@FA"]
-    alarms = sum(o == "false_alarm" for o in found["episodes"]["outcome"])
-    assert found["metrics"]["false_alarm_rate"] == alarms / 2000
-    assert alarms <= 8  # Wilson 95 % upper bound of a 1e-3 rate on 2000 episodes: 3.4e-3
 
 
 def test_decoys_come_from_the_suites_faults():
@@ -146,7 +110,7 @@ def fabricated(limit_outcomes, entry_outcomes, log_odds):
     }
     return {
         "suite": {"deadline_s": 5.0},
-        "bounds": {"limit": bound, "limit@FA": bound},
+        "bounds": {"limit": bound},
         "isolators": {
             "x": {
                 "status": "ok",

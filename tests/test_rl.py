@@ -706,7 +706,7 @@ def test_a_calibrated_agent_declares_only_above_the_fault_free_engines_level(tmp
     monkeypatch.setattr(agent, "declaration_levels", levels)
     agent.reset(2)
     peaks = agent.fault_free_peaks()
-    assert peaks.shape == (40,) and np.all(np.isfinite(peaks))
+    assert peaks.shape == (44,) and np.all(np.isfinite(peaks))  # 40 drawn, 4 corner engines
     assert agent.threshold == spec.threshold(peaks, floor=0.0) > 0.0
     fault = {"component": "N2", "shape": "bias", "magnitude": 0.2, "onset": 2.0}
     records = run_episodes(

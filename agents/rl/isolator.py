@@ -180,19 +180,21 @@ class RLIsolator:
         )
 
     def fault_free_peaks(self, chunk: int = 500) -> np.ndarray:
-        """Per calibration episode of :data:`~fdigym.isolation.FALSE_ALARMS` (fault-free
-        engines of the watched configuration), the highest threshold at which the agent
-        declares (:func:`~fdigym.isolation.persistent_declaration_level` of its decisions)."""
+        """Per calibration engine of :data:`~fdigym.isolation.FALSE_ALARMS` (fault-free
+        engines of the watched configuration, the corner ones last), the highest threshold
+        at which the agent declares (:func:`~fdigym.isolation.persistent_declaration_level`
+        of its decisions)."""
         kwargs = {
             **FALSE_ALARMS.fault_free_kwargs(self.env_kwargs),
             "obs_mode": self.obs_mode,
             "observe_operating_point": self.observe_operating_point,
         }
-        seeds = FALSE_ALARMS.seeds().tolist()
+        seeds, options = FALSE_ALARMS.calibration_engines()
         peaks = []
         for start in range(0, len(seeds), chunk):
             part = seeds[start : start + chunk]
-            obs = simulate_observations(len(part), seed=part, **kwargs)
+            forced = options[start : start + chunk]
+            obs = simulate_observations(len(part), seed=part, options=forced, **kwargs)
             self.reset(len(part))
             decisions = obs.shape[1] // self.action_repeat + 1
             best = np.full((len(part), decisions), KEEP_WATCHING, dtype=np.int64)

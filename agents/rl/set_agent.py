@@ -323,11 +323,12 @@ class SetAgent:
         ]
 
         def peaks() -> float:
-            seeds = FALSE_ALARMS.seeds().tolist()
+            seeds, options = FALSE_ALARMS.calibration_engines()
             found = []
             for start in range(0, len(seeds), chunk):
                 part = seeds[start : start + chunk]
-                obs = simulate_observations(len(part), seed=part, **kwargs)
+                forced = options[start : start + chunk]
+                obs = simulate_observations(len(part), seed=part, options=forced, **kwargs)
                 found.append(self.fault_free_peaks(obs))
             return float(FALSE_ALARMS.threshold(np.concatenate(found), floor=self.floor))
 

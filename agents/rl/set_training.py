@@ -82,7 +82,9 @@ def replay_threshold(rule: SetDecisions, fault_free: SetStreams, floor: float = 
     peaks = persistent_declaration_level(
         best.reshape(n, decisions), level.reshape(n, decisions), rule.persistence, floor
     )
-    return float(FALSE_ALARMS.threshold(peaks, floor=floor))
+    # A level for the training data: the recorded streams hold no corner engines.
+    spec = replace(FALSE_ALARMS, episodes=len(peaks), corner_share=0.0)
+    return float(spec.threshold(peaks, floor=floor))
 
 
 def cloning_data(streams: SetStreams, level: float) -> tuple[np.ndarray, np.ndarray]:
