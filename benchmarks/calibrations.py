@@ -1,5 +1,5 @@
 """The calibrations shipped with the package: the thresholds every built-in entry calibrates
-for the configurations of the board's suites, and the limits' false-alarm levels, so that a
+for the configurations of the board's suites, and the causal references' levels, so that a
 fresh installation runs the board without simulating their fault-free engines again.
 
 ``python -m fdigym.benchmarks.calibrations`` computes them (reading the user's cache and the
@@ -19,16 +19,17 @@ from collections.abc import Callable, Sequence
 from functools import partial
 
 from fdigym import cache
-from fdigym.benchmarks.limit import false_alarm_threshold
+from fdigym.benchmarks.causal_limit import causal_thresholds
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.suites import BOARD_SUITES, MULTI_BOARD_SUITES, Suite, builtin_suite
 from fdigym.benchmarks.workers import run_watched
 
 
 def _calibrate(spec: str | None, suite: Suite, progress: Callable | None = None) -> dict:
-    """One entry's calibrations for ``suite``'s configuration (``None``: the limits')."""
+    """One entry's calibrations for ``suite``'s configuration (``None``: the causal
+    references')."""
     if spec is None:
-        false_alarm_threshold(suite.env_kwargs, suite)
+        causal_thresholds(suite)
     else:
         make_isolator(spec, suite.env_kwargs).reset(1)
     return {"status": "ok", "used": sorted(cache.USED)}
@@ -40,7 +41,7 @@ def ship(
     workers: int = 2,
     log: Callable[[str], None] = print,
 ) -> list[str]:
-    """Compute the calibrations of ``specs`` and the limits on ``suites``, and those of the
+    """Compute the calibrations of ``specs`` and the references on ``suites``, and those of the
     multi-fault track's own entries on its suites, and ship them: the file names written
     into :data:`fdigym.cache.SHIPPED`."""
     jobs = [(spec, builtin_suite(name)) for name in suites for spec in (*specs, None)]
@@ -50,7 +51,7 @@ def ship(
         [partial(_calibrate, spec, suite) for spec, suite in jobs], workers=workers
     ):
         spec, suite = jobs[k]
-        what = spec or "the limits"
+        what = spec or "the references"
         if entry["status"] != "ok":
             raise RuntimeError(f"{what} on {suite.name}: {entry['error']}")
         used |= set(entry["used"])
