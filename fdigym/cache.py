@@ -56,15 +56,45 @@ def user_folder() -> Path:
 def code_digest(modules: tuple[str, ...]) -> str:
     """SHA-256 of the package version and the source of every ``.py`` file in the packages
     holding ``modules`` (imported modules' names) and in the core: a value cached for other
-    code is never read back."""
-    folders = {Path(__file__).parent} | {
-        Path(sys.modules[name].__file__).parent for name in modules
-    }
+    code is never read back. Each file counts under its package's name and its path inside
+    that package, so the digest is the same however the packages lie on disk (a checkout's
+    editable install maps them to sibling folders, a wheel nests them in the core's)."""
+    packages = {"fdigym": _folder("fdigym")}
+    for name in modules:
+        package = _top_package(name)
+        packages[package] = _folder(package)
+    core = packages["fdigym"]
+    # Where a subpackage nests in the core's folder (a wheel), its files are its own.
+    nested = {core / p.rsplit(".", 1)[1] for p in SUBPACKAGES}
+    nested |= {folder for package, folder in packages.items() if package != "fdigym"}
     digest = hashlib.sha256(__version__.encode())
-    for folder in sorted(folders):
+    for package in sorted(packages):
+        folder = packages[package]
         for path in sorted(folder.rglob("*.py")):
-            digest.update(str(path.relative_to(folder)).encode() + path.read_bytes())
+            inside = [f for f in nested if f != folder and path.is_relative_to(f)]
+            if not inside:
+                digest.update(f"{package}/{path.relative_to(folder).as_posix()}".encode())
+                digest.update(path.read_bytes())
     return digest.hexdigest()
+
+
+#: The core's subpackages: sibling folders of the core in a checkout, inside it in a wheel.
+SUBPACKAGES = ("fdigym.envs", "fdigym.baselines", "fdigym.agents", "fdigym.benchmarks")
+
+
+def _top_package(name: str) -> str:
+    """The package whose code a module's cached values depend on: its fdigym subpackage,
+    the core, or (a module of another distribution) its own package."""
+    for package in SUBPACKAGES:
+        if name == package or name.startswith(package + "."):
+            return package
+    if name == "fdigym" or name.startswith("fdigym."):
+        return "fdigym"
+    return sys.modules[name].__package__ or name
+
+
+def _folder(package: str) -> Path:
+    return Path(sys.modules[package].__file__).parent
 
 
 def file_digest(path: str | Path) -> str:

@@ -101,3 +101,48 @@ def test_a_calibration_of_other_code_is_not_read_back(folders, tmp_path, monkeyp
         (package / "rule.py").write_text(f"LEVEL = {level}\n")
         cache.disk_cached(["rule", digest(("plugin_under_test",))], lambda: calls.append(1) or 4.0)
     assert len(calls) == 2  # the first code's value is read back when that code returns
+
+
+def test_the_code_digest_does_not_depend_on_how_the_packages_lie_on_disk(tmp_path):
+    # A wheel nests the subpackages inside the core's folder; a checkout maps them from
+    # sibling folders. The shipped calibrations are keyed by this digest: equal in both.
+    import shutil
+    import site
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    wheel = tmp_path / "site" / "fdigym"
+    shutil.copytree(root / "fdigym", wheel, ignore=shutil.ignore_patterns("__pycache__"))
+    for folder in ("envs", "baselines", "agents", "benchmarks"):
+        shutil.copytree(root / folder, wheel / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    code = (
+        "import fdigym.envs.ge21, fdigym.baselines, fdigym.agents.common\n"
+        "from fdigym.cache import code_digest\n"
+        "print(fdigym.cache.__file__)\n"
+        "print(code_digest(('fdigym.envs', 'fdigym.baselines', 'fdigym.agents')))\n"
+        "print(code_digest(('fdigym.envs', 'fdigym.baselines')))\n"
+        "print(code_digest(()))\n"
+    )
+    # -S: no site processing, so the checkout's editable-install finder is not loaded.
+    path = [str(tmp_path / "site"), *site.getsitepackages()]
+    found = subprocess.run(
+        [sys.executable, "-S", "-c", "import fdigym.cache\n" + code],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={"PYTHONPATH": ":".join(path), "PATH": "/usr/bin:/bin"},
+        check=True,
+    ).stdout.split()
+    assert found[0].startswith(str(wheel))
+    here = subprocess.run(
+        [sys.executable, "-c", "import fdigym.cache\n" + code],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=True,
+    ).stdout.split()
+    assert here[0].startswith(str(root / "fdigym"))
+    assert found[1:] == here[1:]
+    assert len(set(found[1:])) == 3

@@ -67,3 +67,21 @@ def test_a_designed_suite_is_scored_exactly_and_a_sampled_one_is_resampled():
     exact = paired_resamples(hits.astype(float), classes, designed=True)
     per_class = [hits[0, classes == k].mean() for k in range(7)]
     assert exact[0, 0] == np.mean(per_class) and np.ptp(exact[0]) == 0.0
+
+
+def test_no_shipped_model_alarms_before_onset_on_the_paper_suite():
+    # paper's engines are new and noise free, the corner engines of its calibration: no
+    # shipped entry or training-seed replica declares before onset on any of its cases.
+    import gzip
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "shipped" / "paper.json.gz"
+    results = json.loads(gzip.decompress(path.read_bytes()))
+    alarms = {
+        name: sum(o == "false_alarm" for o in entry["episodes"]["outcome"])
+        for name, entry in results["isolators"].items()
+        if entry.get("status") == "ok"
+    }
+    assert len(alarms) >= 19 and any("@seed" in n for n in alarms)
+    assert {n: k for n, k in alarms.items() if k} == {}
