@@ -46,6 +46,7 @@ from fdigym.isolation import (
     calibrated,
     calibration_kwargs,
     declare,
+    one_line,
     persistent_level,
 )
 
@@ -235,6 +236,12 @@ class LearnedIsolator:
         )
         isolator.checkpoint, isolator.training = Path(path), dict(data["info"])
         return isolator
+
+    @property
+    def description(self) -> str:
+        """The board's one line on this entry."""
+        model = one_line(type(self.model).__doc__ or type(self.model).__name__)
+        return f"A trained classifier: {model}"
 
     def model_card(self) -> dict:
         """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""

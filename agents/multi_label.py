@@ -193,6 +193,12 @@ def build_model(features: int, hidden: int) -> nn.Module:
 class SetClassifier:
     """``mlp-glr-sets`` as an isolator of ``fdigym/GE21Multi-v0`` (module docstring)."""
 
+    #: The board's one line on this entry.
+    description = (
+        "A trained multi-label classifier of GLR set statistics, naming failed components one "
+        "at a time"
+    )
+
     name: ClassVar[str] = NAME
     obs_mode: ClassVar[str] = "raw"
     observe_operating_point: ClassVar[bool] = True

@@ -280,6 +280,12 @@ class GLRBank:
         Fault-free episodes used for calibration.
     """
 
+    #: The board's one line on this entry.
+    description = (
+        "A sequential GLR bank over the six components (amplitude and onset unknown; step, "
+        "ramp, drift and sine profiles) on power-scheduled Kalman innovations"
+    )
+
     name: ClassVar[str] = "glr-bank"
     obs_mode: ClassVar[str] = "raw"
     family: ClassVar[Family] = Family.MODEL_BASED

@@ -132,6 +132,12 @@ class GLRSetBank(GLRSetStatistics):
         step first and a ramp second).
     """
 
+    #: The board's one line on this entry.
+    description = (
+        "glr-bank over sets: after each declaration a GLR test of one more fault on the "
+        "components not yet named"
+    )
+
     name: ClassVar[str] = "glr-sets"
     declares_sets: ClassVar[bool] = True
 

@@ -319,6 +319,12 @@ class ScheduledKalmanBank(KalmanBank):
     ``observe_operating_point`` and reads it from the observation's last entry.
     """
 
+    #: The board's one line on this entry.
+    description = (
+        "kalman-bank with its seven filters designed at the engine's power setting instead "
+        "of at OP9"
+    )
+
     name = "kalman-bank-scheduled"
     observe_operating_point: ClassVar[bool] = True
 

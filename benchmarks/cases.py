@@ -6,13 +6,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
 from fdigym.benchmarks.cells import html_text, markdown_row
 from fdigym.benchmarks.references import REFERENCES
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.seeds import replica_of
 from fdigym.envs.core import Episode
+from fdigym.metrics import within_deadline
 
 #: What each cell of the table says.
 CASE_CODES = {
@@ -48,7 +47,7 @@ def case_code(columns: dict, k: int, episode: Episode, deadline: float) -> str:
     if outcome == "correct_rejection":
         return CASE_CODES["hit"]
     if outcome == "correct":
-        late = delay is None or not np.isfinite(delay) or delay > deadline + 1e-9
+        late = delay is None or not within_deadline(delay, deadline)
         return CASE_CODES["late" if late else "hit"]
     if outcome == "wrong":
         return f"✗ {columns['declared'][k]}"

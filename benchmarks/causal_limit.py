@@ -63,6 +63,7 @@ from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import fault_free_readings, signatures, whitened_innovations
 from fdigym.faults import DEAD_VALUE, Fault
 from fdigym.isolation import FALSE_ALARMS, LOG_LIKELIHOOD_CEILING, calibrated
+from fdigym.metrics import last_sample_within
 
 #: The known-amplitude and the profile-known rule.
 KNOWN, PROFILE = "causal-limit", "causal-limit@profile"
@@ -203,7 +204,7 @@ def gather(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> Evid
     """The episodes' readings (as the entries see them, the whole episode) and each rule's
     statistics on them."""
     dt = config.dt
-    window = int(np.floor(suite.deadline_s / dt + 1e-9)) + 1
+    window = last_sample_within(0.0, suite.deadline_s, dt) + 1
     readings = simulate_observations(
         len(episodes),
         seed=[e.seed for e in episodes],

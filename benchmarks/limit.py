@@ -58,6 +58,7 @@ from fdigym.envs.innovations import (
     whitened_innovations,
 )
 from fdigym.faults import DEAD_VALUE, Fault
+from fdigym.metrics import last_sample_within
 
 #: The genie reference.
 LIMIT = "limit"
@@ -183,7 +184,7 @@ def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> li
         fault = e.faults[0] if e.faults else decoy_fault(suite, e.seed)
         onset = min(fault.onset, config.episode_seconds - dt)
         first = int(np.ceil(onset / dt - 1e-9))
-        last = min(int(np.floor((onset + suite.deadline_s) / dt + 1e-9)), config.max_steps)
+        last = min(last_sample_within(onset, suite.deadline_s, dt), config.max_steps)
         profiles.append((replace(fault, onset=onset), first, last))
     steps = max(p[2] for p in profiles)
     obs = simulate_observations(

@@ -32,7 +32,7 @@ from fdigym.benchmarks.seeds import replica_of
 from fdigym.benchmarks.suites import DESIGNED_SUITES
 from fdigym.checks import shorten
 from fdigym.envs.core import Episode
-from fdigym.metrics import CLASSES
+from fdigym.metrics import CLASSES, within_deadline
 
 RANKING_RULE = (
     "Ranked by score: balanced accuracy over the 7 classes (none and the six components) with "
@@ -327,7 +327,7 @@ def confidently_beaten(results: dict) -> list[int]:
 def _hits(columns: dict, deadline: float) -> np.ndarray:
     correct = np.array([o == "correct" for o in columns["outcome"]])
     delay = np.array([np.inf if d is None else d for d in columns["delay"]], dtype=float)
-    return correct & (delay <= deadline + 1e-9)
+    return correct & within_deadline(delay, deadline)
 
 
 def _markdown_table(rows: list[dict]) -> str:

@@ -60,7 +60,7 @@ from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import fault_free_readings, signatures, whitened_innovations
 from fdigym.faults import DEAD_VALUE, Fault
-from fdigym.metrics import set_metrics
+from fdigym.metrics import last_sample_within, set_metrics
 
 #: The track's limit, as its results and board name it.
 SET_LIMIT = "set-limit"
@@ -146,8 +146,7 @@ def _observe(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> li
         faults = sorted(e.faults, key=lambda f: f.onset)
         faults = [replace(f, onset=min(f.onset, config.episode_seconds - dt)) for f in faults]
         lasts = tuple(
-            min(int(np.floor((f.onset + suite.deadline_s) / dt + 1e-9)), config.max_steps)
-            for f in faults
+            min(last_sample_within(f.onset, suite.deadline_s, dt), config.max_steps) for f in faults
         )
         windows.append((tuple(faults), int(np.ceil(faults[0].onset / dt - 1e-9)), lasts))
     obs = simulate_observations(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from enum import Enum
@@ -214,7 +215,8 @@ def describe(isolator: Isolator) -> dict:
     ``ValueError`` naming the allowed values for another), its code (``module:Class``), and
     from its ``model_card()`` (optional, a dict) its ``parameters``, ``training_episodes``,
     ``training_seconds``, ``weights`` (a digest of the weights) and ``card`` (the model card's
-    file)."""
+    file), and its one-line ``description`` (its ``description`` attribute, else the first
+    sentence of its class's docstring)."""
     family = getattr(isolator, "family", Family.UNSTATED)
     try:
         family = Family(family)
@@ -227,6 +229,7 @@ def describe(isolator: Isolator) -> dict:
     about = {
         "family": family.value,
         "code": f"{kind.__module__}:{kind.__qualname__}",
+        "description": one_line(getattr(isolator, "description", None) or kind.__doc__ or ""),
     }
     card = getattr(isolator, "model_card", None)
     found = card() if callable(card) else {}
@@ -234,6 +237,24 @@ def describe(isolator: Isolator) -> dict:
         if isinstance(found, dict) and found.get(field) is not None:
             about[field] = found[field]
     return about
+
+
+#: Longest description the board shows of an entry.
+MAX_DESCRIPTION_CHARS = 200
+
+
+def one_line(text: str) -> str:
+    """The first sentence of ``text`` (a docstring: a leading ````name``:```` dropped, roles
+    and literals as plain text), on one line, at most :data:`MAX_DESCRIPTION_CHARS`
+    characters."""
+    paragraph = " ".join(str(text).strip().split("\n\n")[0].split())
+    paragraph = re.sub(r"^``[^`]+``:\s*", "", paragraph)
+    paragraph = re.sub(r":\w+:`~?([^`]+)`", r"\1", paragraph).replace("``", "")
+    end = re.search(r"\.\s+(?=[A-Z(])", paragraph)
+    sentence = paragraph if end is None else paragraph[: end.start() + 1]
+    if len(sentence) <= MAX_DESCRIPTION_CHARS:
+        return sentence
+    return sentence[: MAX_DESCRIPTION_CHARS - 1] + "…"
 
 
 def observation_kwargs(isolator: Isolator) -> dict:

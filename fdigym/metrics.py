@@ -335,12 +335,30 @@ def _balanced_accuracy_within(
     return float(np.mean(recalls)) if recalls else float("nan")
 
 
+#: The rounding slack of "within the deadline", in seconds: a delay of ``k`` samples is
+#: ``k * dt`` in floating point.
+DEADLINE_SLACK_S = 1e-9
+
+
+def within_deadline(delay: np.ndarray | float, deadline_s: float) -> np.ndarray:
+    """The one rule of the deadline: whether each ``delay`` (seconds from onset to the
+    declaration; NaN where none) is within ``deadline_s``."""
+    with np.errstate(invalid="ignore"):
+        return np.asarray(delay, dtype=float) <= deadline_s + DEADLINE_SLACK_S
+
+
+def last_sample_within(onset: float, deadline_s: float, dt: float) -> int:
+    """The last sample (index, sample ``k`` at ``k * dt``) within ``deadline_s`` of
+    ``onset``: a rule's last chance to declare in time."""
+    return int(np.floor((onset + deadline_s) / dt + DEADLINE_SLACK_S))
+
+
 def _hits_within(
     deadline: float, correct: np.ndarray, rejected: np.ndarray, delay: np.ndarray
 ) -> np.ndarray:
     """Per episode, what ``score`` counts: a correct declaration within ``deadline`` of onset,
     or a fault-free episode never declared (the two never both apply to one episode)."""
-    return (correct & (delay <= deadline + 1e-9)) | rejected
+    return (correct & within_deadline(delay, deadline)) | rejected
 
 
 # -- the multi-fault track: declared sets against true sets ----------------------------------
@@ -387,7 +405,7 @@ class SetTally(NamedTuple):
     def hits_within(self, deadline: float) -> np.ndarray:
         """Faults ``(episodes, 6)`` declared within ``deadline`` seconds of their onset."""
         with np.errstate(invalid="ignore"):
-            return self.correct & (self.declared_at - self.onset <= deadline + 1e-9)
+            return self.correct & within_deadline(self.declared_at - self.onset, deadline)
 
     def exact_within(self, deadline: float) -> np.ndarray:
         """Episodes whose every fault is declared within ``deadline`` of its onset and no

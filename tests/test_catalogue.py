@@ -865,6 +865,31 @@ def test_a_family_given_as_its_string_is_taken_and_another_refused():
         describe(Odd())
 
 
+def test_an_entry_is_described_in_one_line_by_its_attribute_or_its_docstring():
+    from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, make_isolator
+    from fdigym.isolation import MAX_DESCRIPTION_CHARS, describe
+
+    class Documented:
+        """``mine``: a bank of tests on :class:`~x.Filter` innovations (see Sec. 6.2). More
+        about it that the board does not show."""
+
+        name = "mine"
+
+    class Said(Documented):
+        description = "What it says of itself"
+
+    assert describe(Documented())["description"] == (
+        "a bank of tests on x.Filter innovations (see Sec. 6.2)."
+    )
+    assert describe(Said())["description"] == "What it says of itself"
+    long = type("Long", (), {"name": "long", "__doc__": "word " * 100})
+    assert len(describe(long())["description"]) == MAX_DESCRIPTION_CHARS
+    for name in BUILTIN_ISOLATORS:
+        text = describe(make_isolator(name))["description"]
+        assert 20 <= len(text) <= MAX_DESCRIPTION_CHARS and "``" not in text, (name, text)
+        assert "docstring" not in text, name
+
+
 def test_sb3s_progress_bar_has_what_it_needs():
     from stable_baselines3.common.callbacks import ProgressBarCallback
 

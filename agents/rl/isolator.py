@@ -144,6 +144,15 @@ class RLIsolator:
         isolator.checkpoint, isolator.training = path, dict(data["info"])
         return isolator
 
+    @property
+    def description(self) -> str:
+        """The board's one line on this entry."""
+        who = "its shield and teacher without the policy" if self.without_policy else "its policy"
+        return (
+            f"An SB3 {self.settings.algo.upper()} agent on {self.settings.observations} "
+            f"observations, deciding every {self.action_repeat} samples by {who}"
+        )
+
     def model_card(self) -> dict:
         """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""
         return model_card(self.policy, self.checkpoint, self.training)

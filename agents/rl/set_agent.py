@@ -350,5 +350,14 @@ class SetAgent:
             level[rows, k // self.settings.action_repeat] = v
         return persistent_declaration_level(best, level, self.settings.persistence, self.floor)
 
+    @property
+    def description(self) -> str:
+        """The board's one line on this entry."""
+        who = "its shield and teacher without the policy" if self.without_policy else "its policy"
+        return (
+            "An SB3 PPO agent naming failed components one at a time on GLR set statistics, "
+            f"by {who}"
+        )
+
     def model_card(self) -> dict:
         return model_card(self.policy, self.checkpoint, self.training)
