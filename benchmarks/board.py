@@ -15,7 +15,7 @@ import numpy as np
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
 from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain, terminal_table
-from fdigym.benchmarks.plots import learning_curve_figure, render
+from fdigym.benchmarks.plots import cost_figure, learning_curve_figure, render
 from fdigym.benchmarks.ranking import board_ranking
 from fdigym.benchmarks.references import (
     FRONTIER,
@@ -43,6 +43,10 @@ from fdigym.isolation import Family
 BOARD_RULE = (
     "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
     "ties broken by the mean of its per-suite scores."
+)
+COST_CAPTION = (
+    "Each entry's worst per-suite score against its cost in microseconds per engine-step on "
+    "standard/test (log scale), coloured by family: up and to the left is better."
 )
 CURVES_CAPTION = (
     "Training curves of the shipped RL agents (from their model cards): the mean return of "
@@ -243,18 +247,34 @@ def write_board(
     }
     confident = {s: len(confidently_beaten(per_suite[s])) for s in suites}
     has_curves, curves = _curves(rows, out)
+    cost = cost_figure(rows)
+    if cost is not None:
+        (out / "cost.png").write_bytes(render(cost, "png"))
+        curves = html_page.svg_figure("cost", render(cost, "svg"), COST_CAPTION) + curves
     frontier = {s: frontier_distance(per_suite[s]) for s in suites}
     above = {s: above_frontier(per_suite[s], episodes[s]) for s in suites} if episodes else {}
     notes = _limit_notes(beaten, confident) + frontier_notes(frontier, above if episodes else None)
     seeds = seed_rows(per_suite)
-    md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards)
+    run = run_line(per_suite)
+    md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards, run)
     if seeds:
         md += "\n" + SEEDS_CAPTION + "\n\n" + "\n".join(seed_table(seeds, suites)) + "\n"
+    md += "\n" + "\n".join(description_lines(rows)) + "\n"
+    if cost is not None:
+        md += f"\n{COST_CAPTION}\n\n![score against cost](cost.png)\n"
     if has_curves:
         md += f"\n{CURVES_CAPTION}\n\n![learning curves](learning_curves.png)\n"
     (out / "leaderboard.md").write_text(md)
     page = _board_html(
-        rows, suites, heads, bounds, pages, curves + _seeds_html(seeds, suites), notes, cards
+        rows,
+        suites,
+        heads,
+        bounds,
+        pages,
+        _descriptions_html(rows) + curves + _seeds_html(seeds, suites),
+        notes,
+        {k: v.removesuffix(".md") + ".html" for k, v in cards.items()},
+        run,
     )
     (out / "leaderboard.html").write_text(page)
     board = {
@@ -292,17 +312,57 @@ ABOUT_HEADS = ("us / engine-step", "parameters", "training episodes", "training 
 
 
 def _copy_cards(rows: list[dict], out: Path) -> dict[str, str]:
-    """Copy each entry's model card into ``out/cards``; per entry, the copy's path relative
-    to ``out``."""
+    """Copy each entry's model card into ``out/cards``, as it is (``.md``) and as a page
+    (``.html``, the text preformatted); per entry, the Markdown copy's path relative to
+    ``out``."""
     cards = {}
     for row in rows:
         source = row["about"].get("card")
         if source and Path(source).is_file():
             target = out / "cards" / f"{row['isolator'].replace(':', '_').replace('/', '_')}.md"
             target.parent.mkdir(exist_ok=True)
-            target.write_text(Path(source).read_text())
+            text = Path(source).read_text()
+            target.write_text(text)
+            card_page = html_page.page(
+                f"model card: {row['name']}", f"<pre>{html_text(text)}</pre>"
+            )
+            target.with_suffix(".html").write_text(card_page)
             cards[row["isolator"]] = target.relative_to(out).as_posix()
     return cards
+
+
+def run_line(per_suite: dict[str, dict]) -> str:
+    """What ran the board: fdigym's version, the commit and the machine of its suites'
+    results (each distinct one named)."""
+    seen = []
+    for results in per_suite.values():
+        machine = results.get("machine") or {}
+        text = (
+            f"fdigym {results.get('fdigym_version', '?')}, commit "
+            f"{results.get('commit') or 'unknown'}, machine {machine.get('cpu', 'unknown')} "
+            f"({machine.get('cores', '?')} cores)"
+        )
+        if text not in seen:
+            seen.append(text)
+    return "Made with " + "; ".join(seen) + "."
+
+
+def description_lines(rows: list[dict]) -> list[str]:
+    """The Markdown list of what each entry is (its one-line description)."""
+    lines = ["What each entry is:", ""]
+    for r in rows:
+        text = r["about"].get("description") or "(no description)"
+        lines.append(f"- **{markdown_text(_shown(r))}**: {markdown_text(text)}")
+    return lines
+
+
+def _descriptions_html(rows: list[dict]) -> str:
+    items = "".join(
+        f"<li><b>{html_text(_shown(r))}</b>: "
+        f"{html_text(r['about'].get('description') or '(no description)')}</li>"
+        for r in rows
+    )
+    return f"<details><summary>What each entry is</summary><ul>{items}</ul></details>"
 
 
 def _about_cells(row: dict) -> list[str]:
@@ -402,9 +462,12 @@ def _board_markdown(
     pages: dict[str, str],
     notes: list[str],
     cards: dict[str, str],
+    run: str,
 ) -> str:
     md = [
         "# fdigym board",
+        "",
+        markdown_text(run),
         "",
         BOARD_RULE,
         "",
@@ -447,6 +510,7 @@ def _board_html(
     curves: str,
     notes: list[str],
     cards: dict[str, str],
+    run: str,
 ) -> str:
     table_rows = []
     for r in rows:
@@ -487,6 +551,7 @@ def _board_html(
     )
     return html_page.page(
         "fdigym board",
+        f"<p>{html_text(run)}</p>"
         f"<p><b>{html_text(BOARD_RULE)}</b> Click a column's header to sort by it.</p>"
         + html_page.sortable_table("board", heads, table_rows, foot)
         + "".join(f"<p>{html_text(n)}</p>" for n in notes)

@@ -376,6 +376,56 @@ def entry_styles(names: list[str]) -> dict[str, dict]:
     }
 
 
+#: Colours of the families on the board's figures.
+FAMILY_COLORS = {
+    Family.MODEL_BASED.value: "tab:blue",
+    Family.LEARNED.value: "tab:orange",
+    Family.RL.value: "tab:green",
+    Family.UNSTATED.value: "tab:grey",
+}
+
+
+def cost_figure(rows: Sequence[dict]) -> Figure | None:
+    """Each entry's worst per-suite score against its cost per engine-step (log scale),
+    coloured by family, labelled by name; None without an entry that has both."""
+    points = [
+        r
+        for r in rows
+        if isinstance(r.get("us_per_engine_step"), (int, float))
+        and r["us_per_engine_step"] > 0
+        and isinstance(r.get("worst"), (int, float))
+    ]
+    if not points:
+        return None
+    fig, _ = new_figure(7.5, 4.2)
+    ax = fig.subplots()
+    for family, color in FAMILY_COLORS.items():
+        members = [r for r in points if r["about"]["family"] == family]
+        if members:
+            ax.scatter(
+                [r["us_per_engine_step"] for r in members],
+                [r["worst"] for r in members],
+                color=color,
+                label=family,
+                s=22,
+            )
+    for r in points:
+        ax.annotate(
+            plain(r["name"]),
+            (r["us_per_engine_step"], r["worst"]),
+            fontsize=6,
+            xytext=(3, 2),
+            textcoords="offset points",
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel("cost [us per engine-step]")
+    ax.set_ylabel("worst per-suite score")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
     """RL training curves, one line per agent: the mean training return (in the agent's
     training protocol, with exploration) and the validation balanced accuracy against

@@ -640,12 +640,19 @@ def test_the_board_shows_each_entrys_name_family_cost_and_card(tmp_path):
     }
     assert about["mlp-glr"]["family"] == Family.LEARNED.value
     assert about["mlp-glr"]["parameters"] > 0 and about["mlp-glr"]["card"].endswith("mlp-glr.md")
-    assert about["glr-bank"] == {"family": "model-based", "code": "fdigym.baselines.glr:GLRBank"}
+    assert about["glr-bank"] == {
+        "family": "model-based",
+        "code": "fdigym.baselines.glr:GLRBank",
+        "description": make_isolator("glr-bank").description,
+    }
     assert about["_plugin_isolators:AlwaysWatch"]["family"] == "unstated"
     names = {"pkg:Mine": "my isolator"}
     per_suite = {
         "standard/test": {
             "suite": {"name": "standard/test", "deadline_s": 5.0},
+            "fdigym_version": "9.9",
+            "commit": "abc123",
+            "machine": {"cpu": "Some CPU", "cores": 2},
             "isolators": {
                 spec: {
                     "status": "ok",
@@ -666,8 +673,14 @@ def test_the_board_shows_each_entrys_name_family_cost_and_card(tmp_path):
     assert "[card](cards/pkg_Mine.md)" in md and "`fdigym.baselines.glr:GLRBank`" in md
     assert (tmp_path / "board" / "cards" / "pkg_Mine.md").read_text() == card.read_text()
     assert (tmp_path / "board" / "cards" / "mlp-glr.md").is_file()
+    assert "fdigym 9.9, commit abc123, machine Some CPU (2 cores)" in md
+    assert f"- **glr-bank**: {about['glr-bank']['description']}" in md
+    assert "![score against cost](cost.png)" in md and (tmp_path / "board" / "cost.png").is_file()
     page = (tmp_path / "board" / "leaderboard.html").read_text()
-    assert "href='cards/mlp-glr.md'" in page and "my isolator (pkg:Mine)" in page
+    assert "href='cards/mlp-glr.html'" in page and "my isolator (pkg:Mine)" in page
+    assert "fdigym 9.9, commit abc123" in page and "What each entry is" in page
+    card_page = (tmp_path / "board" / "cards" / "pkg_Mine.html").read_text()
+    assert "<pre># mine" in card_page and "trained on 12 episodes" in card_page
 
 
 def test_replicas_are_read_from_their_records_only_with_the_weights_they_were_made_with(tmp_path):
