@@ -15,8 +15,13 @@ import numpy as np
 from fdigym.agents.pretrained import learning_curves
 from fdigym.benchmarks import html_page
 from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain, terminal_table
-from fdigym.benchmarks.plots import cost_figure, learning_curve_figure, render
-from fdigym.benchmarks.ranking import board_ranking
+from fdigym.benchmarks.plots import (
+    cost_figure,
+    learning_curve_figure,
+    render,
+    suite_scores_figure,
+)
+from fdigym.benchmarks.ranking import board_ranking, suite_ranking
 from fdigym.benchmarks.references import (
     FRONTIER,
     LIMIT,
@@ -43,6 +48,11 @@ from fdigym.isolation import Family
 BOARD_RULE = (
     "Ranked by the worst of the entry's per-suite scores (robustness first), higher first; "
     "ties broken by the mean of its per-suite scores."
+)
+SUITES_CAPTION = (
+    "Each entry's score on each suite with its 95 % bootstrap interval (exact on the designed "
+    "paper suite), in board order; the lines are the references (solid: limit, dashed: "
+    "causal-limit, dotted: causal-limit@profile)."
 )
 COST_CAPTION = (
     "Each entry's worst per-suite score against its cost in microseconds per engine-step on "
@@ -251,6 +261,15 @@ def write_board(
     if cost is not None:
         (out / "cost.png").write_bytes(render(cost, "png"))
         curves = html_page.svg_figure("cost", render(cost, "svg"), COST_CAPTION) + curves
+    by_suite = None
+    if episodes:
+        intervals = suite_intervals(per_suite, episodes)
+        references = {n: dict(zip(suites, v, strict=True)) for n, v in bounds.items()}
+        by_suite = suite_scores_figure(intervals, [r["isolator"] for r in rows], references)
+    if by_suite is not None:
+        (out / "suite_scores.png").write_bytes(render(by_suite, "png"))
+        figure = html_page.svg_figure("suite_scores", render(by_suite, "svg"), SUITES_CAPTION)
+        curves = figure + curves
     frontier = {s: frontier_distance(per_suite[s]) for s in suites}
     above = {s: above_frontier(per_suite[s], episodes[s]) for s in suites} if episodes else {}
     notes = _limit_notes(beaten, confident) + frontier_notes(frontier, above if episodes else None)
@@ -260,6 +279,8 @@ def write_board(
     if seeds:
         md += "\n" + SEEDS_CAPTION + "\n\n" + "\n".join(seed_table(seeds, suites)) + "\n"
     md += "\n" + "\n".join(description_lines(rows)) + "\n"
+    if by_suite is not None:
+        md += f"\n{SUITES_CAPTION}\n\n![scores by suite](suite_scores.png)\n"
     if cost is not None:
         md += f"\n{COST_CAPTION}\n\n![score against cost](cost.png)\n"
     if has_curves:
@@ -329,6 +350,23 @@ def _copy_cards(rows: list[dict], out: Path) -> dict[str, str]:
             target.with_suffix(".html").write_text(card_page)
             cards[row["isolator"]] = target.relative_to(out).as_posix()
     return cards
+
+
+def suite_intervals(
+    per_suite: dict[str, dict], episodes: dict[str, Sequence[Episode]]
+) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per suite, each ``ok`` entry's (replicas aside) score and its 95 % bootstrap interval
+    (exact on a designed suite) on the suite's resolved ``episodes``."""
+    found = {}
+    for suite, results in per_suite.items():
+        names = [
+            n
+            for n, e in results["isolators"].items()
+            if e.get("status") == "ok" and replica_of(n) is None
+        ]
+        ranked = suite_ranking(results, names, episodes[suite])["entries"] if names else {}
+        found[suite] = {n: (r["score"], *r["ci95"]) for n, r in ranked.items()}
+    return found
 
 
 def run_line(per_suite: dict[str, dict]) -> str:

@@ -426,6 +426,43 @@ def cost_figure(rows: Sequence[dict]) -> Figure | None:
     return fig
 
 
+def suite_scores_figure(
+    scores: dict[str, dict[str, tuple[float, float, float]]],
+    order: Sequence[str],
+    references: dict[str, dict[str, float]],
+) -> Figure | None:
+    """Small multiples, a panel per suite: each entry's score with its 95 % interval
+    (``scores[suite][entry] = (score, low, high)``), entries in board ``order`` top down, and
+    the references' scores (``references[name][suite]``) as vertical lines."""
+    if not scores or not order:
+        return None
+    suites = list(scores)
+    fig, _ = new_figure(2.6 * len(suites) + 1.6, 0.22 * len(order) + 1.2)
+    axes = fig.subplots(1, len(suites), sharey=True, squeeze=False)[0]
+    y = np.arange(len(order))[::-1]
+    styles = dict(zip(references, ("-", "--", ":"), strict=False))
+    for ax, suite in zip(axes, suites, strict=True):
+        for k, name in enumerate(order):
+            found = scores[suite].get(name)
+            if found is None:
+                continue
+            score, low, high = found
+            ax.errorbar(
+                [score], [y[k]], xerr=[[score - low], [high - score]], fmt="o", ms=3, color="k"
+            )
+        for name, style in styles.items():
+            if suite in references[name]:
+                ax.axvline(references[name][suite], color="grey", ls=style, lw=1, label=name)
+        ax.set_title(suite, fontsize=9)
+        ax.set_xlim(0, 1.02)
+        ax.grid(alpha=0.3, axis="x")
+    axes[0].set_yticks(y)
+    axes[0].set_yticklabels([plain(n) for n in order], fontsize=7)
+    axes[-1].legend(fontsize=6, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
 def learning_curve_figure(curves: dict[str, list[dict]]) -> Figure | None:
     """RL training curves, one line per agent: the mean training return (in the agent's
     training protocol, with exploration) and the validation balanced accuracy against
