@@ -135,6 +135,7 @@ def _identity(per_suite: dict[str, dict], spec: str) -> dict:
         "name": first.get("name") or spec,
         "about": first.get("about") or {"family": Family.UNSTATED.value},
         "us_per_engine_step": (first.get("metrics") or {}).get("us_per_engine_step"),
+        "cost_timed": "shipped" if first.get("origin") in SHIPPED_ORIGINS else "this run",
     }
 
 
@@ -270,9 +271,13 @@ def write_board(
         (out / "suite_scores.png").write_bytes(render(by_suite, "png"))
         figure = html_page.svg_figure("suite_scores", render(by_suite, "svg"), SUITES_CAPTION)
         curves = figure + curves
+    timed, marked = cost_note(rows)
+    for r in rows:
+        r["cost_mark"] = SHIPPED_MARK if marked and r["cost_timed"] == "shipped" else ""
     frontier = {s: frontier_distance(per_suite[s]) for s in suites}
     above = {s: above_frontier(per_suite[s], episodes[s]) for s in suites} if episodes else {}
-    notes = _limit_notes(beaten, confident) + frontier_notes(frontier, above if episodes else None)
+    notes = [timed, *_limit_notes(beaten, confident)]
+    notes += frontier_notes(frontier, above if episodes else None)
     seeds = seed_rows(per_suite)
     run = run_line(per_suite)
     md = _board_markdown(rows, suites, heads, deadlines, bounds, pages, notes, cards, run)
@@ -322,6 +327,27 @@ def _curves(rows: list[dict], out: Path) -> tuple[bool, str]:
         return False, ""
     (out / "learning_curves.png").write_bytes(render(figure, "png"))
     return True, html_page.svg_figure("learning_curves", render(figure, "svg"), CURVES_CAPTION)
+
+
+#: Where an entry's record (and so its timing) comes from the shipped run.
+SHIPPED_ORIGINS = ("shipped", "recorded")
+#: The mark of a cost timed in the shipped run on a board whose other costs were timed here.
+SHIPPED_MARK = "*"
+
+
+def cost_note(rows: list[dict]) -> tuple[str, bool]:
+    """The sentence on where the board's costs were timed, and whether the cells carry
+    :data:`SHIPPED_MARK` (only where they were timed in different runs)."""
+    timed = {r.get("cost_timed") for r in rows if r.get("us_per_engine_step") is not None}
+    if timed == {"shipped"}:
+        return "Every cost was timed in the shipped run (its machine in the line above).", False
+    if timed <= {"this run"}:
+        return "Every cost was timed in this run.", False
+    return (
+        f"Costs marked {SHIPPED_MARK} were timed in the shipped run, the others in this run "
+        "(other machines or loads: compare within one kind).",
+        True,
+    )
 
 
 #: The board's columns before the per-suite scores.
@@ -404,10 +430,11 @@ def _descriptions_html(rows: list[dict]) -> str:
 
 
 def _about_cells(row: dict) -> list[str]:
-    """The cost and size cells of an entry (:data:`ABOUT_HEADS` but the last)."""
+    """The cost and size cells of an entry (:data:`ABOUT_HEADS` but the last), the cost with
+    its ``cost_mark`` (:func:`cost_note`)."""
     about = row["about"]
     return [
-        fmt(row["us_per_engine_step"], 1),
+        fmt(row["us_per_engine_step"], 1) + row.get("cost_mark", ""),
         fmt(about.get("parameters")),
         fmt(about.get("training_episodes")),
         fmt(about.get("training_seconds"), 0),

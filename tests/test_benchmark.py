@@ -727,3 +727,19 @@ def test_every_built_in_entry_reproduces_its_shipped_records_on_a_sample():
         stored = shipped["isolators"][spec]["episodes"]
         for column in EPISODE_COLUMNS:
             assert part["episodes"][column] == [stored[column][k] for k in rows], (spec, column)
+
+
+def test_the_board_says_where_each_cost_was_timed():
+    from fdigym.benchmarks.board import SHIPPED_MARK, _about_cells, cost_note
+
+    shipped = {"cost_timed": "shipped", "us_per_engine_step": 5.0, "about": {}}
+    here = {"cost_timed": "this run", "us_per_engine_step": 7.0, "about": {}}
+    assert cost_note([shipped, shipped]) == (
+        "Every cost was timed in the shipped run (its machine in the line above).",
+        False,
+    )
+    assert cost_note([here])[1] is False and "this run" in cost_note([here])[0]
+    note, marked = cost_note([shipped, here])
+    assert marked and note.startswith(f"Costs marked {SHIPPED_MARK} were timed in the shipped")
+    assert _about_cells({**shipped, "cost_mark": SHIPPED_MARK})[0] == "5.0*"
+    assert _about_cells(here)[0] == "7.0"
