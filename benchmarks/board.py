@@ -247,6 +247,7 @@ def write_board(
     suites = list(per_suite)
     deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
     heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), FALSE_ALARM_HEAD, *ABOUT_HEADS]
+    html_heads = [*heads[: -len(ABOUT_HEADS)], *HTML_ABOUT_HEADS]
     cards = _copy_cards(rows, out)
     bounds = {}
     for name in REFERENCES:
@@ -294,7 +295,7 @@ def write_board(
     page = _board_html(
         rows,
         suites,
-        heads,
+        html_heads,
         bounds,
         pages,
         _descriptions_html(rows) + curves + _seeds_html(seeds, suites),
@@ -356,6 +357,8 @@ BOARD_HEADS = ("rank", "group", "entry", "family", "worst score", "95 % CI")
 FALSE_ALARM_HEAD = "false alarms / fault-free episodes [95 % CI]"
 #: The board's columns after the scores: what an entry costs and where it is described.
 ABOUT_HEADS = ("us / engine-step", "parameters", "training episodes", "training s", "card or code")
+#: The page's: the rest is behind a click (:func:`_descriptions_html`), so the table fits.
+HTML_ABOUT_HEADS = ("us / engine-step", "card")
 
 
 def _copy_cards(rows: list[dict], out: Path) -> dict[str, str]:
@@ -421,12 +424,20 @@ def description_lines(rows: list[dict]) -> list[str]:
 
 
 def _descriptions_html(rows: list[dict]) -> str:
-    items = "".join(
-        f"<li><b>{html_text(_shown(r))}</b>: "
-        f"{html_text(r['about'].get('description') or '(no description)')}</li>"
-        for r in rows
+    """What each entry is, behind a click: its description, code, size and training."""
+    items = []
+    for r in rows:
+        about = r["about"]
+        facts = [f"code <code>{html_text(about.get('code', ''))}</code>"]
+        for key, head in zip(_ABOUT_KEYS, ABOUT_HEADS[1:4], strict=True):
+            if about.get(key) is not None:
+                facts.append(f"{html_text(head)} {html_text(fmt(about[key], 0))}")
+        text = html_text(about.get("description") or "(no description)")
+        items.append(f"<li><b>{html_text(_shown(r))}</b>: {text} ({'; '.join(facts)})</li>")
+    return (
+        "<details><summary>What each entry is (description, code, parameters, training)"
+        f"</summary><ul>{''.join(items)}</ul></details>"
     )
-    return f"<details><summary>What each entry is</summary><ul>{items}</ul></details>"
 
 
 def _about_cells(row: dict) -> list[str]:
@@ -590,17 +601,10 @@ def _board_html(
         cells += [html_page.cell(_board_score(r, s), r["scores"][s], True) for s in suites]
         rate = r["false_alarms"]["value"] if r["false_alarms"] else None
         cells.append(html_page.cell(false_alarm_cell(r["false_alarms"]), rate, True))
-        numbers = [r["us_per_engine_step"], *(r["about"].get(k) for k in _ABOUT_KEYS)]
-        cells += [
-            html_page.cell(text, _number(value), True)
-            for text, value in zip(_about_cells(r), numbers, strict=True)
-        ]
+        cost = _about_cells(r)[0]
+        cells.append(html_page.cell(cost, _number(r["us_per_engine_step"]), True))
         card = cards.get(r["isolator"])
-        cells.append(
-            f"<td><a href='{html_text(card)}'>model card</a></td>"
-            if card
-            else f"<td><code>{html_text(r['about'].get('code', ''))}</code></td>"
-        )
+        cells.append(f"<td><a href='{html_text(card)}'>card</a></td>" if card else "<td></td>")
         table_rows.append("<tr>" + "".join(cells) + "</tr>")
     foot = []
     for name, scores in bounds.items():
@@ -608,7 +612,7 @@ def _board_html(
         foot.append(
             f"<tr><td>reference</td><td></td><td>{html_text(name)} (not ranked)</td><td></td>"
             f"<td>{fmt(min(scores))}</td><td></td>{values}"
-            + "<td></td>" * (1 + len(ABOUT_HEADS))
+            + "<td></td>" * (1 + len(HTML_ABOUT_HEADS))
             + "</tr>"
         )
     links = " ".join(

@@ -85,3 +85,27 @@ def test_the_board_page_sorts_and_links_the_suites(reports, tmp_path):
     assert visit.console_errors == []
     screenshot(reports / "leaderboard.html", tmp_path / "board.png")
     assert (tmp_path / "board.png").stat().st_size > 5_000
+
+
+def test_the_shipped_board_fits_1280_pixels(tmp_path):
+    import gzip
+    import json
+    from pathlib import Path
+
+    from fdigym.benchmarks.suites import BOARD_SUITES
+
+    shipped = Path(__file__).resolve().parents[1] / "benchmarks" / "shipped"
+    per_suite = {
+        s: json.loads(gzip.decompress((shipped / f"{s.replace('/', '-')}.json.gz").read_bytes()))
+        for s in BOARD_SUITES
+    }
+    write_board(per_suite, tmp_path, {s: s.replace("/", "-") for s in BOARD_SUITES})
+    with open_page(tmp_path / "leaderboard.html", width=1280) as visit:
+        page = visit.page
+        assert page.evaluate("document.documentElement.scrollWidth") <= 1280
+        assert page.locator("#board tbody tr").count() >= 19
+        page.click("details summary")  # what each entry is, behind a click
+        assert "glr-bank" in page.inner_text("details")
+        page.screenshot(path=str(tmp_path / "board.png"))
+    assert visit.console_errors == []
+    assert (tmp_path / "board.png").stat().st_size > 20_000
