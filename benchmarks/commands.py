@@ -160,7 +160,9 @@ class BenchArgs:
     )
     model: list[str] | None = option(
         None,
-        "a checkpoint written by fdigym train (classifier or RL agent; repeatable; with no "
+        "a checkpoint written by fdigym train (classifier or RL agent), or a stable-baselines3 "
+        "/ sb3-contrib zip (and its sidecar, where it has one; loaded without unpickling; "
+        "repeatable; with no "
         "--isolator, only the models run)",
         action="append",
         metavar="PATH",

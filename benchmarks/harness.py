@@ -87,9 +87,10 @@ def run_board(
     exits, crashes or runs out of time is recorded as failed, and the others go on.
     ``executor`` (default: those local workers) runs one isolator on a suite and returns its
     entry (:mod:`fdigym.benchmarks.executors`: ``ray``, which spreads each isolator's
-    episodes). With ``bounds``, each suite's limits ``limit`` and ``limit@FA``
-    (:mod:`fdigym.benchmarks.limit`) are computed once, as a task beside the isolators under
-    the same time limit, and kept under ``results["bounds"]``: never ranked.
+    episodes). With ``bounds``, each suite's references (``limit``, ``causal-limit``,
+    ``causal-limit@profile``: :mod:`fdigym.benchmarks.references`) are computed once, as a
+    task beside the isolators under the same time limit, and kept under
+    ``results["bounds"]``: never ranked.
 
     ``shipped[suite]`` (:func:`fdigym.benchmarks.shipped.shipped_results`) gives the entries
     of ``specs`` it holds, each after a random sample of its episodes run here gives its

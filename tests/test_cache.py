@@ -26,7 +26,7 @@ def test_a_cached_calibration_is_read_back_and_a_corrupted_one_rebuilt(folders):
         calls.append(1)
         return 13.5
 
-    key = ["limit@FA", {"dt": 0.02}]
+    key = ["causal-limit", {"dt": 0.02}]
     assert cache.disk_cached(key, compute) == 13.5
     assert cache.disk_cached(key, compute) == 13.5
     assert len(calls) == 1
@@ -37,7 +37,7 @@ def test_a_cached_calibration_is_read_back_and_a_corrupted_one_rebuilt(folders):
     path.write_text(path.read_text().replace("13.5", "99.0"))
     assert cache.disk_cached(key, compute) == 13.5
     assert len(calls) == 5
-    assert cache.disk_cached(["limit@FA", {"dt": 0.05}], compute) == 13.5 and len(calls) == 6
+    assert cache.disk_cached(["causal-limit", {"dt": 0.05}], compute) == 13.5 and len(calls) == 6
 
 
 def test_arrays_round_trip_and_shipped_values_serve_an_empty_user_cache(folders):

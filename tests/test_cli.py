@@ -24,6 +24,14 @@ def test_help_lists_the_subcommands(capsys):
     assert "simulate" in out and "calibration" in out
 
 
+def test_bench_help_says_a_model_may_be_an_sb3_zip(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "stable-baselines3 / sb3-contrib zip" in help_text
+    assert "without unpickling" in help_text
+
+
 def test_simulate_isolates_the_default_fault(capsys):
     assert main(["simulate", "--duration", "5"]) == 0
     out = capsys.readouterr().out
