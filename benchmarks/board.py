@@ -245,7 +245,7 @@ def write_board(
     out.mkdir(parents=True, exist_ok=True)
     rows = board_rows(per_suite, episodes)
     suites = list(per_suite)
-    deadlines = {s: r["suite"].get("deadline_s", 5.0) for s, r in per_suite.items()}
+    deadlines = {s: r["suite"]["deadline_s"] for s, r in per_suite.items()}
     heads = [*BOARD_HEADS, *(f"{s} score" for s in suites), FALSE_ALARM_HEAD, *ABOUT_HEADS]
     html_heads = [*heads[: -len(ABOUT_HEADS)], *HTML_ABOUT_HEADS]
     cards = _copy_cards(rows, out)

@@ -283,7 +283,7 @@ def deadline_figure(results: dict, ok: dict[str, dict], names: list[str]) -> Fig
     """Balanced accuracy within a deadline against the deadline, a panel per family, with
     the limits at the suite's deadline (where they decide) in each."""
     fig, panels = family_axes(ok, names, 4.5, 4.0)
-    deadline = results["suite"].get("deadline_s")
+    deadline = results["suite"]["deadline_s"]
     for family, members, ax in panels:
         styles = entry_styles(members)
         for spec in members:

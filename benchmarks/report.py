@@ -288,7 +288,7 @@ def beaten_episodes(results: dict) -> dict[str, list[int]]:
     bound = usable_bound(results, "limit")
     if bound is None:
         return {}
-    deadline = float(results["suite"].get("deadline_s", 5.0))
+    deadline = float(results["suite"]["deadline_s"])
     missed = ~_hits(bound["episodes"], deadline)
     found = {}
     for spec, entry in results["isolators"].items():
