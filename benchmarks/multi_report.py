@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMIT
 from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain
 from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
 from fdigym.benchmarks.plots import curve_axes, entry_styles, new_figure, render
@@ -33,7 +34,7 @@ FIGURES = {
     "multi_deadline": "Exact-set accuracy (balanced over the kinds of episode) within a "
     "deadline after each fault's onset, on each suite.",
     "multi_kinds": "Exact-set accuracy at the deadline by kind of episode, on multi/test (dashed: "
-    "the limit's).",
+    "the limit's, dotted: the causal reference's).",
     "multi_delays": "Median delay of a pair's first and second isolated fault, on multi/test.",
 }
 PAIR_KINDS = [k.value for k in SetKind]
@@ -44,6 +45,14 @@ LIMIT_TEXT = (
     "it names the most probable assignment of components to the faults from the readings up to "
     "the last fault's deadline and declares each at its fault's deadline: it knows more than "
     "any isolator, so no entry should score above it."
+)
+#: What the track's causal reference knows and does, for the page.
+CAUSAL_TEXT = (
+    f"{CAUSAL_SET_LIMIT} (not ranked) knows each fault's time profile and amplitude, not its "
+    "onset or component, and reads the readings as they come: a bank of window-limited CUSUM "
+    "tests at the false-alarm target names the first fault, whose template is then taken out "
+    "of the innovations to test the second. It is what a causal isolator can reach, the line "
+    "the track's distance to the frontier is measured to."
 )
 
 
@@ -62,11 +71,12 @@ def board_text(board: dict) -> str:
             f"{row['rank']:>4}  {plain(row['entry']) + mark:<24} {row['worst']['score']:>6.3f} "
             f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
         )
-    limits = board.get("limit", {})
-    if any("score" in limits.get(s, {}) for s in suites):
-        cells = "  ".join(f"{_number(limits.get(s, {}).get('score')):>12}" for s in suites)
-        lines.append(f"{'':>4}  {SET_LIMIT + ' (bound)':<24} {'':>6} {'':>15}  {cells}")
-    lines += [plain(line) for line in limit_lines(board)]
+    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
+        cells_of = board.get(key, {})
+        if any("score" in cells_of.get(s, {}) for s in suites):
+            cells = "  ".join(f"{_number(cells_of.get(s, {}).get('score')):>12}" for s in suites)
+            lines.append(f"{'':>4}  {name + ' (reference)':<24} {'':>6} {'':>15}  {cells}")
+    lines += [plain(line) for line in limit_lines(board) + causal_lines(board)]
     for suite, failed in board["failed"].items():
         for name, error in failed.items():
             lines.append(plain(f"failed on {suite}: {name}: {error}"))
@@ -90,6 +100,27 @@ def limit_lines(board: dict) -> list[str]:
             lines.append(
                 f"{SET_LIMIT} on {suite}: entries exact on episodes it got wrong at odds of "
                 f"{TIE_ODDS:g} to 1 or more ({who}): not a bound there"
+            )
+    return lines
+
+
+def causal_lines(board: dict) -> list[str]:
+    """Sentences on the causal reference: per suite the best entry's distance below it, where
+    it failed, and the entries above it beyond their paired interval."""
+    lines = []
+    for suite, found in board.get("causal", {}).items():
+        if "failed" in found:
+            lines.append(f"{CAUSAL_SET_LIMIT} on {suite} (not ranked) failed: {found['failed']}")
+            continue
+        if found["best"] is not None:
+            lines.append(
+                f"{suite}: the best entry, {found['best']}, is {found['distance']:.3f} below "
+                f"{CAUSAL_SET_LIMIT} ({found['score']:.3f})"
+            )
+        for name, (low, high) in found["above"].items():
+            lines.append(
+                f"{name} scores above {CAUSAL_SET_LIMIT} on {suite} beyond chance (paired "
+                f"interval of the difference [{low:.3f}, {high:.3f}])"
             )
     return lines
 
@@ -175,14 +206,15 @@ def _markdown(board: dict) -> str:
             *[_number(row["suites"][s]["jaccard"]) for s in suites],
         ]
         lines.append(markdown_row(cells))
-    limits = board.get("limit", {})
-    if limits:
-        scores = [_number(limits.get(s, {}).get("score")) for s in suites]
-        scores += [_number(limits.get(s, {}).get("jaccard")) for s in suites]
-        bound = ["", f"*{SET_LIMIT} (bound, not ranked)*", "bound", "", ""]
-        lines.append(markdown_row([*bound, *scores]))
-    lines += ["", adapter_line(board), "", LIMIT_TEXT]
-    lines += [f"\n{markdown_text(line)}" for line in limit_lines(board)]
+    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
+        cells_of = board.get(key, {})
+        if cells_of:
+            scores = [_number(cells_of.get(s, {}).get("score")) for s in suites]
+            scores += [_number(cells_of.get(s, {}).get("jaccard")) for s in suites]
+            bound = ["", f"*{name} (reference, not ranked)*", "reference", "", ""]
+            lines.append(markdown_row([*bound, *scores]))
+    lines += ["", adapter_line(board), "", LIMIT_TEXT, "", CAUSAL_TEXT]
+    lines += [f"\n{markdown_text(line)}" for line in limit_lines(board) + causal_lines(board)]
     for suite in suites:
         lines += ["", f"## {suite}", "", _suite_table(board, suite)]
     lines += [""] + [f"![{stem}]({stem}.png)\n\n{caption}\n" for stem, caption in FIGURES.items()]
@@ -216,10 +248,12 @@ def _suite_table(board: dict, suite: str) -> str:
             f"{_number(delays['first'], 2)} / {_number(delays['second'], 2)}",
         ]
         lines.append(markdown_row(cells))
-    limit = board.get("limit", {}).get(suite, {})
-    if "score" in limit:
+    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
+        limit = board.get(key, {}).get(suite, {})
+        if "score" not in limit:
+            continue
         cells = [
-            f"*{SET_LIMIT} (bound)*",
+            f"*{name} (reference)*",
             f"{limit['score']:.3f} [{limit['ci95'][0]:.3f}, {limit['ci95'][1]:.3f}]",
             _number(limit["exact_set_accuracy"]),
             _number(limit["jaccard"]),
@@ -275,7 +309,12 @@ def _limit_summary(board: dict) -> list[str]:
         f"{s} {limits[s]['score']:.3f}" for s in board["suites"] if "score" in limits.get(s, {})
     ]
     head = [f"{SET_LIMIT} scores: {', '.join(scores)}. {LIMIT_TEXT}"] if scores else []
-    return head + limit_lines(board)
+    causal = board.get("causal", {})
+    found = [
+        f"{s} {causal[s]['score']:.3f}" for s in board["suites"] if "score" in causal.get(s, {})
+    ]
+    head += [f"{CAUSAL_SET_LIMIT} scores: {', '.join(found)}. {CAUSAL_TEXT}"] if found else []
+    return head + limit_lines(board) + causal_lines(board)
 
 
 def deadline_figure(board: dict, results: dict) -> Figure:
@@ -296,6 +335,10 @@ def deadline_figure(board: dict, results: dict) -> Figure:
             ax.plot(
                 [deadline], [limit["score"]], "k*", ms=9, label=f"{SET_LIMIT} (at the deadline)"
             )
+        causal = board.get("causal", {}).get(suite, {})
+        if "score" in causal:
+            label = f"{CAUSAL_SET_LIMIT} (at the deadline)"
+            ax.plot([deadline], [causal["score"]], "kP", ms=8, label=label)
         ax.set_title(suite, fontsize=9)
         curve_axes(ax, "deadline after each onset [s]", "exact-set accuracy within it")
     return fig
@@ -333,6 +376,16 @@ def kinds_figure(board: dict, suite: str) -> Figure:
             colors="black",
             linestyles="--",
             label=SET_LIMIT,
+        )
+    causal = board.get("causal", {}).get(suite, {}).get("exact_by_kind")
+    if causal:
+        ax.hlines(
+            [causal.get(kind, np.nan) for kind in kinds],
+            np.arange(len(kinds)) - width / 2,
+            np.arange(len(kinds)) + 0.8 - width / 2,
+            colors="black",
+            linestyles=":",
+            label=CAUSAL_SET_LIMIT,
         )
     ax.set_xticks(np.arange(len(kinds)) + 0.4 - width / 2, kinds)
     ax.set_ylim(0, 1.02)

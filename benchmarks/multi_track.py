@@ -6,8 +6,10 @@ of ``board.json``.
 Single-fault entries run through :class:`fdigym.isolation.DeclareOnce` (their first
 declaration stands), so the board shows what an isolator built for one fault loses when a
 second one comes; entries that name sets (:data:`fdigym.benchmarks.registry.SET_ISOLATORS`,
-or any isolator with a true ``declares_sets``) run as they are. The track's limit
-(:mod:`fdigym.benchmarks.set_limit`) is computed per suite beside them and never ranked.
+or any isolator with a true ``declares_sets``) run as they are. The track's references, its
+limit (:mod:`fdigym.benchmarks.set_limit`) and its causal reference
+(:mod:`fdigym.benchmarks.causal_set_limit`, the line the track's distance to the frontier is
+measured to), are computed per suite beside them and never ranked.
 """
 
 from __future__ import annotations
@@ -24,11 +26,13 @@ from typing import Any
 import numpy as np
 
 from fdigym import __version__
+from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMIT, causal_set_bound
 from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.ranking import RESAMPLES, paired_resamples, percentile_interval, rank_groups
 from fdigym.benchmarks.records import machine_description
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.report import TIE_ODDS
+from fdigym.benchmarks.seeds import replica_of
 from fdigym.benchmarks.set_limit import SET_LIMIT, set_limit_bound
 from fdigym.benchmarks.shipped import verification_sample, verification_statement
 from fdigym.benchmarks.storage import jsonable, write_json_atomic
@@ -135,10 +139,16 @@ def _agree(a: Any, b: Any) -> bool:
     return a == b
 
 
-def limit_task(suite: Suite, progress: Callable[[int], None] | None = None) -> dict:
-    """The suite's ``set-limit`` (a worker's task; progress counted in engine-steps)."""
+#: The track's references, the limit first: never ranked, each scored from its records.
+TRACK_REFERENCES = (SET_LIMIT, CAUSAL_SET_LIMIT)
+
+
+def limit_task(suite: Suite, name: str, progress: Callable[[int], None] | None = None) -> dict:
+    """The suite's reference ``name`` of :data:`TRACK_REFERENCES` (a worker's task; progress
+    counted in engine-steps)."""
     steps = suite.config.max_steps
-    return set_limit_bound(suite, None if progress is None else lambda n: progress(n * steps))
+    bound = {SET_LIMIT: set_limit_bound, CAUSAL_SET_LIMIT: causal_set_bound}[name]
+    return bound(suite, None if progress is None else lambda n: progress(n * steps))
 
 
 #: Kinds of the track's tasks: an entry on a suite, a suite's limit, and the check of a
@@ -192,14 +202,14 @@ def run_track(
     bounds: bool = True,
     shipped: dict | None = None,
 ) -> dict:
-    """Every entry of ``specs`` on every suite, and with ``bounds`` each suite's
-    ``set-limit``, at most ``workers`` at a time (each in a watched worker: one that fails is
-    recorded with its reason and the others go on); ``multi_results.json`` written to
-    ``out``. With a ``shipped`` track document, the built-in entries it holds for these suites
-    (:func:`shipped_entries`) are read from it once a random sample of their episodes
-    (:func:`~fdigym.benchmarks.shipped.verification_sample` of each suite) run again gives
-    the same declarations; an entry that differs is computed. Returns the results by suite
-    name (the limit under ``"bounds"``)."""
+    """Every entry of ``specs`` on every suite, and with ``bounds`` each suite's references
+    (:data:`TRACK_REFERENCES`), at most ``workers`` at a time (each in a watched worker: one
+    that fails is recorded with its reason and the others go on); ``multi_results.json``
+    written to ``out``. With a ``shipped`` track document, the built-in entries it holds for
+    these suites (:func:`shipped_entries`) are read from it once a random sample of their
+    episodes (:func:`~fdigym.benchmarks.shipped.verification_sample` of each suite) run again
+    gives the same declarations; an entry that differs is computed. Returns the results by suite
+    name (the references under ``"bounds"``)."""
     from tqdm.auto import tqdm
 
     readable = shipped_entries(suites, specs, shipped)
@@ -208,7 +218,7 @@ def run_track(
         for name in readable
     }
     jobs = [(ENTRY, suite, spec) for suite in suites for spec in specs]
-    jobs += [(LIMIT, suite, SET_LIMIT) for suite in suites] if bounds else []
+    jobs += [(LIMIT, s, name) for s in suites for name in TRACK_REFERENCES] if bounds else []
     jobs += [(CHECK, None, name) for name in readable]
     results = {s.name: {"suite": _suite_header(s), "isolators": {}, "bounds": {}} for s in suites}
     bar = tqdm(total=0, unit="engine-step", unit_scale=True, disable=not progress_bar)
@@ -253,8 +263,12 @@ def _run_jobs(
             what.append(f"the check of shipped {spec}")
             total += sum(len(samples[spec][s.name]) * s.config.max_steps for s in suites)
             continue
-        task = limit_task if kind == LIMIT else partial(evaluate_sets, spec)
-        tasks.append(partial(task, suite))
+        task = (
+            partial(limit_task, suite, spec)
+            if kind == LIMIT
+            else partial(evaluate_sets, spec, suite)
+        )
+        tasks.append(task)
         what.append(f"{spec} on {suite.name}")
         total += len(suite.episodes) * suite.config.max_steps
     bar.total += total
@@ -313,12 +327,12 @@ def track_board(results: dict, suites: Sequence[Suite]) -> dict:
         for n in results[suites[0].name]["isolators"]
         if all(results[s.name]["isolators"].get(n, {}).get("status") == "ok" for s in suites)
     ]
-    samples, scores, limits = [], {}, {}
+    samples, scores, references = [], {}, {n: {} for n in TRACK_REFERENCES}
     for suite in suites:
-        suite_samples, scores[suite.name], limit = _score_suite(results[suite.name], suite, names)
+        suite_samples, scores[suite.name], cells = _score_suite(results[suite.name], suite, names)
         samples.append(suite_samples)
-        if limit is not None:
-            limits[suite.name] = limit
+        for name, found in cells.items():
+            references[name][suite.name] = found
     worst = {n: min(scores[s.name][n]["score"] for s in suites) for n in names}
     order = sorted(names, key=lambda n: -worst[n])
     index = [names.index(n) for n in order]
@@ -352,33 +366,70 @@ def track_board(results: dict, suites: Sequence[Suite]) -> dict:
         "groups_rule": ranking["rule"],
         "rows": rows,
         "failed": {s: f for s, f in failed.items() if f},
-        "limit": limits,
+        "limit": references[SET_LIMIT],
+        "causal": references[CAUSAL_SET_LIMIT],
     }
 
 
 def _score_suite(
     found: dict, suite: Suite, names: Sequence[str]
-) -> tuple[np.ndarray, dict, dict | None]:
+) -> tuple[np.ndarray, dict, dict[str, dict]]:
     """One suite of the board: the entries' resampled scores, their scores with intervals and
-    rank groups, and the limit's cell (None without a limit)."""
+    rank groups, and each reference's cell (those the suite's results hold)."""
     entries = found["isolators"]
-    bound = found.get("bounds", {}).get(SET_LIMIT)
-    usable = bound is not None and bound.get("status") == "bound"
-    tallies = [_tally(suite, entries[n]) for n in names] + (
-        [_tally(suite, bound)] if usable else []
-    )
+    bounds = {n: b for n, b in found.get("bounds", {}).items() if n in TRACK_REFERENCES}
+    usable = [n for n, b in bounds.items() if b.get("status") == "bound"]
+    tallies = [_tally(suite, entries[n]) for n in names] + [
+        _tally(suite, bounds[n]) for n in usable
+    ]
     hits, classes = zip(*(set_score_hits(t, suite.deadline_s) for t in tallies), strict=True)
-    # The limit's row joins the same resamples (the entries' draws do not depend on it).
+    # The references' rows join the same resamples (the entries' draws do not depend on them).
     designed = suite.name in DESIGNED_SUITES
     resampled = paired_resamples(np.array(hits, dtype=float), classes[0], designed)
     point = [entries[n]["metrics"]["score"] for n in names]
     ranked = rank_groups(names, point, resampled[: len(names)])["entries"]
-    if bound is None:
-        return resampled[: len(names)], ranked, None
-    if not usable:
-        return resampled[: len(names)], ranked, {"failed": bound.get("error")}
-    limit = _limit_cell(bound, tallies, names, point, resampled[-1, :RESAMPLES], suite)
-    return resampled[: len(names)], ranked, limit
+    cells = {n: {"failed": b.get("error")} for n, b in bounds.items() if n not in usable}
+    for k, name in enumerate(usable, start=len(names)):
+        row = resampled[k, :RESAMPLES]
+        if name == SET_LIMIT:
+            mine = [*tallies[: len(names)], tallies[k]]
+            cells[name] = _limit_cell(bounds[name], mine, names, point, row, suite)
+        else:
+            cells[name] = _causal_cell(bounds[name], names, point, resampled[: len(names)], row)
+    return resampled[: len(names)], ranked, cells
+
+
+def _causal_cell(
+    bound: dict,
+    names: Sequence[str],
+    scores: Sequence[float],
+    samples: np.ndarray,
+    row: np.ndarray,
+) -> dict[str, Any]:
+    """The causal reference on one suite: its score, the best entry's (replicas aside)
+    distance below it, and the entries above it beyond chance, each with the paired 95 %
+    bootstrap interval of its score minus the reference's (``samples``: the entries'
+    resampled scores, ``row``: the reference's)."""
+    m = bound["metrics"]
+    shown = [k for k, n in enumerate(names) if replica_of(n) is None]
+    above = {}
+    for k in shown:
+        interval = percentile_interval(samples[k, :RESAMPLES] - row)
+        if interval[0] > 0.0:
+            above[names[k]] = interval
+    best = max(shown, key=lambda k: scores[k]) if shown else None
+    return {
+        "score": m["score"],
+        "ci95": percentile_interval(row),
+        "exact_set_accuracy": m["exact_set_accuracy"],
+        "jaccard": m["jaccard"],
+        "fault_recall": m["fault_recall"]["value"],
+        "false_alarms_per_episode": m["false_alarms_per_episode"],
+        "exact_by_kind": {k: v["value"] for k, v in m["exact_by_kind"].items()},
+        "best": None if best is None else names[best],
+        "distance": None if best is None else m["score"] - scores[best],
+        "above": above,
+    }
 
 
 def _tally(suite: Suite, entry: dict) -> SetTally:
