@@ -19,7 +19,10 @@ from collections.abc import Callable, Sequence
 from functools import partial
 
 from fdigym import cache
+from fdigym.agents.pretrained import replicas
 from fdigym.benchmarks.causal_limit import causal_thresholds
+from fdigym.benchmarks.causal_set_limit import causal_set_thresholds
+from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.suites import BOARD_SUITES, MULTI_BOARD_SUITES, Suite, builtin_suite
 from fdigym.benchmarks.workers import run_watched
@@ -27,25 +30,32 @@ from fdigym.benchmarks.workers import run_watched
 
 def _calibrate(spec: str | None, suite: Suite, progress: Callable | None = None) -> dict:
     """One entry's calibrations for ``suite``'s configuration (``None``: the causal
-    references')."""
+    references', the multi-fault track's on its suites)."""
     if spec is None:
-        causal_thresholds(suite)
+        (causal_set_thresholds if suite.env_id == MULTI_ENV_ID else causal_thresholds)(suite)
     else:
         make_isolator(spec, suite.env_kwargs).reset(1)
     return {"status": "ok", "used": sorted(cache.USED)}
 
 
 def ship(
-    specs: Sequence[str] = tuple(BUILTIN_ISOLATORS),
+    specs: Sequence[str] | None = None,
     suites: Sequence[str] = BOARD_SUITES,
     workers: int = 2,
     log: Callable[[str], None] = print,
 ) -> list[str]:
     """Compute the calibrations of ``specs`` and the references on ``suites``, and those of the
-    multi-fault track's own entries on its suites, and ship them: the file names written
-    into :data:`fdigym.cache.SHIPPED`."""
+    multi-fault track's own entries and causal references on its suites, and ship them: the
+    file names written into :data:`fdigym.cache.SHIPPED`. ``specs`` defaults to every
+    built-in entry and every shipped replica (the board runs them all)."""
+    if specs is None:
+        specs = [*BUILTIN_ISOLATORS, *replicas()]
     jobs = [(spec, builtin_suite(name)) for name in suites for spec in (*specs, None)]
-    jobs += [(spec, builtin_suite(name)) for name in MULTI_BOARD_SUITES for spec in SET_ISOLATORS]
+    jobs += [
+        (spec, builtin_suite(name))
+        for name in MULTI_BOARD_SUITES
+        for spec in (*SET_ISOLATORS, None)
+    ]
     used: set[str] = set()
     for k, entry in run_watched(
         [partial(_calibrate, spec, suite) for spec, suite in jobs], workers=workers
