@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMIT
+from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMIT, CAUSAL_SET_PROFILE
 from fdigym.benchmarks.cells import html_text, markdown_row, markdown_text, plain
 from fdigym.benchmarks.html_page import cell, page, sortable_table, svg_figure
 from fdigym.benchmarks.plots import curve_axes, entry_styles, new_figure, render
@@ -46,13 +46,14 @@ LIMIT_TEXT = (
     "the last fault's deadline and declares each at its fault's deadline: it knows more than "
     "any isolator, so no entry should score above it."
 )
-#: What the track's causal reference knows and does, for the page.
+#: What the track's causal references know and do, for the page.
 CAUSAL_TEXT = (
     f"{CAUSAL_SET_LIMIT} (not ranked) knows each fault's time profile and amplitude, not its "
     "onset or component, and reads the readings as they come: a bank of window-limited CUSUM "
     "tests at the false-alarm target names the first fault, whose template is then taken out "
     "of the innovations to test the second. It is what a causal isolator can reach, the line "
-    "the track's distance to the frontier is measured to."
+    f"the track's distance to the frontier is measured to; {CAUSAL_SET_PROFILE} is the same "
+    "with the amplitudes unknown (window-limited GLR tests)."
 )
 
 
@@ -71,8 +72,7 @@ def board_text(board: dict) -> str:
             f"{row['rank']:>4}  {plain(row['entry']) + mark:<24} {row['worst']['score']:>6.3f} "
             f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
         )
-    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
-        cells_of = board.get(key, {})
+    for name, cells_of in _references(board):
         if any("score" in cells_of.get(s, {}) for s in suites):
             cells = "  ".join(f"{_number(cells_of.get(s, {}).get('score')):>12}" for s in suites)
             lines.append(f"{'':>4}  {name + ' (reference)':<24} {'':>6} {'':>15}  {cells}")
@@ -108,7 +108,7 @@ def causal_lines(board: dict) -> list[str]:
     """Sentences on the causal reference: per suite the best entry's distance below it, where
     it failed, and the entries above it beyond their paired interval."""
     lines = []
-    for suite, found in board.get("causal", {}).items():
+    for suite, found in board.get("causal", {}).get(CAUSAL_SET_LIMIT, {}).items():
         if "failed" in found:
             lines.append(f"{CAUSAL_SET_LIMIT} on {suite} (not ranked) failed: {found['failed']}")
             continue
@@ -123,6 +123,11 @@ def causal_lines(board: dict) -> list[str]:
                 f"interval of the difference [{low:.3f}, {high:.3f}])"
             )
     return lines
+
+
+def _references(board: dict) -> list[tuple[str, dict]]:
+    """Each reference of the board and its cells by suite: the limit, then the causal ones."""
+    return [(SET_LIMIT, board.get("limit", {})), *board.get("causal", {}).items()]
 
 
 def write_track_report(board: dict, results: dict, out: str | Path) -> list[Path]:
@@ -206,8 +211,7 @@ def _markdown(board: dict) -> str:
             *[_number(row["suites"][s]["jaccard"]) for s in suites],
         ]
         lines.append(markdown_row(cells))
-    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
-        cells_of = board.get(key, {})
+    for name, cells_of in _references(board):
         if cells_of:
             scores = [_number(cells_of.get(s, {}).get("score")) for s in suites]
             scores += [_number(cells_of.get(s, {}).get("jaccard")) for s in suites]
@@ -248,8 +252,8 @@ def _suite_table(board: dict, suite: str) -> str:
             f"{_number(delays['first'], 2)} / {_number(delays['second'], 2)}",
         ]
         lines.append(markdown_row(cells))
-    for key, name in (("limit", SET_LIMIT), ("causal", CAUSAL_SET_LIMIT)):
-        limit = board.get(key, {}).get(suite, {})
+    for name, cells_of in _references(board):
+        limit = cells_of.get(suite, {})
         if "score" not in limit:
             continue
         cells = [
@@ -304,17 +308,17 @@ def _html(board: dict, svgs: dict[str, bytes]) -> str:
 
 
 def _limit_summary(board: dict) -> list[str]:
-    limits = board.get("limit", {})
-    scores = [
-        f"{s} {limits[s]['score']:.3f}" for s in board["suites"] if "score" in limits.get(s, {})
-    ]
-    head = [f"{SET_LIMIT} scores: {', '.join(scores)}. {LIMIT_TEXT}"] if scores else []
-    causal = board.get("causal", {})
-    found = [
-        f"{s} {causal[s]['score']:.3f}" for s in board["suites"] if "score" in causal.get(s, {})
-    ]
-    head += [f"{CAUSAL_SET_LIMIT} scores: {', '.join(found)}. {CAUSAL_TEXT}"] if found else []
-    return head + limit_lines(board) + causal_lines(board)
+    head = []
+    for name, cells_of in _references(board):
+        scores = [
+            f"{s} {cells_of[s]['score']:.3f}"
+            for s in board["suites"]
+            if "score" in cells_of.get(s, {})
+        ]
+        text = LIMIT_TEXT if name == SET_LIMIT else ""
+        head += [f"{name} scores: {', '.join(scores)}. {text}".strip()] if scores else []
+    text = [CAUSAL_TEXT] if board.get("causal") else []
+    return [*head, *text, *limit_lines(board), *causal_lines(board)]
 
 
 def deadline_figure(board: dict, results: dict) -> Figure:
@@ -335,7 +339,7 @@ def deadline_figure(board: dict, results: dict) -> Figure:
             ax.plot(
                 [deadline], [limit["score"]], "k*", ms=9, label=f"{SET_LIMIT} (at the deadline)"
             )
-        causal = board.get("causal", {}).get(suite, {})
+        causal = board.get("causal", {}).get(CAUSAL_SET_LIMIT, {}).get(suite, {})
         if "score" in causal:
             label = f"{CAUSAL_SET_LIMIT} (at the deadline)"
             ax.plot([deadline], [causal["score"]], "kP", ms=8, label=label)
@@ -377,7 +381,7 @@ def kinds_figure(board: dict, suite: str) -> Figure:
             linestyles="--",
             label=SET_LIMIT,
         )
-    causal = board.get("causal", {}).get(suite, {}).get("exact_by_kind")
+    causal = board.get("causal", {}).get(CAUSAL_SET_LIMIT, {}).get(suite, {}).get("exact_by_kind")
     if causal:
         ax.hlines(
             [causal.get(kind, np.nan) for kind in kinds],

@@ -7,9 +7,10 @@ Single-fault entries run through :class:`fdigym.isolation.DeclareOnce` (their fi
 declaration stands), so the board shows what an isolator built for one fault loses when a
 second one comes; entries that name sets (:data:`fdigym.benchmarks.registry.SET_ISOLATORS`,
 or any isolator with a true ``declares_sets``) run as they are. The track's references, its
-limit (:mod:`fdigym.benchmarks.set_limit`) and its causal reference
-(:mod:`fdigym.benchmarks.causal_set_limit`, the line the track's distance to the frontier is
-measured to), are computed per suite beside them and never ranked.
+limit (:mod:`fdigym.benchmarks.set_limit`) and its two causal references
+(:mod:`fdigym.benchmarks.causal_set_limit`; ``causal-set-limit`` is the line the track's
+distance to the frontier is measured to), are computed per suite beside them and never
+ranked.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fdigym import __version__
-from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMIT, causal_set_bound
+from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMITS, causal_set_bound
 from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.ranking import RESAMPLES, paired_resamples, percentile_interval, rank_groups
 from fdigym.benchmarks.records import machine_description
@@ -140,15 +141,17 @@ def _agree(a: Any, b: Any) -> bool:
 
 
 #: The track's references, the limit first: never ranked, each scored from its records.
-TRACK_REFERENCES = (SET_LIMIT, CAUSAL_SET_LIMIT)
+TRACK_REFERENCES = (SET_LIMIT, *CAUSAL_SET_LIMITS)
 
 
 def limit_task(suite: Suite, name: str, progress: Callable[[int], None] | None = None) -> dict:
     """The suite's reference ``name`` of :data:`TRACK_REFERENCES` (a worker's task; progress
     counted in engine-steps)."""
     steps = suite.config.max_steps
-    bound = {SET_LIMIT: set_limit_bound, CAUSAL_SET_LIMIT: causal_set_bound}[name]
-    return bound(suite, None if progress is None else lambda n: progress(n * steps))
+    told = None if progress is None else lambda n: progress(n * steps)
+    if name == SET_LIMIT:
+        return set_limit_bound(suite, told)
+    return causal_set_bound(suite, name, told)
 
 
 #: Kinds of the track's tasks: an entry on a suite, a suite's limit, and the check of a
@@ -367,7 +370,7 @@ def track_board(results: dict, suites: Sequence[Suite]) -> dict:
         "rows": rows,
         "failed": {s: f for s, f in failed.items() if f},
         "limit": references[SET_LIMIT],
-        "causal": references[CAUSAL_SET_LIMIT],
+        "causal": {n: references[n] for n in CAUSAL_SET_LIMITS},
     }
 
 
@@ -406,7 +409,7 @@ def _causal_cell(
     samples: np.ndarray,
     row: np.ndarray,
 ) -> dict[str, Any]:
-    """The causal reference on one suite: its score, the best entry's (replicas aside)
+    """A causal reference on one suite: its score, the best entry's (replicas aside)
     distance below it, and the entries above it beyond chance, each with the paired 95 %
     bootstrap interval of its score minus the reference's (``samples``: the entries'
     resampled scores, ``row``: the reference's)."""

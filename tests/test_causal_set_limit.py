@@ -1,6 +1,6 @@
-"""The multi-fault track's causal reference: ``causal-limit``'s tests over sets of faults
-(the first fault named, its template taken out, the second tested), scored with the track's
-rule, and the track board's distance to it."""
+"""The multi-fault track's causal references: the single-fault board's causal tests over sets
+of faults (the first fault named, its signature taken out, the second tested), scored with the
+track's rule, and the track board's distance to the frontier."""
 
 from dataclasses import replace
 
@@ -10,7 +10,9 @@ import pytest
 from fdigym.benchmarks import causal_set_limit
 from fdigym.benchmarks.causal_set_limit import (
     CAUSAL_SET_LIMIT,
-    _declarations,
+    CAUSAL_SET_LIMITS,
+    CAUSAL_SET_PROFILE,
+    _Batch,
     causal_set_bound,
     onset_estimate,
 )
@@ -35,8 +37,9 @@ def test_the_onset_estimate_maximizes_the_log_likelihood_ratio_within_the_window
             )
             for tau in range(max(0, t - 8), t + 1)
         }
-        assert onset_estimate(template, eps, t) == max(values, key=lambda k: values[k])
-    assert onset_estimate(template, eps, 28) == 20
+        assert onset_estimate(template, eps, t, True) == max(values, key=lambda k: values[k])
+    assert onset_estimate(template, eps, 28, True) == 20
+    assert onset_estimate(template, eps, 28, False) == 20
 
 
 def _pair_suite() -> Suite:
@@ -53,34 +56,40 @@ def _pair_suite() -> Suite:
     return Suite("pairs", kwargs, episodes, env_id=builtin_suite("multi/dev").env_id)
 
 
-def test_the_causal_set_limit_names_both_faults_of_a_pair_each_after_its_onset():
-    suite = _pair_suite()
+def _named(suite: Suite, name: str, threshold: float = 30.0, margin: float = 5.0) -> list[dict]:
+    """Per episode of ``suite``, rule ``name``'s declarations (component: time)."""
     config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
-    at = _declarations(suite, config, suite.episodes, 30.0, 5.0) * config.dt
-    named = [{COMPONENTS[c]: float(t) for c, t in enumerate(row) if np.isfinite(t)} for row in at]
+    found = _Batch.of(suite, config, suite.episodes, name)
+    at = found.declarations([threshold], [margin])[0][0] * config.dt
+    return [{COMPONENTS[c]: float(t) for c, t in enumerate(row) if np.isfinite(t)} for row in at]
+
+
+@pytest.mark.parametrize("name", CAUSAL_SET_LIMITS)
+def test_each_causal_set_rule_names_both_faults_of_a_pair_each_after_its_onset(name):
+    named = _named(_pair_suite(), name)
     assert set(named[0]) == {"A8", "PS3"}
     assert 2.0 <= named[0]["A8"] < 6.0 <= named[0]["PS3"] <= 11.0  # each from its own onset
     assert set(named[1]) == {"A8", "N2"} and min(named[1].values()) >= 2.0
-    assert named[1]["A8"] != named[1]["N2"]  # one declaration a sample, the second after
+    assert named[1]["A8"] != named[1]["N2"]  # the second from the sample after the first
     assert set(named[2]) == {"A8"}
     assert named[3] == {}
 
 
-def test_a_higher_threshold_declares_later_and_never_more(monkeypatch):
+@pytest.mark.parametrize("name", CAUSAL_SET_LIMITS)
+def test_a_declaration_does_not_depend_on_later_readings(name):
     suite = _pair_suite()
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
-    low = _declarations(suite, config, suite.episodes, 30.0, 5.0)
-    high = _declarations(suite, config, suite.episodes, 200.0, 5.0)
-    assert np.all(np.isnan(high) | (high >= np.nan_to_num(low, nan=np.inf)))
-    assert np.isfinite(high).sum() <= np.isfinite(low).sum()
+    short = replace(suite, env_kwargs={**suite.env_kwargs, "episode_seconds": 7.0})
+    for whole, cut in zip(_named(suite, name), _named(short, name), strict=True):
+        assert cut == {c: t for c, t in whole.items() if t <= 7.0}
 
 
 def test_the_bound_is_scored_with_the_tracks_rule_at_its_calibrated_threshold(monkeypatch):
     monkeypatch.setattr(causal_set_limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
     suite = _pair_suite()
-    bound = causal_set_bound(suite)
-    assert bound["status"] == "bound" and bound["name"] == CAUSAL_SET_LIMIT
-    assert bound["margin"] == causal_set_limit.MARGIN and bound["threshold"] > 0.0
+    bound = causal_set_bound(suite, CAUSAL_SET_PROFILE)
+    assert bound["status"] == "bound" and bound["name"] == CAUSAL_SET_PROFILE
+    assert bound["margin"] == causal_set_limit.MARGIN[CAUSAL_SET_PROFILE]
+    assert bound["threshold"] > 0.0
     declared = np.array([[np.nan if t is None else t for t in row] for row in bound["declared_at"]])
     expected = set_metrics(
         [e.faults for e in suite.episodes],
@@ -122,7 +131,7 @@ def test_the_track_board_measures_the_distance_to_the_causal_reference():
         }
     }
     board = track_board(results, [paper])
-    cell = board["causal"][paper.name]
+    cell = board["causal"][CAUSAL_SET_LIMIT][paper.name]
     assert cell["score"] == 0.25 and cell["best"] == "perfect"
     assert cell["distance"] == pytest.approx(-0.75)
     assert list(cell["above"]) == ["perfect"]  # exact on a designed suite: no interval to cross
@@ -136,7 +145,7 @@ def test_no_entry_of_the_shipped_track_scores_above_the_causal_reference():
     suites = track_suites(list(shipped["suites"]))
     board = track_board(shipped["suites"], suites)
     for suite in suites:
-        cell = board["causal"][suite.name]
+        cell = board["causal"][CAUSAL_SET_LIMIT][suite.name]
         print(
             f"{suite.name}: {CAUSAL_SET_LIMIT} {cell['score']:.3f}, best entry {cell['best']} "
             f"{cell['distance']:.3f} below it"
