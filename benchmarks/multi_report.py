@@ -371,26 +371,21 @@ def kinds_figure(board: dict, suite: str) -> Figure:
             label=row["entry"],
             color=styles[row["entry"]]["color"],
         )
-    limit = board.get("limit", {}).get(suite, {}).get("exact_by_kind")
-    if limit:
-        ax.hlines(
-            [limit.get(kind, np.nan) for kind in kinds],
-            np.arange(len(kinds)) - width / 2,
-            np.arange(len(kinds)) + 0.8 - width / 2,
-            colors="black",
-            linestyles="--",
-            label=SET_LIMIT,
-        )
-    causal = board.get("causal", {}).get(CAUSAL_SET_LIMIT, {}).get(suite, {}).get("exact_by_kind")
-    if causal:
-        ax.hlines(
-            [causal.get(kind, np.nan) for kind in kinds],
-            np.arange(len(kinds)) - width / 2,
-            np.arange(len(kinds)) + 0.8 - width / 2,
-            colors="black",
-            linestyles=":",
-            label=CAUSAL_SET_LIMIT,
-        )
+    causal = board.get("causal", {}).get(CAUSAL_SET_LIMIT, {})
+    for name, cells, style in (
+        (SET_LIMIT, board.get("limit", {}), "--"),
+        (CAUSAL_SET_LIMIT, causal, ":"),
+    ):
+        by_kind = cells.get(suite, {}).get("exact_by_kind")
+        if by_kind:
+            ax.hlines(
+                [by_kind.get(kind, np.nan) for kind in kinds],
+                np.arange(len(kinds)) - width / 2,
+                np.arange(len(kinds)) + 0.8 - width / 2,
+                colors="black",
+                linestyles=style,
+                label=name,
+            )
     ax.set_xticks(np.arange(len(kinds)) + 0.4 - width / 2, kinds)
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("exact-set accuracy at the deadline")

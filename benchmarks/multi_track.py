@@ -422,16 +422,23 @@ def _causal_cell(
             above[names[k]] = interval
     best = max(shown, key=lambda k: scores[k]) if shown else None
     return {
-        "score": m["score"],
-        "ci95": percentile_interval(row),
-        "exact_set_accuracy": m["exact_set_accuracy"],
-        "jaccard": m["jaccard"],
-        "fault_recall": m["fault_recall"]["value"],
-        "false_alarms_per_episode": m["false_alarms_per_episode"],
-        "exact_by_kind": {k: v["value"] for k, v in m["exact_by_kind"].items()},
+        **_reference_summary(m, row),
         "best": None if best is None else names[best],
         "distance": None if best is None else m["score"] - scores[best],
         "above": above,
+    }
+
+
+def _reference_summary(metrics: dict, samples: np.ndarray) -> dict[str, Any]:
+    """A reference's cell on one suite from its set metrics and its resampled scores."""
+    return {
+        "score": metrics["score"],
+        "ci95": percentile_interval(samples),
+        "exact_set_accuracy": metrics["exact_set_accuracy"],
+        "jaccard": metrics["jaccard"],
+        "fault_recall": metrics["fault_recall"]["value"],
+        "false_alarms_per_episode": metrics["false_alarms_per_episode"],
+        "exact_by_kind": {k: v["value"] for k, v in metrics["exact_by_kind"].items()},
     }
 
 
@@ -457,13 +464,7 @@ def _limit_cell(
     confident = np.array([(o or 0.0) >= np.log(TIE_ODDS) for o in bound["log_odds"]])
     beaten = {n: e & ~exact[-1] for n, e in zip(names, exact, strict=False)}
     return {
-        "score": m["score"],
-        "ci95": percentile_interval(samples),
-        "exact_set_accuracy": m["exact_set_accuracy"],
-        "jaccard": m["jaccard"],
-        "fault_recall": m["fault_recall"]["value"],
-        "false_alarms_per_episode": m["false_alarms_per_episode"],
-        "exact_by_kind": {k: v["value"] for k, v in m["exact_by_kind"].items()},
+        **_reference_summary(m, samples),
         "above": [n for n, x in zip(names, scores, strict=True) if x > m["score"] + 1e-12],
         "beaten_episodes": {n: int(b.sum()) for n, b in beaten.items() if b.any()},
         "confidently_beaten": {

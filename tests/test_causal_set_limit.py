@@ -23,6 +23,7 @@ from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.isolation import FALSE_ALARMS
 from fdigym.metrics import set_metrics
+from tests.test_set_limit import declared_one_second_after_onset, entry_of
 
 
 def test_the_onset_estimate_maximizes_the_log_likelihood_ratio_within_the_window():
@@ -101,31 +102,17 @@ def test_the_bound_is_scored_with_the_tracks_rule_at_its_calibrated_threshold(mo
     assert bound["metrics"]["score"] == expected["score"]
 
 
-def _entry(suite, declared_at, name="x"):
-    return {
-        "status": "ok",
-        "name": name,
-        "about": {"family": "test"},
-        "adapter": False,
-        "declared_at": np.where(np.isnan(declared_at), None, declared_at).tolist(),
-        "metrics": set_metrics([e.faults for e in suite.episodes], declared_at),
-    }
-
-
 def test_the_track_board_measures_the_distance_to_the_causal_reference():
     paper = builtin_suite("multi/paper")
-    truth = np.full((len(paper.episodes), len(COMPONENTS)), np.nan)
-    for i, e in enumerate(paper.episodes):
-        for f in e.faults:
-            truth[i, COMPONENTS.index(f.component)] = f.onset + 1.0
+    truth = declared_one_second_after_onset(paper)
     silent = np.full_like(truth, np.nan)
-    reference = {**_entry(paper, silent), "status": "bound", "name": CAUSAL_SET_LIMIT}
+    reference = {**entry_of(paper, silent), "status": "bound", "name": CAUSAL_SET_LIMIT}
     results = {
         paper.name: {
             "isolators": {
-                "perfect": _entry(paper, truth),
-                "silent": _entry(paper, silent),
-                "perfect@seed1": _entry(paper, truth),
+                "perfect": entry_of(paper, truth),
+                "silent": entry_of(paper, silent),
+                "perfect@seed1": entry_of(paper, truth),
             },
             "bounds": {CAUSAL_SET_LIMIT: reference},
         }

@@ -43,7 +43,17 @@ def test_a_noisy_stuck_sensor_is_assigned_only_where_its_reading_holds():
     assert bound["metrics"]["exact_set_accuracy"] == 1.0
 
 
-def _entry(suite, declared_at):
+def declared_one_second_after_onset(suite):
+    """Declaration times ``(episodes, 6)`` naming every fault 1 s after its onset."""
+    truth = np.full((len(suite.episodes), len(COMPONENTS)), np.nan)
+    for i, e in enumerate(suite.episodes):
+        for f in e.faults:
+            truth[i, COMPONENTS.index(f.component)] = f.onset + 1.0
+    return truth
+
+
+def entry_of(suite, declared_at):
+    """A track entry's results from its declaration times."""
     faults = [e.faults for e in suite.episodes]
     return {
         "status": "ok",
@@ -57,15 +67,12 @@ def _entry(suite, declared_at):
 
 def test_the_track_board_says_where_the_limit_does_not_bound():
     paper = builtin_suite("multi/paper")
-    truth = np.full((len(paper.episodes), len(COMPONENTS)), np.nan)
-    for i, e in enumerate(paper.episodes):
-        for f in e.faults:
-            truth[i, COMPONENTS.index(f.component)] = f.onset + 1.0
+    truth = declared_one_second_after_onset(paper)
     silent = np.full_like(truth, np.nan)
-    blind = {**_entry(paper, silent), "status": "bound", "log_odds": [10.0] * 20 + [None]}
+    blind = {**entry_of(paper, silent), "status": "bound", "log_odds": [10.0] * 20 + [None]}
     results = {
         paper.name: {
-            "isolators": {"perfect": _entry(paper, truth), "silent": _entry(paper, silent)},
+            "isolators": {"perfect": entry_of(paper, truth), "silent": entry_of(paper, silent)},
             "bounds": {SET_LIMIT: blind},
         }
     }
