@@ -38,6 +38,8 @@ FIGURES = {
     "multi_delays": "Median delay of a pair's first and second isolated fault, on multi/test.",
 }
 PAIR_KINDS = [k.value for k in SetKind]
+#: The width of the text board's entry column (the longest built-in name with its mark).
+ENTRY_WIDTH = 36
 #: What the track's limit knows and does, for the page.
 LIMIT_TEXT = (
     f"{SET_LIMIT} (not ranked) knows each fault's time profile (shape, onset, ramp time, "
@@ -60,7 +62,7 @@ CAUSAL_TEXT = (
 def board_text(board: dict) -> str:
     """The track's board as plain text (the command line prints it)."""
     suites = board["suites"]
-    head = f"{'rank':>4}  {'entry':<24} {'worst':>6} {'95 % CI':>15}  " + "  ".join(
+    head = f"{'rank':>4}  {'entry':<{ENTRY_WIDTH}} {'worst':>6} {'95 % CI':>15}  " + "  ".join(
         f"{s:>12}" for s in suites
     )
     lines = ["multi-fault track: " + board["rule"], head]
@@ -69,13 +71,15 @@ def board_text(board: dict) -> str:
         mark = " (adapter)" if row["adapter"] else ""
         cells = "  ".join(f"{row['suites'][s]['score']:>12.3f}" for s in suites)
         lines.append(
-            f"{row['rank']:>4}  {plain(row['entry']) + mark:<24} {row['worst']['score']:>6.3f} "
+            f"{row['rank']:>4}  {plain(row['entry']) + mark:<{ENTRY_WIDTH}} "
+            f"{row['worst']['score']:>6.3f} "
             f"[{ci[0]:.3f}, {ci[1]:.3f}]  {cells}"
         )
     for name, cells_of in _references(board):
         if any("score" in cells_of.get(s, {}) for s in suites):
             cells = "  ".join(f"{_number(cells_of.get(s, {}).get('score')):>12}" for s in suites)
-            lines.append(f"{'':>4}  {name + ' (reference)':<24} {'':>6} {'':>15}  {cells}")
+            label = f"{name} (reference)"
+            lines.append(f"{'':>4}  {label:<{ENTRY_WIDTH}} {'':>6} {'':>15}  {cells}")
     lines += [plain(line) for line in limit_lines(board) + causal_lines(board)]
     for suite, failed in board["failed"].items():
         for name, error in failed.items():
@@ -113,9 +117,10 @@ def causal_lines(board: dict) -> list[str]:
             lines.append(f"{CAUSAL_SET_LIMIT} on {suite} (not ranked) failed: {found['failed']}")
             continue
         if found["best"] is not None:
+            side = "below" if found["distance"] >= 0.0 else "above"
             lines.append(
-                f"{suite}: the best entry, {found['best']}, is {found['distance']:.3f} below "
-                f"{CAUSAL_SET_LIMIT} ({found['score']:.3f})"
+                f"{suite}: the best entry, {found['best']}, is {abs(found['distance']):.3f} "
+                f"{side} {CAUSAL_SET_LIMIT} ({found['score']:.3f})"
             )
         for name, (low, high) in found["above"].items():
             lines.append(
