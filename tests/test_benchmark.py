@@ -327,7 +327,16 @@ def test_bench_without_suite_runs_the_board(tmp_path, monkeypatch, capsys):
         lambda name: suites.Suite(real(name).name, real(name).env_kwargs, small[name]),
     )
     out = tmp_path / "board"
-    assert main(["bench", "--isolator", "gps-direction", "--out", str(out), "--no-progress"]) == 0
+    args = [
+        "bench",
+        "--isolator",
+        "gps-direction",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-bounds",
+    ]
+    assert main(args) == 0
     assert "board of 2 suites" in capsys.readouterr().out
     assert (out / "standard-test" / "results.json").is_file()
     assert (out / "nominal" / "leaderboard.html").is_file()

@@ -848,7 +848,7 @@ def test_a_single_valued_flag_given_twice_is_refused(argv, capsys):
 def test_results_files_are_written_compactly(tmp_path):
     run_tiny(tmp_path, "_plugin_isolators:AlwaysWatch")
     text = (tmp_path / "r" / "results.json").read_text()
-    assert "\n" not in text.strip() and ", " not in text[:2000]
+    assert text.strip() == json.dumps(json.loads(text), separators=(",", ":"))
 
 
 def test_a_family_given_as_its_string_is_taken_and_another_refused():
