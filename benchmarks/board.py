@@ -38,6 +38,7 @@ from fdigym.benchmarks.report import (
     lower_end,
     number_or_zero,
     resolution_line,
+    run_description,
 )
 from fdigym.benchmarks.scoring import usable_bound
 from fdigym.benchmarks.seeds import MIN_SEEDS_FOR_INTERVAL, replica_of, seed_rows
@@ -403,12 +404,7 @@ def run_line(per_suite: dict[str, dict]) -> str:
     results (each distinct one named)."""
     seen = []
     for results in per_suite.values():
-        machine = results.get("machine") or {}
-        text = (
-            f"fdigym {results.get('fdigym_version', '?')}, commit "
-            f"{results.get('commit') or 'unknown'}, machine {machine.get('cpu', 'unknown')} "
-            f"({machine.get('cores', '?')} cores)"
-        )
+        text = run_description(results)
         if text not in seen:
             seen.append(text)
     return "Made with " + "; ".join(seen) + "."

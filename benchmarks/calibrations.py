@@ -21,7 +21,7 @@ from functools import partial
 from fdigym import cache
 from fdigym.agents.pretrained import replicas
 from fdigym.benchmarks.causal_limit import causal_thresholds
-from fdigym.benchmarks.causal_set_limit import causal_set_thresholds
+from fdigym.benchmarks.causal_set_limit import CAUSAL_SET_LIMITS, causal_set_thresholds
 from fdigym.benchmarks.formats import MULTI_ENV_ID
 from fdigym.benchmarks.registry import BUILTIN_ISOLATORS, SET_ISOLATORS, make_isolator
 from fdigym.benchmarks.suites import BOARD_SUITES, MULTI_BOARD_SUITES, Suite, builtin_suite
@@ -31,8 +31,11 @@ from fdigym.benchmarks.workers import run_watched
 def _calibrate(spec: str | None, suite: Suite, progress: Callable | None = None) -> dict:
     """One entry's calibrations for ``suite``'s configuration (``None``: the causal
     references', the multi-fault track's on its suites)."""
-    if spec is None:
-        (causal_set_thresholds if suite.env_id == MULTI_ENV_ID else causal_thresholds)(suite)
+    if spec is None and suite.env_id == MULTI_ENV_ID:
+        for name in CAUSAL_SET_LIMITS:
+            causal_set_thresholds(suite, [name])
+    elif spec is None:
+        causal_thresholds(suite)
     else:
         make_isolator(spec, suite.env_kwargs).reset(1)
     return {"status": "ok", "used": sorted(cache.USED)}

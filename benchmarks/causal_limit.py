@@ -165,32 +165,43 @@ def causal_thresholds(suite: Suite) -> dict[str, float]:
     """Each rule's level of the largest ``G_c`` that fault-free engines of the suite's
     configuration pass at the rate :data:`fdigym.isolation.FALSE_ALARMS` states, each engine
     tested on a decoy profile of ``suite``'s faults."""
+
+    def peaks(config: EnvConfig, engines: Sequence[Episode]) -> dict[str, np.ndarray]:
+        evidence = gather(suite, config, engines)
+        return {n: np.max(evidence.statistics[n], axis=(1, 2)) for n in CAUSAL_LIMITS}
+
+    return fault_free_levels(suite, CAUSAL_LIMITS, peaks, limits_code_digest(__name__))
+
+
+def fault_free_levels(
+    suite: Suite,
+    names: Sequence[str],
+    peaks: Callable[[EnvConfig, Sequence[Episode]], dict[str, np.ndarray]],
+    code: str,
+) -> dict[str, float]:
+    """Each rule of ``names``: the level its peak statistic on fault-free engines of the
+    suite's configuration passes at the rate :data:`fdigym.isolation.FALSE_ALARMS` states,
+    on its calibration engines in batches (``peaks(config, engines)``: each rule's peak per
+    engine), cached under the configuration, the deadline, the specification, the suite's
+    decoy profiles and ``code`` (the digest of the code that computes them)."""
     env_kwargs = suite.env_kwargs
 
     def calibrate() -> list[float]:
         config = EnvConfig.from_kwargs(**{**env_kwargs, "obs_mode": "raw"})
         quiet = EnvConfig.from_kwargs(**FALSE_ALARMS.fault_free_kwargs(env_kwargs))
-        peaks: dict[str, list[float]] = {n: [] for n in CAUSAL_LIMITS}
+        found: dict[str, list[float]] = {n: [] for n in names}
         seeds, options = FALSE_ALARMS.calibration_engines()
         engines = [Episode.resolve(quiet, s, o) for s, o in zip(seeds, options, strict=True)]
         batch = batch_size(config)
         for start in range(0, len(engines), batch):
-            evidence = gather(suite, config, engines[start : start + batch])
-            for name in CAUSAL_LIMITS:
-                peaks[name] += np.max(evidence.statistics[name], axis=(1, 2)).tolist()
-        return [float(FALSE_ALARMS.threshold(np.array(peaks[n]))) for n in CAUSAL_LIMITS]
+            for name, values in peaks(config, engines[start : start + batch]).items():
+                found[name] += values.tolist()
+        return [float(FALSE_ALARMS.threshold(np.array(found[n]))) for n in names]
 
     pool = [f.to_dict() for f in decoy_pool(suite)]
-    key = [
-        "causal-limit",
-        env_kwargs,
-        suite.deadline_s,
-        FALSE_ALARMS.key(),
-        pool,
-        limits_code_digest(__name__),
-    ]
+    key = [list(names), env_kwargs, suite.deadline_s, FALSE_ALARMS.key(), pool, code]
     levels = calibrated(key, calibrate, bounds=(0.0, LOG_LIKELIHOOD_CEILING))
-    return dict(zip(CAUSAL_LIMITS, (float(x) for x in levels), strict=True))
+    return dict(zip(names, (float(x) for x in levels), strict=True))
 
 
 def batch_size(config: EnvConfig) -> int:
@@ -212,7 +223,7 @@ def gather(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> Evid
         **{**suite.env_kwargs, "obs_mode": "raw"},
     ).astype(float)
     profiles = [e.faults[0] if e.faults else decoy_fault(suite, e.seed) for e in episodes]
-    known = _known_templates(episodes, profiles, config, suite.env_kwargs, window)
+    known = known_templates(episodes, profiles, config, suite.env_kwargs, window)
     samples = readings.shape[1]
     statistics = {n: np.zeros((len(episodes), len(COMPONENTS), samples)) for n in CAUSAL_LIMITS}
     proof = np.full((len(episodes), len(COMPONENTS)), -1, dtype=np.int64)
@@ -228,7 +239,7 @@ def gather(suite: Suite, config: EnvConfig, episodes: Sequence[Episode]) -> Evid
         scan(known[i], eps, True, statistics[KNOWN][i])
         scan(unit, eps, False, statistics[PROFILE][i])
         if fault.shape in REPLACING:
-            proof[i] = _proofs(readings[i], fault.shape, config)
+            proof[i] = proofs(readings[i], fault.shape, config)
     return Evidence(statistics, proof)
 
 
@@ -236,7 +247,7 @@ def _at(fault: Fault, onset: float) -> Fault:
     return replace(fault, onset=onset)
 
 
-def _proofs(readings: np.ndarray, shape: str, config: EnvConfig) -> np.ndarray:
+def proofs(readings: np.ndarray, shape: str, config: EnvConfig) -> np.ndarray:
     """Per component, the first sample at which a noisy sensor's readings prove it ``shape``
     (two equal consecutive readings, at the dead value for ``dead``); -1 elsewhere."""
     out = np.full(len(COMPONENTS), -1, dtype=np.int64)
@@ -252,7 +263,7 @@ def _proofs(readings: np.ndarray, shape: str, config: EnvConfig) -> np.ndarray:
     return out
 
 
-def _known_templates(
+def known_templates(
     episodes: Sequence[Episode],
     profiles: Sequence[Fault],
     config: EnvConfig,

@@ -43,16 +43,16 @@ from fdigym._jit import compiled
 from fdigym.benchmarks.causal_limit import (
     TEMPLATE_ONSET_S,
     Evidence,
-    _known_templates,
-    _proofs,
     batch_size,
     decide,
+    fault_free_levels,
+    known_templates,
+    proofs,
     scan,
 )
 from fdigym.benchmarks.limit import (
     AMPLITUDE,
     decoy_fault,
-    decoy_pool,
     episode_design,
     hypothesis_fault,
     limits_code_digest,
@@ -66,7 +66,6 @@ from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import fault_free_readings, signatures, whitened_innovations
 from fdigym.faults import Fault
-from fdigym.isolation import FALSE_ALARMS, LOG_LIKELIHOOD_CEILING, calibrated
 from fdigym.metrics import last_sample_within, set_metrics
 
 #: The known-amplitude and the profile-known rule; the first is the track's frontier.
@@ -91,7 +90,7 @@ def causal_set_bound(
     begin = time.perf_counter()
     config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
     margin = MARGIN[name] if margin is None else margin
-    threshold = causal_set_thresholds(suite)[name]
+    threshold = causal_set_thresholds(suite, [name])[name]
     samples = []
     for part in _batches(suite, config):
         found = _Batch.of(suite, config, part, name)
@@ -111,37 +110,21 @@ def causal_set_bound(
     }
 
 
-def causal_set_thresholds(suite: Suite) -> dict[str, float]:
-    """Each rule's level of its largest statistic that fault-free engines of the suite's
-    configuration pass at the rate :data:`fdigym.isolation.FALSE_ALARMS` states, each engine
-    tested on a decoy profile of ``suite``'s faults."""
-    env_kwargs = suite.env_kwargs
+def causal_set_thresholds(suite: Suite, names: Sequence[str]) -> dict[str, float]:
+    """Each rule of ``names``: the level of its largest statistic that fault-free engines of
+    the suite's configuration pass at the rate :data:`fdigym.isolation.FALSE_ALARMS` states,
+    each engine tested on a decoy profile of ``suite``'s faults (each rule's bound runs as a
+    task of its own and calibrates only its own rule)."""
 
-    def calibrate() -> list[float]:
-        config = EnvConfig.from_kwargs(**{**env_kwargs, "obs_mode": "raw"})
-        quiet = EnvConfig.from_kwargs(**FALSE_ALARMS.fault_free_kwargs(env_kwargs))
-        seeds, options = FALSE_ALARMS.calibration_engines()
-        engines = [Episode.resolve(quiet, s, o) for s, o in zip(seeds, options, strict=True)]
-        peaks: dict[str, list[float]] = {n: [] for n in CAUSAL_SET_LIMITS}
-        batch = batch_size(config)
-        for start in range(0, len(engines), batch):
-            part = engines[start : start + batch]
-            for name in CAUSAL_SET_LIMITS:
-                stage = _Batch.of(suite, config, part, name).first_stage()
-                peaks[name] += np.max(stage.evidence.statistics[name], axis=(1, 2)).tolist()
-        return [float(FALSE_ALARMS.threshold(np.array(peaks[n]))) for n in CAUSAL_SET_LIMITS]
+    def peaks(config: EnvConfig, engines: Sequence[Episode]) -> dict[str, np.ndarray]:
+        found = {}
+        for name in names:
+            stage = _Batch.of(suite, config, engines, name).first_stage()
+            found[name] = np.max(stage.evidence.statistics[name], axis=(1, 2))
+        return found
 
-    pool = [f.to_dict() for f in decoy_pool(suite)]
-    key = [
-        "causal-set-limit",
-        env_kwargs,
-        suite.deadline_s,
-        FALSE_ALARMS.key(),
-        pool,
-        limits_code_digest(__name__, "fdigym.benchmarks.causal_limit"),
-    ]
-    levels = calibrated(key, calibrate, bounds=(0.0, LOG_LIKELIHOOD_CEILING))
-    return dict(zip(CAUSAL_SET_LIMITS, (float(x) for x in levels), strict=True))
+    code = limits_code_digest(__name__, "fdigym.benchmarks.causal_limit")
+    return fault_free_levels(suite, tuple(names), peaks, code)
 
 
 @dataclass
@@ -158,7 +141,8 @@ class _Batch:
     """A batch of episodes as rule ``name`` sees them: the profiles it knows of each
     (:func:`_profiles`), the readings and their whitened innovations ``(episodes, samples,
     3)``, and per profile (by onset) every component's signature of it from its onset to the
-    end of the episode ``(episodes, 6, length, 3)``."""
+    end of the episode ``(episodes, 6, length, 3)``; the second profile's only for the pairs
+    (zeros elsewhere)."""
 
     name: str
     config: EnvConfig
@@ -186,10 +170,13 @@ class _Batch:
             design = episode_design(e.operating_point, e.deterioration, config)
             trims.append(fault_free_readings(e.operating_point, e.deterioration, config.loop))
             eps.append(whitened_innovations(design, y - trims[-1]))
-        templates = []
-        for k in range(max(len(p) for p in profiles)):
-            faults = [p[min(k, len(p) - 1)] for p in profiles]
-            templates.append(_signatures(suite, config, episodes, faults, name))
+        templates = [_signatures(suite, config, episodes, [p[0] for p in profiles], name)]
+        second = [i for i, p in enumerate(profiles) if len(p) > 1]
+        if second:  # only the pairs have a second profile to simulate
+            templates.append(np.zeros_like(templates[0]))
+            faults = [profiles[i][1] for i in second]
+            picked = [episodes[i] for i in second]
+            templates[1][second] = _signatures(suite, config, picked, faults, name)
         window = last_sample_within(0.0, suite.deadline_s, config.dt) + 1
         return cls(
             name,
@@ -225,7 +212,7 @@ class _Batch:
                 leader[i] = np.where(better, k, leader[i])
                 g[i] = np.maximum(g[i], out)
                 if fault.shape in REPLACING:
-                    found = _proofs(self.readings[i], fault.shape, self.config)
+                    found = proofs(self.readings[i], fault.shape, self.config)
                     earlier = (found >= 0) & ((proof[i] < 0) | (found < proof[i]))
                     proof[i] = np.where(earlier, found, proof[i])
                     leader[i] = np.where(earlier, k, leader[i])
@@ -289,7 +276,7 @@ class _Batch:
             episodes = [self.episodes[pairs[n][0]] for n, _, _ in refit]
             faults = [f for _, _, f in refit]
             length = self.templates[0].shape[2]
-            sims = _known_templates(episodes, faults, self.config, self.env_kwargs, length)
+            sims = known_templates(episodes, faults, self.config, self.env_kwargs, length)
             for (n, tau, _), sim in zip(refit, sims, strict=True):
                 span = min(length, len(out[n]) - tau)
                 out[n][:] = 0.0
@@ -313,7 +300,7 @@ class _Batch:
         proof = np.full(len(COMPONENTS), -1, dtype=np.int64)
         fault = self.profiles[i][1 - k1]
         if fault.shape in REPLACING:
-            proof = _proofs(self.readings[i], fault.shape, self.config)
+            proof = proofs(self.readings[i], fault.shape, self.config)
             proof = np.where(proof >= 0, np.maximum(proof, t1 + 1), -1)
             proof[c1] = -1
         return Evidence({self.name: out[None]}, proof[None])
@@ -346,14 +333,12 @@ def _signatures(
     start = round(TEMPLATE_ONSET_S / dt)
     length = config.max_steps + 1 - start
     if name == CAUSAL_SET_LIMIT:
-        return _known_templates(episodes, faults, config, suite.env_kwargs, length)
+        return known_templates(episodes, faults, config, suite.env_kwargs, length)
     out = np.zeros((len(episodes), len(COMPONENTS), length, 3))
     dead = [k for k, f in enumerate(faults) if f.shape == "dead"]
     if dead:
         picked = [episodes[k] for k in dead]
-        known = _known_templates(
-            picked, [faults[k] for k in dead], config, suite.env_kwargs, length
-        )
+        known = known_templates(picked, [faults[k] for k in dead], config, suite.env_kwargs, length)
         out[dead] = known
     for k, (e, fault) in enumerate(zip(episodes, faults, strict=True)):
         if fault.shape != "dead":
@@ -442,9 +427,9 @@ def margin_table(suite: Suite | None = None, margins: Sequence[float] = MARGINS)
     of ``margins``: ``{rule: {margin: score}}``, the evidence of stage 1 computed once."""
     suite = builtin_suite("multi/dev") if suite is None else suite
     config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
-    thresholds = causal_set_thresholds(suite)
     table = {}
     for name in CAUSAL_SET_LIMITS:
+        thresholds = causal_set_thresholds(suite, [name])
         found = [
             _Batch.of(suite, config, part, name).declarations([thresholds[name]], margins)[0]
             for part in _batches(suite, config)

@@ -9,7 +9,7 @@ worst of an entry's per-suite scores (:mod:`fdigym.benchmarks.board`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -342,6 +342,16 @@ def _markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def run_description(results: Mapping) -> str:
+    """What made a suite's results: fdigym's version, the commit and the machine."""
+    machine = results.get("machine") or {}
+    return (
+        f"fdigym {results.get('fdigym_version', '?')}, commit "
+        f"{results.get('commit') or 'unknown'}, machine {machine.get('cpu', 'unknown')} "
+        f"({machine.get('cores', '?')} cores)"
+    )
+
+
 def write_report(
     results: dict, out_dir: str | Path, suite_episodes: Sequence[Episode] | None = None
 ) -> list[Path]:
@@ -355,12 +365,10 @@ def write_report(
         (out / name).write_bytes(data)
         written.append(out / name)
     suite = results["suite"]
-    machine = results.get("machine") or {}
     intro = (
         f"Suite **{suite['name']}**: {suite['episodes']} episodes, env "
-        f"`{suite['env']['id']}` with kwargs `{suite['env']['kwargs']}`. fdigym "
-        f"{results['fdigym_version']}, commit {results.get('commit') or 'unknown'}, "
-        f"machine {machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores)."
+        f"`{suite['env']['id']}` with kwargs `{suite['env']['kwargs']}`. "
+        f"{run_description(results)}."
     )
     md = ["# fdigym leaderboard", "", markdown_text(intro), "", RANKING_RULE, ""]
     md += [_markdown_table(rows), ""]

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdigym.benchmarks import causal_set_limit
+from fdigym.benchmarks import causal_limit, causal_set_limit
 from fdigym.benchmarks.causal_set_limit import (
     CAUSAL_SET_LIMIT,
     CAUSAL_SET_LIMITS,
@@ -85,7 +85,7 @@ def test_a_declaration_does_not_depend_on_later_readings(name):
 
 
 def test_the_bound_is_scored_with_the_tracks_rule_at_its_calibrated_threshold(monkeypatch):
-    monkeypatch.setattr(causal_set_limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
+    monkeypatch.setattr(causal_limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
     suite = _pair_suite()
     bound = causal_set_bound(suite, CAUSAL_SET_PROFILE)
     assert bound["status"] == "bound" and bound["name"] == CAUSAL_SET_PROFILE
@@ -138,3 +138,7 @@ def test_no_entry_of_the_shipped_track_scores_above_the_causal_reference():
             f"{cell['distance']:.3f} below it"
         )
         assert cell["above"] == {}, (suite.name, cell["above"])
+    paper = next(s for s in suites if s.name == "multi/paper")
+    for name in CAUSAL_SET_LIMITS:  # the shipped declarations are this code's
+        shipped_bound = shipped["suites"]["multi/paper"]["bounds"][name]
+        assert causal_set_bound(paper, name)["declared_at"] == shipped_bound["declared_at"]
