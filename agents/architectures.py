@@ -17,7 +17,7 @@ logits (none and the six components):
   weighted means of the whitened innovations of the scheduled Kalman filter, the readings
   less their start-up reference, stale-reading counts and the power setting): learned
   isolation logic on the statistics the model-based isolators use; it needs the env's loop,
-  sample time and noise (``env_kwargs``) for its filter, as ``glr-bank`` does;
+  sample time and noise (its task's) for its filter, as ``glr-bank`` does;
 * :class:`GLRMLP` (``mlp-glr``): the likelihood-ratio statistics of the GLR test per
   component and fault profile (:class:`fdigym.agents.features.GLRStream`), read as log-odds
   (half of ``Lambda_c``, the log-likelihood ratio with the amplitude and onset maximized out)
@@ -49,9 +49,9 @@ from fdigym.agents.features import (
     noise_gain,
     referenced_readings,
 )
-from fdigym.envs.config import EnvConfig
 from fdigym.envs.innovation_features import InnovationStream
 from fdigym.envs.reference import REFERENCE_TIME, StartupReference
+from fdigym.envs.task import Task
 
 N_CLASSES = 7
 
@@ -104,15 +104,15 @@ class WindowModel(nn.Module):
 
     @classmethod
     def stream(
-        cls, window: int, features: int, env_kwargs: dict | None = None
+        cls, window: int, features: int, task: Task | None = None
     ) -> WindowStream | InnovationStream | GLRStream:
-        dt = EnvConfig.from_kwargs(**dict(env_kwargs or {})).dt
+        config = Task.of(task).config
         return WindowStream(
             window,
             features,
-            noise_gain(cls.obs_mode, env_kwargs),
-            referenced_readings(cls.obs_mode, env_kwargs),
-            StartupReference.steps_for(cls.window_reference_time, dt),
+            noise_gain(cls.obs_mode, config),
+            referenced_readings(cls.obs_mode, config),
+            StartupReference.steps_for(cls.window_reference_time, config.dt),
         )
 
 
@@ -230,9 +230,9 @@ class InnovationMLP(GPVMLP):
 
     @classmethod
     def stream(
-        cls, window: int, features: int, env_kwargs: dict | None = None
+        cls, window: int, features: int, task: Task | None = None
     ) -> WindowStream | InnovationStream | GLRStream:
-        return InnovationStream(env_kwargs)
+        return InnovationStream(Task.of(task).config)
 
 
 #: Log-odds added to a sensor whose reading the GLR stream flags as stale (repeated exactly):
@@ -319,9 +319,9 @@ class GLRMLP(WindowModel):
 
     @classmethod
     def stream(
-        cls, window: int, features: int, env_kwargs: dict | None = None
+        cls, window: int, features: int, task: Task | None = None
     ) -> WindowStream | InnovationStream | GLRStream:
-        return GLRStream(env_kwargs)
+        return GLRStream(task)
 
 
 #: The fitted parameters of aeon's MiniRocket (its ``parameters`` tuple, in order): buffers of

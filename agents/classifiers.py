@@ -17,7 +17,6 @@ Checkpoints load with ``torch.load(..., weights_only=True)`` only.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +27,8 @@ from torch import nn
 from fdigym.agents.architectures import N_CLASSES, WindowModel, build_model
 from fdigym.agents.common import (
     CALIBRATION_CODE,
+    TrainedIsolator,
     check_family,
-    model_card,
     read_checkpoint,
     shipped_checkpoint,
     torch_threads,
@@ -38,13 +37,12 @@ from fdigym.agents.common import (
 )
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     KEEP_WATCHING,
     LOG_ODDS_CEILING,
     Family,
     calibrated,
-    calibration_kwargs,
     declare,
     one_line,
     persistent_level,
@@ -126,15 +124,14 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
     return model, data
 
 
-def _physics(env_kwargs: dict) -> tuple:
+def _physics(config: EnvConfig) -> tuple:
     """What of an env configuration the fault-free statistics depend on, beyond the
     episode's options: loop, sample time, noise."""
-    config = EnvConfig.from_kwargs(**env_kwargs)
     return config.loop, config.dt, config.noise
 
 
-class LearnedIsolator:
-    """A trained classifier as a batch-first isolator.
+class LearnedIsolator(TrainedIsolator):
+    """A trained classifier as a batch-first isolator (a :class:`TrainedIsolator`).
 
     Feeds each row's observations to the model's stream, computes the class logits every
     sample (a model with an ``evaluation_stride`` above 1: from the first ready sample on,
@@ -155,17 +152,17 @@ class LearnedIsolator:
         odds of 100 to one); 0 declares on the threshold alone.
     threads : int
         Torch threads for inference (set around each call, restored after).
-    env_kwargs : dict or None
-        The watched env configuration (used by streams that design a filter for it).
-    false_alarm_target : float or None
-        The false-alarm rate per fault-free episode ``threshold`` was set for. Given, and the
-        watched configuration's loop, sample time or noise differ from training's, the first
-        :meth:`reset` raises ``threshold`` to that rate's level on ``calibration_episodes``
-        fault-free engines of the watched configuration (every age, its whole envelope;
-        never lowered), as ``glr-bank`` calibrates for the configuration it watches: healthy
-        data of a configuration is what a deployment has, faults are what it lacks.
-    calibration_episodes : int
-        Fault-free episodes of that calibration.
+    task : Task, dict or None
+        What the isolator watches (:class:`TrainedIsolator`): the env configuration (used by
+        streams that design a filter for it) and the false-alarm target.
+    trained_rate : float or None
+        The false-alarm rate per fault-free episode ``threshold`` was set for in training.
+        Given, and the watched configuration's loop, sample time or noise differ from
+        training's, or the task's target from this rate, the first :meth:`reset` raises
+        ``threshold`` to the task's level on the fault-free engines of its false-alarm
+        specification in the watched configuration (every age, its whole envelope; never
+        lowered), as ``glr-bank`` calibrates for the task it watches: healthy data of a
+        configuration is what a deployment has, faults are what it lacks.
     """
 
     family = Family.LEARNED
@@ -179,37 +176,33 @@ class LearnedIsolator:
         threshold: float,
         persistence: int,
         threads: int = 1,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         margin: float = 0.0,
-        false_alarm_target: float | None = None,
-        calibration_episodes: int = FALSE_ALARMS.episodes,
+        trained_rate: float | None = None,
     ):
-        if int(threads) < 1:
-            raise ValueError(f"threads={threads!r} must be an integer >= 1")
-        if false_alarm_target is not None and not 0.0 < false_alarm_target < 1.0:
-            raise ValueError(f"false_alarm_target={false_alarm_target!r} must be in (0, 1)")
-        if int(calibration_episodes) < 1:
-            raise ValueError(f"calibration_episodes={calibration_episodes!r} must be >= 1")
+        if trained_rate is not None and not 0.0 < trained_rate < 1.0:
+            raise ValueError(f"trained_rate={trained_rate!r} must be in (0, 1)")
+        task = Task.of(task)
+        super().__init__(
+            name=name,
+            task=task,
+            threads=threads,
+            calibrate=trained_rate is not None
+            and (
+                _physics(task.config) != _physics(EnvConfig())
+                or task.false_alarms.rate != trained_rate
+            ),
+        )
         self.model = model.eval()
-        self.name = name
         self.obs_mode = model.obs_mode
         self.observe_operating_point = model.observe_operating_point
         self.window = int(window)
         self.threshold = float(threshold)
         self.persistence = int(persistence)
-        self.threads = int(threads)
         self.margin = float(margin)
-        self.stream = model.stream(self.window, int(model.standardize.mean.numel()), env_kwargs)
+        self.stream = model.stream(self.window, int(model.standardize.mean.numel()), self.task)
         self.stride = int(model.evaluation_stride)
-        self.env_kwargs = dict(env_kwargs or {})
-        self.false_alarm_target = false_alarm_target
-        self.calibration_episodes = int(calibration_episodes)
-        self._watched_calibration = false_alarm_target is not None and _physics(
-            self.env_kwargs
-        ) != _physics({})
-        #: The checkpoint the model was read from and its training record (from_checkpoint).
-        self.checkpoint: Path | None = None
-        self.training: dict = {}
+        self.trained_rate = trained_rate
 
     @classmethod
     def from_checkpoint(
@@ -218,9 +211,9 @@ class LearnedIsolator:
         name: str | None = None,
         *,
         threads: int = 1,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
     ) -> LearnedIsolator:
-        """The isolator stored in a checkpoint file."""
+        """The isolator stored in a checkpoint file, for ``task``."""
         model, data = load_checkpoint(path)
         check_family(path, name, data["kind"])
         isolator = cls(
@@ -230,9 +223,9 @@ class LearnedIsolator:
             threshold=data["threshold"],
             persistence=data["persistence"],
             threads=threads,
-            env_kwargs=env_kwargs,
+            task=task,
             margin=data["margin"],
-            false_alarm_target=data["info"].get("false_alarm_target"),
+            trained_rate=data["info"].get("false_alarm_target"),
         )
         isolator.checkpoint, isolator.training = Path(path), dict(data["info"])
         return isolator
@@ -243,40 +236,32 @@ class LearnedIsolator:
         model = one_line(type(self.model).__doc__ or type(self.model).__name__)
         return f"A trained classifier: {model}"
 
-    def model_card(self) -> dict:
-        """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""
-        return model_card(self.model, self.checkpoint, self.training)
+    @property
+    def network(self) -> nn.Module:
+        return self.model
 
-    def watched_threshold(self) -> float:
-        """``threshold`` raised to the false-alarm target's level on fault-free engines of the
-        watched configuration (cached per weights, configuration and episodes)."""
-        spec = replace(
-            FALSE_ALARMS,
-            rate=float(self.false_alarm_target),
-            episodes=self.calibration_episodes,
-        )
-        rule = (self.threshold, self.false_alarm_target, self.persistence)
+    def calibrate(self) -> float:
+        """``threshold`` raised to the task's false-alarm level on fault-free engines of the
+        watched configuration (cached per weights, configuration and specification)."""
+        spec = self.task.false_alarms
+        rule = (self.threshold, spec.rate, self.persistence)
         key = [
             self.name,
             weights_digest(self.model.state_dict()),
             rule,
-            self.env_kwargs,
+            self.task.env_kwargs,
             spec.key(),
         ]
 
         def level() -> float:
             seeds, options = spec.calibration_engines()
-            peaks = fault_free_peaks(self, seeds, self.env_kwargs, options=options)
+            peaks = fault_free_peaks(self, seeds, self.task, options=options)
             return spec.threshold(peaks, floor=self.threshold)
 
         return float(calibrated(key, level, CALIBRATION_CODE, (self.threshold, LOG_ODDS_CEILING)))
 
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        """Start ``n_envs`` rows (after the watched configuration's calibration, once)."""
-        if self._watched_calibration:
-            self._watched_calibration = False
-            self.threshold = self.watched_threshold()
-        self.n = int(n_envs)
+    def _start(self, n: int) -> None:
+        self.n = n
         self.stream.reset(self.n)
         self._run = np.zeros(self.n, dtype=np.int64)
         self._last = np.zeros(self.n, dtype=np.int64)
@@ -348,19 +333,18 @@ class LearnedIsolator:
 
 
 def shipped_classifier(
-    name: str, folder: str | Path | None = None, env_kwargs: dict | None = None
+    name: str, folder: str | Path | None = None, task: Task | dict | None = None
 ) -> LearnedIsolator:
     """The shipped classifier ``name`` (from ``folder``, see
-    :func:`~fdigym.agents.common.shipped_checkpoint`) for the env configuration
-    ``env_kwargs``."""
+    :func:`~fdigym.agents.common.shipped_checkpoint`) for ``task``."""
     path = shipped_checkpoint(name, folder)
-    return LearnedIsolator.from_checkpoint(path, name=name, env_kwargs=env_kwargs)
+    return LearnedIsolator.from_checkpoint(path, name=name, task=task)
 
 
 def fault_free_peaks(
     isolator: LearnedIsolator,
     seeds: list[int],
-    env_kwargs: dict | None = None,
+    task: Task | dict | None = None,
     chunk: int = 1000,
     options: list[dict] | None = None,
 ) -> np.ndarray:
@@ -369,7 +353,8 @@ def fault_free_peaks(
     against ``none`` that persists for the isolator's persistence
     (:func:`fdigym.isolation.persistent_level`): the rule fires in an episode exactly when
     its threshold is below the peak."""
-    kwargs = calibration_kwargs(isolator, env_kwargs)
+    task = isolator.task if task is None else Task.of(task)
+    kwargs = task.calibration_kwargs(isolator)
     peaks = []
     for start in range(0, len(seeds), chunk):
         part = [int(s) for s in seeds[start : start + chunk]]

@@ -1,7 +1,9 @@
-"""Glue shared by the classifiers and the RL agents: checkpoint files (one way to write them,
-with a SHA-256 of the weights and one of the whole checkpoint, header included, and one way to
-read them: ``weights_only=True``, format and both checksums checked, errors naming the file and
-the reason) and torch's thread count for inference."""
+"""Glue shared by the classifiers and the RL agents: the base of every trained isolator
+(:class:`TrainedIsolator`: its task, checkpoint, model card, inference threads and
+calibration on the first reset), checkpoint files (one way to write them, with a SHA-256 of
+the weights and one of the whole checkpoint, header included, and one way to read them:
+``weights_only=True``, format and both checksums checked, errors naming the file and the
+reason) and torch's thread count for inference."""
 
 from __future__ import annotations
 
@@ -15,6 +17,9 @@ from typing import Any
 import torch
 
 from fdigym.cache import file_digest
+from fdigym.checks import integer
+from fdigym.envs.task import Task
+from fdigym.isolation import Family
 
 
 def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
@@ -61,6 +66,74 @@ def model_card(model: torch.nn.Module, checkpoint: Path | None, info: dict) -> d
         if checkpoint.with_suffix(".md").is_file():
             card["card"] = str(checkpoint.with_suffix(".md"))
     return card
+
+
+class TrainedIsolator:
+    """Base of the trained isolators (the classifiers, the RL agents, the multi-fault track's
+    classifier and agent, SB3 models): what they share beside their decisions.
+
+    Parameters
+    ----------
+    name : str
+        The board's name of the entry.
+    task : Task, dict or None
+        What it watches (:class:`~fdigym.envs.task.Task`, or env kwargs; the env's defaults
+        by default): the configuration its streams are designed for and the false-alarm
+        target its threshold is calibrated for.
+    threads : int
+        Torch threads for inference (:func:`torch_threads` around each call).
+    checkpoint : Path or None
+        The file the weights were read from; its training record is :attr:`training`.
+    calibrate : bool
+        Whether the first :meth:`reset` sets :attr:`threshold` by :meth:`calibrate`.
+
+    A subclass gives :attr:`network` (the trained module the card counts), ``_start(n)``
+    (the rows' memory) and, where it calibrates, :meth:`calibrate`.
+    """
+
+    family: Family = Family.LEARNED
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        task: Task | dict | None = None,
+        threads: int = 1,
+        checkpoint: Path | None = None,
+        calibrate: bool = False,
+    ):
+        self.name = name
+        self.task = Task.of(task)
+        self.threads = integer("threads", threads, low=1)
+        #: The checkpoint the weights were read from and its training record.
+        self.checkpoint = checkpoint
+        self.training: dict = {}
+        self._calibration_pending = bool(calibrate)
+
+    @property
+    def network(self) -> torch.nn.Module:
+        """The trained module whose parameters the model card counts."""
+        raise NotImplementedError
+
+    def model_card(self) -> dict:
+        """Parameters, training and model card (:func:`model_card`)."""
+        return model_card(self.network, self.checkpoint, self.training)
+
+    def calibrate(self) -> float:
+        """The threshold for the task's false-alarm target on fault-free engines of its
+        configuration (cached by :func:`fdigym.isolation.calibrated`)."""
+        raise NotImplementedError
+
+    def reset(self, n_envs: int, seed: int | None = None) -> None:
+        """Start ``n_envs`` rows, after the calibration where one is pending (once: the
+        calibration's own resets do not calibrate again)."""
+        if self._calibration_pending:
+            self._calibration_pending = False
+            self.threshold = self.calibrate()
+        self._start(int(n_envs))
+
+    def _start(self, n: int) -> None:
+        raise NotImplementedError
 
 
 def shipped_checkpoint(name: str, folder: str | Path | None = None) -> Path:

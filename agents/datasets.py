@@ -43,7 +43,8 @@ from fdigym.agents.architectures import ARCHITECTURES
 from fdigym.agents.features import WindowStream
 from fdigym.envs.episodes import standard_options
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.task import Task
 from fdigym.splits import SEED_RANGES, check_seed_allowed
 
 FORMAT = "fdigym.dataset/2"
@@ -199,7 +200,7 @@ def _metadata(
         "window": window,
         "stride": stride,
         "samples_per_episode": samples_per_episode,
-        "dt": EnvConfig.from_kwargs(**dict(env_kwargs or {})).dt,
+        "dt": Task.of(env_kwargs).config.dt,
         "env_kwargs": dict(env_kwargs or {}),
         "seeds": [int(s) for s in seeds],
         "fdigym_version": __version__,
@@ -224,13 +225,14 @@ def _chunk_samples(
         "obs_mode": arch.obs_mode,
         "observe_operating_point": arch.observe_operating_point,
     }
-    config = EnvConfig.from_kwargs(**kwargs)
+    task = Task(kwargs)
+    config = task.config
     obs = simulate_observations(
         len(part), seed=[int(x) for x in part_seeds], options=part, **kwargs
     )
     take = sample_mask(part_seeds, part, config.max_steps, config.dt, stride, samples)
     labels = labels_over_time([o.get("faults") or [] for o in part], config.max_steps, config.dt)
-    return _watch(arch.stream(window, obs.shape[-1], env_kwargs), obs, take, labels)
+    return _watch(arch.stream(window, obs.shape[-1], Task.of(env_kwargs)), obs, take, labels)
 
 
 def _check_request(

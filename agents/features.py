@@ -43,6 +43,7 @@ import numpy as np
 from fdigym.baselines.glr import GLRBank
 from fdigym.envs.config import DEFAULT_NOISE, EnvConfig
 from fdigym.envs.reference import StartupReference
+from fdigym.envs.task import Task
 from fdigym.isolation import FIRST_SENSOR_DECLARATION
 
 #: The GLR bank behind :class:`GLRStream`: ``glr-bank``'s 5 s candidate windows with onsets
@@ -57,12 +58,12 @@ GLR_FEATURES = 6 * GLR_PROFILES + 3 + 1
 GLR_FEATURES_STREAM = "glr-features"
 
 
-def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
+def noise_gain(obs_mode: str, config: EnvConfig | None = None) -> np.ndarray:
     """Per entry of an ``obs_mode`` observation, the ratio of the training noise (the default
     of ``GE21-v0``) to the env's: sensor noise for the sensed outputs and the GPV entries
     ``p1 p2 p3 |p|``, servo noise for the actuator readings, at most 1 (a quieter env is not
     amplified); 1 for the GPV's angles, whose law under noise does not depend on its level."""
-    noise = EnvConfig.from_kwargs(**dict(env_kwargs or {})).noise
+    noise = (config or EnvConfig()).noise
 
     def ratio(actual: tuple[float, ...], default: float) -> np.ndarray:
         actual_ = np.asarray(actual, dtype=float)
@@ -77,12 +78,12 @@ def noise_gain(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
     return {"raw": raw, "gpv": gpv, "both": np.r_[raw, gpv]}[obs_mode].astype(np.float32)
 
 
-def referenced_readings(obs_mode: str, env_kwargs: dict | None = None) -> np.ndarray:
+def referenced_readings(obs_mode: str, config: EnvConfig | None = None) -> np.ndarray:
     """Which entries of an ``obs_mode`` observation a :class:`WindowStream` reads against its
     start-up reference: the readings whose trim is unknown in the env's loop
     (:meth:`~fdigym.envs.reference.StartupReference.unknown_trims`), never the GPV's
     entries (a residual, zero at any trim)."""
-    loop = EnvConfig.from_kwargs(**dict(env_kwargs or {})).loop
+    loop = (config or EnvConfig()).loop
     raw = StartupReference.unknown_trims(loop)
     return {"raw": raw, "gpv": np.zeros(12, bool), "both": np.r_[raw, np.zeros(12, bool)]}[obs_mode]
 
@@ -147,18 +148,19 @@ class WindowStream:
 
 class GLRStream:
     """GLR features ``(n, 1, GLR_FEATURES)`` of raw observations with the operating point
-    ``(n, 7)`` (module docstring), for the loop, sample time and noise of ``env_kwargs``: the
+    ``(n, 7)`` (module docstring), for the loop, sample time and noise of ``task``'s env: the
     statistics of a :class:`~fdigym.baselines.glr.GLRBank` that never declares by itself
     (threshold infinite), designed for that configuration."""
 
     features = GLR_FEATURES
 
-    def __init__(self, env_kwargs: dict | None = None):
-        self.bank = GLRBank(threshold=np.inf, env_kwargs=env_kwargs, **GLR_FEATURE_BANK)
+    def __init__(self, task: Task | dict | None = None):
+        task = Task.of(task)
+        self.bank = GLRBank(threshold=np.inf, task=task, **GLR_FEATURE_BANK)
         #: What the stream computes (:class:`~fdigym.isolation.SharedStream`): isolators
         #: reading GLR features of the same configuration share one computation of them.
         self.key = f"{GLR_FEATURES_STREAM} " + json.dumps(
-            {"bank": GLR_FEATURE_BANK, "env": dict(env_kwargs or {})}, sort_keys=True, default=str
+            {"bank": GLR_FEATURE_BANK, "env": task.env_kwargs}, sort_keys=True, default=str
         )
         if self.bank.n_profiles != GLR_PROFILES:
             raise ValueError(

@@ -17,7 +17,7 @@ sample of the ready rows, keeping the weights of least loss on held-out episodes
 
 Decision: a component whose logit stays above the threshold for ``persistence`` samples is
 declared (one per sample, the highest logit first). The first threshold is calibrated, as
-every entry's, on the fault-free engines of :data:`fdigym.isolation.FALSE_ALARMS` for its rate
+every entry's, on the fault-free engines of the task's false-alarm specification for its rate
 (the per-episode peaks of the largest logit, by the exponential tail), and is never below
 :attr:`MultiLabelSettings.least_logit`: where noise is small the fault-free peaks are low and
 do not bound what a faulty engine's misfit does. Once a component is declared the others need
@@ -38,7 +38,7 @@ from torch import nn
 
 from fdigym.agents.common import (
     CALIBRATION_CODE,
-    model_card,
+    TrainedIsolator,
     read_checkpoint,
     torch_threads,
     weights_digest,
@@ -49,14 +49,13 @@ from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import EnvConfig, simulate_observations
 from fdigym.envs.multi_episodes import multi_options
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
     LOG_ODDS_CEILING,
     Family,
     calibrated,
-    calibration_kwargs,
     persistent_level,
     readings_with_operating_point,
 )
@@ -102,8 +101,8 @@ class SetFeatures:
 
     features = 21 * 7 + 1 + 3 + 1
 
-    def __init__(self, env_kwargs: dict | None = None):
-        self.bank = GLRSetStatistics(env_kwargs=env_kwargs, threshold=np.inf)
+    def __init__(self, task: Task | dict | None = None):
+        self.bank = GLRSetStatistics(task=task, threshold=np.inf)
 
     def reset(self, n: int) -> None:
         self.bank.reset(n)
@@ -190,7 +189,7 @@ def build_model(features: int, hidden: int) -> nn.Module:
     )
 
 
-class SetClassifier:
+class SetClassifier(TrainedIsolator):
     """``mlp-glr-sets`` as an isolator of ``fdigym/GE21Multi-v0`` (module docstring)."""
 
     #: The board's one line on this entry.
@@ -204,29 +203,27 @@ class SetClassifier:
     observe_operating_point: ClassVar[bool] = True
     family: ClassVar[Family] = Family.LEARNED
     declares_sets: ClassVar[bool] = True
-    threads = 1
 
     def __init__(
         self,
         model: nn.Module,
         normalization: tuple[np.ndarray, np.ndarray],
         settings: MultiLabelSettings,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         checkpoint: Path | None = None,
         info: dict | None = None,
         threshold: float | None = None,
     ):
+        super().__init__(name=NAME, task=task, checkpoint=checkpoint, calibrate=threshold is None)
+        self.training = dict(info or {})
         self.model, self.settings = model.eval(), settings
         self.mean, self.std = (np.asarray(a, dtype=np.float32) for a in normalization)
-        self.env_kwargs = dict(env_kwargs or {})
-        EnvConfig.from_kwargs(**self.env_kwargs)
-        self.checkpoint, self.info = checkpoint, dict(info or {})
         self.threshold = threshold
-        self.features = SetFeatures(self.env_kwargs)
+        self.features = SetFeatures(self.task)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, env_kwargs: dict | None = None) -> SetClassifier:
-        """The classifier saved by :func:`train_set_classifier` at ``path``."""
+    def from_checkpoint(cls, path: str | Path, task: Task | dict | None = None) -> SetClassifier:
+        """The classifier saved by :func:`train_set_classifier` at ``path``, for ``task``."""
         data = read_checkpoint(path, FORMAT, "a multi-label checkpoint of fdigym train")
         settings = MultiLabelSettings(
             **{**data["settings"], "loops": tuple(data["settings"]["loops"])}
@@ -234,7 +231,7 @@ class SetClassifier:
         model = build_model(SetFeatures.features, settings.hidden)
         model.load_state_dict(data["state_dict"])
         normalization = (data["mean"].numpy(), data["std"].numpy())
-        return cls(model, normalization, settings, env_kwargs, Path(path), data.get("info"))
+        return cls(model, normalization, settings, task, Path(path), data.get("info"))
 
     def logits(self, features: np.ndarray) -> np.ndarray:
         """Logits ``(n, 6)`` of features ``(n, F)``."""
@@ -242,10 +239,9 @@ class SetClassifier:
         with torch_threads(self.threads), torch.inference_mode():
             return self.model(x).numpy()
 
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        if self.threshold is None:
-            self.threshold = self.calibrate()
-        self._start(int(n_envs))
+    @property
+    def network(self) -> nn.Module:
+        return self.model
 
     def _start(self, n: int) -> None:
         self.features.reset(n)
@@ -273,8 +269,8 @@ class SetClassifier:
 
     def calibrate(self) -> float:
         """The threshold on the logits for the false-alarm target (module docstring)."""
-        spec = FALSE_ALARMS
-        kwargs = calibration_kwargs(self, self.env_kwargs)
+        spec = self.task.false_alarms
+        kwargs = self.task.calibration_kwargs(self)
         key = [
             NAME,
             weights_digest(self.model.state_dict()),
@@ -298,9 +294,6 @@ class SetClassifier:
             return float(spec.threshold(level, floor=-50.0))
 
         return float(calibrated(key, peaks, CALIBRATION_CODE, (-50.0, LOG_ODDS_CEILING)))
-
-    def model_card(self) -> dict:
-        return model_card(self.model, self.checkpoint, self.info)
 
 
 def train_set_classifier(

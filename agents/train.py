@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +27,13 @@ from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.rollout import run_episodes
 from fdigym.faults import parse_faults
 from fdigym.intervals import wilson_interval
-from fdigym.isolation import FALSE_ALARMS
+from fdigym.isolation import FalseAlarmSpec
 from fdigym.metrics import metrics_of_episodes
 from fdigym.splits import SEED_RANGES
 
 #: First seed of the fault-free episodes of training (the RL entries' quiet episodes): 800,000
 #: above the training and validation episodes (which count up from the range's start), below
-#: the calibration seeds of :data:`fdigym.isolation.FALSE_ALARMS`.
+#: the calibration seeds of :class:`fdigym.isolation.FalseAlarmSpec`.
 CALIBRATION_SEED = SEED_RANGES["standard/train"][0] + 800_000
 
 
@@ -53,7 +53,7 @@ class ClassifierSettings:
     samples_per_episode: int = 24
     deterioration: tuple[float, float] = (0.0, 1.0)
     validation_episodes: int = 700
-    calibration_episodes: int = FALSE_ALARMS.episodes
+    calibration_episodes: int = FalseAlarmSpec.episodes
     window: int = 25
     epochs: int = 30
     time_limit_s: float = 300.0
@@ -61,7 +61,7 @@ class ClassifierSettings:
     learning_rate: float = 2e-3
     persistence: int = 5
     isolation_odds: float = 100.0
-    false_alarm_rate: float = FALSE_ALARMS.rate
+    false_alarm_rate: float = FalseAlarmSpec.rate
     seed: int = 0
 
     @property
@@ -119,15 +119,12 @@ KIND_SETTINGS: dict[str, dict[str, Any]] = {
 
 def calibrate(isolator: LearnedIsolator, c: ClassifierSettings) -> dict[str, Any]:
     """Set the isolator's threshold for ``c.false_alarm_rate`` on ``c.calibration_episodes``
-    fault-free episodes (:data:`fdigym.isolation.FALSE_ALARMS`, at least 0: a component
+    fault-free episodes (:class:`fdigym.isolation.FalseAlarmSpec`, at least 0: a component
     more likely than ``none``); the achieved rate on them and its Wilson interval. The peaks
     ignore the isolation margin, which only makes alarms rarer."""
     # The checkpoint's threshold, a floor for the watched one, which adds the corner engines.
-    spec = replace(
-        FALSE_ALARMS,
-        rate=c.false_alarm_rate,
-        episodes=c.calibration_episodes,
-        corner_share=0.0,
+    spec = FalseAlarmSpec(
+        rate=c.false_alarm_rate, episodes=c.calibration_episodes, corner_share=0.0
     )
     seeds = spec.seeds().tolist()
     peaks = fault_free_peaks(isolator, seeds)

@@ -2,15 +2,14 @@
 persistence-based detection, restarts of finished rows, and threshold calibration on fault-free
 episodes of the env configuration the isolator watches.
 
-Thresholds are calibrated by the benchmark's one false-alarm specification
-(:data:`fdigym.isolation.FALSE_ALARMS`: its rate per fault-free episode, episodes, seeds,
-engine ages and estimator) on fault-free episodes of ``env_kwargs``, unless ``threshold`` is
-given.
+Thresholds are calibrated by the task's false-alarm specification
+(:class:`fdigym.isolation.FalseAlarmSpec`: its rate per fault-free episode, episodes, seeds,
+engine ages and estimator) on fault-free episodes of the task's env configuration, unless
+``threshold`` is given.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import ClassVar
 
 import control
@@ -18,14 +17,13 @@ import numpy as np
 
 from fdigym.baselines import CALIBRATION_CODE
 from fdigym.envs import gps_design
-from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.reference import StartupReference
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     KEEP_WATCHING,
     Family,
     calibrated,
-    calibration_kwargs,
     declare,
     persistent_level,
 )
@@ -46,21 +44,17 @@ class ResidualIsolator:
     ----------
     threshold : float or array or None
         Detection threshold(s) on the statistic; ``None`` calibrates on fault-free episodes
-        of ``env_kwargs`` at the first :meth:`reset`.
-    false_alarm_rate : float
-        Target fraction of fault-free episodes with a declaration (calibration; the
-        benchmark's :data:`fdigym.isolation.FALSE_ALARMS` rate by default).
+        of the task at the first :meth:`reset`.
     smoothing_time : float
         Time constant (s) of the low-pass on the residual.
     persistence : int
         Consecutive samples above threshold that make a detection.
     settle_time : float
         Window (s) of the isolation logic's steadiness test.
-    env_kwargs : dict or None
-        The env configuration the isolator watches (``fdigym/GE21-v0`` kwargs): its ``dt``
-        sets the filter's sample time, and calibration runs on it.
-    calibration_episodes : int
-        Fault-free episodes used for calibration (the specification's by default).
+    task : Task, dict or None
+        What the isolator watches (:class:`~fdigym.envs.task.Task`, or ``fdigym/GE21-v0``
+        kwargs): the configuration's ``dt`` sets the filter's sample time, and calibration
+        runs on it for the task's false-alarm target.
     reference_time : float or None
         Seconds of each episode's start-up reference
         (:class:`~fdigym.envs.reference.StartupReference`), during which nothing is
@@ -78,16 +72,14 @@ class ResidualIsolator:
         self,
         *,
         threshold: float | np.ndarray | None = None,
-        false_alarm_rate: float = FALSE_ALARMS.rate,
         smoothing_time: float = 0.1,
         persistence: int = 5,
         settle_time: float = 0.2,
-        env_kwargs: dict | None = None,
-        calibration_episodes: int = FALSE_ALARMS.episodes,
+        task: Task | dict | None = None,
         reference_time: float | None = None,
     ):
-        self.env_kwargs = dict(env_kwargs or {})
-        config = EnvConfig.from_kwargs(**self.env_kwargs)
+        self.task = Task.of(task)
+        config = self.task.config
         self.dt = config.dt
         self.reference_steps = StartupReference.steps_for(reference_time, self.dt)
         self._referenced = StartupReference.unknown_trims(config.loop)
@@ -98,11 +90,9 @@ class ResidualIsolator:
             )
         if int(persistence) < 1:
             raise ValueError(f"persistence={persistence!r} must be >= 1")
-        self.false_alarm_rate = float(false_alarm_rate)
         self.alpha = float(np.exp(-self.dt / smoothing_time)) if smoothing_time > 0 else 0.0
         self.persistence = int(persistence)
         self.window = max(int(round(settle_time / self.dt)), 1)
-        self.calibration_episodes = int(calibration_episodes)
         self.threshold = None if threshold is None else np.asarray(threshold, dtype=float)
         self._system = self.residual_system()
 
@@ -190,9 +180,9 @@ class ResidualIsolator:
         return self.decide(smooth, detected)
 
     def calibrate(self) -> np.ndarray | float:
-        """Threshold for the false-alarm target on fault-free episodes of ``env_kwargs``."""
-        kwargs = calibration_kwargs(self, self.env_kwargs)
-        spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
+        """Threshold for the task's false-alarm target on fault-free episodes of its env."""
+        kwargs = self.task.calibration_kwargs(self)
+        spec = self.task.false_alarms
         key = [
             self.calibrated_as or type(self).__name__,
             self.alpha,

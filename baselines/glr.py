@@ -49,7 +49,6 @@ actuator in open loop, whose command is constant anyway, changes nothing that ca
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import ClassVar
 
 import numpy as np
@@ -57,7 +56,7 @@ import numpy as np
 from fdigym._jit import compiled
 from fdigym.baselines import CALIBRATION_CODE
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import (
     InnovationFilter,
     grid_nodes,
@@ -69,14 +68,13 @@ from fdigym.envs.innovations import (
     whiten_sample,
 )
 from fdigym.envs.reference import StartupReference
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     FIRST_DECLARATION,
     FIRST_SENSOR_DECLARATION,
     LOG_LIKELIHOOD_CEILING,
     Family,
     calibrated,
-    calibration_kwargs,
     persistent_level,
     readings_with_operating_point,
 )
@@ -191,11 +189,40 @@ def _correlate(i, nd, eps, acc, age, sig, ginv, best, profile_best):
 
 @compiled(allocates=True)
 def glr_step(
-    v, node, count, ref, q, acc, age, slot, above, leader, last, run,
-    Aq, By, Bu, Cq, Du, W, sig, ginv,
-    referenced, flatline, reference_steps, stride, threshold, margin, persistence,
-    live, best, profile_best, stat, innovation, action,
-):  # fmt: skip
+    v,
+    node,
+    count,
+    ref,
+    q,
+    acc,
+    age,
+    slot,
+    above,
+    leader,
+    last,
+    run,
+    Aq,
+    By,
+    Bu,
+    Cq,
+    Du,
+    W,
+    sig,
+    ginv,
+    referenced,
+    flatline,
+    reference_steps,
+    stride,
+    threshold,
+    margin,
+    persistence,
+    live,
+    best,
+    profile_best,
+    stat,
+    innovation,
+    action,
+):
     """One sample of every ``live`` row: the reference while ``count < reference_steps``,
     then the innovation filter, the candidate onsets' correlations and the decision (see the
     module docstring). Writes ``best`` (``Lambda_c``, ``(n, 6)``), ``profile_best``
@@ -258,9 +285,8 @@ class GLRBank:
     Parameters
     ----------
     threshold : float or None
-        Threshold on ``max_c Lambda_c``; ``None`` calibrates at the first :meth:`reset`.
-    false_alarm_rate : float
-        Target fraction of fault-free episodes with a declaration (calibration).
+        Threshold on ``max_c Lambda_c``; ``None`` calibrates at the first :meth:`reset`
+        for the task's false-alarm target.
     isolation_odds : float
         Posterior odds (> 1) the declared component must have over its best rival.
     persistence : int
@@ -273,11 +299,10 @@ class GLRBank:
     flatline_samples : int
         A sensor reading that repeats exactly for this many samples is declared stuck
         (where the env's sensor noise is not zero; 0 turns the check off).
-    env_kwargs : dict or None
-        The env configuration the isolator watches (sample time, loop and noise of the
-        design, and of the calibration episodes).
-    calibration_episodes : int
-        Fault-free episodes used for calibration.
+    task : Task, dict or None
+        What the isolator watches (:class:`~fdigym.envs.task.Task`, or env kwargs): the
+        sample time, loop and noise of the design and of the calibration episodes, and the
+        false-alarm target they calibrate for.
     """
 
     #: The board's one line on this entry.
@@ -295,7 +320,6 @@ class GLRBank:
         self,
         *,
         threshold: float | None = None,
-        false_alarm_rate: float = FALSE_ALARMS.rate,
         isolation_odds: float = 100.0,
         persistence: int = 5,
         window: float = 5.0,
@@ -304,14 +328,11 @@ class GLRBank:
         ramp_times: tuple[float, ...] = (2.0,),
         sine_periods: tuple[float, ...] = (0.5, 1.5, 3.5),
         flatline_samples: int = 5,
-        env_kwargs: dict | None = None,
-        calibration_episodes: int = FALSE_ALARMS.episodes,
+        task: Task | dict | None = None,
     ):
-        self.env_kwargs = dict(env_kwargs or {})
-        self.config = EnvConfig.from_kwargs(**self.env_kwargs)
+        self.task = Task.of(task)
+        self.config = self.task.config
         dt = self.config.dt
-        if not 0.0 < false_alarm_rate < 1.0:
-            raise ValueError(f"false_alarm_rate={false_alarm_rate!r} must be in (0, 1)")
         if not isolation_odds > 1.0:
             raise ValueError(f"isolation_odds={isolation_odds!r} must be > 1")
         if int(persistence) < 1:
@@ -323,7 +344,6 @@ class GLRBank:
                 f"onset_stride={onset_stride!r} and window={window!r} must satisfy "
                 f"dt={dt} <= onset_stride <= window"
             )
-        self.false_alarm_rate = float(false_alarm_rate)
         self.margin = 2.0 * float(np.log(isolation_odds))
         self.persistence = int(persistence)
         self.stride = max(int(round(onset_stride / dt)), 1)
@@ -334,7 +354,6 @@ class GLRBank:
         # A noisy reading never repeats exactly; a stuck sensor's does.
         noisy = np.broadcast_to(np.asarray(self.config.noise.sensor, dtype=float), 3) > 0
         self._flatline = np.where(noisy, int(flatline_samples), 0).astype(np.int64)
-        self.calibration_episodes = int(calibration_episodes)
         self.threshold = None if threshold is None else float(threshold)
         filters = scheduled_filters(self.config)
         self._design = stacked_design(filters)
@@ -462,7 +481,7 @@ class GLRBank:
     def calibration_kwargs(self) -> dict:
         """Env kwargs of the calibration episodes: the watched configuration, fault free,
         engines of every age."""
-        return calibration_kwargs(self, self.env_kwargs)
+        return self.task.calibration_kwargs(self)
 
     def fault_free_peaks(
         self, seeds: Sequence[int], options: Sequence[dict] | None = None
@@ -488,16 +507,16 @@ class GLRBank:
     def calibrate(self) -> float:
         """Threshold for the false-alarm target (module docstring: exponential tail of the
         fault-free peaks above their 90 % quantile)."""
-        rule = (self.false_alarm_rate, self.persistence, self.length, self.stride)
+        spec = self.task.false_alarms
+        rule = (spec.rate, self.persistence, self.length, self.stride)
         key = [
             self.name,
-            self.env_kwargs,
-            self.calibration_episodes,
+            self.task.env_kwargs,
+            spec.episodes,
             rule,
             self.reference_steps,
             self._sig.shape,
         ]
-        spec = replace(FALSE_ALARMS, rate=self.false_alarm_rate, episodes=self.calibration_episodes)
         return calibrated(
             [*key, spec.key()],
             lambda: spec.threshold(

@@ -37,6 +37,7 @@ from fdigym.envs.ge21 import C_OP9, E_OP9, linear_model_op9
 from fdigym.envs.ge21_env import EnvConfig
 from fdigym.envs.innovations import grid_nodes, linear_model, nearest_node
 from fdigym.envs.reference import REFERENCE_TIME
+from fdigym.envs.task import Task
 from fdigym.isolation import (
     FIRST_SENSOR_DECLARATION,
     KEEP_WATCHING,
@@ -55,10 +56,9 @@ def discrete_op9(dt: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(sysd.A), np.asarray(sysd.B)
 
 
-def noise_covariances(env_kwargs: dict | None) -> tuple[np.ndarray, np.ndarray, float]:
+def noise_covariances(config: EnvConfig) -> tuple[np.ndarray, np.ndarray, float]:
     """``(Q, R, dt)`` of the OP9 filter model for an env configuration
     (:func:`plant_noise` with Table 3.2's ``B_d`` and ``E``)."""
-    config = EnvConfig.from_kwargs(**dict(env_kwargs or {}))
     Q, R = plant_noise(config, discrete_op9(config.dt)[1], E_OP9)
     return Q, R, config.dt
 
@@ -123,17 +123,17 @@ class _Filter:
         self.F, self.G, self.H, self.D, self.Q, self.R, self.select = F, G, H, D, Q, R, select
 
 
-def nominal_filter(env_kwargs: dict | None) -> _Filter:
+def nominal_filter(config: EnvConfig) -> _Filter:
     """The OP9 Kalman filter on all three sensors."""
-    Q, R, dt = noise_covariances(env_kwargs)
+    Q, R, dt = noise_covariances(config)
     Ad, Bd = discrete_op9(dt)
     return _Filter(Ad, Bd, C_OP9, E_OP9, Q, R, np.eye(3), dt)
 
 
-def hypothesis_filters(env_kwargs: dict | None) -> list[_Filter]:
+def hypothesis_filters(config: EnvConfig) -> list[_Filter]:
     """The bank's OP9 hypothesis filters, in component order WF36, STP48, A8, N2, N25, PS3
     (:func:`plant_hypothesis_filters` of Table 3.2's model)."""
-    Q, R, dt = noise_covariances(env_kwargs)
+    Q, R, dt = noise_covariances(config)
     Ad, Bd = discrete_op9(dt)
     return plant_hypothesis_filters(Ad, Bd, C_OP9, E_OP9, Q, R, dt)
 
@@ -219,7 +219,8 @@ class FICA(ResidualIsolator):
     def __init__(self, **kwargs: Any):
         kwargs.setdefault("smoothing_time", 0.0)
         kwargs.setdefault("reference_time", REFERENCE_TIME)
-        self.filter = nominal_filter(kwargs.get("env_kwargs"))
+        kwargs["task"] = Task.of(kwargs.get("task"))
+        self.filter = nominal_filter(kwargs["task"].config)
         self._scale = 1.0 / np.sqrt(np.diag(self.filter.S))
         super().__init__(**kwargs)
 
@@ -255,8 +256,9 @@ class KalmanBank(ResidualIsolator):
         kwargs.setdefault("smoothing_time", 0.3)
         kwargs.setdefault("settle_time", 0.6)
         kwargs.setdefault("reference_time", REFERENCE_TIME)
-        env_kwargs = kwargs.get("env_kwargs")
-        self.filters = [nominal_filter(env_kwargs), *hypothesis_filters(env_kwargs)]
+        kwargs["task"] = Task.of(kwargs.get("task"))
+        config = kwargs["task"].config
+        self.filters = [nominal_filter(config), *hypothesis_filters(config)]
         self._sizes = [f.system.noutputs for f in self.filters]
         self._whiten = scipy.linalg.block_diag(*[f.whiten.T for f in self.filters])
         self._ends = np.cumsum(self._sizes)
@@ -329,7 +331,8 @@ class ScheduledKalmanBank(KalmanBank):
     observe_operating_point: ClassVar[bool] = True
 
     def __init__(self, **kwargs: Any):
-        config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
+        kwargs["task"] = Task.of(kwargs.get("task"))
+        config = kwargs["task"].config
         # Whitened outputs (W e, W' W = S^-1): each node has its own innovation covariance.
         self._node_systems = [
             _stack([_whitened(f) for f in bank], config.dt) for bank in scheduled_banks(config)
@@ -380,7 +383,8 @@ class CusumGPV(GPVMagnitudeIsolator):
         self.settle_tolerance = float(settle_tolerance)
         kwargs.setdefault("persistence", 1)
         kwargs.setdefault("reference_time", REFERENCE_TIME)
-        config = EnvConfig.from_kwargs(**dict(kwargs.get("env_kwargs") or {}))
+        kwargs["task"] = Task.of(kwargs.get("task"))
+        config = kwargs["task"].config
         noise = config.noise
         std = np.maximum(np.r_[noise.sensor, noise.servo], SENSOR_FLOOR)
         covariance = residual_covariance(

@@ -37,7 +37,7 @@ def _calibrate(spec: str | None, suite: Suite, progress: Callable | None = None)
     elif spec is None:
         causal_thresholds(suite)
     else:
-        make_isolator(spec, suite.env_kwargs).reset(1)
+        make_isolator(spec, suite.task).reset(1)
     return {"status": "ok", "used": sorted(cache.USED)}
 
 

@@ -24,7 +24,7 @@ starting at sample ``tau``, the innovations gain the fault's signature ``r_c(k -
 before ``t`` (a later onset's evidence cannot count). The rule declares at the first sample
 where the largest ``G_c`` exceeds the threshold and leads the runner-up by the isolation
 margin, the component that leads. The threshold is the level the largest ``G_c`` of
-fault-free engines passes at the false-alarm target (:data:`fdigym.isolation.FALSE_ALARMS`),
+fault-free engines passes at the suite's false-alarm target (its task's specification),
 calibrated on its calibration engines of the suite's configuration (the margin only delays a
 declaration, so it keeps the rate); the margins are chosen on ``standard/dev``
 (:func:`margin_table`, ``python -m fdigym.benchmarks.causal_limit``).
@@ -61,8 +61,9 @@ from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import fault_free_readings, signatures, whitened_innovations
+from fdigym.envs.task import Task
 from fdigym.faults import DEAD_VALUE, Fault
-from fdigym.isolation import FALSE_ALARMS, LOG_LIKELIHOOD_CEILING, calibrated
+from fdigym.isolation import LOG_LIKELIHOOD_CEILING, calibrated
 from fdigym.metrics import last_sample_within
 
 #: The known-amplitude and the profile-known rule.
@@ -100,7 +101,7 @@ def causal_bounds(
     (``"status": "bound"``): metrics from per-episode records scored as an isolator's, per
     episode the ``statistic`` at the declaration (the episode's peak where none), and the
     ``threshold`` and ``margin`` each rule used."""
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     margins = MARGIN if margins is None else margins
     thresholds = causal_thresholds(suite)
     found: dict[str, tuple[list, list, list, list]] = {n: ([], [], [], []) for n in CAUSAL_LIMITS}
@@ -163,8 +164,8 @@ def decide(
 
 def causal_thresholds(suite: Suite) -> dict[str, float]:
     """Each rule's level of the largest ``G_c`` that fault-free engines of the suite's
-    configuration pass at the rate :data:`fdigym.isolation.FALSE_ALARMS` states, each engine
-    tested on a decoy profile of ``suite``'s faults."""
+    configuration pass at the rate of its false-alarm specification, each engine tested on a
+    decoy profile of ``suite``'s faults."""
 
     def peaks(config: EnvConfig, engines: Sequence[Episode]) -> dict[str, np.ndarray]:
         evidence = gather(suite, config, engines)
@@ -180,26 +181,26 @@ def fault_free_levels(
     code: str,
 ) -> dict[str, float]:
     """Each rule of ``names``: the level its peak statistic on fault-free engines of the
-    suite's configuration passes at the rate :data:`fdigym.isolation.FALSE_ALARMS` states,
-    on its calibration engines in batches (``peaks(config, engines)``: each rule's peak per
+    suite's configuration passes at the rate of its false-alarm specification, on its
+    calibration engines in batches (``peaks(config, engines)``: each rule's peak per
     engine), cached under the configuration, the deadline, the specification, the suite's
     decoy profiles and ``code`` (the digest of the code that computes them)."""
-    env_kwargs = suite.env_kwargs
+    task, spec = suite.task, suite.task.false_alarms
 
     def calibrate() -> list[float]:
-        config = EnvConfig.from_kwargs(**{**env_kwargs, "obs_mode": "raw"})
-        quiet = EnvConfig.from_kwargs(**FALSE_ALARMS.fault_free_kwargs(env_kwargs))
+        config = replace(task.config, obs_mode="raw")
+        quiet = Task(task.fault_free_kwargs()).config
         found: dict[str, list[float]] = {n: [] for n in names}
-        seeds, options = FALSE_ALARMS.calibration_engines()
+        seeds, options = spec.calibration_engines()
         engines = [Episode.resolve(quiet, s, o) for s, o in zip(seeds, options, strict=True)]
         batch = batch_size(config)
         for start in range(0, len(engines), batch):
             for name, values in peaks(config, engines[start : start + batch]).items():
                 found[name] += values.tolist()
-        return [float(FALSE_ALARMS.threshold(np.array(found[n]))) for n in names]
+        return [float(spec.threshold(np.array(found[n]))) for n in names]
 
     pool = [f.to_dict() for f in decoy_pool(suite)]
-    key = [list(names), env_kwargs, suite.deadline_s, FALSE_ALARMS.key(), pool, code]
+    key = [list(names), task.env_kwargs, task.deadline_s, spec.key(), pool, code]
     levels = calibrated(key, calibrate, bounds=(0.0, LOG_LIKELIHOOD_CEILING))
     return dict(zip(names, (float(x) for x in levels), strict=True))
 
@@ -336,7 +337,7 @@ def margin_table(suite: Suite | None = None, margins: Sequence[float] = MARGINS)
     """Each rule's score on ``suite`` (``standard/dev`` by default) for every isolation
     margin of ``margins``: ``{rule: {margin: score}}``, the evidence computed once."""
     suite = builtin_suite("standard/dev") if suite is None else suite
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     thresholds = causal_thresholds(suite)
     batch = batch_size(config)
     batches = [

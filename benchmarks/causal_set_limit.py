@@ -25,7 +25,7 @@ episode's steady-state Kalman filter in two stages:
 A stuck or dead sensor whose reading has noise is proven by two equal consecutive readings
 (as in :mod:`~fdigym.benchmarks.causal_limit`) and declared there, in the stage that tests its
 profile. Each rule's threshold is the level its largest statistic on fault-free engines of the
-suite's configuration passes at :data:`fdigym.isolation.FALSE_ALARMS`' target, on its
+suite's configuration passes at the suite's false-alarm target, on its
 calibration engines; the margins are chosen on ``multi/dev`` (:func:`margin_table`,
 ``python -m fdigym.benchmarks.causal_set_limit``).
 """
@@ -88,7 +88,7 @@ def causal_set_bound(
     "bound"``): its declaration times, metrics scored as an entry's, and the ``threshold``
     and ``margin`` it used."""
     begin = time.perf_counter()
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     margin = MARGIN[name] if margin is None else margin
     threshold = causal_set_thresholds(suite, [name])[name]
     samples = []
@@ -112,7 +112,7 @@ def causal_set_bound(
 
 def causal_set_thresholds(suite: Suite, names: Sequence[str]) -> dict[str, float]:
     """Each rule of ``names``: the level of its largest statistic that fault-free engines of
-    the suite's configuration pass at the rate :data:`fdigym.isolation.FALSE_ALARMS` states,
+    the suite's configuration pass at the rate of its false-alarm specification,
     each engine tested on a decoy profile of ``suite``'s faults (each rule's bound runs as a
     task of its own and calibrates only its own rule)."""
 
@@ -426,7 +426,7 @@ def margin_table(suite: Suite | None = None, margins: Sequence[float] = MARGINS)
     """Each rule's score on ``suite`` (``multi/dev`` by default) for every isolation margin
     of ``margins``: ``{rule: {margin: score}}``, the evidence of stage 1 computed once."""
     suite = builtin_suite("multi/dev") if suite is None else suite
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     table = {}
     for name in CAUSAL_SET_LIMITS:
         thresholds = causal_set_thresholds(suite, [name])

@@ -61,7 +61,7 @@ def run_parts(
     isolators, built = [], []
     for spec in specs:
         found_before = Counter(cache.SOURCES)
-        isolators.append(make_isolator(spec, suite.env_kwargs))
+        isolators.append(make_isolator(spec, suite.task))
         built.append(Counter(cache.SOURCES) - found_before)
     stop = len(suite.episodes) if stop is None else stop
     episodes = suite.episodes[start:stop]

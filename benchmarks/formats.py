@@ -27,10 +27,10 @@ from pydantic import (
     model_validator,
 )
 
-from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
+from fdigym.envs.task import Task
 from fdigym.faults import Fault, parse_faults
-from fdigym.isolation import Family
+from fdigym.isolation import FalseAlarmSpec, Family
 from fdigym.metrics import CLASSES, DEFAULT_DEADLINE_S, Outcome
 
 ENV_ID = "fdigym/GE21-v0"
@@ -75,17 +75,28 @@ class EnvSpec(_Strict):
     @field_validator("kwargs")
     @classmethod
     def _kwargs(cls, kwargs: dict) -> dict:
-        EnvConfig.from_kwargs(**kwargs)
+        Task(kwargs)
         return kwargs
 
 
 class SuiteFile(_Strict):
-    """A suite file: ``{"name", "env": {"id", "kwargs"}, "deadline_s", "episodes"}``."""
+    """A suite file: ``{"name", "env": {"id", "kwargs"}, "deadline_s", "false_alarms",
+    "episodes"}``; ``false_alarms`` (optional) states the suite's false-alarm target and its
+    calibration (:class:`fdigym.isolation.FalseAlarmSpec`'s fields, the others the
+    benchmark's)."""
 
     name: str = Field(min_length=1)
     env: EnvSpec
     deadline_s: float = Field(DEFAULT_DEADLINE_S, gt=0, allow_inf_nan=False, strict=True)
+    false_alarms: dict[str, Any] | None = None
     episodes: list[EpisodeSpec] = Field(min_length=1)
+
+    @field_validator("false_alarms")
+    @classmethod
+    def _false_alarms(cls, spec: dict | None) -> dict | None:
+        if spec is not None:
+            FalseAlarmSpec.from_dict(spec)
+        return spec
 
 
 class EpisodeColumns(_Strict):
@@ -182,6 +193,8 @@ class SuiteRecord(BaseModel):
     episodes: StrictInt = Field(ge=1)
     deadline_s: PositiveFloat
     env: dict[str, Any]
+    #: The suite's false-alarm specification where it states one (the benchmark's otherwise).
+    false_alarms: dict[str, Any] | None = None
 
 
 class ResultsFile(BaseModel):

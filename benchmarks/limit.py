@@ -104,7 +104,7 @@ def limit_bounds(suite: Suite, progress: Callable[[int], None] | None = None) ->
     per-episode records scored as an isolator's, and per episode the likelihood ratio
     ``statistic``, the ``log_odds`` of its choice against the true component and the
     isolation ``snr``."""
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     batch = _batch_size(config.max_steps + 1)  # refused before any array is made
     prior = AmplitudePrior.of(suite)
     component, statistic, log_odds, snr, last = [], [], [], [], []

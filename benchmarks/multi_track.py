@@ -76,7 +76,7 @@ def evaluate_sets(spec: str, suite: Suite, progress: Callable[[int], None] | Non
     """One entry on one multi-fault suite: its per-episode declaration times, metrics and
     what it is (a worker's task)."""
     begin = time.perf_counter()
-    isolator = make_isolator(spec, suite.env_kwargs)
+    isolator = make_isolator(spec, suite.task)
     records = run_set_episodes(
         isolator,
         [e.options for e in suite.episodes],
@@ -223,7 +223,7 @@ def run_track(
     jobs = [(ENTRY, suite, spec) for suite in suites for spec in specs]
     jobs += [(LIMIT, s, name) for s in suites for name in TRACK_REFERENCES] if bounds else []
     jobs += [(CHECK, None, name) for name in readable]
-    results = {s.name: {"suite": _suite_header(s), "isolators": {}, "bounds": {}} for s in suites}
+    results = {s.name: {"suite": s.record(), "isolators": {}, "bounds": {}} for s in suites}
     bar = tqdm(total=0, unit="engine-step", unit_scale=True, disable=not progress_bar)
     try:
         redo = _run_jobs(jobs, suites, results, readable, samples, bar, workers, time_limit_s)
@@ -309,16 +309,6 @@ def _check_holds(entry: dict, shipped: dict[str, dict], rows: dict[str, list[int
         entry["declared_at"][name] == [found["declared_at"][k] for k in rows[name]]
         for name, found in shipped.items()
     )
-
-
-def _suite_header(suite: Suite) -> dict:
-    return {
-        "name": suite.name,
-        "digest": suite.digest,
-        "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
-        "deadline_s": suite.deadline_s,
-        "episodes": len(suite.episodes),
-    }
 
 
 def track_board(results: dict, suites: Sequence[Suite]) -> dict:

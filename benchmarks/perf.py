@@ -77,7 +77,7 @@ def vector_rate(venv, steps: int) -> float:
 def p3(subset: int = 24) -> dict:
     """Harness (vector) against one-env-at-a-time on ``standard/test`` with gps-direction."""
     suite = builtin_suite("standard/test")
-    isolator = make_isolator("gps-direction", suite.env_kwargs)
+    isolator = make_isolator("gps-direction", suite.task)
     isolator.reset(1)  # calibrate outside the timings
     options = [e.options for e in suite.episodes]
     start = time.perf_counter()
@@ -136,7 +136,7 @@ def isolator_costs(episodes: int = 512) -> dict:
     out = {}
     for name in BUILTIN_ISOLATORS:
         try:
-            isolator = make_isolator(name, {})
+            isolator = make_isolator(name)
             isolator.reset(1)
             records = run_episodes(isolator, options, seed=0, env_kwargs=kwargs)
             out[name] = records.us_per_engine_step

@@ -19,6 +19,7 @@ from fdigym.benchmarks.snr import episode_snr
 from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import COMPONENTS, dc_gain_op9
 from fdigym.envs.ge21_env import EnvConfig
+from fdigym.envs.task import Task
 from fdigym.isolation import Family
 from fdigym.metrics import CLASSES
 
@@ -57,7 +58,7 @@ def render(fig: Figure, fmt: str) -> bytes:
 
 
 def lorden_bound(
-    env_kwargs: dict, magnitudes: dict[str, float], hours: np.ndarray, isolation: bool = False
+    config: EnvConfig, magnitudes: dict[str, float], hours: np.ndarray, isolation: bool = False
 ) -> dict:
     """Quickest-detection lower bound on the delay, per component, against false alarms/hour.
 
@@ -73,7 +74,6 @@ def lorden_bound(
     false-alarm rates ``3600 / hours`` per hour; empty when the suite is noise free (the bound
     is then one sample).
     """
-    config = EnvConfig.from_kwargs(**env_kwargs)
     sigma = np.asarray(config.noise.sensor)
     if not np.all(sigma > 0):
         return {}
@@ -235,9 +235,10 @@ def false_alarm_figure(
     fig, _ = new_figure(7, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     hours = np.logspace(-3, 3, 60)
-    kwargs, small = results["suite"]["env"]["kwargs"], _small_magnitudes(suite_episodes)
-    bound = lorden_bound(kwargs, small, hours)
-    isolation = lorden_bound(kwargs, small, hours, isolation=True)
+    config = Task(results["suite"]["env"]["kwargs"]).config
+    small = _small_magnitudes(suite_episodes)
+    bound = lorden_bound(config, small, hours)
+    isolation = lorden_bound(config, small, hours, isolation=True)
     for k, (component, delay) in enumerate(bound.items()):
         ax.plot(delay, 1.0 / hours, lw=0.8, ls="--", color=f"C{k}", label=f"detect {component}")
         if component in isolation:

@@ -106,13 +106,7 @@ def results_header(suite: Suite, previous: dict | None, log: Callable[[str], Non
         "fdigym_version": __version__,
         "commit": git_commit(),
         "machine": machine_description(),
-        "suite": {
-            "name": suite.name,
-            "digest": suite.digest,
-            "episodes": len(suite.episodes),
-            "deadline_s": suite.deadline_s,
-            "env": {"id": suite.env_id, "kwargs": suite.env_kwargs},
-        },
+        "suite": suite.record(),
         # the episodes every entry's columns are of, with their faults: a report needs no suite
         "episodes": [e.to_dict() for e in suite.episodes],
         "isolators": {

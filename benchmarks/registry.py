@@ -12,6 +12,7 @@ from importlib.metadata import entry_points
 from typing import Any
 
 from fdigym.checks import shorten
+from fdigym.envs.task import Task
 from fdigym.isolation import Isolator
 
 #: Built-in isolators: name -> "module:Class".
@@ -97,7 +98,7 @@ def checkpoint_factory(path: str) -> Any:
     if file.suffix == ".zip":  # saved by stable-baselines3 or sb3-contrib
         from fdigym.agents.rl import SB3Isolator
 
-        return lambda env_kwargs=None: SB3Isolator.from_zip(file, env_kwargs=env_kwargs)
+        return lambda task=None: SB3Isolator.from_zip(file, task=task)
     try:
         fmt = torch.load(file, map_location="cpu", weights_only=True).get("format")
     except Exception as err:  # the loaders below give the full reason
@@ -112,7 +113,7 @@ def checkpoint_factory(path: str) -> Any:
             f"allowed: {sorted(loaders)})"
         )
     loader = loaders[fmt]
-    return lambda env_kwargs=None: loader(file, name=file.stem, env_kwargs=env_kwargs)
+    return lambda task=None: loader(file, name=file.stem, task=task)
 
 
 def isolator_factory(spec: str) -> Any:
@@ -152,22 +153,26 @@ def isolator_factory(spec: str) -> Any:
     )
 
 
-def make_isolator(spec: str, env_kwargs: dict | None = None) -> Isolator:
-    """Build the isolator ``spec`` for a suite's env configuration.
+def make_isolator(spec: str, task: Task | None = None) -> Isolator:
+    """Build the isolator ``spec`` for a suite's task (``None``: the env's defaults).
 
-    Factories that take an ``env_kwargs`` keyword (or ``**kwargs``) get the suite's env
-    kwargs (for calibration); others are called without arguments. The result must follow
-    :class:`fdigym.isolation.Isolator`.
+    Factories that take a ``task`` keyword (or ``**kwargs``) get the suite's
+    :class:`~fdigym.envs.task.Task` (what they watch, for calibration); others are called
+    without arguments. The result must follow :class:`fdigym.isolation.Isolator`.
     """
+    task = Task.of(task)
     factory = isolator_factory(spec)
     try:
         parameters = inspect.signature(factory).parameters
     except (TypeError, ValueError):
         parameters = {}
-    accepts = "env_kwargs" in parameters or any(
-        p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()
-    )
-    isolator = factory(env_kwargs=dict(env_kwargs or {})) if accepts else factory()
+    variadic = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
+    if "env_kwargs" in parameters and "task" not in parameters:
+        raise ValueError(
+            f"isolator {spec!r} takes env_kwargs: a factory takes task (a "
+            "fdigym.envs.task.Task: its env_kwargs, config, false_alarms and deadline_s)"
+        )
+    isolator = factory(task=task) if "task" in parameters or variadic else factory()
     missing = [a for a in ("name", "obs_mode", "reset", "act") if not hasattr(isolator, a)]
     if missing:
         raise ValueError(f"isolator {spec!r} lacks {missing} of the Isolator protocol")

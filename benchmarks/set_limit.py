@@ -105,7 +105,7 @@ def set_limit_bound(suite: Suite, progress: Callable[[int], None] | None = None)
     declaration times, metrics scored as an entry's, and per faulty episode the log posterior
     odds of the outcome it chose against the true one (0 where it chose the true one)."""
     begin = time.perf_counter()
-    config = EnvConfig.from_kwargs(**{**suite.env_kwargs, "obs_mode": "raw"})
+    config = replace(suite.config, obs_mode="raw")
     prior = AmplitudePrior.of(suite)
     n = len(suite.episodes)
     declared_at = np.full((n, len(COMPONENTS)), np.nan)

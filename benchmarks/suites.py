@@ -37,7 +37,7 @@ from typing import Any
 
 from fdigym import PAPER_KWARGS
 from fdigym.benchmarks.formats import ENV_ID, MULTI_ENV_ID, SuiteFile, validate
-from fdigym.checks import parse_json, real, shorten
+from fdigym.checks import parse_json, shorten
 from fdigym.envs.config import RESET_OPTION_KEYS, EnvConfig
 from fdigym.envs.core import Episode
 from fdigym.envs.episodes import (
@@ -49,6 +49,8 @@ from fdigym.envs.episodes import (
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.multi_env import check_multi_kwargs
 from fdigym.envs.multi_episodes import multi_options, multi_paper_options, multi_shift_options
+from fdigym.envs.task import Task
+from fdigym.isolation import FalseAlarmSpec
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
@@ -95,18 +97,18 @@ DESIGNED_SUITES = frozenset({"paper", "multi/paper"})
 
 #: Longest suite name (it names the report's folder, which a file system limits).
 MAX_NAME_CHARS = 200
-#: Longest deadline, in seconds (a deadline past every episode's end means "any time").
-MAX_DEADLINE_S = 1e6
 
 
 @dataclass(frozen=True)
 class Suite:
-    """A named, fixed list of episodes for one env configuration.
+    """A named, fixed list of episodes for one task.
 
     ``episodes`` may be given as :class:`~fdigym.envs.core.Episode` objects or as their JSON
     shape ``{"seed", "options"}`` (options may leave things to the seed); the suite holds them
-    validated and fully specified, as ``Episode`` objects, and ``config`` is its env's
-    validated kwargs: what the harness, the limits, the metrics and the reports read."""
+    validated and fully specified, as ``Episode`` objects. ``task`` is its validated
+    :class:`~fdigym.envs.task.Task` (env configuration, false-alarm target, deadline): what
+    the harness hands the isolators and what the limits, the metrics and the reports read;
+    ``config`` is the task's env configuration."""
 
     name: str
     env_kwargs: dict[str, Any]
@@ -114,6 +116,9 @@ class Suite:
     env_id: str = ENV_ID
     #: Seconds from onset within which a correct declaration counts for ``score``.
     deadline_s: float = DEFAULT_DEADLINE_S
+    #: The false-alarm target the suite's entries are calibrated for.
+    false_alarms: FalseAlarmSpec = field(default_factory=FalseAlarmSpec)
+    task: Task = field(init=False, repr=False, compare=False)
     config: EnvConfig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -123,11 +128,12 @@ class Suite:
                 f"suite name {shorten(repr(self.name), 80)} ({length} characters): a string of "
                 f"1 to {MAX_NAME_CHARS} characters (it names the suite's report folder)"
             )
-        deadline = real("deadline_s", self.deadline_s, low=0.0, high=MAX_DEADLINE_S, low_open=True)
-        object.__setattr__(self, "deadline_s", deadline)
         if self.env_id == MULTI_ENV_ID:
             check_multi_kwargs(self.env_kwargs)
-        config = EnvConfig.from_kwargs(**self.env_kwargs)
+        task = Task(self.env_kwargs, self.false_alarms, self.deadline_s)
+        config = task.config
+        object.__setattr__(self, "deadline_s", task.deadline_s)
+        object.__setattr__(self, "task", task)
         object.__setattr__(self, "config", config)
         object.__setattr__(self, "episodes", resolve_episodes(self.name, config, self.episodes))
         if self.env_id == MULTI_ENV_ID:
@@ -145,7 +151,25 @@ class Suite:
             "name": self.name,
             "env": {"id": self.env_id, "kwargs": self.env_kwargs},
             "deadline_s": self.deadline_s,
+            **(
+                {}
+                if self.false_alarms == FalseAlarmSpec()
+                else {"false_alarms": self.false_alarms.key()}
+            ),
             "episodes": [e.to_dict() for e in self.episodes],
+        }
+
+    def record(self) -> dict:
+        """What a results file records of the suite (:class:`~fdigym.benchmarks.formats.
+        SuiteRecord`): name, digest, size, deadline, env and a stated false-alarm target."""
+        shape = self.to_dict()
+        return {
+            "name": self.name,
+            "digest": self.digest,
+            "episodes": len(self.episodes),
+            "deadline_s": self.deadline_s,
+            "env": shape["env"],
+            **{k: v for k, v in shape.items() if k == "false_alarms"},
         }
 
     @property
@@ -256,6 +280,7 @@ def suite_from_dict(d: object, source: str = "suite") -> Suite:
         episodes,
         env_id=suite.env.id,
         deadline_s=float(suite.deadline_s),
+        false_alarms=FalseAlarmSpec.from_dict(suite.false_alarms or {}),
     )
 
 

@@ -53,10 +53,34 @@ INNOVATION_FEATURES = 3 + 9 * len(TIME_CONSTANTS) + 6 * len(SINE_PERIODS) + 6 + 
 
 @compiled(allocates=True)
 def innovation_features_step(
-    rows, v, node, count, ref, q, means, moments, demodulated, last, run,
-    Aq, By, Bu, Cq, Du, W, referenced, reference_steps, alphas, gains, noisy,
-    omegas, demod_alpha, demod_gain, out, ready,
-):  # fmt: skip
+    rows,
+    v,
+    node,
+    count,
+    ref,
+    q,
+    means,
+    moments,
+    demodulated,
+    last,
+    run,
+    Aq,
+    By,
+    Bu,
+    Cq,
+    Du,
+    W,
+    referenced,
+    reference_steps,
+    alphas,
+    gains,
+    noisy,
+    omegas,
+    demod_alpha,
+    demod_gain,
+    out,
+    ready,
+):
     """One sample of the ``rows`` of :class:`InnovationStream` (see the module docstring for
     the layout of ``out``); ``ready`` is False while the row's reference is being learned."""
     eps = np.empty(3)
@@ -111,18 +135,14 @@ def innovation_features_step(
 
 class InnovationStream:
     """Innovation features ``(n, 1, INNOVATION_FEATURES)`` of raw observations with the
-    operating point ``(n, 7)``, for the loop, sample time and noise of ``env_kwargs`` (or of
-    a validated :class:`~fdigym.envs.config.EnvConfig`). The env's ``innovations``
-    observation mode is this stream's output."""
+    operating point ``(n, 7)``, for the loop, sample time and noise of a validated
+    :class:`~fdigym.envs.config.EnvConfig` (``None``: the env's defaults). The env's
+    ``innovations`` observation mode is this stream's output."""
 
     features = INNOVATION_FEATURES
 
-    def __init__(self, env_kwargs: dict | EnvConfig | None = None):
-        self.config = (
-            env_kwargs
-            if isinstance(env_kwargs, EnvConfig)
-            else EnvConfig.from_kwargs(**dict(env_kwargs or {}))
-        )
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = EnvConfig() if config is None else config
         noise = self.config.noise
         floored = type(noise)(
             **{k: np.maximum(getattr(noise, k), v).tolist() for k, v in DEFAULT_NOISE.items()}
@@ -169,8 +189,15 @@ class InnovationStream:
         if restart.any():
             restarted = np.flatnonzero(restart)
             self._node[restarted] = nearest_node(obs[restarted, 6])
-            for state in (self._count, self._ref, self._q, self._means, self._moments,
-                          self._demodulated, self._run):  # fmt: skip
+            for state in (
+                self._count,
+                self._ref,
+                self._q,
+                self._means,
+                self._moments,
+                self._demodulated,
+                self._run,
+            ):
                 state[restarted] = 0
         innovation_features_step(
             self._all if rows is None else np.asarray(rows, dtype=np.int64),

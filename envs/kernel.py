@@ -409,9 +409,31 @@ def env_reset_rows(
 
 @compiled
 def env_step(
-    actions, skip, steps, key, fs, coef, fint, ffl, cfg, icfg, gains, gpv_out, gpv_state,
-    lines, planes, feat_low, feat_high, obs, reward, outcome, terminated, truncated, t_out, active,
-):  # fmt: skip
+    actions,
+    skip,
+    steps,
+    key,
+    fs,
+    coef,
+    fint,
+    ffl,
+    cfg,
+    icfg,
+    gains,
+    gpv_out,
+    gpv_state,
+    lines,
+    planes,
+    feat_low,
+    feat_high,
+    obs,
+    reward,
+    outcome,
+    terminated,
+    truncated,
+    t_out,
+    active,
+):
     """One env step of every row not in ``skip``: a declaration (``actions[i] > 0``) is judged
     before the plant moves and ends the episode; ``0`` advances the row one sample (regulator,
     integration, readings, GPV filter) and judges it. Writes every row of ``obs`` (left

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
@@ -15,6 +15,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from fdigym.cache import code_digest, disk_cached
+from fdigym.checks import real
 from fdigym.splits import SEED_RANGES
 
 #: Fraction of fault-free peaks above which :func:`tail_threshold` fits the exponential tail.
@@ -56,6 +57,39 @@ class FalseAlarmSpec:
     deterioration: tuple[float, float] = (0.0, 1.0)
     tail_quantile: float = TAIL_QUANTILE
     corner_share: float = 0.1
+
+    def __post_init__(self) -> None:
+        real("rate", self.rate, low=0.0, high=1.0, low_open=True)
+        if isinstance(self.episodes, bool) or not isinstance(self.episodes, (int, np.integer)):
+            raise ValueError(f"episodes={self.episodes!r} must be a whole number >= 1")
+        if self.episodes < 1:
+            raise ValueError(f"episodes={self.episodes!r} must be >= 1")
+        if isinstance(self.first_seed, bool) or not isinstance(self.first_seed, (int, np.integer)):
+            raise ValueError(f"first_seed={self.first_seed!r} must be a whole number")
+        try:
+            low, high = (float(v) for v in self.deterioration)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"deterioration={self.deterioration!r} must be (low, high) in [0, 1]"
+            ) from None
+        if not 0.0 <= low <= high <= 1.0:
+            raise ValueError(f"deterioration={self.deterioration!r} must be (low, high) in [0, 1]")
+        real("tail_quantile", self.tail_quantile, low=0.0, high=1.0, low_open=True)
+        real("corner_share", self.corner_share, low=0.0, high=1.0)
+        object.__setattr__(self, "episodes", int(self.episodes))
+        object.__setattr__(self, "first_seed", int(self.first_seed))
+        object.__setattr__(self, "deterioration", (low, high))
+
+    @classmethod
+    def from_dict(cls, spec: Mapping[str, Any]) -> FalseAlarmSpec:
+        """The specification a suite file states (``{"rate": 1e-3, ...}``; fields left out
+        take the benchmark's defaults); an unknown field raises ``ValueError`` naming the
+        allowed ones."""
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(spec) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown false-alarm field(s) {unknown}; allowed: {allowed}")
+        return cls(**spec)
 
     def seeds(self) -> np.ndarray:
         """The drawn calibration episodes' seeds."""
@@ -116,8 +150,6 @@ class FalseAlarmSpec:
         return asdict(self)
 
 
-#: The one false-alarm specification of the benchmark.
-FALSE_ALARMS = FalseAlarmSpec()
 #: The largest threshold a calibration of a log-likelihood ratio (nats) can give: past it the
 #: false-alarm probability per test is below e^-10000, no rate a calibration resolves, so a
 #: cached value above it is damaged or forged (:func:`calibrated`'s ``bounds``).
@@ -275,13 +307,6 @@ def readings_with_operating_point(obs: np.ndarray, who: str) -> np.ndarray:
             f"{obs.shape}: make the env with observe_operating_point=True"
         )
     return obs
-
-
-def calibration_kwargs(isolator: Isolator, env_kwargs: dict | None = None) -> dict:
-    """Env kwargs of the fault-free episodes that calibrate ``isolator`` for the configuration
-    ``env_kwargs``: its observations, no fault, engines of every age (deterioration 0-1) over
-    the configuration's envelope."""
-    return {**FALSE_ALARMS.fault_free_kwargs(env_kwargs), **observation_kwargs(isolator)}
 
 
 def persistent_level(statistic: np.ndarray, persistence: int) -> np.ndarray:

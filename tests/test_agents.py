@@ -1,8 +1,6 @@
 """Learned isolators: datasets, torch classifiers, checkpoints, the SB3 adapter and the
 shipped models."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 import torch
@@ -400,7 +398,7 @@ def test_a_strided_model_is_evaluated_every_stride_samples_from_its_first_ready_
             self.standardize.mean = torch.zeros(6)
             self.rows = 0
 
-        def stream(self, window, features, env_kwargs=None):
+        def stream(self, window, features, task=None):
             return WindowStream(window, features)
 
         def forward(self, x):
@@ -551,14 +549,15 @@ def test_classifier_settings_keep_calibration_seeds_apart_and_know_each_family()
 def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_trained_on():
     from fdigym.agents.classifiers import fault_free_peaks
     from fdigym.agents.common import shipped_checkpoint as checkpoint
-    from fdigym.isolation import FALSE_ALARMS, tail_threshold
+    from fdigym.envs.task import Task
+    from fdigym.isolation import FalseAlarmSpec, tail_threshold
 
     path = checkpoint("mlp-innov")
     trained = LearnedIsolator.from_checkpoint(path)
+    quick = FalseAlarmSpec(episodes=300)
 
-    def reset(env_kwargs, episodes=300):
-        isolator = LearnedIsolator.from_checkpoint(path, env_kwargs=env_kwargs)
-        isolator.calibration_episodes = episodes
+    def reset(env_kwargs):
+        isolator = LearnedIsolator.from_checkpoint(path, task=Task(env_kwargs, quick))
         isolator.reset(2)
         return isolator
 
@@ -568,21 +567,28 @@ def test_a_classifier_calibrates_its_threshold_for_a_configuration_it_was_not_tr
     # more often than the target; the threshold rises to the target's level on them.
     shift = {**SHIFT_ENV_KWARGS, "episode_seconds": 8.0}
     watched = reset(shift)
-    fresh = LearnedIsolator.from_checkpoint(path, env_kwargs=shift)
+    fresh = LearnedIsolator.from_checkpoint(path, task=shift)
     # The one calibration specification's engines: 300 drawn, then 30 at the age corners.
-    seeds, options = replace(FALSE_ALARMS, episodes=300).calibration_engines()
+    seeds, options = quick.calibration_engines()
     peaks = fault_free_peaks(fresh, seeds, shift, options=options)
-    assert np.mean(peaks > trained.threshold) > 10 * trained.false_alarm_target
-    drawn = tail_threshold(peaks[:300], trained.false_alarm_target, floor=trained.threshold)
+    assert np.mean(peaks > trained.threshold) > 10 * trained.trained_rate
+    drawn = tail_threshold(peaks[:300], trained.trained_rate, floor=trained.threshold)
     assert watched.threshold == max(drawn, peaks[300:].max())
     assert watched.threshold > trained.threshold
     # A quieter configuration never lowers it (noise-free open loop: the paper's).
     assert reset({"loop": "open", "noise": None, "episode_seconds": 8.0}).threshold == (
         trained.threshold
     )
-    with pytest.raises(ValueError, match="false_alarm_target=1.5"):
+    # A task stating another target recalibrates in training's configuration too.
+    assert reset({"episode_seconds": 4.0}).threshold == trained.threshold
+    stricter = LearnedIsolator.from_checkpoint(
+        path, task=Task({"episode_seconds": 4.0}, FalseAlarmSpec(rate=1e-4, episodes=300))
+    )
+    stricter.reset(2)
+    assert stricter.threshold > trained.threshold
+    with pytest.raises(ValueError, match="trained_rate=1.5"):
         LearnedIsolator(
-            trained.model, name="t", window=1, threshold=1.0, persistence=5, false_alarm_target=1.5
+            trained.model, name="t", window=1, threshold=1.0, persistence=5, trained_rate=1.5
         )
 
 

@@ -386,16 +386,19 @@ def test_another_suite_never_replaces_results(tmp_path):
 
 def test_quickest_detection_bounds_are_floored_at_one_sample_and_isolation_is_slower():
     from fdigym.benchmarks.plots import lorden_bound
+    from fdigym.envs.config import EnvConfig
+    from fdigym.envs.task import Task
 
     hours = np.logspace(-3, 3, 20)
     big = {c: 0.5 for c in ("WF36", "N2")}
-    detect = lorden_bound({}, big, hours)
+    detect = lorden_bound(EnvConfig(), big, hours)
     assert all(np.all(d >= 0.02) for d in detect.values())
     small = {c: 0.002 for c in ("WF36", "STP48", "A8", "N2", "N25", "PS3")}
-    detect, isolate = lorden_bound({}, small, hours), lorden_bound({}, small, hours, True)
+    detect = lorden_bound(EnvConfig(), small, hours)
+    isolate = lorden_bound(EnvConfig(), small, hours, True)
     for c in small:
         assert np.all(isolate[c] >= detect[c])
-    assert lorden_bound({"noise": None}, small, hours) == {}
+    assert lorden_bound(Task({"noise": None}).config, small, hours) == {}
 
 
 def test_edited_metrics_are_detected_and_the_entry_rerun(tmp_path):

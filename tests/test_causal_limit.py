@@ -4,7 +4,6 @@ the board's distance to the frontier."""
 
 import gzip
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,16 +24,14 @@ from fdigym.benchmarks.scoring import stored_metrics_hold
 from fdigym.benchmarks.suites import BOARD_SUITES, Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS
-from fdigym.isolation import FALSE_ALARMS
+from fdigym.isolation import FalseAlarmSpec
 from tests.test_limit import forced_suite
 
 SHIPPED = Path(__file__).resolve().parents[1] / "benchmarks" / "shipped"
 
 
-@pytest.fixture
-def quick_calibration(monkeypatch):
-    """A 300-episode calibration where the test is not about the false-alarm rate."""
-    monkeypatch.setattr(causal_limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
+#: A 300-episode calibration where the test is not about the false-alarm rate.
+QUICK = FalseAlarmSpec(episodes=300)
 
 
 def brute_force(templates, eps, known):
@@ -86,8 +83,8 @@ def test_a_larger_margin_never_declares_earlier_and_the_lead_decides():
 
 
 @pytest.mark.parametrize("shape", ["bias", "ramp", "sine", "drift"])
-def test_the_causal_references_isolate_forced_large_faults_after_onset(shape, quick_calibration):
-    suite = forced_suite(0.05, shape)
+def test_the_causal_references_isolate_forced_large_faults_after_onset(shape):
+    suite = forced_suite(0.05, shape, false_alarms=QUICK)
     found = causal_bounds(suite)
     for name in CAUSAL_LIMITS:
         records = found[name]["episodes"]
@@ -98,9 +95,9 @@ def test_the_causal_references_isolate_forced_large_faults_after_onset(shape, qu
         assert stored_metrics_hold(suite, found[name])
 
 
-def test_stuck_and_dead_sensors_are_declared_where_their_readings_prove_it(quick_calibration):
+def test_stuck_and_dead_sensors_are_declared_where_their_readings_prove_it():
     for shape in ("stuck", "dead"):
-        suite = forced_suite(0.1, shape, op=2.0, env=SHIFT_ENV_KWARGS)
+        suite = forced_suite(0.1, shape, op=2.0, env=SHIFT_ENV_KWARGS, false_alarms=QUICK)
         found = causal_bounds(suite)
         for name in CAUSAL_LIMITS:
             records = found[name]["episodes"]

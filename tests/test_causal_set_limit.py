@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdigym.benchmarks import causal_limit, causal_set_limit
+from fdigym.benchmarks import causal_set_limit
 from fdigym.benchmarks.causal_set_limit import (
     CAUSAL_SET_LIMIT,
     CAUSAL_SET_LIMITS,
@@ -21,7 +21,7 @@ from fdigym.benchmarks.multi_track import track_board, track_suites
 from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.isolation import FALSE_ALARMS
+from fdigym.isolation import FalseAlarmSpec
 from fdigym.metrics import set_metrics
 from tests.test_set_limit import declared_one_second_after_onset, entry_of
 
@@ -84,9 +84,8 @@ def test_a_declaration_does_not_depend_on_later_readings(name):
         assert cut == {c: t for c, t in whole.items() if t <= 7.0}
 
 
-def test_the_bound_is_scored_with_the_tracks_rule_at_its_calibrated_threshold(monkeypatch):
-    monkeypatch.setattr(causal_limit, "FALSE_ALARMS", replace(FALSE_ALARMS, episodes=300))
-    suite = _pair_suite()
+def test_the_bound_is_scored_with_the_tracks_rule_at_its_calibrated_threshold():
+    suite = replace(_pair_suite(), false_alarms=FalseAlarmSpec(episodes=300))
     bound = causal_set_bound(suite, CAUSAL_SET_PROFILE)
     assert bound["status"] == "bound" and bound["name"] == CAUSAL_SET_PROFILE
     assert bound["margin"] == causal_set_limit.MARGIN[CAUSAL_SET_PROFILE]

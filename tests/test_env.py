@@ -136,11 +136,12 @@ def test_bayes_risk_return_is_minus_the_risk_of_the_outcomes():
 
 def test_innovations_mode_is_the_innovation_stream_of_raw_readings():
     from fdigym.envs.innovation_features import InnovationStream
+    from fdigym.envs.task import Task
 
     kwargs = {"deterioration": (0, 1), "episode_seconds": 4.0}
     venv = GE21VectorEnv(num_envs=6, obs_mode="innovations", **kwargs)
     raw = GE21VectorEnv(num_envs=6, observe_operating_point=True, **kwargs)
-    stream = InnovationStream(kwargs)
+    stream = InnovationStream(Task(kwargs).config)
     stream.reset(6)
     obs, _ = venv.reset(seed=40)
     readings, _ = raw.reset(seed=40)

@@ -14,6 +14,7 @@ from fdigym.envs.innovation_features import (
     InnovationStream,
 )
 from fdigym.envs.reference import REFERENCE_TIME
+from fdigym.envs.task import Task
 
 SCALES = len(TIME_CONSTANTS)
 STALE = slice(3 + 9 * SCALES + 6 * len(SINE_PERIODS), INNOVATION_FEATURES - 1)
@@ -22,7 +23,7 @@ STALE = slice(3 + 9 * SCALES + 6 * len(SINE_PERIODS), INNOVATION_FEATURES - 1)
 def features(options, env_kwargs=None, seed=1_000_003):
     kwargs = {**dict(env_kwargs or {}), "obs_mode": "raw", "observe_operating_point": True}
     obs = simulate_observations(len(options), seed=seed, options=options, **kwargs)
-    stream = InnovationStream(env_kwargs)
+    stream = InnovationStream(Task.of(env_kwargs).config)
     stream.reset(len(options))
     out, ready = [], []
     for k in range(obs.shape[1]):
@@ -51,7 +52,7 @@ def test_referenced_windows_read_an_aged_open_loop_engine_as_a_new_one():
     ]
     obs = simulate_observations(3, seed=1_000_011, options=options, loop="open", obs_mode="raw")
     reference = int(round(REFERENCE_TIME / 0.02))
-    referenced = referenced_readings("raw", {"loop": "open"})
+    referenced = referenced_readings("raw", Task({"loop": "open"}).config)
     assert referenced.tolist() == [True] * 3 + [False] * 3  # open loop: the outputs' trims
     assert referenced_readings("both").tolist() == [False] * 3 + [True] * 3 + [False] * 12
     stream = WindowStream(25, 6, referenced=referenced, reference_steps=reference)
@@ -123,11 +124,13 @@ def test_a_sine_fault_shows_at_its_period_in_the_demodulated_innovations():
 
 
 def test_noise_gain_brings_a_noisier_env_to_the_training_noise_only():
-    assert np.all(noise_gain("both") == 1.0) and np.all(noise_gain("raw", {"noise": None}) == 1.0)
-    gain = noise_gain("both", SHIFT_ENV_KWARGS)  # twice the default noise
+    quiet = Task({"noise": None}).config
+    assert np.all(noise_gain("both") == 1.0) and np.all(noise_gain("raw", quiet) == 1.0)
+    gain = noise_gain("both", Task(SHIFT_ENV_KWARGS).config)  # twice the default noise
     np.testing.assert_allclose(gain[:10], 0.5)  # readings, p1 p2 p3 and |p|
     np.testing.assert_allclose(gain[10:], 1.0)  # the GPV's angles
-    stream = WindowStream(2, 6, noise_gain("raw", {"noise": {"sensor": 0.008, "servo": 0.001}}))
+    noisy = Task({"noise": {"sensor": 0.008, "servo": 0.001}}).config
+    stream = WindowStream(2, 6, noise_gain("raw", noisy))
     stream.reset(1)
     x, _ = stream.update(np.ones((1, 6)), np.ones(1, bool))
     np.testing.assert_allclose(x[0, -1], [0.25, 0.25, 0.25, 1, 1, 1])

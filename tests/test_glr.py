@@ -11,7 +11,8 @@ from fdigym.envs.ge21 import COMPONENTS, linear_model_op9
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import grid_nodes, innovation_filter, nearest_node, scheduled_filters
 from fdigym.envs.rollout import run_episodes
-from fdigym.isolation import tail_threshold
+from fdigym.envs.task import Task
+from fdigym.isolation import FalseAlarmSpec, tail_threshold
 
 SHAPES = {
     "bias": {"magnitude": 0.05},
@@ -25,9 +26,7 @@ SHAPES = {
 def calibrated():
     """A glr-bank calibrated on few episodes for a 1 % target (the shipped default is 2000
     episodes for 1e-3), on 8 s episodes."""
-    return GLRBank(
-        env_kwargs={"episode_seconds": 8.0}, false_alarm_rate=0.01, calibration_episodes=300
-    )
+    return GLRBank(task=Task({"episode_seconds": 8.0}, FalseAlarmSpec(rate=0.01, episodes=300)))
 
 
 @pytest.mark.parametrize("op", [3.0, 6.0, 9.0])
@@ -61,7 +60,7 @@ def test_fault_free_statistic_stays_below_threshold_at_the_calibrated_rate(calib
 
 
 def test_no_declaration_while_the_reference_is_learned():
-    iso = GLRBank(threshold=1e-9, isolation_odds=1.0001, env_kwargs={"episode_seconds": 2.0})
+    iso = GLRBank(threshold=1e-9, isolation_odds=1.0001, task={"episode_seconds": 2.0})
     options = [{"faults": [{"component": "N2", "shape": "bias", "magnitude": 0.5, "onset": 0.0}]}]
     obs = simulate_observations(
         1, seed=3, options=options, observe_operating_point=True, episode_seconds=2.0
@@ -108,7 +107,8 @@ def test_tail_threshold_extrapolates_an_exponential_tail():
 @pytest.mark.parametrize("cls", [KalmanBank, ScheduledKalmanBank, CusumGPV])
 def test_kalman_family_does_not_alarm_on_aged_engines(cls):
     kwargs = {"episode_seconds": 10.0}
-    iso = cls(env_kwargs=kwargs, calibration_episodes=200)
+    task = Task(kwargs, FalseAlarmSpec(episodes=200))
+    iso = cls(task=task)
     options = [
         {"operating_point": float(op), "deterioration": float(d), "faults": []}
         for op, d in zip(np.linspace(1, 9, 100), np.tile([0.5, 1.0], 50), strict=True)
@@ -117,6 +117,6 @@ def test_kalman_family_does_not_alarm_on_aged_engines(cls):
     assert np.mean(records.outcome == "false_alarm") <= 0.01
     # Without the start-up reference the aged engines' trim reads as a fault: calibrated for
     # engines of every age, the threshold rises to absorb it, and sensitivity is lost.
-    paper_like = cls(env_kwargs=kwargs, calibration_episodes=200, reference_time=None)
+    paper_like = cls(task=task, reference_time=None)
     paper_like.reset(1)
     assert np.median(paper_like.threshold) > 3 * np.median(iso.threshold)

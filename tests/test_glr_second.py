@@ -52,7 +52,7 @@ def _pair_rows():
 def test_the_gain_is_the_joint_least_squares_fit_over_the_held_fault_alone():
     options = _pair_rows()[:1]
     obs = simulate_observations(1, seed=[9000048], options=options, observe_operating_point=True)
-    bank = GLRSetBank(env_kwargs={}, threshold=THRESHOLD)
+    bank = GLRSetBank(task={}, threshold=THRESHOLD)
     bank.reset(1)
     done = np.ones(1, dtype=bool)
     for k in range(int(9.0 / bank.config.dt)):
@@ -94,13 +94,13 @@ def _projection(columns: np.ndarray, e: np.ndarray) -> float:
 def test_a_second_fault_after_a_sine_is_isolated_by_the_test_alone():
     options = _pair_rows()
     stp48, n25, ps3 = (COMPONENTS.index(c) for c in ("STP48", "N25", "PS3"))
-    bank = GLRSetBank(env_kwargs={}, threshold=THRESHOLD)
+    bank = GLRSetBank(task={}, threshold=THRESHOLD)
     declared = run_set_episodes(bank, options, seed=[9000048, 9000048]).declared_at
     np.testing.assert_allclose(declared[0, [stp48, ps3]], [2.98, 9.06])
     assert np.isfinite(declared[0]).sum() == 2
     assert np.isfinite(declared[1]).sum() == 1  # the sine alone: nothing more declared
     # the pairs' rule alone holds the sine settled and names another sensor, too late
-    pairs_only = GLRSetBank(env_kwargs={}, threshold=THRESHOLD, explained_threshold=1e12)
+    pairs_only = GLRSetBank(task={}, threshold=THRESHOLD, explained_threshold=1e12)
     declared = run_set_episodes(pairs_only, options[:1], seed=[9000048]).declared_at
     np.testing.assert_allclose(declared[0, [stp48, n25]], [2.98, 9.98])
     assert np.isnan(declared[0, ps3])
@@ -112,4 +112,4 @@ def test_a_second_fault_after_a_sine_is_isolated_by_the_test_alone():
 )
 def test_the_second_fault_tests_settings_are_checked(kwarg, value):
     with pytest.raises(ValueError, match=kwarg):
-        GLRSetBank(env_kwargs={}, threshold=THRESHOLD, **{kwarg: value})
+        GLRSetBank(task={}, threshold=THRESHOLD, **{kwarg: value})

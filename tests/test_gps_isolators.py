@@ -10,8 +10,9 @@ from fdigym import PAPER_KWARGS
 from fdigym.baselines.gps import GPSDirection, GPSSubspace, GPSVoting
 from fdigym.benchmarks.suites import builtin_suite
 from fdigym.envs.rollout import run_episodes
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
+    FalseAlarmSpec,
     Isolator,
     calibrated,
     persistent_level,
@@ -60,14 +61,14 @@ PAPER_THRESHOLD = 1e-4
 def test_paper_ramp_biases_of_five_components_are_isolated(cls):
     options = [paper_ramp(c, m) for c in WELL_ISOLATED for m in (-0.05, -0.10)]
     relations = 6 if cls is GPSVoting else 1  # the voting test has one threshold per relation
-    isolator = cls(env_kwargs=PAPER_ENV, threshold=np.full(relations, PAPER_THRESHOLD))
+    isolator = cls(task=PAPER_ENV, threshold=np.full(relations, PAPER_THRESHOLD))
     assert outcomes(isolator, options) == ["correct"] * len(options)
 
 
 def test_direction_method_does_not_isolate_a8_near_take_off():
     """Tables 6.2/6.3: the A8 GPV turns 40-60 deg away from its reference direction."""
     result = outcomes(
-        GPSDirection(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
+        GPSDirection(task=PAPER_ENV, threshold=PAPER_THRESHOLD),
         [paper_ramp("A8", -0.05), paper_ramp("A8", -0.10)],
     )
     assert "correct" not in result
@@ -75,13 +76,13 @@ def test_direction_method_does_not_isolate_a8_near_take_off():
 
 def test_c7_sine_faults_direction_versus_subspace():
     direction = outcomes(
-        GPSDirection(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
+        GPSDirection(task=PAPER_ENV, threshold=PAPER_THRESHOLD),
         [paper_sine(c) for c in ("WF36", "STP48", "PS3", "N2", "N25")],
     )
     assert direction[:3] == ["correct"] * 3
     assert "correct" not in direction[3:]
     subspace = outcomes(
-        GPSSubspace(env_kwargs=PAPER_ENV, threshold=PAPER_THRESHOLD),
+        GPSSubspace(task=PAPER_ENV, threshold=PAPER_THRESHOLD),
         [paper_sine("N2"), paper_sine("N25")],
     )
     assert subspace == ["correct", "correct"]
@@ -90,13 +91,13 @@ def test_c7_sine_faults_direction_versus_subspace():
 def test_fault_free_paper_episode_is_never_declared():
     options = [{"operating_point": 9.0, "faults": []}] * 3
     for cls in (GPSDirection, GPSSubspace, GPSVoting):
-        assert outcomes(cls(env_kwargs=PAPER_ENV), options) == ["correct_rejection"] * 3
+        assert outcomes(cls(task=PAPER_ENV), options) == ["correct_rejection"] * 3
 
 
 def test_no_declarations_on_fault_free_ge21_v0_at_the_false_alarm_target():
     options = [{"faults": []}] * 300
     for cls in (GPSDirection, GPSSubspace, GPSVoting):
-        isolator = cls(false_alarm_rate=0.01)
+        isolator = cls(task=Task(false_alarms=FalseAlarmSpec(rate=0.01)))
         rate = np.mean(
             np.array(outcomes(isolator, options, env_kwargs={}, seed=123)) != ("correct_rejection")
         )
@@ -120,7 +121,7 @@ def test_noisy_five_percent_biases_are_isolated_by_direction():
 
 
 def test_isolators_follow_the_protocol_and_restart_rows():
-    isolator = GPSDirection(threshold=1e-4, env_kwargs=PAPER_ENV)
+    isolator = GPSDirection(threshold=1e-4, task=PAPER_ENV)
     assert isinstance(isolator, Isolator) and isolator.obs_mode == "raw"
     isolator.reset(2)
     quiet, faulty = np.zeros(6), np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0])  # PS3 bias
@@ -149,7 +150,7 @@ def test_bad_isolator_arguments_are_refused():
 def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
     rng = np.random.default_rng(0)
     stat = np.abs(rng.normal(size=(4000, 200)))
-    spec = replace(FALSE_ALARMS, rate=0.01, episodes=4000, corner_share=0.0)
+    spec = FalseAlarmSpec(rate=0.01, episodes=4000, corner_share=0.0)
     h = spec.threshold(persistent_level(stat, 3))
     fresh = np.abs(rng.normal(size=(20000, 200)))
     rate = np.mean(persistent_level(fresh, 3) > h)
@@ -164,7 +165,7 @@ def test_the_false_alarm_specification_sets_a_threshold_for_its_rate():
 
 
 def test_the_threshold_is_never_below_a_corner_engines_peak():
-    spec = replace(FALSE_ALARMS, rate=0.01, episodes=1000)
+    spec = FalseAlarmSpec(rate=0.01, episodes=1000)
     seeds, options = spec.calibration_engines()
     assert len(seeds) == 1100 and len(set(seeds)) == 1100 and seeds[:1000] == spec.seeds().tolist()
     assert options[:1000] == [{}] * 1000

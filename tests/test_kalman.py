@@ -20,6 +20,8 @@ from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
 from fdigym.envs.innovations import grid_nodes
 from fdigym.envs.rollout import run_episodes
+from fdigym.envs.task import Task
+from fdigym.isolation import FalseAlarmSpec
 from fdigym.residuals import DiscreteFilterBank, ScheduledFilterBank
 
 SENSORS, ACTUATORS = ["N2", "N25", "PS3"], ["WF36", "STP48"]
@@ -38,7 +40,7 @@ def biases(components, seeds=4, magnitude=-0.10):
 
 
 def test_steady_state_gain_solves_the_riccati_equation():
-    f = nominal_filter({})
+    f = nominal_filter(EnvConfig())
     P = scipy.linalg.solve_discrete_are(f.F.T, f.H.T, f.Q, f.R)
     np.testing.assert_allclose(f.P, P, rtol=1e-6)
     np.testing.assert_allclose(f.K, P @ f.H.T @ np.linalg.inv(f.H @ P @ f.H.T + f.R), rtol=1e-6)
@@ -46,7 +48,7 @@ def test_steady_state_gain_solves_the_riccati_equation():
 
 @pytest.mark.parametrize("which", [0, 1, 4])  # nominal, WF36-bias augmented, N25 dropped
 def test_vectorized_and_filterpy_paths_agree(which):
-    filters = [nominal_filter({}), *hypothesis_filters({})]
+    filters = [nominal_filter(EnvConfig()), *hypothesis_filters(EnvConfig())]
     f = filters[which]
     obs = simulate_observations(
         3, seed=3, steps=200, options=biases(["N25"], seeds=3, magnitude=0.02)
@@ -71,19 +73,19 @@ def test_vectorized_and_filterpy_paths_agree(which):
 
 def test_kalman_bank_isolates_sensor_and_actuator_biases():
     result = run_episodes(
-        KalmanBank(env_kwargs=OPEN), biases(SENSORS + ACTUATORS), seed=5, env_kwargs=OPEN
+        KalmanBank(task=OPEN), biases(SENSORS + ACTUATORS), seed=5, env_kwargs=OPEN
     )
     assert list(result.outcome) == ["correct"] * 20
 
 
 def test_cusum_gpv_isolates_sensor_biases():
-    result = run_episodes(CusumGPV(env_kwargs=OPEN), biases(SENSORS), seed=6, env_kwargs=OPEN)
+    result = run_episodes(CusumGPV(task=OPEN), biases(SENSORS), seed=6, env_kwargs=OPEN)
     assert list(result.outcome) == ["correct"] * 12
 
 
 def test_fica_detects_every_bias_and_isolates_the_sensors():
     result = run_episodes(
-        FICA(env_kwargs=OPEN), biases(SENSORS + ACTUATORS, seeds=3), seed=7, env_kwargs=OPEN
+        FICA(task=OPEN), biases(SENSORS + ACTUATORS, seeds=3), seed=7, env_kwargs=OPEN
     )
     assert list(result.outcome[:9]) == ["correct"] * 9
     # FICA has no actuator hypothesis: it declares a sensor after the onset, never nothing.
@@ -102,14 +104,17 @@ def test_fica_misses_a_small_sensor_bias_the_state_absorbs():
 
 @pytest.mark.parametrize("cls", [FICA, KalmanBank, ScheduledKalmanBank, CusumGPV])
 def test_no_declarations_on_fault_free_defaults_at_the_target(cls):
-    result = run_episodes(cls(false_alarm_rate=0.01), [{"faults": []}] * 300, seed=321)
+    isolator = cls(task=Task(false_alarms=FalseAlarmSpec(rate=0.01)))
+    result = run_episodes(isolator, [{"faults": []}] * 300, seed=321)
     # 300 fresh episodes at a 1 % target: more than 9 alarms has p < 0.002.
     assert np.mean(result.outcome != "correct_rejection") <= 0.03
 
 
 def test_noise_covariances_follow_the_env_configuration():
-    Q1, R1, dt = noise_covariances({})
-    Q2, R2, _ = noise_covariances({"noise": {"sensor": 0.004, "servo": 0.001, "process": 0.002}})
+    Q1, R1, dt = noise_covariances(EnvConfig())
+    Q2, R2, _ = noise_covariances(
+        Task({"noise": {"sensor": 0.004, "servo": 0.001, "process": 0.002}}).config
+    )
     assert dt == 0.02
     np.testing.assert_allclose(np.diag(R2) - np.diag(R1), 0.004**2 - 0.002**2, rtol=1e-9)
     np.testing.assert_allclose(Q1, Q2)
@@ -121,7 +126,7 @@ def test_noise_covariances_follow_the_env_configuration():
 
 def test_scheduled_bank_at_op9_is_the_op9_bank():
     nodes = grid_nodes()
-    op9 = [nominal_filter({}), *hypothesis_filters({})]
+    op9 = [nominal_filter(EnvConfig()), *hypothesis_filters(EnvConfig())]
     for f, g in zip(
         scheduled_banks(EnvConfig.from_kwargs())[int(np.flatnonzero(nodes == 9.0)[0])],
         op9,
@@ -131,8 +136,8 @@ def test_scheduled_bank_at_op9_is_the_op9_bank():
             np.testing.assert_allclose(getattr(f, name), getattr(g, name), rtol=1e-12, atol=1e-15)
     # Same thresholds, same episodes at OP9: the same declarations at the same samples.
     options = biases(SENSORS + ACTUATORS, seeds=2, magnitude=-0.03) + [{"faults": []}] * 4
-    op9_bank = KalmanBank(env_kwargs=OPEN)
-    scheduled = ScheduledKalmanBank(env_kwargs=OPEN, threshold=op9_bank.calibrate())
+    op9_bank = KalmanBank(task=OPEN)
+    scheduled = ScheduledKalmanBank(task=OPEN, threshold=op9_bank.calibrate())
     a, b = (run_episodes(iso, options, seed=11, env_kwargs=OPEN) for iso in (op9_bank, scheduled))
     assert list(a.declared) == list(b.declared)
     np.testing.assert_array_equal(a.delay, b.delay)

@@ -17,9 +17,10 @@ from fdigym.benchmarks.suites import Suite, builtin_suite
 from fdigym.envs.episodes import SHIFT_ENV_KWARGS
 from fdigym.envs.ge21 import ACTUATORS, COMPONENTS, SurrogateParameters, outputs, state_derivative
 from fdigym.envs.innovations import linear_model
+from fdigym.isolation import FalseAlarmSpec
 
 
-def forced_suite(magnitude, shape="bias", op=5.0, env=None, seconds=8.0):
+def forced_suite(magnitude, shape="bias", op=5.0, env=None, seconds=8.0, false_alarms=None):
     episodes = []
     for k, c in enumerate(COMPONENTS):
         fault = {"component": c, "shape": shape, "onset": 2.0}
@@ -35,7 +36,8 @@ def forced_suite(magnitude, shape="bias", op=5.0, env=None, seconds=8.0):
             fault["value"] = magnitude
         episodes.append({"seed": 10 + k, "options": {"operating_point": op, "faults": [fault]}})
     episodes.append({"seed": 99, "options": {"operating_point": op, "faults": []}})
-    return Suite("forced", {"episode_seconds": seconds, **(env or {})}, episodes)
+    kwargs = {"episode_seconds": seconds, **(env or {})}
+    return Suite("forced", kwargs, episodes, false_alarms=false_alarms or FalseAlarmSpec())
 
 
 @pytest.mark.parametrize("shape", ["bias", "ramp", "sine", "drift"])

@@ -187,7 +187,7 @@ def test_the_voting_decode_isolates_the_papers_double_sensor_case():
     suite = builtin_suite("multi/paper")
     cases = [e for e in suite.episodes if [f.component for f in e.faults] == ["N2", "PS3"]]
     assert len(cases) == 4  # simultaneous and staggered, -5 % and -10 %
-    iso = GPSVotingSets(env_kwargs=suite.env_kwargs)
+    iso = GPSVotingSets(task=suite.env_kwargs)
     records = run_set_episodes(
         iso, [e.options for e in cases], seed=[e.seed for e in cases], env_kwargs=suite.env_kwargs
     )
@@ -221,7 +221,7 @@ def test_bench_track_multi_writes_the_tracks_board(tmp_path, capsys):
 def test_the_set_banks_hypotheses_are_the_single_columns_paired():
     from fdigym.baselines.glr_sets import PAIR_HYPOTHESIS, PAIRS, GLRSetBank
 
-    bank = GLRSetBank(env_kwargs={}, threshold=50.0)
+    bank = GLRSetBank(task={}, threshold=50.0)
     sig = bank._sig[10]  # a grid node: (steps, 21, 7, 2, 3)
     assert sig.shape[1:] == (21, 7, 2, 3) and len(PAIRS) == 15
     a, b = 1, 4  # STP48 with N25
@@ -245,7 +245,7 @@ def test_the_set_bank_declares_a_second_sensor_and_nothing_in_a_fault_free_engin
     cases += [[bias("N25", 3.0)], []]
     cases[1][0]["magnitude"] = 0.05
     options = [{"operating_point": 6.0, "faults": c} for c in cases]
-    bank = GLRSetBank(env_kwargs={}, threshold=42.41)  # the default second threshold, 1.5
+    bank = GLRSetBank(task={}, threshold=42.41)  # the default second threshold, 1.5
     declared = run_set_episodes(bank, options, seed=[12, 14, 15, 16]).declared_at
     np.testing.assert_allclose(declared[0, [3, 5]], [3.14, 8.3])  # staggered sensors
     np.testing.assert_allclose(declared[1, [2, 3]], [3.92, 3.12])  # together: A8 and N2
@@ -253,7 +253,7 @@ def test_the_set_bank_declares_a_second_sensor_and_nothing_in_a_fault_free_engin
     assert np.isnan(declared[3]).all()  # fault free: none
     assert np.isfinite(declared).sum() == 5
     with pytest.raises(ValueError, match="second_threshold"):
-        GLRSetBank(env_kwargs={}, threshold=42.41, second_threshold=0.0)
+        GLRSetBank(task={}, threshold=42.41, second_threshold=0.0)
 
 
 def test_the_multi_label_classifier_trains_saves_and_declares(tmp_path):

@@ -13,6 +13,7 @@ from fdigym.agents.rl.env import SB3VecEnv
 from fdigym.agents.rl.models import build_model
 from fdigym.envs.config import BayesRisk
 from fdigym.envs.ge21_env import GE21VectorEnv
+from fdigym.envs.task import Task
 
 RISK = {"obs_mode": "innovations", "bayes_risk": True}
 BIAS = {"component": "N2", "shape": "bias", "magnitude": 0.05, "onset": 1.5}
@@ -374,7 +375,7 @@ def test_glr_isolator_decides_every_repeat_from_the_start_for_its_env():
             return np.zeros(len(x), dtype=np.int64), None
 
     policy = Recorder()
-    isolator = RLIsolator(policy, GLR, name="t", env_kwargs={"loop": "open"})
+    isolator = RLIsolator(policy, GLR, name="t", task={"loop": "open"})
     assert (isolator.obs_mode, isolator.observe_operating_point) == ("raw", True)
     assert isolator.observations.stream.bank.config.loop == "open"
     obs = _raw_episodes(3, seconds=1.2)
@@ -456,7 +457,7 @@ def test_shipped_ppo_declares_only_where_its_teachers_threshold_and_margin_are_p
             return np.full(len(x), 4), None
 
     policy = AlwaysN2()
-    isolator = RLIsolator(policy, agent.settings, name="t", env_kwargs=env_kwargs)
+    isolator = RLIsolator(policy, agent.settings, name="t", task=env_kwargs)
     # An N2 bias and a 1 % WF36 bias, whose evidence passes the threshold long before its lead
     # passes the margin.
     wf36 = {"component": "WF36", "shape": "bias", "magnitude": 0.01, "onset": 1.5}
@@ -496,7 +497,7 @@ def test_the_shield_takes_the_off_envelope_margin_outside_the_teachers_envelope(
     settings = replace(agent.settings, shield_margin=0.0, shield_margin_off_envelope=4.0)
     closed, opened = (
         shield_of(agent.policy, settings),
-        shield_of(agent.policy, settings, {"loop": "open"}),
+        shield_of(agent.policy, settings, Task({"loop": "open"})),
     )
     assert np.array_equal(closed(obs), np.where(inside, loose, strict))
     assert np.array_equal(opened(obs), strict)  # another loop: outside everywhere
@@ -689,16 +690,15 @@ def test_a_declare_prior_starts_the_policy_watching_whatever_it_observes():
 
 
 def test_a_calibrated_agent_declares_only_above_the_fault_free_engines_level(tmp_path, monkeypatch):
-    import fdigym.agents.rl.isolator as isolator_module
     from fdigym.envs.rollout import run_episodes
-    from fdigym.isolation import FALSE_ALARMS
+    from fdigym.envs.task import Task
+    from fdigym.isolation import FalseAlarmSpec
 
     monkeypatch.setenv("FDIGYM_CACHE", str(tmp_path))
-    spec = replace(FALSE_ALARMS, episodes=40)
-    monkeypatch.setattr(isolator_module, "FALSE_ALARMS", spec)
+    spec = FalseAlarmSpec(episodes=40)
     settings = _scratch_settings(false_alarm_calibration=True)
     model = build_model(settings, settings.training_env(1))
-    agent = RLIsolator(model.policy, settings, name="calibrated", env_kwargs={})
+    agent = RLIsolator(model.policy, settings, name="calibrated", task=Task(false_alarms=spec))
 
     def levels(seen):  # a known statistic: the largest innovation feature, declaring N2
         return np.full(len(seen), 4, dtype=np.int64), np.abs(seen[:, :-1]).max(axis=1)

@@ -103,7 +103,7 @@ def test_the_recorded_streams_are_what_the_deployed_agent_reads(tmp_path):
     policy = set_policy(settings).eval()
     with torch.no_grad():  # levels that vary with what it reads (an untrained head's are ~0)
         policy.action_net.weight.mul_(300.0)
-    agent = SetAgent(policy, teacher, settings, env_kwargs=SHORT, threshold=0.3)
+    agent = SetAgent(policy, teacher, settings, task=SHORT, threshold=0.3)
     options, seeds = [PAIR, SINGLE, FREE], [7_000_001, 7_000_002, 7_000_003]
     live = run_set_episodes(agent, options, seed=seeds, env_kwargs=SHORT).declared_at
     config = EnvConfig.from_kwargs(**SHORT)

@@ -21,6 +21,7 @@ from fdigym.agents.features import GLR_FEATURES_STREAM
 from fdigym.agents.multi_label import SetClassifier
 from fdigym.agents.rl import RL_FORMAT, RLIsolator
 from fdigym.agents.rl.set_agent import SetAgent
+from fdigym.envs.task import Task
 
 CLASSIFIERS = SHIPPED_CLASSIFIERS
 Factory = TypeVar("Factory", bound=Callable)
@@ -46,13 +47,13 @@ def replicas() -> dict[str, tuple[str, int]]:
     }
 
 
-def replica(name: str, seed: int, env_kwargs: dict | None = None) -> LearnedIsolator | RLIsolator:
+def replica(name: str, seed: int, task: Task | None = None) -> LearnedIsolator | RLIsolator:
     """Shipped model ``name``'s replica trained with ``seed`` (see :data:`REPLICA_FOLDER`)."""
     path = REPLICA_FOLDER / f"{name}-seed{seed}.pt"
     if not path.is_file():
         raise ValueError(f"no replica {path}; replicas: {sorted(replicas())}")
     loader = LearnedIsolator if name in CLASSIFIERS else RLIsolator
-    return loader.from_checkpoint(path, name=replica_name(name, seed), env_kwargs=env_kwargs)
+    return loader.from_checkpoint(path, name=replica_name(name, seed), task=task)
 
 
 def learning_curves(names: list[str]) -> dict[str, list[dict]]:
@@ -67,20 +68,20 @@ def learning_curves(names: list[str]) -> dict[str, list[dict]]:
 
 def load(
     name: str,
-    env_kwargs: dict | None = None,
+    task: Task | None = None,
     folder: str | Path | None = None,
     without_policy: bool = False,
 ) -> LearnedIsolator | RLIsolator:
-    """The shipped isolator ``name`` (one of :data:`SHIPPED`) for the env configuration
-    ``env_kwargs`` (the classifiers' streams design their filters for it), from ``folder``
+    """The shipped isolator ``name`` (one of :data:`SHIPPED`) for ``task`` (the classifiers'
+    streams design their filters for its env configuration), from ``folder``
     (see :func:`~fdigym.agents.common.shipped_checkpoint`); ``without_policy``: an RL agent's
     ablation (its shield and teacher, no policy)."""
     if name in CLASSIFIERS:
-        return shipped_classifier(name, folder, env_kwargs)
+        return shipped_classifier(name, folder, task)
     return RLIsolator.from_checkpoint(
         shipped_checkpoint(name, folder),
         name=f"{name}-no-policy" if without_policy else name,
-        env_kwargs=env_kwargs,
+        task=task,
         without_policy=without_policy,
     )
 
@@ -96,84 +97,82 @@ def _reads(stream: str) -> Callable[[Factory], Factory]:
     return declare
 
 
-def mlp_gpv(env_kwargs: dict | None = None) -> LearnedIsolator:
+def mlp_gpv(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``mlp-gpv``."""
-    return load("mlp-gpv", env_kwargs)
+    return load("mlp-gpv", task)
 
 
-def cnn_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
+def cnn_raw(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``cnn-raw``."""
-    return load("cnn-raw", env_kwargs)
+    return load("cnn-raw", task)
 
 
-def tcn_both(env_kwargs: dict | None = None) -> LearnedIsolator:
+def tcn_both(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``tcn-both``."""
-    return load("tcn-both", env_kwargs)
+    return load("tcn-both", task)
 
 
-def mlp_innov(env_kwargs: dict | None = None) -> LearnedIsolator:
+def mlp_innov(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``mlp-innov``."""
-    return load("mlp-innov", env_kwargs)
+    return load("mlp-innov", task)
 
 
-def minirocket_raw(env_kwargs: dict | None = None) -> LearnedIsolator:
+def minirocket_raw(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``minirocket-raw``."""
-    return load("minirocket-raw", env_kwargs)
+    return load("minirocket-raw", task)
 
 
 @_reads(GLR_FEATURES_STREAM)
-def mlp_glr(env_kwargs: dict | None = None) -> LearnedIsolator:
+def mlp_glr(task: Task | None = None) -> LearnedIsolator:
     """Shipped ``mlp-glr``."""
-    return load("mlp-glr", env_kwargs)
+    return load("mlp-glr", task)
 
 
 @_reads(GLR_FEATURES_STREAM)
-def ppo(env_kwargs: dict | None = None) -> RLIsolator:
+def ppo(task: Task | None = None) -> RLIsolator:
     """Shipped ``ppo``."""
-    return load("ppo", env_kwargs)
+    return load("ppo", task)
 
 
 @_reads(GLR_FEATURES_STREAM)
-def dqn(env_kwargs: dict | None = None) -> RLIsolator:
+def dqn(task: Task | None = None) -> RLIsolator:
     """Shipped ``dqn``."""
-    return load("dqn", env_kwargs)
+    return load("dqn", task)
 
 
-def ppo_scratch(env_kwargs: dict | None = None) -> RLIsolator:
+def ppo_scratch(task: Task | None = None) -> RLIsolator:
     """Shipped ``ppo-scratch``: RL from scratch on the env's innovations (no teacher, no
     shield)."""
-    return load("ppo-scratch", env_kwargs)
+    return load("ppo-scratch", task)
 
 
 @_reads(GLR_FEATURES_STREAM)
-def ppo_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
+def ppo_no_policy(task: Task | None = None) -> RLIsolator:
     """``ppo``'s ablation: its shield declaring its teacher's leading component."""
-    return load("ppo", env_kwargs, without_policy=True)
+    return load("ppo", task, without_policy=True)
 
 
 @_reads(GLR_FEATURES_STREAM)
-def dqn_no_policy(env_kwargs: dict | None = None) -> RLIsolator:
+def dqn_no_policy(task: Task | None = None) -> RLIsolator:
     """``dqn``'s ablation: its shield declaring its teacher's leading component."""
-    return load("dqn", env_kwargs, without_policy=True)
+    return load("dqn", task, without_policy=True)
 
 
-def mlp_glr_sets(env_kwargs: dict | None = None) -> SetClassifier:
+def mlp_glr_sets(task: Task | None = None) -> SetClassifier:
     """Shipped ``mlp-glr-sets``, the multi-fault track's classifier."""
-    return SetClassifier.from_checkpoint(shipped_checkpoint("mlp-glr-sets"), env_kwargs)
+    return SetClassifier.from_checkpoint(shipped_checkpoint("mlp-glr-sets"), task)
 
 
-def ppo_sets(env_kwargs: dict | None = None) -> SetAgent:
+def ppo_sets(task: Task | None = None) -> SetAgent:
     """Shipped ``ppo-sets``, the multi-fault track's RL agent (on shipped ``mlp-glr-sets``)."""
-    return SetAgent.from_checkpoint(
-        shipped_checkpoint("ppo-sets"), mlp_glr_sets(env_kwargs), env_kwargs=env_kwargs
-    )
+    return SetAgent.from_checkpoint(shipped_checkpoint("ppo-sets"), mlp_glr_sets(task), task=task)
 
 
-def ppo_sets_no_policy(env_kwargs: dict | None = None) -> SetAgent:
+def ppo_sets_no_policy(task: Task | None = None) -> SetAgent:
     """``ppo-sets``' ablation: its rule on its teacher's logits, no policy."""
     return SetAgent.from_checkpoint(
         shipped_checkpoint("ppo-sets"),
-        mlp_glr_sets(env_kwargs),
-        env_kwargs=env_kwargs,
+        mlp_glr_sets(task),
+        task=task,
         without_policy=True,
     )

@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from fdigym.agents.features import GLR_FEATURES, GLR_PROFILES, GLRStream
 from fdigym.envs.ge21_env import GE21VectorEnv
 from fdigym.envs.reference import REFERENCE_TIME, StartupReference
+from fdigym.envs.task import Task
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING, declared_component
 
 #: Observation kinds of the RL agents: the env's ``innovations`` mode, or
@@ -30,7 +31,7 @@ OBSERVATIONS = ("innovations", "glr")
 class GLRObservations:
     """The ``glr`` observations of an RL agent, ``(n, GLR_FEATURES + 6 GLR_PROFILES)``: the
     GLR features (:class:`~fdigym.agents.features.GLRStream`, for the loop, sample time and
-    noise of ``env_kwargs``) of a decision's sample, then each GLR statistic's smallest value
+    noise of its task's env) of a decision's sample, then each GLR statistic's smallest value
     since the row's previous decision: the evidence that persisted over the samples the
     decision covers (the classifiers' stopping rule asks the same of consecutive samples).
 
@@ -43,8 +44,8 @@ class GLRObservations:
     #: below it).
     bound = 1e4
 
-    def __init__(self, env_kwargs: dict | None = None):
-        self.stream = GLRStream(env_kwargs)
+    def __init__(self, task: Task | dict | None = None):
+        self.stream = GLRStream(task)
         self.space = spaces.Box(0.0, self.bound, (self.size,), dtype=np.float32)
 
     def reset(self, n: int) -> None:

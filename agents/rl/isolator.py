@@ -13,8 +13,8 @@ import torch
 
 from fdigym.agents.common import (
     CALIBRATION_CODE,
+    TrainedIsolator,
     check_family,
-    model_card,
     read_checkpoint,
     torch_threads,
     weights_digest,
@@ -22,10 +22,9 @@ from fdigym.agents.common import (
 from fdigym.agents.rl.models import build_model
 from fdigym.agents.rl.policies import posterior_extractor
 from fdigym.agents.rl.settings import RL_FORMAT, RLSettings
-from fdigym.envs.config import EnvConfig
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
     LOG_ODDS_CEILING,
@@ -37,9 +36,9 @@ from fdigym.isolation import (
 
 
 def shield_of(
-    policy: Any, settings: RLSettings, env_kwargs: dict | None = None
+    policy: Any, settings: RLSettings, task: Task | None = None
 ) -> Callable[[np.ndarray], np.ndarray] | None:
-    """Where the agent of ``settings`` may declare on the env configuration ``env_kwargs``
+    """Where the agent of ``settings`` may declare on ``task``'s env configuration
     (training's by default), as a function of its observations (its extractor's
     :meth:`~fdigym.agents.rl.policies.PosteriorExtractor.confident`, with
     :attr:`RLSettings.shield_margin` inside the teacher's training envelope and
@@ -50,8 +49,8 @@ def shield_of(
     inside, outside = settings.shield_margin, settings.shield_margin_off_envelope
     if outside is None or outside == inside:
         return partial(extractor.confident, margin=inside)
-    watched = settings.env_kwargs if env_kwargs is None else env_kwargs
-    if EnvConfig.from_kwargs(**watched).loop != EnvConfig.from_kwargs(**settings.env_kwargs).loop:
+    trained = Task.of(settings.env_kwargs)
+    if (task or trained).config.loop != trained.config.loop:
         return partial(extractor.confident, margin=outside)
 
     def shield(observations: np.ndarray) -> np.ndarray:
@@ -61,10 +60,11 @@ def shield_of(
     return shield
 
 
-class RLIsolator:
-    """A trained SB3 policy as a batch-first isolator: it reads the observations it was
-    trained on (the env's ``innovations``, or ``glr`` observations it computes from the raw
-    readings and operating point for the env configuration ``env_kwargs``), decides every
+class RLIsolator(TrainedIsolator):
+    """A trained SB3 policy as a batch-first isolator (a :class:`TrainedIsolator`): it reads
+    the observations it was trained on (the env's ``innovations``, or ``glr`` observations it
+    computes from the raw readings and operating point for the task's env configuration),
+    decides every
     ``action_repeat`` samples of a row's episode once the start-up reference is learned (as in
     training) and watches in between; inference on ``threads`` torch threads.
 
@@ -84,42 +84,40 @@ class RLIsolator:
         *,
         name: str,
         threads: int = 1,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         without_policy: bool = False,
         calibrate: bool = True,
     ):
-        if int(threads) < 1:
-            raise ValueError(f"threads={threads!r} must be >= 1")
         if without_policy and not settings.shield:
             raise ValueError("without_policy needs a shielded agent (its shield decides when)")
-        self.policy, self.settings, self.name = policy, settings, name
+        super().__init__(
+            name=name,
+            task=task,
+            threads=threads,
+            calibrate=settings.false_alarm_calibration and calibrate,
+        )
+        self.policy, self.settings = policy, settings
         self.without_policy = bool(without_policy)
-        self.threads = int(threads)
         self.action_repeat = int(settings.action_repeat)
-        self.observations = settings.make_observations(dict(env_kwargs or {}))
+        self.observations = settings.make_observations(self.task)
         self.obs_mode = "innovations" if self.observations is None else "raw"
         self.observe_operating_point = self.observations is not None
-        self.shield = shield_of(policy, settings, env_kwargs)
-        self.env_kwargs = dict(env_kwargs or {})
+        self.shield = shield_of(policy, settings, self.task)
         #: The level the policy's log-odds of its declaration against watching must pass: 0
         #: (its own choice), raised on the first reset to the false-alarm specification's
-        #: level where ``settings.false_alarm_calibration`` (:meth:`watched_threshold`).
+        #: level where ``settings.false_alarm_calibration`` (:meth:`calibrate`).
         self.threshold = 0.0
-        self._calibration_pending = settings.false_alarm_calibration and calibrate
-        #: The checkpoint the agent was read from and its training record (from_checkpoint).
-        self.checkpoint: Path | None = None
-        self.training: dict = {}
 
     @classmethod
     def from_checkpoint(
         cls,
         path: str | Path,
         name: str | None = None,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         without_policy: bool = False,
     ) -> RLIsolator:
-        """Rebuild the policy of a checkpoint saved by :func:`train_rl`, for the env
-        configuration ``env_kwargs`` (``without_policy``: its ablation)."""
+        """Rebuild the policy of a checkpoint saved by :func:`train_rl`, for ``task``
+        (``without_policy``: its ablation)."""
         path = Path(path)
         data = read_checkpoint(path, RL_FORMAT, "RL")
         try:
@@ -138,7 +136,7 @@ class RLIsolator:
             model.policy,
             settings,
             name=name or settings.family,
-            env_kwargs=env_kwargs,
+            task=task,
             without_policy=without_policy,
         )
         isolator.checkpoint, isolator.training = path, dict(data["info"])
@@ -153,9 +151,9 @@ class RLIsolator:
             f"observations, deciding every {self.action_repeat} samples by {who}"
         )
 
-    def model_card(self) -> dict:
-        """Parameters, training and model card (:func:`fdigym.agents.common.model_card`)."""
-        return model_card(self.policy, self.checkpoint, self.training)
+    @property
+    def network(self) -> Any:
+        return self.policy
 
     @property
     def shared_stream(self) -> Any:
@@ -168,37 +166,34 @@ class RLIsolator:
     def shared_stream(self, stream: Any) -> None:
         self.observations.stream = stream
 
-    def watched_threshold(self) -> float:
+    def calibrate(self) -> float:
         """The level of the policy's declaration log-odds that fault-free engines of the
-        watched configuration pass at the rate of :data:`~fdigym.isolation.FALSE_ALARMS`
-        (at least 0; cached per weights and configuration)."""
+        watched configuration pass at the task's false-alarm rate (at least 0; cached per
+        weights, configuration and specification)."""
+        spec = self.task.false_alarms
         key = [
             "rl-declaration",
             weights_digest(self.policy.state_dict()),
             self.settings.persistence,
-            self.env_kwargs,
-            FALSE_ALARMS.key(),
+            self.task.env_kwargs,
+            spec.key(),
         ]
         return float(
             calibrated(
                 key,
-                lambda: FALSE_ALARMS.threshold(self.fault_free_peaks(), floor=0.0),
+                lambda: spec.threshold(self.fault_free_peaks(), floor=0.0),
                 CALIBRATION_CODE,
                 (0.0, LOG_ODDS_CEILING),
             )
         )
 
     def fault_free_peaks(self, chunk: int = 500) -> np.ndarray:
-        """Per calibration engine of :data:`~fdigym.isolation.FALSE_ALARMS` (fault-free
+        """Per calibration engine of the task's false-alarm specification (fault-free
         engines of the watched configuration, the corner ones last), the highest threshold
         at which the agent declares (:func:`~fdigym.isolation.persistent_declaration_level`
         of its decisions)."""
-        kwargs = {
-            **FALSE_ALARMS.fault_free_kwargs(self.env_kwargs),
-            "obs_mode": self.obs_mode,
-            "observe_operating_point": self.observe_operating_point,
-        }
-        seeds, options = FALSE_ALARMS.calibration_engines()
+        kwargs = self.task.calibration_kwargs(self)
+        seeds, options = self.task.false_alarms.calibration_engines()
         peaks = []
         for start in range(0, len(seeds), chunk):
             part = seeds[start : start + chunk]
@@ -231,11 +226,8 @@ class RLIsolator:
         level = logits[np.arange(len(best)), best] - logits[:, KEEP_WATCHING]
         return best, level
 
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        if self._calibration_pending:
-            self._calibration_pending = False
-            self.threshold = self.watched_threshold()
-        self.n = int(n_envs)
+    def _start(self, n: int) -> None:
+        self.n = n
         self._since_ready = np.full(self.n, -1, dtype=np.int64)
         self._samples = np.zeros(self.n, dtype=np.int64)
         self._persisting = PersistentDeclarations(self.n, self.settings.persistence)

@@ -28,18 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from fdigym.agents.common import torch_threads
-from fdigym.cache import file_digest
+from fdigym.agents.common import TrainedIsolator, torch_threads
 from fdigym.checks import shorten
-from fdigym.envs.config import EnvConfig
+from fdigym.envs.config import OBS_MODES, EnvConfig
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.spaces import observation_space
+from fdigym.envs.task import Task
 from fdigym.isolation import Family
 
 #: The env ids a model may have been trained on (their spaces are those of ``EnvConfig``).
 ENV_IDS = ("fdigym/GE21-v0", "fdigym/GE21Paper-v0")
-#: Observation modes tried when a zip has no sidecar.
-OBS_MODES = ("raw", "gpv", "both", "innovations")
 SIDECAR_SUFFIX = ".fdigym.json"
 
 
@@ -56,7 +54,7 @@ def write_sidecar(
     ``gym.make`` id and kwargs), for :class:`SB3Isolator`; the sidecar's path."""
     if env_id not in ENV_IDS:
         raise ValueError(f"env_id {env_id!r} is not one of {list(ENV_IDS)}")
-    EnvConfig.from_kwargs(**env_kwargs)  # refuses bad kwargs here, not at load
+    Task(env_kwargs)  # refuses bad kwargs here, not at load
     path = sidecar_path(model_path)
     path.write_text(json.dumps({"env_id": env_id, "env_kwargs": env_kwargs}, indent=1))
     return path
@@ -126,11 +124,15 @@ def read_sidecar(path: Path) -> tuple[str, dict]:
     return env_id, dict(env_kwargs)
 
 
-def _config_of(path: Path, data: dict) -> tuple[str, dict]:
-    """The env id and kwargs the model was trained on (module docstring)."""
+def _config_of(path: Path, data: dict) -> tuple[str, Task]:
+    """The env id and task the model was trained on (module docstring)."""
     side = sidecar_path(path)
     if side.is_file():
-        return read_sidecar(side)
+        env_id, env_kwargs = read_sidecar(side)
+        try:
+            return env_id, Task(env_kwargs)
+        except ValueError as err:
+            raise ValueError(f"{side}: {err}") from None
     kind, shape, action = _spaces(data)
     matches = [
         {"obs_mode": mode, "observe_operating_point": op}
@@ -144,13 +146,13 @@ def _config_of(path: Path, data: dict) -> tuple[str, dict]:
             f"{'fits several' if matches else 'fits no'} fdigym observation mode; write the "
             "sidecar with fdigym.agents.rl.write_sidecar(path, env_id, **env_kwargs)"
         )
-    return ENV_IDS[0], matches[0]
+    return ENV_IDS[0], Task(matches[0])
 
 
-def _check_spaces(path: Path, data: dict, env_id: str, env_kwargs: dict) -> None:
+def _check_spaces(path: Path, data: dict, env_id: str, trained: Task) -> None:
     """``ValueError`` naming both when the zip's spaces are not the env configuration's."""
     kind, shape, action = _spaces(data)
-    config = EnvConfig.from_kwargs(**env_kwargs)
+    config = trained.config
     expected = list(observation_space(config.obs_mode, config.observe_operating_point).shape)
     if (
         not kind.endswith("Box'>")
@@ -160,7 +162,8 @@ def _check_spaces(path: Path, data: dict, env_id: str, env_kwargs: dict) -> None
     ):
         raise ValueError(
             f"{path}: trained on observations {kind} {shape} and actions {action}, not on "
-            f"{env_id} with {env_kwargs} (observations Box {expected}, actions Discrete n=7)"
+            f"{env_id} with {trained.env_kwargs} (observations Box {expected}, actions "
+            "Discrete n=7)"
         )
 
 
@@ -271,10 +274,12 @@ def safe_objects(path: Path, data: dict, algorithm: type, config: EnvConfig) -> 
     return objects
 
 
-class SB3Isolator:
-    """A stable-baselines3 or sb3-contrib model as a batch-first isolator: each row's
-    observation goes to ``model.predict`` (deterministic; recurrent state kept per row and
-    restarted with its episode), on ``threads`` torch threads."""
+class SB3Isolator(TrainedIsolator):
+    """A stable-baselines3 or sb3-contrib model as a batch-first isolator (a
+    :class:`~fdigym.agents.common.TrainedIsolator` of the task it was trained on, whose
+    observations it reads): each row's observation goes to ``model.predict`` (deterministic;
+    recurrent state kept per row and restarted with its episode), on ``threads`` torch
+    threads."""
 
     family = Family.RL
 
@@ -283,26 +288,23 @@ class SB3Isolator:
         model: Any,
         *,
         name: str,
-        env_kwargs: dict,
+        task: Task | dict | None = None,
         threads: int = 1,
         checkpoint: Path | None = None,
     ):
-        if int(threads) < 1:
-            raise ValueError(f"threads={threads!r} must be >= 1")
-        self.model, self.name, self.threads = model, name, int(threads)
-        config = EnvConfig.from_kwargs(**env_kwargs)
-        self.obs_mode = config.obs_mode
-        self.observe_operating_point = config.observe_operating_point
+        super().__init__(name=name, task=task, threads=threads, checkpoint=checkpoint)
+        self.model = model
+        self.obs_mode = self.task.config.obs_mode
+        self.observe_operating_point = self.task.config.observe_operating_point
         self.recurrent = hasattr(model.policy, "lstm_actor")
-        self.checkpoint = checkpoint
 
     @classmethod
     def from_zip(
-        cls, path: str | Path, name: str | None = None, env_kwargs: dict | None = None
+        cls, path: str | Path, name: str | None = None, task: Task | None = None
     ) -> SB3Isolator:
         """The model saved at ``path`` (a zip of ``Algorithm.save``), checked against the env
-        configuration it was trained on (module docstring); ``env_kwargs`` (the watched
-        suite's) are not needed: the observations the model reads are its training ones."""
+        configuration it was trained on (module docstring); ``task`` (the watched suite's)
+        is not needed: the observations the model reads are its training ones."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"{path}: no such model file")
@@ -310,8 +312,7 @@ class SB3Isolator:
         algorithm = algorithm_of(data)
         env_id, trained = _config_of(path, data)
         _check_spaces(path, data, env_id, trained)
-        config = EnvConfig.from_kwargs(**trained)
-        objects = safe_objects(path, data, algorithm, config)
+        objects = safe_objects(path, data, algorithm, trained.config)
         try:
             model = algorithm.load(path, device="cpu", custom_objects=objects)
         except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -320,20 +321,14 @@ class SB3Isolator:
                 f"{path}: its weights do not fit the {algorithm.__name__} policy it names "
                 f"({shorten(str(err).splitlines()[0] if str(err) else type(err).__name__, 300)})"
             ) from None
-        observations = {
-            k: trained[k] for k in ("obs_mode", "observe_operating_point") if k in trained
-        }
-        return cls(model, name=name or path.stem, env_kwargs=observations, checkpoint=path)
+        return cls(model, name=name or path.stem, task=trained, checkpoint=path)
 
-    def model_card(self) -> dict:
-        """Parameters and the zip's digest (:func:`fdigym.isolation.describe`)."""
-        card: dict = {"parameters": sum(p.numel() for p in self.model.policy.parameters())}
-        if self.checkpoint is not None:
-            card["weights"] = file_digest(self.checkpoint)
-        return card
+    @property
+    def network(self) -> Any:
+        return self.model.policy
 
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        self.n = int(n_envs)
+    def _start(self, n: int) -> None:
+        self.n = n
         self._state = None
         self._fresh = np.ones(self.n, dtype=bool)
 

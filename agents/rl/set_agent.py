@@ -37,7 +37,7 @@ from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
 from fdigym.agents.common import (
     CALIBRATION_CODE,
-    model_card,
+    TrainedIsolator,
     read_checkpoint,
     torch_threads,
     weights_digest,
@@ -48,15 +48,14 @@ from fdigym.agents.rl.set_replay import agent_observation, declarable, observati
 from fdigym.checks import numeric_fields
 from fdigym.envs.ge21 import COMPONENTS
 from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.task import Task
 from fdigym.isolation import (
-    FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
     LOG_ODDS_CEILING,
     Family,
     PersistentDeclarations,
     calibrated,
-    calibration_kwargs,
     persistent_declaration_level,
     readings_with_operating_point,
 )
@@ -206,7 +205,7 @@ class SetDecisions:
         return np.where(go, best, -1)
 
 
-class SetAgent:
+class SetAgent(TrainedIsolator):
     """``ppo-sets`` (or, ``without_policy``, its ablation) as an isolator of
     ``fdigym/GE21Multi-v0`` (module docstring): raw readings with the operating point, at
     most one component declared per row and sample."""
@@ -223,19 +222,17 @@ class SetAgent:
         settings: SetAgentSettings,
         *,
         name: str = NAME,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         without_policy: bool = False,
         threshold: float | None = None,
     ):
-        self.policy, self.teacher, self.settings, self.name = policy, teacher, settings, name
-        self.env_kwargs = dict(env_kwargs or {})
+        super().__init__(name=name, task=task, calibrate=threshold is None)
+        self.policy, self.teacher, self.settings = policy, teacher, settings
         self.without_policy = bool(without_policy)
         self.rule = SetDecisions(policy, settings.persistence, without_policy, settings.threads)
-        self.features = SetFeatures(self.env_kwargs)
+        self.features = SetFeatures(self.task)
         #: The level declarations must pass (:meth:`calibrate`, on the first reset).
         self.threshold = threshold
-        self.checkpoint: Path | None = None
-        self.training: dict = {}
 
     @classmethod
     def from_checkpoint(
@@ -244,12 +241,11 @@ class SetAgent:
         teacher: SetClassifier,
         *,
         name: str | None = None,
-        env_kwargs: dict | None = None,
+        task: Task | dict | None = None,
         without_policy: bool = False,
     ) -> SetAgent:
         """The agent saved by :func:`~fdigym.agents.rl.set_training.train_set_agent` at
-        ``path``, reading ``teacher`` (the
-        classifier it was trained on, for the env configuration ``env_kwargs``)."""
+        ``path`` for ``task``, reading ``teacher`` (the classifier it was trained on)."""
         path = Path(path)
         data = read_checkpoint(path, FORMAT, "an RL set agent of fdigym train rl-sets")
         settings = SetAgentSettings(**data["settings"])
@@ -263,7 +259,7 @@ class SetAgent:
             teacher,
             settings,
             name=name or default,
-            env_kwargs=env_kwargs,
+            task=task,
             without_policy=without_policy,
         )
         agent.checkpoint, agent.training = path, dict(data["info"])
@@ -275,10 +271,9 @@ class SetAgent:
         the ablation."""
         return self.teacher.settings.least_logit if self.without_policy else 0.0
 
-    def reset(self, n_envs: int, seed: int | None = None) -> None:
-        if self.threshold is None:
-            self.threshold = self.calibrate()
-        self._start(int(n_envs))
+    @property
+    def network(self) -> MaskableActorCriticPolicy:
+        return self.policy
 
     def _start(self, n: int) -> None:
         self.features.reset(n)
@@ -311,7 +306,8 @@ class SetAgent:
     def calibrate(self, chunk: int = 500) -> float:
         """The threshold for the false-alarm specification on fault-free engines of the
         watched configuration (:meth:`fault_free_peaks`; cached)."""
-        kwargs = calibration_kwargs(self, self.env_kwargs)
+        spec = self.task.false_alarms
+        kwargs = self.task.calibration_kwargs(self)
         key = [
             NAME,
             weights_digest(self.policy.state_dict()),
@@ -319,18 +315,18 @@ class SetAgent:
             self.without_policy,
             self.settings.persistence,
             kwargs,
-            FALSE_ALARMS.key(),
+            spec.key(),
         ]
 
         def peaks() -> float:
-            seeds, options = FALSE_ALARMS.calibration_engines()
+            seeds, options = spec.calibration_engines()
             found = []
             for start in range(0, len(seeds), chunk):
                 part = seeds[start : start + chunk]
                 forced = options[start : start + chunk]
                 obs = simulate_observations(len(part), seed=part, options=forced, **kwargs)
                 found.append(self.fault_free_peaks(obs))
-            return float(FALSE_ALARMS.threshold(np.concatenate(found), floor=self.floor))
+            return float(spec.threshold(np.concatenate(found), floor=self.floor))
 
         return float(calibrated(key, peaks, CALIBRATION_CODE, (self.floor, LOG_ODDS_CEILING)))
 
@@ -358,6 +354,3 @@ class SetAgent:
             "An SB3 PPO agent naming failed components one at a time on GLR set statistics, "
             f"by {who}"
         )
-
-    def model_card(self) -> dict:
-        return model_card(self.policy, self.checkpoint, self.training)

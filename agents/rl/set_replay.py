@@ -24,7 +24,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from fdigym.agents.multi_label import CHUNK, SetClassifier, SetFeatures
 from fdigym.envs.core import Episode
 from fdigym.envs.ge21 import COMPONENTS
-from fdigym.envs.ge21_env import EnvConfig, simulate_observations
+from fdigym.envs.ge21_env import simulate_observations
+from fdigym.envs.task import Task
 from fdigym.isolation import FIRST_DECLARATION, KEEP_WATCHING
 
 #: The teacher's logits are divided by this in the agent's observation, and bounded by
@@ -84,7 +85,8 @@ def record_set_streams(
     """The decisions of ``episodes`` (or of the fault-free engines of ``seeds`` where
     ``episodes`` is None) in the configuration ``env_kwargs``, as the agent reads them."""
     env_kwargs = dict(env_kwargs or {})
-    dt = EnvConfig.from_kwargs(**env_kwargs).dt
+    task = Task(env_kwargs)
+    dt = task.config.dt
     seeds = [e.seed for e in episodes] if episodes is not None else list(seeds or [])
     parts: list[tuple[np.ndarray, np.ndarray]] = []
     for start in range(0, len(seeds), CHUNK):
@@ -96,7 +98,7 @@ def record_set_streams(
             observe_operating_point=True,
             **env_kwargs,
         )
-        parts.append(_decision_logits(teacher, obs, action_repeat, env_kwargs))
+        parts.append(_decision_logits(teacher, obs, action_repeat, task))
         if progress is not None:
             progress(len(seeds[part]))
     logits = np.concatenate([p[0] for p in parts])
@@ -110,11 +112,11 @@ def record_set_streams(
 
 
 def _decision_logits(
-    teacher: SetClassifier, obs: np.ndarray, action_repeat: int, env_kwargs: dict
+    teacher: SetClassifier, obs: np.ndarray, action_repeat: int, task: Task
 ) -> tuple[np.ndarray, np.ndarray]:
     """The teacher's logits ``(n, D, 6)`` and readiness ``(n, D)`` at every
     ``action_repeat``-th sample of observations ``obs`` ``(n, samples, 7)``."""
-    stream = SetFeatures(env_kwargs)
+    stream = SetFeatures(task)
     stream.reset(len(obs))
     done = np.ones(len(obs), dtype=bool)
     logits, ready = [], []

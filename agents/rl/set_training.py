@@ -35,9 +35,9 @@ from fdigym.agents.rl.set_replay import (
     record_set_streams,
 )
 from fdigym.isolation import (
-    FALSE_ALARMS,
     FIRST_DECLARATION,
     KEEP_WATCHING,
+    FalseAlarmSpec,
     persistent_declaration_level,
 )
 from fdigym.metrics import set_metrics
@@ -83,7 +83,7 @@ def replay_threshold(rule: SetDecisions, fault_free: SetStreams, floor: float = 
         best.reshape(n, decisions), level.reshape(n, decisions), rule.persistence, floor
     )
     # A level for the training data: the recorded streams hold no corner engines.
-    spec = replace(FALSE_ALARMS, episodes=len(peaks), corner_share=0.0)
+    spec = FalseAlarmSpec(episodes=len(peaks), corner_share=0.0)
     return float(spec.threshold(peaks, floor=floor))
 
 
@@ -118,7 +118,8 @@ class Recorded:
         loops = len(c.loops)
         train = training_episodes(c.episodes, c.first_episode)
         validation = training_episodes(c.validation_episodes, c.first_episode + c.episodes)
-        seeds = FALSE_ALARMS.seeds()[: c.calibration_episodes].tolist()
+        quiet = FalseAlarmSpec(episodes=c.calibration_episodes, corner_share=0.0)
+        seeds = quiet.seeds().tolist()
         self.train, self.validation, self.fault_free = [], {}, {}
         for j, loop in enumerate(c.loops):
             kwargs = {"loop": loop}
@@ -129,7 +130,7 @@ class Recorded:
                 teacher,
                 None,
                 seeds=seeds,
-                **{**rec, "env_kwargs": FALSE_ALARMS.fault_free_kwargs(kwargs)},
+                **{**rec, "env_kwargs": quiet.fault_free_kwargs(kwargs)},
             )
         self.seeds = {
             "train": _seed_span(c.first_episode, c.episodes),

@@ -19,6 +19,7 @@ from fdigym.agents.rl.env import (
 )
 from fdigym.checks import Range, numeric_fields, real
 from fdigym.envs.config import BayesRisk
+from fdigym.envs.task import Task
 
 RL_FORMAT = "fdigym.rl/2"
 ALGORITHMS = ("ppo", "dqn")
@@ -121,9 +122,9 @@ class RLSettings:
     # and watching one decision longer changes nothing the critic can see)
     declare_prior: float | None = None
     # Declarations need the policy's log-odds of its declaration against watching above the
-    # level that fault-free engines of the watched configuration pass at the rate of
-    # fdigym.isolation.FALSE_ALARMS (never below 0, its own choice): the false-alarm
-    # specification every entry is held to, for an agent without a shield
+    # level that fault-free engines of the watched configuration pass at the rate of the
+    # task's false-alarm specification (never below 0, its own choice): the target every
+    # entry is held to, for an agent without a shield
     false_alarm_calibration: bool = False
     # With false_alarm_calibration: decisions in a row that must rank the same declaration
     # first above the level (calibrated with it): a fault's evidence persists, a fault-free
@@ -226,12 +227,12 @@ class RLSettings:
             }
         return {"obs_mode": "innovations", "bayes_risk": dict(self.bayes_risk)}
 
-    def make_observations(self, env_kwargs: dict | None = None) -> GLRObservations | None:
-        """The agent's observations of the env configuration ``env_kwargs`` (training's by
-        default) where it computes them itself (``glr``); ``None`` where the env does."""
+    def make_observations(self, task: Task | dict | None = None) -> GLRObservations | None:
+        """The agent's observations of ``task``'s env configuration (training's by default)
+        where it computes them itself (``glr``); ``None`` where the env does."""
         if self.observations != "glr":
             return None
-        return GLRObservations(self.env_kwargs if env_kwargs is None else env_kwargs)
+        return GLRObservations(self.env_kwargs if task is None else task)
 
     def training_env(self, num_envs: int, **kwargs: Any) -> SB3VecEnv:
         """The SB3 env of training with ``num_envs`` rows (``kwargs``: the adapter's)."""
