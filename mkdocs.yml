@@ -29,11 +29,13 @@ nav:
   - Changelog: changelog.md
   - The paper's errata: ERRATA.md
   - API reference:
-      - Core: api/core.md
-      - Environment: api/envs.md
-      - Fixed isolators: api/baselines.md
-      - Learned isolators: api/agents.md
-      - Benchmarks: api/benchmarks.md
+      - Public API: api/index.md
+      - Internals:
+          - Core: api/internals/core.md
+          - Environment: api/internals/envs.md
+          - Fixed isolators: api/internals/baselines.md
+          - Learned isolators: api/internals/agents.md
+          - Benchmarks: api/internals/benchmarks.md
 markdown_extensions:
   - tables
   - admonition

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,45 +54,93 @@ from fdigym.isolation import FalseAlarmSpec
 from fdigym.metrics import DEFAULT_DEADLINE_S
 from fdigym.splits import SEED_RANGES
 
-SUITE_SIZES = {
-    "standard/train": 2400,
-    "standard/test": 2400,
-    "shift": 1200,
-    "nominal": 3000,
-    "standard/dev": 1400,
-    "shift/dev": 700,
-    "multi/train": 2400,
-    "multi/dev": 1000,
-    "multi/test": 2100,
-    "multi/shift": 1050,
-    "multi/nominal": 3000,
-}
-BUILTIN_SUITES = (
-    "paper",
-    "standard/train",
-    "standard/test",
-    "shift",
-    "nominal",
-    "standard/dev",
-    "shift/dev",
-    "multi/paper",
-    "multi/train",
-    "multi/test",
-    "multi/shift",
-    "multi/dev",
-    "multi/nominal",
-)
 #: The env kwargs of ``paper`` and ``multi/paper``: the paper's conditions, faults given.
 PAPER_SUITE_KWARGS = {k: v for k, v in PAPER_KWARGS.items() if k != "fault_distribution"}
+
+
+@dataclass(frozen=True)
+class SuiteDeclaration:
+    """Everything that makes a built-in suite, in one place.
+
+    A seeded suite draws ``size`` episodes from ``generator(seed, index)`` (their reset
+    options) on consecutive seeds from the start of ``SEED_RANGES[seeds]``; a designed suite
+    lists its cases (``design()``: reset options, seeded ``0, 1, ...``), each chosen, scored
+    exactly and shown case by case. Both run on ``env_id`` with ``env_kwargs``."""
+
+    name: str
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    env_id: str = ENV_ID
+    size: int = 0
+    seeds: str = ""
+    generator: Callable[[int, int], dict] | None = None
+    design: Callable[[], list[dict]] | None = None
+
+    @property
+    def designed(self) -> bool:
+        """Whether its episodes are a fixed design (each case chosen), not a sample."""
+        return self.design is not None
+
+    def build(self, size: int | None = None) -> Suite:
+        """The suite (``size``: the first episodes of a seeded one)."""
+        if self.design is not None:
+            episodes = [{"seed": k, "options": o} for k, o in enumerate(self.design())]
+        else:
+            start = SEED_RANGES[self.seeds][0]
+            n = self.size if size is None else int(size)
+            episodes = [
+                {"seed": start + k, "options": self.generator(start + k, k)} for k in range(n)
+            ]
+        return Suite(self.name, dict(self.env_kwargs), episodes, env_id=self.env_id)
+
+
+def _paper_cases() -> list[dict]:
+    """Sec. 6.3's cases: ramp biases of -1, -2, -5, -10 % at OP9 and -5 % at OP8.5 (1 s
+    ramps), 10 % sines (2 s period) at OP9, on every component; fault-free at both points."""
+    ramp = {"shape": "ramp", "onset": 1.0, "ramp_time": 1.0}
+    sine = {"shape": "sine", "magnitude": 0.10, "onset": 1.0, "period": 2.0}
+    cases = [
+        {"operating_point": op, "faults": [{"component": c, **ramp, "magnitude": m}]}
+        for op, magnitudes in ((9.0, (-0.01, -0.02, -0.05, -0.10)), (8.5, (-0.05,)))
+        for c in COMPONENTS
+        for m in magnitudes
+    ]
+    cases += [{"operating_point": 9.0, "faults": [{"component": c, **sine}]} for c in COMPONENTS]
+    return cases + [{"operating_point": op, "faults": []} for op in (9.0, 8.5)]
+
+
+def _declarations() -> dict[str, SuiteDeclaration]:
+    shift, paper, multi = dict(SHIFT_ENV_KWARGS), dict(PAPER_SUITE_KWARGS), MULTI_ENV_ID
+    found = [
+        SuiteDeclaration("paper", paper, design=_paper_cases),
+        SuiteDeclaration("standard/train", {}, ENV_ID, 2400, "standard/train", standard_options),
+        SuiteDeclaration("standard/test", {}, ENV_ID, 2400, "standard/test", standard_options),
+        SuiteDeclaration("shift", shift, ENV_ID, 1200, "shift", shift_options),
+        SuiteDeclaration("nominal", {}, ENV_ID, 3000, "nominal", nominal_options),
+        SuiteDeclaration("standard/dev", {}, ENV_ID, 1400, "standard/dev", standard_options),
+        SuiteDeclaration("shift/dev", shift, ENV_ID, 700, "shift/dev", shift_options),
+        SuiteDeclaration("multi/paper", paper, multi, design=multi_paper_options),
+        SuiteDeclaration("multi/train", {}, multi, 2400, "multi/train", multi_options),
+        SuiteDeclaration("multi/test", {}, multi, 2100, "multi/test", multi_options),
+        SuiteDeclaration("multi/shift", shift, multi, 1050, "multi/shift", multi_shift_options),
+        SuiteDeclaration("multi/dev", {}, multi, 1000, "multi/dev", multi_options),
+        # nominal's engines on the multi-fault env: every entry's false alarms on the track
+        SuiteDeclaration("multi/nominal", {}, multi, 3000, "nominal", nominal_options),
+    ]
+    return {d.name: d for d in found}
+
+
+#: The built-in suites, by name, in the order the docs list them.
+DECLARATIONS: dict[str, SuiteDeclaration] = _declarations()
+BUILTIN_SUITES: tuple[str, ...] = tuple(DECLARATIONS)
+#: Episodes of each seeded built-in suite.
+SUITE_SIZES: dict[str, int] = {n: d.size for n, d in DECLARATIONS.items() if not d.designed}
+#: Suites whose episodes are a fixed design (each case chosen), not a sample: scored exactly,
+#: never bootstrapped, and shown case by case.
+DESIGNED_SUITES: frozenset[str] = frozenset(n for n, d in DECLARATIONS.items() if d.designed)
 #: The suites of the board that ``fdigym bench`` runs by default.
 BOARD_SUITES = ("standard/test", "shift", "paper", "nominal")
 #: The suites of the multi-fault track's board (``fdigym bench --track multi``).
 MULTI_BOARD_SUITES = ("multi/test", "multi/shift", "multi/paper", "multi/nominal")
-
-
-#: Suites whose episodes are a fixed design (each case chosen), not a sample: scored exactly,
-#: never bootstrapped, and shown case by case.
-DESIGNED_SUITES = frozenset({"paper", "multi/paper"})
 
 
 #: Longest suite name (it names the report's folder, which a file system limits).
@@ -203,67 +251,12 @@ def resolve_episodes(
     return tuple(resolved)
 
 
-def _paper_suite() -> Suite:
-    episodes = []
-    for op, magnitudes in ((9.0, (-0.01, -0.02, -0.05, -0.10)), (8.5, (-0.05,))):
-        for component in COMPONENTS:
-            for m in magnitudes:
-                episodes.append(
-                    {
-                        "operating_point": op,
-                        "faults": [
-                            {
-                                "component": component,
-                                "shape": "ramp",
-                                "magnitude": m,
-                                "onset": 1.0,
-                                "ramp_time": 1.0,
-                            }
-                        ],
-                    }
-                )
-    for component in COMPONENTS:
-        episodes.append(
-            {
-                "operating_point": 9.0,
-                "faults": [
-                    {
-                        "component": component,
-                        "shape": "sine",
-                        "magnitude": 0.10,
-                        "onset": 1.0,
-                        "period": 2.0,
-                    }
-                ],
-            }
-        )
-    episodes += [{"operating_point": 9.0, "faults": []}, {"operating_point": 8.5, "faults": []}]
-    episodes = [{"seed": k, "options": o} for k, o in enumerate(episodes)]
-    return Suite("paper", dict(PAPER_SUITE_KWARGS), episodes)
-
-
 def builtin_suite(name: str, size: int | None = None) -> Suite:
     """A built-in suite by name (:data:`BUILTIN_SUITES`); ``size`` takes the first episodes
     of a seeded suite."""
-    if name == "paper":
-        return _paper_suite()
-    if name == "multi/paper":
-        episodes = [{"seed": k, "options": o} for k, o in enumerate(multi_paper_options())]
-        return Suite(name, dict(PAPER_SUITE_KWARGS), episodes, env_id=MULTI_ENV_ID)
-    if name not in BUILTIN_SUITES:
+    if name not in DECLARATIONS:
         raise ValueError(f"suite {name!r} is not one of {list(BUILTIN_SUITES)}")
-    n = SUITE_SIZES[name] if size is None else int(size)
-    multi = name.startswith("multi/")
-    family = name.removeprefix("multi/").removesuffix("/dev")
-    # multi/nominal is nominal's episodes on the multi-fault env: the track's false alarms
-    start = SEED_RANGES[name if name in SEED_RANGES else family][0]
-    make = {
-        "shift": multi_shift_options if multi else shift_options,
-        "nominal": nominal_options,
-    }.get(family, multi_options if multi else standard_options)
-    episodes = [{"seed": start + k, "options": make(start + k, k)} for k in range(n)]
-    kwargs = dict(SHIFT_ENV_KWARGS) if family == "shift" else {}
-    return Suite(name, kwargs, episodes, env_id=MULTI_ENV_ID if multi else ENV_ID)
+    return DECLARATIONS[name].build(size)
 
 
 def suite_from_dict(d: object, source: str = "suite") -> Suite:

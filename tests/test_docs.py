@@ -6,9 +6,11 @@ import re
 from test_layers import ROOT, package_modules
 
 
-def test_every_public_module_is_on_an_api_page():
+def test_every_public_module_is_on_an_internals_page_and_the_public_api_exists():
+    import importlib
+
     documented = set()
-    for page in (ROOT / "docs" / "api").glob("*.md"):
+    for page in (ROOT / "docs" / "api" / "internals").glob("*.md"):
         documented |= set(re.findall(r"^::: (\S+)$", page.read_text(), flags=re.M))
     public = {
         name
@@ -17,6 +19,12 @@ def test_every_public_module_is_on_an_api_page():
     }
     assert public - documented == set()
     assert documented - set(package_modules()) == set()  # no page names a module that is gone
+    api = re.findall(r"^::: (\S+)$", (ROOT / "docs" / "api" / "index.md").read_text(), re.M)
+    assert len(api) >= 20
+    for target in api:  # each an object of a module of the package
+        module, _, name = target.rpartition(".")
+        assert module in package_modules(), target
+        assert hasattr(importlib.import_module(module), name), target
 
 
 def test_the_environment_page_states_the_observation_space_as_it_is():
