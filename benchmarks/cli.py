@@ -19,6 +19,7 @@ from fdigym import __version__
 from fdigym.benchmarks.commands import (
     BenchArgs,
     CalibrationArgs,
+    CheckArgs,
     PerfArgs,
     ReproduceArgs,
     SimulateArgs,
@@ -100,7 +101,42 @@ def _calibration(args: CalibrationArgs) -> int:
     return 0 if all(r["met"] for r in rows) else 1
 
 
+def _check(args: CheckArgs) -> int:
+    from fdigym.benchmarks.loop import check
+    from fdigym.benchmarks.registry import CHECKPOINT_PREFIX
+
+    if (args.isolator is None) == (args.model is None):
+        raise ValueError("give an isolator or --model PATH (one of them)")
+    spec = args.isolator or f"{CHECKPOINT_PREFIX}{Path(args.model).resolve()}"
+    report = check(spec)
+    print(report.text())
+    return 0 if report.passed else 1
+
+
+def _bench_quick(args: BenchArgs) -> int:
+    """``fdigym bench --quick``: the entries asked for, scored in memory on a dev suite."""
+    from fdigym.benchmarks.loop import QUICK_EPISODES, QUICK_SUITE, evaluate, quick_line
+    from fdigym.benchmarks.registry import CHECKPOINT_PREFIX, make_isolator
+    from fdigym.benchmarks.suites import builtin_suite, load_suite
+
+    models = [f"{CHECKPOINT_PREFIX}{Path(m).resolve()}" for m in args.model or []]
+    specs = (args.isolator or []) + models
+    if not specs:
+        raise ValueError("--quick scores the entries you give: add --isolator or --model")
+    suite = load_suite(args.suite) if args.suite else builtin_suite(QUICK_SUITE, QUICK_EPISODES)
+    isolators = [make_isolator(spec, suite.task) for spec in specs]  # unknown names fail first
+    print(f"fdigym bench --quick: {suite.name} ({len(suite.episodes)} episodes)")
+    for spec, isolator in zip(specs, isolators, strict=True):
+        begin = time.perf_counter()
+        m = evaluate(isolator, suite)
+        seconds = time.perf_counter() - begin
+        print(f"  {spec}: {quick_line(m)} ({seconds:.0f} s)")
+    return 0
+
+
 def _bench(args: BenchArgs) -> int:
+    if args.quick:
+        return _bench_quick(args)
     if args.track == "multi":
         return _bench_multi(args)
     from fdigym.benchmarks.executors import make_executor
@@ -361,6 +397,11 @@ COMMANDS = {
         "score isolators on a suite and write the leaderboard report (the main job)",
         BenchArgs,
         _bench,
+    ),
+    "check": (
+        "check an isolator against the protocol on a few episodes, every problem named",
+        CheckArgs,
+        _check,
     ),
     "reproduce": (
         "Tables 6.1-6.5 and Figs. 6.1-6.6 of the paper, computed by fdigym",

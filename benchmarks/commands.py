@@ -188,6 +188,12 @@ class BenchArgs:
         type=seconds_argument,
     )
     no_bounds: bool = option(False, "skip the limits (computed once per suite)")
+    quick: bool = option(
+        False,
+        "score the --isolator / --model entries in memory on the first 700 episodes of "
+        "standard/dev (or on --suite): no shipped entries, references, files or plots; a "
+        "score in seconds",
+    )
     chunk: int | None = option(
         None,
         "episodes per vector env (default 4096); the outcomes do not depend on it",
@@ -205,6 +211,22 @@ class BenchArgs:
         "isolators run at once (local) or CPUs of the local Ray instance (default: the "
         "machine's cores)",
         type=positive_int,
+    )
+
+
+@dataclass
+class CheckArgs:
+    """``fdigym check``."""
+
+    isolator: str | None = positional(
+        "built-in name, fdigym.isolators entry point or module:Class (or give --model)",
+        nargs="?",
+        default=None,
+    )
+    model: str | None = option(
+        None,
+        "a checkpoint written by fdigym train, or a stable-baselines3 / sb3-contrib zip",
+        metavar="PATH",
     )
 
 

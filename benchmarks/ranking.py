@@ -62,6 +62,19 @@ def paired_resamples(hits: np.ndarray, classes: np.ndarray, designed: bool = Fal
     )
 
 
+def score_interval(
+    episodes: Sequence[Episode], columns: Mapping[str, Sequence], deadline_s: float
+) -> list[float]:
+    """The board's 95 % interval of one entry's ``score`` from its per-episode records
+    ``columns`` (``outcome``, ``declared``, ``delay``) on ``episodes``: the percentile
+    interval of the first block of its class-stratified resamples (a single point on a
+    designed suite would need its name; this is a sample's interval)."""
+    delay = [np.nan if d is None else d for d in columns["delay"]]
+    faults = [e.faults for e in episodes]
+    hits, classes = score_hits(faults, columns["outcome"], columns["declared"], delay, deadline_s)
+    return percentile_interval(paired_resamples(hits[None].astype(float), classes)[0, :RESAMPLES])
+
+
 def resampled_suite(
     results: Mapping, names: Sequence[str], episodes: Sequence[Episode]
 ) -> np.ndarray:

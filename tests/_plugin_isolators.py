@@ -274,3 +274,35 @@ class HangsWithChild(AlwaysWatch):
 
         while True:
             time.sleep(0.05)
+
+
+class Unseeded(AlwaysWatch):
+    """Declares N2 at random moments from an unseeded generator: its records are not a
+    function of its episodes."""
+
+    name = "unseeded"
+
+    def reset(self, n_envs, seed=None):
+        super().reset(n_envs, seed)
+        self.rng = np.random.default_rng()
+
+    def act(self, obs, done):
+        return np.where(self.rng.random(self.n) < 0.01, 4, 0).astype(np.int64)
+
+
+class ReadsTheBatch(AlwaysWatch):
+    """Declares N2 where a row's reading is above the batch's mean: a row's actions depend on
+    the other rows."""
+
+    name = "reads-the-batch"
+
+    def act(self, obs, done):
+        above = obs[:, 3] > obs[:, 3].mean() + 0.05
+        return np.where(above, 4, 0).astype(np.int64)
+
+
+class MisspelledFamily(AlwaysWatch):
+    """States a family the board does not know."""
+
+    name = "misspelled-family"
+    family = "model based"
