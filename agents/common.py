@@ -70,7 +70,9 @@ def model_card(model: torch.nn.Module, checkpoint: Path | None, info: dict) -> d
 
 class TrainedIsolator:
     """Base of the trained isolators (the classifiers, the RL agents, the multi-fault track's
-    classifier and agent, SB3 models): what they share beside their decisions.
+    classifier and agent, SB3 models): what they share beside their decisions. A subclass
+    gives :attr:`network` (the trained module the card counts), ``_start(n)`` (the rows'
+    memory) and, where it calibrates, :meth:`calibrate`.
 
     Parameters
     ----------
@@ -86,9 +88,6 @@ class TrainedIsolator:
         The file the weights were read from; its training record is :attr:`training`.
     calibrate : bool
         Whether the first :meth:`reset` sets :attr:`threshold` by :meth:`calibrate`.
-
-    A subclass gives :attr:`network` (the trained module the card counts), ``_start(n)``
-    (the rows' memory) and, where it calibrates, :meth:`calibrate`.
     """
 
     family: Family = Family.LEARNED
