@@ -421,4 +421,5 @@ def _progress(enabled: bool, total: int, label: str, unit: str = "engine-step"):
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False)
+    # disable=None: off where the output is not a terminal (a log file keeps no bar frames)
+    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, disable=None)

@@ -224,7 +224,8 @@ def run_track(
     jobs += [(LIMIT, s, name) for s in suites for name in TRACK_REFERENCES] if bounds else []
     jobs += [(CHECK, None, name) for name in readable]
     results = {s.name: {"suite": s.record(), "isolators": {}, "bounds": {}} for s in suites}
-    bar = tqdm(total=0, unit="engine-step", unit_scale=True, disable=not progress_bar)
+    # None where the bar is asked for: off where the output is not a terminal
+    bar = tqdm(total=0, unit="engine-step", unit_scale=True, disable=None if progress_bar else True)
     try:
         redo = _run_jobs(jobs, suites, results, readable, samples, bar, workers, time_limit_s)
         if redo:

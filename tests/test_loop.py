@@ -89,3 +89,12 @@ def test_evaluate_scores_a_multi_fault_suite_as_the_track_does():
     found = evaluate("glr-sets", suite)
     assert 0.0 <= found["score"] <= 1.0
     assert np.isfinite(found["us_per_engine_step"])
+
+
+def test_progress_bars_are_off_where_the_output_is_not_a_terminal():
+    from fdigym.benchmarks.harness import _progress
+
+    bar = _progress(True, 10, "run")  # pytest's captured stderr is not a terminal
+    assert bar.disable
+    bar.close()
+    assert _progress(False, 10, "run") is None
