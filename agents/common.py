@@ -86,8 +86,9 @@ class TrainedIsolator:
         Torch threads for inference (:func:`torch_threads` around each call).
     checkpoint : Path or None
         The file the weights were read from; its training record is :attr:`training`.
-    calibrate : bool
-        Whether the first :meth:`reset` sets :attr:`threshold` by :meth:`calibrate`.
+    calibrate : bool or None
+        Whether the first :meth:`reset` sets :attr:`threshold` by :meth:`calibrate`; ``None``:
+        where :attr:`threshold` is still ``None`` then (one set after construction stands).
     """
 
     family: Family = Family.LEARNED
@@ -99,7 +100,7 @@ class TrainedIsolator:
         task: Task | dict | None = None,
         threads: int = 1,
         checkpoint: Path | None = None,
-        calibrate: bool = False,
+        calibrate: bool | None = False,
     ):
         self.name = name
         self.task = Task.of(task)
@@ -107,7 +108,7 @@ class TrainedIsolator:
         #: The checkpoint the weights were read from and its training record.
         self.checkpoint = checkpoint
         self.training: dict = {}
-        self._calibration_pending = bool(calibrate)
+        self._calibration_pending = calibrate
 
     @property
     def network(self) -> torch.nn.Module:
@@ -126,7 +127,8 @@ class TrainedIsolator:
     def reset(self, n_envs: int, seed: int | None = None) -> None:
         """Start ``n_envs`` rows, after the calibration where one is pending (once: the
         calibration's own resets do not calibrate again)."""
-        if self._calibration_pending:
+        pending = self._calibration_pending
+        if pending or (pending is None and self.threshold is None):
             self._calibration_pending = False
             self.threshold = self.calibrate()
         self._start(int(n_envs))

@@ -214,7 +214,7 @@ class SetClassifier(TrainedIsolator):
         info: dict | None = None,
         threshold: float | None = None,
     ):
-        super().__init__(name=NAME, task=task, checkpoint=checkpoint, calibrate=threshold is None)
+        super().__init__(name=NAME, task=task, checkpoint=checkpoint, calibrate=None)
         self.training = dict(info or {})
         self.model, self.settings = model.eval(), settings
         self.mean, self.std = (np.asarray(a, dtype=np.float32) for a in normalization)

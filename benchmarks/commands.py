@@ -70,8 +70,12 @@ def option(default: Any, help: str, **argparse_kwargs: Any) -> Any:
 
 
 def positional(help: str, **argparse_kwargs: Any) -> Any:
-    """A dataclass field that is a positional argument."""
-    return field(metadata={"help": help, "positional": True, **argparse_kwargs})
+    """A dataclass field that is a positional argument (optional where it has a
+    ``default``: argparse's ``nargs="?"``)."""
+    meta = {"help": help, "positional": True, **argparse_kwargs}
+    if "default" in argparse_kwargs:
+        return field(default=argparse_kwargs["default"], metadata={**meta, "nargs": "?"})
+    return field(metadata=meta)
 
 
 class _Once(argparse.Action):
@@ -220,7 +224,6 @@ class CheckArgs:
 
     isolator: str | None = positional(
         "built-in name, fdigym.isolators entry point or module:Class (or give --model)",
-        nargs="?",
         default=None,
     )
     model: str | None = option(

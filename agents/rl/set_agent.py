@@ -226,7 +226,7 @@ class SetAgent(TrainedIsolator):
         without_policy: bool = False,
         threshold: float | None = None,
     ):
-        super().__init__(name=name, task=task, calibrate=threshold is None)
+        super().__init__(name=name, task=task, calibrate=None)
         self.policy, self.teacher, self.settings = policy, teacher, settings
         self.without_policy = bool(without_policy)
         self.rule = SetDecisions(policy, settings.persistence, without_policy, settings.threads)
