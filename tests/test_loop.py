@@ -57,7 +57,9 @@ def test_the_check_runs_one_large_bias_per_component_and_fault_free_engines():
 
 def test_evaluate_gives_the_boards_metrics_of_an_entry(tmp_path):
     suite = builtin_suite("standard/dev", size=60)
-    board = run_suite(suite, ["fica"], tmp_path, progress_bar=False, log=lambda _: None)
+    board = run_suite(
+        suite, ["fica"], tmp_path, progress_bar=False, bounds=False, log=lambda _: None
+    )
     stored = board["isolators"]["fica"]["metrics"]
     found = evaluate("fica", suite)
     for key in ("score", "balanced_accuracy", "false_alarm_rate", "recall", "median_delay_s"):
